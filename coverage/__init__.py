@@ -1,0 +1,1 @@
+"""Coverage geometry: domains, quadrature grids, Voronoi partitions, centroids, cost and Lloyd."""

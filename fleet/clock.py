@@ -1,0 +1,62 @@
+"""Clocks: real monotonic time, and a scaled clock whose seconds run faster than real time."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Protocol
+
+
+class Clock(Protocol):
+    """A monotonic clock in (sim) seconds that can also sleep in its own seconds."""
+
+    def now(self) -> float:
+        """Current time in seconds; only differences are meaningful."""
+        ...
+
+    async def sleep(self, seconds: float) -> None:
+        """Sleep ``seconds`` of this clock's time."""
+        ...
+
+    @property
+    def speedup(self) -> float:
+        """How many clock seconds pass per real second."""
+        ...
+
+
+class ScaledClock:
+    """Monotonic clock running ``speedup`` times faster than real time.
+
+    ``speedup=1`` is real time. All simulator and controller timing (rates,
+    timeouts, ``time_boot_ms``) reads one of these, so a whole mission can run
+    several times faster than the wall clock.
+
+    Parameters
+    ----------
+    speedup : float
+        Clock seconds per real second, > 0.
+    """
+
+    def __init__(self, speedup: float = 1.0) -> None:
+        if not speedup > 0:
+            raise ValueError(f"The 'speedup' parameter of ScaledClock must be a float > 0. Got {speedup!r} instead.")
+        self._speedup = float(speedup)
+        self._t0 = time.monotonic()
+
+    @property
+    def speedup(self) -> float:
+        return self._speedup
+
+    def now(self) -> float:
+        return (time.monotonic() - self._t0) * self._speedup
+
+    async def sleep(self, seconds: float) -> None:
+        await asyncio.sleep(max(0.0, seconds) / self._speedup)
+
+    async def sleep_until(self, deadline: float) -> None:
+        """Sleep until ``now() >= deadline``."""
+        await self.sleep(deadline - self.now())
+
+    def real_seconds(self, seconds: float) -> float:
+        """Convert a duration of this clock into real seconds."""
+        return seconds / self._speedup

@@ -1,0 +1,95 @@
+"""Sans-I/O MAVLink 2 codec: bytes in, messages out, and messages to bytes with our own sequence."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+__all__ = ["CodecStats", "MavlinkCodec", "mavlink"]
+
+Message = mavlink.MAVLink_message
+
+
+@dataclass
+class CodecStats:
+    """Counters of one codec.
+
+    Attributes
+    ----------
+    messages_in : int
+        Messages decoded successfully.
+    bad_frames : int
+        Frames or byte runs that failed to decode (bad prefix, CRC, length, unknown id).
+    bytes_in : int
+        Bytes fed in.
+    messages_out : int
+        Messages encoded.
+    """
+
+    messages_in: int = 0
+    bad_frames: int = 0
+    bytes_in: int = 0
+    messages_out: int = 0
+
+
+class MavlinkCodec:
+    """MAVLink 2 parser and encoder for one peer, with no I/O at all.
+
+    One codec serves exactly one peer address: partial frames and the outgoing
+    sequence number are per peer.
+
+    Parameters
+    ----------
+    src_system : int
+        Our system id (1..255), stamped on every encoded message.
+    src_component : int
+        Our component id (0..255).
+    """
+
+    def __init__(self, src_system: int, src_component: int) -> None:
+        self.src_system = src_system
+        self.src_component = src_component
+        self.stats = CodecStats()
+        self._mav = self._new_parser(seq=0)
+
+    def _new_parser(self, seq: int) -> mavlink.MAVLink:
+        mav = mavlink.MAVLink(None, srcSystem=self.src_system, srcComponent=self.src_component)
+        mav.robust_parsing = True
+        mav.seq = seq
+        return mav
+
+    def feed(self, data: bytes) -> list[Message]:
+        """Parse ``data`` and return every complete, valid message it finishes.
+
+        Never raises on bad input: invalid bytes are skipped and counted in
+        ``stats.bad_frames``. Feeding a stream byte by byte yields the same
+        messages as feeding it at once.
+        """
+        self.stats.bytes_in += len(data)
+        out: list[Message] = []
+        try:
+            for msg in self._mav.parse_buffer(data) or ():
+                if msg.get_type() == "BAD_DATA":
+                    self.stats.bad_frames += 1
+                else:
+                    out.append(msg)
+        except Exception:  # pymavlink can raise struct or Unicode errors on fuzzed frames
+            # The parser state is unknown after an unexpected decode error: drop its
+            # buffer and keep our outgoing sequence number.
+            self.stats.bad_frames += 1
+            self._mav = self._new_parser(seq=self._mav.seq)
+        self.stats.messages_in += len(out)
+        return out
+
+    def encode(self, msg: Message) -> bytes:
+        """Return the MAVLink 2 frame for ``msg`` and advance our sequence number."""
+        frame = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
+        self.stats.messages_out += 1
+        return bytes(frame)
+
+    @property
+    def sequence(self) -> int:
+        """The sequence number the next encoded message will carry (0..255)."""
+        return self._mav.seq

@@ -1,0 +1,72 @@
+"""Fleet exception hierarchy: our protocol faults versus the peer's."""
+
+from __future__ import annotations
+
+
+class FleetError(Exception):
+    """Base class of every error raised by the fleet link or the simulator."""
+
+    exit_code = 1
+
+
+class LinkTimeout(FleetError):
+    """A bounded wait ran out: no reply, no heartbeat or no confirming telemetry in time.
+
+    Attributes
+    ----------
+    vehicle : int | None
+        System id of the vehicle waited on, if any.
+    what : str
+        What was being waited for.
+    timeout : float
+        The bound that expired, in (sim) seconds.
+    """
+
+    def __init__(self, what: str, timeout: float, vehicle: int | None = None) -> None:
+        self.vehicle = vehicle
+        self.what = what
+        self.timeout = timeout
+        who = f"vehicle {vehicle}: " if vehicle is not None else ""
+        super().__init__(f"{who}timed out after {timeout:g} s waiting for {what}")
+
+
+class CommandRejected(FleetError):
+    """The vehicle answered a command with a COMMAND_ACK result other than ACCEPTED.
+
+    Attributes
+    ----------
+    vehicle : int
+        System id of the vehicle.
+    command : int
+        MAV_CMD id.
+    result : int
+        MAV_RESULT code from the ACK.
+    """
+
+    def __init__(self, vehicle: int, command: int, result: int, name: str = "") -> None:
+        self.vehicle = vehicle
+        self.command = command
+        self.result = result
+        label = name or str(command)
+        super().__init__(f"vehicle {vehicle}: command {label} rejected with MAV_RESULT {result}")
+
+
+class MalformedMessage(FleetError):
+    """The peer sent bytes that do not decode as a MAVLink message (the peer broke the protocol)."""
+
+
+class ProtocolViolation(FleetError):
+    """We were asked to send something that breaks the protocol (a bug on our side)."""
+
+
+class PortInUse(FleetError):
+    """A UDP port needed by the simulator or the controller is already bound by another process."""
+
+    exit_code = 2
+
+    def __init__(self, host: str, port: int) -> None:
+        self.host = host
+        self.port = port
+        super().__init__(
+            f"UDP port {host}:{port} is already in use; stop the other process or choose another base port"
+        )

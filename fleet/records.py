@@ -1,0 +1,159 @@
+"""Plain records the fleet link emits (mission frame, controller clock): readings, telemetry, events."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """A position target for one vehicle in the mission frame.
+
+    Attributes
+    ----------
+    vehicle : int
+        System id.
+    north, east : float
+        Metres from the mission origin.
+    down : float
+        Metres below the mission origin's altitude (negative is up).
+    """
+
+    vehicle: int
+    north: float
+    east: float
+    down: float
+
+
+@dataclass(frozen=True, slots=True)
+class Reading:
+    """One sensor reading tagged with the telemetry position at which it was taken.
+
+    Attributes
+    ----------
+    vehicle : int
+        System id of the vehicle that took it.
+    value : float
+        The measured field value (sensor units).
+    time_boot_ms : int
+        The vehicle's timestamp of the reading (same clock as its LOCAL_POSITION_NED).
+    received : float
+        Controller clock time at which it arrived, seconds.
+    north, east, down : float
+        Mission-frame position at ``time_boot_ms``, interpolated from LOCAL_POSITION_NED, metres.
+    name : str
+        NAMED_VALUE_FLOAT name (e.g. ``"FIELD"``).
+    """
+
+    vehicle: int
+    value: float
+    time_boot_ms: int
+    received: float
+    north: float
+    east: float
+    down: float
+    name: str = "FIELD"
+
+
+@dataclass(frozen=True, slots=True)
+class Telemetry:
+    """A snapshot of one vehicle's state as the controller knows it.
+
+    Attributes
+    ----------
+    vehicle : int
+        System id.
+    time : float
+        Controller clock time of the snapshot, seconds.
+    time_boot_ms : int
+        Vehicle timestamp of the latest position.
+    north, east, down : float
+        Mission-frame position, metres.
+    v_north, v_east, v_down : float
+        Velocity, m/s.
+    latitude, longitude : float
+        Degrees (WGS84), from the mission-frame position.
+    altitude : float
+        Metres AMSL.
+    mode : str
+        PX4 mode name (see :mod:`ecfleet.fleet.px4`).
+    armed : bool
+        Armed flag from the latest heartbeat.
+    landed_state : str
+        ``"ON_GROUND"``, ``"IN_AIR"``, ``"TAKEOFF"``, ``"LANDING"`` or ``"UNDEFINED"``.
+    link_ok : bool
+        False once no heartbeat arrived for the loss timeout.
+    """
+
+    vehicle: int
+    time: float
+    time_boot_ms: int
+    north: float
+    east: float
+    down: float
+    v_north: float
+    v_east: float
+    v_down: float
+    latitude: float
+    longitude: float
+    altitude: float
+    mode: str
+    armed: bool
+    landed_state: str
+    link_ok: bool
+
+
+@dataclass(frozen=True, slots=True)
+class CommandRecord:
+    """A command sent (``result is None``) or its acknowledgement (``result`` set).
+
+    Attributes
+    ----------
+    vehicle : int
+        System id.
+    time : float
+        Controller clock time, seconds.
+    command : int
+        MAV_CMD id.
+    name : str
+        MAV_CMD name without the prefix, e.g. ``"COMPONENT_ARM_DISARM"``.
+    params : tuple[float, ...]
+        The seven parameters (NaN where unused); empty for an ACK.
+    attempt : int
+        1 for the first transmission, 2.. for retries.
+    result : int | None
+        MAV_RESULT of the ACK, or None for the sent command.
+    """
+
+    vehicle: int
+    time: float
+    command: int
+    name: str
+    params: tuple[float, ...]
+    attempt: int
+    result: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class FleetEvent:
+    """Something worth a line in the log: takeoff, mode change, vehicle lost, failsafe, ...
+
+    Attributes
+    ----------
+    time : float
+        Controller clock time, seconds.
+    level : str
+        ``"debug"``, ``"info"``, ``"warning"`` or ``"error"``.
+    kind : str
+        Stable machine-readable key, e.g. ``"vehicle_lost"``, ``"statustext"``.
+    message : str
+        Human-readable text.
+    vehicle : int | None
+        System id, when the event concerns one vehicle.
+    """
+
+    time: float
+    level: str
+    kind: str
+    message: str
+    vehicle: int | None = None

@@ -1,0 +1,1 @@
+"""Mission logs: crash-safe MCAP writing, reading, review and recovery."""

@@ -1,0 +1,1 @@
+"""Missions: the EC planner, mission files, and the `ecfleet` command line."""

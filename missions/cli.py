@@ -1,0 +1,61 @@
+"""The `ecfleet` command line: one parser, sub-commands registered by the packages that own them."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+# Each module exposes ``register(subparsers)`` and keeps heavy imports inside its handlers,
+# so `ecfleet --help` stays fast.
+COMMAND_MODULES = (
+    "ecfleet.missions.simulate_cli",
+    "ecfleet.missions.run_cli",
+    "ecfleet.fleet.sim_cli",
+    "ecfleet.logs.cli",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the top-level parser with every sub-command registered."""
+    parser = argparse.ArgumentParser(
+        prog="ecfleet",
+        description=(
+            "Fly a MAVLink drone fleet to map an unknown field with Gaussian-process regression "
+            "and cover it optimally (the EC algorithm)."
+        ),
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line and return its exit code.
+
+    User errors (bad input, unreachable vehicles, broken log files) are printed as one
+    line on stderr with a non-zero exit code; any other exception is a bug and keeps
+    its traceback.
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("ecfleet: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        code = getattr(type(exc), "exit_code", None)
+        if code is None:
+            raise
+        print(f"ecfleet: error: {exc}", file=sys.stderr)
+        return int(code)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,48 @@
+"""The functional core imports no I/O: no asyncio, socket, time or random in pure modules."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FORBIDDEN = {"asyncio", "socket", "time", "random", "selectors", "threading", "subprocess"}
+
+# Pure packages in full, plus the pure modules of the packages that also hold I/O.
+PURE_DIRS = ["estimation", "coverage"]
+PURE_MODULES = [
+    "fleet/codec.py",
+    "fleet/physics.py",
+    "fleet/vehicle.py",
+    "missions/planner.py",
+    "missions/activation.py",
+]
+
+
+def _pure_files() -> list[Path]:
+    files = [p for d in PURE_DIRS for p in sorted((ROOT / d).glob("*.py"))]
+    files += [ROOT / m for m in PURE_MODULES if (ROOT / m).exists()]
+    return files
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+@pytest.mark.parametrize("path", _pure_files(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_pure_module_imports_no_io(path: Path) -> None:
+    bad = _imports(path) & FORBIDDEN
+    assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+def test_pure_modules_exist() -> None:
+    assert len(_pure_files()) >= 4
