@@ -96,3 +96,26 @@ def check_values(value: Any, n: int, parameter: str, owner: str) -> NDArray[np.f
     if not np.all(np.isfinite(arr)):
         raise ParameterError(parameter, owner, "finite (no NaN or inf)", "non-finite values")
     return arr
+
+
+class ConfigError(ValueError):
+    """A mission or simulator file is invalid.
+
+    The message names the file and the field and says what would fix it:
+    ``missions/paper.toml: domain.vertices must have at least 3 points, got 2``.
+
+    Attributes
+    ----------
+    source : str
+        The file (or ``"<preset>"``) the value came from.
+    field : str
+        Dotted path of the field, e.g. ``"vehicles.count"``.
+    """
+
+    exit_code = 2
+
+    def __init__(self, source: str, field: str, problem: str) -> None:
+        self.source = source
+        self.field = field
+        self.problem = problem
+        super().__init__(f"{source}: {field} {problem}")
