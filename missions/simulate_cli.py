@@ -1,9 +1,91 @@
-"""Command-line registration (filled in by the owning package)."""
+"""`ecfleet simulate`: the paper's experiment in-process, with ideal agents and no MAVLink."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+import time
+from typing import Any
+
+from ecfleet.estimation.factory import ESTIMATORS
+from ecfleet.missions.planner import PLANNERS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add this module's sub-commands to ``subparsers``."""
+    """Add ``simulate`` to ``subparsers``."""
+    p = subparsers.add_parser(
+        "simulate",
+        help="run EC in-process with ideal agents (reproduces the paper's experiment)",
+        description="Run the EC algorithm in-process: each iteration every agent reaches its next "
+        "point and takes one noisy reading there. Prints the result; --json emits it as one object.",
+    )
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--preset", default=None, help="built-in scenario (default: paper)")
+    src.add_argument("--config", metavar="FILE", help="mission TOML with [domain], [truth], [estimator], [planner]")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0); a seed reproduces a run bit for bit")
+    p.add_argument("--planner", choices=PLANNERS, help="planner variant (default: the file's, paper for the preset)")
+    p.add_argument("--estimator", choices=ESTIMATORS, help="estimator (default: the file's, exact for the preset)")
+    p.add_argument("--vehicles", type=int, metavar="N", help="number of agents (default: the file's, 8 for the preset)")
+    p.add_argument("--log", metavar="FILE", help="write the run to an MCAP log")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=run)
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if args.planner:
+        out["planner"] = {"name": args.planner}
+    if args.vehicles is not None:
+        out["vehicles"] = {"count": args.vehicles}
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Handler of ``ecfleet simulate``."""
+    import numpy as np
+
+    from ecfleet.missions.config import load_mission, preset_mission
+    from ecfleet.missions.simulate import run_simulation
+
+    overrides = _overrides(args)
+    if args.config:
+        spec = load_mission(args.config, overrides)
+    else:
+        spec = preset_mission(args.preset or "paper", overrides)
+    rng = np.random.default_rng(args.seed)
+    start = time.perf_counter()
+    if args.log:
+        from ecfleet.missions.simlog import logged_simulation
+
+        result = logged_simulation(spec, rng, args.log, estimator_kind=args.estimator, seed=args.seed)
+    else:
+        result = run_simulation(spec, rng, estimator_kind=args.estimator)
+    summary = result.summary() | {"wall_s": time.perf_counter() - start}
+    if args.log:
+        summary["log_path"] = str(args.log)
+    if args.json:
+        json.dump(summary, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        _print_summary(summary)
+    return 0
+
+
+def _print_summary(s: dict[str, Any]) -> None:
+    phase2 = s["iterations_to_phase2"]
+    lines = [
+        f"phase II reached at iteration   {phase2 if phase2 is not None else 'never'}",
+        f"iterations (total)              {s['iterations_total']}{'' if s['completed'] else ' (stopped at max_iterations)'}",
+        f"measurements                    {s['measurements']}",
+        f"coverage cost ratio (H / H*)    {s['coverage_cost_ratio']:.4f}",
+        f"final cost H                    {s['final_cost']:.6g}",
+        f"best-known cost H*              {s['best_known_cost']:.6g}",
+        f"estimate RMSE                   {s['rmse']:.4g}",
+        f"max posterior variance          {s['max_variance']:.4g}",
+        f"distance travelled              {s['distance_travelled']:.4g}",
+        f"wall time                       {s['wall_s']:.2f} s",
+    ]
+    if "log_path" in s:
+        lines.append(f"log                             {s['log_path']}")
+    print("\n".join(lines))

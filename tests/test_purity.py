@@ -18,6 +18,7 @@ PURE_MODULES = [
     "fleet/vehicle.py",
     "missions/planner.py",
     "missions/activation.py",
+    "missions/gradient.py",
 ]
 
 

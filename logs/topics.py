@@ -1,0 +1,317 @@
+"""Mission-log topics and the JSON payload of each (pure builders: record in, dict out).
+
+Topics
+------
+Every channel uses message encoding ``json`` and a ``jsonschema`` schema
+(:mod:`ecfleet.logs.schemas`); Foxglove recognises the ``foxglove.*`` ones by name.
+``log_time`` is ``start_time_ns + round(t * 1e9)`` with ``t`` the controller (sim) clock in
+seconds; ``publish_time`` equals ``log_time`` except where noted. Every channel numbers its
+messages 1, 2, 3, ... in ``sequence``, so a gap means lost messages.
+
+=========================== ======================= ==============================================
+topic                       schema                  one message per
+=========================== ======================= ==============================================
+``/readings``               ``ecfleet.Reading``     sensor reading; ``publish_time`` = the
+                                                    vehicle's ``time_boot_ms`` mapped onto the
+                                                    controller clock (see :class:`BootClockMap`)
+``/vehicle/<id>/telemetry`` ``ecfleet.Telemetry``   telemetry snapshot of vehicle ``<id>``
+                                                    (``publish_time`` mapped like readings)
+``/vehicle/<id>/fix``       ``foxglove.LocationFix`` the same snapshot as a WGS84 fix (Map panel)
+``/setpoints``              ``ecfleet.Setpoint``    position setpoint sent (``late`` = missed its slot)
+``/commands``               ``ecfleet.Command``     MAV_CMD sent (``result`` null) or its ACK
+``/events``                 ``foxglove.Log``        fleet event (``name`` = the event kind)
+``/ec/measurements``        ``ecfleet.Measurement`` measurement fed to the estimator at iteration k
+``/ec/iteration``           ``ecfleet.Iteration``   EC iteration: phase, a(t), variance stats, cost
+``/ec/estimate``            ``foxglove.Grid``       posterior mean and variance (FLOAT32) on the grid
+``/ec/partition``           ``foxglove.SceneUpdate`` Voronoi cells, entity ``cell-<vehicle>``
+=========================== ======================= ==============================================
+
+Metadata records: ``log`` (format, ``start_time_ns``; written at open), ``config`` (key ``json``:
+the fully expanded mission configuration; written at open, also attached as ``mission.json``),
+``summary`` (key ``json``: final metrics, written when :meth:`MissionLog.summary` is called) and
+``writer`` (dropped / failed message counts, written at a clean or error close).
+
+Grids and scenes use the ENU frame ``map``: x = east, y = north (metres), z = up.
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+from typing import Any
+
+import numpy as np
+
+from ecfleet.fleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+
+READINGS = "/readings"
+SETPOINTS = "/setpoints"
+COMMANDS = "/commands"
+EVENTS = "/events"
+MEASUREMENTS = "/ec/measurements"
+ITERATION = "/ec/iteration"
+ESTIMATE = "/ec/estimate"
+PARTITION = "/ec/partition"
+MAP_FRAME = "map"
+
+#: Fixed topic -> schema name (per-vehicle topics are in :func:`vehicle_topics`).
+TOPIC_SCHEMAS = {
+    READINGS: "ecfleet.Reading",
+    SETPOINTS: "ecfleet.Setpoint",
+    COMMANDS: "ecfleet.Command",
+    EVENTS: "foxglove.Log",
+    MEASUREMENTS: "ecfleet.Measurement",
+    ITERATION: "ecfleet.Iteration",
+    ESTIMATE: "foxglove.Grid",
+    PARTITION: "foxglove.SceneUpdate",
+}
+
+LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+_IDENTITY_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+_FLOAT32 = 7
+
+
+def telemetry_topic(vehicle: int) -> str:
+    """Topic of vehicle ``vehicle``'s telemetry."""
+    return f"/vehicle/{vehicle}/telemetry"
+
+
+def fix_topic(vehicle: int) -> str:
+    """Topic of vehicle ``vehicle``'s LocationFix."""
+    return f"/vehicle/{vehicle}/fix"
+
+
+def schema_of(topic: str) -> str:
+    """Schema name of ``topic``."""
+    if topic.startswith("/vehicle/"):
+        return "foxglove.LocationFix" if topic.endswith("/fix") else "ecfleet.Telemetry"
+    return TOPIC_SCHEMAS[topic]
+
+
+def stamp(ns: int) -> dict[str, int]:
+    """A Foxglove time ``{sec, nsec}`` from nanoseconds."""
+    sec, nsec = divmod(int(ns), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def _num(x: float) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+class BootClockMap:
+    """Map a vehicle's ``time_boot_ms`` onto the controller clock.
+
+    The offset of each vehicle is the smallest ``controller_time - boot_time`` seen so far
+    (the reading with the least transport delay); a sample that lags it by more than
+    ``reset_after`` seconds (the vehicle rebooted or its clock jumped) restarts the estimate.
+    The mapped time never exceeds the controller time of the sample itself.
+    """
+
+    def __init__(self, reset_after: float = 2.0) -> None:
+        self._offset: dict[int, float] = {}
+        self._reset_after = reset_after
+
+    def to_controller(self, vehicle: int, time_boot_ms: int, controller_time: float) -> float:
+        """Controller time (s) at which the vehicle's clock read ``time_boot_ms``."""
+        boot = time_boot_ms / 1000.0
+        diff = controller_time - boot
+        offset = self._offset.get(vehicle)
+        if offset is None or diff < offset or diff - offset > self._reset_after:
+            offset = diff
+            self._offset[vehicle] = offset
+        return boot + offset
+
+
+def reading_payload(r: Reading, ns: int) -> dict[str, Any]:
+    """Payload of ``/readings``."""
+    return {
+        "timestamp": stamp(ns),
+        "vehicle": r.vehicle,
+        "name": r.name,
+        "value": _num(r.value),
+        "time_boot_ms": r.time_boot_ms,
+        "received": r.received,
+        "north": r.north,
+        "east": r.east,
+        "down": r.down,
+    }
+
+
+def telemetry_payload(t: Telemetry, ns: int) -> dict[str, Any]:
+    """Payload of ``/vehicle/<id>/telemetry``."""
+    return {
+        "timestamp": stamp(ns),
+        "vehicle": t.vehicle,
+        "time": t.time,
+        "time_boot_ms": t.time_boot_ms,
+        "north": t.north,
+        "east": t.east,
+        "down": t.down,
+        "v_north": t.v_north,
+        "v_east": t.v_east,
+        "v_down": t.v_down,
+        "latitude": t.latitude,
+        "longitude": t.longitude,
+        "altitude": t.altitude,
+        "mode": t.mode,
+        "armed": t.armed,
+        "landed_state": t.landed_state,
+        "link_ok": t.link_ok,
+    }
+
+
+def fix_payload(t: Telemetry, ns: int) -> dict[str, Any]:
+    """Payload of ``/vehicle/<id>/fix`` (foxglove.LocationFix; covariance unknown)."""
+    return {
+        "timestamp": stamp(ns),
+        "frame_id": f"vehicle{t.vehicle}",
+        "latitude": t.latitude,
+        "longitude": t.longitude,
+        "altitude": t.altitude,
+        "position_covariance": [0.0] * 9,
+        "position_covariance_type": 0,
+    }
+
+
+def setpoint_payload(s: Setpoint, late: bool, ns: int) -> dict[str, Any]:
+    """Payload of ``/setpoints``."""
+    return {"timestamp": stamp(ns), "vehicle": s.vehicle, "north": s.north, "east": s.east, "down": s.down, "late": bool(late)}
+
+
+def command_payload(c: CommandRecord, ns: int) -> dict[str, Any]:
+    """Payload of ``/commands`` (unused NaN parameters become null)."""
+    return {
+        "timestamp": stamp(ns),
+        "vehicle": c.vehicle,
+        "command": c.command,
+        "name": c.name,
+        "params": [_num(p) for p in c.params],
+        "attempt": c.attempt,
+        "result": c.result,
+    }
+
+
+def event_payload(e: FleetEvent, ns: int) -> dict[str, Any]:
+    """Payload of ``/events`` (foxglove.Log; ``name`` carries the event kind)."""
+    return {
+        "timestamp": stamp(ns),
+        "level": LOG_LEVELS.get(e.level, 0),
+        "message": e.message,
+        "name": e.kind,
+        "file": "",
+        "line": 0,
+        "vehicle": e.vehicle,
+    }
+
+
+def measurement_payload(k: int, vehicle: int, point: Any, value: float, ns: int) -> dict[str, Any]:
+    """Payload of ``/ec/measurements``."""
+    p = np.asarray(point, dtype=np.float64).reshape(2)
+    return {"timestamp": stamp(ns), "k": int(k), "vehicle": int(vehicle), "north": float(p[0]), "east": float(p[1]), "value": float(value)}
+
+
+def _points(vehicles: list[int], xy: Any) -> list[dict[str, Any]]:
+    arr = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    return [{"vehicle": int(v), "north": float(n), "east": float(e)} for v, (n, e) in zip(vehicles, arr, strict=True)]
+
+
+def iteration_payload(ns: int, **kw: Any) -> dict[str, Any]:
+    """Payload of ``/ec/iteration`` from the keyword arguments of :meth:`MissionLog.iteration`."""
+    vehicles = [int(v) for v in kw["vehicles"]]
+    return {
+        "timestamp": stamp(ns),
+        "k": int(kw["k"]),
+        "phase": int(kw["phase"]),
+        "a": float(kw["a"]),
+        "max_variance": float(kw["max_variance"]),
+        "mean_variance": float(kw["mean_variance"]),
+        "min_variance": float(kw["min_variance"]),
+        "estimated_cost": _num(kw["estimated_cost"]),
+        "vehicles": vehicles,
+        "positions": _points(vehicles, kw["positions"]),
+        "targets": _points(vehicles, kw["targets"]),
+        "measurements": int(kw["measurements"]),
+    }
+
+
+def grid_payload(k: int, grid: Any, mean: Any, variance: Any, ns: int) -> dict[str, Any]:
+    """Payload of ``/ec/estimate`` (foxglove.Grid, fields mean and variance as FLOAT32).
+
+    Rows run north and columns east, so in the ENU ``map`` frame x = east and y = north;
+    lattice cells outside the domain are NaN.
+    """
+    rows, cols = (int(n) for n in grid.shape)
+    mu = grid.to_lattice(np.asarray(mean, dtype=np.float64))
+    var = grid.to_lattice(np.asarray(variance, dtype=np.float64))
+    data = np.stack([mu, var], axis=-1).astype("<f4").reshape(rows, cols, 2)
+    origin = np.asarray(grid.origin, dtype=np.float64)
+    step = float(grid.step)
+    return {
+        "timestamp": stamp(ns),
+        "frame_id": MAP_FRAME,
+        "pose": {"position": {"x": float(origin[1]), "y": float(origin[0]), "z": 0.0}, "orientation": dict(_IDENTITY_POSE["orientation"])},
+        "column_count": cols,
+        "cell_size": {"x": step, "y": step},
+        "row_stride": 8 * cols,
+        "cell_stride": 8,
+        "fields": [{"name": "mean", "offset": 0, "type": _FLOAT32}, {"name": "variance", "offset": 4, "type": _FLOAT32}],
+        "data": base64.b64encode(data.tobytes()).decode("ascii"),
+        "k": int(k),
+    }
+
+
+def decode_grid(payload: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and variance lattices, each of shape (rows, cols) float32, from a Grid payload."""
+    raw = np.frombuffer(base64.b64decode(payload["data"]), dtype="<f4")
+    cols = int(payload["column_count"])
+    lattice = raw.reshape(-1, cols, 2)
+    return lattice[..., 0], lattice[..., 1]
+
+
+_PALETTE = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16),
+            (0.58, 0.4, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5)]
+
+
+def _entity(k: int, vehicle: int, cell: Any, ns: int, index: int) -> dict[str, Any]:
+    # Shapely exterior coordinates are (north, east); ENU puts east on x and north on y.
+    ring = np.asarray(cell.exterior.coords, dtype=np.float64)[:-1] if not cell.is_empty else np.zeros((0, 2))
+    r, g, b = _PALETTE[index % len(_PALETTE)]
+    line = {
+        "type": 1,
+        "pose": {"position": dict(_IDENTITY_POSE["position"]), "orientation": dict(_IDENTITY_POSE["orientation"])},
+        "thickness": 0.5,
+        "scale_invariant": False,
+        "points": [{"x": float(e), "y": float(n), "z": 0.0} for n, e in ring],
+        "color": {"r": r, "g": g, "b": b, "a": 1.0},
+        "colors": [],
+        "indices": [],
+    }
+    return {
+        "timestamp": stamp(ns),
+        "frame_id": MAP_FRAME,
+        "id": f"cell-{int(vehicle)}",
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": False,
+        "metadata": [{"key": "vehicle", "value": str(int(vehicle))}, {"key": "k", "value": str(int(k))}],
+        "arrows": [], "cubes": [], "spheres": [], "cylinders": [],
+        "lines": [line],
+        "triangles": [], "texts": [], "models": [],
+    }
+
+
+def partition_payload(k: int, vehicles: list[int], cells: list[Any], ns: int) -> dict[str, Any]:
+    """Payload of ``/ec/partition`` (foxglove.SceneUpdate, one LINE_LOOP entity per vehicle)."""
+    if len(vehicles) != len(cells):
+        raise ValueError(f"partition: {len(vehicles)} vehicles but {len(cells)} cells")
+    return {"deletions": [], "entities": [_entity(k, v, c, ns, i) for i, (v, c) in enumerate(zip(vehicles, cells, strict=True))]}
+
+
+def partition_cells(payload: dict[str, Any]) -> dict[int, np.ndarray]:
+    """Vehicle -> polygon vertices of shape (m, 2) [north, east] from a SceneUpdate payload."""
+    out: dict[int, np.ndarray] = {}
+    for entity in payload["entities"]:
+        vehicle = int(entity["id"].split("-", 1)[1])
+        pts = [(p["y"], p["x"]) for line in entity["lines"] for p in line["points"]]
+        out[vehicle] = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    return out

@@ -1,0 +1,344 @@
+"""Crash-safe MCAP mission log: a bounded queue feeding one writer thread that flushes every second."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import queue
+import threading
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from ecfleet.estimation.validation import ParameterError, check_int, check_positive
+from ecfleet.fleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.logs import topics as tp
+from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
+
+LOG_FORMAT = "ecfleet-mission-log"
+LOG_FORMAT_VERSION = "1"
+PART_SUFFIX = ".part"
+_STOP = object()
+
+
+def _sanitise(value: Any) -> Any:
+    """Replace non-finite floats by None, recursively (JSON has no NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _sanitise(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_sanitise(v) for v in value]
+    return value
+
+
+def _dumps(payload: Any) -> bytes:
+    try:
+        return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+    except ValueError:
+        return json.dumps(_sanitise(payload), separators=(",", ":"), allow_nan=False).encode()
+
+
+class MissionLog:
+    """Write one mission to ``NAME.mcap`` without ever blocking the caller.
+
+    Parameters
+    ----------
+    path : str or Path
+        Final file name. While open the data goes to ``NAME.mcap.part``, renamed on close.
+    config : dict
+        The fully expanded mission configuration (JSON-able). Written at open as metadata
+        ``config`` and attachment ``mission.json``, so even a crashed log is self-describing.
+    start_time_ns : int
+        Unix time in ns of controller time 0: ``log_time = start_time_ns + round(t * 1e9)``.
+    flush_interval : float
+        Wall-clock seconds between ``Writer.flush()`` calls of the writer thread; a SIGKILL
+        loses at most the messages of the last interval.
+    queue_size : int
+        Messages that may wait for the writer thread; beyond it messages are dropped and
+        counted in :attr:`dropped`.
+
+    Notes
+    -----
+    Use as a context manager. Leaving the block by an exception still finishes and renames
+    the file (the data is the product) and records the event ``log closed after error``.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        config: dict,
+        start_time_ns: int,
+        flush_interval: float = 1.0,
+        queue_size: int = 100_000,
+    ) -> None:
+        owner = "MissionLog"
+        if not isinstance(config, dict):
+            raise ParameterError("config", owner, "a dict", config)
+        self._config_json = json.dumps(_sanitise(config), sort_keys=True, allow_nan=False)
+        self._start = check_int(start_time_ns, "start_time_ns", owner, minimum=0)
+        self._flush_interval = check_positive(flush_interval, "flush_interval", owner)
+        self._queue_size = check_int(queue_size, "queue_size", owner)
+        self._path = Path(path)
+        self._part = self._path.with_name(self._path.name + PART_SUFFIX)
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._dropped = 0
+        self._drop_lock = threading.Lock()
+        self._failed = 0
+        self._first_failure = ""
+        self._thread: threading.Thread | None = None
+        self._writer: Writer | None = None
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._sequence: dict[int, int] = {}
+        self._boot_map = tp.BootClockMap()
+        self._latest_time = 0.0
+
+    # ----------------------------------------------------------------- lifecycle
+    @property
+    def path(self) -> Path:
+        """The final path (``NAME.mcap``)."""
+        return self._path
+
+    @property
+    def dropped(self) -> int:
+        """Messages dropped because the queue was full."""
+        return self._dropped
+
+    @property
+    def failed(self) -> int:
+        """Messages the writer thread could not encode (reported in the ``writer`` metadata)."""
+        return self._failed
+
+    def __enter__(self) -> MissionLog:
+        if self._thread is not None:
+            raise RuntimeError("MissionLog is already open")
+        self._part.parent.mkdir(parents=True, exist_ok=True)
+        writer = Writer(str(self._part), chunk_size=512 * 1024, compression=CompressionType.ZSTD)
+        writer.start(profile="", library=f"ecfleet {LOG_FORMAT}/{LOG_FORMAT_VERSION}")
+        writer.add_metadata("log", {"format": LOG_FORMAT, "version": LOG_FORMAT_VERSION, "start_time_ns": str(self._start)})
+        writer.add_metadata("config", {"json": self._config_json})
+        writer.add_attachment(self._start, self._start, "mission.json", "application/json", self._config_json.encode())
+        writer.flush()
+        self._writer = writer
+        self._thread = threading.Thread(target=self._run, name=f"mcap-writer {self._path.name}")
+        self._thread.start()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.close(clean=exc_type is None, reason=f"{exc_type.__name__}: {exc}" if exc_type else "")
+
+    def close(self, clean: bool = True, reason: str = "") -> None:
+        """Drain the queue, finish the MCAP file and rename it to :attr:`path`.
+
+        Parameters
+        ----------
+        clean : bool
+            False records the event ``log closed after error`` (with ``reason``) first.
+        """
+        if self._thread is None:
+            return
+        if not clean:
+            text = "log closed after error" + (f": {reason}" if reason else "")
+            self._queue.put(("closing", text))
+        self._queue.put(_STOP)
+        self._thread.join()
+        self._thread = None
+        writer, self._writer = self._writer, None
+        assert writer is not None
+        stats = {"dropped": str(self._dropped), "failed": str(self._failed), "clean": str(clean).lower()}
+        if self._first_failure:
+            stats["first_failure"] = self._first_failure
+        writer.add_metadata("writer", stats)
+        writer.finish()
+        os.replace(self._part, self._path)
+
+    # ----------------------------------------------------------------- producer side
+    def _put(self, item: tuple[Any, ...]) -> None:
+        if self._thread is None:
+            raise RuntimeError("MissionLog is not open; use it as a context manager")
+        if self._queue.qsize() >= self._queue_size:
+            with self._drop_lock:
+                self._dropped += 1
+            return
+        self._queue.put(item)
+
+    def reading(self, reading: Reading) -> None:
+        """Log one sensor reading (``/readings``)."""
+        self._put(("reading", reading))
+
+    def telemetry(self, t: Telemetry) -> None:
+        """Log a telemetry snapshot (``/vehicle/<id>/telemetry`` and ``/vehicle/<id>/fix``)."""
+        self._put(("telemetry", t))
+
+    def setpoint(self, time: float, setpoint: Setpoint, late: bool) -> None:
+        """Log a setpoint sent at controller time ``time`` (``/setpoints``)."""
+        self._put(("setpoint", time, setpoint, late))
+
+    def command(self, record: CommandRecord) -> None:
+        """Log a command or its acknowledgement (``/commands``)."""
+        self._put(("command", record))
+
+    def event(self, event: FleetEvent) -> None:
+        """Log a fleet event (``/events``, foxglove.Log)."""
+        self._put(("event", event))
+
+    def measurement(self, time: float, k: int, vehicle: int, point: Any, value: float) -> None:
+        """Log one measurement fed to the estimator at EC iteration ``k`` (``/ec/measurements``).
+
+        Parameters
+        ----------
+        point : array of shape (2,)
+            [north, east] in metres.
+        """
+        self._put(("measurement", time, k, vehicle, np.array(point, dtype=np.float64), value))
+
+    def iteration(self, time: float, **kw: Any) -> None:
+        """Log one EC iteration (``/ec/iteration``).
+
+        Keyword arguments: ``k, phase, a, max_variance, mean_variance, min_variance,
+        estimated_cost, vehicles`` (list of N ids), ``positions, targets`` (arrays (N, 2)
+        [north, east] m) and ``measurements`` (count used so far).
+        """
+        missing = {"k", "phase", "a", "max_variance", "mean_variance", "min_variance", "estimated_cost",
+                   "vehicles", "positions", "targets", "measurements"} - kw.keys()
+        if missing:
+            raise TypeError(f"MissionLog.iteration() missing keyword arguments: {sorted(missing)}")
+        kw["positions"] = np.array(kw["positions"], dtype=np.float64)
+        kw["targets"] = np.array(kw["targets"], dtype=np.float64)
+        kw["vehicles"] = list(kw["vehicles"])
+        self._put(("iteration", time, kw))
+
+    def estimate(self, time: float, k: int, grid: Any, mean: Any, variance: Any) -> None:
+        """Log the posterior on ``grid`` at iteration ``k`` (``/ec/estimate``, foxglove.Grid).
+
+        Parameters
+        ----------
+        grid : QuadratureGrid
+            Needs ``shape``, ``origin`` [min north, min east], ``step`` and ``to_lattice``.
+        mean, variance : arrays of shape (G,)
+        """
+        self._put(("estimate", time, k, grid, np.array(mean, dtype=np.float64), np.array(variance, dtype=np.float64)))
+
+    def partition(self, time: float, k: int, vehicles: list[int], cells: list[Any]) -> None:
+        """Log the Voronoi cells (shapely Polygons, [north, east]) at iteration ``k`` (``/ec/partition``)."""
+        self._put(("partition", time, k, list(vehicles), list(cells)))
+
+    def summary(self, summary: dict) -> None:
+        """Record the final metrics as metadata ``summary`` (written in order with the messages)."""
+        self._put(("summary", json.dumps(_sanitise(summary), sort_keys=True, allow_nan=False)))
+
+    # ----------------------------------------------------------------- writer thread
+    def _ns(self, t: float) -> int:
+        return self._start + round(t * 1e9)
+
+    def _channel(self, topic: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            assert self._writer is not None
+            name = tp.schema_of(topic)
+            sid = self._schemas.get(name)
+            if sid is None:
+                sid = self._schemas[name] = self._writer.register_schema(name, SCHEMA_ENCODING, schema_bytes(name))
+            cid = self._channels[topic] = self._writer.register_channel(topic, MESSAGE_ENCODING, sid)
+            self._sequence[cid] = 0
+        return cid
+
+    def _emit(self, topic: str, payload: dict[str, Any], log_ns: int, publish_ns: int | None = None) -> None:
+        cid = self._channel(topic)
+        seq = self._sequence[cid] = self._sequence[cid] + 1
+        assert self._writer is not None
+        self._writer.add_message(cid, log_ns, _dumps(payload), log_ns if publish_ns is None else publish_ns, seq)
+
+    def _handle(self, item: tuple[Any, ...]) -> None:
+        kind = item[0]
+        if kind == "reading":
+            r: Reading = item[1]
+            ns = self._ns(r.received)
+            pub = self._ns(min(r.received, self._boot_map.to_controller(r.vehicle, r.time_boot_ms, r.received)))
+            self._emit(tp.READINGS, tp.reading_payload(r, ns), ns, pub)
+            self._latest_time = max(self._latest_time, r.received)
+        elif kind == "telemetry":
+            t: Telemetry = item[1]
+            ns = self._ns(t.time)
+            pub = self._ns(min(t.time, self._boot_map.to_controller(t.vehicle, t.time_boot_ms, t.time)))
+            self._emit(tp.telemetry_topic(t.vehicle), tp.telemetry_payload(t, ns), ns, pub)
+            self._emit(tp.fix_topic(t.vehicle), tp.fix_payload(t, ns), ns, pub)
+            self._latest_time = max(self._latest_time, t.time)
+        elif kind == "closing":  # stamped here, after every message queued before it
+            self._handle(("event", FleetEvent(self._latest_time, "error", "log_closed_after_error", item[1])))
+        elif kind == "summary":
+            assert self._writer is not None
+            self._writer.add_metadata("summary", {"json": item[1]})
+        else:
+            self._handle_other(kind, item)
+
+    def _handle_other(self, kind: str, item: tuple[Any, ...]) -> None:
+        if kind in ("command", "event"):
+            rec = item[1]
+            ns = self._ns(rec.time)
+            self._latest_time = max(self._latest_time, rec.time)
+            if kind == "command":
+                self._emit(tp.COMMANDS, tp.command_payload(rec, ns), ns)
+            else:
+                self._emit(tp.EVENTS, tp.event_payload(rec, ns), ns)
+            return
+        t = item[1]
+        ns = self._ns(t)
+        self._latest_time = max(self._latest_time, t)
+        if kind == "setpoint":
+            self._emit(tp.SETPOINTS, tp.setpoint_payload(item[2], item[3], ns), ns)
+        elif kind == "measurement":
+            self._emit(tp.MEASUREMENTS, tp.measurement_payload(*item[2:], ns), ns)
+        elif kind == "iteration":
+            self._emit(tp.ITERATION, tp.iteration_payload(ns, **item[2]), ns)
+        elif kind == "estimate":
+            self._emit(tp.ESTIMATE, tp.grid_payload(*item[2:], ns), ns)
+        elif kind == "partition":
+            self._emit(tp.PARTITION, tp.partition_payload(item[2], item[3], item[4], ns), ns)
+        else:  # pragma: no cover - the producer methods above are the only sources
+            raise ValueError(f"unknown log item {kind!r}")
+
+    def _run(self) -> None:
+        writer = self._writer
+        assert writer is not None
+        get = self._queue.get
+        interval = self._flush_interval
+        next_flush = time.monotonic() + interval
+        dirty = False
+        reported_drops = 0
+        while True:
+            try:
+                item = get(timeout=max(0.0, next_flush - time.monotonic()))
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                return
+            if item is not None:
+                try:
+                    self._handle(item)
+                except Exception as exc:  # one bad record must not stop the log; counted and reported
+                    self._failed += 1
+                    if not self._first_failure:
+                        self._first_failure = f"{item[0]}: {type(exc).__name__}: {exc}"
+                dirty = True
+            now = time.monotonic()
+            if now >= next_flush:
+                if self._dropped != reported_drops:
+                    reported_drops = self._drop_notice(reported_drops)
+                if dirty:
+                    writer.flush()
+                    dirty = False
+                # Fixed cadence (not now + interval) so scheduling delays do not accumulate.
+                next_flush = max(next_flush + interval, now + 0.5 * interval)
+
+    def _drop_notice(self, reported: int) -> int:
+        dropped = self._dropped
+        text = f"log queue full: {dropped - reported} messages dropped ({dropped} in total)"
+        self._handle(("event", FleetEvent(time=self._latest_time, level="warning", kind="log_dropped", message=text)))
+        return dropped

@@ -1,0 +1,101 @@
+"""Pieces of `ecfleet demo`: port checks, the simulator child process, the review plots."""
+
+from __future__ import annotations
+
+import errno
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import TracebackType
+
+from ecfleet.fleet.errors import FleetError, PortInUse
+
+READY_TIMEOUT_S = 30.0
+
+
+class SimulatorFailed(FleetError):
+    """The simulator child process did not start."""
+
+
+def check_ports_free(host: str, ports: list[int]) -> None:
+    """Raise :class:`PortInUse` (one line, exit 2) for the first UDP port already bound."""
+    for port in ports:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    raise PortInUse(host, port) from None
+                raise
+
+
+class SimulatorProcess:
+    """``ecfleet sim`` as a child process, stopped on every exit path.
+
+    Its output goes to ``sim.log`` beside the mission log; entering waits (bounded) until
+    it prints its ready line.
+    """
+
+    def __init__(self, config: Path, *, vehicles: int, base_port: int, speedup: float, seed: int,
+                 quiet: bool = False, log_dir: Path | None = None) -> None:
+        self.args = [
+            sys.executable, "-m", "ecfleet.missions.cli", "sim", "--config", str(config),
+            "--vehicles", str(vehicles), "--base-port", str(base_port), "--speedup", str(speedup),
+            "--seed", str(seed),
+        ]
+        self.quiet = quiet
+        self.log_dir = log_dir
+        self.proc: subprocess.Popen[bytes] | None = None
+        self._log_path: Path | None = None
+
+    def __enter__(self) -> SimulatorProcess:
+        log_dir = self.log_dir or Path.cwd()
+        self._log_path = log_dir / "sim.log"
+        with open(self._log_path, "wb") as out:
+            self.proc = subprocess.Popen(self.args, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        try:
+            self._wait_ready()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def _wait_ready(self) -> None:
+        assert self.proc is not None and self._log_path is not None
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while time.monotonic() < deadline:
+            text = self._log_path.read_text(errors="replace")
+            if "ready" in text.lower():
+                return
+            if self.proc.poll() is not None:
+                last = (text.strip().splitlines() or ["(no output)"])[-1]
+                raise SimulatorFailed(f"the simulator exited with code {self.proc.returncode}: {last}")
+            time.sleep(0.05)
+        raise SimulatorFailed(f"the simulator printed no ready line within {READY_TIMEOUT_S:g} s (see {self._log_path})")
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()
+
+    def stop(self) -> None:
+        """Interrupt the simulator, then kill it if it does not exit within 5 s."""
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=5.0)
+
+
+def write_plots(log_path: Path, out_dir: Path) -> list[Path]:
+    """The review figures of a mission log (see ``ecfleet log plot``)."""
+    from ecfleet.logs.plots import plot_log
+
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    return list(plot_log(log_path, out_dir))

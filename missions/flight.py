@@ -1,0 +1,131 @@
+"""Fleet-wide flight operations for a mission: launch, arrival waits, end actions, safe stop."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ecfleet.fleet.clock import ScaledClock
+from ecfleet.fleet.errors import FleetError, LinkTimeout
+from ecfleet.fleet.link import Fleet
+from ecfleet.fleet.records import Setpoint
+
+EventSink = Callable[..., None]
+
+
+class FlightOps:
+    """Arm, take off, start offboard and land many vehicles at once, every wait bounded.
+
+    Parameters
+    ----------
+    fleet : Fleet
+    clock : ScaledClock
+    altitude : dict[int, float]
+        Flight altitude of each vehicle, metres above the origin (distinct per vehicle, so
+        crossing paths cannot collide).
+    tolerance : float
+        Arrival tolerance, metres (3-D distance to the target).
+    event : callable
+        ``event(level, kind, message, vehicle=None)`` sink for the mission log.
+    """
+
+    def __init__(self, fleet: Fleet, clock: ScaledClock, altitude: dict[int, float],
+                 tolerance: float, event: EventSink) -> None:
+        self.fleet, self.clock, self.altitude = fleet, clock, altitude
+        self.tolerance, self.event = tolerance, event
+        # Poll often in sim time but never more than ~100 times per real second.
+        self.poll_interval = max(0.05, 0.01 * clock.speedup)
+
+    async def launch(self, vehicles: list[int]) -> None:
+        """Arm, take off to each vehicle's altitude and start offboard, all vehicles at once."""
+        async with asyncio.TaskGroup() as tg:
+            for v in vehicles:
+                tg.create_task(self._launch_one(v))
+        self.event("info", "takeoff", f"{len(vehicles)} vehicles airborne in offboard")
+
+    async def _launch_one(self, v: int) -> None:
+        alt = self.altitude[v]
+        await self.fleet.arm(v)
+        await self.fleet.takeoff(v, alt)
+        await self._wait(lambda: self._up(v) >= alt - self.tolerance, 30.0 + 3.0 * alt, f"vehicle {v} to reach {alt:g} m", v)
+        t = self.fleet.telemetry(v)
+        assert t is not None
+        await self.fleet.start_offboard(Setpoint(v, t.north, t.east, -alt))
+
+    def _up(self, v: int) -> float:
+        t = self.fleet.telemetry(v)
+        return -t.down if t is not None else float("-inf")
+
+    async def _wait(self, predicate: Callable[[], bool], timeout: float, what: str, vehicle: int | None) -> None:
+        deadline = self.clock.now() + timeout
+        while not predicate():
+            if self.clock.now() >= deadline:
+                raise LinkTimeout(what, timeout, vehicle)
+            await self.clock.sleep(self.poll_interval)
+
+    async def wait_arrival(self, vehicles: list[int], targets: NDArray[np.float64], timeout: float) -> dict[int, float]:
+        """Wait until every live vehicle is within tolerance of its target, or ``timeout``.
+
+        Returns
+        -------
+        dict
+            Controller time at which each vehicle arrived (or the timeout, for those that did not).
+        """
+        start = self.clock.now()
+        arrived: dict[int, float] = {}
+        goal = {v: (float(n), float(e), -self.altitude[v]) for v, (n, e) in zip(vehicles, targets, strict=True)}
+        while True:
+            now = self.clock.now()
+            for v in vehicles:
+                if v in arrived or self.fleet.is_lost(v):
+                    continue
+                t = self.fleet.telemetry(v)
+                if t is not None and np.linalg.norm(np.subtract((t.north, t.east, t.down), goal[v])) <= self.tolerance:
+                    arrived[v] = now
+            waiting = [v for v in vehicles if v not in arrived and not self.fleet.is_lost(v)]
+            if not waiting:
+                return arrived
+            if now - start >= timeout:
+                for v in waiting:
+                    arrived[v] = now
+                    self.event("warning", "step_timeout", f"vehicle {v} did not reach its target within {timeout:g} s", v)
+                return arrived
+            await self.clock.sleep(self.poll_interval)
+
+    async def finish(self, vehicles: list[int], action: str) -> None:
+        """The end action for every vehicle: ``land`` (and wait for disarm), ``rtl`` or ``hold``."""
+        async with asyncio.TaskGroup() as tg:
+            for v in vehicles:
+                tg.create_task(self._finish_one(v, action))
+        self.event("info", "end", f"end action '{action}' done for {len(vehicles)} vehicles")
+
+    async def _finish_one(self, v: int, action: str) -> None:
+        if action == "hold":
+            await self.fleet.hold(v)
+            return
+        await (self.fleet.land(v) if action == "land" else self.fleet.rtl(v))
+        timeout = 120.0 + 3.0 * self.altitude[v]
+
+        def down_and_disarmed() -> bool:
+            t = self.fleet.telemetry(v)
+            return t is not None and t.landed_state == "ON_GROUND" and not t.armed
+
+        await self._wait(down_and_disarmed, timeout, f"vehicle {v} to land and disarm", v)
+
+    async def safe_stop(self, vehicles: list[int], action: str) -> None:
+        """Hold every vehicle, then the end action; never raises (each failure is logged)."""
+        async def one(v: int) -> None:
+            try:
+                await self.fleet.hold(v)
+            except FleetError as exc:
+                self.event("error", "safe_stop", f"hold failed: {exc}", v)
+            if action != "hold":
+                try:
+                    await self._finish_one(v, action)
+                except FleetError as exc:
+                    self.event("error", "safe_stop", f"{action} failed: {exc}", v)
+
+        await asyncio.gather(*(one(v) for v in vehicles))

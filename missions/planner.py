@@ -1,0 +1,274 @@
+"""The EC planner: Phase I random steps mixing centroid and variance-gradient directions, Phase II Lloyd."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.special import ndtr, ndtri
+
+from ecfleet.coverage.cost import coverage_cost
+from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.grid import QuadratureGrid
+from ecfleet.coverage.voronoi import assign, centroids
+from ecfleet.estimation.base import FieldEstimator
+from ecfleet.estimation.validation import ParameterError, check_int, check_points, check_positive
+from ecfleet.missions.activation import ACTIVATIONS, make_activation
+from ecfleet.missions.gradient import gradient_at, grid_gradient
+
+PLANNERS = ("paper", "maxvar")
+GRADIENTS = ("grid", "analytic")
+TWO_PI = 2.0 * np.pi
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Parameters of the EC planner (lengths in the domain's units).
+
+    Attributes
+    ----------
+    name : {"paper", "maxvar"}
+        ``paper``: Phase I exactly as the paper's Example 1. ``maxvar``: each agent steps
+        toward the maximum-variance grid point of its own Voronoi cell (same Phase II).
+    activation : {"linear", "power", "smoothstep"}
+        Shape of a(t), see :func:`ecfleet.missions.activation.make_activation`.
+    activation_power : float
+        Exponent of the ``power`` shape.
+    threshold : float
+        Phase II starts when a(t) drops below it (paper: 0.3).
+    sigma_c2, sigma_delta2 : float
+        sigma_C^2 and sigma_Delta^2, the angular dispersions of the two modes (paper: 0.1).
+    step_mean, step_std : float
+        Mean and standard deviation of the Gaussian that, truncated to positive values,
+        gives the step length rho.
+    variance_gradient : {"grid", "analytic"}
+        How theta_Delta is computed. ``grid`` (default): finite differences of the posterior
+        variance on the domain's grid (the paper evaluates the variance on its grid), at the
+        agent's cell. ``analytic``: the exact gradient of eq. (Varmu) at the agent. Near the
+        boundary the analytic gradient points out of the domain (nothing is measured outside),
+        every such step is refused and agents stay pinned to the walls; the grid gradient only
+        sees the domain.
+    phase2_tolerance : float
+        Phase II ends (mission complete) when every agent is within it of its centroid.
+    max_iterations : int
+        Hard bound on EC iterations.
+    """
+
+    name: str = "paper"
+    activation: str = "linear"
+    activation_power: float = 2.0
+    threshold: float = 0.3
+    sigma_c2: float = 0.1
+    sigma_delta2: float = 0.1
+    step_mean: float = 0.1
+    step_std: float = 0.05
+    variance_gradient: str = "grid"
+    phase2_tolerance: float = 1e-3
+    max_iterations: int = 400
+
+    def __post_init__(self) -> None:
+        owner = "PlannerConfig"
+        if self.name not in PLANNERS:
+            raise ParameterError("name", owner, f"one of {PLANNERS}", self.name)
+        if self.variance_gradient not in GRADIENTS:
+            raise ParameterError("variance_gradient", owner, f"one of {GRADIENTS}", self.variance_gradient)
+        if self.activation not in ACTIVATIONS:
+            raise ParameterError("activation", owner, f"one of {ACTIVATIONS}", self.activation)
+        for attr in ("activation_power", "sigma_c2", "sigma_delta2", "step_mean", "step_std",
+                     "phase2_tolerance"):
+            check_positive(getattr(self, attr), attr, owner)
+        if not (isinstance(self.threshold, (int, float)) and 0.0 < self.threshold < 1.0):
+            raise ParameterError("threshold", owner, "a float in (0, 1)", self.threshold)
+        check_int(self.max_iterations, "max_iterations", owner)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The planner's decision at one EC iteration.
+
+    Attributes
+    ----------
+    k : int
+        Iteration number, starting at 1.
+    phase : int
+        1 (estimation and coverage) or 2 (Lloyd on the estimate).
+    complete : bool
+        Phase II has converged: ``targets`` equal the current positions.
+    a : float
+        a(t) at this iteration.
+    targets : array of shape (N, 2)
+        Next position of every agent.
+    centroids : array of shape (N, 2)
+        Estimated Voronoi centroids at the current positions.
+    refused : array of shape (N,), bool
+        Phase I moves refused because they left the domain (the agent stays).
+    max_variance, mean_variance, min_variance : float
+        Posterior variance statistics over the domain (the mean is the area average).
+    estimated_cost : float
+        H(x; mu_hat) at the current positions, with the estimate clipped at 0.
+    """
+
+    k: int
+    phase: int
+    complete: bool
+    a: float
+    targets: NDArray[np.float64]
+    centroids: NDArray[np.float64]
+    refused: NDArray[np.bool_]
+    max_variance: float
+    mean_variance: float
+    min_variance: float
+    estimated_cost: float
+
+
+@dataclass
+class ECPlanner:
+    """EC trajectory update (paper, Algorithm EC step 3 and Section "Description of agents dynamics").
+
+    The planner reads the estimator's state; whoever owns the estimator feeds it the
+    measurements. ``plan`` is called once per iteration, after the iteration's
+    measurements entered the estimator.
+
+    Parameters
+    ----------
+    config : PlannerConfig
+    domain : Domain
+    grid : QuadratureGrid
+        The estimator's grid (``estimator.grid`` must be ``grid.points``).
+    estimator : FieldEstimator
+    """
+
+    config: PlannerConfig
+    domain: Domain
+    grid: QuadratureGrid
+    estimator: FieldEstimator
+    k: int = 0
+    phase: int = 1
+    switched_at: int | None = None
+    _frozen_density: NDArray[np.float64] | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        self._a_of_t = make_activation(
+            self.config.activation, self.estimator.kernel.variance, self.config.activation_power
+        )
+
+    def density(self) -> NDArray[np.float64]:
+        """The density the coverage step uses: the estimate clipped at 0 (frozen in Phase II), shape (G,)."""
+        if self._frozen_density is not None:
+            return self._frozen_density
+        return np.maximum(self.estimator.mean_, 0.0)
+
+    def plan(self, positions: NDArray[np.float64], rng: np.random.Generator) -> Plan:
+        """Decide every agent's next position.
+
+        Parameters
+        ----------
+        positions : array of shape (N, 2)
+            Current agent positions, inside the domain.
+        rng : numpy.random.Generator
+            Source of Phase I randomness.
+        """
+        x = check_points(positions, "positions", "ECPlanner.plan")
+        self.k += 1
+        variance = self.estimator.variance_
+        max_var = float(variance.max())
+        a = self._a_of_t(max_var)
+        if self.phase == 1 and a < self.config.threshold:
+            # Phase II: Lloyd with mu set to the estimate at the switch (paper, eq. phaseII).
+            self.phase, self.switched_at = 2, self.k
+            self._frozen_density = np.maximum(self.estimator.mean_, 0.0)
+        density = self.density()
+        labels = assign(self.grid.points, x)
+        c = centroids(self.grid, density, x, labels=labels)
+        refused = np.zeros(x.shape[0], dtype=bool)
+        complete = False
+        if self.phase == 2:
+            complete = bool(np.max(np.linalg.norm(c - x, axis=1)) < self.config.phase2_tolerance)
+            targets = x.copy() if complete else c
+        elif self.config.name == "paper":
+            targets, refused = self._paper_step(x, c, a, rng)
+        else:
+            targets = self._maxvar_step(x, labels, variance)
+        return Plan(
+            k=self.k,
+            phase=self.phase,
+            complete=complete,
+            a=a,
+            targets=targets,
+            centroids=c,
+            refused=refused,
+            max_variance=max_var,
+            mean_variance=float(self.grid.integrate(variance) / self.domain.area),
+            min_variance=float(variance.min()),
+            estimated_cost=float(coverage_cost(self.grid, density, x)),
+        )
+
+    def _paper_step(
+        self, x: NDArray[np.float64], c: NDArray[np.float64], a: float, rng: np.random.Generator
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """Phase I of the paper's Example 1: u = rho e^{j theta}; moves leaving X are refused."""
+        n = x.shape[0]
+        theta_c = _direction(c - x, rng)
+        if self.config.variance_gradient == "grid":
+            grad = gradient_at(self.grid, grid_gradient(self.grid, self.estimator.variance_), x)
+        else:
+            grad = self.estimator.variance_gradient(x)
+        theta_delta = _direction(grad, rng)
+        # p(theta) = (1-a)/b exp(-(theta-theta_C)^2/sigma_C^2) + a/c exp(-(theta-theta_D)^2/sigma_D^2)
+        # on [0, 2 pi]: each mode is a normal of variance sigma^2/2 truncated to [0, 2 pi].
+        use_gradient = rng.random(n) < a
+        centre = np.where(use_gradient, theta_delta, theta_c)
+        spread = np.sqrt(np.where(use_gradient, self.config.sigma_delta2, self.config.sigma_c2) / 2.0)
+        theta = _truncated_normal(centre, spread, 0.0, TWO_PI, rng)
+        rho = _truncated_normal(
+            np.full(n, self.config.step_mean), np.full(n, self.config.step_std), 0.0, np.inf, rng
+        )
+        proposal = x + rho[:, None] * np.column_stack([np.cos(theta), np.sin(theta)])
+        inside = self.domain.contains(proposal)
+        return np.where(inside[:, None], proposal, x), ~inside
+
+    def _maxvar_step(
+        self,
+        x: NDArray[np.float64],
+        labels: NDArray[np.intp],
+        variance: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """Step toward the maximum-variance grid point of the agent's own cell, at most a long step."""
+        n = x.shape[0]
+        # Sort grid points by (label, variance) once; the last point of each label is its maximum.
+        order = np.lexsort((variance, labels))
+        last = np.searchsorted(labels[order], np.arange(n), side="right") - 1
+        has_cell = (last >= 0) & (labels[order][np.clip(last, 0, None)] == np.arange(n))
+        goal = np.where(has_cell[:, None], self.grid.points[order[np.clip(last, 0, None)]], x)
+        delta = goal - x
+        dist = np.linalg.norm(delta, axis=1)
+        max_step = self.config.step_mean + 3.0 * self.config.step_std
+        scale = np.minimum(1.0, max_step / np.maximum(dist, 1e-300))
+        targets = x + scale[:, None] * delta
+        # Convex domain: the segment stays inside; guard anyway against round-off at the boundary.
+        inside = self.domain.contains(targets)
+        return np.where(inside[:, None], targets, x)
+
+
+def _direction(vectors: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.float64]:
+    """Angles in [0, 2 pi) of ``vectors`` (N, 2); a uniform random angle where a vector vanishes."""
+    norm = np.linalg.norm(vectors, axis=1)
+    angle = np.mod(np.arctan2(vectors[:, 1], vectors[:, 0]), TWO_PI)
+    random_angle = rng.random(vectors.shape[0]) * TWO_PI
+    return np.where(norm > 1e-12, angle, random_angle)
+
+
+def _truncated_normal(
+    mean: NDArray[np.float64],
+    std: NDArray[np.float64],
+    low: float,
+    high: float,
+    rng: np.random.Generator,
+) -> NDArray[np.float64]:
+    """Samples of N(mean, std^2) truncated to [low, high], by inverting the CDF (vectorised)."""
+    lo = ndtr((low - mean) / std)
+    hi = ndtr((high - mean) / std)
+    u = lo + rng.random(mean.shape) * (hi - lo)
+    u = np.clip(u, 1e-300, 1.0 - 1e-16)
+    return np.clip(mean + std * ndtri(u), low, high)

@@ -1,0 +1,52 @@
+"""Live mission progress: one line per EC iteration, rewritten in place on a terminal."""
+
+from __future__ import annotations
+
+import sys
+from typing import TextIO
+
+
+class Progress:
+    """Prints iteration lines to ``stream``; in place (carriage return) when it is a terminal.
+
+    Parameters
+    ----------
+    stream : text stream, optional
+        Default ``sys.stderr``.
+    quiet : bool
+        Print nothing.
+    """
+
+    def __init__(self, stream: TextIO | None = None, quiet: bool = False) -> None:
+        self.stream = stream or sys.stderr
+        self.quiet = quiet
+        self._inplace = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._open_line = False
+
+    def iteration(self, *, k: int, phase: int, a: float, max_variance: float, estimated_cost: float,
+                  healthy: int, total: int, readings: int) -> None:
+        """Report one EC iteration."""
+        line = (f"k={k:4d}  phase {'I ' if phase == 1 else 'II'}  a={a:5.3f}  max var={max_variance:6.4f}  "
+                f"est. cost={estimated_cost:9.4g}  vehicles {healthy}/{total}  readings {readings}")
+        self._emit(line, transient=True)
+
+    def message(self, text: str) -> None:
+        """A permanent line (events, phase changes)."""
+        self._emit(text, transient=False)
+
+    def _emit(self, line: str, transient: bool) -> None:
+        if self.quiet:
+            return
+        if self._inplace:
+            self.stream.write("\r\x1b[2K" + line + ("" if transient else "\n"))
+            self._open_line = transient
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End an open in-place line."""
+        if self._open_line and not self.quiet:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._open_line = False

@@ -1,0 +1,53 @@
+"""Build the pure pieces of a mission (domain, grid, estimator, planner) from its validated spec."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.grid import QuadratureGrid
+from ecfleet.estimation.base import FieldEstimator
+from ecfleet.estimation.factory import make_estimator
+from ecfleet.estimation.kernels import SquaredExponential
+from ecfleet.missions.config import MissionSpec, parse_mission
+from ecfleet.missions.planner import ECPlanner
+
+
+@dataclass
+class MissionModel:
+    """The computational side of one mission: domain, estimation grid, estimator and planner."""
+
+    spec: MissionSpec
+    domain: Domain
+    grid: QuadratureGrid
+    estimator: FieldEstimator
+    planner: ECPlanner
+
+
+def build_model(spec: MissionSpec, estimator_kind: str | None = None) -> MissionModel:
+    """Create the domain, grid, estimator and planner described by ``spec``.
+
+    Parameters
+    ----------
+    spec : MissionSpec
+    estimator_kind : str, optional
+        Overrides ``spec.estimator.kind`` ("exact" or "bounded").
+    """
+    domain = Domain.from_vertices(np.asarray(spec.vertices, dtype=np.float64))
+    grid = QuadratureGrid.from_domain(domain, spec.estimator.grid_step)
+    kernel = SquaredExponential(spec.estimator.kernel_variance, spec.estimator.kernel_width)
+    estimator = make_estimator(
+        estimator_kind or spec.estimator.kind, kernel, spec.estimator.noise_variance, grid.points
+    )
+    planner = ECPlanner(spec.planner, domain, grid, estimator)
+    return MissionModel(spec, domain, grid, estimator, planner)
+
+
+def estimator_from_config(config: dict[str, Any]) -> tuple[FieldEstimator, QuadratureGrid, Domain]:
+    """Rebuild a fresh estimator, its grid and the domain from a logged mission config dict."""
+    body = {k: v for k, v in config.items() if k != "source"}
+    model = build_model(parse_mission(body, str(config.get("source", "<log config>"))))
+    return model.estimator, model.grid, model.domain

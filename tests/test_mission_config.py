@@ -1,0 +1,74 @@
+"""Mission files: the shipped examples load; every bad field gives one line naming file, field and fix."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ecfleet.estimation.validation import ConfigError
+from ecfleet.missions.config import load_mission, parse_mission, preset_mission
+from ecfleet.missions.run_cli import example_path
+
+EXAMPLES = ["paper.toml", "hexagon.toml"]
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_shipped_examples_load(name: str) -> None:
+    spec = load_mission(example_path(name))
+    assert spec.truth is not None
+    assert len(spec.vehicle_ids) == spec.vehicles.count == len(spec.ports)
+    # the expanded dict parses back to the same mission
+    again = parse_mission({k: v for k, v in spec.to_dict().items()}, "round-trip")
+    assert again.to_dict() | {"source": ""} == spec.to_dict() | {"source": ""}
+
+
+def test_paper_example_is_the_paper_scaled_by_100() -> None:
+    spec = load_mission(example_path("paper.toml"))
+    paper = preset_mission("paper")
+    L = 100.0
+    assert spec.estimator.kernel_width == pytest.approx(paper.estimator.kernel_width * L**2)
+    assert spec.estimator.grid_step == pytest.approx(paper.estimator.grid_step * L)
+    assert spec.planner.step_mean == pytest.approx(paper.planner.step_mean * L)
+    assert [b.width for b in spec.truth.bumps] == pytest.approx([b.width * L**2 for b in paper.truth.bumps])
+    np.testing.assert_allclose([b.centre for b in spec.truth.bumps],
+                               np.array([b.centre for b in paper.truth.bumps]) * L)
+    assert spec.planner.sigma_c2 == paper.planner.sigma_c2 == 0.1
+    assert spec.planner.threshold == paper.planner.threshold == 0.3
+
+
+BAD = [
+    ("[domain]\nvertices = [[0,0],[1,1]]\n", "domain.vertices must have at least 3 points, got 2"),
+    ("[domain]\nvertices = [[0,0],[10,10],[10,0],[0,10]]\n", "domain.vertices must describe a simple polygon"),
+    ("[domain]\nvertices = [[0,0],[10,0],[10,10],[5,2],[0,10]]\n", "domain.vertices must describe a convex polygon"),
+    ("[estimator]\nnoise_variance = -0.25\n", "estimator.noise_variance must be > 0, got -0.25"),
+    ("[vehicles]\ncount = \"eight\"\n", "vehicles.count must be an integer, got 'eight'"),
+    ("[vehicles]\ncount = 2\nstarts = [[5, 5], [500, 5]]\n", "vehicles.starts[1] [500, 5] lies outside the domain"),
+    ("[planner]\nname = \"greedy\"\n", "planner.name must be one of paper, maxvar; got 'greedy'"),
+    ("[mission]\nsampling = \"sometimes\"\n", "mission.sampling must be one of arrival, continuous"),
+    ("[mission]\naltitud = 3\n", "mission.altitud is not a known field"),
+    ("[truth]\nnoise_std = 1\n", "truth.bumps must be a non-empty list"),
+    ("[truth]\nbumps = [{centre = [1], amplitude = 1, width = 1}]\n", "truth.bumps[0].centre must be a [north, east] pair"),
+    ("[vehicles]\ncount = 2\nports = [14540, 14540]\n", "vehicles.ports entries must be distinct"),
+    ("this is not toml = = \n", "file is not valid TOML"),
+]
+
+
+@pytest.mark.parametrize(("body", "message"), BAD, ids=[m.split(" ")[0] for _, m in BAD])
+def test_bad_mission_files_give_one_line(tmp_path: Path, body: str, message: str) -> None:
+    base = "[domain]\nvertices = [[0,0],[100,0],[100,100],[0,100]]\n"
+    text = body if body.startswith("[domain]") or "toml" in body else base + body
+    path = tmp_path / "m.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_mission(path)
+    text = str(info.value)
+    assert text.startswith(f"{path}: ")
+    assert message in text
+    assert "\n" not in text
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_mission(tmp_path / "nope.toml")

@@ -1,0 +1,130 @@
+"""The EC planner: a(t) conditions, Phase I stays inside, phase switch, Phase II Lloyd, reproducibility."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.grid import QuadratureGrid
+from ecfleet.coverage.sampling import sample_uniform
+from ecfleet.estimation.exact import ExactGP
+from ecfleet.estimation.fields import paper_field
+from ecfleet.estimation.kernels import SquaredExponential
+from ecfleet.estimation.validation import ParameterError
+from ecfleet.missions.activation import ACTIVATIONS, make_activation
+from ecfleet.missions.planner import ECPlanner, PlannerConfig, _truncated_normal
+
+
+@pytest.mark.parametrize("name", ACTIVATIONS)
+def test_activation_satisfies_the_four_conditions(name: str) -> None:
+    lam = 2.5
+    a = make_activation(name, lam, power=3.0)
+    v = np.linspace(0.0, lam, 2001)
+    values = np.array([a(x) for x in v])
+    assert a(0.0) == 0.0
+    assert a(lam) == pytest.approx(1.0)
+    assert np.all(np.diff(values) > 0)  # strictly increasing, hence monotone
+    assert np.max(np.abs(np.diff(values))) < 0.01  # continuous: no jumps on a fine sweep
+    assert np.all((values >= 0) & (values <= 1))
+
+
+def test_activation_rejects_unknown_shape() -> None:
+    with pytest.raises(ParameterError, match="'activation' parameter of make_activation"):
+        make_activation("cubic", 1.0)
+
+
+def _setup(planner: str = "paper", side: float = 1.0):
+    domain = Domain.square(side)
+    grid = QuadratureGrid.from_domain(domain, 0.05 * side)
+    gp = ExactGP(SquaredExponential(1.0, 0.02 * side**2), 0.25, grid.points)
+    cfg = PlannerConfig(name=planner, step_mean=0.1 * side, step_std=0.05 * side,
+                        phase2_tolerance=1e-3 * side)
+    return domain, grid, gp, ECPlanner(cfg, domain, grid, gp)
+
+
+def test_truncated_normal_stays_in_bounds_and_matches_its_mean(rng: np.random.Generator) -> None:
+    mean = np.full(20000, 0.3)
+    std = np.full(20000, 0.2)
+    s = _truncated_normal(mean, std, 0.0, 2 * np.pi, rng)
+    assert np.all((s >= 0) & (s <= 2 * np.pi))
+    # mean of N(0.3, 0.2^2) truncated at 0: mu + sigma * phi(a)/(1 - Phi(a)), a = -1.5
+    from scipy.stats import norm
+
+    a = -0.3 / 0.2
+    expected = 0.3 + 0.2 * norm.pdf(a) / (1 - norm.cdf(a))
+    assert s.mean() == pytest.approx(expected, abs=0.01)
+
+
+@pytest.mark.parametrize("planner", ["paper", "maxvar"])
+def test_phase_one_never_leaves_the_domain(planner: str, rng: np.random.Generator) -> None:
+    domain, grid, gp, pl = _setup(planner)
+    field = paper_field()
+    x = sample_uniform(domain, 8, rng)
+    for _ in range(40):
+        gp.update(x, field(x) + 0.5 * rng.standard_normal(8))
+        plan = pl.plan(x, rng)
+        assert np.all(domain.contains(plan.targets))
+        # refused moves keep the agent where it was
+        assert np.array_equal(plan.targets[plan.refused], x[plan.refused])
+        x = plan.targets
+
+
+def test_moves_leaving_the_domain_are_refused(rng: np.random.Generator) -> None:
+    domain, grid, gp, _ = _setup()
+    cfg = PlannerConfig(step_mean=5.0, step_std=0.1)  # every step is longer than the square
+    pl = ECPlanner(cfg, domain, grid, gp)
+    x = sample_uniform(domain, 8, rng)
+    gp.update(x, np.ones(8))
+    plan = pl.plan(x, rng)
+    assert plan.refused.all()
+    assert np.array_equal(plan.targets, x)
+
+
+def test_phase_switch_then_lloyd_on_the_frozen_estimate(rng: np.random.Generator) -> None:
+    domain, grid, gp, pl = _setup()
+    field = paper_field()
+    # Measure densely so the posterior variance is low everywhere: a(t) < threshold at once.
+    gp.update(grid.points, field(grid.points) + 0.5 * rng.standard_normal(len(grid.points)))
+    x = sample_uniform(domain, 8, rng)
+    plan = pl.plan(x, rng)
+    assert plan.phase == 2 and pl.switched_at == 1
+    assert plan.a < 0.3
+    np.testing.assert_allclose(plan.targets, plan.centroids)
+    frozen = pl.density().copy()
+    costs = [plan.estimated_cost]
+    for _ in range(200):
+        gp.update(plan.targets, field(plan.targets))  # new data must not move the Phase II density
+        x = plan.targets
+        plan = pl.plan(x, rng)
+        costs.append(plan.estimated_cost)
+        if plan.complete:
+            break
+    assert plan.complete
+    np.testing.assert_array_equal(pl.density(), frozen)
+    assert np.all(np.diff(costs) <= 1e-12)  # Lloyd never increases H
+
+
+@pytest.mark.parametrize("planner", ["paper", "maxvar"])
+def test_seeded_runs_reproduce_bit_for_bit(planner: str, seed: int) -> None:
+    def run() -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        domain, grid, gp, pl = _setup(planner)
+        x = sample_uniform(domain, 8, rng)
+        out = []
+        for _ in range(15):
+            gp.update(x, paper_field()(x) + 0.5 * rng.standard_normal(8))
+            x = pl.plan(x, rng).targets
+            out.append(x)
+        return np.array(out)
+
+    np.testing.assert_array_equal(run(), run())
+
+
+def test_planner_config_validation() -> None:
+    with pytest.raises(ParameterError, match="'threshold' parameter of PlannerConfig"):
+        PlannerConfig(threshold=1.5)
+    with pytest.raises(ParameterError, match="'name' parameter of PlannerConfig"):
+        PlannerConfig(name="greedy")
+    with pytest.raises(ParameterError, match="'step_std' parameter of PlannerConfig must be a float > 0"):
+        PlannerConfig(step_std=-1.0)
