@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import errno
-import os
 import signal
 import socket
 import subprocess
@@ -96,6 +95,7 @@ class SimulatorProcess:
 def write_plots(log_path: Path, out_dir: Path) -> list[Path]:
     """The review figures of a mission log (see ``ecfleet log plot``)."""
     from ecfleet.logs.plots import plot_log
+    from ecfleet.logs.reader import MissionLogReader
 
-    os.environ.setdefault("MPLBACKEND", "Agg")
-    return list(plot_log(log_path, out_dir))
+    with MissionLogReader(log_path) as reader:
+        return list(plot_log(reader, out_dir))

@@ -1,0 +1,39 @@
+"""The coverage cost H(x; mu) of a set of sites, by quadrature."""
+
+from __future__ import annotations
+
+from numpy.typing import ArrayLike
+
+from ecfleet.coverage.grid import QuadratureGrid
+from ecfleet.coverage.voronoi import check_density, nearest
+from ecfleet.estimation.validation import check_points
+
+
+def coverage_cost(grid: QuadratureGrid, density: ArrayLike, sites: ArrayLike) -> float:
+    """``H(x; mu) = sum_i int_{V_i(x)} |q - x_i|^2 mu(q) dq``.
+
+    The paper's coverage function measured from the sites rather than the centroids and
+    without a factor 1/2; the two agree at a centroidal Voronoi configuration, and this form
+    is the one Lloyd's iteration (eq. Lloyd) never increases.
+
+    Parameters
+    ----------
+    grid : QuadratureGrid
+    density : array_like of shape (G,)
+        ``mu`` at the grid points, >= 0.
+    sites : array_like of shape (N, 2)
+
+    Returns
+    -------
+    H : float
+        In units of density x length^4 (density x area x squared distance).
+    """
+    mu = check_density(grid, density, "coverage_cost")
+    x = check_points(sites, "sites", "coverage_cost")
+    # Each point belongs to its nearest site, so the integrand is min_i |q - x_i|^2 mu(q).
+    return float((grid.weights * mu) @ nearest(grid.points, x)[1])
+
+
+def field_integral(grid: QuadratureGrid, density: ArrayLike) -> float:
+    """``int_X mu(q) dq``, the total mass of the density (units: density x area)."""
+    return grid.integrate(check_density(grid, density, "field_integral"))

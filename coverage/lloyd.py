@@ -1,0 +1,219 @@
+"""Lloyd's centering-and-partitioning iteration (eq. Lloyd) and a multi-start search for the best coverage."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ecfleet.coverage.grid import QuadratureGrid
+from ecfleet.coverage.sampling import sample_uniform
+from ecfleet.coverage.voronoi import check_density, nearest, weighted_centroids
+from ecfleet.estimation.validation import ParameterError, check_int, check_points, check_positive
+
+# Above this many grid points, best_coverage runs its starts on a lattice-binned copy of the
+# problem and polishes only the best few on the full grid.
+COARSE_ABOVE = 12_000
+_COARSE_TARGET = 3_000
+_POLISHED = 3
+
+
+@dataclass(frozen=True, eq=False)
+class LloydResult:
+    """Outcome of Lloyd's iteration.
+
+    Attributes
+    ----------
+    sites : array of shape (N, 2)
+        Final sites x(k).
+    cost : float
+        ``H(sites; mu)`` (see :func:`ecfleet.coverage.cost.coverage_cost`).
+    iterations : int
+        Number of updates ``x <- c(V(x))`` applied.
+    converged : bool
+        Whether the last update moved every site by less than ``tol`` x domain diameter.
+    costs : array of shape (iterations + 1,)
+        ``H`` of the initial sites and after each update; non-increasing.
+    """
+
+    sites: NDArray[np.float64]
+    cost: float
+    iterations: int
+    converged: bool
+    costs: NDArray[np.float64]
+
+
+def lloyd(
+    grid: QuadratureGrid, density: ArrayLike, sites: ArrayLike, tol: float = 1e-7, max_iter: int = 1000
+) -> LloydResult:
+    """Run Lloyd's iteration ``x(k+1) = c(V(x(k)))`` (eq. Lloyd) on a quadrature grid.
+
+    Parameters
+    ----------
+    grid : QuadratureGrid
+    density : array_like of shape (G,)
+        ``mu`` at the grid points, >= 0.
+    sites : array_like of shape (N, 2)
+        Initial sites x(0).
+    tol : float
+        Stop once no site moves by ``tol`` x the domain's diameter or more (> 0).
+    max_iter : int
+        Largest number of updates (>= 0).
+
+    Returns
+    -------
+    LloydResult
+    """
+    owner = "lloyd"
+    mu = check_density(grid, density, owner)
+    x = check_points(sites, "sites", owner)
+    tol = check_positive(tol, "tol", owner)
+    max_iter = check_int(max_iter, "max_iter", owner, minimum=0)
+    return _iterate(grid.points, grid.weights * mu, x, tol * _diameter(grid), max_iter)
+
+
+def best_coverage(
+    grid: QuadratureGrid,
+    density: ArrayLike,
+    n_sites: int,
+    rng: np.random.Generator,
+    starts: int = 24,
+    tol: float = 1e-7,
+    max_iter: int = 1000,
+) -> LloydResult:
+    """Multi-start Lloyd: the lowest-cost centroidal configuration found from ``starts`` seeds.
+
+    Half the seeds (rounded up) are density-weighted k-means++ draws (each new site picked
+    with probability proportional to ``mu`` x squared distance to the sites so far), the
+    others uniform samples of the domain. On grids of more than :data:`COARSE_ABOVE` points
+    every start first runs on the grid binned into blocks of lattice cells (each block a
+    point mass at its mu-centroid), and the best few distinct results are then iterated to
+    convergence on the full grid.
+
+    Parameters
+    ----------
+    grid : QuadratureGrid
+    density : array_like of shape (G,)
+        ``mu`` at the grid points, >= 0.
+    n_sites : int
+        Number of sites N (>= 1).
+    rng : numpy.random.Generator
+        Source of the seeds.
+    starts : int
+        Number of seeds (>= 1).
+    tol, max_iter
+        As in :func:`lloyd`, for every run.
+
+    Returns
+    -------
+    LloydResult
+        The full-grid run with the lowest final cost; its ``costs`` start at its seed.
+    """
+    owner = "best_coverage"
+    mu = check_density(grid, density, owner)
+    n_sites = check_int(n_sites, "n_sites", owner)
+    if not isinstance(rng, np.random.Generator):
+        raise ParameterError("rng", owner, "a numpy.random.Generator", rng)
+    starts = check_int(starts, "starts", owner)
+    tol = check_positive(tol, "tol", owner)
+    max_iter = check_int(max_iter, "max_iter", owner, minimum=0)
+
+    mass = grid.weights * mu
+    step_tol = tol * _diameter(grid)
+    points, coarse_mass = (grid.points, mass) if len(grid) <= COARSE_ABOVE else _binned(grid, mass)
+    seeds = _seeds(grid, points, coarse_mass, n_sites, starts, rng)
+    runs = [_iterate(points, coarse_mass, s, step_tol, max_iter) for s in seeds]
+    if points is not grid.points:
+        runs = [_iterate(grid.points, mass, r.sites, step_tol, max_iter) for r in _distinct_best(runs)]
+    return min(runs, key=lambda r: r.cost)
+
+
+def _iterate(
+    points: NDArray[np.float64], mass: NDArray[np.float64], x: NDArray[np.float64], step_tol: float, max_iter: int
+) -> LloydResult:
+    """Lloyd on weighted points ``(points, mass)`` from sites ``x``; no validation."""
+    labels, d2 = nearest(points, x)
+    costs = [float(mass @ d2)]
+    converged = False
+    for _ in range(max_iter):
+        c = weighted_centroids(points, mass, labels, x)  # eq. Lloyd: x(k+1) = c(V(x(k)))
+        move = float(np.sqrt(((c - x) ** 2).sum(axis=1)).max())
+        x = c
+        new_labels, d2 = nearest(points, x)
+        costs.append(float(mass @ d2))
+        # Unchanged labels make x a fixed point: the next centroids would be x itself.
+        if move < step_tol or np.array_equal(new_labels, labels):
+            converged = True
+            break
+        labels = new_labels
+    return LloydResult(
+        sites=x, cost=costs[-1], iterations=len(costs) - 1, converged=converged, costs=np.array(costs)
+    )
+
+
+def _diameter(grid: QuadratureGrid) -> float:
+    if grid.domain is not None:
+        return grid.domain.diameter
+    span = np.ptp(grid.points, axis=0) if len(grid) else np.zeros(2)
+    return float(np.hypot(span[0], span[1])) or 1.0
+
+
+def _binned(grid: QuadratureGrid, mass: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The grid binned into blocks of ``f x f`` lattice cells: block mu-centroids and masses."""
+    f = max(2, math.ceil(math.sqrt(len(grid) / _COARSE_TARGET)))
+    block = grid.index // f
+    key = block[:, 0] * (grid.shape[1] // f + 1) + block[:, 1]
+    m = np.bincount(key, weights=mass)
+    first = np.bincount(key, weights=mass * grid.points[:, 0])
+    second = np.bincount(key, weights=mass * grid.points[:, 1])
+    full = m > 0.0
+    return np.column_stack([first[full] / m[full], second[full] / m[full]]), m[full]
+
+
+def _seeds(
+    grid: QuadratureGrid,
+    points: NDArray[np.float64],
+    mass: NDArray[np.float64],
+    n_sites: int,
+    starts: int,
+    rng: np.random.Generator,
+) -> list[NDArray[np.float64]]:
+    """``ceil(starts / 2)`` k-means++ seeds on (points, mass), the rest uniform on the domain."""
+    kpp = (starts + 1) // 2
+    seeds = [_kmeans_pp(points, mass, n_sites, rng) for _ in range(kpp)]
+    for _ in range(starts - kpp):
+        if grid.domain is not None:
+            seeds.append(sample_uniform(grid.domain, n_sites, rng))
+        else:
+            pick = rng.choice(len(grid), size=n_sites, p=grid.weights / grid.weights.sum())
+            seeds.append(grid.points[pick].copy())
+    return seeds
+
+
+def _kmeans_pp(
+    points: NDArray[np.float64], mass: NDArray[np.float64], n_sites: int, rng: np.random.Generator
+) -> NDArray[np.float64]:
+    """k-means++ seeding weighted by mass: P(next = q) proportional to mass(q) d(q, sites)^2."""
+    weight = mass if mass.sum() > 0.0 else np.ones_like(mass)
+    chosen = [int(rng.choice(points.shape[0], p=weight / weight.sum()))]
+    d2 = ((points - points[chosen[0]]) ** 2).sum(axis=1)
+    for _ in range(1, n_sites):  # one draw per site
+        p = weight * d2
+        total = p.sum()
+        nxt = int(rng.choice(points.shape[0], p=p / total)) if total > 0.0 else int(rng.integers(points.shape[0]))
+        chosen.append(nxt)
+        d2 = np.minimum(d2, ((points - points[nxt]) ** 2).sum(axis=1))
+    return points[chosen].copy()
+
+
+def _distinct_best(runs: list[LloydResult]) -> list[LloydResult]:
+    """The lowest-cost runs, at most one per local minimum (costs equal to 1e-9 relative)."""
+    out: list[LloydResult] = []
+    for run in sorted(runs, key=lambda r: r.cost):
+        if all(abs(run.cost - kept.cost) > 1e-9 * max(kept.cost, 1e-300) for kept in out):
+            out.append(run)
+        if len(out) == _POLISHED:
+            break
+    return out

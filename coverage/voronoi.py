@@ -1,0 +1,167 @@
+"""Voronoi partition of a quadrature grid by nearest site, cell masses and density centroids."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ecfleet.coverage.grid import QuadratureGrid
+from ecfleet.estimation.validation import ParameterError, check_int, check_points, check_values
+
+# Largest (points x sites) block of squared distances held at once (32 MiB of float64).
+_BLOCK = 1 << 22
+
+
+def assign(points: ArrayLike, sites: ArrayLike) -> NDArray[np.intp]:
+    """Label each point with its nearest site: the discrete Voronoi partition V(x).
+
+    Parameters
+    ----------
+    points : array_like of shape (G, 2)
+    sites : array_like of shape (N, 2)
+
+    Returns
+    -------
+    labels : int array of shape (G,)
+        ``labels[g] = argmin_i |points[g] - sites[i]|``; ties go to the lowest index, so a
+        point on a bisector belongs to the first of the two sites.
+    """
+    p = check_points(points, "points", "assign", allow_empty=True)
+    s = check_points(sites, "sites", "assign")
+    return nearest(p, s)[0]
+
+
+def nearest(points: NDArray[np.float64], sites: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """Nearest site and squared distance to it, without validation (the inner loop of Lloyd).
+
+    Parameters
+    ----------
+    points : array of shape (G, 2)
+    sites : array of shape (N, 2)
+
+    Returns
+    -------
+    labels : int array of shape (G,)
+        Index of the nearest site, ties to the lowest index.
+    d2 : array of shape (G,)
+        ``|points[g] - sites[labels[g]]|^2``.
+    """
+    g, n = points.shape[0], sites.shape[0]
+    labels = np.empty(g, dtype=np.intp)
+    d2 = np.empty(g, dtype=np.float64)
+    chunk = max(1, _BLOCK // max(n, 1))
+    for lo in range(0, g, chunk):  # blocks of points, so memory stays bounded
+        p = points[lo : lo + chunk]
+        block = (p[:, 0, None] - sites[None, :, 0]) ** 2
+        block += (p[:, 1, None] - sites[None, :, 1]) ** 2
+        lab = block.argmin(axis=1)
+        labels[lo : lo + chunk] = lab
+        d2[lo : lo + chunk] = np.take_along_axis(block, lab[:, None], axis=1)[:, 0]
+    return labels, d2
+
+
+def cell_masses(
+    grid: QuadratureGrid, density: ArrayLike, labels: ArrayLike, n_sites: int
+) -> NDArray[np.float64]:
+    """Mass of each Voronoi cell, ``int_{V_i} mu(q) dq``.
+
+    Parameters
+    ----------
+    grid : QuadratureGrid
+    density : array_like of shape (G,)
+        ``mu`` at the grid points, >= 0.
+    labels : int array_like of shape (G,)
+        Cell of each grid point, in ``[0, n_sites)`` (from :func:`assign`).
+    n_sites : int
+        Number of cells N.
+
+    Returns
+    -------
+    masses : array of shape (N,)
+    """
+    owner = "cell_masses"
+    n_sites = check_int(n_sites, "n_sites", owner)
+    mu = check_density(grid, density, owner)
+    lab = _check_labels(labels, len(grid), n_sites, owner)
+    return np.bincount(lab, weights=grid.weights * mu, minlength=n_sites)
+
+
+def centroids(
+    grid: QuadratureGrid, density: ArrayLike, sites: ArrayLike, labels: ArrayLike | None = None
+) -> NDArray[np.float64]:
+    """Centroids of the Voronoi cells of ``sites`` with respect to ``mu``.
+
+    ``c_i = (int_{V_i} mu)^{-1} int_{V_i} q mu(q) dq`` (paper, Section "Mathematical
+    preliminaries"), by quadrature on ``grid``.
+
+    Parameters
+    ----------
+    grid : QuadratureGrid
+    density : array_like of shape (G,)
+        ``mu`` at the grid points, >= 0.
+    sites : array_like of shape (N, 2)
+        Generators x of the partition.
+    labels : int array_like of shape (G,), optional
+        The partition, if already known (``assign(grid.points, sites)``).
+
+    Returns
+    -------
+    c : array of shape (N, 2)
+        A cell with zero mass keeps its site as its centroid.
+    """
+    owner = "centroids"
+    mu = check_density(grid, density, owner)
+    x = check_points(sites, "sites", owner)
+    if labels is None:
+        lab = nearest(grid.points, x)[0]
+    else:
+        lab = _check_labels(labels, len(grid), x.shape[0], owner)
+    return weighted_centroids(grid.points, grid.weights * mu, lab, x)
+
+
+def weighted_centroids(
+    points: NDArray[np.float64], mass: NDArray[np.float64], labels: NDArray[np.intp], sites: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Mass centroid of each labelled group of points, without validation.
+
+    Parameters
+    ----------
+    points : array of shape (G, 2)
+    mass : array of shape (G,)
+        Quadrature weight times density, >= 0.
+    labels : int array of shape (G,)
+    sites : array of shape (N, 2)
+        Returned for groups of zero mass.
+
+    Returns
+    -------
+    c : array of shape (N, 2)
+    """
+    n = sites.shape[0]
+    m = np.bincount(labels, weights=mass, minlength=n)
+    first = np.bincount(labels, weights=mass * points[:, 0], minlength=n)
+    second = np.bincount(labels, weights=mass * points[:, 1], minlength=n)
+    c = sites.copy()
+    full = m > 0.0
+    c[full, 0] = first[full] / m[full]
+    c[full, 1] = second[full] / m[full]
+    return c
+
+
+def check_density(grid: QuadratureGrid, density: ArrayLike, owner: str) -> NDArray[np.float64]:
+    """``density`` as a finite (G,) array of values >= 0, or ParameterError."""
+    if not isinstance(grid, QuadratureGrid):
+        raise ParameterError("grid", owner, "a QuadratureGrid", grid)
+    mu = check_values(density, len(grid), "density", owner)
+    if mu.size and mu.min() < 0.0:
+        raise ParameterError("density", owner, f"an array of shape ({len(grid)},) with values >= 0", float(mu.min()))
+    return mu
+
+
+def _check_labels(labels: ArrayLike, g: int, n: int, owner: str) -> NDArray[np.intp]:
+    lab = np.asarray(labels)
+    if lab.shape != (g,) or not np.issubdtype(lab.dtype, np.integer):
+        raise ParameterError("labels", owner, f"an int array of shape ({g},)", f"{lab.dtype} shape {lab.shape}")
+    if g and (lab.min() < 0 or lab.max() >= n):
+        raise ParameterError("labels", owner, f"labels in [0, {n})", int(lab.min() if lab.min() < 0 else lab.max()))
+    return lab.astype(np.intp, copy=False)

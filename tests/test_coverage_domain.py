@@ -1,0 +1,98 @@
+"""Domain: validation of convex polygons, normalisation, containment and distance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.errors import GeometryError
+from ecfleet.estimation.validation import ParameterError
+
+PREFIX = "The 'vertices' parameter of Domain must be a convex polygon with >= 3 vertices. Got "
+
+L_SHAPE = [[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]]
+BOW_TIE = [[0, 0], [1, 1], [1, 0], [0, 1]]
+HEXAGON = np.c_[np.cos(np.arange(6) * np.pi / 3), np.sin(np.arange(6) * np.pi / 3)]
+
+
+def test_square_attributes() -> None:
+    d = Domain.square(2.0, origin=(10.0, -5.0))
+    np.testing.assert_array_equal(d.vertices, [[10, -5], [12, -5], [12, -3], [10, -3]])
+    assert d.bounds == (10.0, -5.0, 12.0, -3.0)
+    assert d.area == pytest.approx(4.0)
+    np.testing.assert_allclose(d.centroid, [11.0, -4.0])
+    assert d.diameter == pytest.approx(2.0 * np.sqrt(2.0))
+
+
+def test_vertices_are_normalised_ccw_without_repeats_or_collinear_points() -> None:
+    clockwise = [[1, 1], [1, 0], [1, 0], [0, 0], [0, 0.5], [0, 1], [1, 1]]
+    d = Domain.from_vertices(clockwise)
+    np.testing.assert_array_equal(d.vertices, [[0, 0], [1, 0], [1, 1], [0, 1]])
+    assert d.polygon.exterior.is_ccw
+    assert not d.vertices.flags.writeable
+    same = Domain(shapely.Polygon([(1, 0), (1, 1), (0, 1), (0, 0)]))
+    np.testing.assert_array_equal(same.vertices, d.vertices)
+
+
+def test_thin_sliver_and_hexagon_are_accepted() -> None:
+    sliver = Domain.from_vertices([[0, 0], [1, 0], [0.5, 1e-3]])
+    assert sliver.area == pytest.approx(5e-4)
+    hexagon = Domain.from_vertices(HEXAGON)
+    assert hexagon.area == pytest.approx(1.5 * np.sqrt(3.0))
+    assert len(hexagon.vertices) == 6
+
+
+@pytest.mark.parametrize(
+    ("vertices", "words"),
+    [
+        (L_SHAPE, "a non-convex polygon (vertex 3 at (1, 1) is a reflex vertex)"),
+        (BOW_TIE, "a self-intersecting polygon (self-intersection at (0.5, 0.5))"),
+        ([[0, 0], [1, 1]], "2 distinct vertices"),
+        ([[0, 0], [1, 1], [0, 0], [1, 1]], "2 distinct vertices"),
+        ([[0, 0], [1, 1], [3, 3]], "a polygon of zero area (all vertices are collinear)"),
+        ([[0, 0], [1, 0], [np.nan, 1]], "non-finite coordinates"),
+        ([[0, 0], [1, 0], [np.inf, 1]], "non-finite coordinates"),
+        ([[0, 0, 0], [1, 0, 0], [0, 1, 0]], "an array of shape (3, 3)"),
+    ],
+    ids=["L-shape", "bow-tie", "two-points", "two-distinct", "collinear", "nan", "inf", "3-d"],
+)
+def test_refusals_name_the_problem_in_one_line(vertices: object, words: str) -> None:
+    with pytest.raises(GeometryError) as info:
+        Domain.from_vertices(vertices)
+    message = str(info.value)
+    assert message == PREFIX + words + " instead."
+    assert "\n" not in message
+    assert isinstance(info.value, ParameterError)
+    assert info.value.exit_code == 2
+
+
+def test_polygon_with_hole_and_multipolygon_are_refused() -> None:
+    holed = shapely.Polygon([(0, 0), (4, 0), (4, 4), (0, 4)], [[(1, 1), (2, 1), (2, 2)]])
+    with pytest.raises(GeometryError, match=r"^The 'polygon' parameter of Domain .* Got a polygon with 1 hole instead\.$"):
+        Domain(holed)
+    two = shapely.box(0, 0, 1, 1).union(shapely.box(2, 2, 3, 3))
+    with pytest.raises(GeometryError, match="Got a MultiPolygon instead"):
+        Domain(two)
+    with pytest.raises(GeometryError, match="Got an empty polygon instead"):
+        Domain(shapely.Polygon())
+
+
+def test_square_refuses_bad_side() -> None:
+    with pytest.raises(ParameterError, match=r"The 'side' parameter of Domain.square must be a float > 0\. Got -1"):
+        Domain.square(-1)
+
+
+def test_contains_counts_boundary_and_is_vectorised() -> None:
+    d = Domain.from_vertices([[0, 0], [2, 0], [0, 2]])
+    points = np.array([[0, 0], [1, 1], [0.5, 0.5], [1.0, 0.0], [1.01, 1.0], [-1e-9, 0.5], [3, 3]])
+    np.testing.assert_array_equal(d.contains(points), [True, True, True, True, False, False, False])
+    assert d.contains(np.empty((0, 2))).shape == (0,)
+    assert d.contains([0.1, 0.1]).tolist() == [True]
+
+
+def test_distance_outside() -> None:
+    d = Domain.square()
+    points = np.array([[0.5, 0.5], [1.0, 0.3], [2.0, 0.5], [2.0, 2.0], [-0.5, 0.5]])
+    np.testing.assert_allclose(d.distance_outside(points), [0.0, 0.0, 1.0, np.sqrt(2.0), 0.5])
