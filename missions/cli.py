@@ -50,11 +50,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("ecfleet: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:
-        code = getattr(type(exc), "exit_code", None)
-        if code is None:
+        user = _user_error(exc)
+        if user is None:
             raise
-        print(f"ecfleet: error: {exc}", file=sys.stderr)
-        return int(code)
+        print(f"ecfleet: error: {user}", file=sys.stderr)
+        return int(type(user).exit_code)  # type: ignore[attr-defined]
+
+
+def _user_error(exc: BaseException) -> BaseException | None:
+    """The user-facing error in ``exc``: itself, or the only kind inside a task group's exception group."""
+    if isinstance(exc, BaseExceptionGroup):
+        leaves = [_user_error(e) for e in exc.exceptions]
+        return leaves[0] if leaves and all(leaf is not None for leaf in leaves) else None
+    return exc if getattr(type(exc), "exit_code", None) is not None else None
 
 
 if __name__ == "__main__":  # pragma: no cover

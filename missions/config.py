@@ -16,7 +16,7 @@ from ecfleet.estimation.factory import ESTIMATORS
 from ecfleet.estimation.fields import GaussianBumps
 from ecfleet.estimation.validation import ConfigError, ParameterError
 from ecfleet.missions.activation import ACTIVATIONS
-from ecfleet.missions.planner import GRADIENTS, PLANNERS, PlannerConfig
+from ecfleet.missions.planner import GRADIENTS, PHASE2_DENSITIES, PLANNERS, PlannerConfig
 
 SAMPLING_MODES = ("arrival", "continuous")
 END_ACTIONS = ("land", "hold", "rtl")
@@ -397,6 +397,8 @@ def _parse_planner(t: _Section) -> PlannerConfig:
         step_mean=t.number("step_mean", d.step_mean, positive=True),
         step_std=t.number("step_std", d.step_std, positive=True),
         variance_gradient=t.text("variance_gradient", d.variance_gradient, choices=GRADIENTS),
+        direction_floor=t.number("direction_floor", d.direction_floor, minimum=0.0, maximum=0.99),
+        phase2_density=t.text("phase2_density", d.phase2_density, choices=PHASE2_DENSITIES),
         phase2_tolerance=t.number("phase2_tolerance", d.phase2_tolerance, positive=True),
         max_iterations=t.integer("max_iterations", d.max_iterations, minimum=1),
     )
@@ -443,6 +445,9 @@ def paper_preset() -> dict[str, Any]:
     threshold 0.3, the four-Gaussian field. The paper does not state the noise variance:
     we use sigma^2 = 0.25 (sensor noise std 0.5). The step length rho is a positive
     truncated Gaussian with mean 0.1 and std 0.05 (a tenth of the side; also unstated).
+    Three readings of the paper's text, see :class:`PlannerConfig`: the variance gradient
+    is taken on the grid, the direction density has a 10 % uniform floor (densities
+    bounded below, Proposition 1) and Phase II follows the live estimate (Algorithm EC).
     """
     return {
         "mission": {"name": "paper", "altitude": 10.0, "altitude_step": 2.0},
@@ -452,7 +457,7 @@ def paper_preset() -> dict[str, Any]:
                       "noise_variance": 0.25, "grid_step": 0.05},
         "planner": {"name": "paper", "activation": "linear", "threshold": 0.3, "sigma_c2": 0.1,
                     "sigma_delta2": 0.1, "step_mean": 0.1, "step_std": 0.05,
-                    "phase2_tolerance": 1e-3, "max_iterations": 400},
+                    "phase2_tolerance": 1e-3, "max_iterations": 600},
         "truth": {"noise_std": 0.5, "sensor_rate_hz": 5.0, "bumps": [
             {"centre": [0.2, 0.2], "amplitude": 20.0, "width": 0.04},
             {"centre": [0.8, 0.8], "amplitude": 20.0, "width": 0.04},

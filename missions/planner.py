@@ -19,6 +19,7 @@ from ecfleet.missions.gradient import gradient_at, grid_gradient
 
 PLANNERS = ("paper", "maxvar")
 GRADIENTS = ("grid", "analytic")
+PHASE2_DENSITIES = ("live", "frozen")
 TWO_PI = 2.0 * np.pi
 
 
@@ -49,6 +50,17 @@ class PlannerConfig:
         boundary the analytic gradient points out of the domain (nothing is measured outside),
         every such step is refused and agents stay pinned to the walls; the grid gradient only
         sees the domain.
+    direction_floor : float
+        Weight in [0, 1) of a uniform component mixed into the direction density. The paper's
+        convergence argument (Proposition 1) needs direction densities uniformly bounded below;
+        the two narrow Gaussians alone are bounded below only by about 1e-43, so in practice a
+        region no agent's gradient points to is never revisited (measured on the paper preset:
+        1 run in 100 never reached Phase II within 400 iterations with 0, none with 0.1).
+        0 gives the bare Example 1.
+    phase2_density : {"live", "frozen"}
+        The density Phase II's Lloyd steps use. ``live``: the current estimate, which keeps
+        taking the agents' measurements (Algorithm EC updates the estimate every iteration).
+        ``frozen``: the estimate at the switch, mu_hat_{k_bar} of the paper's Proposition 2.
     phase2_tolerance : float
         Phase II ends (mission complete) when every agent is within it of its centroid.
     max_iterations : int
@@ -64,8 +76,10 @@ class PlannerConfig:
     step_mean: float = 0.1
     step_std: float = 0.05
     variance_gradient: str = "grid"
+    direction_floor: float = 0.1
+    phase2_density: str = "live"
     phase2_tolerance: float = 1e-3
-    max_iterations: int = 400
+    max_iterations: int = 600
 
     def __post_init__(self) -> None:
         owner = "PlannerConfig"
@@ -73,6 +87,8 @@ class PlannerConfig:
             raise ParameterError("name", owner, f"one of {PLANNERS}", self.name)
         if self.variance_gradient not in GRADIENTS:
             raise ParameterError("variance_gradient", owner, f"one of {GRADIENTS}", self.variance_gradient)
+        if self.phase2_density not in PHASE2_DENSITIES:
+            raise ParameterError("phase2_density", owner, f"one of {PHASE2_DENSITIES}", self.phase2_density)
         if self.activation not in ACTIVATIONS:
             raise ParameterError("activation", owner, f"one of {ACTIVATIONS}", self.activation)
         for attr in ("activation_power", "sigma_c2", "sigma_delta2", "step_mean", "step_std",
@@ -81,6 +97,8 @@ class PlannerConfig:
         if not (isinstance(self.threshold, (int, float)) and 0.0 < self.threshold < 1.0):
             raise ParameterError("threshold", owner, "a float in (0, 1)", self.threshold)
         check_int(self.max_iterations, "max_iterations", owner)
+        if not (isinstance(self.direction_floor, (int, float)) and 0.0 <= self.direction_floor < 1.0):
+            raise ParameterError("direction_floor", owner, "a float in [0, 1)", self.direction_floor)
 
 
 @dataclass(frozen=True)
@@ -154,7 +172,7 @@ class ECPlanner:
         )
 
     def density(self) -> NDArray[np.float64]:
-        """The density the coverage step uses: the estimate clipped at 0 (frozen in Phase II), shape (G,)."""
+        """The density the coverage step uses: the estimate clipped at 0 (frozen in Phase II if so configured), shape (G,)."""
         if self._frozen_density is not None:
             return self._frozen_density
         return np.maximum(self.estimator.mean_, 0.0)
@@ -177,7 +195,8 @@ class ECPlanner:
         if self.phase == 1 and a < self.config.threshold:
             # Phase II: Lloyd with mu set to the estimate at the switch (paper, eq. phaseII).
             self.phase, self.switched_at = 2, self.k
-            self._frozen_density = np.maximum(self.estimator.mean_, 0.0)
+            if self.config.phase2_density == "frozen":
+                self._frozen_density = np.maximum(self.estimator.mean_, 0.0)
         density = self.density()
         labels = assign(self.grid.points, x)
         c = centroids(self.grid, density, x, labels=labels)
@@ -221,6 +240,8 @@ class ECPlanner:
         centre = np.where(use_gradient, theta_delta, theta_c)
         spread = np.sqrt(np.where(use_gradient, self.config.sigma_delta2, self.config.sigma_c2) / 2.0)
         theta = _truncated_normal(centre, spread, 0.0, TWO_PI, rng)
+        uniform = rng.random(n) < self.config.direction_floor
+        theta = np.where(uniform, rng.random(n) * TWO_PI, theta)
         rho = _truncated_normal(
             np.full(n, self.config.step_mean), np.full(n, self.config.step_std), 0.0, np.inf, rng
         )

@@ -168,12 +168,12 @@ class ECMission:
         x = self._to_domain(self.positions())
         for _ in range(self.spec.planner.max_iterations):
             points, values, vids = await self.collect()
-            self.model.estimator.update(points, values)
             now = self.clock.now()
             for vid, p, y in zip(vids, points, values, strict=True):
                 self.log.measurement(now, self.model.planner.k + 1, vid, p, float(y))
-            plan = self.model.planner.plan(x, self.rng)
-            self.record(plan, x)
+            # Estimation and planning run off the event loop so setpoints and heartbeats keep flowing.
+            plan, cells = await asyncio.to_thread(self._think, x, points, values)
+            self.record(plan, x, cells)
             if plan.complete:
                 self.event("info", "complete", f"phase II converged at iteration {plan.k}")
                 return
@@ -238,7 +238,14 @@ class ECMission:
         values = np.array([r.value for r in batch], dtype=np.float64)
         return points, values, [r.vehicle for r in batch]
 
-    def record(self, plan: Plan, x: NDArray[np.float64]) -> None:
+    def _think(self, x: NDArray[np.float64], points: NDArray[np.float64],
+               values: NDArray[np.float64]) -> tuple[Plan, list[Any]]:
+        """Estimate update (eqs. Esmu, Varmu), the planner's decision and the partition to log."""
+        self.model.estimator.update(points, values)
+        plan = self.model.planner.plan(x, self.rng)
+        return plan, voronoi_cells(self.model.domain, x)
+
+    def record(self, plan: Plan, x: NDArray[np.float64], cells: list[Any]) -> None:
         """Log and print one iteration."""
         now = self.clock.now()
         est = self.model.estimator
@@ -254,7 +261,7 @@ class ECMission:
         interval = int(self.spec.log.get("estimate_interval", 1))
         if plan.k == 1 or plan.k % interval == 0 or plan.complete:
             self.log.estimate(now, plan.k, self.model.grid, est.mean_, est.variance_)
-        self.log.partition(now, plan.k, list(self.active), voronoi_cells(self.model.domain, x))
+        self.log.partition(now, plan.k, list(self.active), cells)
         self.progress.iteration(
             k=plan.k, phase=plan.phase, a=plan.a, max_variance=plan.max_variance,
             estimated_cost=plan.estimated_cost, healthy=len(self.live()),

@@ -34,12 +34,12 @@ def test_activation_rejects_unknown_shape() -> None:
         make_activation("cubic", 1.0)
 
 
-def _setup(planner: str = "paper", side: float = 1.0):
+def _setup(planner: str = "paper", side: float = 1.0, **options):
     domain = Domain.square(side)
     grid = QuadratureGrid.from_domain(domain, 0.05 * side)
     gp = ExactGP(SquaredExponential(1.0, 0.02 * side**2), 0.25, grid.points)
     cfg = PlannerConfig(name=planner, step_mean=0.1 * side, step_std=0.05 * side,
-                        phase2_tolerance=1e-3 * side)
+                        phase2_tolerance=1e-3 * side, **options)
     return domain, grid, gp, ECPlanner(cfg, domain, grid, gp)
 
 
@@ -82,7 +82,7 @@ def test_moves_leaving_the_domain_are_refused(rng: np.random.Generator) -> None:
 
 
 def test_phase_switch_then_lloyd_on_the_frozen_estimate(rng: np.random.Generator) -> None:
-    domain, grid, gp, pl = _setup()
+    domain, grid, gp, pl = _setup(phase2_density="frozen")
     field = paper_field()
     # Measure densely so the posterior variance is low everywhere: a(t) < threshold at once.
     gp.update(grid.points, field(grid.points) + 0.5 * rng.standard_normal(len(grid.points)))
@@ -103,6 +103,33 @@ def test_phase_switch_then_lloyd_on_the_frozen_estimate(rng: np.random.Generator
     assert plan.complete
     np.testing.assert_array_equal(pl.density(), frozen)
     assert np.all(np.diff(costs) <= 1e-12)  # Lloyd never increases H
+
+
+def test_live_phase_two_follows_the_updated_estimate(rng: np.random.Generator) -> None:
+    domain, grid, gp, pl = _setup(phase2_density="live")
+    gp.update(grid.points, paper_field()(grid.points) + 0.5 * rng.standard_normal(len(grid.points)))
+    x = sample_uniform(domain, 8, rng)
+    assert pl.plan(x, rng).phase == 2
+    before = pl.density().copy()
+    gp.update(x, paper_field()(x) + 5.0)  # biased readings must show up in the live density
+    assert not np.array_equal(pl.density(), before)
+    np.testing.assert_array_equal(pl.density(), np.maximum(gp.mean_, 0.0))
+
+
+def test_direction_floor_spreads_directions(rng: np.random.Generator) -> None:
+    """With a uniform floor every direction has positive probability (paper, Proposition 1)."""
+    domain, grid, gp, _ = _setup()
+    x = np.array([[0.5, 0.5]])
+    gp.update(np.array([[0.45, 0.5]]), np.array([1.0]))  # the variance rises along +col0 at x
+    angles = {}
+    for floor in (0.0, 0.3):
+        cfg = PlannerConfig(step_mean=0.01, step_std=0.001, direction_floor=floor)
+        planner = ECPlanner(cfg, domain, grid, gp)
+        d = np.array([planner.plan(x, rng).targets[0] - x[0] for _ in range(1500)])
+        angles[floor] = np.mod(np.arctan2(d[:, 1], d[:, 0]), 2 * np.pi)
+    backwards = lambda a: np.mean(np.abs(a - np.pi) < 0.5)  # noqa: E731
+    assert backwards(angles[0.0]) == 0.0
+    assert 0.3 * (1.0 / (2 * np.pi)) * 0.5 < backwards(angles[0.3]) < 0.3 * (1.0 / (2 * np.pi)) * 2.0
 
 
 @pytest.mark.parametrize("planner", ["paper", "maxvar"])

@@ -1,0 +1,208 @@
+"""SITL-style integration: `ecfleet sim` as a separate process, `ecfleet mission run` as a real UDP client."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+
+from ecfleet.logs.reader import MissionLogReader
+from ecfleet.missions.cli import main
+from ecfleet.missions.run_cli import example_path
+
+SPEEDUP = 20.0
+CLI = [sys.executable, "-m", "ecfleet.missions.cli"]
+
+
+def free_base_port(count: int, rng: np.random.Generator) -> int:
+    """A base port with ``count`` consecutive free UDP ports (checked by binding them)."""
+    for _ in range(200):
+        base = int(rng.integers(30000, 60000 - count))
+        socks = []
+        try:
+            for port in range(base, base + count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port range found")
+
+
+def mission_file(tmp_path: Path, base_port: int, count: int, extra: str = "", planner: str = "paper") -> Path:
+    text = example_path("paper.toml").read_text()
+    text = text.replace("count = 8", f"count = {count}").replace("base_port = 14540", f"base_port = {base_port}")
+    text = text.replace('name = "paper"\nactivation', f'name = "{planner}"\nactivation')
+    path = tmp_path / "mission.toml"
+    path.write_text(text + extra)
+    return path
+
+
+class Sim:
+    """`ecfleet sim` in a child process, waiting for its ready line."""
+
+    def __init__(self, args: list[str], log: Path) -> None:
+        self.log = log
+        with open(log, "wb") as out:
+            self.proc = subprocess.Popen(CLI + ["sim", *args], stdout=out, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 30
+        while "ready" not in log.read_text():
+            assert self.proc.poll() is None, log.read_text()
+            assert time.monotonic() < deadline, "simulator did not start"
+            time.sleep(0.05)
+
+    def stop(self, sig: int = signal.SIGINT) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                return self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        return self.proc.wait(10)
+
+
+def run_mission(path: Path, out: Path, timeout: float = 400) -> tuple[dict, subprocess.CompletedProcess[str]]:
+    proc = subprocess.run(
+        CLI + ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out), "--json", "--quiet"],
+        capture_output=True, text=True, timeout=timeout, check=False,
+    )
+    assert proc.stdout.strip(), proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1]), proc
+
+
+def final_telemetry(reader: MissionLogReader, vehicles: list[int]) -> dict[int, dict]:
+    last = {}
+    for v in vehicles:
+        for msg in reader.messages(f"/vehicle/{v}/telemetry"):
+            last[v] = msg.data
+    return last
+
+
+def test_paper_mission_over_mavlink(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
+    base = free_base_port(4, rng)
+    path = mission_file(tmp_path, base, 4, extra=f"\n# seed {seed}\n")
+    sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
+    try:
+        summary, proc = run_mission(path, tmp_path / "out")
+    finally:
+        assert sim.stop() == 0, (tmp_path / "sim.log").read_text()[-2000:]
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert summary["completed"] and summary["iterations_to_phase2"] is not None
+    assert summary["coverage_cost_ratio"] < 1.2
+    assert summary["vehicles_lost"] == []
+    log = Path(summary["log_path"])
+    assert log.exists() and not log.with_suffix(".mcap.part").exists()
+    with MissionLogReader(log) as reader:
+        measurements = list(reader.messages("/ec/measurements"))
+        assert len(measurements) == summary["measurements"] > 0
+        domain = shapely.Polygon([[0, 0], [100, 0], [100, 100], [0, 100]]).buffer(1e-6)
+        setpoints = list(reader.messages("/setpoints"))
+        assert setpoints
+        for m in setpoints:
+            assert domain.covers(shapely.Point(m.data["north"], m.data["east"])), m.data
+        for v, t in final_telemetry(reader, [1, 2, 3, 4]).items():
+            assert t["landed_state"] == "ON_GROUND" and t["armed"] is False, (v, t)
+
+
+def test_vehicle_lost_mid_mission(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
+    base = free_base_port(4, rng)
+    path = mission_file(tmp_path, base, 4, planner="maxvar")
+    # Vehicles 1-3 in one simulator process, vehicle 4 in another that is killed mid-mission.
+    main_sim = Sim(["--config", str(path), "--vehicles", "3", "--speedup", str(SPEEDUP), "--seed", str(seed)],
+                   tmp_path / "sim_a.log")
+    lone = tmp_path / "lone.toml"
+    lone.write_text(path.read_text().replace("count = 4", f"count = 1\nports = [{base + 3}]\nsystem_ids = [4]\nstarts = [[50.0, 60.0]]"))
+    lone_sim = Sim(["--config", str(lone), "--speedup", str(SPEEDUP), "--seed", str(seed + 1)], tmp_path / "sim_b.log")
+    out = tmp_path / "out"
+    mission = subprocess.Popen(
+        CLI + ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out), "--json", "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        # Kill vehicle 4 once the EC loop is running (the log has iterations).
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and mission.poll() is None:
+            part = out / "mission.mcap.part"
+            if part.exists() and part.stat().st_size > 60_000:
+                break
+            time.sleep(0.2)
+        lone_sim.stop(signal.SIGKILL)
+        stdout, stderr = mission.communicate(timeout=400)
+    finally:
+        if mission.poll() is None:
+            mission.kill()
+        lone_sim.stop(signal.SIGKILL)
+        main_sim.stop()
+    assert mission.returncode == 0, stderr[-3000:]
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    assert summary["vehicles_lost"] == [4]
+    assert summary["completed"]
+    assert len(summary["final_positions"]) == 3
+    with MissionLogReader(Path(summary["log_path"])) as reader:
+        kinds = [m.data.get("name") for m in reader.messages("/events")]
+        assert "vehicle_lost" in kinds and "vehicle_dropped" in kinds
+        last = list(reader.messages("/ec/iteration"))[-1].data
+        assert [p["vehicle"] for p in last["positions"]] == [1, 2, 3]
+
+
+BAD = [
+    ("missing", "[mission]\nname = 'x'\n", "domain.vertices is missing"),
+    ("type", None, "vehicles.count must be an integer"),
+    ("two-points", "[domain]\nvertices = [[0,0],[1,1]]\n", "domain.vertices must have at least 3 points, got 2"),
+    ("bow-tie", "[domain]\nvertices = [[0,0],[10,10],[10,0],[0,10]]\n", "self-intersecting"),
+    ("negative-noise", None, "estimator.noise_variance must be > 0"),
+    ("start-outside", None, "vehicles.starts[0] [150, 5] lies outside the domain"),
+]
+
+
+@pytest.mark.parametrize(("case", "body", "message"), BAD, ids=[b[0] for b in BAD])
+def test_bad_mission_files(tmp_path: Path, case: str, body: str | None, message: str,
+                           capsys: pytest.CaptureFixture[str]) -> None:
+    good = example_path("paper.toml").read_text()
+    if body is None:
+        body = {
+            "type": good.replace("count = 8", 'count = "8"'),
+            "negative-noise": good.replace("noise_variance = 0.25", "noise_variance = -0.25"),
+            "start-outside": good.replace("count = 8", "count = 1\nstarts = [[150.0, 5.0]]"),
+        }[case]
+    path = tmp_path / "bad.toml"
+    path.write_text(body)
+    assert main(["mission", "run", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and message in err and str(path) in err
+
+
+def test_port_in_use_is_one_line_exit_2(tmp_path: Path, rng: np.random.Generator) -> None:
+    base = free_base_port(2, rng)
+    path = mission_file(tmp_path, base, 2)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", base + 1))
+        proc = subprocess.run(CLI + ["mission", "run", str(path), "--out", str(tmp_path / "o"), "--quiet"],
+                              capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0 and f"{base + 1}" in proc.stderr and "in use" in proc.stderr
+
+
+def test_demo_refuses_taken_ports(tmp_path: Path, rng: np.random.Generator) -> None:
+    base = free_base_port(2, rng)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", base))
+        proc = subprocess.run(CLI + ["demo", "--vehicles", "2", "--base-port", str(base), "--out", str(tmp_path)],
+                              capture_output=True, text=True, timeout=60, check=False,
+                              env=os.environ | {"MPLBACKEND": "Agg"})
+    assert proc.returncode == 2
+    assert "in use" in proc.stderr and "Traceback" not in proc.stderr
