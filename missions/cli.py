@@ -4,8 +4,15 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
+
+# The matrices here are small (hundreds to a few thousand rows) and the event loop shares two
+# cores with the simulator: a multi-threaded BLAS only oversubscribes them (measured 3-20x
+# slower GP updates). Set before numpy loads; an explicit setting in the environment wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 # Each module exposes ``register(subparsers)`` and keeps heavy imports inside its handlers,
 # so `ecfleet --help` stays fast.

@@ -83,7 +83,10 @@ class FlightOps:
                 if v in arrived or self.fleet.is_lost(v):
                     continue
                 t = self.fleet.telemetry(v)
-                if t is not None and np.linalg.norm(np.subtract((t.north, t.east, t.down), goal[v])) <= self.tolerance:
+                if t is None:
+                    continue
+                # A vehicle that fell out of OFFBOARD holds where it is: stop waiting for it.
+                if t.mode != "OFFBOARD" or np.linalg.norm(np.subtract((t.north, t.east, t.down), goal[v])) <= self.tolerance:
                     arrived[v] = now
             waiting = [v for v in vehicles if v not in arrived and not self.fleet.is_lost(v)]
             if not waiting:
@@ -94,6 +97,28 @@ class FlightOps:
                     self.event("warning", "step_timeout", f"vehicle {v} did not reach its target within {timeout:g} s", v)
                 return arrived
             await self.clock.sleep(self.poll_interval)
+
+    async def reengage(self, vehicles: list[int]) -> list[int]:
+        """Put vehicles that fell out of OFFBOARD (e.g. an offboard-loss failsafe) back in it.
+
+        Each is announced as a warning; returns the vehicles that could not be re-engaged.
+        """
+        out = [v for v in vehicles if not self.fleet.is_lost(v)
+               and (t := self.fleet.telemetry(v)) is not None and t.mode != "OFFBOARD"]
+        failed: list[int] = []
+
+        async def one(v: int) -> None:
+            t = self.fleet.telemetry(v)
+            assert t is not None
+            self.event("warning", "offboard_reengage", f"vehicle {v} is in {t.mode}, not OFFBOARD; re-engaging offboard", v)
+            try:
+                await self.fleet.start_offboard(Setpoint(v, t.north, t.east, -self.altitude[v]))
+            except FleetError as exc:
+                self.event("error", "offboard_reengage", f"vehicle {v} could not re-enter OFFBOARD: {exc}", v)
+                failed.append(v)
+
+        await asyncio.gather(*(one(v) for v in out))
+        return failed
 
     async def finish(self, vehicles: list[int], action: str) -> None:
         """The end action for every vehicle: ``land`` (and wait for disarm), ``rtl`` or ``hold``."""

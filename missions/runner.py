@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -179,22 +180,23 @@ class ECMission:
                 return
             self.send_targets(plan.targets)
             self.arrival = await self.ops.wait_arrival(self.active, plan.targets, self.spec.flight.step_timeout)
-            self.drop_lost()
+            self.drop_lost(await self.ops.reengage(self.active))
             new_x = self._to_domain(self.positions())
             keep = [i for i, v in enumerate(self._previous_active) if v in self.active]
             self.distance += float(np.linalg.norm(new_x - x[keep], axis=1).sum())
             x = new_x
         self.event("warning", "max_iterations", f"stopped after {self.spec.planner.max_iterations} iterations")
 
-    def drop_lost(self) -> None:
-        """Remove lost vehicles from the partition; abort below the configured minimum."""
+    def drop_lost(self, uncontrollable: Sequence[int] = ()) -> None:
+        """Remove lost (or uncontrollable) vehicles from the partition; abort below the minimum."""
         self._previous_active = list(self.active)
-        lost_now = [v for v in self.active if self.fleet.is_lost(v)]
+        lost_now = [v for v in self.active if self.fleet.is_lost(v) or v in uncontrollable]
         for v in lost_now:
             self.active.remove(v)
             self.lost.append(v)
+            why = "lost" if self.fleet.is_lost(v) else "out of offboard control"
             self.event("warning", "vehicle_dropped",
-                       f"vehicle {v} lost; {len(self.active)} vehicles cover the domain", vehicle=v)
+                       f"vehicle {v} {why}; {len(self.active)} vehicles cover the domain", vehicle=v)
         if len(self.active) < self.spec.flight.min_vehicles:
             raise MissionAborted(
                 f"only {len(self.active)} vehicles left, below mission.min_vehicles = {self.spec.flight.min_vehicles}"

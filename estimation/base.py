@@ -1,0 +1,131 @@
+"""The field-estimator contract (posterior mean and variance on a grid) and its errors."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ecfleet.estimation.kernels import SquaredExponential
+from ecfleet.estimation.validation import ParameterError, check_points, check_positive
+
+# A posterior variance below -ROUNDOFF * lam is not round-off: the factorisation has failed.
+ROUNDOFF = 1e-9
+
+
+class EstimationError(ParameterError):
+    """An estimator cannot continue: lost positive definiteness or a non-round-off negative variance.
+
+    Carries the shared one-line message shape and ``exit_code = 2`` (from
+    :class:`~ecfleet.estimation.validation.ParameterError`).
+    """
+
+
+class EstimationWarning(RuntimeWarning):
+    """An estimator repaired a value within round-off (e.g. clipped a tiny negative variance)."""
+
+
+@runtime_checkable
+class FieldEstimator(Protocol):
+    """Gaussian-process posterior of the field on a fixed grid, updated batch by batch.
+
+    Zero prior mean, kernel ``K``, measurements ``y = mu(x) + nu`` with
+    ``nu ~ N(0, noise_variance)``. After :meth:`update`, ``mean_`` and ``variance_`` hold the
+    posterior mean (paper eq. Esmu) and variance (paper eq. Varmu) on ``grid``.
+    """
+
+    @property
+    def kernel(self) -> SquaredExponential:
+        """The prior covariance ``K``."""
+        ...
+
+    @property
+    def noise_variance(self) -> float:
+        """``sigma^2``, the measurement-noise variance in field units squared."""
+        ...
+
+    @property
+    def grid(self) -> NDArray[np.float64]:
+        """Evaluation points, shape (G, 2), read-only."""
+        ...
+
+    @property
+    def mean_(self) -> NDArray[np.float64]:
+        """Posterior mean on the grid, shape (G,), read-only (prior: zeros)."""
+        ...
+
+    @property
+    def variance_(self) -> NDArray[np.float64]:
+        """Posterior variance on the grid, shape (G,), read-only (prior: ``lam`` everywhere)."""
+        ...
+
+    @property
+    def n_measurements_(self) -> int:
+        """Number of measurements absorbed so far."""
+        ...
+
+    @property
+    def max_variance_(self) -> float:
+        """``max(variance_)``, the quantity Phase I drives down."""
+        ...
+
+    def update(self, points: NDArray[np.float64], values: NDArray[np.float64]) -> None:
+        """Absorb a batch of measurements: ``points`` (b, 2), ``values`` (b,); b == 0 is a no-op."""
+        ...
+
+    def predict(self, points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Posterior mean (p,) and variance (p,) at arbitrary ``points`` (p, 2)."""
+        ...
+
+    def variance_gradient(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Gradient (p, 2) of the posterior variance at ``points`` (p, 2), per length unit."""
+        ...
+
+
+def check_kernel(kernel: Any, owner: str) -> SquaredExponential:
+    """Return ``kernel`` or raise if it is not a :class:`SquaredExponential`."""
+    if not isinstance(kernel, SquaredExponential):
+        raise ParameterError("kernel", owner, "a SquaredExponential", kernel)
+    return kernel
+
+
+def check_setup(kernel: Any, noise_variance: Any, grid: Any, owner: str
+                ) -> tuple[SquaredExponential, float, NDArray[np.float64]]:
+    """Validate the three common constructor arguments; return the grid as a read-only copy."""
+    kernel = check_kernel(kernel, owner)
+    noise = check_positive(noise_variance, "noise_variance", owner)
+    grid_arr = check_points(grid, "grid", owner).copy()
+    grid_arr.flags.writeable = False
+    return kernel, noise, grid_arr
+
+
+def read_only(arr: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A non-writeable view of ``arr`` (the estimator keeps writing to ``arr`` itself)."""
+    view = arr.view()
+    view.flags.writeable = False
+    return view
+
+
+def clip_variance(var: NDArray[np.float64], lam: float, owner: str) -> NDArray[np.float64]:
+    """Clip round-off negatives of a posterior variance to 0, in place; return ``var``.
+
+    Raises
+    ------
+    EstimationError
+        If any value is below ``-ROUNDOFF * lam``: that is a numerical failure, not round-off.
+    """
+    low = var.min(initial=0.0)
+    if low >= 0.0:
+        return var
+    if low < -ROUNDOFF * lam:
+        raise EstimationError(
+            "noise_variance", owner, f"large enough for a stable factorisation (variance >= "
+            f"-{ROUNDOFF:g} * lam)", f"a posterior variance of {low:.3e}")
+    negative = var < 0.0
+    warnings.warn(
+        f"{owner}: clipped {int(negative.sum())} posterior variance(s) in "
+        f"[{low:.1e}, 0) to 0 (round-off)", EstimationWarning, stacklevel=3)
+    var[negative] = 0.0
+    return var

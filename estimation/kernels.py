@@ -1,0 +1,103 @@
+"""Covariance kernels of the Gaussian random field: the paper's squared-exponential (radial) kernel."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ecfleet.estimation.validation import check_points, check_positive
+
+
+class SquaredExponential:
+    """The radial kernel ``K(a, b) = lam * exp(-|a - b|^2 / w)``.
+
+    The paper's experiment uses ``lam = 1`` and ``w = 0.02`` on the unit square
+    (a length scale ``sqrt(w / 2) = 0.1``).
+
+    Parameters
+    ----------
+    variance : float, default 1.0
+        ``lam = K(x, x)``, the prior variance of the field, in field units squared. > 0.
+    width : float, default 0.02
+        ``w``, in squared length units of the points. > 0.
+
+    Attributes
+    ----------
+    variance : float
+    width : float
+    """
+
+    __slots__ = ("variance", "width")
+
+    def __init__(self, variance: float = 1.0, width: float = 0.02) -> None:
+        self.variance = check_positive(variance, "variance", "SquaredExponential")
+        self.width = check_positive(width, "width", "SquaredExponential")
+
+    def __repr__(self) -> str:
+        return f"SquaredExponential(variance={self.variance!r}, width={self.width!r})"
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, SquaredExponential):
+            return NotImplemented
+        return self.variance == other.variance and self.width == other.width
+
+    def __hash__(self) -> int:
+        return hash((self.variance, self.width))
+
+    def __call__(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Covariance matrix between two point sets.
+
+        Parameters
+        ----------
+        a : array of shape (n, 2)
+        b : array of shape (m, 2)
+
+        Returns
+        -------
+        K : array of shape (n, m)
+            ``K[i, j] = K(a_i, b_j)``.
+        """
+        a = check_points(a, "a", "SquaredExponential", allow_empty=True)
+        b = check_points(b, "b", "SquaredExponential", allow_empty=True)
+        return self.matrix(a, b)
+
+    def gradient(self, p: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Gradient of ``K(p, b)`` with respect to its first argument.
+
+        ``d/dp K(p, b) = -2 (p - b) / w * K(p, b)``.
+
+        Parameters
+        ----------
+        p : array of shape (p, 2)
+        b : array of shape (m, 2)
+
+        Returns
+        -------
+        dK : array of shape (p, m, 2)
+            ``dK[i, j, :] = d K(p_i, b_j) / d p_i``, in field units squared per length unit.
+        """
+        p = check_points(p, "p", "SquaredExponential", allow_empty=True)
+        b = check_points(b, "b", "SquaredExponential", allow_empty=True)
+        return self.matrix_gradient(p, b)
+
+    # Unvalidated fast paths for callers that already validated their arrays.
+
+    def matrix(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`__call__` without validation; ``a`` (n, 2) and ``b`` (m, 2) float arrays."""
+        # Coordinate-wise differences (no |a|^2 + |b|^2 - 2ab cancellation far from the origin).
+        d2 = np.subtract.outer(a[:, 0], b[:, 0])
+        np.square(d2, out=d2)
+        d1 = np.subtract.outer(a[:, 1], b[:, 1])
+        np.square(d1, out=d1)
+        d2 += d1
+        d2 *= -1.0 / self.width
+        np.exp(d2, out=d2)
+        if self.variance != 1.0:
+            d2 *= self.variance
+        return d2
+
+    def matrix_gradient(self, p: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`gradient` without validation; ``p`` (p, 2) and ``b`` (m, 2) float arrays."""
+        diff = p[:, None, :] - b[None, :, :]
+        k = self.matrix(p, b)
+        return diff * (k * (-2.0 / self.width))[:, :, None]
