@@ -10,6 +10,11 @@ is done once up front and excluded).
 
 from __future__ import annotations
 
+import os
+
+# As the ecfleet command does: single-threaded BLAS on small matrices (set before numpy loads).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import json
 import statistics

@@ -23,18 +23,16 @@ scenario (see :mod:`ecfleet.estimation.bounded`).
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
+import os
 
-# Run as a script, bench/ is sys.path[0]; its script names (e.g. logging.py) must not shadow
-# the standard library modules numpy and scipy import.
-if sys.path and Path(sys.path[0] or ".").resolve() == Path(__file__).resolve().parent:
-    del sys.path[0]
+# As the ecfleet command does: single-threaded BLAS on small matrices (set before numpy loads).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import json
 import os
 import statistics
+import sys
 import time
 
 import numpy as np

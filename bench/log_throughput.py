@@ -2,27 +2,20 @@
 
 from __future__ import annotations
 
-import os
+import argparse
+import json
+import statistics
 import sys
+import tempfile
+import time
+from pathlib import Path
 
-# Run as `python bench/logging.py`, this file's folder comes first on sys.path and the file
-# would shadow the standard library's `logging` for every later import; drop that entry.
-_HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _HERE]
+import numpy as np
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import statistics  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from ecfleet.coverage.domain import Domain  # noqa: E402
-from ecfleet.coverage.grid import QuadratureGrid  # noqa: E402
-from ecfleet.fleet.records import Reading  # noqa: E402
-from ecfleet.logs.writer import MissionLog  # noqa: E402
+from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.grid import QuadratureGrid
+from ecfleet.fleet.records import Reading
+from ecfleet.logs.writer import MissionLog
 
 START = 1_700_000_000_000_000_000
 

@@ -46,7 +46,7 @@ def test_maxvar_reaches_phase_two_sooner(seed: int) -> None:
 def test_simulate_json_has_the_documented_keys(capsys: pytest.CaptureFixture[str], seed: int) -> None:
     assert main(["simulate", "--preset", "paper", "--seed", str(seed), "--estimator", "bounded", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert KEYS <= set(out)
+    assert set(out) >= KEYS
     assert len(out["final_positions"]) == 8
     assert out["coverage_cost_ratio"] == pytest.approx(out["final_cost"] / out["best_known_cost"])
 
