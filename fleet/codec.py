@@ -70,7 +70,9 @@ class MavlinkCodec:
         out: list[Message] = []
         try:
             for msg in self._mav.parse_buffer(data) or ():
-                if msg.get_type() == "BAD_DATA":
+                # Unknown message ids come back as MAVLink_unknown without a CRC
+                # check (no CRC_EXTRA to check with): on our dialect they are noise.
+                if msg.get_type() == "BAD_DATA" or isinstance(msg, mavlink.MAVLink_unknown):
                     self.stats.bad_frames += 1
                 else:
                     out.append(msg)
@@ -81,6 +83,18 @@ class MavlinkCodec:
             self._mav = self._new_parser(seq=self._mav.seq)
         self.stats.messages_in += len(out)
         return out
+
+    def feed_datagram(self, data: bytes) -> list[Message]:
+        """Parse one UDP datagram, which holds whole frames only.
+
+        Bytes left over from an earlier datagram (a truncated or corrupted frame)
+        are dropped first and counted in ``stats.bad_frames``, so a bad length byte
+        cannot swallow the valid frames of the next datagrams.
+        """
+        if self._mav.buf_len() > 0:
+            self.stats.bad_frames += 1
+            self._mav = self._new_parser(seq=self._mav.seq)
+        return self.feed(data)
 
     def encode(self, msg: Message) -> bytes:
         """Return the MAVLink 2 frame for ``msg`` and advance our sequence number."""

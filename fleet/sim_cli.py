@@ -1,9 +1,92 @@
-"""Command-line registration (filled in by the owning package)."""
+"""The `ecfleet sim` command: run N simulated PX4-like vehicles on UDP until interrupted."""
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import signal
+import sys
+
+__all__ = ["register", "run"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add this module's sub-commands to ``subparsers``."""
+    """Add the ``sim`` sub-command to ``subparsers``."""
+    p = subparsers.add_parser(
+        "sim",
+        help="run simulated PX4-like quadrotors on UDP (like PX4 multi-vehicle SITL)",
+        description=(
+            "Run N kinematic quadrotors speaking MAVLink 2 like PX4 SITL: vehicle i (system id i+1) "
+            "sends to HOST:BASE_PORT+i and answers whoever talks to it. Runs until Ctrl-C or SIGTERM."
+        ),
+    )
+    p.add_argument("--vehicles", type=int, default=None, metavar="N", help="number of vehicles (default 4, or the file's count)")
+    p.add_argument("--base-port", type=int, default=None, metavar="PORT", help="vehicle i sends to PORT+i (default 14540)")
+    p.add_argument("--speedup", type=float, default=1.0, metavar="S", help="sim seconds per real second (default 1)")
+    p.add_argument("--seed", type=int, default=None, metavar="K", help="seed of the sensor noise (default: fresh)")
+    p.add_argument("--config", default=None, metavar="FILE", help="mission TOML ([origin], [domain], [vehicles], [truth], [sim])")
+    p.add_argument("--gcs-port", type=int, default=None, metavar="P", help="also send to P like PX4's GCS link (e.g. 14550; 0 = off)")
+    p.add_argument("--host", default=None, help="address to send to and bind on (default 127.0.0.1)")
+    p.add_argument(
+        "--local-base-port", type=int, default=None, metavar="PORT",
+        help="vehicle i binds PORT+i (PX4 SITL uses 14580); default: ephemeral ports",
+    )
+    p.set_defaults(func=run)
+
+
+def _config(args: argparse.Namespace):  # -> SimConfig
+    from ecfleet.estimation.validation import ParameterError
+    from ecfleet.fleet.simconfig import SimConfig, load_sim_config
+
+    if args.vehicles is not None and args.vehicles < 1:
+        raise ParameterError("--vehicles", "ecfleet sim", "an int >= 1", args.vehicles)
+    if not args.speedup > 0:
+        raise ParameterError("--speedup", "ecfleet sim", "a float > 0", args.speedup)
+    overrides = {
+        "base_port": args.base_port, "host": args.host, "gcs_port": args.gcs_port,
+        "local_base_port": args.local_base_port,
+    }
+    if args.config is not None:
+        return load_sim_config(args.config, n_vehicles=args.vehicles, **overrides)
+    cfg = SimConfig.default(n_vehicles=args.vehicles or 4, base_port=14540 if args.base_port is None else args.base_port)
+    return cfg.with_overrides(**{k: v for k, v in overrides.items() if k != "base_port"})
+
+
+async def _serve(cfg, speedup: float, seed: int | None) -> None:
+    import numpy as np
+
+    from ecfleet.fleet.clock import ScaledClock
+    from ecfleet.fleet.simulator import FleetSimulator
+
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    sim = FleetSimulator(cfg, clock=ScaledClock(speedup), rng=np.random.default_rng(seed))
+    try:
+        async with sim:
+            for sid in sim.vehicle_ids:
+                spec = next(v for v in cfg.vehicles if v.system_id == sid)
+                home = sim.home(sid)
+                local = sim.local_address(sid)
+                print(
+                    f"vehicle sysid {sid}: sends to {cfg.host}:{spec.port} from {local[0]}:{local[1]}"
+                    f" home lat {home.latitude:.7f} lon {home.longitude:.7f} alt {home.altitude:.1f}",
+                    flush=True,
+                )
+            await sim.wait_ready()
+            gcs = f", GCS link to {cfg.host}:{cfg.gcs_port}" if cfg.gcs_port else ""
+            print(f"ready: {len(sim.vehicle_ids)} vehicles, speedup {speedup:g}{gcs}", flush=True)
+            await stop.wait()
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+    print("stopped", flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Handler of ``ecfleet sim``: returns 0 after a clean shutdown."""
+    cfg = _config(args)
+    asyncio.run(_serve(cfg, args.speedup, args.seed))
+    sys.stdout.flush()
+    return 0

@@ -16,6 +16,8 @@ PURE_MODULES = [
     "fleet/codec.py",
     "fleet/physics.py",
     "fleet/vehicle.py",
+    "fleet/vehicle_messages.py",
+    "fleet/vehicle_protocol.py",
     "missions/planner.py",
     "missions/activation.py",
     "missions/gradient.py",

@@ -1,0 +1,284 @@
+"""Asyncio shell of the fleet simulator: N PX4-like vehicles, each on its own UDP socket(s)."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pymap3d
+
+from ecfleet.estimation.validation import ConfigError, ParameterError
+from ecfleet.fleet.clock import Clock, ScaledClock
+from ecfleet.fleet.codec import MavlinkCodec
+from ecfleet.fleet.simconfig import SimConfig, VehicleSpec
+from ecfleet.fleet.transport import Address, UdpLink
+from ecfleet.fleet.vehicle import REPLY, Message, Vehicle, VehicleTruth
+from ecfleet.fleet.vehicle_messages import Geodetic
+
+__all__ = ["FleetSimulator", "VehicleTruth", "home_of"]
+
+log = logging.getLogger(__name__)
+
+PEER_TIMEOUT = 10.0  # sim s: keep sending telemetry to a peer this long after it last spoke
+COMPONENT_ID = 1
+
+
+def home_of(config: SimConfig, spec: VehicleSpec) -> Geodetic:
+    """Geodetic home of a vehicle: the mission origin displaced by its spawn point, at the origin's altitude."""
+    o = config.origin
+    lat, lon, _ = pymap3d.ned2geodetic(spec.start_north, spec.start_east, 0.0, o.latitude, o.longitude, o.altitude)
+    return Geodetic(float(lat), float(lon), o.altitude)
+
+
+@dataclass(eq=False)
+class _Unit:
+    """One simulated vehicle with its sockets, codecs and peers."""
+
+    vehicle: Vehicle
+    spec: VehicleSpec
+    links: list[UdpLink]
+    fixed: list[tuple[int, Address]]  # (link index, address) always sent to
+    peers: dict[tuple[int, Address], float] = field(default_factory=dict)  # -> last heard (sim s)
+    parsers: dict[tuple[int, Address], MavlinkCodec] = field(default_factory=dict)
+    encoders: dict[tuple[int, Address], MavlinkCodec] = field(default_factory=dict)
+    dead: bool = False
+
+    def _encoder(self, key: tuple[int, Address]) -> MavlinkCodec:
+        codec = self.encoders.get(key)
+        if codec is None:
+            codec = self.encoders[key] = MavlinkCodec(self.vehicle.system_id, COMPONENT_ID)
+        return codec
+
+    def send(self, msg: Message, key: tuple[int, Address]) -> None:
+        self.links[key[0]].send(self._encoder(key).encode(msg), key[1])
+
+    def destinations(self, now: float) -> list[tuple[int, Address]]:
+        out = list(self.fixed)
+        for key, heard in list(self.peers.items()):
+            if now - heard > PEER_TIMEOUT:
+                del self.peers[key]
+                self.parsers.pop(key, None)
+                if key not in self.fixed:
+                    self.encoders.pop(key, None)
+            elif key not in out:
+                out.append(key)
+        return out
+
+    def broadcast(self, msgs: list[Message], now: float) -> None:
+        if not msgs:
+            return
+        for key in self.destinations(now):
+            for msg in msgs:
+                self.send(msg, key)
+
+
+class FleetSimulator:
+    """Run the vehicles of a :class:`SimConfig` on UDP until the ``async with`` block ends.
+
+    Parameters
+    ----------
+    config : SimConfig
+        Vehicles, origin, field and limits.
+    clock : Clock, optional
+        Sim clock (default real time, ``ScaledClock(1.0)``); every rate and timeout reads it.
+    rng : numpy.random.Generator, optional
+        Parent of the vehicles' sensor-noise generators (one child per vehicle).
+    tick_interval : float, optional
+        Sim seconds between wake-ups of the stepping task; default
+        ``clamp(0.02 * speedup, 0.02, 0.1)`` (50 Hz physics runs in between).
+
+    Examples
+    --------
+    >>> async with FleetSimulator(SimConfig.default(2), clock=ScaledClock(5.0)) as sim:  # doctest: +SKIP
+    ...     await sim.wait_ready()
+    ...     sim.truth(1)
+    """
+
+    def __init__(
+        self,
+        config: SimConfig,
+        clock: Clock | None = None,
+        rng: np.random.Generator | None = None,
+        tick_interval: float | None = None,
+    ) -> None:
+        self.config = config
+        self.clock: Clock = clock if clock is not None else ScaledClock(1.0)
+        self._rng = rng if rng is not None else np.random.default_rng()
+        speedup = self.clock.speedup
+        self.tick_interval = tick_interval if tick_interval is not None else min(0.1, max(0.02, 0.02 * speedup))
+        self._units: dict[int, _Unit] = {}
+        self._tg: asyncio.TaskGroup | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._ready = asyncio.Event()
+        self._ticked = asyncio.Condition()
+        self.errors = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    async def __aenter__(self) -> FleetSimulator:
+        await self._bind()
+        tg = asyncio.TaskGroup()
+        await tg.__aenter__()
+        self._tg = tg
+        for unit in self._units.values():
+            for index, link in enumerate(unit.links):
+                self._tasks.append(tg.create_task(self._receive(unit, index, link)))
+        self._tasks.append(tg.create_task(self._run()))
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        for task in self._tasks:
+            task.cancel()
+        try:
+            if self._tg is not None:
+                await self._tg.__aexit__(None, None, None)
+        finally:
+            self._close()
+            self._tasks.clear()
+            self._tg = None
+
+    async def _bind(self) -> None:
+        cfg = self.config
+        # Resolve once, so replies from "localhost" peers match the fixed destination.
+        try:
+            infos = await asyncio.get_running_loop().getaddrinfo(cfg.host, None, family=socket.AF_INET)
+        except OSError as exc:
+            raise ConfigError(cfg.source, "vehicles.host", f"cannot be resolved to an IPv4 address ({exc})") from None
+        host = infos[0][4][0]
+        now = self.clock.now()
+        unix_offset = time.time() - now
+        rngs = self._rng.spawn(len(cfg.vehicles))
+        links: list[UdpLink] = []
+        try:
+            for spec, rng in zip(cfg.vehicles, rngs, strict=True):
+                links = [await UdpLink.bind(host, spec.local_port)]
+                fixed = [(0, (host, spec.port))]
+                if cfg.gcs_port:
+                    links.append(await UdpLink.bind(host, 0))
+                    fixed.append((1, (host, cfg.gcs_port)))
+                vehicle = Vehicle(
+                    spec.system_id, (spec.start_north, spec.start_east), home_of(cfg, spec), cfg.limits, now,
+                    field=cfg.field, noise_std=cfg.noise_std, sensor_rate_hz=cfg.sensor_rate_hz, rng=rng,
+                    unix_offset=unix_offset,
+                )
+                self._units[spec.system_id] = _Unit(vehicle, spec, links, fixed)
+        except BaseException:
+            for link in links:
+                link.close()
+            self._close()
+            raise
+
+    def _close(self) -> None:
+        for unit in self._units.values():
+            for link in unit.links:
+                link.close()
+
+    async def wait_ready(self, timeout: float = 10.0) -> None:
+        """Wait (at most ``timeout`` real seconds) until every vehicle has sent its first telemetry."""
+        async with asyncio.timeout(timeout):
+            await self._ready.wait()
+
+    async def wait_until(self, predicate: Callable[[], bool], timeout: float = 30.0) -> None:
+        """Wait until ``predicate()`` is true, checking after every physics tick.
+
+        Parameters
+        ----------
+        predicate : callable
+            Called with no arguments, e.g. ``lambda: sim.truth(1).armed``.
+        timeout : float
+            Bound in real seconds; ``TimeoutError`` when it expires.
+        """
+        async with asyncio.timeout(timeout), self._ticked:
+            await self._ticked.wait_for(predicate)
+
+    # ------------------------------------------------------------------ tasks
+    async def _run(self) -> None:
+        deadline = self.clock.now()
+        while True:
+            # Let the receivers handle datagrams that arrived with this wake-up first, so a
+            # late wake-up does not judge setpoints already in the socket as missing.
+            await asyncio.sleep(0)
+            now = self.clock.now()
+            for unit in self._units.values():
+                if unit.dead:
+                    continue
+                try:
+                    unit.broadcast(unit.vehicle.tick(now), now)
+                except Exception:  # one vehicle's bug must not stop the fleet
+                    self.errors += 1
+                    log.exception("vehicle %d: tick failed", unit.vehicle.system_id)
+            self._ready.set()
+            async with self._ticked:
+                self._ticked.notify_all()
+            deadline = max(deadline + self.tick_interval, now)
+            await self.clock.sleep(deadline - self.clock.now())
+
+    async def _receive(self, unit: _Unit, index: int, link: UdpLink) -> None:
+        while True:
+            try:
+                data, address = await link.recv()
+            except ConnectionError:
+                return
+            if unit.dead:
+                continue
+            key = (index, address)
+            parser = unit.parsers.get(key)
+            if parser is None:
+                parser = unit.parsers[key] = MavlinkCodec(unit.vehicle.system_id, COMPONENT_ID)
+            now = self.clock.now()
+            msgs = parser.feed_datagram(data)
+            if msgs:  # only a peer that speaks MAVLink becomes a telemetry destination
+                unit.peers[key] = now
+            for msg in msgs:
+                self._dispatch(unit, msg, key, now)
+
+    def _dispatch(self, unit: _Unit, msg: Message, key: tuple[int, Address], now: float) -> None:
+        try:
+            out = unit.vehicle.handle(msg, now)
+        except Exception:  # a message we mishandle must not stop the vehicle
+            self.errors += 1
+            log.exception("vehicle %d: handling %s failed", unit.vehicle.system_id, msg.get_type())
+            return
+        broadcast = []
+        for reply, where in out:
+            if where == REPLY:
+                unit.send(reply, key)
+            else:
+                broadcast.append(reply)
+        unit.broadcast(broadcast, now)
+
+    # ------------------------------------------------------------------ test API
+    @property
+    def vehicle_ids(self) -> list[int]:
+        """System ids of the simulated vehicles, in configuration order."""
+        return [spec.system_id for spec in self.config.vehicles]
+
+    def _unit(self, system_id: int, owner: str) -> _Unit:
+        unit = self._units.get(system_id)
+        if unit is None:
+            raise ParameterError("system_id", owner, f"one of {self.vehicle_ids}", system_id)
+        return unit
+
+    def vehicle(self, system_id: int) -> Vehicle:
+        """The sans-I/O vehicle object (parameters, streams) of ``system_id``."""
+        return self._unit(system_id, "FleetSimulator.vehicle").vehicle
+
+    def truth(self, system_id: int) -> VehicleTruth:
+        """True mission-frame state of ``system_id``."""
+        return self._unit(system_id, "FleetSimulator.truth").vehicle.truth()
+
+    def kill(self, system_id: int) -> None:
+        """Silence ``system_id`` immediately: no telemetry, no replies (a crash or link loss)."""
+        self._unit(system_id, "FleetSimulator.kill").dead = True
+
+    def local_address(self, system_id: int) -> Address:
+        """The address the vehicle's main socket is bound to."""
+        return self._unit(system_id, "FleetSimulator.local_address").links[0].local_address
+
+    def home(self, system_id: int) -> Geodetic:
+        """Geodetic home (= local NED origin) of ``system_id``."""
+        return self._unit(system_id, "FleetSimulator.home").vehicle.build.home

@@ -1,0 +1,387 @@
+"""Sans-I/O PX4-like vehicle: MAVLink messages in, messages out, kinematics stepped on the caller's clock."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ecfleet.estimation.fields import GaussianBumps
+from ecfleet.estimation.validation import ParameterError
+from ecfleet.fleet.codec import mavlink
+from ecfleet.fleet.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
+from ecfleet.fleet.vehicle_messages import Geodetic, ParamTable, TelemetryBuilder, default_params
+from ecfleet.fleet.vehicle_protocol import BROADCAST, REPLY, Outgoing, dispatch
+
+__all__ = ["BROADCAST", "PHYSICS_DT", "REPLY", "Vehicle", "VehicleTruth"]
+
+Message = mavlink.MAVLink_message
+
+PHYSICS_DT = 0.02  # s, 50 Hz physics
+_HOLD_LIKE = {"HOLD", "POSCTL", "READY"}
+
+M = mavlink
+# Default stream intervals (sim seconds) by message id; SET_MESSAGE_INTERVAL changes them.
+DEFAULT_INTERVALS: dict[int, float] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 0.1,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0 / 30.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 2.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleTruth:
+    """The simulated vehicle's true state in the mission frame (for tests and scoring).
+
+    Attributes
+    ----------
+    north, east : float
+        Mission-frame position, m from the mission origin.
+    up : float
+        Height above the origin altitude, m.
+    v_north, v_east, v_up : float
+        Velocity, m/s.
+    mode : str
+        PX4 mode name (see :mod:`ecfleet.fleet.px4`).
+    armed, landed : bool
+        Armed flag; resting on the ground.
+    """
+
+    north: float
+    east: float
+    up: float
+    v_north: float
+    v_east: float
+    v_up: float
+    mode: str
+    armed: bool
+    landed: bool
+
+
+def _finite(x: float) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+class Vehicle:
+    """One PX4-like quadrotor: the protocol state machine around :func:`ecfleet.fleet.physics.step`.
+
+    Feed received messages to :meth:`handle` and call :meth:`tick` regularly; both
+    return the messages to send. Times are sim-clock seconds.
+
+    Parameters
+    ----------
+    system_id : int
+        MAVLink system id (component is always 1).
+    start : tuple of float
+        Spawn point ``(north, east)`` in the mission frame, m; the local NED origin.
+    home : Geodetic
+        Geodetic position of the spawn point on the ground.
+    limits : Limits
+        Kinematic limits.
+    now : float
+        Boot time on the sim clock, s.
+    field : GaussianBumps or None
+        True field sampled by the sensor (mission-frame metres); None disables the sensor.
+    noise_std : float
+        Standard deviation of the additive Gaussian sensor noise.
+    sensor_rate_hz : float
+        Sensor sampling rate, Hz (sim time).
+    rng : numpy.random.Generator or None
+        Source of sensor noise; required when ``noise_std > 0``.
+    unix_offset : float
+        Unix time minus sim time, s (for SYSTEM_TIME).
+    """
+
+    def __init__(
+        self,
+        system_id: int,
+        start: tuple[float, float],
+        home: Geodetic,
+        limits: Limits,
+        now: float,
+        *,
+        field: GaussianBumps | None = None,
+        noise_std: float = 0.0,
+        sensor_rate_hz: float = 5.0,
+        rng: np.random.Generator | None = None,
+        unix_offset: float = 0.0,
+    ) -> None:
+        if noise_std > 0 and rng is None:
+            raise ParameterError("rng", "Vehicle", "a numpy Generator when noise_std > 0", rng)
+        self.system_id = system_id
+        self.start = (float(start[0]), float(start[1]))
+        self.limits = limits
+        self.field = field
+        self.noise_std = noise_std
+        self.sensor_interval = 1.0 / sensor_rate_hz
+        self.rng = rng
+        self.unix_offset = unix_offset
+        self.build = TelemetryBuilder(system_id, home)
+        self.params = ParamTable(default_params(system_id, limits))
+        self.boot = now
+        self.t = now  # time of self.state
+        self.state = KinematicState()
+        self.mode = "HOLD"
+        self.armed = False
+        self.failsafe = False
+        self.target = (0.0, 0.0, 0.0)  # hold / takeoff / land / RTL point, local NED
+        self.rtl_phase = ""
+        self.offboard: KinematicCommand | None = None
+        self.last_setpoint = -math.inf
+        self.ground_since = now
+        self.flown = False
+        self.flight_time = 0.0
+        self.next_sample = now
+        self.last_gcs = -math.inf  # no GCS heard yet: data-link loss needs a link first
+        self.gcs_lost = False
+        self.intervals: dict[int, float | None] = dict(DEFAULT_INTERVALS)
+        self.due = dict.fromkeys(self.intervals, now)
+        self._events: list[Message] = []
+
+    # ------------------------------------------------------------------ views
+    def time_boot_ms(self) -> int:
+        """Milliseconds since boot of the current state (the LOCAL_POSITION_NED clock)."""
+        return int(round((self.t - self.boot) * 1000.0))
+
+    def truth(self) -> VehicleTruth:
+        """The true state in the mission frame."""
+        s = self.state
+        return VehicleTruth(
+            self.start[0] + s.north, self.start[1] + s.east, 0.0 - s.down,
+            s.v_north, s.v_east, 0.0 - s.v_down, self.mode, self.armed, s.on_ground,
+        )
+
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE of the current state."""
+        if self.state.on_ground:
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
+        if self.mode == "TAKEOFF":
+            return mavlink.MAV_LANDED_STATE_TAKEOFF
+        if self.mode == "LAND" or (self.mode == "RTL" and self.rtl_phase == "land"):
+            return mavlink.MAV_LANDED_STATE_LANDING
+        return mavlink.MAV_LANDED_STATE_IN_AIR
+
+    # ------------------------------------------------------------------ events
+    def status(self, severity: int, text: str) -> None:
+        """Queue a STATUSTEXT for every destination."""
+        self._events.append(self.build.statustext(severity, text))
+
+    def _heartbeat(self) -> Message:
+        return self.build.heartbeat(self.mode, self.armed, self.failsafe)
+
+    def enter_mode(self, mode: str, altitude: float | None = None) -> None:
+        """Switch the flight mode and set the mode's target from the current state."""
+        s = self.state
+        if mode in _HOLD_LIKE:
+            self.target = (s.north, s.east, 0.0) if s.on_ground else stopping_point(s, self.limits)
+        elif mode == "TAKEOFF":
+            alt = self.params["MIS_TAKEOFF_ALT"] if altitude is None else altitude
+            self.target = (s.north, s.east, -alt)
+        elif mode == "LAND":
+            n, e, _ = stopping_point(s, self.limits)
+            self.target = (n, e, 0.0)
+        elif mode == "RTL":
+            n, e, _ = stopping_point(s, self.limits)
+            self.target = (n, e, -max(-s.down, self.params["RTL_RETURN_ALT"]))
+            self.rtl_phase = "climb"
+        changed = mode != self.mode
+        self.mode = mode
+        self.failsafe = False
+        if changed:
+            self._events.append(self._heartbeat())
+
+    def arm(self, now: float) -> None:
+        """Arm at sim time ``now`` (the caller checked the preconditions)."""
+        self.armed = True
+        self.ground_since = max(self.t, now)
+        self.flown = False
+        self.status(mavlink.MAV_SEVERITY_INFO, "Armed by external command")
+        self._events.append(self._heartbeat())
+
+    def disarm(self, reason: str) -> None:
+        """Disarm; a finished takeoff, landing or return mode falls back to HOLD."""
+        self.armed = False
+        self.status(mavlink.MAV_SEVERITY_INFO, reason)
+        if self.mode in ("LAND", "RTL", "TAKEOFF"):
+            self.enter_mode("HOLD")
+        self._events.append(self._heartbeat())
+
+    @staticmethod
+    def default_interval(msg_id: int) -> float | None:
+        """Default stream interval of a message id, s (None if it is not streamed)."""
+        return DEFAULT_INTERVALS.get(msg_id)
+
+    def has_offboard_signal(self, now: float) -> bool:
+        """True if a valid setpoint arrived within COM_OF_LOSS_T."""
+        return self.offboard is not None and now - self.last_setpoint <= self.params["COM_OF_LOSS_T"]
+
+    def apply_params(self) -> None:
+        """Refresh the kinematic limits from the MPC_* parameters."""
+        p = self.params
+        self.limits = replace(
+            self.limits,
+            max_speed=max(0.1, p["MPC_XY_VEL_MAX"]),
+            max_climb=max(0.1, p["MPC_Z_VEL_MAX_UP"]),
+            max_descent=max(0.1, p["MPC_Z_VEL_MAX_DN"]),
+            max_accel=max(0.1, p["MPC_ACC_HOR"]),
+            takeoff_altitude=p["MIS_TAKEOFF_ALT"],
+        )
+
+    # ------------------------------------------------------------------ physics
+    def _command(self) -> KinematicCommand:
+        if not self.armed:
+            return KinematicCommand("idle")
+        n, e, d = self.target
+        if self.mode == "OFFBOARD" and self.offboard is not None:
+            return self.offboard
+        if self.mode == "LAND" or (self.mode == "RTL" and self.rtl_phase == "land"):
+            return KinematicCommand("land", n, e)
+        return KinematicCommand("position", n, e, d)
+
+    def _after_step(self) -> None:
+        s, t = self.state, self.t
+        n, e, d = self.target
+        if self.mode == "TAKEOFF" and abs(s.down - d) < 0.1 and abs(s.v_down) < 0.2:
+            self.status(mavlink.MAV_SEVERITY_INFO, "Takeoff complete, holding")
+            self.enter_mode("HOLD")
+            self.target = (n, e, d)  # hold the takeoff altitude itself, not where the climb is
+        elif self.mode == "RTL":
+            self._rtl_progress()
+        elif self.mode == "OFFBOARD" and not self.has_offboard_signal(t):
+            self._offboard_lost()
+        if not self.armed:
+            return
+        if not s.on_ground:
+            self.ground_since = t
+            self.flown = True
+            self.flight_time += PHYSICS_DT
+            self._check_gcs_link(t)
+            return
+        if t - self.ground_since < PHYSICS_DT * 1.5 and self.flown and self.mode in ("LAND", "RTL"):
+            self.status(mavlink.MAV_SEVERITY_INFO, "Landing detected")
+        limit = self.params["COM_DISARM_LAND" if self.flown else "COM_DISARM_PRFLT"]
+        if limit > 0 and t - self.ground_since >= limit:
+            what = "landing" if self.flown else "preflight"
+            self.disarm(f"Disarmed by auto {what} disarming")
+
+    def _rtl_progress(self) -> None:
+        s = self.state
+        n, e, d = self.target
+        if self.rtl_phase == "climb" and abs(s.down - d) < 0.2:
+            self.rtl_phase, self.target = "return", (0.0, 0.0, d)
+        elif self.rtl_phase == "return" and math.hypot(s.north, s.east) < 0.3:
+            self.rtl_phase, self.target = "land", (0.0, 0.0, 0.0)
+
+    def gcs_heartbeat(self, now: float) -> None:
+        """Record a ground-station HEARTBEAT (the data-link proof of life)."""
+        if self.gcs_lost:
+            self.status(mavlink.MAV_SEVERITY_INFO, "Data link regained")
+        self.last_gcs = now
+        self.gcs_lost = False
+
+    def _check_gcs_link(self, t: float) -> None:
+        """PX4 data-link loss: no GCS HEARTBEAT for COM_DL_LOSS_T -> NAV_DLL_ACT (0 = disabled)."""
+        action = int(self.params["NAV_DLL_ACT"])
+        heard = math.isfinite(self.last_gcs)
+        if action == 0 or self.gcs_lost or not heard or t - self.last_gcs <= self.params["COM_DL_LOSS_T"]:
+            return
+        self.gcs_lost = True
+        if action in (5, 6):  # terminate / disarm
+            self.status(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: data link lost, disarming")
+            self.disarm("Disarmed by data link loss")
+            return
+        mode = {2: "RTL", 3: "LAND"}.get(action, "HOLD")
+        self.enter_mode(mode)
+        self.failsafe = True
+        self.status(mavlink.MAV_SEVERITY_CRITICAL, f"Failsafe: data link lost, {mode.lower()}")
+        self._events.append(self._heartbeat())
+
+    def _offboard_lost(self) -> None:
+        action = int(self.params["COM_OBL_RC_ACT"])
+        mode = {3: "RTL", 4: "LAND"}.get(action, "HOLD")
+        self.enter_mode(mode)
+        self.failsafe = True
+        self.status(mavlink.MAV_SEVERITY_CRITICAL, f"Failsafe: offboard control lost, {mode.lower()}")
+        self._events.append(self._heartbeat())
+
+    def _sample(self) -> Message:
+        s = self.state
+        point = np.array([[self.start[0] + s.north, self.start[1] + s.east]])
+        value = float(self.field(point)[0])  # type: ignore[misc]
+        if self.noise_std > 0:
+            value += self.noise_std * float(self.rng.standard_normal())  # type: ignore[union-attr]
+        return self.build.named_value_float(self.time_boot_ms(), "FIELD", value)
+
+    # ------------------------------------------------------------------ public API
+    def tick(self, now: float) -> list[Message]:
+        """Step the physics up to ``now`` and return the telemetry, readings and events now due."""
+        out: list[Message] = []
+        while self.t + PHYSICS_DT <= now + 1e-9:
+            self.state = step(self.state, self._command(), PHYSICS_DT, self.limits)
+            self.t += PHYSICS_DT
+            self._after_step()
+            if self.field is not None and self.t >= self.next_sample:
+                out.append(self._sample())
+                self.next_sample = max(self.next_sample + self.sensor_interval, self.t - self.sensor_interval)
+        out.extend(self._due_streams(now))
+        out.extend(self.drain_events())
+        return out
+
+    def drain_events(self) -> list[Message]:
+        """Return and forget the queued event messages (STATUSTEXT, extra HEARTBEATs)."""
+        events, self._events = self._events, []
+        return events
+
+    def _due_streams(self, now: float) -> list[Message]:
+        out = []
+        for msg_id, interval in self.intervals.items():
+            if interval is None or self.due[msg_id] > now:
+                continue
+            msg = self.message(msg_id)
+            if msg is not None:
+                out.append(msg)
+            nxt = self.due[msg_id] + interval
+            self.due[msg_id] = nxt if nxt > now - interval else now + interval
+        return out
+
+    def message(self, msg_id: int) -> Message | None:
+        """Build one message by id from the current state (streams and REQUEST_MESSAGE)."""
+        b, s, tb = self.build, self.state, self.time_boot_ms()
+        usec = int(round((self.t - self.boot) * 1e6))
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return self._heartbeat()
+        if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
+            return b.sys_status(max(5, 100 - int(self.flight_time / 36.0)))
+        if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return b.system_time(int((self.t + self.unix_offset) * 1e6), tb)
+        if msg_id == M.MAVLINK_MSG_ID_GPS_RAW_INT:
+            return b.gps_raw(usec, s)
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
+            return b.attitude(tb, s)
+        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return b.local_position(tb, s)
+        if msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return b.global_position(tb, s)
+        if msg_id == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+            return b.gps_global_origin(usec)
+        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return b.home_position(usec)
+        if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return b.extended_sys_state(self.landed_state())
+        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return b.autopilot_version()
+        return None
+
+    def handle(self, msg: Message, now: float) -> list[Outgoing]:
+        """React to one received message; return ``(message, REPLY | BROADCAST)`` pairs to send."""
+        out = dispatch(self, msg, now)
+        out.extend((m, BROADCAST) for m in self.drain_events())
+        return out

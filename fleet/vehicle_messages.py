@@ -1,0 +1,297 @@
+"""Pure builders of the PX4-like vehicle's outgoing MAVLink messages and its parameter table."""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+from ecfleet.fleet import px4
+from ecfleet.fleet.codec import mavlink
+from ecfleet.fleet.physics import KinematicState, Limits
+
+__all__ = ["Geodetic", "ParamTable", "TelemetryBuilder", "default_params"]
+
+Message = mavlink.MAVLink_message
+
+# WGS84 ellipsoid, for the local tangent-plane conversion around each vehicle's home.
+_WGS84_A = 6378137.0
+_WGS84_E2 = 6.69437999014e-3
+
+_SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+)
+_CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+_FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF  # "1.15.0 release", PX4 layout
+_AUTO_MODES = {"READY", "TAKEOFF", "HOLD", "MISSION", "RTL", "LAND"}
+
+
+@dataclass(frozen=True, slots=True)
+class Geodetic:
+    """Flat-earth map from a vehicle's local NED frame to WGS84 around its home.
+
+    Attributes
+    ----------
+    latitude, longitude : float
+        Home, degrees.
+    altitude : float
+        Home altitude, m AMSL.
+    """
+
+    latitude: float
+    longitude: float
+    altitude: float
+
+    def _radii(self) -> tuple[float, float]:
+        """Metres per radian of latitude and of longitude at home (WGS84 M + h, (N + h) cos phi)."""
+        phi = math.radians(self.latitude)
+        s2 = math.sin(phi) ** 2
+        prime = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s2)  # prime-vertical radius N
+        meridian = prime * (1.0 - _WGS84_E2) / (1.0 - _WGS84_E2 * s2)  # meridian radius M
+        return meridian + self.altitude, (prime + self.altitude) * math.cos(phi)
+
+    def to_global(self, north: float, east: float, down: float) -> tuple[float, float, float]:
+        """Return ``(lat_deg, lon_deg, alt_m)`` of a local NED point (metres from home)."""
+        r_lat, r_lon = self._radii()
+        lat = self.latitude + math.degrees(north / r_lat)
+        lon = self.longitude + math.degrees(east / r_lon)
+        return lat, lon, self.altitude - down
+
+    def to_local(self, latitude: float, longitude: float, altitude: float) -> tuple[float, float, float]:
+        """Inverse of :meth:`to_global`: local ``(north, east, down)`` metres of a geodetic point."""
+        r_lat, r_lon = self._radii()
+        north = math.radians(latitude - self.latitude) * r_lat
+        east = math.radians(longitude - self.longitude) * r_lon
+        return north, east, self.altitude - altitude
+
+
+def _e7(deg: float) -> int:
+    return round(deg * 1e7)
+
+
+class TelemetryBuilder:
+    """Builds the vehicle's outgoing messages from plain values (no state of its own).
+
+    Parameters
+    ----------
+    system_id : int
+        The vehicle's MAVLink system id (used in AUTOPILOT_VERSION's uid).
+    home : Geodetic
+        Home position, also the local NED origin.
+    """
+
+    def __init__(self, system_id: int, home: Geodetic) -> None:
+        self.system_id = system_id
+        self.home = home
+
+    @staticmethod
+    def heartbeat(mode: str, armed: bool, failsafe: bool) -> Message:
+        """HEARTBEAT with PX4's base_mode flags and packed custom_mode (reference 1.6)."""
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if mode in _AUTO_MODES or mode == "OFFBOARD":
+            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+            base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        elif mode == "POSCTL":
+            base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+            base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        if armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if not armed:
+            status = mavlink.MAV_STATE_STANDBY
+        else:
+            status = mavlink.MAV_STATE_CRITICAL if failsafe else mavlink.MAV_STATE_ACTIVE
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, px4.custom_mode_for(mode), status, 3
+        )
+
+    @staticmethod
+    def sys_status(battery_remaining: int) -> Message:
+        """SYS_STATUS with every sensor present, enabled and healthy (MAVSDK health_all_ok)."""
+        voltage = int(12600 - 20 * (100 - battery_remaining))
+        return mavlink.MAVLink_sys_status_message(
+            _SENSORS, _SENSORS, _SENSORS, 150, voltage, 500, battery_remaining, 0, 0, 0, 0, 0, 0
+        )
+
+    @staticmethod
+    def extended_sys_state(landed_state: int) -> Message:
+        """EXTENDED_SYS_STATE (landed_state drives MAVSDK's in_air)."""
+        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed_state)
+
+    @staticmethod
+    def local_position(time_boot_ms: int, s: KinematicState) -> Message:
+        """LOCAL_POSITION_NED in the vehicle's own frame (origin = home)."""
+        return mavlink.MAVLink_local_position_ned_message(
+            time_boot_ms, s.north, s.east, s.down, s.v_north, s.v_east, s.v_down
+        )
+
+    def global_position(self, time_boot_ms: int, s: KinematicState) -> Message:
+        """GLOBAL_POSITION_INT (lat/lon 1e-7 deg, altitudes mm, velocities cm/s)."""
+        lat, lon, alt = self.home.to_global(s.north, s.east, s.down)
+        heading = round(math.degrees(s.yaw) % 360.0 * 100) % 36000
+        return mavlink.MAVLink_global_position_int_message(
+            time_boot_ms, _e7(lat), _e7(lon), round(alt * 1000), round(-s.down * 1000),
+            round(s.v_north * 100), round(s.v_east * 100), round(s.v_down * 100), heading,
+        )
+
+    @staticmethod
+    def attitude(time_boot_ms: int, s: KinematicState) -> Message:
+        """ATTITUDE: level flight at the current heading."""
+        yaw = (s.yaw + math.pi) % (2.0 * math.pi) - math.pi
+        return mavlink.MAVLink_attitude_message(time_boot_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+
+    def gps_raw(self, time_usec: int, s: KinematicState) -> Message:
+        """GPS_RAW_INT: 3-D fix, 12 satellites, at the true position."""
+        lat, lon, alt = self.home.to_global(s.north, s.east, s.down)
+        vel = round(math.hypot(s.v_north, s.v_east) * 100)
+        cog = round(math.degrees(math.atan2(s.v_east, s.v_north)) % 360.0 * 100) % 36000
+        return mavlink.MAVLink_gps_raw_int_message(
+            time_usec, mavlink.GPS_FIX_TYPE_3D_FIX, _e7(lat), _e7(lon), round(alt * 1000), 80, 120, vel, cog, 12
+        )
+
+    def home_position(self, time_usec: int) -> Message:
+        """HOME_POSITION: home geodetic, local x,y,z = 0 (home is the local origin)."""
+        h = self.home
+        return mavlink.MAVLink_home_position_message(
+            _e7(h.latitude), _e7(h.longitude), round(h.altitude * 1000), 0.0, 0.0, 0.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_usec,
+        )
+
+    def gps_global_origin(self, time_usec: int) -> Message:
+        """GPS_GLOBAL_ORIGIN: the local NED origin (= home)."""
+        h = self.home
+        return mavlink.MAVLink_gps_global_origin_message(
+            _e7(h.latitude), _e7(h.longitude), round(h.altitude * 1000), time_usec
+        )
+
+    def autopilot_version(self) -> Message:
+        """AUTOPILOT_VERSION with the capabilities MAVSDK and MAVProxy look for."""
+        return mavlink.MAVLink_autopilot_version_message(
+            _CAPABILITIES, _FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+            0x4543464C00000000 + self.system_id, [0] * 18,
+        )
+
+    @staticmethod
+    def system_time(time_unix_usec: int, time_boot_ms: int) -> Message:
+        """SYSTEM_TIME: Unix time and boot time of the same instant."""
+        return mavlink.MAVLink_system_time_message(time_unix_usec, time_boot_ms)
+
+    @staticmethod
+    def statustext(severity: int, text: str) -> Message:
+        """STATUSTEXT (at most 50 characters, as one chunk)."""
+        return mavlink.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0)
+
+    @staticmethod
+    def named_value_float(time_boot_ms: int, name: str, value: float) -> Message:
+        """NAMED_VALUE_FLOAT (the field sensor's reading)."""
+        return mavlink.MAVLink_named_value_float_message(time_boot_ms, name.encode()[:10], value)
+
+
+_INT = mavlink.MAV_PARAM_TYPE_INT32
+_REAL = mavlink.MAV_PARAM_TYPE_REAL32
+
+
+def _param_id(raw: str | bytes) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return raw.split("\x00", 1)[0]
+
+
+class ParamTable:
+    """The vehicle's parameters with PX4's bytewise encoding of integer values.
+
+    Parameters
+    ----------
+    values : dict
+        ``name -> (value, MAV_PARAM_TYPE)``, in index order; only INT32 and REAL32 are used.
+    """
+
+    def __init__(self, values: dict[str, tuple[float, int]]) -> None:
+        self._names = list(values)
+        self._values = {k: float(v) for k, (v, _) in values.items()}
+        self._types = {k: t for k, (_, t) in values.items()}
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[name]
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    @staticmethod
+    def encode(value: float, param_type: int) -> float:
+        """The float carried in PARAM_VALUE: ints are their int32 bytes reinterpreted (PX4)."""
+        if param_type == _INT:
+            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return float(value)
+
+    @staticmethod
+    def decode(value: float, param_type: int) -> float:
+        """Inverse of :meth:`encode` for a PARAM_SET value."""
+        if param_type == _INT:
+            return float(struct.unpack("<i", struct.pack("<f", value))[0])
+        return float(value)
+
+    def value_message(self, name: str) -> Message:
+        """PARAM_VALUE of one parameter."""
+        t = self._types[name]
+        return mavlink.MAVLink_param_value_message(
+            name.encode(), self.encode(self._values[name], t), t, len(self._names), self._names.index(name)
+        )
+
+    def all_messages(self) -> list[Message]:
+        """PARAM_VALUE of every parameter, in index order (PARAM_REQUEST_LIST)."""
+        return [self.value_message(n) for n in self._names]
+
+    def lookup(self, raw_id: str | bytes, index: int) -> str | None:
+        """Name of the parameter read by ``raw_id`` (when ``index`` is -1) or by ``index``."""
+        if index >= 0:
+            return self._names[index] if index < len(self._names) else None
+        name = _param_id(raw_id)
+        return name if name in self._values else None
+
+    def set(self, raw_id: str | bytes, value: float, param_type: int) -> str | None:
+        """Store a PARAM_SET value; return the name, or None for an unknown or non-finite value."""
+        name = _param_id(raw_id)
+        if name not in self._values:
+            return None
+        if self._types[name] == _INT:
+            if param_type == _INT:
+                decoded = self.decode(value, _INT)
+            else:  # a plain float sent for an int parameter
+                decoded = float(round(value)) if math.isfinite(value) else math.nan
+        else:
+            decoded = float(value)
+        if not math.isfinite(decoded):
+            return None
+        self._values[name] = decoded
+        return name
+
+
+def default_params(system_id: int, limits: Limits) -> dict[str, tuple[float, int]]:
+    """The vehicle's parameters (PX4 names and defaults, limits from the simulator), in index order."""
+    return {
+        "MIS_TAKEOFF_ALT": (limits.takeoff_altitude, _REAL),
+        "COM_OF_LOSS_T": (1.0, _REAL),
+        "COM_OBL_RC_ACT": (0, _INT),
+        "COM_DL_LOSS_T": (10, _INT),
+        "NAV_DLL_ACT": (0, _INT),
+        "COM_DISARM_LAND": (2.0, _REAL),
+        "COM_DISARM_PRFLT": (10.0, _REAL),
+        "MAV_SYS_ID": (system_id, _INT),
+        "MPC_XY_VEL_MAX": (limits.max_speed, _REAL),
+        "MPC_Z_VEL_MAX_UP": (limits.max_climb, _REAL),
+        "MPC_Z_VEL_MAX_DN": (limits.max_descent, _REAL),
+        "MPC_ACC_HOR": (limits.max_accel, _REAL),
+        "RTL_RETURN_ALT": (15.0, _REAL),
+    }
