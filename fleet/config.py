@@ -1,0 +1,192 @@
+"""Fleet link configuration, observer seam and counters."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from ecfleet.estimation.validation import ParameterError, check_int, check_positive
+from ecfleet.fleet.frames import Geodetic
+from ecfleet.fleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+
+__all__ = ["FleetConfig", "FleetObserver", "FleetStats", "NullObserver", "VehicleEndpoint"]
+
+
+@dataclass(frozen=True)
+class VehicleEndpoint:
+    """Where one vehicle talks to us: we bind ``host:port`` (udpin) and reply to the peer heard.
+
+    Attributes
+    ----------
+    system_id : int
+        The vehicle's MAVLink system id (1..254).
+    host : str
+        Local address to bind, e.g. ``"127.0.0.1"``.
+    port : int
+        Local UDP port to bind (PX4 SITL offboard link: 14540 + instance).
+    """
+
+    system_id: int
+    host: str
+    port: int
+
+    def __post_init__(self) -> None:
+        check_int(self.system_id, "system_id", "VehicleEndpoint", minimum=1)
+        if self.system_id > 254:
+            raise ParameterError("system_id", "VehicleEndpoint", "an int in [1, 254]", self.system_id)
+        if isinstance(self.port, bool) or not isinstance(self.port, int) or not 1 <= self.port <= 65535:
+            raise ParameterError("port", "VehicleEndpoint", "an int in [1, 65535]", self.port)
+        if not isinstance(self.host, str) or not self.host:
+            raise ParameterError("host", "VehicleEndpoint", "a non-empty str", self.host)
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """Everything the fleet link needs; built by the mission runner from the mission file.
+
+    Attributes
+    ----------
+    vehicles : tuple of VehicleEndpoint
+        One per vehicle; several vehicles may share one port.
+    origin : Geodetic
+        Mission frame origin.
+    heartbeat_timeout : float
+        Clock seconds without a HEARTBEAT before a vehicle counts as lost.
+    setpoint_rate_hz : float
+        Offboard setpoint stream rate (>= 10 Hz clock time).
+    command_timeout : float
+        Clock seconds per command attempt.
+    command_retries : int
+        Retransmissions after the first attempt.
+    system_id, component_id : int
+        Our ground-station ids (MAVSDK's 245/190 by default).
+    """
+
+    vehicles: tuple[VehicleEndpoint, ...]
+    origin: Geodetic
+    heartbeat_timeout: float = 3.0
+    setpoint_rate_hz: float = 20.0
+    command_timeout: float = 0.5
+    command_retries: int = 3
+    system_id: int = 245
+    component_id: int = 190
+
+    def __post_init__(self) -> None:
+        owner = "FleetConfig"
+        vehicles = tuple(self.vehicles)
+        object.__setattr__(self, "vehicles", vehicles)
+        if not vehicles or not all(isinstance(v, VehicleEndpoint) for v in vehicles):
+            raise ParameterError("vehicles", owner, "a non-empty tuple of VehicleEndpoint", self.vehicles)
+        ids = [v.system_id for v in vehicles]
+        if len(set(ids)) != len(ids):
+            raise ParameterError("vehicles", owner, "endpoints with distinct system ids", ids)
+        if not isinstance(self.origin, Geodetic):
+            raise ParameterError("origin", owner, "a Geodetic", self.origin)
+        check_positive(self.heartbeat_timeout, "heartbeat_timeout", owner)
+        check_positive(self.command_timeout, "command_timeout", owner)
+        rate = check_positive(self.setpoint_rate_hz, "setpoint_rate_hz", owner)
+        if rate < 10.0:
+            raise ParameterError("setpoint_rate_hz", owner, "a float >= 10", self.setpoint_rate_hz)
+        check_int(self.command_retries, "command_retries", owner, minimum=0)
+        for name in ("system_id", "component_id"):
+            value = check_int(getattr(self, name), name, owner, minimum=1)
+            if value > 255:
+                raise ParameterError(name, owner, "an int in [1, 255]", value)
+
+
+class FleetObserver(Protocol):
+    """Receives everything the fleet link sees; subclass :class:`NullObserver` and override what you need.
+
+    Methods run synchronously in the link's tasks and must not block.
+    """
+
+    def on_telemetry(self, t: Telemetry) -> None: ...
+    def on_setpoint(self, time: float, setpoint: Setpoint, late: bool) -> None: ...
+    def on_command(self, record: CommandRecord) -> None: ...
+    def on_event(self, event: FleetEvent) -> None: ...
+    def on_reading(self, reading: Reading) -> None: ...
+
+
+class NullObserver:
+    """An observer that ignores everything (base class for partial observers)."""
+
+    def on_telemetry(self, t: Telemetry) -> None:
+        """Latest snapshot of one vehicle (emitted at most once per streaming tick)."""
+
+    def on_setpoint(self, time: float, setpoint: Setpoint, late: bool) -> None:
+        """A setpoint sent at ``time``; ``late`` if more than 1.5 periods after the previous one."""
+
+    def on_command(self, record: CommandRecord) -> None:
+        """A command transmission (``result is None``) or an ACK."""
+
+    def on_event(self, event: FleetEvent) -> None:
+        """Mode changes, vehicle lost / recovered, STATUSTEXT, ..."""
+
+    def on_reading(self, reading: Reading) -> None:
+        """A telemetry-tagged sensor reading."""
+
+
+@dataclass
+class FleetStats:
+    """Counters of the fleet link.
+
+    Attributes
+    ----------
+    setpoints_sent : int
+        SET_POSITION_TARGET_LOCAL_NED messages sent.
+    late_setpoints : int
+        Of those, sent more than 1.5 periods (clock time) after the previous one to that vehicle.
+    heartbeats_sent : int
+        GCS heartbeats sent (one per peer).
+    messages_in, messages_out, bad_frames : int
+        Totals over all endpoints.
+    elapsed : float
+        Clock seconds since the link started (updated every streaming tick).
+    messages_in_by_vehicle : dict[int, int]
+        Messages received per system id.
+    max_send_gap : float
+        Largest gap between two consecutive setpoints to one vehicle, clock seconds.
+    observer_errors : int
+        Observer callbacks that raised (logged with their traceback).
+    max_loop_gap : float
+        Largest gap between two streaming ticks, clock seconds (the period when all is well).
+    loop_stalls : int
+        Ticks that came more than 0.5 s after the previous one (each also a ``link_stall`` event,
+        rate-limited): something blocked the event loop.
+    """
+
+    setpoints_sent: int = 0
+    late_setpoints: int = 0
+    heartbeats_sent: int = 0
+    messages_in: int = 0
+    messages_out: int = 0
+    bad_frames: int = 0
+    elapsed: float = 0.0
+    messages_in_by_vehicle: dict[int, int] = field(default_factory=dict)
+    max_send_gap: float = 0.0
+    observer_errors: int = 0
+    max_loop_gap: float = 0.0
+    loop_stalls: int = 0
+
+    @property
+    def late_fraction(self) -> float:
+        """``late_setpoints / setpoints_sent`` (0 when nothing was sent)."""
+        return self.late_setpoints / self.setpoints_sent if self.setpoints_sent else 0.0
+
+    @property
+    def message_rates(self) -> dict[int, float]:
+        """Messages per clock second received from each vehicle since the link started."""
+        if self.elapsed <= 0:
+            return {v: 0.0 for v in self.messages_in_by_vehicle}
+        return {v: n / self.elapsed for v, n in self.messages_in_by_vehicle.items()}
+
+    @property
+    def rate_in(self) -> float:
+        """Messages per clock second received, all vehicles."""
+        return self.messages_in / self.elapsed if self.elapsed > 0 else 0.0
+
+    @property
+    def rate_out(self) -> float:
+        """Messages per clock second sent, all vehicles."""
+        return self.messages_out / self.elapsed if self.elapsed > 0 else 0.0
+

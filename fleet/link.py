@@ -1,0 +1,328 @@
+"""The controller-side fleet link: UDP endpoints, per-vehicle state, commands and setpoint streams."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections.abc import Callable
+from types import TracebackType
+
+from ecfleet.estimation.validation import ParameterError
+from ecfleet.fleet.clock import ScaledClock
+from ecfleet.fleet.codec import mavlink
+from ecfleet.fleet.commands import CommandSender
+from ecfleet.fleet.config import (
+    FleetConfig,
+    FleetObserver,
+    FleetStats,
+    NullObserver,
+    VehicleEndpoint,
+)
+from ecfleet.fleet.errors import ProtocolViolation
+from ecfleet.fleet.frames import MissionFrame
+from ecfleet.fleet.readings import ReadingTagger
+from ecfleet.fleet.records import FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.fleet.router import Endpoint, Router
+from ecfleet.fleet.session import FleetCommands
+from ecfleet.fleet.state import STATE_MESSAGES, VehicleState
+from ecfleet.fleet.streaming import SetpointStreams, setpoint_message
+from ecfleet.fleet.telemetry import TelemetryBuilder
+from ecfleet.fleet.transport import UdpLink
+
+__all__ = ["Fleet", "FleetConfig", "FleetObserver", "FleetStats", "NullObserver", "VehicleEndpoint"]
+
+log = logging.getLogger(__name__)
+
+# A streaming tick later than this (clock s) after the previous one is a stall: half of PX4's
+# 1 s offboard-loss timeout. Stall events are rate-limited.
+STALL_GAP = 0.5
+STALL_EVENT_INTERVAL = 5.0
+
+
+class Fleet(FleetCommands):
+    """Talks MAVLink to every vehicle of a fleet and presents them in one mission frame.
+
+    Use as ``async with Fleet(config, clock) as fleet: ...``. Entering binds one
+    UDP socket per distinct endpoint address and starts, in one task group, a
+    reader per socket and the streaming loop (setpoints at
+    ``config.setpoint_rate_hz``, our GCS heartbeat at 1 Hz, link-loss checks).
+    All waits are bounded on the clock; failures raise
+    :class:`~ecfleet.fleet.errors.LinkTimeout` or
+    :class:`~ecfleet.fleet.errors.CommandRejected`.
+
+    Parameters
+    ----------
+    config : FleetConfig
+        Endpoints, mission origin, timeouts.
+    clock : ScaledClock
+        Controller clock shared with whatever sets the pace (simulator speed-up).
+    observer : FleetObserver, optional
+        Receives telemetry, setpoints, commands, events and readings.
+    """
+
+    def __init__(self, config: FleetConfig, clock: ScaledClock, observer: FleetObserver | None = None) -> None:
+        if not isinstance(config, FleetConfig):
+            raise ParameterError("config", "Fleet", "a FleetConfig", config)
+        self.config = config
+        self.clock = clock
+        self.observer: FleetObserver = observer if observer is not None else NullObserver()
+        self.frame = MissionFrame(config.origin)
+        self.vehicle_ids: list[int] = [v.system_id for v in config.vehicles]
+        self.stats = FleetStats()
+        self._states = {v: VehicleState(v, self.frame) for v in self.vehicle_ids}
+        self._taggers = {v: ReadingTagger(s) for v, s in self._states.items()}
+        self._telemetry = TelemetryBuilder(self.frame)
+        self._streams = SetpointStreams(config.setpoint_rate_hz)
+        self._router = Router()
+        self._endpoints: list[Endpoint] = []
+        self._endpoint_of: dict[int, Endpoint] = {}
+        self._commands = CommandSender(clock, self._send, config.system_id, config.component_id,
+                                       config.command_timeout, config.command_retries,
+                                       on_record=lambda r: self._emit(self.observer.on_command, r))
+        self._readings: list[Reading] = []
+        self._waiters: set[asyncio.Future[None]] = set()
+        self._tasks: asyncio.TaskGroup | None = None
+        self._loop_task: asyncio.Task[None] | None = None
+        self._t0 = 0.0
+        self._last_stall_event = -math.inf
+        self._listening_since = -math.inf
+        self._subscribe()
+
+    # ------------------------------------------------------------- lifecycle
+    def _subscribe(self) -> None:
+        for v, state in self._states.items():
+            for msg_type in STATE_MESSAGES:
+                self._router.subscribe(v, msg_type, self._state_handler(state))
+            self._router.subscribe(v, "NAMED_VALUE_FLOAT", self._reading_handler(self._taggers[v]))
+            self._router.subscribe(v, "COMMAND_ACK", self._commands.handle_ack)
+
+    async def __aenter__(self) -> Fleet:
+        addresses: dict[tuple[str, int], list[int]] = {}
+        for v in self.config.vehicles:
+            addresses.setdefault((v.host, v.port), []).append(v.system_id)
+        try:
+            for (host, port), ids in addresses.items():
+                link = await UdpLink.bind(host, port)
+                endpoint = Endpoint(link, self._router, self.clock, self.config.system_id,
+                                    self.config.component_id)
+                self._endpoints.append(endpoint)
+                self._endpoint_of.update(dict.fromkeys(ids, endpoint))
+        except BaseException:
+            self._close_links()
+            raise
+        self._t0 = self.clock.now()
+        self._tasks = asyncio.TaskGroup()
+        await self._tasks.__aenter__()
+        for endpoint in self._endpoints:
+            self._tasks.create_task(endpoint.run())
+        self._loop_task = self._tasks.create_task(self._stream_loop())
+        return self
+
+    async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                        tb: TracebackType | None) -> None:
+        if self._loop_task is not None:
+            self._loop_task.cancel()
+        self._close_links()  # readers return on ConnectionError
+        for fut in self._waiters:
+            if not fut.done():
+                fut.cancel()
+        if self._tasks is not None:
+            tasks, self._tasks = self._tasks, None
+            await tasks.__aexit__(exc_type, exc, tb)
+
+    def _close_links(self) -> None:
+        for endpoint in self._endpoints:
+            endpoint.link.close()
+
+    # ------------------------------------------------------------- inbound
+    def _state_handler(self, state: VehicleState) -> Callable[[mavlink.MAVLink_message, float], None]:
+        tagger = self._taggers[state.system_id]
+
+        def handle(msg: mavlink.MAVLink_message, now: float) -> None:
+            for event in state.feed(msg, now):
+                self._emit(self.observer.on_event, event)
+            if msg.get_type() == "LOCAL_POSITION_NED":
+                self._telemetry.mark(state.system_id)
+                self._deliver(tagger.release(now))
+            if self._waiters:
+                self._notify()
+
+        return handle
+
+    def _reading_handler(self, tagger: ReadingTagger) -> Callable[[mavlink.MAVLink_message, float], None]:
+        def handle(msg: mavlink.MAVLink_message, now: float) -> None:
+            self._deliver(tagger.add(msg, now))
+
+        return handle
+
+    def _deliver(self, readings: list[Reading]) -> None:
+        for r in readings:
+            self._readings.append(r)
+            self._emit(self.observer.on_reading, r)
+
+    def _emit(self, method: Callable[..., None], *args: object) -> None:
+        try:
+            method(*args)
+        except Exception:  # observer code must not break the link: log it with its traceback, count it
+            self.stats.observer_errors += 1
+            log.exception("fleet observer %s failed", getattr(method, "__name__", method))
+
+    def _notify(self) -> None:
+        for fut in self._waiters:
+            if not fut.done():
+                fut.set_result(None)
+
+    # ------------------------------------------------------------- outbound
+    def _send(self, vehicle: int, msg: mavlink.MAVLink_message) -> bool:
+        return self._endpoint_of[vehicle].send(vehicle, msg)
+
+    def _time_boot_ms(self) -> int:
+        return int((self.clock.now() - self._t0) * 1000.0)
+
+    async def _stream_loop(self) -> None:
+        period = 1.0 / self.config.setpoint_rate_hz
+        next_tick = last_tick = self.clock.now()
+        next_heartbeat = next_tick
+        while True:
+            now = self.clock.now()
+            if self._check_stall(now - last_tick, now):
+                self._listening_since = now
+            last_tick = now
+            self._send_setpoints(now)
+            if now >= next_heartbeat:
+                self._send_heartbeats()
+                next_heartbeat = now + 1.0
+            self._housekeeping(now)
+            # Never burst to catch up after a stall: the next tick is one period from the later of both.
+            next_tick = max(next_tick + period, self.clock.now())
+            await self.clock.sleep_until(next_tick)
+
+    def _check_stall(self, gap: float, now: float) -> bool:
+        """Count a tick that came ``gap`` s after the previous one; True if the loop was stalled.
+
+        After a stall the datagrams that arrived meanwhile are still queued unread, so
+        heartbeat silence is counted again from the end of the stall (ours is not the vehicle's).
+        """
+        self.stats.max_loop_gap = max(self.stats.max_loop_gap, gap)
+        if gap <= STALL_GAP:
+            return False
+        self.stats.loop_stalls += 1
+        if now - self._last_stall_event >= STALL_EVENT_INTERVAL:
+            self._last_stall_event = now
+            self._emit(self.observer.on_event, FleetEvent(
+                now, "warning", "link_stall",
+                f"fleet link loop stalled for {gap:.2f} s (the event loop was blocked; vehicles "
+                f"fall back from OFFBOARD after 1 s without setpoints)"))
+        return True
+
+    def _send_setpoints(self, now: float) -> None:
+        ms = self._time_boot_ms()
+        for due in self._streams.due(now):
+            self._send(due.setpoint.vehicle, setpoint_message(ms, due.setpoint.vehicle, due.local))
+            self.stats.setpoints_sent += 1
+            if due.late:
+                self.stats.late_setpoints += 1
+            if not math.isnan(due.gap):
+                self.stats.max_send_gap = max(self.stats.max_send_gap, due.gap)
+            self._emit(self.observer.on_setpoint, now, due.setpoint, due.late)
+
+    def _send_heartbeats(self) -> None:
+        msg = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                                0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+        for endpoint in self._endpoints:
+            self.stats.heartbeats_sent += endpoint.broadcast(msg)
+
+    def _housekeeping(self, now: float) -> None:
+        for v, state in self._states.items():
+            event = state.check_link(now, self.config.heartbeat_timeout, self._listening_since)
+            if event is not None:
+                self._emit(self.observer.on_event, event)
+                self._notify()
+            self._deliver(self._taggers[v].release(now))
+        for snapshot in self._telemetry.flush(self._states, now):
+            self._emit(self.observer.on_telemetry, snapshot)
+        s = self.stats
+        s.elapsed = now - self._t0
+        s.messages_in = sum(e.messages_in for e in self._endpoints)
+        s.messages_out = sum(e.messages_out for e in self._endpoints)
+        s.bad_frames = sum(e.bad_frames for e in self._endpoints)
+        s.messages_in_by_vehicle = {v: st.messages_in for v, st in self._states.items()}
+
+    # ------------------------------------------------------------- queries
+    def _state(self, vehicle: int) -> VehicleState:
+        try:
+            return self._states[vehicle]
+        except KeyError:
+            raise ParameterError("vehicle", "Fleet", f"one of {self.vehicle_ids}", vehicle) from None
+
+    def telemetry(self, vehicle: int) -> Telemetry | None:
+        """Latest snapshot of ``vehicle`` in the mission frame, or None before position and origin are known."""
+        return self._telemetry.snapshot(self._state(vehicle), self.clock.now())
+
+    def is_lost(self, vehicle: int) -> bool:
+        """True while ``vehicle`` has sent no heartbeat for ``heartbeat_timeout``."""
+        return self._state(vehicle).lost
+
+    @property
+    def lost(self) -> set[int]:
+        """System ids of the vehicles currently lost."""
+        return {v for v, s in self._states.items() if s.lost}
+
+    def state(self, vehicle: int) -> VehicleState:
+        """The raw per-vehicle state (mode, armed, landed state, home, origin, history)."""
+        return self._state(vehicle)
+
+    def subscribe(self, vehicle: int, msg_type: str | None,
+                  handler: Callable[[mavlink.MAVLink_message, float], None]) -> None:
+        """Tap raw messages: ``handler(msg, now)`` for each ``msg_type`` (None: all) from ``vehicle``.
+
+        Handlers run in the reader task after the link's own processing and must not block.
+        """
+        self._state(vehicle)
+        self._router.subscribe(vehicle, msg_type, handler)
+
+    def drain_readings(self) -> list[Reading]:
+        """All telemetry-tagged readings since the previous call, in arrival order."""
+        out, self._readings = self._readings, []
+        return out
+
+    # ------------------------------------------------------------- waiting
+    async def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        """Wait until ``predicate()`` holds; False if ``timeout`` clock seconds pass first.
+
+        The predicate is re-checked after every message that updates vehicle state
+        (and at least every 0.25 s), so it can read :meth:`telemetry` or :meth:`state`.
+        """
+        deadline = self.clock.now() + timeout
+        loop = asyncio.get_running_loop()
+        while not predicate():
+            remaining = deadline - self.clock.now()
+            if remaining <= 0:
+                return False
+            fut: asyncio.Future[None] = loop.create_future()
+            self._waiters.add(fut)
+            try:
+                await asyncio.wait({fut}, timeout=self.clock.real_seconds(min(remaining, 0.25)))
+            finally:
+                self._waiters.discard(fut)
+        return True
+
+    # ------------------------------------------------------------- streaming
+    def set_target(self, setpoint: Setpoint) -> None:
+        """Stream ``setpoint`` to its vehicle (non-blocking) until changed or hold/land/rtl.
+
+        Raises
+        ------
+        ProtocolViolation
+            If the vehicle's local origin is not known yet (see :meth:`wait_connected`).
+        """
+        state = self._state(setpoint.vehicle)
+        for name in ("north", "east", "down"):
+            if not math.isfinite(getattr(setpoint, name)):
+                raise ParameterError(name, "Setpoint", "a finite float", getattr(setpoint, name))
+        transform = state.transform
+        if transform is None:
+            raise ProtocolViolation(f"vehicle {setpoint.vehicle}: local origin unknown; "
+                                    "call wait_connected first")
+        self._streams.set(setpoint, transform, self.clock.now())

@@ -1,0 +1,133 @@
+"""Telemetry-tagged readings: NAMED_VALUE_FLOAT values tagged with the interpolated position at their time.
+
+Policy (hold, then interpolate)
+-------------------------------
+A reading carries ``time_boot_ms`` on the same vehicle clock as LOCAL_POSITION_NED.
+Its position is the linear interpolation between the two position samples that
+bracket that time. A reading newer than the newest position is *held* until the
+next position arrives (one position period, 1/30 s on PX4's onboard link), then
+interpolated. So, for a trajectory whose acceleration is bounded by ``a_max`` and
+speed by ``v_max``, sampled every ``T`` seconds with millisecond timestamps, the
+tagging error is at most ``a_max T^2 / 8 + v_max * 0.5 ms`` (linear-interpolation
+remainder plus timestamp rounding): 0.6 mm + 5 mm for a_max = 4 m/s^2,
+v_max = 10 m/s, T = 1/30 s; 5 mm + 5 mm at T = 0.1 s (the built-in simulator
+sends one position per tick, 0.1 s of sim time at high speed-ups). A velocity
+jump ``dv`` inside one period (touchdown) adds ``dv T / 4``. The vehicle origin
+travels as 1e-7 deg / mm (GPS_GLOBAL_ORIGIN), a constant offset below 7 mm.
+
+Only when no newer position arrives within ``hold_timeout`` (controller seconds,
+a stalled stream) is a held reading tagged by extrapolating the newest sample
+with its velocity (counted in :attr:`TaggerStats.extrapolated`; error then grows
+as ``a_max dt^2 / 2``). A reading older than the stored history is tagged with
+the oldest sample (counted in :attr:`TaggerStats.stale`). Readings that arrive
+before the vehicle's local origin is known cannot be placed in the mission frame;
+they are held for ``hold_timeout`` and then dropped (:attr:`TaggerStats.dropped`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ecfleet.fleet.codec import mavlink
+from ecfleet.fleet.frames import LocalTransform
+from ecfleet.fleet.records import Reading
+from ecfleet.fleet.state import VehicleState
+
+__all__ = ["ReadingTagger", "TaggerStats"]
+
+
+@dataclass
+class TaggerStats:
+    """Counters of one tagger: readings tagged, and the exceptional paths taken."""
+
+    tagged: int = 0
+    held: int = 0
+    extrapolated: int = 0
+    stale: int = 0
+    dropped: int = 0
+
+
+@dataclass(slots=True)
+class _Pending:
+    time_boot_ms: int
+    value: float
+    name: str
+    received: float
+
+
+class ReadingTagger:
+    """Turns one vehicle's NAMED_VALUE_FLOAT messages into mission-frame :class:`Reading` records.
+
+    Parameters
+    ----------
+    state : VehicleState
+        The vehicle's state; its position history and local transform are read.
+    hold_timeout : float
+        Controller seconds a reading may wait for a newer position before it is
+        extrapolated (or, without a known origin, dropped).
+    """
+
+    def __init__(self, state: VehicleState, hold_timeout: float = 0.25) -> None:
+        self.state = state
+        self.hold_timeout = float(hold_timeout)
+        self.stats = TaggerStats()
+        self._pending: list[_Pending] = []
+
+    @property
+    def pending(self) -> int:
+        """Readings waiting for a newer position."""
+        return len(self._pending)
+
+    def add(self, msg: mavlink.MAVLink_message, now: float) -> list[Reading]:
+        """Accept one NAMED_VALUE_FLOAT received at ``now``; return the readings now taggable."""
+        name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else str(msg.name)
+        self._pending.append(_Pending(int(msg.time_boot_ms), float(msg.value), name, now))
+        out = self.release(now)
+        if self._pending and self._pending[-1].received == now:
+            self.stats.held += 1
+        return out
+
+    def release(self, now: float) -> list[Reading]:
+        """Tag every pending reading that has a bracketing position or has waited too long.
+
+        Call after each new position and periodically (the fleet's streaming loop does).
+        """
+        if not self._pending:
+            return []
+        history = self.state.history
+        transform = self.state.transform
+        expired = [p.received + self.hold_timeout < now for p in self._pending]
+        if transform is None or history.n == 0:
+            keep = [p for p, e in zip(self._pending, expired, strict=True) if not e]
+            self.stats.dropped += len(self._pending) - len(keep)
+            self._pending = keep
+            return []
+        newest = history.latest[0]
+        ready = [p for p, e in zip(self._pending, expired, strict=True) if e or p.time_boot_ms <= newest]
+        if not ready:
+            return []
+        self._pending = [p for p, e in zip(self._pending, expired, strict=True)
+                         if not (e or p.time_boot_ms <= newest)]
+        return self._tag(ready, transform)
+
+    def _tag(self, ready: list[_Pending], transform: LocalTransform) -> list[Reading]:
+        history = self.state.history
+        t = np.array([p.time_boot_ms for p in ready], dtype=np.float64)
+        local = history.interpolate(t)
+        latest = history.latest
+        ahead = t > latest[0]
+        if ahead.any():
+            # Stalled position stream: extrapolate with the newest velocity.
+            dt = (t[ahead] - latest[0]) * 1e-3
+            local[ahead] = latest[1:4] + dt[:, None] * latest[4:7]
+            self.stats.extrapolated += int(ahead.sum())
+        self.stats.stale += int((t < history.samples[0, 0]).sum())
+        ned = transform.to_mission(local)
+        self.stats.tagged += len(ready)
+        vehicle = self.state.system_id
+        return [
+            Reading(vehicle, p.value, p.time_boot_ms, p.received, float(n), float(e), float(d), p.name)
+            for p, (n, e, d) in zip(ready, ned.tolist(), strict=True)
+        ]

@@ -1,0 +1,176 @@
+"""Vehicle commands of the fleet link: pre-flight wait, arm, take off, offboard, hold, land, return."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING
+
+from ecfleet.fleet.clock import ScaledClock
+from ecfleet.fleet.codec import mavlink
+from ecfleet.fleet.commands import CommandSender, command_long
+from ecfleet.fleet.config import FleetConfig
+from ecfleet.fleet.errors import CommandRejected, LinkTimeout, ProtocolViolation
+from ecfleet.fleet.px4 import MODES
+from ecfleet.fleet.records import Setpoint
+from ecfleet.fleet.router import Endpoint
+from ecfleet.fleet.state import VehicleState
+from ecfleet.fleet.streaming import SetpointStreams
+
+__all__ = ["FleetCommands"]
+
+FORCE_DISARM = 21196.0
+# PX4 asks for a stream of at least a second before it accepts OFFBOARD (reference 1.1).
+OFFBOARD_PRESTREAM = 1.0
+OFFBOARD_ATTEMPTS = 5
+OFFBOARD_BACKOFF = 0.5
+REQUEST_INTERVAL = 1.0
+
+
+class FleetCommands:
+    """The command verbs of :class:`ecfleet.fleet.link.Fleet` (a mixin; the link supplies the state).
+
+    Every verb sends through the command protocol (ACK matched on (vehicle, command),
+    bounded retries) and then confirms its effect from a newer heartbeat.
+    """
+
+    config: FleetConfig
+    clock: ScaledClock
+    _commands: CommandSender
+    _streams: SetpointStreams
+    _endpoint_of: dict[int, Endpoint]
+    vehicle_ids: list[int]
+
+    if TYPE_CHECKING:  # provided by Fleet
+        def _state(self, vehicle: int) -> VehicleState: ...
+        def _send(self, vehicle: int, msg: mavlink.MAVLink_message) -> bool: ...
+        def set_target(self, setpoint: Setpoint) -> None: ...
+        async def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool: ...
+
+    async def _confirm(self, vehicle: int, predicate: Callable[[VehicleState], bool], what: str,
+                       since: float) -> None:
+        """Wait for a heartbeat newer than ``since`` whose state satisfies ``predicate``."""
+        state = self._state(vehicle)
+
+        def ok() -> bool:
+            return state.last_heartbeat is not None and state.last_heartbeat >= since and predicate(state)
+
+        timeout = self.config.heartbeat_timeout
+        if not await self.wait_until(ok, timeout):
+            raise LinkTimeout(f"{what} (heartbeat shows mode {state.mode}, armed={state.armed})",
+                              timeout, vehicle)
+
+    async def wait_connected(self, timeout: float, vehicles: Iterable[int] | None = None) -> None:
+        """Pre-flight: wait until every vehicle heartbeats and has position, home and origin.
+
+        Missing HOME_POSITION / GPS_GLOBAL_ORIGIN are requested (REQUEST_MESSAGE) once a second.
+
+        Raises
+        ------
+        LinkTimeout
+            Naming each vehicle and what it still lacks.
+        """
+        ids = list(self.vehicle_ids if vehicles is None else vehicles)
+        states = [self._state(v) for v in ids]
+        deadline = self.clock.now() + timeout
+        while True:
+            missing = {s.system_id: s.missing() for s in states if s.missing()}
+            if not missing:
+                return
+            remaining = deadline - self.clock.now()
+            if remaining <= 0:
+                detail = "; ".join(f"vehicle {v} lacks {', '.join(m)}" for v, m in missing.items())
+                raise LinkTimeout(f"pre-flight state ({detail})", timeout)
+            self._request_missing(missing)
+            await self.wait_until(lambda: not any(s.missing() for s in states),
+                                   min(REQUEST_INTERVAL, remaining))
+
+    def _request_missing(self, missing: dict[int, list[str]]) -> None:
+        wanted = {"home": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+                  "origin": mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN}
+        for v, items in missing.items():
+            for item in items:
+                if item in wanted and self._endpoint_of[v].knows(v):
+                    # Fire-and-forget on purpose: the answer is the message itself, not the ACK.
+                    self._send(v, command_long(v, mavlink.MAV_CMD_REQUEST_MESSAGE, [wanted[item]]))
+
+    async def arm(self, vehicle: int) -> None:
+        """Arm ``vehicle``; returns once its heartbeat shows it armed."""
+        since = self.clock.now()
+        await self._commands.send(vehicle, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
+        await self._confirm(vehicle, lambda s: s.armed, "armed", since)
+
+    async def disarm(self, vehicle: int, force: bool = False) -> None:
+        """Disarm ``vehicle`` (``force`` also in the air); returns once its heartbeat shows it disarmed."""
+        since = self.clock.now()
+        params = [0.0, FORCE_DISARM] if force else [0.0]
+        await self._commands.send(vehicle, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, params)
+        await self._confirm(vehicle, lambda s: not s.armed, "disarmed", since)
+
+    async def takeoff(self, vehicle: int, altitude: float) -> None:
+        """Take off to ``altitude`` metres above home.
+
+        Returns once the command is accepted and the heartbeat shows TAKEOFF or HOLD
+        (not when the altitude is reached). NAV_TAKEOFF param7 is an AMSL altitude
+        (PX4), computed from the vehicle's HOME_POSITION.
+        """
+        state = self._state(vehicle)
+        if state.home is None:
+            raise ProtocolViolation(f"vehicle {vehicle}: home position unknown; call wait_connected first")
+        amsl = state.home.geodetic.altitude + float(altitude)
+        since = self.clock.now()
+        await self._commands.send(vehicle, mavlink.MAV_CMD_NAV_TAKEOFF,
+                                  [math.nan] * 6 + [amsl])
+        await self._confirm(vehicle, lambda s: s.mode in ("TAKEOFF", "HOLD"), "TAKEOFF or HOLD mode", since)
+
+    async def _set_mode(self, vehicle: int, mode: str) -> int:
+        main, sub = MODES[mode]
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self._state(vehicle).armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        return await self._commands.request(vehicle, mavlink.MAV_CMD_DO_SET_MODE,
+                                            [float(base), float(main), float(sub)])
+
+    async def start_offboard(self, setpoint: Setpoint) -> None:
+        """Stream ``setpoint`` for at least a second, then switch its vehicle to OFFBOARD.
+
+        DO_SET_MODE is retried with a back-off while the vehicle answers
+        TEMPORARILY_REJECTED; returns once the heartbeat shows OFFBOARD.
+        """
+        vehicle = setpoint.vehicle
+        self.set_target(setpoint)
+        started = self._streams.started(vehicle)
+        assert started is not None
+        await self.clock.sleep_until(started + OFFBOARD_PRESTREAM + self._streams.period)
+        for attempt in range(1, OFFBOARD_ATTEMPTS + 1):
+            since = self.clock.now()
+            result = await self._set_mode(vehicle, "OFFBOARD")
+            if result == mavlink.MAV_RESULT_ACCEPTED:
+                await self._confirm(vehicle, lambda s: s.mode == "OFFBOARD", "OFFBOARD mode", since)
+                return
+            if result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED or attempt == OFFBOARD_ATTEMPTS:
+                raise CommandRejected(vehicle, mavlink.MAV_CMD_DO_SET_MODE, result, "DO_SET_MODE")
+            await self.clock.sleep(OFFBOARD_BACKOFF * attempt)
+
+    async def hold(self, vehicle: int) -> None:
+        """Switch ``vehicle`` to HOLD and stop its setpoint stream."""
+        await self._mode_command(vehicle, "HOLD", None)
+
+    async def land(self, vehicle: int) -> None:
+        """Command NAV_LAND and stop the stream; returns once the heartbeat shows LAND."""
+        await self._mode_command(vehicle, "LAND", mavlink.MAV_CMD_NAV_LAND)
+
+    async def rtl(self, vehicle: int) -> None:
+        """Command NAV_RETURN_TO_LAUNCH and stop the stream; returns once the heartbeat shows RTL."""
+        await self._mode_command(vehicle, "RTL", mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+
+    async def _mode_command(self, vehicle: int, mode: str, command: int | None) -> None:
+        since = self.clock.now()
+        if command is None:
+            result = await self._set_mode(vehicle, mode)
+            if result != mavlink.MAV_RESULT_ACCEPTED:
+                raise CommandRejected(vehicle, mavlink.MAV_CMD_DO_SET_MODE, result, "DO_SET_MODE")
+        else:
+            await self._commands.send(vehicle, command, [])
+        self._streams.stop(vehicle)
+        await self._confirm(vehicle, lambda s: s.mode == mode, f"{mode} mode", since)

@@ -1,0 +1,287 @@
+"""Sans-I/O per-vehicle state: heartbeat, mode, armed, landed, home, origin and a position history."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ecfleet.fleet import px4
+from ecfleet.fleet.codec import mavlink
+from ecfleet.fleet.frames import Geodetic, LocalTransform, MissionFrame
+from ecfleet.fleet.records import FleetEvent
+
+__all__ = ["LANDED_STATES", "PositionHistory", "VehicleState"]
+
+LANDED_STATES = {
+    mavlink.MAV_LANDED_STATE_UNDEFINED: "UNDEFINED",
+    mavlink.MAV_LANDED_STATE_ON_GROUND: "ON_GROUND",
+    mavlink.MAV_LANDED_STATE_IN_AIR: "IN_AIR",
+    mavlink.MAV_LANDED_STATE_TAKEOFF: "TAKEOFF",
+    mavlink.MAV_LANDED_STATE_LANDING: "LANDING",
+}
+
+# A time_boot_ms this far behind the newest sample means the vehicle rebooted.
+REBOOT_JUMP_MS = 10_000
+
+
+class PositionHistory:
+    """Time-sorted buffer of the latest LOCAL_POSITION_NED samples of one vehicle.
+
+    Rows are ``[time_boot_ms, x, y, z, vx, vy, vz]`` in the vehicle's local NED
+    frame (metres, m/s). Samples arriving out of order are inserted at their
+    place; exact duplicates of a time are dropped; a time far behind the newest
+    sample (a reboot) clears the buffer.
+
+    Parameters
+    ----------
+    capacity : int
+        Samples kept (at 30 Hz, 64 samples are about 2 s).
+    """
+
+    def __init__(self, capacity: int = 64) -> None:
+        self._data = np.empty((capacity, 7))
+        self.n = 0
+        self.out_of_order = 0
+
+    @property
+    def capacity(self) -> int:
+        """Maximum number of samples kept."""
+        return self._data.shape[0]
+
+    @property
+    def samples(self) -> NDArray[np.float64]:
+        """The stored samples, oldest first, shape (n, 7) (a view; do not modify)."""
+        return self._data[: self.n]
+
+    @property
+    def latest(self) -> NDArray[np.float64] | None:
+        """The newest sample, shape (7,), or None."""
+        return self._data[self.n - 1] if self.n else None
+
+    def add(self, time_boot_ms: int, position: tuple[float, float, float],
+            velocity: tuple[float, float, float]) -> bool:
+        """Insert one sample; return True if it became the newest."""
+        row = (float(time_boot_ms), *position, *velocity)
+        if self.n and time_boot_ms < self._data[self.n - 1, 0] - REBOOT_JUMP_MS:
+            self.n = 0
+        if self.n == 0 or time_boot_ms > self._data[self.n - 1, 0]:
+            if self.n == self.capacity:
+                self._data[:-1] = self._data[1:]
+                self.n -= 1
+            self._data[self.n] = row
+            self.n += 1
+            return True
+        times = self._data[: self.n, 0]
+        i = int(np.searchsorted(times, time_boot_ms))
+        if i < self.n and times[i] == time_boot_ms:
+            return False
+        self.out_of_order += 1
+        if i == 0 and self.n == self.capacity:
+            return False  # older than everything we keep
+        if self.n == self.capacity:  # drop the oldest sample to make room below ``i``
+            self._data[: i - 1] = self._data[1:i].copy()
+            self._data[i - 1] = row
+            return False
+        self._data[i + 1 : self.n + 1] = self._data[i : self.n].copy()
+        self._data[i] = row
+        self.n += 1
+        return False
+
+    def interpolate(self, time_boot_ms: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Local positions at the given times by linear interpolation, shape (m, 3).
+
+        Times outside the stored span are clamped to the first / last sample; the
+        caller decides whether that is acceptable (see :mod:`ecfleet.fleet.readings`).
+        """
+        s = self.samples
+        t = np.asarray(time_boot_ms, dtype=np.float64)
+        if self.n == 1:
+            return np.repeat(s[:1, 1:4], t.size, axis=0)
+        return np.column_stack([np.interp(t, s[:, 0], s[:, k]) for k in (1, 2, 3)])
+
+
+@dataclass
+class Home:
+    """HOME_POSITION: geodetic home and its coordinates in the vehicle's local frame (metres)."""
+
+    geodetic: Geodetic
+    local: tuple[float, float, float]
+
+
+class VehicleState:
+    """What the controller knows about one vehicle, updated message by message.
+
+    Parameters
+    ----------
+    system_id : int
+        The vehicle's MAVLink system id.
+    frame : MissionFrame
+        The shared mission frame, to convert local positions once the origin is known.
+    history : int
+        Position samples kept for tagging readings.
+    """
+
+    def __init__(self, system_id: int, frame: MissionFrame, history: int = 64) -> None:
+        self.system_id = system_id
+        self.frame = frame
+        self.history = PositionHistory(history)
+        self.last_heartbeat: float | None = None
+        self.custom_mode: int | None = None
+        self.mode = "UNKNOWN"
+        self.armed = False
+        self.landed_state = "UNDEFINED"
+        self.home: Home | None = None
+        self.gps_origin: Geodetic | None = None
+        self.global_position: Geodetic | None = None
+        self.position_time: float | None = None
+        self.lost = False
+        self.messages_in = 0
+        self.first_message: float | None = None
+        self._transform: LocalTransform | None = None
+
+    # ----------------------------------------------------------------- queries
+    @property
+    def origin(self) -> Geodetic | None:
+        """Geodetic origin of the local NED frame: GPS_GLOBAL_ORIGIN, else derived from HOME_POSITION."""
+        if self.gps_origin is not None:
+            return self.gps_origin
+        if self.home is not None:
+            x, y, z = self.home.local
+            h = self.home.geodetic
+            # Home sits at local (x, y, z), so the origin is home displaced by -(x, y, z).
+            return MissionFrame(h).to_geodetic(-x, -y, -z)
+        return None
+
+    @property
+    def transform(self) -> LocalTransform | None:
+        """Local-to-mission rigid map, once the origin is known."""
+        if self._transform is None:
+            origin = self.origin
+            if origin is not None:
+                self._transform = self.frame.transform(origin)
+        return self._transform
+
+    @property
+    def position_valid(self) -> bool:
+        """True once at least one LOCAL_POSITION_NED arrived."""
+        return self.history.n > 0
+
+    def heartbeat_age(self, now: float) -> float:
+        """Seconds since the last heartbeat (inf if none)."""
+        return float("inf") if self.last_heartbeat is None else now - self.last_heartbeat
+
+    def missing(self) -> list[str]:
+        """What a pre-flight check still lacks: 'heartbeat', 'position', 'home', 'origin'."""
+        out = []
+        if self.last_heartbeat is None or self.lost:
+            out.append("heartbeat")
+        if not self.position_valid:
+            out.append("position")
+        if self.home is None:
+            out.append("home")
+        if self.origin is None:
+            out.append("origin")
+        return out
+
+    # ----------------------------------------------------------------- updates
+    def feed(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+        """Update from one message of this vehicle; return the events it causes.
+
+        Handles HEARTBEAT (autopilot component only), LOCAL_POSITION_NED,
+        HOME_POSITION, GPS_GLOBAL_ORIGIN, EXTENDED_SYS_STATE, GLOBAL_POSITION_INT
+        and STATUSTEXT; other types only count as traffic.
+        """
+        self.messages_in += 1
+        if self.first_message is None:
+            self.first_message = now
+        handler = _HANDLERS.get(msg.get_type())
+        return handler(self, msg, now) if handler is not None else []
+
+    def _on_heartbeat(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+        if msg.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1 or msg.type == mavlink.MAV_TYPE_GCS:
+            return []
+        events: list[FleetEvent] = []
+        self.last_heartbeat = now
+        if self.lost:
+            self.lost = False
+            events.append(FleetEvent(now, "info", "vehicle_recovered",
+                                     f"vehicle {self.system_id}: heartbeat back", self.system_id))
+        self.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        if msg.custom_mode != self.custom_mode:
+            old = self.mode
+            self.custom_mode = msg.custom_mode
+            self.mode = px4.mode_name(msg.custom_mode)
+            events.append(FleetEvent(now, "info", "mode",
+                                     f"vehicle {self.system_id}: mode {old} -> {self.mode}", self.system_id))
+        return events
+
+    def check_link(self, now: float, timeout: float, listening_since: float = -math.inf) -> FleetEvent | None:
+        """Mark the vehicle lost once no heartbeat arrived for ``timeout`` seconds.
+
+        Silence is counted from the later of the last heartbeat and ``listening_since``
+        (when the controller resumed after a stall of its own, during which datagrams
+        queued up unread).
+        """
+        if self.lost or self.last_heartbeat is None:
+            return None
+        silent = now - max(self.last_heartbeat, listening_since)
+        if silent <= timeout:
+            return None
+        self.lost = True
+        return FleetEvent(now, "warning", "vehicle_lost",
+                          f"vehicle {self.system_id}: no heartbeat for {now - self.last_heartbeat:.1f} s",
+                          self.system_id)
+
+    def _on_local_position(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+        if self.history.add(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)):
+            self.position_time = now
+        return []
+
+    def _on_home(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+        home = Home(Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3),
+                    (float(msg.x), float(msg.y), float(msg.z)))
+        changed = self.home is not None and home != self.home
+        self.home = home
+        if self.gps_origin is None:
+            self._transform = None
+        if changed:
+            return [FleetEvent(now, "info", "home", f"vehicle {self.system_id}: home changed",
+                               self.system_id)]
+        return []
+
+    def _on_origin(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+        origin = Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        if origin != self.gps_origin:
+            self.gps_origin = origin
+            self._transform = None
+        return []
+
+    def _on_extended_state(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+        self.landed_state = LANDED_STATES.get(msg.landed_state, "UNDEFINED")
+        return []
+
+    def _on_global_position(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+        self.global_position = Geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+        return []
+
+    def _on_statustext(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+        level = "warning" if msg.severity <= mavlink.MAV_SEVERITY_WARNING else "info"
+        text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else str(msg.text)
+        return [FleetEvent(now, level, "statustext", f"vehicle {self.system_id}: {text}", self.system_id)]
+
+
+_HANDLERS = {
+    "HEARTBEAT": VehicleState._on_heartbeat,
+    "LOCAL_POSITION_NED": VehicleState._on_local_position,
+    "HOME_POSITION": VehicleState._on_home,
+    "GPS_GLOBAL_ORIGIN": VehicleState._on_origin,
+    "EXTENDED_SYS_STATE": VehicleState._on_extended_state,
+    "GLOBAL_POSITION_INT": VehicleState._on_global_position,
+    "STATUSTEXT": VehicleState._on_statustext,
+}
+
+#: Message types :meth:`VehicleState.feed` acts on.
+STATE_MESSAGES = tuple(_HANDLERS)

@@ -1,0 +1,168 @@
+"""Sans-I/O vehicle state and reading tagging, fed with MAVLink messages built here."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ecfleet.fleet import px4
+from ecfleet.fleet.codec import mavlink
+from ecfleet.fleet.frames import Geodetic, MissionFrame
+from ecfleet.fleet.readings import ReadingTagger
+from ecfleet.fleet.state import PositionHistory, VehicleState
+
+ORIGIN = Geodetic(45.4064, 11.8768, 30.0)
+
+
+def _msg(msg: mavlink.MAVLink_message, sysid: int = 1, compid: int = 1) -> mavlink.MAVLink_message:
+    """Round-trip through the wire so source ids are set as they are on received messages."""
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    out = mavlink.MAVLink(None)
+    return out.parse_buffer(msg.pack(mav))[0]
+
+
+def heartbeat(mode: str, armed: bool, compid: int = 1) -> mavlink.MAVLink_message:
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return _msg(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
+                                                  px4.custom_mode_for(mode), 4, 3), compid=compid)
+
+
+def local_position(t_ms: int, p: np.ndarray, v: np.ndarray) -> mavlink.MAVLink_message:
+    return _msg(mavlink.MAVLink_local_position_ned_message(t_ms, *map(float, p), *map(float, v)))
+
+
+def origin_msg(g: Geodetic) -> mavlink.MAVLink_message:
+    return _msg(mavlink.MAVLink_gps_global_origin_message(round(g.latitude * 1e7), round(g.longitude * 1e7),
+                                                          round(g.altitude * 1e3), 0))
+
+
+def reading(t_ms: int, value: float) -> mavlink.MAVLink_message:
+    return _msg(mavlink.MAVLink_named_value_float_message(t_ms, b"FIELD", value))
+
+
+def _line(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A straight constant-velocity path: start point (3,) and velocity (3,) m/s."""
+    return rng.uniform(-50, 50, 3), rng.uniform(-8, 8, 3)
+
+
+def test_history_interpolation_is_exact_on_a_straight_line(rng: np.random.Generator) -> None:
+    p0, v = _line(rng)
+    h = PositionHistory(64)
+    times = np.cumsum(rng.integers(20, 50, size=40))
+    for t in times:
+        h.add(int(t), tuple(p0 + v * t / 1000.0), tuple(v))
+    query = rng.uniform(times[0], times[-1], size=25)
+    expected = p0 + np.outer(query / 1000.0, v)
+    assert np.allclose(h.interpolate(query), expected, atol=1e-9)
+
+
+def test_history_out_of_order_and_duplicates(rng: np.random.Generator) -> None:
+    h = PositionHistory(16)
+    times = rng.permutation(np.arange(0, 30) * 33)
+    for t in times:
+        h.add(int(t), (t * 1.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    h.add(int(times[-1]), (1e9, 0.0, 0.0), (0.0, 0.0, 0.0))  # duplicate time: dropped
+    s = h.samples
+    assert h.n == 16
+    assert np.all(np.diff(s[:, 0]) > 0)
+    assert np.array_equal(s[:, 0], s[:, 1])  # every kept row is the one added for its time
+    assert h.out_of_order > 0
+
+
+def test_history_clears_on_reboot() -> None:
+    h = PositionHistory(8)
+    for t in range(100_000, 100_400, 33):
+        h.add(t, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0))
+    assert h.add(50, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert h.n == 1 and h.latest[0] == 50
+
+
+def _state_with_origin(rng: np.random.Generator) -> tuple[VehicleState, MissionFrame, np.ndarray]:
+    frame = MissionFrame(ORIGIN)
+    spawn = rng.uniform(-100, 100, 2)
+    state = VehicleState(3, frame)
+    state.feed(origin_msg(frame.to_geodetic(spawn[0], spawn[1], 0.0)), 0.0)
+    return state, frame, spawn
+
+
+def test_readings_tagged_exactly_on_a_straight_line(rng: np.random.Generator) -> None:
+    state, frame, _ = _state_with_origin(rng)
+    tagger = ReadingTagger(state)
+    p0, v = _line(rng)
+    out = []
+    for k in range(58):
+        t_pos = 1000 + 33 * k
+        state.feed(local_position(t_pos, p0 + v * t_pos / 1000.0, v), k * 0.033)
+        out += tagger.release(k * 0.033)
+        if k % 7 == 3:  # a reading stamped between this position and the next: held until then
+            t_read = t_pos + int(rng.integers(1, 33))
+            out += tagger.add(reading(t_read, float(k)), k * 0.033)
+    assert tagger.stats.held == len(out) > 5
+    assert tagger.pending == 0 and tagger.stats.extrapolated == 0
+    origin = state.origin
+    for r in out:
+        local = p0 + v * r.time_boot_ms / 1000.0
+        # Tag accuracy bound from the float32 wire encoding of LOCAL_POSITION_NED (~1e-5 m at 100 m).
+        assert (r.north, r.east, r.down) == pytest.approx(frame.local_to_mission(origin, *local), abs=1e-4)
+        assert r.vehicle == 3 and r.name == "FIELD"
+
+
+def test_readings_out_of_order_and_extrapolation(rng: np.random.Generator) -> None:
+    state, frame, spawn = _state_with_origin(rng)
+    tagger = ReadingTagger(state, hold_timeout=0.25)
+    p0, v = _line(rng)
+    for t_pos in (1000, 1100, 1033, 1066):  # positions arrive out of order
+        state.feed(local_position(t_pos, p0 + v * t_pos / 1000.0, v), 1.0)
+    late = tagger.add(reading(1050, 1.0), 1.0)  # older than the newest position: tagged at once
+    assert len(late) == 1
+    expected = frame.local_to_mission(state.origin, *(p0 + v * 1.05))
+    assert (late[0].north, late[0].east, late[0].down) == pytest.approx(expected, abs=1e-4)
+    assert tagger.add(reading(1120, 2.0), 1.0) == []  # newer than every position: held
+    assert tagger.release(1.2) == []
+    [ahead] = tagger.release(1.3)  # no position within hold_timeout: extrapolated with the velocity
+    expected = frame.local_to_mission(state.origin, *(p0 + v * 1.12))
+    assert (ahead.north, ahead.east, ahead.down) == pytest.approx(expected, abs=1e-3)
+    assert tagger.stats.extrapolated == 1
+
+
+def test_readings_without_origin_are_dropped_after_the_hold(rng: np.random.Generator) -> None:
+    state = VehicleState(1, MissionFrame(ORIGIN))
+    tagger = ReadingTagger(state, hold_timeout=0.25)
+    state.feed(local_position(100, np.zeros(3), np.zeros(3)), 0.0)
+    assert tagger.add(reading(100, 1.0), 0.0) == []
+    assert tagger.release(0.5) == [] and tagger.stats.dropped == 1 and tagger.pending == 0
+
+
+def test_state_mode_armed_link_events() -> None:
+    state = VehicleState(1, MissionFrame(ORIGIN))
+    events = state.feed(heartbeat("HOLD", armed=False), 0.0)
+    assert [e.kind for e in events] == ["mode"] and state.mode == "HOLD" and not state.armed
+    assert state.feed(heartbeat("HOLD", armed=True), 1.0) == [] and state.armed
+    assert state.feed(heartbeat("OFFBOARD", armed=True, compid=191), 1.5) == []  # not the autopilot
+    assert state.mode == "HOLD"
+    assert state.check_link(3.9, timeout=3.0) is None
+    lost = state.check_link(4.1, timeout=3.0)
+    assert lost is not None and lost.kind == "vehicle_lost" and lost.level == "warning" and state.lost
+    assert state.check_link(5.0, timeout=3.0) is None  # reported once
+    kinds = [e.kind for e in state.feed(heartbeat("OFFBOARD", armed=True), 5.5)]
+    assert kinds == ["vehicle_recovered", "mode"] and not state.lost and state.mode == "OFFBOARD"
+    text = _msg(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING, b"Failsafe: offboard lost"))
+    [event] = state.feed(text, 6.0)
+    assert event.kind == "statustext" and "offboard lost" in event.message and event.level == "warning"
+
+
+def test_state_missing_items_and_origin_from_home(rng: np.random.Generator) -> None:
+    frame = MissionFrame(ORIGIN)
+    state = VehicleState(2, frame)
+    assert state.missing() == ["heartbeat", "position", "home", "origin"]
+    state.feed(heartbeat("HOLD", armed=False), 0.0)
+    state.feed(local_position(10, np.zeros(3), np.zeros(3)), 0.0)
+    home_local = rng.uniform(-5, 5, 3)
+    home = frame.to_geodetic(20.0, 30.0, 0.0)
+    state.feed(_msg(mavlink.MAVLink_home_position_message(
+        round(home.latitude * 1e7), round(home.longitude * 1e7), round(home.altitude * 1e3),
+        *map(float, home_local), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)), 0.0)
+    assert state.missing() == []
+    # Without GPS_GLOBAL_ORIGIN the origin is home displaced by -home.local.
+    n, e, d = frame.from_geodetic(state.origin)
+    assert (n, e, d) == pytest.approx((20.0 - home_local[0], 30.0 - home_local[1], -home_local[2]), abs=0.02)
