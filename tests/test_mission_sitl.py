@@ -74,9 +74,10 @@ class Sim:
         return self.proc.wait(10)
 
 
-def run_mission(path: Path, out: Path, timeout: float = 400) -> tuple[dict, subprocess.CompletedProcess[str]]:
+def run_mission(path: Path, out: Path, seed: int, timeout: float = 400) -> tuple[dict, subprocess.CompletedProcess[str]]:
     proc = subprocess.run(
-        CLI + ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out), "--json", "--quiet"],
+        CLI + ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out), "--json", "--quiet",
+               "--seed", str(seed)],
         capture_output=True, text=True, timeout=timeout, check=False,
     )
     assert proc.stdout.strip(), proc.stderr[-3000:]
@@ -91,18 +92,8 @@ def final_telemetry(reader: MissionLogReader, vehicles: list[int]) -> dict[int, 
     return last
 
 
-def test_paper_mission_over_mavlink(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
-    base = free_base_port(4, rng)
-    path = mission_file(tmp_path, base, 4, extra=f"\n# seed {seed}\n")
-    sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
-    try:
-        summary, proc = run_mission(path, tmp_path / "out")
-    finally:
-        assert sim.stop() == 0, (tmp_path / "sim.log").read_text()[-2000:]
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert summary["completed"] and summary["iterations_to_phase2"] is not None
-    assert summary["coverage_cost_ratio"] < 1.2
-    assert summary["vehicles_lost"] == []
+def _check_log(summary: dict, vehicles: list[int]) -> None:
+    """Readings used == measurements logged; every setpoint inside the domain; all landed and disarmed."""
     log = Path(summary["log_path"])
     assert log.exists() and not log.with_suffix(".mcap.part").exists()
     with MissionLogReader(log) as reader:
@@ -113,8 +104,43 @@ def test_paper_mission_over_mavlink(tmp_path: Path, rng: np.random.Generator, se
         assert setpoints
         for m in setpoints:
             assert domain.covers(shapely.Point(m.data["north"], m.data["east"])), m.data
-        for v, t in final_telemetry(reader, [1, 2, 3, 4]).items():
+        last = final_telemetry(reader, vehicles)
+        assert sorted(last) == vehicles
+        for v, t in last.items():
             assert t["landed_state"] == "ON_GROUND" and t["armed"] is False, (v, t)
+
+
+def test_paper_example_mission_over_mavlink(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
+    """The paper example with 4 vehicles, flown to completion (the maxvar planner keeps it short)."""
+    base = free_base_port(4, rng)
+    path = mission_file(tmp_path, base, 4, planner="maxvar")
+    sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
+    try:
+        summary, proc = run_mission(path, tmp_path / "out", seed)
+    finally:
+        assert sim.stop() == 0, (tmp_path / "sim.log").read_text()[-2000:]
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert summary["completed"] and summary["iterations_to_phase2"] is not None
+    assert summary["coverage_cost_ratio"] < 1.2
+    assert summary["vehicles_lost"] == []
+    _check_log(summary, [1, 2, 3, 4])
+
+
+def test_paper_planner_over_mavlink(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
+    """The paper's Phase I over MAVLink for a bounded number of iterations, then the end action."""
+    base = free_base_port(4, rng)
+    path = mission_file(tmp_path, base, 4)
+    path.write_text(path.read_text().replace("max_iterations = 600", "max_iterations = 12"))
+    sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
+    try:
+        summary, proc = run_mission(path, tmp_path / "out", seed)
+    finally:
+        assert sim.stop() == 0
+    assert proc.returncode == 1  # stopped at max_iterations: not complete
+    assert summary["iterations_total"] == 12 and not summary["completed"]
+    assert summary["measurements"] == 4 * 12
+    assert summary["late_setpoint_fraction"] < 0.2
+    _check_log(summary, [1, 2, 3, 4])
 
 
 def test_vehicle_lost_mid_mission(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
@@ -128,7 +154,8 @@ def test_vehicle_lost_mid_mission(tmp_path: Path, rng: np.random.Generator, seed
     lone_sim = Sim(["--config", str(lone), "--speedup", str(SPEEDUP), "--seed", str(seed + 1)], tmp_path / "sim_b.log")
     out = tmp_path / "out"
     mission = subprocess.Popen(
-        CLI + ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out), "--json", "--quiet"],
+        CLI + ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out), "--json", "--quiet",
+               "--seed", str(seed)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
