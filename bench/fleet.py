@@ -13,14 +13,6 @@ Run: ``.venv/bin/python bench/fleet.py [--sizes 8 32 64] [--window 12] [--json]`
 
 from __future__ import annotations
 
-import os.path
-import sys
-
-# bench/ holds scripts whose names match stdlib modules (bench/logging.py); drop the script
-# directory from the import path so `import asyncio` finds the standard library.
-if sys.path and sys.path[0] == os.path.dirname(os.path.abspath(__file__)):
-    sys.path.pop(0)
-
 import argparse
 import asyncio
 import json
@@ -28,6 +20,7 @@ import math
 import multiprocessing as mp
 import os
 import resource
+import sys
 import time
 from multiprocessing.connection import Connection
 

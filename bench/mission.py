@@ -16,34 +16,19 @@ import json
 import os
 import resource
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
+from ecfleet.fleet.transport import free_udp_base
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.run_cli import example_path
 
 CLI = [sys.executable, "-m", "ecfleet.missions.cli"]
-
-
-def _free_base(count: int, start: int) -> int:
-    base = start
-    while True:
-        try:
-            socks = []
-            for p in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            base += count + 1
-        finally:
-            for s in socks:
-                s.close()
 
 
 def _cpu_of(pid: int) -> float:
@@ -53,7 +38,7 @@ def _cpu_of(pid: int) -> float:
 
 
 def run_one(speedup: float, iterations: int, vehicles: int, workdir: Path) -> dict:
-    base = _free_base(vehicles, 34540)
+    base = free_udp_base(vehicles, np.random.default_rng())
     text = example_path("paper.toml").read_text()
     text = text.replace("count = 8", f"count = {vehicles}").replace("base_port = 14540", f"base_port = {base}")
     text = text.replace("max_iterations = 600", f"max_iterations = {iterations}")
@@ -82,7 +67,8 @@ def run_one(speedup: float, iterations: int, vehicles: int, workdir: Path) -> di
             sim.send_signal(signal.SIGINT)
             sim.wait(10)
     if not proc.stdout.strip():
-        raise RuntimeError(f"mission failed at speed-up {speedup:g}: {proc.stderr.strip()[-500:]}")
+        return {"speedup": speedup, "failed": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "no output",
+                "wall_s": wall}
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     ctl_cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     with MissionLogReader(summary["log_path"]) as reader:
@@ -117,6 +103,9 @@ def main() -> None:
     print(f"{args.vehicles} vehicles, paper example, first {args.iterations} EC iterations then land")
     print(f"{'speed-up':>8s} {'achieved':>8s} {'wall s':>7s} {'ctl CPU/it s':>12s} {'ctl CPU':>7s} {'sim CPU':>7s} {'late sp':>8s} {'lost':>5s}")
     for r in rows:
+        if "failed" in r:
+            print(f"{r['speedup']:8g}  mission failed after {r['wall_s']:.1f} s: {r['failed']}")
+            continue
         print(f"{r['speedup']:8g} {r['achieved_ratio']:8.2f} {r['wall_s']:7.1f} {r['controller_cpu_per_iteration_s']:12.3f} "
               f"{100 * r['controller_cpu_fraction']:6.0f}% {100 * r['sim_cpu_fraction']:6.0f}% "
               f"{100 * r['late_setpoint_fraction']:7.2f}% {len(r['vehicles_lost']):5d}")

@@ -14,6 +14,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+from ecfleet.fleet.transport import free_udp_base
+
 # Run by path, Python puts bench/ first on sys.path, where a script name (e.g. logging.py)
 # would shadow the standard library for every later import: keep the folder off it.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
@@ -27,27 +31,9 @@ def _cpu_seconds(pid: int) -> float:
     return ticks / os.sysconf("SC_CLK_TCK")
 
 
-def _free_block(n: int) -> int:
-    """A base port whose n consecutive ports can all be bound now."""
-    for base in range(20000, 60000, 97):
-        socks = []
-        try:
-            for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port block")
-
-
 def measure(vehicles: int, seconds: float, speedup: float) -> dict[str, float]:
     """Run the simulator with listeners bound on its ports and return its CPU share over ``seconds``."""
-    base = _free_block(vehicles)
+    base = free_udp_base(vehicles, np.random.default_rng())
     listeners = []
     for i in range(vehicles):
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -129,3 +129,52 @@ def clip_variance(var: NDArray[np.float64], lam: float, owner: str) -> NDArray[n
         f"[{low:.1e}, 0) to 0 (round-off)", EstimationWarning, stacklevel=3)
     var[negative] = 0.0
     return var
+
+
+class GridPosterior:
+    """Read-only state shared by the estimators: prior, noise, grid and the posterior on it.
+
+    Subclasses set ``_kernel``, ``_s2``, ``_grid``, ``_mean``, ``_var`` and ``_n``.
+    """
+
+    _kernel: SquaredExponential
+    _s2: float
+    _grid: NDArray[np.float64]
+    _mean: NDArray[np.float64]
+    _var: NDArray[np.float64]
+    _n: int
+
+    @property
+    def kernel(self) -> SquaredExponential:
+        """The prior covariance ``K``."""
+        return self._kernel
+
+    @property
+    def noise_variance(self) -> float:
+        """``sigma^2``, field units squared."""
+        return self._s2
+
+    @property
+    def grid(self) -> NDArray[np.float64]:
+        """Evaluation points, shape (G, 2), read-only."""
+        return self._grid
+
+    @property
+    def mean_(self) -> NDArray[np.float64]:
+        """Posterior mean on the grid, shape (G,) (eq. Esmu)."""
+        return read_only(self._mean)
+
+    @property
+    def variance_(self) -> NDArray[np.float64]:
+        """Posterior variance on the grid, shape (G,) (eq. Varmu)."""
+        return read_only(self._var)
+
+    @property
+    def n_measurements_(self) -> int:
+        """Number of measurements absorbed."""
+        return self._n
+
+    @property
+    def max_variance_(self) -> float:
+        """``max(variance_)``."""
+        return float(self._var.max())

@@ -52,7 +52,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.estimation.base import EstimationError, check_setup, clip_variance, read_only
+from ecfleet.estimation.base import (
+    EstimationError,
+    GridPosterior,
+    check_setup,
+    clip_variance,
+    read_only,
+)
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.estimation.nystrom import DenseBasis, TensorBasis
 from ecfleet.estimation.validation import ParameterError, check_points, check_positive, check_values
@@ -70,7 +76,7 @@ _FOLD = 64
 ERROR_BOUNDS = ((1e-2, 1e-3, 2e-4), (1e-3, 5e-3, 1e-3))
 
 
-class BoundedGP:
+class BoundedGP(GridPosterior):
     """Approximate GP posterior with per-update cost independent of the data held.
 
     Parameters
@@ -118,21 +124,6 @@ class BoundedGP:
     # -- read-only state ------------------------------------------------------------------
 
     @property
-    def kernel(self) -> SquaredExponential:
-        """The prior covariance ``K``."""
-        return self._kernel
-
-    @property
-    def noise_variance(self) -> float:
-        """``sigma^2``, field units squared."""
-        return self._s2
-
-    @property
-    def grid(self) -> NDArray[np.float64]:
-        """Evaluation points, shape (G, 2), read-only."""
-        return self._grid
-
-    @property
     def inducing(self) -> NDArray[np.float64]:
         """Inducing points ``U``, shape (M, 2), read-only."""
         return read_only(self._u)
@@ -141,26 +132,6 @@ class BoundedGP:
     def rank_(self) -> int:
         """r, the number of retained eigen-directions of ``Kuu``."""
         return self._basis.rank
-
-    @property
-    def mean_(self) -> NDArray[np.float64]:
-        """Posterior mean on the grid, shape (G,)."""
-        return read_only(self._mean)
-
-    @property
-    def variance_(self) -> NDArray[np.float64]:
-        """Posterior (DTC) variance on the grid, shape (G,)."""
-        return read_only(self._var)
-
-    @property
-    def n_measurements_(self) -> int:
-        """Number of measurements absorbed."""
-        return self._n
-
-    @property
-    def max_variance_(self) -> float:
-        """``max(variance_)``."""
-        return float(self._var.max())
 
     # -- updates -------------------------------------------------------------------------
 

@@ -7,9 +7,9 @@ from numpy.typing import NDArray
 
 from ecfleet.estimation.base import (
     EstimationError,
+    GridPosterior,
     check_setup,
     clip_variance,
-    read_only,
 )
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.estimation.validation import check_int, check_points, check_values
@@ -23,7 +23,7 @@ _BLOCK = 256
 _BULK = 1024
 
 
-class ExactGP:
+class ExactGP(GridPosterior):
     """The paper's posterior (eqs. Esmu, Varmu), exact, updated one batch at a time.
 
     State after n measurements ``X`` (n, 2), ``y`` (n,):
@@ -62,43 +62,6 @@ class ExactGP:
         self._inverses: list[NDArray[np.float64]] = []  # of completed diagonal blocks of L
         self._mean = np.zeros(n_grid)
         self._var = np.full(n_grid, self._kernel.variance)
-
-    # -- read-only state ------------------------------------------------------------------
-
-    @property
-    def kernel(self) -> SquaredExponential:
-        """The prior covariance ``K``."""
-        return self._kernel
-
-    @property
-    def noise_variance(self) -> float:
-        """``sigma^2``, field units squared."""
-        return self._s2
-
-    @property
-    def grid(self) -> NDArray[np.float64]:
-        """Evaluation points, shape (G, 2), read-only."""
-        return self._grid
-
-    @property
-    def mean_(self) -> NDArray[np.float64]:
-        """Posterior mean on the grid, shape (G,) (eq. Esmu)."""
-        return read_only(self._mean)
-
-    @property
-    def variance_(self) -> NDArray[np.float64]:
-        """Posterior variance on the grid, shape (G,) (eq. Varmu)."""
-        return read_only(self._var)
-
-    @property
-    def n_measurements_(self) -> int:
-        """Number of measurements absorbed."""
-        return self._n
-
-    @property
-    def max_variance_(self) -> float:
-        """``max(variance_)``."""
-        return float(self._var.max())
 
     # -- updates -------------------------------------------------------------------------
 

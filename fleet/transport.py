@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import errno
+import socket
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -247,3 +249,29 @@ class CorruptingLink:
     @property
     def local_address(self) -> Address:
         return self.inner.local_address
+
+
+def first_busy_udp_port(host: str, ports: Iterable[int]) -> int | None:
+    """The first of ``ports`` that cannot be bound on ``host`` right now, or None if all are free."""
+    for port in ports:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    return port
+                raise
+    return None
+
+
+def free_udp_base(count: int, rng: np.random.Generator, host: str = "127.0.0.1",
+                  low: int = 20000, high: int = 60000, attempts: int = 200) -> int:
+    """A base port such that ``base .. base + count - 1`` are all free UDP ports on ``host`` now.
+
+    Bases are drawn at random in ``[low, high - count)`` so that parallel users rarely collide.
+    """
+    for _ in range(attempts):
+        base = int(rng.integers(low, high - count))
+        if first_busy_udp_port(host, range(base, base + count)) is None:
+            return base
+    raise PortInUse(host, low)

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import errno
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -12,6 +10,7 @@ from pathlib import Path
 from types import TracebackType
 
 from ecfleet.fleet.errors import FleetError, PortInUse
+from ecfleet.fleet.transport import first_busy_udp_port
 
 READY_TIMEOUT_S = 30.0
 
@@ -22,14 +21,9 @@ class SimulatorFailed(FleetError):
 
 def check_ports_free(host: str, ports: list[int]) -> None:
     """Raise :class:`PortInUse` (one line, exit 2) for the first UDP port already bound."""
-    for port in ports:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind((host, port))
-            except OSError as exc:
-                if exc.errno == errno.EADDRINUSE:
-                    raise PortInUse(host, port) from None
-                raise
+    busy = first_busy_udp_port(host, ports)
+    if busy is not None:
+        raise PortInUse(host, busy)
 
 
 class SimulatorProcess:

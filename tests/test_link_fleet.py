@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import math
-import socket
 
 import numpy as np
 import pytest
@@ -17,6 +16,7 @@ from ecfleet.fleet.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
 from ecfleet.fleet.records import FleetEvent, Reading, Setpoint
 from ecfleet.fleet.simconfig import SimConfig
 from ecfleet.fleet.simulator import FleetSimulator
+from ecfleet.fleet.transport import free_udp_base
 
 SPEEDUP = 10.0
 # Tag error bound, per reading. LOCAL_POSITION_NED reaches us once per simulator tick (gap T, 0.1 s
@@ -30,25 +30,6 @@ SPEEDUP = 10.0
 A_MAX = 4.0
 V_KINK = 0.7
 TAG_SLACK = 0.01
-
-
-def free_base_port(n: int, rng: np.random.Generator) -> int:
-    """A base port such that ``base .. base + n - 1`` are all free on loopback UDP right now."""
-    for _ in range(50):
-        base = int(rng.integers(20000, 60000 - n))
-        socks = []
-        try:
-            for port in range(base, base + n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port range found")
 
 
 def fleet_config(cfg: SimConfig, **kwargs: float) -> FleetConfig:
@@ -102,7 +83,7 @@ async def _all(coros: list) -> None:
 async def _fly_eight(seed: int) -> dict:
     rng = np.random.default_rng(seed)
     n = 8
-    cfg = dataclasses.replace(SimConfig.default(n_vehicles=n, base_port=free_base_port(n, rng)), noise_std=0.0)
+    cfg = dataclasses.replace(SimConfig.default(n_vehicles=n, base_port=free_udp_base(n, rng)), noise_std=0.0)
     clock = ScaledClock(SPEEDUP)
     observer = Recorder()
     truth: dict[int, dict[int, tuple[float, float, float]]] = {v.system_id: {} for v in cfg.vehicles}
@@ -212,7 +193,7 @@ HEARTBEAT_TIMEOUT = 3.0
 def test_killed_vehicle_is_reported_lost(seed: int) -> None:
     async def scenario() -> tuple[float, float, FleetEvent, set[int]]:
         rng = np.random.default_rng(seed)
-        cfg = SimConfig.default(n_vehicles=2, base_port=free_base_port(2, rng))
+        cfg = SimConfig.default(n_vehicles=2, base_port=free_udp_base(2, rng))
         clock = ScaledClock(KILL_SPEEDUP)
         observer = Recorder()
         async with Fleet(fleet_config(cfg, heartbeat_timeout=HEARTBEAT_TIMEOUT), clock, observer) as fleet, \
@@ -238,7 +219,7 @@ def test_killed_vehicle_is_reported_lost(seed: int) -> None:
 def test_wait_connected_names_what_is_missing(seed: int) -> None:
     async def scenario() -> None:
         rng = np.random.default_rng(seed)
-        cfg = SimConfig.default(n_vehicles=1, base_port=free_base_port(2, rng))
+        cfg = SimConfig.default(n_vehicles=1, base_port=free_udp_base(2, rng))
         extra = VehicleEndpoint(2, cfg.host, cfg.vehicles[0].port + 1)  # nobody flies this one
         fc = dataclasses.replace(fleet_config(cfg), vehicles=(*fleet_config(cfg).vehicles, extra))
         clock = ScaledClock(SPEEDUP)
@@ -253,7 +234,7 @@ def test_wait_connected_names_what_is_missing(seed: int) -> None:
 
 def test_port_in_use_is_reported(seed: int) -> None:
     async def scenario() -> None:
-        base = free_base_port(1, np.random.default_rng(seed))
+        base = free_udp_base(1, np.random.default_rng(seed))
         fc = FleetConfig((VehicleEndpoint(1, "127.0.0.1", base),), Geodetic(45.0, 11.0, 30.0))
         clock = ScaledClock(SPEEDUP)
         async with Fleet(fc, clock):

@@ -22,19 +22,6 @@ VERTICES = [[0.0, 0.0], [60.0, 0.0], [60.0, 80.0], [0.0, 80.0]]
 BUMPS = [{"centre": [15.0, 20.0], "amplitude": 20.0, "width": 300.0}, {"centre": [45.0, 60.0], "amplitude": 5.0, "width": 300.0}]
 
 
-def _simulate_available() -> bool:
-    try:
-        import argparse
-
-        from ecfleet.missions import simulate_cli
-
-        p = argparse.ArgumentParser()
-        simulate_cli.register(p.add_subparsers())
-    except ImportError:
-        return False
-    return "--log" in Path(simulate_cli.__file__).read_text()
-
-
 def _config() -> dict:
     return {
         "mission": {"name": "synthetic", "altitude": 10.0, "altitude_step": 2.0, "sampling": "arrival",
@@ -95,10 +82,15 @@ def _synthetic_log(path: Path, rng: np.random.Generator) -> None:
 def mission_log(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Path:
     path = tmp_path_factory.mktemp("log") / "mission.mcap"
     seed = int(request.config.ecfleet_seed)  # type: ignore[attr-defined]
-    if _simulate_available():
-        assert _run("simulate", "--preset", "paper", "--seed", str(seed), "--log", str(path))[0] == 0
-    else:
-        _synthetic_log(path, np.random.default_rng(seed))
+    assert _run("simulate", "--preset", "paper", "--seed", str(seed), "--log", str(path))[0] == 0
+    return path
+
+
+@pytest.fixture(scope="module")
+def synthetic_log(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Path:
+    """A log with telemetry in which vehicle 2 goes silent for one iteration."""
+    path = tmp_path_factory.mktemp("synthetic") / "mission.mcap"
+    _synthetic_log(path, np.random.default_rng(int(request.config.ecfleet_seed)))  # type: ignore[attr-defined]
     return path
 
 
@@ -125,10 +117,15 @@ def test_info_json(mission_log: Path) -> None:
     assert d["iterations"] == topics["/ec/iteration"]["count"] > 0
     assert d["dropped"] == 0 and d["closed_cleanly"] is True and d["summary"]
     assert [p["phase"] for p in d["phases"]] == sorted(p["phase"] for p in d["phases"])
-    if "/vehicle/2/telemetry" in topics and not _simulate_available():
-        assert d["vehicle_gaps"]["2"]["gaps"] >= 1 and d["vehicle_gaps"]["1"]["gaps"] == 0
     rc, text, _ = _run("log", "info", str(mission_log))
     assert rc == 0 and "/ec/iteration" in text
+
+
+def test_info_reports_telemetry_gaps(synthetic_log: Path) -> None:
+    rc, out, err = _run("log", "info", str(synthetic_log), "--json")
+    assert rc == 0, err
+    d = json.loads(out)
+    assert d["vehicle_gaps"]["2"]["gaps"] >= 1 and d["vehicle_gaps"]["1"]["gaps"] == 0
 
 
 def test_export_csv_and_ndjson(mission_log: Path, tmp_path: Path) -> None:

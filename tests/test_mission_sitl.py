@@ -15,31 +15,13 @@ import numpy as np
 import pytest
 import shapely
 
+from ecfleet.fleet.transport import free_udp_base
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.cli import main
 from ecfleet.missions.run_cli import example_path
 
 SPEEDUP = 20.0
 CLI = [sys.executable, "-m", "ecfleet.missions.cli"]
-
-
-def free_base_port(count: int, rng: np.random.Generator) -> int:
-    """A base port with ``count`` consecutive free UDP ports (checked by binding them)."""
-    for _ in range(200):
-        base = int(rng.integers(30000, 60000 - count))
-        socks = []
-        try:
-            for port in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port range found")
 
 
 def mission_file(tmp_path: Path, base_port: int, count: int, extra: str = "", planner: str = "paper") -> Path:
@@ -112,7 +94,7 @@ def _check_log(summary: dict, vehicles: list[int]) -> None:
 
 def test_paper_example_mission_over_mavlink(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
     """The paper example with 4 vehicles, flown to completion (the maxvar planner keeps it short)."""
-    base = free_base_port(4, rng)
+    base = free_udp_base(4, rng)
     path = mission_file(tmp_path, base, 4, planner="maxvar")
     sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
     try:
@@ -128,7 +110,7 @@ def test_paper_example_mission_over_mavlink(tmp_path: Path, rng: np.random.Gener
 
 def test_paper_planner_over_mavlink(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
     """The paper's Phase I over MAVLink for a bounded number of iterations, then the end action."""
-    base = free_base_port(4, rng)
+    base = free_udp_base(4, rng)
     path = mission_file(tmp_path, base, 4)
     path.write_text(path.read_text().replace("max_iterations = 600", "max_iterations = 12"))
     sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
@@ -144,7 +126,7 @@ def test_paper_planner_over_mavlink(tmp_path: Path, rng: np.random.Generator, se
 
 
 def test_vehicle_lost_mid_mission(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
-    base = free_base_port(4, rng)
+    base = free_udp_base(4, rng)
     path = mission_file(tmp_path, base, 4, planner="maxvar")
     # Vehicles 1-3 in one simulator process, vehicle 4 in another that is killed mid-mission.
     main_sim = Sim(["--config", str(path), "--vehicles", "3", "--speedup", str(SPEEDUP), "--seed", str(seed)],
@@ -213,7 +195,7 @@ def test_bad_mission_files(tmp_path: Path, case: str, body: str | None, message:
 
 
 def test_port_in_use_is_one_line_exit_2(tmp_path: Path, rng: np.random.Generator) -> None:
-    base = free_base_port(2, rng)
+    base = free_udp_base(2, rng)
     path = mission_file(tmp_path, base, 2)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", base + 1))
@@ -225,7 +207,7 @@ def test_port_in_use_is_one_line_exit_2(tmp_path: Path, rng: np.random.Generator
 
 
 def test_demo_refuses_taken_ports(tmp_path: Path, rng: np.random.Generator) -> None:
-    base = free_base_port(2, rng)
+    base = free_udp_base(2, rng)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", base))
         proc = subprocess.run(CLI + ["demo", "--vehicles", "2", "--base-port", str(base), "--out", str(tmp_path)],

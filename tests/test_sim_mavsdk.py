@@ -17,6 +17,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from ecfleet.fleet.clock import ScaledClock
 from ecfleet.fleet.simconfig import SimConfig
 from ecfleet.fleet.simulator import FleetSimulator
+from ecfleet.fleet.transport import free_udp_base
 
 WAIT = 30.0  # real seconds, bound of each phase (never reached when things work)
 
@@ -25,24 +26,6 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def free_base_port(count: int, rng: np.random.Generator) -> int:
-    """A base port with ``count`` consecutive free UDP ports (checked by binding them)."""
-    for _ in range(200):
-        base = int(rng.integers(20000, 60000 - count))
-        socks: list[socket.socket] = []
-        try:
-            for port in range(base, base + count):
-                socks.append(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
-                socks[-1].bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free block of UDP ports")
 
 
 def _ground_station() -> Mavsdk:
@@ -100,7 +83,7 @@ def test_mavsdk_flies_one_vehicle_through_offboard(rng: np.random.Generator) -> 
 
 
 def test_mavsdk_sees_three_vehicles_at_once(rng: np.random.Generator) -> None:
-    cfg = SimConfig.default(n_vehicles=3, base_port=free_base_port(3, rng))
+    cfg = SimConfig.default(n_vehicles=3, base_port=free_udp_base(3, rng))
     ports = [v.port for v in cfg.vehicles]
 
     async def main() -> None:
