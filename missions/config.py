@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import math
 import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -17,115 +16,10 @@ from ecfleet.estimation.fields import GaussianBumps
 from ecfleet.estimation.validation import ConfigError, ParameterError
 from ecfleet.missions.activation import ACTIVATIONS
 from ecfleet.missions.planner import GRADIENTS, PHASE2_DENSITIES, PLANNERS, PlannerConfig
+from ecfleet.missions.tables import Table, short
 
 SAMPLING_MODES = ("arrival", "continuous")
 END_ACTIONS = ("land", "hold", "rtl")
-
-
-class _Section:
-    """Typed access to one TOML table, raising ConfigError that names the file and field."""
-
-    def __init__(self, data: dict[str, Any], source: str, name: str) -> None:
-        self.data, self.source, self.name = data, source, name
-        if not isinstance(data, dict):
-            raise ConfigError(source, name, f"must be a table, got {type(data).__name__}")
-
-    def fail(self, key: str, problem: str) -> ConfigError:
-        return ConfigError(self.source, f"{self.name}.{key}", problem)
-
-    def has(self, key: str) -> bool:
-        return key in self.data
-
-    def number(self, key: str, default: float | None = None, *, minimum: float | None = None,
-               positive: bool = False, maximum: float | None = None) -> float:
-        if key not in self.data:
-            if default is None:
-                raise self.fail(key, "is missing; add it (a number)")
-            return float(default)
-        value = self.data[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise self.fail(key, f"must be a number, got {value!r}")
-        if positive and value <= 0:
-            raise self.fail(key, f"must be > 0, got {value!r}")
-        if minimum is not None and value < minimum:
-            raise self.fail(key, f"must be >= {minimum:g}, got {value!r}")
-        if maximum is not None and value > maximum:
-            raise self.fail(key, f"must be <= {maximum:g}, got {value!r}")
-        return float(value)
-
-    def integer(self, key: str, default: int | None = None, *, minimum: int = 0,
-                maximum: int | None = None) -> int:
-        if key not in self.data:
-            if default is None:
-                raise self.fail(key, "is missing; add it (an integer)")
-            return int(default)
-        value = self.data[key]
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(key, f"must be an integer, got {value!r}")
-        if value < minimum:
-            raise self.fail(key, f"must be >= {minimum}, got {value!r}")
-        if maximum is not None and value > maximum:
-            raise self.fail(key, f"must be <= {maximum}, got {value!r}")
-        return value
-
-    def text(self, key: str, default: str | None = None, *, choices: tuple[str, ...] = ()) -> str:
-        if key not in self.data:
-            if default is None:
-                raise self.fail(key, "is missing; add it (a string)")
-            return default
-        value = self.data[key]
-        if not isinstance(value, str):
-            raise self.fail(key, f"must be a string, got {value!r}")
-        if choices and value not in choices:
-            raise self.fail(key, f"must be one of {', '.join(choices)}; got {value!r}")
-        return value
-
-    def points(self, key: str, *, min_count: int = 1, required: bool = True) -> list[list[float]] | None:
-        if key not in self.data:
-            if required:
-                raise self.fail(key, "is missing; add a list of [north, east] pairs")
-            return None
-        value = self.data[key]
-        ok = isinstance(value, list) and all(
-            isinstance(p, list) and len(p) == 2
-            and all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in p)
-            for p in value
-        )
-        if not ok:
-            raise self.fail(key, f"must be a list of [north, east] number pairs, got {_short(value)}")
-        if len(value) < min_count:
-            raise self.fail(key, f"must have at least {min_count} points, got {len(value)}")
-        return [[float(a), float(b)] for a, b in value]
-
-    def int_list(self, key: str, length: int, *, minimum: int, maximum: int) -> list[int] | None:
-        if key not in self.data:
-            return None
-        value = self.data[key]
-        if not isinstance(value, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
-            raise self.fail(key, f"must be a list of integers, got {_short(value)}")
-        if len(value) != length:
-            raise self.fail(key, f"must have {length} entries (one per vehicle), got {len(value)}")
-        bad = [v for v in value if not minimum <= v <= maximum]
-        if bad:
-            raise self.fail(key, f"entries must be in {minimum}..{maximum}, got {bad[0]}")
-        if len(set(value)) != len(value):
-            raise self.fail(key, "entries must be distinct")
-        return value
-
-    def table(self, key: str) -> _Section:
-        value = self.data.get(key, {})
-        return _Section(value, self.source, f"{self.name}.{key}" if self.name else key)
-
-    def unknown_keys(self, known: set[str]) -> None:
-        extra = sorted(set(self.data) - known)
-        if extra:
-            prefix = f"{self.name}." if self.name else ""
-            raise ConfigError(self.source, f"{prefix}{extra[0]}", f"is not a known field; known fields: {', '.join(sorted(known))}")
-
-
-def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 50 else text[:47] + "..."
 
 
 @dataclass(frozen=True)
@@ -291,7 +185,7 @@ def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
 
 def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
     """Validate a mission dict (the TOML structure) and return a :class:`MissionSpec`."""
-    root = _Section(data, source, "")
+    root = Table(data, source, "")
     root.unknown_keys(_TOP)
     vertices = _parse_domain(root.table("domain"))
     flight = _parse_flight(root.table("mission"))
@@ -317,7 +211,7 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
                        dict(sim), log_dict)
 
 
-def _parse_domain(t: _Section) -> tuple[tuple[float, float], ...]:
+def _parse_domain(t: Table) -> tuple[tuple[float, float], ...]:
     t.unknown_keys({"vertices"})
     pts = t.points("vertices", min_count=3)
     assert pts is not None
@@ -332,7 +226,7 @@ def _parse_domain(t: _Section) -> tuple[tuple[float, float], ...]:
     return tuple((a, b) for a, b in pts)
 
 
-def _parse_flight(t: _Section) -> FlightSpec:
+def _parse_flight(t: Table) -> FlightSpec:
     t.unknown_keys({f for f in FlightSpec.__dataclass_fields__})
     d = FlightSpec()
     return FlightSpec(
@@ -347,7 +241,7 @@ def _parse_flight(t: _Section) -> FlightSpec:
     )
 
 
-def _parse_vehicles(t: _Section, vertices: tuple[tuple[float, float], ...]) -> VehiclesSpec:
+def _parse_vehicles(t: Table, vertices: tuple[tuple[float, float], ...]) -> VehiclesSpec:
     t.unknown_keys({f for f in VehiclesSpec.__dataclass_fields__})
     count = t.integer("count", 8, minimum=1, maximum=254)
     base_port = t.integer("base_port", 14540, minimum=1, maximum=65535 - count)
@@ -371,7 +265,7 @@ def _parse_vehicles(t: _Section, vertices: tuple[tuple[float, float], ...]) -> V
     )
 
 
-def _parse_estimator(t: _Section) -> EstimatorSpec:
+def _parse_estimator(t: Table) -> EstimatorSpec:
     t.unknown_keys({f for f in EstimatorSpec.__dataclass_fields__})
     d = EstimatorSpec()
     return EstimatorSpec(
@@ -383,7 +277,7 @@ def _parse_estimator(t: _Section) -> EstimatorSpec:
     )
 
 
-def _parse_planner(t: _Section) -> PlannerConfig:
+def _parse_planner(t: Table) -> PlannerConfig:
     known = {f for f in PlannerConfig.__dataclass_fields__} | {"seed"}
     t.unknown_keys(known)
     d = PlannerConfig()
@@ -408,19 +302,19 @@ def _parse_planner(t: _Section) -> PlannerConfig:
         raise t.fail(exc.parameter, f"must be {exc.expected}, got {exc.got!r}") from None
 
 
-def _parse_truth(t: _Section) -> TruthSpec:
+def _parse_truth(t: Table) -> TruthSpec:
     t.unknown_keys({"bumps", "noise_std", "sensor_rate_hz"})
     raw = t.data.get("bumps")
     if not isinstance(raw, list) or not raw:
         raise t.fail("bumps", "must be a non-empty list of {centre = [n, e], amplitude, width} tables")
     bumps = []
     for i, b in enumerate(raw):
-        bt = _Section(b, t.source, f"{t.name}.bumps[{i}]")
+        bt = Table(b, t.source, f"{t.name}.bumps[{i}]")
         bt.unknown_keys({"centre", "amplitude", "width"})
         c = b.get("centre")
         if not (isinstance(c, list) and len(c) == 2
                 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in c)):
-            raise bt.fail("centre", f"must be a [north, east] pair of numbers, got {_short(c)}")
+            raise bt.fail("centre", f"must be a [north, east] pair of numbers, got {short(c)}")
         bumps.append(Bump((float(c[0]), float(c[1])), bt.number("amplitude"), bt.number("width", positive=True)))
     return TruthSpec(
         bumps=tuple(bumps),

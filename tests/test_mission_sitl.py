@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import shapely
 
-from ecfleet.fleet.transport import free_udp_base
+from ecfleet.fleet.transport import first_busy_udp_port, free_udp_base
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.cli import main
 from ecfleet.missions.run_cli import example_path
@@ -108,11 +108,13 @@ def test_paper_example_mission_over_mavlink(tmp_path: Path, rng: np.random.Gener
     _check_log(summary, [1, 2, 3, 4])
 
 
-def test_paper_planner_over_mavlink(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
+@pytest.mark.parametrize("sampling", ["arrival", "continuous"])
+def test_paper_planner_over_mavlink(tmp_path: Path, rng: np.random.Generator, seed: int, sampling: str) -> None:
     """The paper's Phase I over MAVLink for a bounded number of iterations, then the end action."""
     base = free_udp_base(4, rng)
     path = mission_file(tmp_path, base, 4)
-    path.write_text(path.read_text().replace("max_iterations = 600", "max_iterations = 12"))
+    text = path.read_text().replace("max_iterations = 600", "max_iterations = 12")
+    path.write_text(text.replace('sampling = "arrival"', f'sampling = "{sampling}"'))
     sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
     try:
         summary, proc = run_mission(path, tmp_path / "out", seed)
@@ -120,9 +122,50 @@ def test_paper_planner_over_mavlink(tmp_path: Path, rng: np.random.Generator, se
         assert sim.stop() == 0
     assert proc.returncode == 1  # stopped at max_iterations: not complete
     assert summary["iterations_total"] == 12 and not summary["completed"]
-    assert summary["measurements"] == 4 * 12
+    if sampling == "arrival":
+        assert summary["measurements"] == 4 * 12  # one reading per vehicle at each reached point
+    else:
+        assert summary["measurements"] > 4 * 12  # every reading taken in flight
     assert summary["late_setpoint_fraction"] < 0.2
     _check_log(summary, [1, 2, 3, 4])
+    with MissionLogReader(Path(summary["log_path"])) as reader:
+        tags = {(m.data["vehicle"], round(m.data["north"], 6), round(m.data["east"], 6))
+                for m in reader.messages("/readings")}
+        for m in reader.messages("/ec/measurements"):
+            # every measurement is a received reading, at the telemetry position it was tagged with
+            assert (m.data["vehicle"], round(m.data["north"], 6), round(m.data["east"], 6)) in tags
+
+
+def test_ctrl_c_holds_lands_and_finishes_the_log(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
+    base = free_udp_base(2, rng)
+    path = mission_file(tmp_path, base, 2)
+    sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
+    out = tmp_path / "out"
+    try:
+        mission = subprocess.Popen(
+            CLI + ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out), "--quiet"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and mission.poll() is None:
+            part = out / "mission.mcap.part"
+            if part.exists() and part.stat().st_size > 40_000:
+                break
+            time.sleep(0.2)
+        mission.send_signal(signal.SIGINT)
+        _, stderr = mission.communicate(timeout=200)
+    finally:
+        if mission.poll() is None:
+            mission.kill()
+        sim.stop()
+    assert mission.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr
+    log = out / "mission.mcap"
+    assert log.exists() and not (out / "mission.mcap.part").exists()
+    with MissionLogReader(log) as reader:
+        names = [m.data.get("name") for m in reader.messages("/events")]
+        assert "abort" in names
+        for v, t in final_telemetry(reader, [1, 2]).items():
+            assert t["landed_state"] == "ON_GROUND" and t["armed"] is False, (v, t)
 
 
 def test_vehicle_lost_mid_mission(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
@@ -215,3 +258,20 @@ def test_demo_refuses_taken_ports(tmp_path: Path, rng: np.random.Generator) -> N
                               env=os.environ | {"MPLBACKEND": "Agg"})
     assert proc.returncode == 2
     assert "in use" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_demo_end_to_end(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
+    """`ecfleet demo` as a user runs it: simulator child, mission, log, plots, and no leftover simulator."""
+    base = free_udp_base(8, rng)
+    proc = subprocess.run(
+        CLI + ["demo", "--base-port", str(base), "--seed", str(seed), "--out", str(tmp_path), "--json", "--quiet"],
+        capture_output=True, text=True, timeout=400, check=False, env=os.environ | {"MPLBACKEND": "Agg"},
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["completed"] and summary["vehicles_lost"] == []
+    assert summary["coverage_cost_ratio"] < 1.2
+    assert len(summary["plots"]) == 4 and all(Path(p).stat().st_size > 10_000 for p in summary["plots"])
+    assert Path(summary["log_path"]) == tmp_path / "mission.mcap"
+    assert "stopped" in (tmp_path / "sim.log").read_text()  # the simulator exited cleanly
+    assert first_busy_udp_port("127.0.0.1", range(base, base + 8)) is None
