@@ -66,6 +66,26 @@ def run_mission(path: Path, out: Path, seed: int, timeout: float = 400) -> tuple
     return json.loads(proc.stdout.strip().splitlines()[-1]), proc
 
 
+def start_mission(path: Path, out: Path, seed: int) -> subprocess.Popen[str]:
+    """`ecfleet mission run` in the background, printing its progress lines (one per iteration) on stderr."""
+    return subprocess.Popen(
+        CLI + ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out), "--json",
+               "--seed", str(seed)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+
+def wait_for_iteration(mission: subprocess.Popen[str], k: int) -> list[str]:
+    """Read the mission's progress lines until iteration ``k`` is reported; return them."""
+    lines: list[str] = []
+    assert mission.stderr is not None
+    for line in mission.stderr:
+        lines.append(line)
+        if line.startswith(f"k={k:4d}"):
+            return lines
+    raise AssertionError(f"mission ended before iteration {k}: {''.join(lines[-20:])}")
+
+
 def final_telemetry(reader: MissionLogReader, vehicles: list[int]) -> dict[int, dict]:
     last = {}
     for v in vehicles:
@@ -141,16 +161,9 @@ def test_ctrl_c_holds_lands_and_finishes_the_log(tmp_path: Path, rng: np.random.
     path = mission_file(tmp_path, base, 2)
     sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
     out = tmp_path / "out"
+    mission = start_mission(path, out, seed)
     try:
-        mission = subprocess.Popen(
-            CLI + ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out), "--quiet"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and mission.poll() is None:
-            part = out / "mission.mcap.part"
-            if part.exists() and part.stat().st_size > 40_000:
-                break
-            time.sleep(0.2)
+        wait_for_iteration(mission, 2)
         mission.send_signal(signal.SIGINT)
         _, stderr = mission.communicate(timeout=200)
     finally:
@@ -178,19 +191,9 @@ def test_vehicle_lost_mid_mission(tmp_path: Path, rng: np.random.Generator, seed
     lone.write_text(path.read_text().replace("count = 4", f"count = 1\nports = [{base + 3}]\nsystem_ids = [4]\nstarts = [[50.0, 60.0]]"))
     lone_sim = Sim(["--config", str(lone), "--speedup", str(SPEEDUP), "--seed", str(seed + 1)], tmp_path / "sim_b.log")
     out = tmp_path / "out"
-    mission = subprocess.Popen(
-        CLI + ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out), "--json", "--quiet",
-               "--seed", str(seed)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
+    mission = start_mission(path, out, seed)
     try:
-        # Kill vehicle 4 once the EC loop is running (the log has iterations).
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and mission.poll() is None:
-            part = out / "mission.mcap.part"
-            if part.exists() and part.stat().st_size > 60_000:
-                break
-            time.sleep(0.2)
+        wait_for_iteration(mission, 3)  # the EC loop is running: kill vehicle 4
         lone_sim.stop(signal.SIGKILL)
         stdout, stderr = mission.communicate(timeout=400)
     finally:
