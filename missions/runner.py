@@ -88,8 +88,11 @@ async def run_mission(
                 if isinstance(exc, asyncio.CancelledError) and task is not None:
                     task.uncancel()  # let the bounded safe stop run to completion
                 reason = "interrupted" if isinstance(exc, (asyncio.CancelledError, KeyboardInterrupt)) else str(exc)
-                mission.event("error", "abort", f"mission stopped: {reason}; holding, then {spec.flight.end_action}")
-                await mission.ops.safe_stop(mission.live(), spec.flight.end_action)
+                flying = mission.flying()
+                then = f"; holding, then {spec.flight.end_action}: vehicles {flying}" if flying else ""
+                # The command line prints the error itself; say more only when vehicles must come down.
+                mission.event("error", "abort", f"mission stopped: {reason}{then}", echo=bool(flying))
+                await mission.ops.safe_stop(flying, spec.flight.end_action)
                 raise
             finally:
                 progress.close()
@@ -118,13 +121,26 @@ class ECMission:
         self._previous_active: list[int] = list(self.active)
 
     # -- helpers -------------------------------------------------------------------------
-    def event(self, level: str, kind: str, message: str, vehicle: int | None = None) -> None:
+    def event(self, level: str, kind: str, message: str, vehicle: int | None = None,
+              echo: bool | None = None) -> None:
+        """Log an event; warnings, errors and milestones are also printed unless ``echo`` is False."""
         self.log.event(FleetEvent(self.clock.now(), level, kind, message, vehicle))
-        if level in ("warning", "error") or kind in ("phase", "complete", "vehicle_dropped"):
+        if echo is None:
+            echo = level in ("warning", "error") or kind in ("phase", "complete", "vehicle_dropped")
+        if echo:
             self.progress.message(message)
 
     def live(self) -> list[int]:
         return [v for v in self.active if not self.fleet.is_lost(v)]
+
+    def flying(self) -> list[int]:
+        """Live vehicles that are armed or off the ground: the ones a safe stop must bring down."""
+        out = []
+        for v in self.live():
+            t = self.fleet.telemetry(v)
+            if t is not None and (t.armed or t.landed_state not in ("ON_GROUND", "UNDEFINED")):
+                out.append(v)
+        return out
 
     def positions(self) -> NDArray[np.float64]:
         """Mission-frame [north, east] of the active vehicles, shape (N, 2)."""
