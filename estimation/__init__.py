@@ -1,1 +1,1 @@
-"""Gaussian-process estimation of the unknown field: posterior mean and variance on a grid."""
+"""Gaussian-process estimation of the unknown field, plus the boundary validation every package shares."""

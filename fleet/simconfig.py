@@ -12,6 +12,7 @@ import numpy as np
 from shapely.geometry import Polygon
 
 from ecfleet.estimation.fields import GaussianBumps, paper_field
+from ecfleet.estimation.tables import Table, short
 from ecfleet.estimation.validation import ConfigError, ParameterError
 from ecfleet.fleet.physics import Limits
 
@@ -229,82 +230,26 @@ def _validate(cfg: SimConfig) -> None:
 
 
 # --------------------------------------------------------------------------- TOML loading
-class _Reader:
-    """Typed access to one TOML table with ConfigError messages naming the dotted field."""
-
-    def __init__(self, source: str, table: dict[str, Any], prefix: str) -> None:
-        self.source, self.table, self.prefix = source, table, prefix
-
-    def _fail(self, key: str, expected: str, got: Any) -> ConfigError:
-        return ConfigError(self.source, f"{self.prefix}.{key}", f"must be {expected}, got {got!r}")
-
-    def number(self, key: str, default: float, minimum: float | None = None, strict: bool = False) -> float:
-        value = self.table.get(key, default)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise self._fail(key, "a finite float", value)
-        if minimum is not None and (value <= minimum if strict else value < minimum):
-            raise self._fail(key, f"a float {'>' if strict else '>='} {minimum:g}", value)
-        return float(value)
-
-    def integer(self, key: str, default: int | None, minimum: int = 0) -> int | None:
-        value = self.table.get(key, default)
-        if value is None:
-            return None
-        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            raise self._fail(key, f"an int >= {minimum}", value)
-        return value
-
-    def points(self, key: str, minimum: int = 1) -> np.ndarray | None:
-        if key not in self.table:
-            return None
-        value = self.table[key]
-        try:
-            arr = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise self._fail(key, "a list of [north, east] pairs", value) from None
-        if arr.ndim != 2 or arr.shape[1] != 2 or not np.all(np.isfinite(arr)):
-            raise self._fail(key, "a list of finite [north, east] pairs", value)
-        if arr.shape[0] < minimum:
-            raise ConfigError(self.source, f"{self.prefix}.{key}", f"must have at least {minimum} points, got {arr.shape[0]}")
-        return arr
-
-    def int_list(self, key: str, count: int) -> list[int] | None:
-        if key not in self.table:
-            return None
-        value = self.table[key]
-        if not isinstance(value, list) or any(isinstance(x, bool) or not isinstance(x, int) for x in value):
-            raise self._fail(key, "a list of ints", value)
-        if len(value) < count:
-            raise ConfigError(self.source, f"{self.prefix}.{key}", f"must list {count} entries, got {len(value)}")
-        return value[:count]
-
-
-def _table(source: str, data: dict[str, Any], name: str) -> dict[str, Any]:
-    table = data.get(name, {})
-    if not isinstance(table, dict):
-        raise ConfigError(source, name, f"must be a table, got {type(table).__name__}")
-    return table
-
-
-def _load_truth(source: str, truth: dict[str, Any], vertices: np.ndarray) -> GaussianBumps | None:
-    if "bumps" not in truth:
+def _load_truth(truth: Table, vertices: np.ndarray) -> GaussianBumps | None:
+    if not truth.has("bumps"):
         # No bumps given: the paper's field scaled to the domain's bounding box.
         lo, hi = vertices.min(axis=0), vertices.max(axis=0)
         return paper_field().scaled(float((hi - lo).max()), origin=(float(lo[0]), float(lo[1])))
-    bumps = truth["bumps"]
+    bumps = truth.data["bumps"]
     if not isinstance(bumps, list) or not all(isinstance(b, dict) for b in bumps):
-        raise ConfigError(source, "truth.bumps", "must be an array of tables [[truth.bumps]]")
+        raise truth.fail("bumps", "must be an array of tables [[truth.bumps]]")
     if not bumps:
         return None
     centres, amplitudes, widths = [], [], []
     for k, bump in enumerate(bumps):
-        r = _Reader(source, bump, f"truth.bumps[{k}]")
+        r = Table(bump, truth.source, f"truth.bumps[{k}]")
         centre = bump.get("centre")
-        if not (isinstance(centre, list) and len(centre) == 2 and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in centre)):
-            raise r._fail("centre", "a [north, east] pair", centre)
+        if not (isinstance(centre, list) and len(centre) == 2
+                and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in centre)):
+            raise r.fail("centre", f"must be a [north, east] pair of numbers, got {short(centre)}")
         centres.append([float(c) for c in centre])
-        amplitudes.append(r.number("amplitude", math.nan))
-        widths.append(r.number("width", math.nan, minimum=0.0, strict=True))
+        amplitudes.append(r.number("amplitude"))
+        widths.append(r.number("width", positive=True))
     return GaussianBumps(np.array(centres), np.array(amplitudes), np.array(widths))
 
 
@@ -335,49 +280,45 @@ def load_sim_config(
         raise ConfigError(source, "file", f"cannot be read ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(source, "file", f"is not valid TOML ({exc})") from None
-    o = _Reader(source, _table(source, data, "origin"), "origin")
+    root = Table(data, source, "")
+    o = root.table("origin")
     origin = GeoPoint(
-        o.number("latitude", DEFAULT_ORIGIN.latitude),
-        o.number("longitude", DEFAULT_ORIGIN.longitude),
+        o.number("latitude", DEFAULT_ORIGIN.latitude, minimum=-90.0, maximum=90.0),
+        o.number("longitude", DEFAULT_ORIGIN.longitude, minimum=-180.0, maximum=180.0),
         o.number("altitude", DEFAULT_ORIGIN.altitude),
     )
-    d = _Reader(source, _table(source, data, "domain"), "domain")
-    vertices = d.points("vertices", minimum=3)
-    vertices = np.asarray(DEFAULT_DOMAIN) if vertices is None else vertices
+    given = root.table("domain").points("vertices", min_count=3, required=False)
+    vertices = np.asarray(DEFAULT_DOMAIN if given is None else given, dtype=np.float64)
     if not Polygon(vertices).is_valid or Polygon(vertices).area <= 0:
         raise ConfigError(source, "domain.vertices", "must form a simple polygon with positive area")
-    v = _Reader(source, _table(source, data, "vehicles"), "vehicles")
-    count = n_vehicles if n_vehicles is not None else v.integer("count", 4, minimum=1)
-    assert count is not None
-    ports = v.int_list("ports", count)
+    v = root.table("vehicles")
+    count = n_vehicles if n_vehicles is not None else v.integer("count", 4, minimum=1, maximum=254)
+    ports = v.int_list("ports", count, minimum=1, maximum=65535, at_least=True)
     if ports is None:
-        first = v.integer("base_port", 14540, minimum=1)
-        assert first is not None
+        first = v.integer("base_port", 14540, minimum=1, maximum=65535 - count)
         ports = [first + i for i in range(count)]
-    ids = v.int_list("system_ids", count) or list(range(1, count + 1))
-    starts = v.points("starts", minimum=count)
-    starts = default_starts(vertices, count) if starts is None else starts[:count]
-    vhost = v.table.get("host", "127.0.0.1")
-    if not isinstance(vhost, str) or not vhost:
-        raise v._fail("host", "a host name or address", vhost)
-    t = _Reader(source, _table(source, data, "truth"), "truth")
-    s = _Reader(source, _table(source, data, "sim"), "sim")
+    ids = v.int_list("system_ids", count, minimum=1, maximum=254, at_least=True) or list(range(1, count + 1))
+    starts_given = v.points("starts", min_count=count, required=False)
+    starts = default_starts(vertices, count) if starts_given is None else np.asarray(starts_given[:count])
+    vhost = v.text("host", "127.0.0.1")
+    t = root.table("truth")
+    s = root.table("sim")
     limits = Limits(
-        max_speed=s.number("max_speed", 10.0, 0.0, strict=True),
-        max_accel=s.number("max_accel", 4.0, 0.0, strict=True),
-        max_climb=s.number("max_climb", 3.0, 0.0, strict=True),
-        max_descent=s.number("max_descent", 2.0, 0.0, strict=True),
-        takeoff_altitude=s.number("takeoff_altitude", 2.5, 0.0, strict=True),
+        max_speed=s.number("max_speed", 10.0, positive=True),
+        max_accel=s.number("max_accel", 4.0, positive=True),
+        max_climb=s.number("max_climb", 3.0, positive=True),
+        max_descent=s.number("max_descent", 2.0, positive=True),
+        takeoff_altitude=s.number("takeoff_altitude", 2.5, positive=True),
     )
     cfg = SimConfig(
         origin=origin,
         host=vhost,
         vehicles=_specs(ids, ports, starts),
-        field=_load_truth(source, t.table, vertices),
-        noise_std=t.number("noise_std", 0.5, 0.0),
-        sensor_rate_hz=t.number("sensor_rate_hz", 5.0, 0.0, strict=True),
+        field=_load_truth(t, vertices),
+        noise_std=t.number("noise_std", 0.5, minimum=0.0),
+        sensor_rate_hz=t.number("sensor_rate_hz", 5.0, positive=True),
         limits=limits,
-        gcs_port=s.integer("gcs_port", 0) or 0,
+        gcs_port=s.integer("gcs_port", 0, minimum=0, maximum=65535),
         source=source,
     )
     if base_port is not None or host is not None or gcs_port is not None or local_base_port is not None:

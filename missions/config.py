@@ -13,10 +13,10 @@ import shapely
 
 from ecfleet.estimation.factory import ESTIMATORS
 from ecfleet.estimation.fields import GaussianBumps
+from ecfleet.estimation.tables import Table, short
 from ecfleet.estimation.validation import ConfigError, ParameterError
 from ecfleet.missions.activation import ACTIVATIONS
 from ecfleet.missions.planner import GRADIENTS, PHASE2_DENSITIES, PLANNERS, PlannerConfig
-from ecfleet.missions.tables import Table, short
 
 SAMPLING_MODES = ("arrival", "continuous")
 END_ACTIONS = ("land", "hold", "rtl")

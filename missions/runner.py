@@ -83,6 +83,7 @@ async def run_mission(
                 await mission.fly_formation()
                 await mission.ec_loop()
                 await mission.ops.finish(mission.live(), spec.flight.end_action)
+                mission.log_final_state()
             except BaseException as exc:
                 task = asyncio.current_task()
                 if isinstance(exc, asyncio.CancelledError) and task is not None:
@@ -93,6 +94,7 @@ async def run_mission(
                 # The command line prints the error itself; say more only when vehicles must come down.
                 mission.event("error", "abort", f"mission stopped: {reason}{then}", echo=bool(flying))
                 await mission.ops.safe_stop(flying, spec.flight.end_action)
+                mission.log_final_state()
                 raise
             finally:
                 progress.close()
@@ -141,6 +143,13 @@ class ECMission:
             if t is not None and (t.armed or t.landed_state not in ("ON_GROUND", "UNDEFINED")):
                 out.append(v)
         return out
+
+    def log_final_state(self) -> None:
+        """Log every vehicle's latest telemetry, so the log ends with the state the mission ended in."""
+        for v in self.spec.vehicle_ids:
+            t = self.fleet.telemetry(v)
+            if t is not None:
+                self.log.telemetry(t)
 
     def positions(self) -> NDArray[np.float64]:
         """Mission-frame [north, east] of the active vehicles, shape (N, 2)."""

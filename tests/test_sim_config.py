@@ -108,7 +108,7 @@ def test_explicit_lists_and_overrides(tmp_path: Path) -> None:
     fewer = load_sim_config(_write(tmp_path, text), n_vehicles=2, base_port=17000, gcs_port=0)
     assert [(v.system_id, v.port) for v in fewer.vehicles] == [(11, 17000), (12, 17001)]
     assert fewer.gcs_port == 0
-    with pytest.raises(ConfigError, match=r"vehicles.ports must list 5 entries, got 3"):
+    with pytest.raises(ConfigError, match=r"vehicles.ports must have at least 5 entries \(one per vehicle\), got 3"):
         load_sim_config(_write(tmp_path, text), n_vehicles=5)
 
 
@@ -122,13 +122,13 @@ def test_absent_truth_uses_paper_field_on_the_domain_and_empty_bumps_disable_it(
     ("text", "message"),
     [
         ("[domain]\nvertices = [[0.0, 0.0], [1.0, 0.0]]", "domain.vertices must have at least 3 points, got 2"),
-        ("[origin]\nlatitude = 123.0", "origin.latitude must be a float in [-90, 90], got 123.0"),
-        ("[vehicles]\ncount = 0", "vehicles.count must be an int >= 1, got 0"),
-        ("[vehicles]\nsystem_ids = [1, 1, 2, 3]", "vehicles.system_ids must be distinct ints in [1, 254]"),
-        ("[truth]\nnoise_std = -1.0", "truth.noise_std must be a float >= 0, got -1.0"),
-        ("[sim]\nmax_speed = 0", "sim.max_speed must be a float > 0, got 0"),
+        ("[origin]\nlatitude = 123.0", "origin.latitude must be a number in [-90, 90], got 123.0"),
+        ("[vehicles]\ncount = 0", "vehicles.count must be >= 1, got 0"),
+        ("[vehicles]\nsystem_ids = [1, 1, 2, 3]", "vehicles.system_ids entries must be distinct"),
+        ("[truth]\nnoise_std = -1.0", "truth.noise_std must be >= 0, got -1.0"),
+        ("[sim]\nmax_speed = 0", "sim.max_speed must be > 0, got 0"),
         ("[[truth.bumps]]\ncentre = [1.0]\namplitude = 1.0\nwidth = 1.0", "truth.bumps[0].centre must be a [north, east] pair"),
-        ("[[truth.bumps]]\ncentre = [1.0, 2.0]\namplitude = 1.0\nwidth = -4.0", "truth.bumps[0].width must be a float > 0"),
+        ("[[truth.bumps]]\ncentre = [1.0, 2.0]\namplitude = 1.0\nwidth = -4.0", "truth.bumps[0].width must be > 0, got -4.0"),
         ("[sim\nmax_speed = 1", "file is not valid TOML"),
     ],
 )

@@ -27,7 +27,8 @@ class Table:
             raise ConfigError(source, name, f"must be a table, got {type(data).__name__}")
 
     def fail(self, key: str, problem: str) -> ConfigError:
-        return ConfigError(self.source, f"{self.name}.{key}", problem)
+        """The error for field ``key`` of this table."""
+        return ConfigError(self.source, f"{self.name}.{key}" if self.name else key, problem)
 
     def has(self, key: str) -> bool:
         return key in self.data
@@ -43,6 +44,8 @@ class Table:
             raise self.fail(key, f"must be a number, got {value!r}")
         if positive and value <= 0:
             raise self.fail(key, f"must be > 0, got {value!r}")
+        if minimum is not None and maximum is not None and not minimum <= value <= maximum:
+            raise self.fail(key, f"must be a number in [{minimum:g}, {maximum:g}], got {value!r}")
         if minimum is not None and value < minimum:
             raise self.fail(key, f"must be >= {minimum:g}, got {value!r}")
         if maximum is not None and value > maximum:
@@ -93,14 +96,22 @@ class Table:
             raise self.fail(key, f"must have at least {min_count} points, got {len(value)}")
         return [[float(a), float(b)] for a, b in value]
 
-    def int_list(self, key: str, length: int, *, minimum: int, maximum: int) -> list[int] | None:
+    def int_list(self, key: str, length: int, *, minimum: int, maximum: int,
+                 at_least: bool = False) -> list[int] | None:
+        """Distinct ints in ``minimum..maximum``, one per vehicle; None if absent.
+
+        With ``at_least`` a longer list is accepted and cut to ``length`` (a command line
+        asked for fewer vehicles than the file lists).
+        """
         if key not in self.data:
             return None
         value = self.data[key]
         if not isinstance(value, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
             raise self.fail(key, f"must be a list of integers, got {short(value)}")
-        if len(value) != length:
-            raise self.fail(key, f"must have {length} entries (one per vehicle), got {len(value)}")
+        if len(value) < length or (len(value) > length and not at_least):
+            need = f"at least {length}" if at_least else f"{length}"
+            raise self.fail(key, f"must have {need} entries (one per vehicle), got {len(value)}")
+        value = value[:length]
         bad = [v for v in value if not minimum <= v <= maximum]
         if bad:
             raise self.fail(key, f"entries must be in {minimum}..{maximum}, got {bad[0]}")
