@@ -33,10 +33,20 @@ def build_parser() -> argparse.ArgumentParser:
             "and cover it optimally (the EC algorithm)."
         ),
     )
+    parser.add_argument("--version", action="version", version=f"ecfleet {_version()}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(subparsers)
     return parser
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ecfleet")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
