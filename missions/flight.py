@@ -138,7 +138,11 @@ class FlightOps:
             t = self.fleet.telemetry(v)
             return t is not None and t.landed_state == "ON_GROUND" and not t.armed
 
-        await self._wait(down_and_disarmed, timeout, f"vehicle {v} to land and disarm", v)
+        # A vehicle that goes silent meanwhile cannot be waited for: its own failsafe takes over.
+        await self._wait(lambda: down_and_disarmed() or self.fleet.is_lost(v), timeout,
+                         f"vehicle {v} to land and disarm", v)
+        if self.fleet.is_lost(v):
+            self.event("warning", "end_action", f"vehicle {v} was lost during '{action}'", v)
 
     async def safe_stop(self, vehicles: list[int], action: str) -> None:
         """Hold every vehicle, then the end action; never raises (each failure is logged)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from importlib import resources
 from pathlib import Path
@@ -80,10 +81,31 @@ def _fly(spec: Any, args: argparse.Namespace, speedup: float, connect_timeout: f
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     progress = Progress(quiet=args.quiet)
-    return asyncio.run(run_mission(
-        spec, out_dir=out, clock=ScaledClock(speedup), rng=np.random.default_rng(args.seed),
-        progress=progress, estimator_kind=args.estimator, connect_timeout=connect_timeout,
-    ))
+    terminated = False
+
+    async def fly() -> dict[str, Any]:
+        # SIGTERM stops the mission like Ctrl-C does: safe stop, log finished.
+        task = asyncio.current_task()
+        assert task is not None
+
+        def on_term() -> None:
+            nonlocal terminated
+            terminated = True
+            task.cancel()
+
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, on_term)
+        return await run_mission(
+            spec, out_dir=out, clock=ScaledClock(speedup), rng=np.random.default_rng(args.seed),
+            progress=progress, estimator_kind=args.estimator, connect_timeout=connect_timeout,
+        )
+
+    try:
+        return asyncio.run(fly())
+    except asyncio.CancelledError:
+        if terminated:
+            print("ecfleet: terminated", file=sys.stderr)
+            raise SystemExit(143) from None
+        raise
 
 
 def _demo(args: argparse.Namespace) -> int:

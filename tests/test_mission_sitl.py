@@ -156,7 +156,9 @@ def test_paper_planner_over_mavlink(tmp_path: Path, rng: np.random.Generator, se
             assert (m.data["vehicle"], round(m.data["north"], 6), round(m.data["east"], 6)) in tags
 
 
-def test_ctrl_c_holds_lands_and_finishes_the_log(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_holds_lands_and_finishes_the_log(tmp_path: Path, rng: np.random.Generator, seed: int,
+                                                 sig: int, code: int) -> None:
     base = free_udp_base(2, rng)
     path = mission_file(tmp_path, base, 2)
     sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
@@ -164,13 +166,13 @@ def test_ctrl_c_holds_lands_and_finishes_the_log(tmp_path: Path, rng: np.random.
     mission = start_mission(path, out, seed)
     try:
         wait_for_iteration(mission, 2)
-        mission.send_signal(signal.SIGINT)
+        mission.send_signal(sig)
         _, stderr = mission.communicate(timeout=200)
     finally:
         if mission.poll() is None:
             mission.kill()
         sim.stop()
-    assert mission.returncode == 130, stderr[-2000:]
+    assert mission.returncode == code, stderr[-2000:]
     assert "Traceback" not in stderr
     log = out / "mission.mcap"
     assert log.exists() and not (out / "mission.mcap.part").exists()
