@@ -41,6 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = sub.add_parser("doctor", help="structural check; exit 1 listing every problem")
     p.add_argument("file")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--strict-message-order", action="store_true",
+                   help="treat a channel whose log_time decreases as a problem, not a warning")
     p.set_defaults(func=_doctor)
 
     p = sub.add_parser("recover", help="salvage a truncated or crashed log (exit 0 all, 3 lossy, 1 nothing)")
@@ -113,7 +115,7 @@ def _replay(args: argparse.Namespace) -> int:
 def _doctor(args: argparse.Namespace) -> int:
     from ecfleet.logs.integrity import doctor
 
-    report = doctor(args.file)
+    report = doctor(args.file, strict_message_order=args.strict_message_order)
     if args.json:
         _print_json(report.as_dict())
     else:

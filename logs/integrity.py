@@ -50,8 +50,12 @@ class DoctorReport:
                 "problems": self.problems, "warnings": self.warnings}
 
 
-def _scan(path: Path, report: DoctorReport) -> tuple[Statistics | None, Counter, int, int, int]:
-    """Linear pass with CRC checks; returns statistics, per-channel counts, start, end, chunk indexes."""
+def _scan(path: Path, report: DoctorReport,
+          backwards: dict[str, list[int]]) -> tuple[Statistics | None, Counter, int, int, int]:
+    """Linear pass with CRC checks; returns statistics, per-channel counts, start, end, chunk indexes.
+
+    ``backwards`` collects, per topic, the sequence numbers at which ``log_time`` decreased.
+    """
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     counts: Counter = Counter()
@@ -92,8 +96,8 @@ def _scan(path: Path, report: DoctorReport) -> tuple[Statistics | None, Counter,
                         start = r.log_time if start < 0 else min(start, r.log_time)
                         end = max(end, r.log_time)
                         if r.log_time < last_time.get(r.channel_id, r.log_time):
-                            report.problems.append(f"channel {ch.topic}: log_time goes backwards at sequence {r.sequence}")
-                        last_time[r.channel_id] = r.log_time
+                            backwards.setdefault(ch.topic, []).append(r.sequence)
+                        last_time[r.channel_id] = max(r.log_time, last_time.get(r.channel_id, r.log_time))
                         schema = parsed.get(ch.schema_id)
                         if schema is not None and ch.message_encoding == "json" and schema_problems < _MAX_SCHEMA_PROBLEMS:
                             issues = _check_payload(r.data, schema)
@@ -127,13 +131,15 @@ def _check_payload(data: bytes, schema: dict) -> list[str]:
     return validate(payload, schema)
 
 
-def doctor(path: str | Path) -> DoctorReport:
+def doctor(path: str | Path, strict_message_order: bool = False) -> DoctorReport:
     """Check the structure of an MCAP file.
 
     Checks: leading and trailing magic, chunk CRCs (``validate_crcs``), every channel has a
-    known schema, no message before its channel, per-channel ``log_time`` never decreasing,
-    JSON payloads valid against their channel's schema, Statistics equal to a full scan,
-    one chunk index per chunk, and the mission metadata (``config``) present.
+    known schema, no message before its channel, JSON payloads valid against their channel's
+    schema, Statistics equal to a full scan, one chunk index per chunk, and the mission
+    metadata (``config``) present. A channel whose ``log_time`` decreases is a warning (MCAP
+    allows it and readers sort by log time; a reading is logged at its receive time, which
+    can precede a reading logged just before it), or a problem with ``strict_message_order``.
     """
     p = Path(path)
     check_magic(p)
@@ -142,7 +148,11 @@ def doctor(path: str | Path) -> DoctorReport:
         f.seek(-8, 2)
         if f.read(8) != b"\x89MCAP0\r\n":
             report.problems.append("no trailing magic (file truncated or unfinished)")
-    stats, counts, start, end, chunk_indexes = _scan(p, report)
+    backwards: dict[str, list[int]] = {}
+    stats, counts, start, end, chunk_indexes = _scan(p, report, backwards)
+    for topic, seqs in backwards.items():
+        line = f"channel {topic}: log_time goes backwards {len(seqs)} times (first at sequence {seqs[0]})"
+        (report.problems if strict_message_order else report.warnings).append(line)
     if stats is None:
         report.problems.append("no Statistics record in the summary")
     else:

@@ -14,7 +14,7 @@ import shapely
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.fleet.records import FleetEvent, Telemetry
+from ecfleet.fleet.records import FleetEvent, Reading, Telemetry
 from ecfleet.logs.writer import MissionLog
 
 LAM, WIDTH, NOISE, STEP = 1.0, 200.0, 0.25, 10.0
@@ -160,8 +160,21 @@ def test_doctor_and_recover_on_complete_log(mission_log: Path, tmp_path: Path) -
     assert rc == 0 and "complete" in out
 
 
+def test_doctor_warns_on_out_of_order_log_times(tmp_path: Path) -> None:
+    """A reading held for the next position is logged at its (earlier) receive time: legal MCAP."""
+    path = tmp_path / "order.mcap"
+    with MissionLog(path, _config(), 1_700_000_000_000_000_000) as log:
+        for received in (1.0, 2.0, 1.5, 3.0):
+            log.reading(Reading(1, 5.0, int(received * 1000), received, 10.0, 20.0, -10.0))
+    rc, out, err = _run("log", "doctor", str(path), "--json")
+    report = json.loads(out)
+    assert rc == 0 and report["ok"] is True, out + err
+    assert any("/readings: log_time goes backwards 1 times" in w for w in report["warnings"])
+    rc, out, _ = _run("log", "doctor", str(path), "--strict-message-order", "--json")
+    assert rc == 1 and any("goes backwards" in p for p in json.loads(out)["problems"])
+
+
 def test_replay_matches_logged_estimate(mission_log: Path) -> None:
-    pytest.importorskip("ecfleet.estimation.factory", reason="estimator factory not installed")
     rc, out, err = _run("log", "replay", str(mission_log), "--json")
     assert rc == 0, err
     r = json.loads(out)

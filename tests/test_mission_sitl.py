@@ -16,6 +16,7 @@ import pytest
 import shapely
 
 from ecfleet.fleet.transport import first_busy_udp_port, free_udp_base
+from ecfleet.logs.integrity import doctor
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.cli import main
 from ecfleet.missions.run_cli import example_path
@@ -98,6 +99,8 @@ def _check_log(summary: dict, vehicles: list[int]) -> None:
     """Readings used == measurements logged; every setpoint inside the domain; all landed and disarmed."""
     log = Path(summary["log_path"])
     assert log.exists() and not log.with_suffix(".mcap.part").exists()
+    report = doctor(log)
+    assert report.ok, report.problems
     with MissionLogReader(log) as reader:
         measurements = list(reader.messages("/ec/measurements"))
         assert len(measurements) == summary["measurements"] > 0
