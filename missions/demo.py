@@ -34,13 +34,12 @@ class SimulatorProcess:
     """
 
     def __init__(self, config: Path, *, vehicles: int, base_port: int, speedup: float, seed: int,
-                 quiet: bool = False, log_dir: Path | None = None) -> None:
+                 log_dir: Path | None = None) -> None:
         self.args = [
             sys.executable, "-m", "ecfleet.missions.cli", "sim", "--config", str(config),
             "--vehicles", str(vehicles), "--base-port", str(base_port), "--speedup", str(speedup),
             "--seed", str(seed),
         ]
-        self.quiet = quiet
         self.log_dir = log_dir
         self.proc: subprocess.Popen[bytes] | None = None
         self._log_path: Path | None = None

@@ -123,7 +123,7 @@ def _demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with SimulatorProcess(path, vehicles=args.vehicles, base_port=args.base_port,
-                          speedup=args.speedup, seed=args.seed, quiet=args.quiet, log_dir=out):
+                          speedup=args.speedup, seed=args.seed, log_dir=out):
         summary = _fly(spec, args, speedup=args.speedup, connect_timeout=30.0)
     summary["plots"] = [str(p) for p in write_plots(Path(summary["log_path"]), out)]
     _report(summary, args)

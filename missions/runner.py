@@ -120,7 +120,6 @@ class ECMission:
         self.distance = 0.0
         self.last_plan: Plan | None = None
         self.arrival: dict[int, float] = {}
-        self._previous_active: list[int] = list(self.active)
 
     # -- helpers -------------------------------------------------------------------------
     def event(self, level: str, kind: str, message: str, vehicle: int | None = None,
@@ -205,16 +204,16 @@ class ECMission:
                 return
             self.send_targets(plan.targets)
             self.arrival = await self.ops.wait_arrival(self.active, plan.targets, self.spec.flight.step_timeout)
+            before = list(self.active)
             self.drop_lost(await self.ops.reengage(self.active))
             new_x = self._to_domain(self.positions())
-            keep = [i for i, v in enumerate(self._previous_active) if v in self.active]
+            keep = [i for i, v in enumerate(before) if v in self.active]
             self.distance += float(np.linalg.norm(new_x - x[keep], axis=1).sum())
             x = new_x
         self.event("warning", "max_iterations", f"stopped after {self.spec.planner.max_iterations} iterations")
 
     def drop_lost(self, uncontrollable: Sequence[int] = ()) -> None:
         """Remove lost (or uncontrollable) vehicles from the partition; abort below the minimum."""
-        self._previous_active = list(self.active)
         lost_now = [v for v in self.active if self.fleet.is_lost(v) or v in uncontrollable]
         for v in lost_now:
             self.active.remove(v)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -43,7 +43,6 @@ class SimulationResult:
     best_known_cost: float
     final_positions: NDArray[np.float64]
     completed: bool
-    trajectory: list[NDArray[np.float64]] = field(default_factory=list, repr=False)
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary with the documented keys (``wall_s`` is added by the caller)."""
@@ -99,7 +98,6 @@ def run_simulation(
     model = build_model(spec, estimator_kind)
     field_fn = truth_field(spec.truth)
     x = initial_positions(spec, model, rng)
-    trajectory = [x.copy()]
     distance = 0.0
     plan: Plan | None = None
     for _ in range(spec.planner.max_iterations):
@@ -112,9 +110,8 @@ def run_simulation(
             break
         distance += float(np.linalg.norm(plan.targets - x, axis=1).sum())
         x = plan.targets
-        trajectory.append(x.copy())
     assert plan is not None
-    return _result(model, field_fn, x, plan, distance, trajectory)
+    return _result(model, field_fn, x, plan, distance)
 
 
 def _result(
@@ -123,7 +120,6 @@ def _result(
     x: NDArray[np.float64],
     plan: Plan,
     distance: float,
-    trajectory: list[NDArray[np.float64]],
 ) -> SimulationResult:
     """Score the final state against the truth: cost ratio on the fine grid, area-weighted RMSE."""
     ref = best_known(model.domain, field_fn, x.shape[0])
@@ -142,5 +138,4 @@ def _result(
         best_known_cost=ref.cost,
         final_positions=x.copy(),
         completed=plan.complete,
-        trajectory=trajectory,
     )
