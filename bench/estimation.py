@@ -37,10 +37,10 @@ import time
 
 import numpy as np
 
+from ecfleet.coverage.fields import paper_field
 from ecfleet.estimation.bounded import ERROR_BOUNDS, BoundedGP
 from ecfleet.estimation.direct import posterior_direct
 from ecfleet.estimation.exact import ExactGP
-from ecfleet.estimation.fields import paper_field
 from ecfleet.estimation.kernels import SquaredExponential
 
 KERNEL = SquaredExponential(1.0, 0.02)

@@ -26,11 +26,11 @@ from multiprocessing.connection import Connection
 
 import numpy as np
 
-from ecfleet.fleet.clock import ScaledClock
-from ecfleet.fleet.frames import Geodetic
-from ecfleet.fleet.link import Fleet, FleetConfig, VehicleEndpoint
-from ecfleet.fleet.records import Setpoint
-from ecfleet.fleet.simconfig import SimConfig
+from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
+from ecfleet.fleet.gcs.records import Setpoint
+from ecfleet.fleet.mavlink.clock import ScaledClock
+from ecfleet.fleet.mavlink.frames import Geodetic
+from ecfleet.fleet.sim.config import SimConfig
 
 TICKS = os.sysconf("SC_CLK_TCK")
 
@@ -41,7 +41,7 @@ def _sim_config(n: int, base_port: int) -> SimConfig:
 
 def _run_simulator(n: int, base_port: int, seed: int, conn: Connection) -> None:
     """Child process: fly the simulator until the parent says stop (or closes the pipe)."""
-    from ecfleet.fleet.simulator import FleetSimulator
+    from ecfleet.fleet.sim.simulator import FleetSimulator
 
     async def main() -> None:
         clock = ScaledClock(1.0)

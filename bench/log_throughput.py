@@ -14,7 +14,7 @@ import numpy as np
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.fleet.records import Reading
+from ecfleet.fleet.gcs.records import Reading
 from ecfleet.logs.writer import MissionLog
 
 START = 1_700_000_000_000_000_000

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ecfleet.fleet.transport import free_udp_base
+from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.run_cli import example_path
 

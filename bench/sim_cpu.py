@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ecfleet.fleet.transport import free_udp_base
+from ecfleet.fleet.mavlink.transport import free_udp_base
 
 # Run by path, Python puts bench/ first on sys.path, where a script name (e.g. logging.py)
 # would shadow the standard library for every later import: keep the folder off it.
@@ -80,10 +80,10 @@ def tick_cost(vehicles: int, sim_seconds: float, flying: bool) -> dict[str, floa
     """CPU seconds the sans-I/O vehicles need per sim second (physics + telemetry encoding, no sockets)."""
     import numpy as np
 
-    from ecfleet.fleet.codec import MavlinkCodec, mavlink
-    from ecfleet.fleet.simconfig import SimConfig
-    from ecfleet.fleet.simulator import home_of
-    from ecfleet.fleet.vehicle import Vehicle
+    from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
+    from ecfleet.fleet.sim.config import SimConfig
+    from ecfleet.fleet.sim.simulator import home_of
+    from ecfleet.fleet.sim.vehicle import Vehicle
 
     cfg = SimConfig.default(n_vehicles=vehicles)
     fleet, codecs = [], []

@@ -5,8 +5,8 @@ from __future__ import annotations
 from numpy.typing import ArrayLike
 
 from ecfleet.coverage.grid import QuadratureGrid
+from ecfleet.coverage.validation import check_points
 from ecfleet.coverage.voronoi import check_density, nearest
-from ecfleet.estimation.validation import check_points
 
 
 def coverage_cost(grid: QuadratureGrid, density: ArrayLike, sites: ArrayLike) -> float:

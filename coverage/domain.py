@@ -9,7 +9,7 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from ecfleet.coverage.errors import GeometryError
-from ecfleet.estimation.validation import check_points, check_positive
+from ecfleet.coverage.validation import check_points, check_positive
 
 _EXPECTED = "a convex polygon with >= 3 vertices"
 # Turn (cross product of consecutive edges) below this fraction of extent**2 counts as

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ecfleet.estimation.validation import ParameterError
+from ecfleet.coverage.validation import ParameterError
 
 
 class GeometryError(ParameterError):

@@ -10,8 +10,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.sampling import sample_uniform
+from ecfleet.coverage.validation import ParameterError, check_int, check_points, check_positive
 from ecfleet.coverage.voronoi import check_density, nearest, weighted_centroids
-from ecfleet.estimation.validation import ParameterError, check_int, check_points, check_positive
 
 # Above this many grid points, best_coverage runs its starts on a lattice-binned copy of the
 # problem and polishes only the best few on the full grid.

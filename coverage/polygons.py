@@ -8,7 +8,7 @@ from numpy.typing import ArrayLike
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.errors import GeometryError
-from ecfleet.estimation.validation import ParameterError, check_points
+from ecfleet.coverage.validation import ParameterError, check_points
 
 
 def voronoi_cells(domain: Domain, sites: ArrayLike) -> list[shapely.Polygon]:

@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecfleet.coverage.domain import Domain
-from ecfleet.estimation.validation import ParameterError, check_int
+from ecfleet.coverage.validation import ParameterError, check_int
 
 
 def sample_uniform(domain: Domain, n: int, rng: np.random.Generator) -> NDArray[np.float64]:

@@ -6,7 +6,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.estimation.validation import ParameterError, check_int, check_points, check_values
+from ecfleet.coverage.validation import ParameterError, check_int, check_points, check_values
 
 # Largest (points x sites) block of squared distances held at once (32 MiB of float64).
 _BLOCK = 1 << 22

@@ -8,8 +8,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.coverage.validation import ParameterError, check_points, check_positive
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.estimation.validation import ParameterError, check_points, check_positive
 
 # A posterior variance below -ROUNDOFF * lam is not round-off: the factorisation has failed.
 ROUNDOFF = 1e-9
@@ -19,7 +19,7 @@ class EstimationError(ParameterError):
     """An estimator cannot continue: lost positive definiteness or a non-round-off negative variance.
 
     Carries the shared one-line message shape and ``exit_code = 2`` (from
-    :class:`~ecfleet.estimation.validation.ParameterError`).
+    :class:`~ecfleet.coverage.validation.ParameterError`).
     """
 
 

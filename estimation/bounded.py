@@ -52,6 +52,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.coverage.validation import ParameterError, check_points, check_positive, check_values
 from ecfleet.estimation.base import (
     EstimationError,
     GridPosterior,
@@ -61,7 +62,6 @@ from ecfleet.estimation.base import (
 )
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.estimation.nystrom import DenseBasis, TensorBasis
-from ecfleet.estimation.validation import ParameterError, check_points, check_positive, check_values
 
 OWNER = "BoundedGP"
 

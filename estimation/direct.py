@@ -6,9 +6,9 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
+from ecfleet.coverage.validation import check_points, check_positive, check_values
 from ecfleet.estimation.base import EstimationError, check_kernel, clip_variance
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.estimation.validation import check_points, check_positive, check_values
 
 OWNER = "posterior_direct"
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.coverage.validation import check_int, check_points, check_values
 from ecfleet.estimation.base import (
     EstimationError,
     GridPosterior,
@@ -12,7 +13,6 @@ from ecfleet.estimation.base import (
     clip_variance,
 )
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.estimation.validation import check_int, check_points, check_values
 
 # Row-panel height of the blocked triangular solves on the (strided) stored factor. The solves
 # use numpy's BLAS only: interleaving numpy and scipy BLAS calls makes their two thread pools

@@ -6,11 +6,11 @@ from typing import Any
 
 from numpy.typing import NDArray
 
+from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.bounded import BoundedGP
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.estimation.validation import ParameterError
 
 ESTIMATORS = ("exact", "bounded")
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.estimation.validation import check_points, check_positive
+from ecfleet.coverage.validation import check_points, check_positive
 
 
 class SquaredExponential:

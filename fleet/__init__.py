@@ -1,1 +1,1 @@
-"""MAVLink fleet: sans-I/O codec, asyncio transport, controller-side fleet link and vehicle simulator."""
+"""MAVLink fleet: shared MAVLink parts (mavlink/), the ground-station link (gcs/) and the vehicle simulator (sim/)."""

@@ -58,7 +58,7 @@ def true_centroids(config: dict[str, Any], start: NDArray[np.float64]) -> NDArra
     """
     import shapely
 
-    from ecfleet.estimation.fields import GaussianBumps
+    from ecfleet.coverage.fields import GaussianBumps
 
     bumps = (config.get("truth") or {}).get("bumps")
     ring = _domain_ring(config)

@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from ecfleet.fleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 
 READINGS = "/readings"
 SETPOINTS = "/setpoints"

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from ecfleet.estimation.validation import ParameterError, check_int, check_positive
-from ecfleet.fleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.coverage.validation import ParameterError, check_int, check_positive
+from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 from ecfleet.logs import topics as tp
 from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
 

@@ -6,7 +6,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ecfleet.estimation.validation import ParameterError, check_positive
+from ecfleet.coverage.validation import ParameterError, check_positive
 
 ACTIVATIONS = ("linear", "power", "smoothstep")
 

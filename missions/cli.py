@@ -19,7 +19,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 COMMAND_MODULES = (
     "ecfleet.missions.simulate_cli",
     "ecfleet.missions.run_cli",
-    "ecfleet.fleet.sim_cli",
+    "ecfleet.missions.sim_cli",
     "ecfleet.logs.cli",
 )
 

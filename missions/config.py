@@ -11,12 +11,12 @@ from typing import Any
 import numpy as np
 import shapely
 
+from ecfleet.coverage.fields import GaussianBumps
+from ecfleet.coverage.validation import ConfigError, ParameterError
 from ecfleet.estimation.factory import ESTIMATORS
-from ecfleet.estimation.fields import GaussianBumps
-from ecfleet.estimation.tables import Table, short
-from ecfleet.estimation.validation import ConfigError, ParameterError
 from ecfleet.missions.activation import ACTIVATIONS
 from ecfleet.missions.planner import GRADIENTS, PHASE2_DENSITIES, PLANNERS, PlannerConfig
+from ecfleet.missions.tables import Table, short
 
 SAMPLING_MODES = ("arrival", "continuous")
 END_ACTIONS = ("land", "hold", "rtl")
@@ -324,7 +324,7 @@ def _parse_truth(t: Table) -> TruthSpec:
 
 
 def truth_field(truth: TruthSpec) -> GaussianBumps:
-    """The :class:`~ecfleet.estimation.fields.GaussianBumps` of a [truth] table."""
+    """The :class:`~ecfleet.coverage.fields.GaussianBumps` of a [truth] table."""
     return GaussianBumps(
         centres=np.array([b.centre for b in truth.bumps]),
         amplitudes=np.array([b.amplitude for b in truth.bumps]),

@@ -9,8 +9,8 @@ import time
 from pathlib import Path
 from types import TracebackType
 
-from ecfleet.fleet.errors import FleetError, PortInUse
-from ecfleet.fleet.transport import first_busy_udp_port
+from ecfleet.fleet.mavlink.errors import FleetError, PortInUse
+from ecfleet.fleet.mavlink.transport import first_busy_udp_port
 
 READY_TIMEOUT_S = 30.0
 

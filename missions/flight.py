@@ -8,10 +8,10 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.fleet.clock import ScaledClock
-from ecfleet.fleet.errors import FleetError, LinkTimeout
-from ecfleet.fleet.link import Fleet
-from ecfleet.fleet.records import Setpoint
+from ecfleet.fleet.gcs.link import Fleet
+from ecfleet.fleet.gcs.records import Setpoint
+from ecfleet.fleet.mavlink.clock import ScaledClock
+from ecfleet.fleet.mavlink.errors import FleetError, LinkTimeout
 
 EventSink = Callable[..., None]
 

@@ -11,9 +11,9 @@ from scipy.special import ndtr, ndtri
 from ecfleet.coverage.cost import coverage_cost
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
+from ecfleet.coverage.validation import ParameterError, check_int, check_points, check_positive
 from ecfleet.coverage.voronoi import assign, centroids
 from ecfleet.estimation.base import FieldEstimator
-from ecfleet.estimation.validation import ParameterError, check_int, check_points, check_positive
 from ecfleet.missions.activation import ACTIVATIONS, make_activation
 from ecfleet.missions.gradient import gradient_at, grid_gradient
 

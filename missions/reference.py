@@ -13,9 +13,9 @@ from numpy.typing import NDArray
 
 from ecfleet.coverage.cost import coverage_cost
 from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.lloyd import best_coverage
-from ecfleet.estimation.fields import GaussianBumps
 
 FINE_CELLS = 400  # cells along the longer side of the domain's bounding box (>= 200 required)
 STARTS = 24

@@ -74,7 +74,7 @@ def _fly(spec: Any, args: argparse.Namespace, speedup: float, connect_timeout: f
 
     import numpy as np
 
-    from ecfleet.fleet.clock import ScaledClock
+    from ecfleet.fleet.mavlink.clock import ScaledClock
     from ecfleet.missions.progress import Progress
     from ecfleet.missions.runner import run_mission
 
@@ -113,7 +113,7 @@ def _demo(args: argparse.Namespace) -> int:
     from ecfleet.missions.demo import SimulatorProcess, check_ports_free, write_plots
 
     if args.vehicles < 1:
-        from ecfleet.estimation.validation import ParameterError
+        from ecfleet.coverage.validation import ParameterError
 
         raise ParameterError("--vehicles", "ecfleet demo", "an int >= 1", args.vehicles)
     path = example_path("paper.toml")

@@ -13,10 +13,10 @@ import shapely
 from numpy.typing import NDArray
 
 from ecfleet.coverage.polygons import voronoi_cells
-from ecfleet.fleet.clock import ScaledClock
-from ecfleet.fleet.frames import Geodetic
-from ecfleet.fleet.link import Fleet, FleetConfig, VehicleEndpoint
-from ecfleet.fleet.records import FleetEvent, Reading, Setpoint
+from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
+from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint
+from ecfleet.fleet.mavlink.clock import ScaledClock
+from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.missions.config import MissionSpec, truth_field
 from ecfleet.missions.fleetlog import LoggingObserver
 from ecfleet.missions.flight import FlightOps

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ecfleet.coverage.polygons import voronoi_cells
-from ecfleet.fleet.records import FleetEvent
+from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.missions.config import MissionSpec
 from ecfleet.missions.setup import MissionModel
 from ecfleet.missions.simulate import IterationData, SimulationResult, run_simulation

@@ -9,9 +9,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.sampling import sample_uniform
-from ecfleet.estimation.fields import GaussianBumps
-from ecfleet.estimation.validation import ConfigError
+from ecfleet.coverage.validation import ConfigError
 from ecfleet.missions.config import MissionSpec, truth_field
 from ecfleet.missions.planner import Plan
 from ecfleet.missions.reference import best_known

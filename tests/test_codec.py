@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ecfleet.fleet.codec import MavlinkCodec, mavlink
+from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 
 
 def _messages() -> list[mavlink.MAVLink_message]:

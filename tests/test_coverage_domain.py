@@ -8,7 +8,7 @@ import shapely
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.errors import GeometryError
-from ecfleet.estimation.validation import ParameterError
+from ecfleet.coverage.validation import ParameterError
 
 PREFIX = "The 'vertices' parameter of Domain must be a convex polygon with >= 3 vertices. Got "
 

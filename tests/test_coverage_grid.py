@@ -7,7 +7,7 @@ import pytest
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.estimation.validation import ParameterError
+from ecfleet.coverage.validation import ParameterError
 
 DOMAINS = {
     "square": Domain.square(),

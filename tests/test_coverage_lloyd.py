@@ -9,12 +9,12 @@ import pytest
 
 from ecfleet.coverage.cost import coverage_cost, field_integral
 from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.fields import paper_field
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.lloyd import LloydResult, best_coverage, lloyd
 from ecfleet.coverage.sampling import sample_uniform
+from ecfleet.coverage.validation import ParameterError
 from ecfleet.coverage.voronoi import centroids, nearest
-from ecfleet.estimation.fields import paper_field
-from ecfleet.estimation.validation import ParameterError
 
 # Independently computed on a 400 x 400 cell-centred grid of the unit square, N = 8.
 H_STAR = 0.078321

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ecfleet.coverage.fields import paper_field
+from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.base import EstimationError, FieldEstimator
 from ecfleet.estimation.direct import posterior_direct
 from ecfleet.estimation.exact import ExactGP
-from ecfleet.estimation.fields import paper_field
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.estimation.validation import ParameterError
 
 KERNEL = SquaredExponential(1.0, 0.02)
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.bounded import BoundedGP
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.factory import ESTIMATORS, make_estimator
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.estimation.validation import ParameterError
 
 GRID = np.column_stack([np.repeat(np.linspace(0, 1, 6), 6), np.tile(np.linspace(0, 1, 6), 6)])
 

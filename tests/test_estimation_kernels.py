@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.estimation.validation import ParameterError
 
 
 def test_kernel_matches_formula(rng: np.random.Generator) -> None:

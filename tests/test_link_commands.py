@@ -8,13 +8,13 @@ from collections.abc import Callable
 
 import pytest
 
-from ecfleet.fleet.clock import ScaledClock
-from ecfleet.fleet.codec import MavlinkCodec, mavlink
-from ecfleet.fleet.commands import CommandSender, command_long
-from ecfleet.fleet.errors import CommandRejected, LinkTimeout
-from ecfleet.fleet.records import CommandRecord
-from ecfleet.fleet.router import Endpoint, Router
-from ecfleet.fleet.transport import MemoryLink, memory_pair
+from ecfleet.fleet.gcs.commands import CommandSender, command_long
+from ecfleet.fleet.gcs.records import CommandRecord
+from ecfleet.fleet.gcs.router import Endpoint, Router
+from ecfleet.fleet.mavlink.clock import ScaledClock
+from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
+from ecfleet.fleet.mavlink.errors import CommandRejected, LinkTimeout
+from ecfleet.fleet.mavlink.transport import MemoryLink, memory_pair
 
 GCS = (245, 190)
 SPEEDUP = 20.0  # 2 s command timeouts take 100 ms of real time

@@ -9,14 +9,14 @@ import math
 import numpy as np
 import pytest
 
-from ecfleet.fleet.clock import ScaledClock
-from ecfleet.fleet.errors import LinkTimeout, PortInUse
-from ecfleet.fleet.frames import Geodetic
-from ecfleet.fleet.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
-from ecfleet.fleet.records import FleetEvent, Reading, Setpoint
-from ecfleet.fleet.simconfig import SimConfig
-from ecfleet.fleet.simulator import FleetSimulator
-from ecfleet.fleet.transport import free_udp_base
+from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
+from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint
+from ecfleet.fleet.mavlink.clock import ScaledClock
+from ecfleet.fleet.mavlink.errors import LinkTimeout, PortInUse
+from ecfleet.fleet.mavlink.frames import Geodetic
+from ecfleet.fleet.mavlink.transport import free_udp_base
+from ecfleet.fleet.sim.config import SimConfig
+from ecfleet.fleet.sim.simulator import FleetSimulator
 
 SPEEDUP = 10.0
 # Tag error bound, per reading. LOCAL_POSITION_NED reaches us once per simulator tick (gap T, 0.1 s

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ecfleet.fleet import px4
-from ecfleet.fleet.codec import mavlink
-from ecfleet.fleet.frames import Geodetic, MissionFrame
-from ecfleet.fleet.readings import ReadingTagger
-from ecfleet.fleet.state import PositionHistory, VehicleState
+from ecfleet.fleet.gcs.readings import ReadingTagger
+from ecfleet.fleet.gcs.state import PositionHistory, VehicleState
+from ecfleet.fleet.mavlink import px4
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
 
 ORIGIN = Geodetic(45.4064, 11.8768, 30.0)
 

@@ -14,7 +14,7 @@ import shapely
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.fleet.records import FleetEvent, Reading, Telemetry
+from ecfleet.fleet.gcs.records import FleetEvent, Reading, Telemetry
 from ecfleet.logs.writer import MissionLog
 
 LAM, WIDTH, NOISE, STEP = 1.0, 200.0, 0.25, 10.0

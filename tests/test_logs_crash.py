@@ -18,7 +18,7 @@ from ecfleet.logs.integrity import doctor, recover
 CHILD = textwrap.dedent(
     """
     import sys, time
-    from ecfleet.fleet.records import Reading
+    from ecfleet.fleet.gcs.records import Reading
     from ecfleet.logs.writer import MissionLog
 
     path, interval = sys.argv[1], float(sys.argv[2])

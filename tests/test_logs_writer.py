@@ -14,8 +14,8 @@ from mcap.reader import make_reader
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.estimation.validation import ParameterError
-from ecfleet.fleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.coverage.validation import ParameterError
+from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 from ecfleet.logs import topics as tp
 from ecfleet.logs.schemas import validate
 from ecfleet.logs.writer import MissionLog

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecfleet.estimation.validation import ConfigError
+from ecfleet.coverage.validation import ConfigError
 from ecfleet.missions.config import load_mission, parse_mission, preset_mission
 from ecfleet.missions.run_cli import example_path
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import shapely
 
-from ecfleet.fleet.transport import first_busy_udp_port, free_udp_base
+from ecfleet.fleet.mavlink.transport import first_busy_udp_port, free_udp_base
 from ecfleet.logs.integrity import doctor
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.cli import main

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.fields import paper_field
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.sampling import sample_uniform
+from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.exact import ExactGP
-from ecfleet.estimation.fields import paper_field
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.estimation.validation import ParameterError
 from ecfleet.missions.activation import ACTIVATIONS, make_activation
 from ecfleet.missions.planner import ECPlanner, PlannerConfig, _truncated_normal
 

@@ -13,11 +13,11 @@ FORBIDDEN = {"asyncio", "socket", "time", "random", "selectors", "threading", "s
 # Pure packages in full, plus the pure modules of the packages that also hold I/O.
 PURE_DIRS = ["estimation", "coverage"]
 PURE_MODULES = [
-    "fleet/codec.py",
-    "fleet/physics.py",
-    "fleet/vehicle.py",
-    "fleet/vehicle_messages.py",
-    "fleet/vehicle_protocol.py",
+    "fleet/mavlink/codec.py",
+    "fleet/sim/physics.py",
+    "fleet/sim/vehicle.py",
+    "fleet/sim/messages.py",
+    "fleet/sim/protocol.py",
     "missions/planner.py",
     "missions/activation.py",
     "missions/gradient.py",

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecfleet.estimation.fields import paper_field
-from ecfleet.estimation.validation import ConfigError
-from ecfleet.fleet.errors import PortInUse
-from ecfleet.fleet.simconfig import SimConfig, VehicleSpec, default_starts, load_sim_config
-from ecfleet.fleet.simulator import FleetSimulator, home_of
+from ecfleet.coverage.fields import paper_field
+from ecfleet.coverage.validation import ConfigError
+from ecfleet.fleet.mavlink.errors import PortInUse
+from ecfleet.fleet.sim.config import SimConfig, VehicleSpec, default_starts, load_sim_config
+from ecfleet.fleet.sim.simulator import FleetSimulator, home_of
 
 MISSION = """
 [mission]

@@ -14,10 +14,10 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from ecfleet.fleet.clock import ScaledClock
-from ecfleet.fleet.simconfig import SimConfig
-from ecfleet.fleet.simulator import FleetSimulator
-from ecfleet.fleet.transport import free_udp_base
+from ecfleet.fleet.mavlink.clock import ScaledClock
+from ecfleet.fleet.mavlink.transport import free_udp_base
+from ecfleet.fleet.sim.config import SimConfig
+from ecfleet.fleet.sim.simulator import FleetSimulator
 
 WAIT = 30.0  # real seconds, bound of each phase (never reached when things work)
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ecfleet.fleet.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
+from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
 
 DT = 0.02
 TOL = 1e-9

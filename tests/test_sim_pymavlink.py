@@ -12,11 +12,11 @@ import numpy as np
 import pymap3d
 from pymavlink import mavutil
 
-from ecfleet.fleet import px4
-from ecfleet.fleet.clock import ScaledClock
-from ecfleet.fleet.codec import mavlink
-from ecfleet.fleet.simconfig import SimConfig, VehicleSpec
-from ecfleet.fleet.simulator import FleetSimulator
+from ecfleet.fleet.mavlink import px4
+from ecfleet.fleet.mavlink.clock import ScaledClock
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
+from ecfleet.fleet.sim.simulator import FleetSimulator
 
 WAIT = 20.0  # real seconds, upper bound of every wait (never reached when things work)
 

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from ecfleet.estimation.fields import paper_field
-from ecfleet.fleet import px4
-from ecfleet.fleet.codec import MavlinkCodec, mavlink
-from ecfleet.fleet.physics import Limits
-from ecfleet.fleet.vehicle import PHYSICS_DT, Vehicle
-from ecfleet.fleet.vehicle_messages import Geodetic, ParamTable
+from ecfleet.coverage.fields import paper_field
+from ecfleet.fleet.mavlink import px4
+from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
+from ecfleet.fleet.sim.messages import Geodetic, ParamTable
+from ecfleet.fleet.sim.physics import Limits
+from ecfleet.fleet.sim.vehicle import PHYSICS_DT, Vehicle
 
 NAN = math.nan
 HOME = Geodetic(45.4064, 11.8768, 30.0)

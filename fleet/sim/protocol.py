@@ -6,12 +6,12 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from ecfleet.fleet import px4
-from ecfleet.fleet.codec import mavlink
-from ecfleet.fleet.physics import KinematicCommand
+from ecfleet.fleet.mavlink import px4
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.sim.physics import KinematicCommand
 
 if TYPE_CHECKING:
-    from ecfleet.fleet.vehicle import Vehicle
+    from ecfleet.fleet.sim.vehicle import Vehicle
 
 __all__ = ["BROADCAST", "REPLY", "dispatch"]
 

@@ -35,8 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _config(args: argparse.Namespace):  # -> SimConfig
-    from ecfleet.estimation.validation import ParameterError
-    from ecfleet.fleet.simconfig import SimConfig, load_sim_config
+    from ecfleet.coverage.validation import ParameterError
+    from ecfleet.fleet.sim.config import SimConfig, load_sim_config
 
     if args.vehicles is not None and args.vehicles < 1:
         raise ParameterError("--vehicles", "ecfleet sim", "an int >= 1", args.vehicles)
@@ -55,8 +55,8 @@ def _config(args: argparse.Namespace):  # -> SimConfig
 async def _serve(cfg, speedup: float, seed: int | None) -> None:
     import numpy as np
 
-    from ecfleet.fleet.clock import ScaledClock
-    from ecfleet.fleet.simulator import FleetSimulator
+    from ecfleet.fleet.mavlink.clock import ScaledClock
+    from ecfleet.fleet.sim.simulator import FleetSimulator
 
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()

@@ -76,7 +76,7 @@ class Telemetry:
     altitude : float
         Metres AMSL.
     mode : str
-        PX4 mode name (see :mod:`ecfleet.fleet.px4`).
+        PX4 mode name (see :mod:`ecfleet.fleet.mavlink.px4`).
     armed : bool
         Armed flag from the latest heartbeat.
     landed_state : str

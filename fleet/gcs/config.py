@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from ecfleet.estimation.validation import ParameterError, check_int, check_positive
-from ecfleet.fleet.frames import Geodetic
-from ecfleet.fleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.coverage.validation import ParameterError, check_int, check_positive
+from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.fleet.mavlink.frames import Geodetic
 
 __all__ = ["FleetConfig", "FleetObserver", "FleetStats", "NullObserver", "VehicleEndpoint"]
 

@@ -6,16 +6,16 @@ import math
 from collections.abc import Callable, Iterable
 from typing import TYPE_CHECKING
 
-from ecfleet.fleet.clock import ScaledClock
-from ecfleet.fleet.codec import mavlink
-from ecfleet.fleet.commands import CommandSender, command_long
-from ecfleet.fleet.config import FleetConfig
-from ecfleet.fleet.errors import CommandRejected, LinkTimeout, ProtocolViolation
-from ecfleet.fleet.px4 import MODES
-from ecfleet.fleet.records import Setpoint
-from ecfleet.fleet.router import Endpoint
-from ecfleet.fleet.state import VehicleState
-from ecfleet.fleet.streaming import SetpointStreams
+from ecfleet.fleet.gcs.commands import CommandSender, command_long
+from ecfleet.fleet.gcs.config import FleetConfig
+from ecfleet.fleet.gcs.records import Setpoint
+from ecfleet.fleet.gcs.router import Endpoint
+from ecfleet.fleet.gcs.state import VehicleState
+from ecfleet.fleet.gcs.streaming import SetpointStreams
+from ecfleet.fleet.mavlink.clock import ScaledClock
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.errors import CommandRejected, LinkTimeout, ProtocolViolation
+from ecfleet.fleet.mavlink.px4 import MODES
 
 __all__ = ["FleetCommands"]
 
@@ -28,7 +28,7 @@ REQUEST_INTERVAL = 1.0
 
 
 class FleetCommands:
-    """The command verbs of :class:`ecfleet.fleet.link.Fleet` (a mixin; the link supplies the state).
+    """The command verbs of :class:`ecfleet.fleet.gcs.link.Fleet` (a mixin; the link supplies the state).
 
     Every verb sends through the command protocol (ACK matched on (vehicle, command),
     bounded retries) and then confirms its effect from a newer heartbeat.

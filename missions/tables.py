@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from ecfleet.estimation.validation import ConfigError
+from ecfleet.coverage.validation import ConfigError
 
 
 class Table:

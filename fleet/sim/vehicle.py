@@ -7,12 +7,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ecfleet.estimation.fields import GaussianBumps
-from ecfleet.estimation.validation import ParameterError
-from ecfleet.fleet.codec import mavlink
-from ecfleet.fleet.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
-from ecfleet.fleet.vehicle_messages import Geodetic, ParamTable, TelemetryBuilder, default_params
-from ecfleet.fleet.vehicle_protocol import BROADCAST, REPLY, Outgoing, dispatch
+from ecfleet.coverage.fields import GaussianBumps
+from ecfleet.coverage.validation import ParameterError
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.sim.messages import Geodetic, ParamTable, TelemetryBuilder, default_params
+from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
+from ecfleet.fleet.sim.protocol import BROADCAST, REPLY, Outgoing, dispatch
 
 __all__ = ["BROADCAST", "PHYSICS_DT", "REPLY", "Vehicle", "VehicleTruth"]
 
@@ -50,7 +50,7 @@ class VehicleTruth:
     v_north, v_east, v_up : float
         Velocity, m/s.
     mode : str
-        PX4 mode name (see :mod:`ecfleet.fleet.px4`).
+        PX4 mode name (see :mod:`ecfleet.fleet.mavlink.px4`).
     armed, landed : bool
         Armed flag; resting on the ground.
     """
@@ -71,7 +71,7 @@ def _finite(x: float) -> bool:
 
 
 class Vehicle:
-    """One PX4-like quadrotor: the protocol state machine around :func:`ecfleet.fleet.physics.step`.
+    """One PX4-like quadrotor: the protocol state machine around :func:`ecfleet.fleet.sim.physics.step`.
 
     Feed received messages to :meth:`handle` and call :meth:`tick` regularly; both
     return the messages to send. Times are sim-clock seconds.

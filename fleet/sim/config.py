@@ -11,10 +11,10 @@ from typing import Any, NamedTuple
 import numpy as np
 from shapely.geometry import Polygon
 
-from ecfleet.estimation.fields import GaussianBumps, paper_field
-from ecfleet.estimation.tables import Table, short
-from ecfleet.estimation.validation import ConfigError, ParameterError
-from ecfleet.fleet.physics import Limits
+from ecfleet.coverage.fields import GaussianBumps, paper_field
+from ecfleet.coverage.validation import ConfigError, ParameterError
+from ecfleet.fleet.sim.physics import Limits
+from ecfleet.missions.tables import Table, short
 
 __all__ = [
     "DEFAULT_DOMAIN",

@@ -8,27 +8,27 @@ import math
 from collections.abc import Callable
 from types import TracebackType
 
-from ecfleet.estimation.validation import ParameterError
-from ecfleet.fleet.clock import ScaledClock
-from ecfleet.fleet.codec import mavlink
-from ecfleet.fleet.commands import CommandSender
-from ecfleet.fleet.config import (
+from ecfleet.coverage.validation import ParameterError
+from ecfleet.fleet.gcs.commands import CommandSender
+from ecfleet.fleet.gcs.config import (
     FleetConfig,
     FleetObserver,
     FleetStats,
     NullObserver,
     VehicleEndpoint,
 )
-from ecfleet.fleet.errors import ProtocolViolation
-from ecfleet.fleet.frames import MissionFrame
-from ecfleet.fleet.readings import ReadingTagger
-from ecfleet.fleet.records import FleetEvent, Reading, Setpoint, Telemetry
-from ecfleet.fleet.router import Endpoint, Router
-from ecfleet.fleet.session import FleetCommands
-from ecfleet.fleet.state import STATE_MESSAGES, VehicleState
-from ecfleet.fleet.streaming import SetpointStreams, setpoint_message
-from ecfleet.fleet.telemetry import TelemetryBuilder
-from ecfleet.fleet.transport import UdpLink
+from ecfleet.fleet.gcs.readings import ReadingTagger
+from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.fleet.gcs.router import Endpoint, Router
+from ecfleet.fleet.gcs.session import FleetCommands
+from ecfleet.fleet.gcs.state import STATE_MESSAGES, VehicleState
+from ecfleet.fleet.gcs.streaming import SetpointStreams, setpoint_message
+from ecfleet.fleet.gcs.telemetry import TelemetryBuilder
+from ecfleet.fleet.mavlink.clock import ScaledClock
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.errors import ProtocolViolation
+from ecfleet.fleet.mavlink.frames import MissionFrame
+from ecfleet.fleet.mavlink.transport import UdpLink
 
 __all__ = ["Fleet", "FleetConfig", "FleetObserver", "FleetStats", "NullObserver", "VehicleEndpoint"]
 
@@ -48,8 +48,8 @@ class Fleet(FleetCommands):
     reader per socket and the streaming loop (setpoints at
     ``config.setpoint_rate_hz``, our GCS heartbeat at 1 Hz, link-loss checks).
     All waits are bounded on the clock; failures raise
-    :class:`~ecfleet.fleet.errors.LinkTimeout` or
-    :class:`~ecfleet.fleet.errors.CommandRejected`.
+    :class:`~ecfleet.fleet.mavlink.errors.LinkTimeout` or
+    :class:`~ecfleet.fleet.mavlink.errors.CommandRejected`.
 
     Parameters
     ----------

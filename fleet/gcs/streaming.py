@@ -5,9 +5,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ecfleet.fleet.codec import mavlink
-from ecfleet.fleet.frames import LocalTransform
-from ecfleet.fleet.records import Setpoint
+from ecfleet.fleet.gcs.records import Setpoint
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.frames import LocalTransform
 
 __all__ = ["POSITION_YAW_MASK", "SetpointStreams", "setpoint_message"]
 

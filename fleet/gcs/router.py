@@ -6,9 +6,9 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from ecfleet.fleet.clock import Clock
-from ecfleet.fleet.codec import MavlinkCodec, mavlink
-from ecfleet.fleet.transport import Address, DatagramLink
+from ecfleet.fleet.mavlink.clock import Clock
+from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
+from ecfleet.fleet.mavlink.transport import Address, DatagramLink
 
 __all__ = ["Endpoint", "Handler", "Router", "RouterStats"]
 

@@ -30,10 +30,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ecfleet.fleet.codec import mavlink
-from ecfleet.fleet.frames import LocalTransform
-from ecfleet.fleet.records import Reading
-from ecfleet.fleet.state import VehicleState
+from ecfleet.fleet.gcs.records import Reading
+from ecfleet.fleet.gcs.state import VehicleState
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.frames import LocalTransform
 
 __all__ = ["ReadingTagger", "TaggerStats"]
 

@@ -7,10 +7,10 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from ecfleet.fleet.clock import ScaledClock
-from ecfleet.fleet.codec import mavlink
-from ecfleet.fleet.errors import CommandRejected, LinkTimeout, ProtocolViolation
-from ecfleet.fleet.records import CommandRecord
+from ecfleet.fleet.gcs.records import CommandRecord
+from ecfleet.fleet.mavlink.clock import ScaledClock
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.errors import CommandRejected, LinkTimeout, ProtocolViolation
 
 __all__ = ["CommandSender", "command_long", "command_name"]
 

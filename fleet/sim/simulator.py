@@ -12,13 +12,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import pymap3d
 
-from ecfleet.estimation.validation import ConfigError, ParameterError
-from ecfleet.fleet.clock import Clock, ScaledClock
-from ecfleet.fleet.codec import MavlinkCodec
-from ecfleet.fleet.simconfig import SimConfig, VehicleSpec
-from ecfleet.fleet.transport import Address, UdpLink
-from ecfleet.fleet.vehicle import REPLY, Message, Vehicle, VehicleTruth
-from ecfleet.fleet.vehicle_messages import Geodetic
+from ecfleet.coverage.validation import ConfigError, ParameterError
+from ecfleet.fleet.mavlink.clock import Clock, ScaledClock
+from ecfleet.fleet.mavlink.codec import MavlinkCodec
+from ecfleet.fleet.mavlink.transport import Address, UdpLink
+from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
+from ecfleet.fleet.sim.messages import Geodetic
+from ecfleet.fleet.sim.vehicle import REPLY, Message, Vehicle, VehicleTruth
 
 __all__ = ["FleetSimulator", "VehicleTruth", "home_of"]
 

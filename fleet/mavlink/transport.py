@@ -11,7 +11,7 @@ from typing import Protocol
 
 import numpy as np
 
-from ecfleet.fleet.errors import PortInUse
+from ecfleet.fleet.mavlink.errors import PortInUse
 
 Address = tuple[str, int]
 

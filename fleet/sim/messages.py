@@ -6,9 +6,9 @@ import math
 import struct
 from dataclasses import dataclass
 
-from ecfleet.fleet import px4
-from ecfleet.fleet.codec import mavlink
-from ecfleet.fleet.physics import KinematicState, Limits
+from ecfleet.fleet.mavlink import px4
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.sim.physics import KinematicState, Limits
 
 __all__ = ["Geodetic", "ParamTable", "TelemetryBuilder", "default_params"]
 

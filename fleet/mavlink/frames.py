@@ -8,7 +8,7 @@ import numpy as np
 import pymap3d
 from numpy.typing import ArrayLike, NDArray
 
-from ecfleet.estimation.validation import ParameterError
+from ecfleet.coverage.validation import ParameterError
 
 __all__ = ["Geodetic", "LocalTransform", "MissionFrame"]
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.estimation.validation import ParameterError, check_points
+from ecfleet.coverage.validation import ParameterError, check_points
 
 
 @dataclass(frozen=True)

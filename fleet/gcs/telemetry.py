@@ -6,9 +6,9 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from ecfleet.fleet.frames import MissionFrame
-from ecfleet.fleet.records import Telemetry
-from ecfleet.fleet.state import VehicleState
+from ecfleet.fleet.gcs.records import Telemetry
+from ecfleet.fleet.gcs.state import VehicleState
+from ecfleet.fleet.mavlink.frames import MissionFrame
 
 __all__ = ["TelemetryBuilder"]
 

@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.fleet import px4
-from ecfleet.fleet.codec import mavlink
-from ecfleet.fleet.frames import Geodetic, LocalTransform, MissionFrame
-from ecfleet.fleet.records import FleetEvent
+from ecfleet.fleet.gcs.records import FleetEvent
+from ecfleet.fleet.mavlink import px4
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.frames import Geodetic, LocalTransform, MissionFrame
 
 __all__ = ["LANDED_STATES", "PositionHistory", "VehicleState"]
 
@@ -94,7 +94,7 @@ class PositionHistory:
         """Local positions at the given times by linear interpolation, shape (m, 3).
 
         Times outside the stored span are clamped to the first / last sample; the
-        caller decides whether that is acceptable (see :mod:`ecfleet.fleet.readings`).
+        caller decides whether that is acceptable (see :mod:`ecfleet.fleet.gcs.readings`).
         """
         s = self.samples
         t = np.asarray(time_boot_ms, dtype=np.float64)

@@ -1,0 +1,1 @@
+"""The vehicle simulator: PX4-like quadrotors speaking MAVLink (sans-I/O vehicles, kinematics, asyncio shell)."""
