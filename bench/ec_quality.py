@@ -68,18 +68,25 @@ def main() -> None:
         print(json.dumps({"estimator": args.estimator, "planners": rows}))
         return
     print(f"paper preset, {args.seeds} seeds, estimator={args.estimator}")
-    header = f"{'planner':8s} {'phase II':>8s} {'median H/H*':>11s} {'mean H/H*':>9s} {'max H/H*':>8s} " \
-             f"{'<=1%':>5s} {'med it->II':>10s} {'med it':>6s} {'med wall s':>10s}"
+    header = (
+        f"{'planner':8s} {'phase II':>8s} {'median H/H*':>11s} {'mean H/H*':>9s} {'max H/H*':>8s} "
+        f"{'<=1%':>5s} {'med it->II':>10s} {'med it':>6s} {'med wall s':>10s}"
+    )
     print(header)
     for name, r in rows.items():
-        print(f"{name:8s} {r['reached_phase2']:>4d}/{r['runs']:<3d} {r['median_ratio']:11.4f} "
-              f"{r['mean_ratio']:9.4f} {r['max_ratio']:8.4f} {r['within_1pct']:5.2f} "
-              f"{r['median_iterations_to_phase2']!s:>10s} {r['median_iterations_total']!s:>6s} "
-              f"{r['median_wall_s']:10.3f}")
+        print(
+            f"{name:8s} {r['reached_phase2']:>4d}/{r['runs']:<3d} {r['median_ratio']:11.4f} "
+            f"{r['mean_ratio']:9.4f} {r['max_ratio']:8.4f} {r['within_1pct']:5.2f} "
+            f"{r['median_iterations_to_phase2']!s:>10s} {r['median_iterations_total']!s:>6s} "
+            f"{r['median_wall_s']:10.3f}"
+        )
     paper, fast = rows["paper"], rows["maxvar"]
     if paper["median_iterations_to_phase2"] and fast["median_iterations_to_phase2"]:
-        print(f"maxvar reaches phase II in {fast['median_iterations_to_phase2'] / paper['median_iterations_to_phase2']:.2f}x "
-              "the paper planner's iterations (median)")
+        print(
+            f"maxvar reaches phase II in "
+            f"{fast['median_iterations_to_phase2'] / paper['median_iterations_to_phase2']:.2f}x "
+            "the paper planner's iterations (median)"
+        )
 
 
 if __name__ == "__main__":

@@ -79,8 +79,9 @@ def time_literal(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> float:
     return time.perf_counter() - t0
 
 
-def bench_size(n: int, repeats: int, with_exact: bool, rng: np.random.Generator,
-               grid: np.ndarray) -> dict[str, float]:
+def bench_size(
+    n: int, repeats: int, with_exact: bool, rng: np.random.Generator, grid: np.ndarray
+) -> dict[str, float]:
     """Median per-update seconds of each method with ``n`` measurements held."""
     x, y = measurements(rng, n)
     new = [[measurements(rng, BATCH) for _ in range(STREAK)] for _ in range(repeats)]
@@ -117,15 +118,24 @@ def accuracy(seeds: int) -> list[dict[str, float]]:
             for _ in range(50):
                 step = np.abs(rng.normal(0.1, 0.05, 8))
                 theta = rng.uniform(0.0, 2 * np.pi, 8)
-                pos = 1.0 - np.abs(1.0 - np.abs(pos + step[:, None] * np.column_stack(
-                    [np.cos(theta), np.sin(theta)])))
+                pos = 1.0 - np.abs(
+                    1.0
+                    - np.abs(pos + step[:, None] * np.column_stack([np.cos(theta), np.sin(theta)]))
+                )
                 y = field(pos) + rng.normal(0.0, np.sqrt(s2), 8)
                 exact.update(pos, y)
                 bounded.update(pos, y)
                 worst_mean = max(worst_mean, float(np.abs(bounded.mean_ - exact.mean_).max()))
                 worst_var = max(worst_var, float(np.abs(bounded.variance_ - exact.variance_).max()))
-        rows.append({"noise_variance": s2, "max_mean_diff": worst_mean, "mean_bound": mean_bound,
-                     "max_var_diff": worst_var, "var_bound": var_bound * KERNEL.variance})
+        rows.append(
+            {
+                "noise_variance": s2,
+                "max_mean_diff": worst_mean,
+                "mean_bound": mean_bound,
+                "max_var_diff": worst_var,
+                "var_bound": var_bound * KERNEL.variance,
+            }
+        )
     return rows
 
 
@@ -145,8 +155,11 @@ def main(argv: list[str] | None = None) -> int:
             table.append({"method": method, "n": n, "seconds": seconds})
     t = {(row["method"], row["n"]): row["seconds"] for row in table}
     result = {
-        "grid_points": int(grid.shape[0]), "batch": BATCH, "noise_variance": NOISE,
-        "repeats": args.repeats, "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "default"),
+        "grid_points": int(grid.shape[0]),
+        "batch": BATCH,
+        "noise_variance": NOISE,
+        "repeats": args.repeats,
+        "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "default"),
         "bounded_rank": BoundedGP(KERNEL, NOISE, grid).rank_,
         "table": table,
         "bounded_flatness": t["bounded", 20000] / t["bounded", 200],
@@ -159,24 +172,34 @@ def main(argv: list[str] | None = None) -> int:
         json.dump(result, sys.stdout)
         print()
         return 0
-    print(f"update with {BATCH} new measurements, G = {grid.shape[0]}, median of "
-          f"{args.repeats} (ms per update; speedup = literal / method at the same n; "
-          f"BLAS threads: {result['blas_threads']})")
-    print(f"{'n':>7} {'literal':>10} {'exact':>10} {'bounded':>10} {'exact x':>9} {'bounded x':>10}")
+    print(
+        f"update with {BATCH} new measurements, G = {grid.shape[0]}, median of "
+        f"{args.repeats} (ms per update; speedup = literal / method at the same n; "
+        f"BLAS threads: {result['blas_threads']})"
+    )
+    print(
+        f"{'n':>7} {'literal':>10} {'exact':>10} {'bounded':>10} {'exact x':>9} {'bounded x':>10}"
+    )
     for n in SIZES:
         lit, ex, bd = t.get(("literal", n)), t.get(("exact", n)), t[("bounded", n)]
         cells = [f"{1e3 * v:10.3f}" if v is not None else f"{'-':>10}" for v in (lit, ex, bd)]
         sx = f"{lit / ex:9.1f}" if lit and ex else f"{'-':>9}"
         sb = f"{lit / bd:10.1f}" if lit else f"{'-':>10}"
         print(f"{n:>7} {' '.join(cells)} {sx} {sb}")
-    print(f"bounded flatness t(20000)/t(200) = {result['bounded_flatness']:.2f} "
-          f"(rank {result['bounded_rank']}); exact at 20000: {result['exact_20000']}")
-    print("bounded vs exact on the paper scenario (400 measurements, "
-          f"{args.seeds} seeds): worst grid error")
+    print(
+        f"bounded flatness t(20000)/t(200) = {result['bounded_flatness']:.2f} "
+        f"(rank {result['bounded_rank']}); exact at 20000: {result['exact_20000']}"
+    )
+    print(
+        "bounded vs exact on the paper scenario (400 measurements, "
+        f"{args.seeds} seeds): worst grid error"
+    )
     for row in result["accuracy"]:
-        print(f"  noise {row['noise_variance']:g}: |mean diff| {row['max_mean_diff']:.2e} "
-              f"(bound {row['mean_bound']:g}), |var diff| {row['max_var_diff']:.2e} "
-              f"(bound {row['var_bound']:g})")
+        print(
+            f"  noise {row['noise_variance']:g}: |mean diff| {row['max_mean_diff']:.2e} "
+            f"(bound {row['mean_bound']:g}), |var diff| {row['max_var_diff']:.2e} "
+            f"(bound {row['var_bound']:g})"
+        )
     return 0
 
 

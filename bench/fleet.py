@@ -45,8 +45,9 @@ def _run_simulator(n: int, base_port: int, seed: int, conn: Connection) -> None:
 
     async def main() -> None:
         clock = ScaledClock(1.0)
-        async with FleetSimulator(_sim_config(n, base_port), clock=clock,
-                                  rng=np.random.default_rng(seed)) as sim:
+        async with FleetSimulator(
+            _sim_config(n, base_port), clock=clock, rng=np.random.default_rng(seed)
+        ) as sim:
             await sim.wait_ready(timeout=30.0)
             conn.send("ready")
             await asyncio.to_thread(conn.recv)  # until the parent says stop
@@ -79,8 +80,11 @@ async def _fly(n: int, base_port: int, window: float, seed: int) -> dict:
     cfg = _sim_config(n, base_port)
     clock = ScaledClock(1.0)
     rng = np.random.default_rng(seed)
-    fc = FleetConfig(tuple(VehicleEndpoint(v.system_id, cfg.host, v.port) for v in cfg.vehicles),
-                     Geodetic(*cfg.origin), setpoint_rate_hz=20.0)
+    fc = FleetConfig(
+        tuple(VehicleEndpoint(v.system_id, cfg.host, v.port) for v in cfg.vehicles),
+        Geodetic(*cfg.origin),
+        setpoint_rate_hz=20.0,
+    )
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
     proc = ctx.Process(target=_run_simulator, args=(n, base_port, seed, child), daemon=False)
@@ -92,17 +96,32 @@ async def _fly(n: int, base_port: int, window: float, seed: int) -> dict:
             failed = await _gather([fleet.arm(v) for v in ids])
             failed += await _gather([fleet.takeoff(v, 2.5) for v in ids])
             alt = {v: 5.0 + 0.25 * i for i, v in enumerate(ids)}
-            failed += await _gather([
-                fleet.start_offboard(Setpoint(v, fleet.telemetry(v).north, fleet.telemetry(v).east, -alt[v]))
-                for v in ids])
-            s0, cpu0, sim0, t0 = _snapshot(fleet), _self_cpu(), _proc_cpu(proc.pid), time.monotonic()
+            failed += await _gather(
+                [
+                    fleet.start_offboard(
+                        Setpoint(v, fleet.telemetry(v).north, fleet.telemetry(v).east, -alt[v])
+                    )
+                    for v in ids
+                ]
+            )
+            s0, cpu0, sim0, t0 = (
+                _snapshot(fleet),
+                _self_cpu(),
+                _proc_cpu(proc.pid),
+                time.monotonic(),
+            )
             end = t0 + window
             while time.monotonic() < end:
                 for v in ids:
                     n_, e_ = rng.uniform(0.0, 100.0, size=2)
                     fleet.set_target(Setpoint(v, float(n_), float(e_), -alt[v]))
                 await clock.sleep(1.0)
-            s1, cpu1, sim1, t1 = _snapshot(fleet), _self_cpu(), _proc_cpu(proc.pid), time.monotonic()
+            s1, cpu1, sim1, t1 = (
+                _snapshot(fleet),
+                _self_cpu(),
+                _proc_cpu(proc.pid),
+                time.monotonic(),
+            )
             offboard = sum(fleet.state(v).mode == "OFFBOARD" for v in ids)
         finally:
             parent.send("stop")
@@ -130,13 +149,27 @@ async def _fly(n: int, base_port: int, window: float, seed: int) -> dict:
 
 def _snapshot(fleet: Fleet) -> dict:
     s = fleet.stats
-    return {"sent": s.setpoints_sent, "late": s.late_setpoints, "in": s.messages_in,
-            "out": s.messages_out, "bad": s.bad_frames, "max_gap": s.max_send_gap}
+    return {
+        "sent": s.setpoints_sent,
+        "late": s.late_setpoints,
+        "in": s.messages_in,
+        "out": s.messages_out,
+        "bad": s.bad_frames,
+        "max_gap": s.max_send_gap,
+    }
 
 
-COLUMNS = [("vehicles", "N"), ("fleet_cpu_pct", "fleet CPU %"), ("sim_cpu_pct", "sim CPU %"),
-           ("setpoints_per_s", "setpoints/s"), ("late_fraction", "late frac"), ("max_send_gap_s", "max gap s"),
-           ("msgs_in_per_s", "in msg/s"), ("msgs_out_per_s", "out msg/s"), ("offboard_at_end", "offboard")]
+COLUMNS = [
+    ("vehicles", "N"),
+    ("fleet_cpu_pct", "fleet CPU %"),
+    ("sim_cpu_pct", "sim CPU %"),
+    ("setpoints_per_s", "setpoints/s"),
+    ("late_fraction", "late frac"),
+    ("max_send_gap_s", "max gap s"),
+    ("msgs_in_per_s", "in msg/s"),
+    ("msgs_out_per_s", "out msg/s"),
+    ("offboard_at_end", "offboard"),
+]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -154,7 +187,11 @@ def main(argv: list[str] | None = None) -> int:
         if not args.json:
             print(f"  measured N={n}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"cpus": os.cpu_count(), "speedup": 1.0, "rate_hz": 20.0, "rows": rows}, indent=2))
+        print(
+            json.dumps(
+                {"cpus": os.cpu_count(), "speedup": 1.0, "rate_hz": 20.0, "rows": rows}, indent=2
+            )
+        )
         return 0
     print(f"fleet link load, speed-up 1, 20 Hz setpoints, {os.cpu_count()} CPUs")
     print("  ".join(f"{h:>11}" for _, h in COLUMNS))

@@ -22,14 +22,21 @@ START = 1_700_000_000_000_000_000
 
 def bench_readings(path: Path, n: int) -> dict[str, float]:
     """Log ``n`` readings (8 vehicles) and close; rate over the whole call-to-disk time."""
-    readings = [Reading(1 + i % 8, 0.5 * i, 10 * i, 0.01 * i, 1.0 + i % 97, 2.0, -10.0) for i in range(n)]
+    readings = [
+        Reading(1 + i % 8, 0.5 * i, 10 * i, 0.01 * i, 1.0 + i % 97, 2.0, -10.0) for i in range(n)
+    ]
     t0 = time.perf_counter()
     with MissionLog(path, {"bench": "readings"}, START, queue_size=n + 1) as log:
         for r in readings:
             log.reading(r)
         t_calls = time.perf_counter() - t0
     elapsed = time.perf_counter() - t0
-    return {"rate": n / elapsed, "call_rate": n / t_calls, "dropped": log.dropped, "bytes": path.stat().st_size}
+    return {
+        "rate": n / elapsed,
+        "call_rate": n / t_calls,
+        "dropped": log.dropped,
+        "bytes": path.stat().st_size,
+    }
 
 
 def bench_grids(path: Path, n: int, rng: np.random.Generator) -> dict[str, float]:
@@ -63,17 +70,23 @@ def main() -> int:
         "reading_calls_per_s": statistics.median(r["call_rate"] for r in runs["readings"]),
         "grids_per_s": statistics.median(r["rate"] for r in runs["grids"]),
         "dropped": sum(r["dropped"] for v in runs.values() for r in v),
-        "readings": args.readings, "grids": args.grids, "runs": args.runs,
+        "readings": args.readings,
+        "grids": args.grids,
+        "runs": args.runs,
         "bytes_per_reading": runs["readings"][0]["bytes"] / args.readings,
         "bytes_per_grid": runs["grids"][0]["bytes"] / args.grids,
     }
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"readings  {result['readings_per_s']:>10.0f} msg/s end to end (calls return at "
-              f"{result['reading_calls_per_s']:.0f}/s), {result['bytes_per_reading']:.1f} B each on disk")
-        print(f"grids     {result['grids_per_s']:>10.0f} msg/s end to end (G=400, mean+variance float32), "
-              f"{result['bytes_per_grid']:.0f} B each on disk")
+        print(
+            f"readings  {result['readings_per_s']:>10.0f} msg/s end to end (calls return at "
+            f"{result['reading_calls_per_s']:.0f}/s), {result['bytes_per_reading']:.1f} B each on disk"
+        )
+        print(
+            f"grids     {result['grids_per_s']:>10.0f} msg/s end to end (G=400, mean+variance float32), "
+            f"{result['bytes_per_grid']:.0f} B each on disk"
+        )
         print(f"dropped   {result['dropped']}   (median of {args.runs} runs)")
     return 0
 

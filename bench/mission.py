@@ -40,13 +40,18 @@ def _cpu_of(pid: int) -> float:
 def run_one(speedup: float, iterations: int, vehicles: int, workdir: Path) -> dict:
     base = free_udp_base(vehicles, np.random.default_rng())
     text = example_path("paper.toml").read_text()
-    text = text.replace("count = 8", f"count = {vehicles}").replace("base_port = 14540", f"base_port = {base}")
+    text = text.replace("count = 8", f"count = {vehicles}").replace(
+        "base_port = 14540", f"base_port = {base}"
+    )
     text = text.replace("max_iterations = 600", f"max_iterations = {iterations}")
     mission = workdir / f"mission-{speedup:g}.toml"
     mission.write_text(text)
     with open(workdir / f"sim-{speedup:g}.log", "wb") as sim_log:
-        sim = subprocess.Popen(CLI + ["sim", "--config", str(mission), "--speedup", str(speedup), "--seed", "1"],
-                               stdout=sim_log, stderr=subprocess.STDOUT)
+        sim = subprocess.Popen(
+            CLI + ["sim", "--config", str(mission), "--speedup", str(speedup), "--seed", "1"],
+            stdout=sim_log,
+            stderr=subprocess.STDOUT,
+        )
         try:
             deadline = time.monotonic() + 30
             while "ready" not in (workdir / f"sim-{speedup:g}.log").read_text():
@@ -57,9 +62,22 @@ def run_one(speedup: float, iterations: int, vehicles: int, workdir: Path) -> di
             before = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             proc = subprocess.run(
-                CLI + ["mission", "run", str(mission), "--speedup", str(speedup),
-                       "--out", str(workdir / f"out-{speedup:g}"), "--json", "--quiet"],
-                capture_output=True, text=True, check=False)
+                CLI
+                + [
+                    "mission",
+                    "run",
+                    str(mission),
+                    "--speedup",
+                    str(speedup),
+                    "--out",
+                    str(workdir / f"out-{speedup:g}"),
+                    "--json",
+                    "--quiet",
+                ],
+                capture_output=True,
+                text=True,
+                check=False,
+            )
             wall = time.perf_counter() - t0
             after = resource.getrusage(resource.RUSAGE_CHILDREN)
             sim_cpu = _cpu_of(sim.pid) - sim_cpu0
@@ -67,8 +85,11 @@ def run_one(speedup: float, iterations: int, vehicles: int, workdir: Path) -> di
             sim.send_signal(signal.SIGINT)
             sim.wait(10)
     if not proc.stdout.strip():
-        return {"speedup": speedup, "failed": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "no output",
-                "wall_s": wall}
+        return {
+            "speedup": speedup,
+            "failed": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "no output",
+            "wall_s": wall,
+        }
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     ctl_cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     with MissionLogReader(summary["log_path"]) as reader:
@@ -100,15 +121,23 @@ def main() -> None:
     if args.json:
         print(json.dumps({"vehicles": args.vehicles, "rows": rows}))
         return
-    print(f"{args.vehicles} vehicles, paper example, first {args.iterations} EC iterations then land")
-    print(f"{'speed-up':>8s} {'achieved':>8s} {'wall s':>7s} {'ctl CPU/it s':>12s} {'ctl CPU':>7s} {'sim CPU':>7s} {'late sp':>8s} {'lost':>5s}")
+    print(
+        f"{args.vehicles} vehicles, paper example, first {args.iterations} EC iterations then land"
+    )
+    print(
+        f"{'speed-up':>8s} {'achieved':>8s} {'wall s':>7s} {'ctl CPU/it s':>12s} "
+        f"{'ctl CPU':>7s} {'sim CPU':>7s} {'late sp':>8s} {'lost':>5s}"
+    )
     for r in rows:
         if "failed" in r:
             print(f"{r['speedup']:8g}  mission failed after {r['wall_s']:.1f} s: {r['failed']}")
             continue
-        print(f"{r['speedup']:8g} {r['achieved_ratio']:8.2f} {r['wall_s']:7.1f} {r['controller_cpu_per_iteration_s']:12.3f} "
-              f"{100 * r['controller_cpu_fraction']:6.0f}% {100 * r['sim_cpu_fraction']:6.0f}% "
-              f"{100 * r['late_setpoint_fraction']:7.2f}% {len(r['vehicles_lost']):5d}")
+        print(
+            f"{r['speedup']:8g} {r['achieved_ratio']:8.2f} {r['wall_s']:7.1f} "
+            f"{r['controller_cpu_per_iteration_s']:12.3f} "
+            f"{100 * r['controller_cpu_fraction']:6.0f}% {100 * r['sim_cpu_fraction']:6.0f}% "
+            f"{100 * r['late_setpoint_fraction']:7.2f}% {len(r['vehicles_lost']):5d}"
+        )
 
 
 if __name__ == "__main__":

@@ -40,8 +40,20 @@ def measure(vehicles: int, seconds: float, speedup: float) -> dict[str, float]:
         s.bind(("127.0.0.1", base + i))
         s.setblocking(False)
         listeners.append(s)
-    cmd = [sys.executable, "-m", "ecfleet.missions.cli", "sim", "--vehicles", str(vehicles),
-           "--base-port", str(base), "--speedup", str(speedup), "--seed", "0"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "ecfleet.missions.cli",
+        "sim",
+        "--vehicles",
+        str(vehicles),
+        "--base-port",
+        str(base),
+        "--speedup",
+        str(speedup),
+        "--seed",
+        "0",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         while not proc.stdout.readline().startswith("ready"):
@@ -88,8 +100,16 @@ def tick_cost(vehicles: int, sim_seconds: float, flying: bool) -> dict[str, floa
     cfg = SimConfig.default(n_vehicles=vehicles)
     fleet, codecs = [], []
     for spec, rng in zip(cfg.vehicles, np.random.default_rng(0).spawn(vehicles), strict=True):
-        v = Vehicle(spec.system_id, (spec.start_north, spec.start_east), home_of(cfg, spec), cfg.limits, 0.0,
-                    field=cfg.field, noise_std=cfg.noise_std, rng=rng)
+        v = Vehicle(
+            spec.system_id,
+            (spec.start_north, spec.start_east),
+            home_of(cfg, spec),
+            cfg.limits,
+            0.0,
+            field=cfg.field,
+            noise_std=cfg.noise_std,
+            rng=rng,
+        )
         fleet.append(v)
         codecs.append(MavlinkCodec(spec.system_id, 1))
     gcs, now, sent = MavlinkCodec(255, 190), 0.0, 0
@@ -101,7 +121,11 @@ def tick_cost(vehicles: int, sim_seconds: float, flying: bool) -> dict[str, floa
 
     if flying:
         for v, p in zip(fleet, parsers, strict=True):
-            command(v, p, mavlink.MAVLink_command_long_message(v.system_id, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+            command(
+                v,
+                p,
+                mavlink.MAVLink_command_long_message(v.system_id, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+            )
     t0 = time.process_time()
     for k in range(int(sim_seconds / 0.02)):
         now = (k + 1) * 0.02
@@ -109,16 +133,42 @@ def tick_cost(vehicles: int, sim_seconds: float, flying: bool) -> dict[str, floa
             if flying and k % 5 == 0:  # a 10 Hz setpoint stream on a 20 m circle
                 a = 0.1 * now + v.system_id
                 sp = mavlink.MAVLink_set_position_target_local_ned_message(
-                    0, v.system_id, 1, 1, 0x09F8, 20 * np.cos(a), 20 * np.sin(a), -10.0, 0, 0, 0, 0, 0, 0, 0, 0)
+                    0,
+                    v.system_id,
+                    1,
+                    1,
+                    0x09F8,
+                    20 * np.cos(a),
+                    20 * np.sin(a),
+                    -10.0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
                 command(v, p, sp)
                 if k == 50:
-                    command(v, p, mavlink.MAVLink_command_long_message(v.system_id, 1, 176, 0, 129, 6, 0, 0, 0, 0, 0))
+                    command(
+                        v,
+                        p,
+                        mavlink.MAVLink_command_long_message(
+                            v.system_id, 1, 176, 0, 129, 6, 0, 0, 0, 0, 0
+                        ),
+                    )
             for m in v.tick(now):
                 codec.encode(m)
                 sent += 1
     cpu = time.process_time() - t0
-    return {"vehicles": vehicles, "flying": flying, "cpu_s_per_sim_s": round(cpu / sim_seconds, 4),
-            "messages_per_sim_s": round(sent / sim_seconds, 1)}
+    return {
+        "vehicles": vehicles,
+        "flying": flying,
+        "cpu_s_per_sim_s": round(cpu / sim_seconds, 4),
+        "messages_per_sim_s": round(sent / sim_seconds, 1),
+    }
 
 
 def main() -> None:

@@ -30,4 +30,6 @@ class GeometryError(ParameterError):
     def __init__(self, parameter: str, owner: str, expected: str, got: Any) -> None:
         super().__init__(parameter, owner, expected, got)
         if isinstance(got, str):
-            self.args = (f"The '{parameter}' parameter of {owner} must be {expected}. Got {got} instead.",)
+            self.args = (
+                f"The '{parameter}' parameter of {owner} must be {expected}. Got {got} instead.",
+            )

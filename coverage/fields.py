@@ -34,7 +34,9 @@ class GaussianBumps:
         amplitudes = np.asarray(self.amplitudes, dtype=np.float64).reshape(-1)
         widths = np.asarray(self.widths, dtype=np.float64).reshape(-1)
         if amplitudes.shape != (k,) or not np.all(np.isfinite(amplitudes)):
-            raise ParameterError("amplitudes", "GaussianBumps", f"{k} finite floats", self.amplitudes)
+            raise ParameterError(
+                "amplitudes", "GaussianBumps", f"{k} finite floats", self.amplitudes
+            )
         if widths.shape != (k,) or not np.all(np.isfinite(widths)) or np.any(widths <= 0):
             raise ParameterError("widths", "GaussianBumps", f"{k} floats > 0", self.widths)
         object.__setattr__(self, "centres", centres)

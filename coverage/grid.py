@@ -56,7 +56,9 @@ class QuadratureGrid:
         g = self.points.shape[0]
         if self.points.shape != (g, 2) or self.weights.shape != (g,) or self.index.shape != (g, 2):
             raise ParameterError(
-                "points", "QuadratureGrid", "(G, 2) with weights (G,) and index (G, 2)",
+                "points",
+                "QuadratureGrid",
+                "(G, 2) with weights (G,) and index (G, 2)",
                 f"shapes {self.points.shape}, {self.weights.shape}, {self.index.shape}",
             )
         for arr in (self.points, self.weights, self.origin, self.index):
@@ -87,7 +89,10 @@ class QuadratureGrid:
         cols = max(1, math.ceil((max1 - min1) / step - 1e-9))
         if rows * cols > MAX_CELLS:
             raise ParameterError(
-                "step", owner, f"a float > 0 giving at most {MAX_CELLS} cells ({rows} x {cols} here)", step
+                "step",
+                owner,
+                f"a float > 0 giving at most {MAX_CELLS} cells ({rows} x {cols} here)",
+                step,
             )
         n0 = min0 + step * np.arange(rows + 1)
         n1 = min1 + step * np.arange(cols + 1)
@@ -99,7 +104,9 @@ class QuadratureGrid:
         whole_weights = (n0[r + 1] - n0[r]) * (n1[c + 1] - n1[c])
 
         br, bc = np.nonzero(~whole & ~missed)
-        clipped = shapely.intersection(shapely.box(n0[br], n1[bc], n0[br + 1], n1[bc + 1]), domain.polygon)
+        clipped = shapely.intersection(
+            shapely.box(n0[br], n1[bc], n0[br + 1], n1[bc + 1]), domain.polygon
+        )
         area = shapely.area(clipped)
         keep = area > 0.0
         clip_points = _inside(domain, shapely.get_coordinates(shapely.centroid(clipped[keep])))

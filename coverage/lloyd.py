@@ -46,7 +46,11 @@ class LloydResult:
 
 
 def lloyd(
-    grid: QuadratureGrid, density: ArrayLike, sites: ArrayLike, tol: float = 1e-7, max_iter: int = 1000
+    grid: QuadratureGrid,
+    density: ArrayLike,
+    sites: ArrayLike,
+    tol: float = 1e-7,
+    max_iter: int = 1000,
 ) -> LloydResult:
     """Run Lloyd's iteration ``x(k+1) = c(V(x(k)))`` (eq. Lloyd) on a quadrature grid.
 
@@ -126,12 +130,18 @@ def best_coverage(
     seeds = _seeds(grid, points, coarse_mass, n_sites, starts, rng)
     runs = [_iterate(points, coarse_mass, s, step_tol, max_iter) for s in seeds]
     if points is not grid.points:
-        runs = [_iterate(grid.points, mass, r.sites, step_tol, max_iter) for r in _distinct_best(runs)]
+        runs = [
+            _iterate(grid.points, mass, r.sites, step_tol, max_iter) for r in _distinct_best(runs)
+        ]
     return min(runs, key=lambda r: r.cost)
 
 
 def _iterate(
-    points: NDArray[np.float64], mass: NDArray[np.float64], x: NDArray[np.float64], step_tol: float, max_iter: int
+    points: NDArray[np.float64],
+    mass: NDArray[np.float64],
+    x: NDArray[np.float64],
+    step_tol: float,
+    max_iter: int,
 ) -> LloydResult:
     """Lloyd on weighted points ``(points, mass)`` from sites ``x``; no validation."""
     labels, d2 = nearest(points, x)
@@ -149,7 +159,11 @@ def _iterate(
             break
         labels = new_labels
     return LloydResult(
-        sites=x, cost=costs[-1], iterations=len(costs) - 1, converged=converged, costs=np.array(costs)
+        sites=x,
+        cost=costs[-1],
+        iterations=len(costs) - 1,
+        converged=converged,
+        costs=np.array(costs),
     )
 
 
@@ -160,7 +174,9 @@ def _diameter(grid: QuadratureGrid) -> float:
     return float(np.hypot(span[0], span[1])) or 1.0
 
 
-def _binned(grid: QuadratureGrid, mass: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _binned(
+    grid: QuadratureGrid, mass: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The grid binned into blocks of ``f x f`` lattice cells: block mu-centroids and masses."""
     f = max(2, math.ceil(math.sqrt(len(grid) / _COARSE_TARGET)))
     block = grid.index // f
@@ -202,7 +218,11 @@ def _kmeans_pp(
     for _ in range(1, n_sites):  # one draw per site
         p = weight * d2
         total = p.sum()
-        nxt = int(rng.choice(points.shape[0], p=p / total)) if total > 0.0 else int(rng.integers(points.shape[0]))
+        nxt = (
+            int(rng.choice(points.shape[0], p=p / total))
+            if total > 0.0
+            else int(rng.integers(points.shape[0]))
+        )
         chosen.append(nxt)
         d2 = np.minimum(d2, ((points - points[nxt]) ** 2).sum(axis=1))
     return points[chosen].copy()

@@ -32,7 +32,9 @@ def voronoi_cells(domain: Domain, sites: ArrayLike) -> list[shapely.Polygon]:
         raise ParameterError("domain", owner, "a Domain", domain)
     x = check_points(sites, "sites", owner)
     # GEOS refuses repeated input points: partition the distinct sites, in input order.
-    owner_of = np.sort(np.unique(x, axis=0, return_index=True)[1])  # input index of each distinct site, ascending
+    owner_of = np.sort(
+        np.unique(x, axis=0, return_index=True)[1]
+    )  # input index of each distinct site, ascending
     if owner_of.size == 1:
         distinct = [domain.polygon]
     else:
@@ -41,7 +43,12 @@ def voronoi_cells(domain: Domain, sites: ArrayLike) -> list[shapely.Polygon]:
         )
         raw = shapely.get_parts(diagram)
         if raw.size != owner_of.size:
-            raise GeometryError("sites", owner, "points GEOS can partition", f"{owner_of.size} sites and {raw.size} cells")
+            raise GeometryError(
+                "sites",
+                owner,
+                "points GEOS can partition",
+                f"{owner_of.size} sites and {raw.size} cells",
+            )
         distinct = [_as_polygon(c) for c in shapely.intersection(raw, domain.polygon)]
     # Site i owns a cell when it is the first copy of its point; later copies get nothing.
     cell_of_first = dict(zip(owner_of.tolist(), distinct, strict=True))
@@ -53,5 +60,7 @@ def _as_polygon(geometry: shapely.Geometry) -> shapely.Polygon:
     """A clipped cell as a Polygon: the intersection of convex sets, or empty when it has no area."""
     if isinstance(geometry, shapely.Polygon):
         return geometry
-    polygons = [g for g in shapely.get_parts(geometry) if isinstance(g, shapely.Polygon) and g.area > 0.0]
+    polygons = [
+        g for g in shapely.get_parts(geometry) if isinstance(g, shapely.Polygon) and g.area > 0.0
+    ]
     return polygons[0] if len(polygons) == 1 else shapely.Polygon()

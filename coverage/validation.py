@@ -65,7 +65,9 @@ def check_int(value: Any, parameter: str, owner: str, minimum: int = 1) -> int:
     return int(value)
 
 
-def check_points(value: Any, parameter: str, owner: str, allow_empty: bool = False) -> NDArray[np.float64]:
+def check_points(
+    value: Any, parameter: str, owner: str, allow_empty: bool = False
+) -> NDArray[np.float64]:
     """Return ``value`` as a finite float array of shape (n, 2), or raise.
 
     A single point of shape (2,) is accepted and returned as shape (1, 2).

@@ -31,7 +31,9 @@ def assign(points: ArrayLike, sites: ArrayLike) -> NDArray[np.intp]:
     return nearest(p, s)[0]
 
 
-def nearest(points: NDArray[np.float64], sites: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+def nearest(
+    points: NDArray[np.float64], sites: NDArray[np.float64]
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
     """Nearest site and squared distance to it, without validation (the inner loop of Lloyd).
 
     Parameters
@@ -120,7 +122,10 @@ def centroids(
 
 
 def weighted_centroids(
-    points: NDArray[np.float64], mass: NDArray[np.float64], labels: NDArray[np.intp], sites: NDArray[np.float64]
+    points: NDArray[np.float64],
+    mass: NDArray[np.float64],
+    labels: NDArray[np.intp],
+    sites: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     """Mass centroid of each labelled group of points, without validation.
 
@@ -154,14 +159,20 @@ def check_density(grid: QuadratureGrid, density: ArrayLike, owner: str) -> NDArr
         raise ParameterError("grid", owner, "a QuadratureGrid", grid)
     mu = check_values(density, len(grid), "density", owner)
     if mu.size and mu.min() < 0.0:
-        raise ParameterError("density", owner, f"an array of shape ({len(grid)},) with values >= 0", float(mu.min()))
+        raise ParameterError(
+            "density", owner, f"an array of shape ({len(grid)},) with values >= 0", float(mu.min())
+        )
     return mu
 
 
 def _check_labels(labels: ArrayLike, g: int, n: int, owner: str) -> NDArray[np.intp]:
     lab = np.asarray(labels)
     if lab.shape != (g,) or not np.issubdtype(lab.dtype, np.integer):
-        raise ParameterError("labels", owner, f"an int array of shape ({g},)", f"{lab.dtype} shape {lab.shape}")
+        raise ParameterError(
+            "labels", owner, f"an int array of shape ({g},)", f"{lab.dtype} shape {lab.shape}"
+        )
     if g and (lab.min() < 0 or lab.max() >= n):
-        raise ParameterError("labels", owner, f"labels in [0, {n})", int(lab.min() if lab.min() < 0 else lab.max()))
+        raise ParameterError(
+            "labels", owner, f"labels in [0, {n})", int(lab.min() if lab.min() < 0 else lab.max())
+        )
     return lab.astype(np.intp, copy=False)

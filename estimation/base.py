@@ -75,7 +75,9 @@ class FieldEstimator(Protocol):
         """Absorb a batch of measurements: ``points`` (b, 2), ``values`` (b,); b == 0 is a no-op."""
         ...
 
-    def predict(self, points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def predict(
+        self, points: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Posterior mean (p,) and variance (p,) at arbitrary ``points`` (p, 2)."""
         ...
 
@@ -91,8 +93,9 @@ def check_kernel(kernel: Any, owner: str) -> SquaredExponential:
     return kernel
 
 
-def check_setup(kernel: Any, noise_variance: Any, grid: Any, owner: str
-                ) -> tuple[SquaredExponential, float, NDArray[np.float64]]:
+def check_setup(
+    kernel: Any, noise_variance: Any, grid: Any, owner: str
+) -> tuple[SquaredExponential, float, NDArray[np.float64]]:
     """Validate the three common constructor arguments; return the grid as a read-only copy."""
     kernel = check_kernel(kernel, owner)
     noise = check_positive(noise_variance, "noise_variance", owner)
@@ -121,12 +124,18 @@ def clip_variance(var: NDArray[np.float64], lam: float, owner: str) -> NDArray[n
         return var
     if low < -ROUNDOFF * lam:
         raise EstimationError(
-            "noise_variance", owner, f"large enough for a stable factorisation (variance >= "
-            f"-{ROUNDOFF:g} * lam)", f"a posterior variance of {low:.3e}")
+            "noise_variance",
+            owner,
+            f"large enough for a stable factorisation (variance >= -{ROUNDOFF:g} * lam)",
+            f"a posterior variance of {low:.3e}",
+        )
     negative = var < 0.0
     warnings.warn(
         f"{owner}: clipped {int(negative.sum())} posterior variance(s) in "
-        f"[{low:.1e}, 0) to 0 (round-off)", EstimationWarning, stacklevel=3)
+        f"[{low:.1e}, 0) to 0 (round-off)",
+        EstimationWarning,
+        stacklevel=3,
+    )
     var[negative] = 0.0
     return var
 

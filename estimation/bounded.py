@@ -99,9 +99,15 @@ class BoundedGP(GridPosterior):
         r, the number of retained eigen-directions of ``Kuu``.
     """
 
-    def __init__(self, kernel: SquaredExponential, noise_variance: float,
-                 grid: NDArray[np.float64], inducing: NDArray[np.float64] | None = None,
-                 *, rank_tolerance: float = 1e-10) -> None:
+    def __init__(
+        self,
+        kernel: SquaredExponential,
+        noise_variance: float,
+        grid: NDArray[np.float64],
+        inducing: NDArray[np.float64] | None = None,
+        *,
+        rank_tolerance: float = 1e-10,
+    ) -> None:
         self._kernel, self._s2, self._grid = check_setup(kernel, noise_variance, grid, OWNER)
         u = self._grid if inducing is None else check_points(inducing, "inducing", OWNER)
         tol = check_positive(rank_tolerance, "rank_tolerance", OWNER)
@@ -154,7 +160,7 @@ class BoundedGP(GridPosterior):
         # Sequential Kalman steps on chunks give the same posterior as one step on the whole
         # batch, and keep the innovation covariance (chunk x chunk) small.
         for i in range(0, x.shape[0], _CHUNK):
-            self._kalman_step(x[i:i + _CHUNK], y[i:i + _CHUNK])
+            self._kalman_step(x[i : i + _CHUNK], y[i : i + _CHUNK])
         if x.shape[0]:
             clip_variance(self._var, self._kernel.variance, OWNER)
 
@@ -168,8 +174,12 @@ class BoundedGP(GridPosterior):
         try:
             chol = np.linalg.cholesky(innov_cov)
         except np.linalg.LinAlgError:
-            raise EstimationError("noise_variance", OWNER, "large enough to keep the innovation "
-                                  "covariance positive definite", self._s2) from None
+            raise EstimationError(
+                "noise_variance",
+                OWNER,
+                "large enough to keep the innovation covariance positive definite",
+                self._s2,
+            ) from None
         # C = P^T L^{-T} (r, b) and e = L^{-1} (y - H m), so S -= C C^T and m += C e.
         chol_inv = np.linalg.inv(chol)  # b x b, well conditioned (eigenvalues >= s2)
         c = p.T @ chol_inv.T
@@ -199,12 +209,14 @@ class BoundedGP(GridPosterior):
         if b > _FOLD:
             self._S -= c @ c.T
             return
-        self._C[self._q: self._q + b] = c.T
+        self._C[self._q : self._q + b] = c.T
         self._q += b
 
     # -- queries -------------------------------------------------------------------------
 
-    def predict(self, points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def predict(
+        self, points: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Posterior (DTC) mean and variance at arbitrary points.
 
         Parameters

@@ -62,8 +62,9 @@ def posterior_direct(
     try:
         chol = scipy.linalg.cholesky(kbar, lower=True, overwrite_a=True, check_finite=False)
     except np.linalg.LinAlgError:
-        raise EstimationError("noise_variance", OWNER, "large enough to keep Kbar + sigma^2 I "
-                              "positive definite", s2) from None
+        raise EstimationError(
+            "noise_variance", OWNER, "large enough to keep Kbar + sigma^2 I positive definite", s2
+        ) from None
     k_xg = kernel.matrix(x, g)  # column j is k_x for grid point j
     v = scipy.linalg.solve_triangular(chol, k_xg, lower=True, check_finite=False)
     w = scipy.linalg.solve_triangular(chol, y, lower=True, check_finite=False)

@@ -49,8 +49,14 @@ class ExactGP(GridPosterior):
         Number of measurements to preallocate for (storage still grows past it).
     """
 
-    def __init__(self, kernel: SquaredExponential, noise_variance: float,
-                 grid: NDArray[np.float64], *, capacity: int | None = None) -> None:
+    def __init__(
+        self,
+        kernel: SquaredExponential,
+        noise_variance: float,
+        grid: NDArray[np.float64],
+        *,
+        capacity: int | None = None,
+    ) -> None:
         self._kernel, self._s2, self._grid = check_setup(kernel, noise_variance, grid, "ExactGP")
         cap = 0 if capacity is None else check_int(capacity, "capacity", "ExactGP", minimum=1)
         n_grid = self._grid.shape[0]
@@ -83,7 +89,7 @@ class ExactGP(GridPosterior):
             return
         self._reserve(self._n + x.shape[0])
         for i in range(0, x.shape[0], _BULK):
-            self._append(x[i:i + _BULK], y[i:i + _BULK])
+            self._append(x[i : i + _BULK], y[i : i + _BULK])
         clip_variance(self._var, self._kernel.variance, "ExactGP")
 
     def _append(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> None:
@@ -103,16 +109,19 @@ class ExactGP(GridPosterior):
             l22 = np.linalg.cholesky(schur)
         except np.linalg.LinAlgError:
             raise EstimationError(
-                "noise_variance", "ExactGP", "large enough to keep Kbar + sigma^2 I positive "
-                f"definite (failed at n = {n + b})", self._s2) from None
+                "noise_variance",
+                "ExactGP",
+                f"large enough to keep Kbar + sigma^2 I positive definite (failed at n = {n + b})",
+                self._s2,
+            ) from None
         sol = _forward(l22, b, np.column_stack([k_new_grid, y]), [])  # O(b^2 G), triangular
         v_new, w_new = sol[:, :-1], sol[:, -1]
         if n:
-            self._L[n:n + b, :n] = l21
-        self._L[n:n + b, n:n + b] = l22
-        self._V[n:n + b] = v_new
-        self._w[n:n + b] = w_new
-        self._X[n:n + b] = x
+            self._L[n : n + b, :n] = l21
+        self._L[n : n + b, n : n + b] = l22
+        self._V[n : n + b] = v_new
+        self._w[n : n + b] = w_new
+        self._X[n : n + b] = x
         self._n = n + b
         # mean = V^T w and var = lam - colsum(V^2): only the new rows change them.
         self._mean += v_new.T @ w_new
@@ -136,7 +145,9 @@ class ExactGP(GridPosterior):
 
     # -- queries -------------------------------------------------------------------------
 
-    def predict(self, points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def predict(
+        self, points: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Posterior mean and variance at arbitrary points.
 
         Parameters
@@ -152,9 +163,10 @@ class ExactGP(GridPosterior):
         lam = self._kernel.variance
         if self._n == 0:
             return np.zeros(p.shape[0]), np.full(p.shape[0], lam)
-        a = _forward(self._L, self._n, self._kernel.matrix(self._X[:self._n], p),
-                     self._inverses)  # L^{-1} k_x
-        mean = a.T @ self._w[:self._n]
+        a = _forward(
+            self._L, self._n, self._kernel.matrix(self._X[: self._n], p), self._inverses
+        )  # L^{-1} k_x
+        mean = a.T @ self._w[: self._n]
         var = lam - np.einsum("ij,ij->j", a, a)
         return mean, clip_variance(var, lam, "ExactGP")
 
@@ -181,8 +193,9 @@ class ExactGP(GridPosterior):
         return -2.0 * np.einsum("pnd,np->pd", dk, alpha)
 
 
-def _forward(L: NDArray[np.float64], n: int, rhs: NDArray[np.float64],
-             inverses: list[NDArray[np.float64]]) -> NDArray[np.float64]:
+def _forward(
+    L: NDArray[np.float64], n: int, rhs: NDArray[np.float64], inverses: list[NDArray[np.float64]]
+) -> NDArray[np.float64]:
     """Solve ``L[:n, :n] x = rhs`` (rhs of shape (n, k)) by blocked forward substitution.
 
     Works on the strided stored factor without copying it; the inverses of completed diagonal
@@ -197,8 +210,9 @@ def _forward(L: NDArray[np.float64], n: int, rhs: NDArray[np.float64],
     return x
 
 
-def _backward(L: NDArray[np.float64], n: int, rhs: NDArray[np.float64],
-              inverses: list[NDArray[np.float64]]) -> NDArray[np.float64]:
+def _backward(
+    L: NDArray[np.float64], n: int, rhs: NDArray[np.float64], inverses: list[NDArray[np.float64]]
+) -> NDArray[np.float64]:
     """Solve ``L[:n, :n]^T x = rhs`` (rhs of shape (n, k)) by blocked back substitution."""
     x = np.array(rhs, dtype=np.float64)
     starts = list(range(0, n, _BLOCK))
@@ -211,15 +225,21 @@ def _backward(L: NDArray[np.float64], n: int, rhs: NDArray[np.float64],
     return x
 
 
-def _diag_solve(L: NDArray[np.float64], i0: int, i1: int, j: int,
-                inverses: list[NDArray[np.float64]], rhs: NDArray[np.float64],
-                transpose: bool) -> NDArray[np.float64]:
+def _diag_solve(
+    L: NDArray[np.float64],
+    i0: int,
+    i1: int,
+    j: int,
+    inverses: list[NDArray[np.float64]],
+    rhs: NDArray[np.float64],
+    transpose: bool,
+) -> NDArray[np.float64]:
     """Apply the inverse (or inverse transpose) of the diagonal block ``L[i0:i1, i0:i1]``."""
     if i1 - i0 < _BLOCK:  # the last, still-growing block: solve directly
         block = np.tril(L[i0:i1, i0:i1])
         return np.linalg.solve(block.T if transpose else block, rhs)
     while len(inverses) <= j:
         k0 = len(inverses) * _BLOCK
-        inverses.append(np.linalg.inv(np.tril(L[k0:k0 + _BLOCK, k0:k0 + _BLOCK])))
+        inverses.append(np.linalg.inv(np.tril(L[k0 : k0 + _BLOCK, k0 : k0 + _BLOCK])))
     inv = inverses[j]
     return (inv.T if transpose else inv) @ rhs

@@ -18,8 +18,9 @@ ESTIMATORS = ("exact", "bounded")
 _OPTIONS = {"exact": ("capacity",), "bounded": ("inducing", "rank_tolerance")}
 
 
-def make_estimator(kind: str, kernel: SquaredExponential, noise_variance: float,
-                   grid: NDArray[Any], **options: Any) -> FieldEstimator:
+def make_estimator(
+    kind: str, kernel: SquaredExponential, noise_variance: float, grid: NDArray[Any], **options: Any
+) -> FieldEstimator:
     """Build the estimator ``kind`` with the given prior, noise and grid.
 
     Parameters
@@ -45,13 +46,18 @@ def make_estimator(kind: str, kernel: SquaredExponential, noise_variance: float,
         If ``kind`` is unknown or an option does not belong to it.
     """
     if not isinstance(kind, str) or kind not in ESTIMATORS:
-        raise ParameterError("kind", "make_estimator",
-                             "one of " + ", ".join(repr(k) for k in ESTIMATORS), kind)
+        raise ParameterError(
+            "kind", "make_estimator", "one of " + ", ".join(repr(k) for k in ESTIMATORS), kind
+        )
     allowed = _OPTIONS[kind]
     for name in options:
         if name not in allowed:
-            raise ParameterError(name, "make_estimator",
-                                 f"absent (options of {kind!r}: {', '.join(allowed)})", options[name])
+            raise ParameterError(
+                name,
+                "make_estimator",
+                f"absent (options of {kind!r}: {', '.join(allowed)})",
+                options[name],
+            )
     if kind == "exact":
         return ExactGP(kernel, noise_variance, grid, **options)
     return BoundedGP(kernel, noise_variance, grid, **options)

@@ -96,7 +96,9 @@ class SquaredExponential:
             d2 *= self.variance
         return d2
 
-    def matrix_gradient(self, p: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    def matrix_gradient(
+        self, p: NDArray[np.float64], b: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
         """:meth:`gradient` without validation; ``p`` (p, 2) and ``b`` (m, 2) float arrays."""
         diff = p[:, None, :] - b[None, :, :]
         k = self.matrix(p, b)

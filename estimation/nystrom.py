@@ -19,8 +19,9 @@ class DenseBasis:
         Eigenpairs with ``e <= tolerance * max(e)`` are dropped.
     """
 
-    def __init__(self, kernel: SquaredExponential, inducing: NDArray[np.float64],
-                 tolerance: float) -> None:
+    def __init__(
+        self, kernel: SquaredExponential, inducing: NDArray[np.float64], tolerance: float
+    ) -> None:
         self.kernel, self.inducing = kernel, inducing
         eig, vec = np.linalg.eigh(kernel.matrix(inducing, inducing))
         keep = eig > tolerance * eig[-1]
@@ -51,8 +52,13 @@ class TensorBasis:
     point instead of O(p M r), with the same truncated Nystrom model as :class:`DenseBasis`.
     """
 
-    def __init__(self, kernel: SquaredExponential, north: NDArray[np.float64],
-                 east: NDArray[np.float64], tolerance: float) -> None:
+    def __init__(
+        self,
+        kernel: SquaredExponential,
+        north: NDArray[np.float64],
+        east: NDArray[np.float64],
+        tolerance: float,
+    ) -> None:
         self.kernel, self.north, self.east = kernel, north, east
         self._a_n, e_n = self._axis(north)
         self._a_e, e_e = self._axis(east)
@@ -62,8 +68,9 @@ class TensorBasis:
         self.rank = int(self._keep.size)
 
     @classmethod
-    def detect(cls, kernel: SquaredExponential, inducing: NDArray[np.float64],
-               tolerance: float) -> TensorBasis | None:
+    def detect(
+        cls, kernel: SquaredExponential, inducing: NDArray[np.float64], tolerance: float
+    ) -> TensorBasis | None:
         """A TensorBasis if ``inducing`` (M, 2) is a full tensor grid (any row order), else None."""
         north, east = np.unique(inducing[:, 0]), np.unique(inducing[:, 1])
         if north.size * east.size != inducing.shape[0] or min(north.size, east.size) < 2:
@@ -76,18 +83,19 @@ class TensorBasis:
 
     def _axis(self, s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``Q diag(e)^{-1/2}`` (zeroed where e <= 0) and ``e`` of the 1-D kernel matrix on ``s``."""
-        k1 = np.exp(-np.subtract.outer(s, s) ** 2 / self.kernel.width)
+        k1 = np.exp(-(np.subtract.outer(s, s) ** 2) / self.kernel.width)
         eig, vec = np.linalg.eigh(k1)
         scale = np.zeros_like(eig)
         positive = eig > 0
         scale[positive] = 1.0 / np.sqrt(eig[positive])
         return vec * scale, eig
 
-    def _factors(self, s: NDArray[np.float64], axis: NDArray[np.float64], a: NDArray[np.float64]
-                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def _factors(
+        self, s: NDArray[np.float64], axis: NDArray[np.float64], a: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``f(s)`` (p, n) and ``f'(s)`` (p, n) of one axis."""
         diff = np.subtract.outer(s, axis)
-        k1 = np.exp(-diff**2 / self.kernel.width)
+        k1 = np.exp(-(diff**2) / self.kernel.width)
         return k1 @ a, (k1 * diff * (-2.0 / self.kernel.width)) @ a
 
     def _outer(self, f_n: NDArray[np.float64], f_e: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -96,8 +104,8 @@ class TensorBasis:
 
     def features(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """``phi(x)`` for ``x`` (p, 2), shape (p, r)."""
-        k_n = np.exp(-np.subtract.outer(x[:, 0], self.north) ** 2 / self.kernel.width)
-        k_e = np.exp(-np.subtract.outer(x[:, 1], self.east) ** 2 / self.kernel.width)
+        k_n = np.exp(-(np.subtract.outer(x[:, 0], self.north) ** 2) / self.kernel.width)
+        k_e = np.exp(-(np.subtract.outer(x[:, 1], self.east) ** 2) / self.kernel.width)
         return self._outer(k_n @ self._a_n, k_e @ self._a_e)
 
     def feature_gradient(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -119,10 +127,11 @@ class TensorBasis:
         nodes = self.node_index(grid)
         if nodes is None:
             return GridMap(self.features(grid))
-        k_n = np.exp(-np.subtract.outer(self.north, self.north) ** 2 / self.kernel.width)
-        k_e = np.exp(-np.subtract.outer(self.east, self.east) ** 2 / self.kernel.width)
-        return TensorGridMap(np.sqrt(self.kernel.variance) * (k_n @ self._a_n), k_e @ self._a_e,
-                             self._keep, nodes)
+        k_n = np.exp(-(np.subtract.outer(self.north, self.north) ** 2) / self.kernel.width)
+        k_e = np.exp(-(np.subtract.outer(self.east, self.east) ** 2) / self.kernel.width)
+        return TensorGridMap(
+            np.sqrt(self.kernel.variance) * (k_n @ self._a_n), k_e @ self._a_e, self._keep, nodes
+        )
 
 
 class GridMap:
@@ -139,8 +148,13 @@ class GridMap:
 class TensorGridMap:
     """``c -> Phi c`` for grid points that are tensor nodes: two small products, O(b M^1.5)."""
 
-    def __init__(self, f_n: NDArray[np.float64], f_e: NDArray[np.float64],
-                 keep: NDArray[np.intp], nodes: NDArray[np.intp]) -> None:
+    def __init__(
+        self,
+        f_n: NDArray[np.float64],
+        f_e: NDArray[np.float64],
+        keep: NDArray[np.intp],
+        nodes: NDArray[np.intp],
+    ) -> None:
         self._f_n, self._f_e, self._keep, self._nodes = f_n, f_e, keep, nodes
 
     def __call__(self, c: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -10,20 +10,32 @@ import sys
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``log`` and its sub-commands (info, plot, export, replay, doctor, recover) to ``subparsers``."""
-    log = subparsers.add_parser("log", help="review, export, replay, check and recover MCAP mission logs",
-                                description="Tools for MCAP mission logs written by `ecfleet simulate --log` and `ecfleet mission run`.")
+    log = subparsers.add_parser(
+        "log",
+        help="review, export, replay, check and recover MCAP mission logs",
+        description="Tools for MCAP mission logs written by `ecfleet simulate --log` and `ecfleet mission run`.",
+    )
     sub = log.add_subparsers(dest="log_command", metavar="SUBCOMMAND")
     log.set_defaults(func=lambda args: (log.print_help(sys.stderr), 2)[1])
 
-    p = sub.add_parser("info", help="duration, vehicles, topics and rates, phases, final metrics, gaps, drops")
+    p = sub.add_parser(
+        "info", help="duration, vehicles, topics and rates, phases, final metrics, gaps, drops"
+    )
     p.add_argument("file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_info)
 
-    p = sub.add_parser("plot", help="PNG figures: variance and gradient, variance history, Voronoi, trajectories")
+    p = sub.add_parser(
+        "plot", help="PNG figures: variance and gradient, variance history, Voronoi, trajectories"
+    )
     p.add_argument("file")
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the PNG files")
-    p.add_argument("--iteration", type=int, metavar="K", help="iteration of the variance/gradient figure (default: the first logged)")
+    p.add_argument(
+        "--iteration",
+        type=int,
+        metavar="K",
+        help="iteration of the variance/gradient figure (default: the first logged)",
+    )
     p.set_defaults(func=_plot)
 
     p = sub.add_parser("export", help="one topic as CSV (flattened a.b / a.0 columns) or NDJSON")
@@ -33,7 +45,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="PATH", help="output file (default: stdout)")
     p.set_defaults(func=_export)
 
-    p = sub.add_parser("replay", help="rebuild the estimate from the logged measurements and compare")
+    p = sub.add_parser(
+        "replay", help="rebuild the estimate from the logged measurements and compare"
+    )
     p.add_argument("file")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_replay)
@@ -41,13 +55,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = sub.add_parser("doctor", help="structural check; exit 1 listing every problem")
     p.add_argument("file")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--strict-message-order", action="store_true",
-                   help="treat a channel whose log_time decreases as a problem, not a warning")
+    p.add_argument(
+        "--strict-message-order",
+        action="store_true",
+        help="treat a channel whose log_time decreases as a problem, not a warning",
+    )
     p.set_defaults(func=_doctor)
 
-    p = sub.add_parser("recover", help="salvage a truncated or crashed log (exit 0 all, 3 lossy, 1 nothing)")
+    p = sub.add_parser(
+        "recover", help="salvage a truncated or crashed log (exit 0 all, 3 lossy, 1 nothing)"
+    )
     p.add_argument("file")
-    p.add_argument("-o", "--out", metavar="OUT", help="output (default: FILE without .part, else NAME.recovered.mcap)")
+    p.add_argument(
+        "-o",
+        "--out",
+        metavar="OUT",
+        help="output (default: FILE without .part, else NAME.recovered.mcap)",
+    )
     p.set_defaults(func=_recover)
 
 
@@ -119,7 +143,9 @@ def _doctor(args: argparse.Namespace) -> int:
     if args.json:
         _print_json(report.as_dict())
     else:
-        print(f"{report.path}: {'OK' if report.ok else 'PROBLEMS'} ({report.messages} messages, {report.chunks} chunks)")
+        print(
+            f"{report.path}: {'OK' if report.ok else 'PROBLEMS'} ({report.messages} messages, {report.chunks} chunks)"
+        )
         for line in report.problems:
             print(f"  problem: {line}")
         for line in report.warnings:
@@ -131,6 +157,10 @@ def _recover(args: argparse.Namespace) -> int:
     from ecfleet.logs.integrity import recover
 
     result = recover(args.file, args.out)
-    state = f"lossy, the file ended in a broken record ({result.reason})" if result.lossy else "complete"
+    state = (
+        f"lossy, the file ended in a broken record ({result.reason})"
+        if result.lossy
+        else "complete"
+    )
     print(f"recovered {result.messages} messages into {result.out} ({state})")
     return 3 if result.lossy else 0

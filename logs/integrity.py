@@ -46,12 +46,19 @@ class DoctorReport:
 
     def as_dict(self) -> dict[str, object]:
         """JSON-able form."""
-        return {"path": self.path, "ok": self.ok, "messages": self.messages, "chunks": self.chunks,
-                "problems": self.problems, "warnings": self.warnings}
+        return {
+            "path": self.path,
+            "ok": self.ok,
+            "messages": self.messages,
+            "chunks": self.chunks,
+            "problems": self.problems,
+            "warnings": self.warnings,
+        }
 
 
-def _scan(path: Path, report: DoctorReport,
-          backwards: dict[str, list[int]]) -> tuple[Statistics | None, Counter, int, int, int]:
+def _scan(
+    path: Path, report: DoctorReport, backwards: dict[str, list[int]]
+) -> tuple[Statistics | None, Counter, int, int, int]:
     """Linear pass with CRC checks; returns statistics, per-channel counts, start, end, chunk indexes.
 
     ``backwards`` collects, per topic, the sequence numbers at which ``log_time`` decreased.
@@ -80,29 +87,43 @@ def _scan(path: Path, report: DoctorReport,
                             try:
                                 parsed[r.id] = json.loads(r.data)
                             except ValueError:
-                                report.problems.append(f"schema {r.id} ({r.name}): data is not valid JSON")
+                                report.problems.append(
+                                    f"schema {r.id} ({r.name}): data is not valid JSON"
+                                )
                     elif isinstance(r, Channel):
                         channels[r.id] = r
                         if r.schema_id == 0:
                             report.problems.append(f"channel {r.topic}: no schema (schema id 0)")
                         elif r.schema_id not in schemas:
-                            report.problems.append(f"channel {r.topic}: references unknown schema {r.schema_id}")
+                            report.problems.append(
+                                f"channel {r.topic}: references unknown schema {r.schema_id}"
+                            )
                     elif isinstance(r, Message):
                         ch = channels.get(r.channel_id)
                         if ch is None:
-                            report.problems.append(f"message on channel {r.channel_id} before its channel record")
+                            report.problems.append(
+                                f"message on channel {r.channel_id} before its channel record"
+                            )
                             continue
                         counts[r.channel_id] += 1
                         start = r.log_time if start < 0 else min(start, r.log_time)
                         end = max(end, r.log_time)
                         if r.log_time < last_time.get(r.channel_id, r.log_time):
                             backwards.setdefault(ch.topic, []).append(r.sequence)
-                        last_time[r.channel_id] = max(r.log_time, last_time.get(r.channel_id, r.log_time))
+                        last_time[r.channel_id] = max(
+                            r.log_time, last_time.get(r.channel_id, r.log_time)
+                        )
                         schema = parsed.get(ch.schema_id)
-                        if schema is not None and ch.message_encoding == "json" and schema_problems < _MAX_SCHEMA_PROBLEMS:
+                        if (
+                            schema is not None
+                            and ch.message_encoding == "json"
+                            and schema_problems < _MAX_SCHEMA_PROBLEMS
+                        ):
                             issues = _check_payload(r.data, schema)
                             for issue in issues[:3]:
-                                report.problems.append(f"channel {ch.topic} sequence {r.sequence}: {issue}")
+                                report.problems.append(
+                                    f"channel {ch.topic} sequence {r.sequence}: {issue}"
+                                )
                             schema_problems += bool(issues)
                     elif isinstance(r, ChunkIndex):
                         chunk_indexes += 1
@@ -112,9 +133,13 @@ def _scan(path: Path, report: DoctorReport,
                         seen["data_end"] = True
                     elif isinstance(r, Footer):
                         seen["footer"] = True
-        except Exception as exc:  # truncation or corruption: EndOfFile, struct.error, CRC, zstd errors
-            report.problems.append(f"file cut short or corrupt after {sum(counts.values())} messages: "
-                                   f"{type(exc).__name__}: {exc}")
+        except (
+            Exception
+        ) as exc:  # truncation or corruption: EndOfFile, struct.error, CRC, zstd errors
+            report.problems.append(
+                f"file cut short or corrupt after {sum(counts.values())} messages: "
+                f"{type(exc).__name__}: {exc}"
+            )
     if not seen["data_end"]:
         report.problems.append("no DataEnd record")
     if not seen["footer"]:
@@ -157,19 +182,25 @@ def doctor(path: str | Path, strict_message_order: bool = False) -> DoctorReport
         report.problems.append("no Statistics record in the summary")
     else:
         if stats.message_count != report.messages:
-            report.problems.append(f"statistics say {stats.message_count} messages, scan found {report.messages}")
+            report.problems.append(
+                f"statistics say {stats.message_count} messages, scan found {report.messages}"
+            )
         if dict(stats.channel_message_counts) != {k: v for k, v in counts.items() if v}:
             report.problems.append("statistics per-channel counts differ from the scan")
         if report.messages and (stats.message_start_time, stats.message_end_time) != (start, end):
             report.problems.append("statistics start/end times differ from the scan")
         if stats.chunk_count != report.chunks:
-            report.problems.append(f"statistics say {stats.chunk_count} chunks, scan found {report.chunks}")
+            report.problems.append(
+                f"statistics say {stats.chunk_count} chunks, scan found {report.chunks}"
+            )
     if report.chunks and chunk_indexes != report.chunks:
         report.warnings.append(f"{report.chunks} chunks but {chunk_indexes} chunk indexes")
     if not report.problems:
         with MissionLogReader(p) as reader:
             if reader.config() is None:
-                report.warnings.append("no 'config' metadata (not a mission log, or written by another tool)")
+                report.warnings.append(
+                    "no 'config' metadata (not a mission log, or written by another tool)"
+                )
     return report
 
 
@@ -222,9 +253,13 @@ def recover(path: str | Path, out: str | Path | None = None) -> RecoverResult:
                 if isinstance(r, Schema):
                     schema_ids[r.id] = writer.register_schema(r.name, r.encoding, r.data)
                 elif isinstance(r, Channel):
-                    channel_ids[r.id] = writer.register_channel(r.topic, r.message_encoding, schema_ids.get(r.schema_id, 0), r.metadata)
+                    channel_ids[r.id] = writer.register_channel(
+                        r.topic, r.message_encoding, schema_ids.get(r.schema_id, 0), r.metadata
+                    )
                 elif isinstance(r, Message) and r.channel_id in channel_ids:
-                    writer.add_message(channel_ids[r.channel_id], r.log_time, r.data, r.publish_time, r.sequence)
+                    writer.add_message(
+                        channel_ids[r.channel_id], r.log_time, r.data, r.publish_time, r.sequence
+                    )
                     messages += 1
                 elif isinstance(r, Metadata):
                     writer.add_metadata(r.name, dict(r.metadata))
@@ -238,6 +273,8 @@ def recover(path: str | Path, out: str | Path | None = None) -> RecoverResult:
     writer.finish()
     if messages == 0:
         tmp.unlink()
-        raise LogFileError(src, f"nothing to recover: no complete message ({reason or 'empty log'})")
+        raise LogFileError(
+            src, f"nothing to recover: no complete message ({reason or 'empty log'})"
+        )
     tmp.replace(dst)
     return RecoverResult(dst, messages, lossy=not complete, reason=reason)

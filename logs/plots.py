@@ -16,7 +16,9 @@ LLOYD_ITERATIONS = 200
 FINE_CELLS = 160
 
 
-def _lattice_axes(grid: dict[str, Any], shape: tuple[int, int]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _lattice_axes(
+    grid: dict[str, Any], shape: tuple[int, int]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """North (rows) and east (cols) coordinates of the Grid's cell centres."""
     rows, cols = shape
     step_e, step_n = float(grid["cell_size"]["x"]), float(grid["cell_size"]["y"])
@@ -40,7 +42,9 @@ def _iteration_positions(iterations: list[LogMessage], k: int) -> NDArray[np.flo
     return np.zeros((0, 2))
 
 
-def true_centroids(config: dict[str, Any], start: NDArray[np.float64]) -> NDArray[np.float64] | None:
+def true_centroids(
+    config: dict[str, Any], start: NDArray[np.float64]
+) -> NDArray[np.float64] | None:
     """Centroidal positions on the true density by a discrete Lloyd iteration from ``start``.
 
     The density is the config's ``truth.bumps`` evaluated on a fine lattice (FINE_CELLS per
@@ -72,13 +76,22 @@ def true_centroids(config: dict[str, Any], start: NDArray[np.float64]) -> NDArra
     lo, hi = ring.min(axis=0), ring.max(axis=0)
     n0, n1 = (np.linspace(lo[i], hi[i], FINE_CELLS) for i in range(2))
     pts = np.stack(np.meshgrid(n0, n1, indexing="ij"), axis=-1).reshape(-1, 2)
-    pts = pts[shapely.contains_xy(shapely.Polygon(ring), pts[:, 0], pts[:, 1]) | shapely.intersects_xy(shapely.Polygon(ring).boundary, pts[:, 0], pts[:, 1])]
+    pts = pts[
+        shapely.contains_xy(shapely.Polygon(ring), pts[:, 0], pts[:, 1])
+        | shapely.intersects_xy(shapely.Polygon(ring).boundary, pts[:, 0], pts[:, 1])
+    ]
     density = field(pts)
     x = start.astype(np.float64).copy()
     for _ in range(LLOYD_ITERATIONS):
         owner = np.argmin(((pts[:, None, :] - x[None, :, :]) ** 2).sum(-1), axis=1)
         mass = np.bincount(owner, weights=density, minlength=x.shape[0])
-        moments = np.stack([np.bincount(owner, weights=density * pts[:, i], minlength=x.shape[0]) for i in range(2)], -1)
+        moments = np.stack(
+            [
+                np.bincount(owner, weights=density * pts[:, i], minlength=x.shape[0])
+                for i in range(2)
+            ],
+            -1,
+        )
         new = np.where(mass[:, None] > 0, moments / np.maximum(mass, 1e-300)[:, None], x)
         if np.max(np.abs(new - x)) < 1e-9 * max(1.0, float(np.abs(hi - lo).max())):
             x = new
@@ -104,11 +117,15 @@ def _pick_estimate(estimates: list[LogMessage], k: int | None) -> LogMessage:
     exact = [m for m in estimates if int(m.data.get("k", -1)) == k]
     if not exact:
         logged = sorted({int(m.data.get("k", -1)) for m in estimates})
-        raise LogUsageError(f"no estimate logged at iteration {k}; logged iterations: {logged[:10]}{' ...' if len(logged) > 10 else ''}")
+        raise LogUsageError(
+            f"no estimate logged at iteration {k}; logged iterations: {logged[:10]}{' ...' if len(logged) > 10 else ''}"
+        )
     return exact[0]
 
 
-def plot_gradient(ax: Any, est: LogMessage, iterations: list[LogMessage], ring: NDArray[np.float64] | None) -> None:
+def plot_gradient(
+    ax: Any, est: LogMessage, iterations: list[LogMessage], ring: NDArray[np.float64] | None
+) -> None:
     """Posterior-variance contour with the gradient quiver and the agents (paper, first figure)."""
     _, var = tp.decode_grid(est.data)
     var = var.astype(np.float64)
@@ -116,7 +133,9 @@ def plot_gradient(ax: Any, est: LogMessage, iterations: list[LogMessage], ring: 
     step_n, step_e = float(est.data["cell_size"]["y"]), float(est.data["cell_size"]["x"])
     cs = ax.contourf(east, north, var, levels=20, cmap="viridis")
     ax.figure.colorbar(cs, ax=ax, label="posterior variance")
-    d_north, d_east = np.gradient(var, step_n, step_e) if min(var.shape) > 1 else (np.zeros_like(var),) * 2
+    d_north, d_east = (
+        np.gradient(var, step_n, step_e) if min(var.shape) > 1 else (np.zeros_like(var),) * 2
+    )
     if np.nanmax(np.abs(np.hypot(d_north, d_east)), initial=0.0) > 0:
         s = max(1, max(var.shape) // 20)
         ee, nn = np.meshgrid(east[::s], north[::s])
@@ -139,8 +158,13 @@ def plot_history(ax: Any, iterations: list[LogMessage]) -> None:
     ax.set_title("posterior variance over the iterations")
 
 
-def plot_voronoi(ax: Any, est: LogMessage, partition: LogMessage | None, iterations: list[LogMessage],
-                 config: dict[str, Any] | None) -> None:
+def plot_voronoi(
+    ax: Any,
+    est: LogMessage,
+    partition: LogMessage | None,
+    iterations: list[LogMessage],
+    config: dict[str, Any] | None,
+) -> None:
     """Voronoi regions over the final estimate, agents and true-field centroids (paper, third figure)."""
     mean, _ = tp.decode_grid(est.data)
     north, east = _lattice_axes(est.data, mean.shape)
@@ -151,16 +175,31 @@ def plot_voronoi(ax: Any, est: LogMessage, partition: LogMessage | None, iterati
             if cell.shape[0]:
                 loop = np.vstack([cell, cell[:1]])
                 ax.plot(loop[:, 1], loop[:, 0], color="w", lw=1)
-    final = _iteration_positions(iterations, int(iterations[-1].data["k"])) if iterations else np.zeros((0, 2))
+    final = (
+        _iteration_positions(iterations, int(iterations[-1].data["k"]))
+        if iterations
+        else np.zeros((0, 2))
+    )
     ax.plot(final[:, 1], final[:, 0], "o", mfc="none", mec="r", mew=2, ms=9, label="agents (final)")
     centroids = true_centroids(config, final) if config else None
     if centroids is not None:
-        ax.plot(centroids[:, 1], centroids[:, 0], "o", mfc="none", mec="k", mew=2, ms=6, label="centroids of the true field")
+        ax.plot(
+            centroids[:, 1],
+            centroids[:, 0],
+            "o",
+            mfc="none",
+            mec="k",
+            mew=2,
+            ms=6,
+            label="centroids of the true field",
+        )
     ax.legend(loc="upper right", fontsize="small")
     _setup_axes(ax, _domain_ring(config), "Voronoi regions on the final estimate")
 
 
-def plot_tracks(ax: Any, tracks: dict[int, NDArray[np.float64]], ring: NDArray[np.float64] | None) -> None:
+def plot_tracks(
+    ax: Any, tracks: dict[int, NDArray[np.float64]], ring: NDArray[np.float64] | None
+) -> None:
     """Agent trajectories (start: square, end: circle)."""
     for v, xy in sorted(tracks.items()):
         (line,) = ax.plot(xy[:, 1], xy[:, 0], lw=1, label=f"vehicle {v}")
@@ -171,7 +210,9 @@ def plot_tracks(ax: Any, tracks: dict[int, NDArray[np.float64]], ring: NDArray[n
     _setup_axes(ax, ring, "agent trajectories")
 
 
-def _tracks(reader: MissionLogReader, iterations: list[LogMessage]) -> dict[int, NDArray[np.float64]]:
+def _tracks(
+    reader: MissionLogReader, iterations: list[LogMessage]
+) -> dict[int, NDArray[np.float64]]:
     """Telemetry tracks per vehicle, else the EC positions per iteration."""
     tracks: dict[int, list[tuple[float, float]]] = {}
     telemetry = [t for t in reader.topics if t.startswith("/vehicle/") and t.endswith("/telemetry")]
@@ -185,7 +226,9 @@ def _tracks(reader: MissionLogReader, iterations: list[LogMessage]) -> dict[int,
     return {v: np.asarray(xy, dtype=np.float64) for v, xy in tracks.items()}
 
 
-def plot_log(reader: MissionLogReader, out_dir: str | Path, iteration: int | None = None) -> list[Path]:
+def plot_log(
+    reader: MissionLogReader, out_dir: str | Path, iteration: int | None = None
+) -> list[Path]:
     """Write the four review figures as PNG files into ``out_dir``; return their paths."""
     import matplotlib
 
@@ -203,7 +246,12 @@ def plot_log(reader: MissionLogReader, out_dir: str | Path, iteration: int | Non
     jobs = [
         ("variance_gradient.png", lambda ax: plot_gradient(ax, est, iterations, ring)),
         ("variance_history.png", lambda ax: plot_history(ax, iterations)),
-        ("voronoi.png", lambda ax: plot_voronoi(ax, estimates[-1], partitions[-1] if partitions else None, iterations, config)),
+        (
+            "voronoi.png",
+            lambda ax: plot_voronoi(
+                ax, estimates[-1], partitions[-1] if partitions else None, iterations, config
+            ),
+        ),
         ("trajectories.png", lambda ax: plot_tracks(ax, _tracks(reader, iterations), ring)),
     ]
     paths = []

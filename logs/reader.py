@@ -76,11 +76,16 @@ class MissionLogReader:
             summary = self._reader.get_summary()
         except Exception as exc:  # the mcap reader raises McapError, struct.error, zstd errors, ...
             self._file.close()
-            raise LogFileError(self.path, f"truncated or unfinished MCAP ({type(exc).__name__}); "
-                               f"salvage it with `ecfleet log recover {self.path}`") from None
+            raise LogFileError(
+                self.path,
+                f"truncated or unfinished MCAP ({type(exc).__name__}); "
+                f"salvage it with `ecfleet log recover {self.path}`",
+            ) from None
         if summary is None or summary.statistics is None:
             self._file.close()
-            raise LogFileError(self.path, "MCAP file has no summary; salvage it with `ecfleet log recover`")
+            raise LogFileError(
+                self.path, "MCAP file has no summary; salvage it with `ecfleet log recover`"
+            )
         self.summary = summary
         self._metadata: dict[str, dict[str, str]] | None = None
 
@@ -116,7 +121,9 @@ class MissionLogReader:
             try:
                 self._metadata = {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
             except Exception as exc:
-                raise LogFileError(self.path, f"unreadable metadata ({type(exc).__name__}: {exc})") from None
+                raise LogFileError(
+                    self.path, f"unreadable metadata ({type(exc).__name__}: {exc})"
+                ) from None
         return self._metadata
 
     def _json_metadata(self, name: str) -> dict[str, Any] | None:
@@ -152,14 +159,25 @@ class MissionLogReader:
     def require_topic(self, topic: str) -> None:
         """Raise :class:`LogUsageError` unless the log has ``topic``."""
         if topic not in self.topics:
-            raise LogUsageError(f"{self.path}: no topic {topic!r}; topics: {', '.join(self.topics) or 'none'}")
+            raise LogUsageError(
+                f"{self.path}: no topic {topic!r}; topics: {', '.join(self.topics) or 'none'}"
+            )
 
-    def messages(self, topics: str | list[str] | None = None, log_time_order: bool = True) -> Iterator[LogMessage]:
+    def messages(
+        self, topics: str | list[str] | None = None, log_time_order: bool = True
+    ) -> Iterator[LogMessage]:
         """Decoded messages of ``topics`` (all when None)."""
         try:
-            for _, channel, message in self._reader.iter_messages(topics=topics, log_time_order=log_time_order):
-                yield LogMessage(channel.topic, message.log_time, message.publish_time, message.sequence,
-                                 json.loads(message.data))
+            for _, channel, message in self._reader.iter_messages(
+                topics=topics, log_time_order=log_time_order
+            ):
+                yield LogMessage(
+                    channel.topic,
+                    message.log_time,
+                    message.publish_time,
+                    message.sequence,
+                    json.loads(message.data),
+                )
         except LogFileError:
             raise
         except Exception as exc:

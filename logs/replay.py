@@ -16,7 +16,9 @@ def _estimator(config: dict[str, Any]) -> tuple[Any, Any]:
     try:
         from ecfleet.missions.setup import estimator_from_config
     except ImportError as exc:  # pragma: no cover - depends on the installed mission package
-        raise LogUsageError(f"replay needs ecfleet.missions.setup.estimator_from_config ({exc})") from None
+        raise LogUsageError(
+            f"replay needs ecfleet.missions.setup.estimator_from_config ({exc})"
+        ) from None
     estimator, grid, _domain = estimator_from_config(config)
     return estimator, grid
 
@@ -47,7 +49,9 @@ def replay(reader: MissionLogReader) -> dict[str, Any]:
     by_k: dict[int, list[tuple[float, float, float]]] = {}
     for m in reader.messages(tp.MEASUREMENTS):
         if m.log_time <= last.log_time and int(m.data["k"]) <= k_last:
-            by_k.setdefault(int(m.data["k"]), []).append((m.data["north"], m.data["east"], m.data["value"]))
+            by_k.setdefault(int(m.data["k"]), []).append(
+                (m.data["north"], m.data["east"], m.data["value"])
+            )
     estimator, grid = _estimator(config)
     n = 0
     for k in sorted(by_k):
@@ -57,7 +61,9 @@ def replay(reader: MissionLogReader) -> dict[str, Any]:
     mean_lat, var_lat = tp.decode_grid(last.data)
     rows, cols = grid.shape
     if mean_lat.shape != (rows, cols):
-        raise LogFileError(reader.path, f"logged grid is {mean_lat.shape}, the config gives {(rows, cols)}")
+        raise LogFileError(
+            reader.path, f"logged grid is {mean_lat.shape}, the config gives {(rows, cols)}"
+        )
     idx = np.asarray(grid.index)
     logged_mean = mean_lat[idx[:, 0], idx[:, 1]].astype(np.float64)
     logged_var = var_lat[idx[:, 0], idx[:, 1]].astype(np.float64)
@@ -79,9 +85,13 @@ def replay(reader: MissionLogReader) -> dict[str, Any]:
 
 def format_replay(r: dict[str, Any]) -> str:
     """Human-readable form of :func:`replay`."""
-    return "\n".join([
-        f"replayed {r['measurements']} measurements up to iteration {r['k']} ({r['estimator']} estimator, {r['grid_points']} grid points)",
-        f"max |mean - logged mean|         {r['max_abs_mean_diff']:.3g}  (relative {r['max_rel_mean_diff']:.3g})",
-        f"max |variance - logged variance| {r['max_abs_variance_diff']:.3g}  (relative {r['max_rel_variance_diff']:.3g})",
-        r["note"],
-    ])
+    return "\n".join(
+        [
+            f"replayed {r['measurements']} measurements up to iteration {r['k']} "
+            f"({r['estimator']} estimator, {r['grid_points']} grid points)",
+            f"max |mean - logged mean|         {r['max_abs_mean_diff']:.3g}  (relative {r['max_rel_mean_diff']:.3g})",
+            f"max |variance - logged variance| {r['max_abs_variance_diff']:.3g}  "
+            f"(relative {r['max_rel_variance_diff']:.3g})",
+            r["note"],
+        ]
+    )

@@ -49,7 +49,11 @@ def info(reader: MissionLogReader) -> dict[str, Any]:
     """
     stats = reader.summary.statistics
     start = reader.start_time_ns
-    duration = max(0, stats.message_end_time - stats.message_start_time) / 1e9 if stats.message_count else 0.0
+    duration = (
+        max(0, stats.message_end_time - stats.message_start_time) / 1e9
+        if stats.message_count
+        else 0.0
+    )
     seqs: dict[str, list[int]] = defaultdict(list)
     telemetry_times: dict[int, list[int]] = defaultdict(list)
     phases: dict[int, dict[str, Any]] = {}
@@ -62,23 +66,36 @@ def info(reader: MissionLogReader) -> dict[str, Any]:
         elif m.topic == tp.ITERATION:
             k, phase = int(m.data["k"]), int(m.data["phase"])
             iterations.add(k)
-            entry = phases.setdefault(phase, {"phase": phase, "first_k": k, "last_k": k, "start_s": reader.seconds(m.log_time), "iterations": 0})
+            entry = phases.setdefault(
+                phase,
+                {
+                    "phase": phase,
+                    "first_k": k,
+                    "last_k": k,
+                    "start_s": reader.seconds(m.log_time),
+                    "iterations": 0,
+                },
+            )
             entry["first_k"], entry["last_k"] = min(entry["first_k"], k), max(entry["last_k"], k)
             entry["start_s"] = min(entry["start_s"], reader.seconds(m.log_time))
             entry["iterations"] += 1
     topic_rows = []
-    counts = {c.topic: stats.channel_message_counts.get(cid, 0) for cid, c in reader.channels.items()}
+    counts = {
+        c.topic: stats.channel_message_counts.get(cid, 0) for cid, c in reader.channels.items()
+    }
     for topic in reader.topics:
         ch = next(c for c in reader.channels.values() if c.topic == topic)
         schema = reader.schemas.get(ch.schema_id)
         n = counts[topic]
-        topic_rows.append({
-            "topic": topic,
-            "schema": schema.name if schema else "",
-            "count": n,
-            "rate_hz": n / duration if duration > 0 else None,
-            "sequence_gaps": _sequence_gaps(seqs.get(topic, [])),
-        })
+        topic_rows.append(
+            {
+                "topic": topic,
+                "schema": schema.name if schema else "",
+                "count": n,
+                "rate_hz": n / duration if duration > 0 else None,
+                "sequence_gaps": _sequence_gaps(seqs.get(topic, [])),
+            }
+        )
     vehicles = sorted({int(m.group(1)) for t in reader.topics if (m := _VEHICLE_TOPIC.match(t))})
     writer = reader.metadata().get("writer", {})
     return {
@@ -94,7 +111,9 @@ def info(reader: MissionLogReader) -> dict[str, Any]:
         "dropped": int(writer["dropped"]) if "dropped" in writer else None,
         "failed": int(writer["failed"]) if "failed" in writer else None,
         "closed_cleanly": writer.get("clean") == "true" if writer else None,
-        "vehicle_gaps": {str(v): _time_gaps(np.asarray(telemetry_times[v], dtype=np.int64)) for v in vehicles},
+        "vehicle_gaps": {
+            str(v): _time_gaps(np.asarray(telemetry_times[v], dtype=np.int64)) for v in vehicles
+        },
     }
 
 
@@ -104,12 +123,20 @@ def format_info(d: dict[str, Any]) -> str:
         f"file       {d['path']}",
         f"duration   {d['duration_s']:.3f} s, {d['messages']} messages",
         f"vehicles   {', '.join(map(str, d['vehicles'])) or 'none'}",
-        f"dropped    {d['dropped'] if d['dropped'] is not None else 'unknown (no writer record: crashed or recovered log)'}"
+        "dropped    "
+        + (
+            str(d["dropped"])
+            if d["dropped"] is not None
+            else "unknown (no writer record: crashed or recovered log)"
+        )
         + (f", {d['failed']} failed to encode" if d.get("failed") else ""),
         f"iterations {d['iterations']}",
     ]
     for p in d["phases"]:
-        lines.append(f"  phase {p['phase']}: k {p['first_k']}..{p['last_k']} ({p['iterations']} iterations, from t={p['start_s']:.2f} s)")
+        lines.append(
+            f"  phase {p['phase']}: k {p['first_k']}..{p['last_k']} "
+            f"({p['iterations']} iterations, from t={p['start_s']:.2f} s)"
+        )
     lines.append("topics")
     for row in d["topics"]:
         rate = f"{row['rate_hz']:.2f} Hz" if row["rate_hz"] is not None else "-"
@@ -120,7 +147,10 @@ def format_info(d: dict[str, Any]) -> str:
         if g["median_period_s"] is None:
             lines.append(f"  vehicle {v}: too few samples")
         else:
-            lines.append(f"  vehicle {v}: {g['gaps']} gaps, median period {g['median_period_s']:.3f} s, longest {g['longest_gap_s']:.3f} s")
+            lines.append(
+                f"  vehicle {v}: {g['gaps']} gaps, median period {g['median_period_s']:.3f} s, "
+                f"longest {g['longest_gap_s']:.3f} s"
+            )
     if d["summary"]:
         lines.append("summary")
         lines += [f"  {k:<28} {v}" for k, v in d["summary"].items()]
@@ -153,7 +183,12 @@ def export(reader: MissionLogReader, topic: str, fmt: str, out: TextIO) -> int:
     rows, n = [], 0
     for m in reader.messages(topic):
         n += 1
-        head = {"time": reader.seconds(m.log_time), "log_time": m.log_time, "publish_time": m.publish_time, "sequence": m.sequence}
+        head = {
+            "time": reader.seconds(m.log_time),
+            "log_time": m.log_time,
+            "publish_time": m.publish_time,
+            "sequence": m.sequence,
+        }
         if fmt == "ndjson":
             out.write(json.dumps({**head, "topic": m.topic, "data": m.data}) + "\n")
         else:

@@ -31,7 +31,10 @@ def _arr(items: dict[str, Any], n: int | None = None) -> dict[str, Any]:
     return out
 
 
-TIME = _obj({"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}}, title="time")
+TIME = _obj(
+    {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}},
+    title="time",
+)
 VEC2 = _obj({"x": _NUM, "y": _NUM})
 VEC3 = _obj({"x": _NUM, "y": _NUM, "z": _NUM})
 QUAT = _obj({"x": _NUM, "y": _NUM, "z": _NUM, "w": _NUM})
@@ -266,7 +269,9 @@ def validate(value: Any, schema: dict[str, Any], path: str = "$") -> list[str]:
     if "minimum" in schema and isinstance(value, (int, float)) and value < schema["minimum"]:
         problems.append(f"{path}: {value!r} < minimum {schema['minimum']}")
     if isinstance(value, dict):
-        problems += [f"{path}: missing required '{k}'" for k in schema.get("required", ()) if k not in value]
+        problems += [
+            f"{path}: missing required '{k}'" for k in schema.get("required", ()) if k not in value
+        ]
         for key, sub in schema.get("properties", {}).items():
             if key in value:
                 problems += validate(value[key], sub, f"{path}.{key}")

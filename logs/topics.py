@@ -67,7 +67,10 @@ TOPIC_SCHEMAS = {
 }
 
 LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
-_IDENTITY_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+_IDENTITY_POSE = {
+    "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+}
 _FLOAT32 = 7
 
 
@@ -176,7 +179,14 @@ def fix_payload(t: Telemetry, ns: int) -> dict[str, Any]:
 
 def setpoint_payload(s: Setpoint, late: bool, ns: int) -> dict[str, Any]:
     """Payload of ``/setpoints``."""
-    return {"timestamp": stamp(ns), "vehicle": s.vehicle, "north": s.north, "east": s.east, "down": s.down, "late": bool(late)}
+    return {
+        "timestamp": stamp(ns),
+        "vehicle": s.vehicle,
+        "north": s.north,
+        "east": s.east,
+        "down": s.down,
+        "late": bool(late),
+    }
 
 
 def command_payload(c: CommandRecord, ns: int) -> dict[str, Any]:
@@ -208,12 +218,22 @@ def event_payload(e: FleetEvent, ns: int) -> dict[str, Any]:
 def measurement_payload(k: int, vehicle: int, point: Any, value: float, ns: int) -> dict[str, Any]:
     """Payload of ``/ec/measurements``."""
     p = np.asarray(point, dtype=np.float64).reshape(2)
-    return {"timestamp": stamp(ns), "k": int(k), "vehicle": int(vehicle), "north": float(p[0]), "east": float(p[1]), "value": float(value)}
+    return {
+        "timestamp": stamp(ns),
+        "k": int(k),
+        "vehicle": int(vehicle),
+        "north": float(p[0]),
+        "east": float(p[1]),
+        "value": float(value),
+    }
 
 
 def _points(vehicles: list[int], xy: Any) -> list[dict[str, Any]]:
     arr = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-    return [{"vehicle": int(v), "north": float(n), "east": float(e)} for v, (n, e) in zip(vehicles, arr, strict=True)]
+    return [
+        {"vehicle": int(v), "north": float(n), "east": float(e)}
+        for v, (n, e) in zip(vehicles, arr, strict=True)
+    ]
 
 
 def iteration_payload(ns: int, **kw: Any) -> dict[str, Any]:
@@ -250,12 +270,18 @@ def grid_payload(k: int, grid: Any, mean: Any, variance: Any, ns: int) -> dict[s
     return {
         "timestamp": stamp(ns),
         "frame_id": MAP_FRAME,
-        "pose": {"position": {"x": float(origin[1]), "y": float(origin[0]), "z": 0.0}, "orientation": dict(_IDENTITY_POSE["orientation"])},
+        "pose": {
+            "position": {"x": float(origin[1]), "y": float(origin[0]), "z": 0.0},
+            "orientation": dict(_IDENTITY_POSE["orientation"]),
+        },
         "column_count": cols,
         "cell_size": {"x": step, "y": step},
         "row_stride": 8 * cols,
         "cell_stride": 8,
-        "fields": [{"name": "mean", "offset": 0, "type": _FLOAT32}, {"name": "variance", "offset": 4, "type": _FLOAT32}],
+        "fields": [
+            {"name": "mean", "offset": 0, "type": _FLOAT32},
+            {"name": "variance", "offset": 4, "type": _FLOAT32},
+        ],
         "data": base64.b64encode(data.tobytes()).decode("ascii"),
         "k": int(k),
     }
@@ -269,17 +295,32 @@ def decode_grid(payload: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     return lattice[..., 0], lattice[..., 1]
 
 
-_PALETTE = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16),
-            (0.58, 0.4, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5)]
+_PALETTE = [
+    (0.12, 0.47, 0.71),
+    (1.0, 0.5, 0.05),
+    (0.17, 0.63, 0.17),
+    (0.84, 0.15, 0.16),
+    (0.58, 0.4, 0.74),
+    (0.55, 0.34, 0.29),
+    (0.89, 0.47, 0.76),
+    (0.5, 0.5, 0.5),
+]
 
 
 def _entity(k: int, vehicle: int, cell: Any, ns: int, index: int) -> dict[str, Any]:
     # Shapely exterior coordinates are (north, east); ENU puts east on x and north on y.
-    ring = np.asarray(cell.exterior.coords, dtype=np.float64)[:-1] if not cell.is_empty else np.zeros((0, 2))
+    ring = (
+        np.asarray(cell.exterior.coords, dtype=np.float64)[:-1]
+        if not cell.is_empty
+        else np.zeros((0, 2))
+    )
     r, g, b = _PALETTE[index % len(_PALETTE)]
     line = {
         "type": 1,
-        "pose": {"position": dict(_IDENTITY_POSE["position"]), "orientation": dict(_IDENTITY_POSE["orientation"])},
+        "pose": {
+            "position": dict(_IDENTITY_POSE["position"]),
+            "orientation": dict(_IDENTITY_POSE["orientation"]),
+        },
         "thickness": 0.5,
         "scale_invariant": False,
         "points": [{"x": float(e), "y": float(n), "z": 0.0} for n, e in ring],
@@ -293,10 +334,18 @@ def _entity(k: int, vehicle: int, cell: Any, ns: int, index: int) -> dict[str, A
         "id": f"cell-{int(vehicle)}",
         "lifetime": {"sec": 0, "nsec": 0},
         "frame_locked": False,
-        "metadata": [{"key": "vehicle", "value": str(int(vehicle))}, {"key": "k", "value": str(int(k))}],
-        "arrows": [], "cubes": [], "spheres": [], "cylinders": [],
+        "metadata": [
+            {"key": "vehicle", "value": str(int(vehicle))},
+            {"key": "k", "value": str(int(k))},
+        ],
+        "arrows": [],
+        "cubes": [],
+        "spheres": [],
+        "cylinders": [],
         "lines": [line],
-        "triangles": [], "texts": [], "models": [],
+        "triangles": [],
+        "texts": [],
+        "models": [],
     }
 
 
@@ -304,7 +353,12 @@ def partition_payload(k: int, vehicles: list[int], cells: list[Any], ns: int) ->
     """Payload of ``/ec/partition`` (foxglove.SceneUpdate, one LINE_LOOP entity per vehicle)."""
     if len(vehicles) != len(cells):
         raise ValueError(f"partition: {len(vehicles)} vehicles but {len(cells)} cells")
-    return {"deletions": [], "entities": [_entity(k, v, c, ns, i) for i, (v, c) in enumerate(zip(vehicles, cells, strict=True))]}
+    return {
+        "deletions": [],
+        "entities": [
+            _entity(k, v, c, ns, i) for i, (v, c) in enumerate(zip(vehicles, cells, strict=True))
+        ],
+    }
 
 
 def partition_cells(payload: dict[str, Any]) -> dict[int, np.ndarray]:

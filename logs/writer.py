@@ -121,16 +121,30 @@ class MissionLog:
         self._part.parent.mkdir(parents=True, exist_ok=True)
         writer = Writer(str(self._part), chunk_size=512 * 1024, compression=CompressionType.ZSTD)
         writer.start(profile="", library=f"ecfleet {LOG_FORMAT}/{LOG_FORMAT_VERSION}")
-        writer.add_metadata("log", {"format": LOG_FORMAT, "version": LOG_FORMAT_VERSION, "start_time_ns": str(self._start)})
+        writer.add_metadata(
+            "log",
+            {
+                "format": LOG_FORMAT,
+                "version": LOG_FORMAT_VERSION,
+                "start_time_ns": str(self._start),
+            },
+        )
         writer.add_metadata("config", {"json": self._config_json})
-        writer.add_attachment(self._start, self._start, "mission.json", "application/json", self._config_json.encode())
+        writer.add_attachment(
+            self._start, self._start, "mission.json", "application/json", self._config_json.encode()
+        )
         writer.flush()
         self._writer = writer
         self._thread = threading.Thread(target=self._run, name=f"mcap-writer {self._path.name}")
         self._thread.start()
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close(clean=exc_type is None, reason=f"{exc_type.__name__}: {exc}" if exc_type else "")
 
     def close(self, clean: bool = True, reason: str = "") -> None:
@@ -151,7 +165,11 @@ class MissionLog:
         self._thread = None
         writer, self._writer = self._writer, None
         assert writer is not None
-        stats = {"dropped": str(self._dropped), "failed": str(self._failed), "clean": str(clean).lower()}
+        stats = {
+            "dropped": str(self._dropped),
+            "failed": str(self._failed),
+            "clean": str(clean).lower(),
+        }
         if self._first_failure:
             stats["first_failure"] = self._first_failure
         writer.add_metadata("writer", stats)
@@ -205,8 +223,19 @@ class MissionLog:
         estimated_cost, vehicles`` (list of N ids), ``positions, targets`` (arrays (N, 2)
         [north, east] m) and ``measurements`` (count used so far).
         """
-        missing = {"k", "phase", "a", "max_variance", "mean_variance", "min_variance", "estimated_cost",
-                   "vehicles", "positions", "targets", "measurements"} - kw.keys()
+        missing = {
+            "k",
+            "phase",
+            "a",
+            "max_variance",
+            "mean_variance",
+            "min_variance",
+            "estimated_cost",
+            "vehicles",
+            "positions",
+            "targets",
+            "measurements",
+        } - kw.keys()
         if missing:
             raise TypeError(f"MissionLog.iteration() missing keyword arguments: {sorted(missing)}")
         kw["positions"] = np.array(kw["positions"], dtype=np.float64)
@@ -223,7 +252,16 @@ class MissionLog:
             Needs ``shape``, ``origin`` [min north, min east], ``step`` and ``to_lattice``.
         mean, variance : arrays of shape (G,)
         """
-        self._put(("estimate", time, k, grid, np.array(mean, dtype=np.float64), np.array(variance, dtype=np.float64)))
+        self._put(
+            (
+                "estimate",
+                time,
+                k,
+                grid,
+                np.array(mean, dtype=np.float64),
+                np.array(variance, dtype=np.float64),
+            )
+        )
 
     def partition(self, time: float, k: int, vehicles: list[int], cells: list[Any]) -> None:
         """Log the Voronoi cells (shapely Polygons, [north, east]) at iteration ``k`` (``/ec/partition``)."""
@@ -244,34 +282,48 @@ class MissionLog:
             name = tp.schema_of(topic)
             sid = self._schemas.get(name)
             if sid is None:
-                sid = self._schemas[name] = self._writer.register_schema(name, SCHEMA_ENCODING, schema_bytes(name))
-            cid = self._channels[topic] = self._writer.register_channel(topic, MESSAGE_ENCODING, sid)
+                sid = self._schemas[name] = self._writer.register_schema(
+                    name, SCHEMA_ENCODING, schema_bytes(name)
+                )
+            cid = self._channels[topic] = self._writer.register_channel(
+                topic, MESSAGE_ENCODING, sid
+            )
             self._sequence[cid] = 0
         return cid
 
-    def _emit(self, topic: str, payload: dict[str, Any], log_ns: int, publish_ns: int | None = None) -> None:
+    def _emit(
+        self, topic: str, payload: dict[str, Any], log_ns: int, publish_ns: int | None = None
+    ) -> None:
         cid = self._channel(topic)
         seq = self._sequence[cid] = self._sequence[cid] + 1
         assert self._writer is not None
-        self._writer.add_message(cid, log_ns, _dumps(payload), log_ns if publish_ns is None else publish_ns, seq)
+        self._writer.add_message(
+            cid, log_ns, _dumps(payload), log_ns if publish_ns is None else publish_ns, seq
+        )
 
     def _handle(self, item: tuple[Any, ...]) -> None:
         kind = item[0]
         if kind == "reading":
             r: Reading = item[1]
             ns = self._ns(r.received)
-            pub = self._ns(min(r.received, self._boot_map.to_controller(r.vehicle, r.time_boot_ms, r.received)))
+            pub = self._ns(
+                min(r.received, self._boot_map.to_controller(r.vehicle, r.time_boot_ms, r.received))
+            )
             self._emit(tp.READINGS, tp.reading_payload(r, ns), ns, pub)
             self._latest_time = max(self._latest_time, r.received)
         elif kind == "telemetry":
             t: Telemetry = item[1]
             ns = self._ns(t.time)
-            pub = self._ns(min(t.time, self._boot_map.to_controller(t.vehicle, t.time_boot_ms, t.time)))
+            pub = self._ns(
+                min(t.time, self._boot_map.to_controller(t.vehicle, t.time_boot_ms, t.time))
+            )
             self._emit(tp.telemetry_topic(t.vehicle), tp.telemetry_payload(t, ns), ns, pub)
             self._emit(tp.fix_topic(t.vehicle), tp.fix_payload(t, ns), ns, pub)
             self._latest_time = max(self._latest_time, t.time)
         elif kind == "closing":  # stamped here, after every message queued before it
-            self._handle(("event", FleetEvent(self._latest_time, "error", "log_closed_after_error", item[1])))
+            self._handle(
+                ("event", FleetEvent(self._latest_time, "error", "log_closed_after_error", item[1]))
+            )
         elif kind == "summary":
             assert self._writer is not None
             self._writer.add_metadata("summary", {"json": item[1]})
@@ -322,7 +374,9 @@ class MissionLog:
             if item is not None:
                 try:
                     self._handle(item)
-                except Exception as exc:  # one bad record must not stop the log; counted and reported
+                except (
+                    Exception
+                ) as exc:  # one bad record must not stop the log; counted and reported
                     self._failed += 1
                     if not self._first_failure:
                         self._first_failure = f"{item[0]}: {type(exc).__name__}: {exc}"
@@ -340,5 +394,12 @@ class MissionLog:
     def _drop_notice(self, reported: int) -> int:
         dropped = self._dropped
         text = f"log queue full: {dropped - reported} messages dropped ({dropped} in total)"
-        self._handle(("event", FleetEvent(time=self._latest_time, level="warning", kind="log_dropped", message=text)))
+        self._handle(
+            (
+                "event",
+                FleetEvent(
+                    time=self._latest_time, level="warning", kind="log_dropped", message=text
+                ),
+            )
+        )
         return dropped

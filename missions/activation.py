@@ -11,7 +11,9 @@ from ecfleet.coverage.validation import ParameterError, check_positive
 ACTIVATIONS = ("linear", "power", "smoothstep")
 
 
-def make_activation(name: str, prior_variance: float, power: float = 2.0) -> Callable[[float], float]:
+def make_activation(
+    name: str, prior_variance: float, power: float = 2.0
+) -> Callable[[float], float]:
     """Return ``a(max_variance)``, the exploration weight of Phase I.
 
     Every shape satisfies the paper's four conditions on ``v = max_x V(x)``:
@@ -36,12 +38,15 @@ def make_activation(name: str, prior_variance: float, power: float = 2.0) -> Cal
     lam = check_positive(prior_variance, "prior_variance", "make_activation")
     p = check_positive(power, "power", "make_activation")
     if name == "linear":
+
         def shape(s: float) -> float:
             return s
     elif name == "power":
+
         def shape(s: float) -> float:
             return s**p
     elif name == "smoothstep":
+
         def shape(s: float) -> float:
             return s * s * (3.0 - 2.0 * s)
     else:

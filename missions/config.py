@@ -116,7 +116,9 @@ class MissionSpec:
     @property
     def ports(self) -> list[int]:
         """UDP ports, default ``base_port + i``."""
-        return list(self.vehicles.ports) or [self.vehicles.base_port + i for i in range(self.vehicles.count)]
+        return list(self.vehicles.ports) or [
+            self.vehicles.base_port + i for i in range(self.vehicles.count)
+        ]
 
     def to_dict(self) -> dict[str, Any]:
         """The fully expanded mission as a JSON-able dict in the TOML file's structure."""
@@ -131,10 +133,12 @@ class MissionSpec:
             "mission": asdict(self.flight),
             "origin": dict(zip(("latitude", "longitude", "altitude"), self.origin, strict=True)),
             "domain": {"vertices": [list(v) for v in self.vertices]},
-            "vehicles": {k: v for k, v in asdict(self.vehicles).items() if k != "starts"} | {
+            "vehicles": {k: v for k, v in asdict(self.vehicles).items() if k != "starts"}
+            | {
                 "ports": self.ports,
                 "system_ids": self.vehicle_ids,
-            } | ({"starts": [list(s) for s in self.vehicles.starts]} if self.vehicles.starts else {}),
+            }
+            | ({"starts": [list(s) for s in self.vehicles.starts]} if self.vehicles.starts else {}),
             "estimator": asdict(self.estimator),
             "planner": asdict(self.planner),
             "sim": dict(self.sim),
@@ -147,7 +151,19 @@ class MissionSpec:
 
 
 # "run" records how a logged run was started (kind, seed); informational only.
-_TOP = {"mission", "origin", "domain", "vehicles", "estimator", "planner", "truth", "sim", "log", "source", "run"}
+_TOP = {
+    "mission",
+    "origin",
+    "domain",
+    "vehicles",
+    "estimator",
+    "planner",
+    "truth",
+    "sim",
+    "log",
+    "source",
+    "run",
+}
 
 
 def load_mission(path: str | Path, overrides: dict[str, Any] | None = None) -> MissionSpec:
@@ -201,14 +217,18 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
     planner = _parse_planner(root.table("planner"))
     truth = _parse_truth(root.table("truth")) if "truth" in data else None
     if flight.min_vehicles > vehicles.count:
-        raise ConfigError(source, "mission.min_vehicles",
-                          f"must be <= vehicles.count ({vehicles.count}), got {flight.min_vehicles}")
+        raise ConfigError(
+            source,
+            "mission.min_vehicles",
+            f"must be <= vehicles.count ({vehicles.count}), got {flight.min_vehicles}",
+        )
     sim = root.table("sim").data
     log = root.table("log")
     log.unknown_keys({"estimate_interval"})
     log_dict = {"estimate_interval": log.integer("estimate_interval", 1, minimum=1)}
-    return MissionSpec(source, flight, origin, vertices, vehicles, estimator, planner, truth,
-                       dict(sim), log_dict)
+    return MissionSpec(
+        source, flight, origin, vertices, vehicles, estimator, planner, truth, dict(sim), log_dict
+    )
 
 
 def _parse_domain(t: Table) -> tuple[tuple[float, float], ...]:
@@ -217,12 +237,17 @@ def _parse_domain(t: Table) -> tuple[tuple[float, float], ...]:
     assert pts is not None
     poly = shapely.Polygon(pts)
     if not poly.is_valid:
-        raise t.fail("vertices", "must describe a simple polygon; the edges cross each other (self-intersecting)")
+        raise t.fail(
+            "vertices",
+            "must describe a simple polygon; the edges cross each other (self-intersecting)",
+        )
     if poly.area <= 0:
         raise t.fail("vertices", "must enclose a non-zero area")
     hull = poly.convex_hull
     if abs(hull.area - poly.area) > 1e-9 * hull.area:
-        raise t.fail("vertices", "must describe a convex polygon (the EC algorithm assumes a convex domain)")
+        raise t.fail(
+            "vertices", "must describe a convex polygon (the EC algorithm assumes a convex domain)"
+        )
     return tuple((a, b) for a, b in pts)
 
 
@@ -254,7 +279,10 @@ def _parse_vehicles(t: Table, vertices: tuple[tuple[float, float], ...]) -> Vehi
         poly = shapely.Polygon(vertices)
         for i, (n, e) in enumerate(starts):
             if not poly.covers(shapely.Point(n, e)):
-                raise t.fail(f"starts[{i}]", f"[{n:g}, {e:g}] lies outside the domain; move it inside domain.vertices")
+                raise t.fail(
+                    f"starts[{i}]",
+                    f"[{n:g}, {e:g}] lies outside the domain; move it inside domain.vertices",
+                )
     return VehiclesSpec(
         count=count,
         host=t.text("host", "127.0.0.1"),
@@ -306,16 +334,27 @@ def _parse_truth(t: Table) -> TruthSpec:
     t.unknown_keys({"bumps", "noise_std", "sensor_rate_hz"})
     raw = t.data.get("bumps")
     if not isinstance(raw, list) or not raw:
-        raise t.fail("bumps", "must be a non-empty list of {centre = [n, e], amplitude, width} tables")
+        raise t.fail(
+            "bumps", "must be a non-empty list of {centre = [n, e], amplitude, width} tables"
+        )
     bumps = []
     for i, b in enumerate(raw):
         bt = Table(b, t.source, f"{t.name}.bumps[{i}]")
         bt.unknown_keys({"centre", "amplitude", "width"})
         c = b.get("centre")
-        if not (isinstance(c, list) and len(c) == 2
-                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in c)):
+        if not (
+            isinstance(c, list)
+            and len(c) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in c)
+        ):
             raise bt.fail("centre", f"must be a [north, east] pair of numbers, got {short(c)}")
-        bumps.append(Bump((float(c[0]), float(c[1])), bt.number("amplitude"), bt.number("width", positive=True)))
+        bumps.append(
+            Bump(
+                (float(c[0]), float(c[1])),
+                bt.number("amplitude"),
+                bt.number("width", positive=True),
+            )
+        )
     return TruthSpec(
         bumps=tuple(bumps),
         noise_std=t.number("noise_std", 0.5, minimum=0),
@@ -347,17 +386,34 @@ def paper_preset() -> dict[str, Any]:
         "mission": {"name": "paper", "altitude": 10.0, "altitude_step": 2.0},
         "domain": {"vertices": [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]},
         "vehicles": {"count": 8},
-        "estimator": {"kind": "exact", "kernel_variance": 1.0, "kernel_width": 0.02,
-                      "noise_variance": 0.25, "grid_step": 0.05},
-        "planner": {"name": "paper", "activation": "linear", "threshold": 0.3, "sigma_c2": 0.1,
-                    "sigma_delta2": 0.1, "step_mean": 0.1, "step_std": 0.05,
-                    "phase2_tolerance": 1e-3, "max_iterations": 600},
-        "truth": {"noise_std": 0.5, "sensor_rate_hz": 5.0, "bumps": [
-            {"centre": [0.2, 0.2], "amplitude": 20.0, "width": 0.04},
-            {"centre": [0.8, 0.8], "amplitude": 20.0, "width": 0.04},
-            {"centre": [0.8, 0.2], "amplitude": 5.0, "width": 0.04},
-            {"centre": [0.2, 0.8], "amplitude": 5.0, "width": 0.04},
-        ]},
+        "estimator": {
+            "kind": "exact",
+            "kernel_variance": 1.0,
+            "kernel_width": 0.02,
+            "noise_variance": 0.25,
+            "grid_step": 0.05,
+        },
+        "planner": {
+            "name": "paper",
+            "activation": "linear",
+            "threshold": 0.3,
+            "sigma_c2": 0.1,
+            "sigma_delta2": 0.1,
+            "step_mean": 0.1,
+            "step_std": 0.05,
+            "phase2_tolerance": 1e-3,
+            "max_iterations": 600,
+        },
+        "truth": {
+            "noise_std": 0.5,
+            "sensor_rate_hz": 5.0,
+            "bumps": [
+                {"centre": [0.2, 0.2], "amplitude": 20.0, "width": 0.04},
+                {"centre": [0.8, 0.8], "amplitude": 20.0, "width": 0.04},
+                {"centre": [0.8, 0.2], "amplitude": 5.0, "width": 0.04},
+                {"centre": [0.2, 0.8], "amplitude": 5.0, "width": 0.04},
+            ],
+        },
     }
 
 
@@ -367,5 +423,7 @@ PRESETS = {"paper": paper_preset}
 def preset_mission(name: str, overrides: dict[str, Any] | None = None) -> MissionSpec:
     """A built-in preset (see :data:`PRESETS`) as a validated :class:`MissionSpec`."""
     if name not in PRESETS:
-        raise ConfigError(f"<preset {name}>", "preset", f"is unknown; choose one of {', '.join(PRESETS)}")
+        raise ConfigError(
+            f"<preset {name}>", "preset", f"is unknown; choose one of {', '.join(PRESETS)}"
+        )
     return parse_mission(_merge(PRESETS[name](), overrides or {}), f"<preset {name}>")

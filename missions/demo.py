@@ -33,12 +33,31 @@ class SimulatorProcess:
     it prints its ready line.
     """
 
-    def __init__(self, config: Path, *, vehicles: int, base_port: int, speedup: float, seed: int,
-                 log_dir: Path | None = None) -> None:
+    def __init__(
+        self,
+        config: Path,
+        *,
+        vehicles: int,
+        base_port: int,
+        speedup: float,
+        seed: int,
+        log_dir: Path | None = None,
+    ) -> None:
         self.args = [
-            sys.executable, "-m", "ecfleet.missions.cli", "sim", "--config", str(config),
-            "--vehicles", str(vehicles), "--base-port", str(base_port), "--speedup", str(speedup),
-            "--seed", str(seed),
+            sys.executable,
+            "-m",
+            "ecfleet.missions.cli",
+            "sim",
+            "--config",
+            str(config),
+            "--vehicles",
+            str(vehicles),
+            "--base-port",
+            str(base_port),
+            "--speedup",
+            str(speedup),
+            "--seed",
+            str(seed),
         ]
         self.log_dir = log_dir
         self.proc: subprocess.Popen[bytes] | None = None
@@ -48,7 +67,9 @@ class SimulatorProcess:
         log_dir = self.log_dir or Path.cwd()
         self._log_path = log_dir / "sim.log"
         with open(self._log_path, "wb") as out:
-            self.proc = subprocess.Popen(self.args, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            self.proc = subprocess.Popen(
+                self.args, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+            )
         try:
             self._wait_ready()
         except BaseException:
@@ -65,12 +86,20 @@ class SimulatorProcess:
                 return
             if self.proc.poll() is not None:
                 last = (text.strip().splitlines() or ["(no output)"])[-1]
-                raise SimulatorFailed(f"the simulator exited with code {self.proc.returncode}: {last}")
+                raise SimulatorFailed(
+                    f"the simulator exited with code {self.proc.returncode}: {last}"
+                )
             time.sleep(0.05)
-        raise SimulatorFailed(f"the simulator printed no ready line within {READY_TIMEOUT_S:g} s (see {self._log_path})")
+        raise SimulatorFailed(
+            f"the simulator printed no ready line within {READY_TIMEOUT_S:g} s (see {self._log_path})"
+        )
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.stop()
 
     def stop(self) -> None:

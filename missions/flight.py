@@ -32,8 +32,14 @@ class FlightOps:
         ``event(level, kind, message, vehicle=None)`` sink for the mission log.
     """
 
-    def __init__(self, fleet: Fleet, clock: ScaledClock, altitude: dict[int, float],
-                 tolerance: float, event: EventSink) -> None:
+    def __init__(
+        self,
+        fleet: Fleet,
+        clock: ScaledClock,
+        altitude: dict[int, float],
+        tolerance: float,
+        event: EventSink,
+    ) -> None:
         self.fleet, self.clock, self.altitude = fleet, clock, altitude
         self.tolerance, self.event = tolerance, event
         # Poll often in sim time but never more than ~100 times per real second.
@@ -50,7 +56,12 @@ class FlightOps:
         alt = self.altitude[v]
         await self.fleet.arm(v)
         await self.fleet.takeoff(v, alt)
-        await self._wait(lambda: self._up(v) >= alt - self.tolerance, 30.0 + 3.0 * alt, f"vehicle {v} to reach {alt:g} m", v)
+        await self._wait(
+            lambda: self._up(v) >= alt - self.tolerance,
+            30.0 + 3.0 * alt,
+            f"vehicle {v} to reach {alt:g} m",
+            v,
+        )
         t = self.fleet.telemetry(v)
         assert t is not None
         await self.fleet.start_offboard(Setpoint(v, t.north, t.east, -alt))
@@ -59,14 +70,18 @@ class FlightOps:
         t = self.fleet.telemetry(v)
         return -t.down if t is not None else float("-inf")
 
-    async def _wait(self, predicate: Callable[[], bool], timeout: float, what: str, vehicle: int | None) -> None:
+    async def _wait(
+        self, predicate: Callable[[], bool], timeout: float, what: str, vehicle: int | None
+    ) -> None:
         deadline = self.clock.now() + timeout
         while not predicate():
             if self.clock.now() >= deadline:
                 raise LinkTimeout(what, timeout, vehicle)
             await self.clock.sleep(self.poll_interval)
 
-    async def wait_arrival(self, vehicles: list[int], targets: NDArray[np.float64], timeout: float) -> dict[int, float]:
+    async def wait_arrival(
+        self, vehicles: list[int], targets: NDArray[np.float64], timeout: float
+    ) -> dict[int, float]:
         """Wait until every live vehicle is within tolerance of its target, or ``timeout``.
 
         Returns
@@ -76,7 +91,10 @@ class FlightOps:
         """
         start = self.clock.now()
         arrived: dict[int, float] = {}
-        goal = {v: (float(n), float(e), -self.altitude[v]) for v, (n, e) in zip(vehicles, targets, strict=True)}
+        goal = {
+            v: (float(n), float(e), -self.altitude[v])
+            for v, (n, e) in zip(vehicles, targets, strict=True)
+        }
         while True:
             now = self.clock.now()
             for v in vehicles:
@@ -86,7 +104,11 @@ class FlightOps:
                 if t is None:
                     continue
                 # A vehicle that fell out of OFFBOARD holds where it is: stop waiting for it.
-                if t.mode != "OFFBOARD" or np.linalg.norm(np.subtract((t.north, t.east, t.down), goal[v])) <= self.tolerance:
+                if (
+                    t.mode != "OFFBOARD"
+                    or np.linalg.norm(np.subtract((t.north, t.east, t.down), goal[v]))
+                    <= self.tolerance
+                ):
                     arrived[v] = now
             waiting = [v for v in vehicles if v not in arrived and not self.fleet.is_lost(v)]
             if not waiting:
@@ -94,7 +116,12 @@ class FlightOps:
             if now - start >= timeout:
                 for v in waiting:
                     arrived[v] = now
-                    self.event("warning", "step_timeout", f"vehicle {v} did not reach its target within {timeout:g} s", v)
+                    self.event(
+                        "warning",
+                        "step_timeout",
+                        f"vehicle {v} did not reach its target within {timeout:g} s",
+                        v,
+                    )
                 return arrived
             await self.clock.sleep(self.poll_interval)
 
@@ -103,18 +130,33 @@ class FlightOps:
 
         Each is announced as a warning; returns the vehicles that could not be re-engaged.
         """
-        out = [v for v in vehicles if not self.fleet.is_lost(v)
-               and (t := self.fleet.telemetry(v)) is not None and t.mode != "OFFBOARD"]
+        out = [
+            v
+            for v in vehicles
+            if not self.fleet.is_lost(v)
+            and (t := self.fleet.telemetry(v)) is not None
+            and t.mode != "OFFBOARD"
+        ]
         failed: list[int] = []
 
         async def one(v: int) -> None:
             t = self.fleet.telemetry(v)
             assert t is not None
-            self.event("warning", "offboard_reengage", f"vehicle {v} is in {t.mode}, not OFFBOARD; re-engaging offboard", v)
+            self.event(
+                "warning",
+                "offboard_reengage",
+                f"vehicle {v} is in {t.mode}, not OFFBOARD; re-engaging offboard",
+                v,
+            )
             try:
                 await self.fleet.start_offboard(Setpoint(v, t.north, t.east, -self.altitude[v]))
             except FleetError as exc:
-                self.event("error", "offboard_reengage", f"vehicle {v} could not re-enter OFFBOARD: {exc}", v)
+                self.event(
+                    "error",
+                    "offboard_reengage",
+                    f"vehicle {v} could not re-enter OFFBOARD: {exc}",
+                    v,
+                )
                 failed.append(v)
 
         await asyncio.gather(*(one(v) for v in out))
@@ -139,13 +181,18 @@ class FlightOps:
             return t is not None and t.landed_state == "ON_GROUND" and not t.armed
 
         # A vehicle that goes silent meanwhile cannot be waited for: its own failsafe takes over.
-        await self._wait(lambda: down_and_disarmed() or self.fleet.is_lost(v), timeout,
-                         f"vehicle {v} to land and disarm", v)
+        await self._wait(
+            lambda: down_and_disarmed() or self.fleet.is_lost(v),
+            timeout,
+            f"vehicle {v} to land and disarm",
+            v,
+        )
         if self.fleet.is_lost(v):
             self.event("warning", "end_action", f"vehicle {v} was lost during '{action}'", v)
 
     async def safe_stop(self, vehicles: list[int], action: str) -> None:
         """Hold every vehicle, then the end action; never raises (each failure is logged)."""
+
         async def one(v: int) -> None:
             try:
                 await self.fleet.hold(v)

@@ -28,12 +28,18 @@ def grid_gradient(grid: QuadratureGrid, values: NDArray[np.float64]) -> NDArray[
         fwd[tuple(lag)] = diff  # f(i+1) - f(i) stored at i
         bwd[tuple(lead)] = diff  # f(i) - f(i-1) stored at i
         both = np.isfinite(fwd) & np.isfinite(bwd)
-        comp = np.where(both, 0.5 * (fwd + bwd), np.where(np.isfinite(fwd), fwd, np.where(np.isfinite(bwd), bwd, 0.0)))
+        comp = np.where(
+            both,
+            0.5 * (fwd + bwd),
+            np.where(np.isfinite(fwd), fwd, np.where(np.isfinite(bwd), bwd, 0.0)),
+        )
         out[..., axis] = comp / grid.step
     return out
 
 
-def gradient_at(grid: QuadratureGrid, gradient: NDArray[np.float64], points: NDArray[np.float64]) -> NDArray[np.float64]:
+def gradient_at(
+    grid: QuadratureGrid, gradient: NDArray[np.float64], points: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """The lattice gradient (rows, cols, 2) at the cells containing ``points`` (n, 2); shape (n, 2)."""
     idx = np.floor((points - grid.origin) / grid.step).astype(np.int64)
     idx[:, 0] = np.clip(idx[:, 0], 0, grid.shape[0] - 1)

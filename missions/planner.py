@@ -86,19 +86,33 @@ class PlannerConfig:
         if self.name not in PLANNERS:
             raise ParameterError("name", owner, f"one of {PLANNERS}", self.name)
         if self.variance_gradient not in GRADIENTS:
-            raise ParameterError("variance_gradient", owner, f"one of {GRADIENTS}", self.variance_gradient)
+            raise ParameterError(
+                "variance_gradient", owner, f"one of {GRADIENTS}", self.variance_gradient
+            )
         if self.phase2_density not in PHASE2_DENSITIES:
-            raise ParameterError("phase2_density", owner, f"one of {PHASE2_DENSITIES}", self.phase2_density)
+            raise ParameterError(
+                "phase2_density", owner, f"one of {PHASE2_DENSITIES}", self.phase2_density
+            )
         if self.activation not in ACTIVATIONS:
             raise ParameterError("activation", owner, f"one of {ACTIVATIONS}", self.activation)
-        for attr in ("activation_power", "sigma_c2", "sigma_delta2", "step_mean", "step_std",
-                     "phase2_tolerance"):
+        for attr in (
+            "activation_power",
+            "sigma_c2",
+            "sigma_delta2",
+            "step_mean",
+            "step_std",
+            "phase2_tolerance",
+        ):
             check_positive(getattr(self, attr), attr, owner)
         if not (isinstance(self.threshold, (int, float)) and 0.0 < self.threshold < 1.0):
             raise ParameterError("threshold", owner, "a float in (0, 1)", self.threshold)
         check_int(self.max_iterations, "max_iterations", owner)
-        if not (isinstance(self.direction_floor, (int, float)) and 0.0 <= self.direction_floor < 1.0):
-            raise ParameterError("direction_floor", owner, "a float in [0, 1)", self.direction_floor)
+        if not (
+            isinstance(self.direction_floor, (int, float)) and 0.0 <= self.direction_floor < 1.0
+        ):
+            raise ParameterError(
+                "direction_floor", owner, "a float in [0, 1)", self.direction_floor
+            )
 
 
 @dataclass(frozen=True)
@@ -172,7 +186,7 @@ class ECPlanner:
         )
 
     def density(self) -> NDArray[np.float64]:
-        """The density the coverage step uses: the estimate clipped at 0 (frozen in Phase II if so configured), shape (G,)."""
+        """The coverage step's density, shape (G,): the estimate clipped at 0 (frozen in Phase II if so configured)."""
         if self._frozen_density is not None:
             return self._frozen_density
         return np.maximum(self.estimator.mean_, 0.0)
@@ -238,7 +252,9 @@ class ECPlanner:
         # on [0, 2 pi]: each mode is a normal of variance sigma^2/2 truncated to [0, 2 pi].
         use_gradient = rng.random(n) < a
         centre = np.where(use_gradient, theta_delta, theta_c)
-        spread = np.sqrt(np.where(use_gradient, self.config.sigma_delta2, self.config.sigma_c2) / 2.0)
+        spread = np.sqrt(
+            np.where(use_gradient, self.config.sigma_delta2, self.config.sigma_c2) / 2.0
+        )
         theta = _truncated_normal(centre, spread, 0.0, TWO_PI, rng)
         uniform = rng.random(n) < self.config.direction_floor
         theta = np.where(uniform, rng.random(n) * TWO_PI, theta)

@@ -23,11 +23,23 @@ class Progress:
         self._inplace = bool(getattr(self.stream, "isatty", lambda: False)())
         self._open_line = False
 
-    def iteration(self, *, k: int, phase: int, a: float, max_variance: float, estimated_cost: float,
-                  healthy: int, total: int, readings: int) -> None:
+    def iteration(
+        self,
+        *,
+        k: int,
+        phase: int,
+        a: float,
+        max_variance: float,
+        estimated_cost: float,
+        healthy: int,
+        total: int,
+        readings: int,
+    ) -> None:
         """Report one EC iteration."""
-        line = (f"k={k:4d}  phase {'I ' if phase == 1 else 'II'}  a={a:5.3f}  max var={max_variance:6.4f}  "
-                f"est. cost={estimated_cost:9.4g}  vehicles {healthy}/{total}  readings {readings}")
+        line = (
+            f"k={k:4d}  phase {'I ' if phase == 1 else 'II'}  a={a:5.3f}  max var={max_variance:6.4f}  "
+            f"est. cost={estimated_cost:9.4g}  vehicles {healthy}/{total}  readings {readings}"
+        )
         self._emit(line, transient=True)
 
     def message(self, text: str) -> None:

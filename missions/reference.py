@@ -50,7 +50,9 @@ def fine_grid(domain: Domain, cells: int = FINE_CELLS) -> QuadratureGrid:
     return QuadratureGrid.from_domain(domain, max(b[2] - b[0], b[3] - b[1]) / cells)
 
 
-def best_known(domain: Domain, field: GaussianBumps, n_agents: int, cells: int = FINE_CELLS) -> Reference:
+def best_known(
+    domain: Domain, field: GaussianBumps, n_agents: int, cells: int = FINE_CELLS
+) -> Reference:
     """Best-known true-field coverage for ``n_agents`` agents, computed once and cached.
 
     The search is multi-start Lloyd (seeded, deterministic) on a fine cell-centred grid;

@@ -23,26 +23,38 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mission = subparsers.add_parser("mission", help="fly a mission file over MAVLink")
     msub = mission.add_subparsers(dest="mission_command", metavar="COMMAND")
     run = msub.add_parser(
-        "run", help="fly the EC algorithm on the vehicles of a mission file",
+        "run",
+        help="fly the EC algorithm on the vehicles of a mission file",
         description="Connect to every vehicle of FILE, arm, take off, run EC until Phase II "
         "converges, then the end action. Logs everything to DIR/mission.mcap.",
     )
     run.add_argument("file", metavar="FILE", help="mission TOML (see missions/examples/paper.toml)")
     _common(run, default_out="ecfleet-mission")
-    run.add_argument("--speedup", type=float, default=1.0,
-                     help="clock rate of the vehicles: 1 for real vehicles, the simulator's --speedup for `ecfleet sim`")
-    run.add_argument("--connect-timeout", type=float, default=30.0, help="pre-flight wait for every vehicle, s")
+    run.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        help="clock rate of the vehicles: 1 for real vehicles, the simulator's --speedup for `ecfleet sim`",
+    )
+    run.add_argument(
+        "--connect-timeout", type=float, default=30.0, help="pre-flight wait for every vehicle, s"
+    )
     run.set_defaults(func=_run)
     mission.set_defaults(func=lambda a: _missing_sub(mission))
 
     demo = subparsers.add_parser(
-        "demo", help="start the built-in simulator and fly the paper example against it",
+        "demo",
+        help="start the built-in simulator and fly the paper example against it",
         description="Start `ecfleet sim` for the paper example on loopback UDP, fly the mission "
         "against it as a real MAVLink client, write the MCAP log and the review plots to DIR.",
     )
     demo.add_argument("--vehicles", type=int, default=8, help="number of vehicles (default 8)")
-    demo.add_argument("--speedup", type=float, default=20.0, help="simulation speed-up (default 20)")
-    demo.add_argument("--base-port", type=int, default=14540, help="vehicle i uses UDP base-port + i")
+    demo.add_argument(
+        "--speedup", type=float, default=20.0, help="simulation speed-up (default 20)"
+    )
+    demo.add_argument(
+        "--base-port", type=int, default=14540, help="vehicle i uses UDP base-port + i"
+    )
     _common(demo, default_out="ecfleet-demo")
     demo.set_defaults(func=_demo)
 
@@ -53,7 +65,12 @@ def _missing_sub(parser: argparse.ArgumentParser) -> int:
 
 
 def _common(p: argparse.ArgumentParser, default_out: str) -> None:
-    p.add_argument("--out", metavar="DIR", default=default_out, help=f"output folder (default ./{default_out}/)")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        default=default_out,
+        help=f"output folder (default ./{default_out}/)",
+    )
     p.add_argument("--seed", type=int, default=0, help="planner seed (default 0)")
     p.add_argument("--estimator", choices=ESTIMATORS, help="override the file's estimator")
     p.add_argument("--json", action="store_true", help="print the final summary as one JSON object")
@@ -69,7 +86,9 @@ def _run(args: argparse.Namespace) -> int:
     return 0 if summary.get("completed") else 1
 
 
-def _fly(spec: Any, args: argparse.Namespace, speedup: float, connect_timeout: float) -> dict[str, Any]:
+def _fly(
+    spec: Any, args: argparse.Namespace, speedup: float, connect_timeout: float
+) -> dict[str, Any]:
     import asyncio
 
     import numpy as np
@@ -95,8 +114,13 @@ def _fly(spec: Any, args: argparse.Namespace, speedup: float, connect_timeout: f
 
         asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, on_term)
         return await run_mission(
-            spec, out_dir=out, clock=ScaledClock(speedup), rng=np.random.default_rng(args.seed),
-            progress=progress, estimator_kind=args.estimator, connect_timeout=connect_timeout,
+            spec,
+            out_dir=out,
+            clock=ScaledClock(speedup),
+            rng=np.random.default_rng(args.seed),
+            progress=progress,
+            estimator_kind=args.estimator,
+            connect_timeout=connect_timeout,
         )
 
     try:
@@ -117,13 +141,24 @@ def _demo(args: argparse.Namespace) -> int:
 
         raise ParameterError("--vehicles", "ecfleet demo", "an int >= 1", args.vehicles)
     path = example_path("paper.toml")
-    spec = load_mission(path, {"vehicles": {"count": args.vehicles, "base_port": args.base_port},
-                               "mission": {"min_vehicles": 1}})
+    spec = load_mission(
+        path,
+        {
+            "vehicles": {"count": args.vehicles, "base_port": args.base_port},
+            "mission": {"min_vehicles": 1},
+        },
+    )
     check_ports_free(spec.vehicles.host, spec.ports)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with SimulatorProcess(path, vehicles=args.vehicles, base_port=args.base_port,
-                          speedup=args.speedup, seed=args.seed, log_dir=out):
+    with SimulatorProcess(
+        path,
+        vehicles=args.vehicles,
+        base_port=args.base_port,
+        speedup=args.speedup,
+        seed=args.seed,
+        log_dir=out,
+    ):
         summary = _fly(spec, args, speedup=args.speedup, connect_timeout=30.0)
     summary["plots"] = [str(p) for p in write_plots(Path(summary["log_path"]), out)]
     _report(summary, args)
@@ -141,7 +176,9 @@ def _report(summary: dict[str, Any], args: argparse.Namespace) -> None:
         f"  phase II at iteration     {summary['iterations_to_phase2']}",
         f"  iterations                {summary['iterations_total']}",
         f"  measurements              {summary['measurements']}",
-        f"  coverage cost ratio       {ratio:.4f}" if ratio is not None else "  coverage cost ratio       (no simulated truth)",
+        f"  coverage cost ratio       {ratio:.4f}"
+        if ratio is not None
+        else "  coverage cost ratio       (no simulated truth)",
         f"  vehicles lost             {summary['vehicles_lost'] or 'none'}",
         f"  late setpoints            {100 * summary['late_setpoint_fraction']:.2f} %",
         f"  wall time                 {summary['wall_s']:.1f} s",

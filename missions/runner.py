@@ -78,7 +78,9 @@ async def run_mission(
             mission = ECMission(spec, model, fleet, log, clock, rng, progress)
             try:
                 await fleet.wait_connected(connect_timeout)
-                mission.event("info", "preflight", "all vehicles heartbeating with position, home and origin")
+                mission.event(
+                    "info", "preflight", "all vehicles heartbeating with position, home and origin"
+                )
                 await mission.ops.launch(mission.active)
                 await mission.fly_formation()
                 await mission.ec_loop()
@@ -88,11 +90,19 @@ async def run_mission(
                 task = asyncio.current_task()
                 if isinstance(exc, asyncio.CancelledError) and task is not None:
                     task.uncancel()  # let the bounded safe stop run to completion
-                reason = "interrupted" if isinstance(exc, (asyncio.CancelledError, KeyboardInterrupt)) else str(exc)
+                reason = (
+                    "interrupted"
+                    if isinstance(exc, (asyncio.CancelledError, KeyboardInterrupt))
+                    else str(exc)
+                )
                 flying = mission.flying()
-                then = f"; holding, then {spec.flight.end_action}: vehicles {flying}" if flying else ""
+                then = (
+                    f"; holding, then {spec.flight.end_action}: vehicles {flying}" if flying else ""
+                )
                 # The command line prints the error itself; say more only when vehicles must come down.
-                mission.event("error", "abort", f"mission stopped: {reason}{then}", echo=bool(flying))
+                mission.event(
+                    "error", "abort", f"mission stopped: {reason}{then}", echo=bool(flying)
+                )
                 await mission.ops.safe_stop(flying, spec.flight.end_action)
                 mission.log_final_state()
                 raise
@@ -106,13 +116,22 @@ async def run_mission(
 class ECMission:
     """State of one EC mission over the fleet link (active vehicles, positions, readings)."""
 
-    def __init__(self, spec: MissionSpec, model: MissionModel, fleet: Fleet, log: Any,
-                 clock: ScaledClock, rng: np.random.Generator, progress: Progress) -> None:
+    def __init__(
+        self,
+        spec: MissionSpec,
+        model: MissionModel,
+        fleet: Fleet,
+        log: Any,
+        clock: ScaledClock,
+        rng: np.random.Generator,
+        progress: Progress,
+    ) -> None:
         self.spec, self.model, self.fleet, self.log = spec, model, fleet, log
         self.clock, self.rng, self.progress = clock, rng, progress
         self.active: list[int] = list(spec.vehicle_ids)
         self.altitude = {
-            v: spec.flight.altitude + i * spec.flight.altitude_step for i, v in enumerate(spec.vehicle_ids)
+            v: spec.flight.altitude + i * spec.flight.altitude_step
+            for i, v in enumerate(spec.vehicle_ids)
         }
         self.ops = FlightOps(fleet, clock, self.altitude, spec.flight.arrival_tolerance, self.event)
         self.pending: dict[int, list[Reading]] = {v: [] for v in self.active}
@@ -122,8 +141,14 @@ class ECMission:
         self.arrival: dict[int, float] = {}
 
     # -- helpers -------------------------------------------------------------------------
-    def event(self, level: str, kind: str, message: str, vehicle: int | None = None,
-              echo: bool | None = None) -> None:
+    def event(
+        self,
+        level: str,
+        kind: str,
+        message: str,
+        vehicle: int | None = None,
+        echo: bool | None = None,
+    ) -> None:
         """Log an event; warnings, errors and milestones are also printed unless ``echo`` is False."""
         self.log.event(FleetEvent(self.clock.now(), level, kind, message, vehicle))
         if echo is None:
@@ -185,7 +210,9 @@ class ECMission:
         """Fly every vehicle to its start point: its spawn position, moved into the domain if needed."""
         start = self._to_domain(self.positions())
         self.send_targets(start)
-        self.arrival = await self.ops.wait_arrival(self.active, start, self.spec.flight.step_timeout)
+        self.arrival = await self.ops.wait_arrival(
+            self.active, start, self.spec.flight.step_timeout
+        )
         self.event("info", "formation", f"{len(self.active)} vehicles at the start formation")
 
     async def ec_loop(self) -> None:
@@ -203,14 +230,20 @@ class ECMission:
                 self.event("info", "complete", f"phase II converged at iteration {plan.k}")
                 return
             self.send_targets(plan.targets)
-            self.arrival = await self.ops.wait_arrival(self.active, plan.targets, self.spec.flight.step_timeout)
+            self.arrival = await self.ops.wait_arrival(
+                self.active, plan.targets, self.spec.flight.step_timeout
+            )
             before = list(self.active)
             self.drop_lost(await self.ops.reengage(self.active))
             new_x = self._to_domain(self.positions())
             keep = [i for i, v in enumerate(before) if v in self.active]
             self.distance += float(np.linalg.norm(new_x - x[keep], axis=1).sum())
             x = new_x
-        self.event("warning", "max_iterations", f"stopped after {self.spec.planner.max_iterations} iterations")
+        self.event(
+            "warning",
+            "max_iterations",
+            f"stopped after {self.spec.planner.max_iterations} iterations",
+        )
 
     def drop_lost(self, uncontrollable: Sequence[int] = ()) -> None:
         """Remove lost (or uncontrollable) vehicles from the partition; abort below the minimum."""
@@ -219,8 +252,12 @@ class ECMission:
             self.active.remove(v)
             self.lost.append(v)
             why = "lost" if self.fleet.is_lost(v) else "out of offboard control"
-            self.event("warning", "vehicle_dropped",
-                       f"vehicle {v} {why}; {len(self.active)} vehicles cover the domain", vehicle=v)
+            self.event(
+                "warning",
+                "vehicle_dropped",
+                f"vehicle {v} {why}; {len(self.active)} vehicles cover the domain",
+                vehicle=v,
+            )
         if len(self.active) < self.spec.flight.min_vehicles:
             raise MissionAborted(
                 f"only {len(self.active)} vehicles left, below mission.min_vehicles = {self.spec.flight.min_vehicles}"
@@ -250,7 +287,9 @@ class ECMission:
             else:
                 for v in self.active:
                     if v not in chosen:
-                        after = [r for r in self.pending[v] if r.received >= self.arrival.get(v, 0.0)]
+                        after = [
+                            r for r in self.pending[v] if r.received >= self.arrival.get(v, 0.0)
+                        ]
                         if after:
                             chosen[v] = after[0]
                 waiting = [v for v in self.live() if v not in chosen]
@@ -264,8 +303,9 @@ class ECMission:
         values = np.array([r.value for r in batch], dtype=np.float64)
         return points, values, [r.vehicle for r in batch]
 
-    def _think(self, x: NDArray[np.float64], points: NDArray[np.float64],
-               values: NDArray[np.float64]) -> tuple[Plan, list[Any]]:
+    def _think(
+        self, x: NDArray[np.float64], points: NDArray[np.float64], values: NDArray[np.float64]
+    ) -> tuple[Plan, list[Any]]:
         """Estimate update (eqs. Esmu, Varmu), the planner's decision and the partition to log."""
         self.model.estimator.update(points, values)
         plan = self.model.planner.plan(x, self.rng)
@@ -276,22 +316,37 @@ class ECMission:
         now = self.clock.now()
         est = self.model.estimator
         if self.last_plan is not None and plan.phase != self.last_plan.phase:
-            self.event("info", "phase", f"phase II started at iteration {plan.k} (a = {plan.a:.3f})")
+            self.event(
+                "info", "phase", f"phase II started at iteration {plan.k} (a = {plan.a:.3f})"
+            )
         self.last_plan = plan
         self.log.iteration(
-            now, k=plan.k, phase=plan.phase, a=plan.a, max_variance=plan.max_variance,
-            mean_variance=plan.mean_variance, min_variance=plan.min_variance,
-            estimated_cost=plan.estimated_cost, vehicles=list(self.active), positions=x,
-            targets=plan.targets, measurements=est.n_measurements_,
+            now,
+            k=plan.k,
+            phase=plan.phase,
+            a=plan.a,
+            max_variance=plan.max_variance,
+            mean_variance=plan.mean_variance,
+            min_variance=plan.min_variance,
+            estimated_cost=plan.estimated_cost,
+            vehicles=list(self.active),
+            positions=x,
+            targets=plan.targets,
+            measurements=est.n_measurements_,
         )
         interval = int(self.spec.log.get("estimate_interval", 1))
         if plan.k == 1 or plan.k % interval == 0 or plan.complete:
             self.log.estimate(now, plan.k, self.model.grid, est.mean_, est.variance_)
         self.log.partition(now, plan.k, list(self.active), cells)
         self.progress.iteration(
-            k=plan.k, phase=plan.phase, a=plan.a, max_variance=plan.max_variance,
-            estimated_cost=plan.estimated_cost, healthy=len(self.live()),
-            total=len(self.spec.vehicle_ids), readings=est.n_measurements_,
+            k=plan.k,
+            phase=plan.phase,
+            a=plan.a,
+            max_variance=plan.max_variance,
+            estimated_cost=plan.estimated_cost,
+            healthy=len(self.live()),
+            total=len(self.spec.vehicle_ids),
+            readings=est.n_measurements_,
         )
 
     def summary(self, wall0: float, log_path: Path, late_fraction: float) -> dict[str, Any]:
@@ -302,10 +357,12 @@ class ECMission:
             "iterations_to_phase2": self.model.planner.switched_at,
             "iterations_total": plan.k if plan else 0,
             "measurements": est.n_measurements_,
-            "coverage_cost_ratio": None, "rmse": None,
+            "coverage_cost_ratio": None,
+            "rmse": None,
             "max_variance": float(est.max_variance_),
             "distance_travelled": self.distance,
-            "final_cost": None, "best_known_cost": None,
+            "final_cost": None,
+            "best_known_cost": None,
             "final_positions": x.tolist(),
             "completed": bool(plan and plan.complete),
         }
@@ -314,8 +371,12 @@ class ECMission:
             ref = best_known(self.model.domain, field_fn, len(x))
             truth = field_fn(self.model.grid.points)
             err2 = self.model.grid.integrate((est.mean_ - truth) ** 2) / self.model.domain.area
-            out |= {"final_cost": ref.cost_of(x), "best_known_cost": ref.cost,
-                    "coverage_cost_ratio": ref.cost_of(x) / ref.cost, "rmse": float(np.sqrt(err2))}
+            out |= {
+                "final_cost": ref.cost_of(x),
+                "best_known_cost": ref.cost,
+                "coverage_cost_ratio": ref.cost_of(x) / ref.cost,
+                "rmse": float(np.sqrt(err2)),
+            }
         out |= {
             "wall_s": time.perf_counter() - wall0,
             "vehicles_lost": sorted(self.lost),

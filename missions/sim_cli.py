@@ -20,15 +20,55 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "sends to HOST:BASE_PORT+i and answers whoever talks to it. Runs until Ctrl-C or SIGTERM."
         ),
     )
-    p.add_argument("--vehicles", type=int, default=None, metavar="N", help="number of vehicles (default 4, or the file's count)")
-    p.add_argument("--base-port", type=int, default=None, metavar="PORT", help="vehicle i sends to PORT+i (default 14540)")
-    p.add_argument("--speedup", type=float, default=1.0, metavar="S", help="sim seconds per real second (default 1)")
-    p.add_argument("--seed", type=int, default=None, metavar="K", help="seed of the sensor noise (default: fresh)")
-    p.add_argument("--config", default=None, metavar="FILE", help="mission TOML ([origin], [domain], [vehicles], [truth], [sim])")
-    p.add_argument("--gcs-port", type=int, default=None, metavar="P", help="also send to P like PX4's GCS link (e.g. 14550; 0 = off)")
-    p.add_argument("--host", default=None, help="address to send to and bind on (default 127.0.0.1)")
     p.add_argument(
-        "--local-base-port", type=int, default=None, metavar="PORT",
+        "--vehicles",
+        type=int,
+        default=None,
+        metavar="N",
+        help="number of vehicles (default 4, or the file's count)",
+    )
+    p.add_argument(
+        "--base-port",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="vehicle i sends to PORT+i (default 14540)",
+    )
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="sim seconds per real second (default 1)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        metavar="K",
+        help="seed of the sensor noise (default: fresh)",
+    )
+    p.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="mission TOML ([origin], [domain], [vehicles], [truth], [sim])",
+    )
+    p.add_argument(
+        "--gcs-port",
+        type=int,
+        default=None,
+        metavar="P",
+        help="also send to P like PX4's GCS link (e.g. 14550; 0 = off)",
+    )
+    p.add_argument(
+        "--host", default=None, help="address to send to and bind on (default 127.0.0.1)"
+    )
+    p.add_argument(
+        "--local-base-port",
+        type=int,
+        default=None,
+        metavar="PORT",
         help="vehicle i binds PORT+i (PX4 SITL uses 14580); default: ephemeral ports",
     )
     p.set_defaults(func=run)
@@ -43,12 +83,16 @@ def _config(args: argparse.Namespace):  # -> SimConfig
     if not args.speedup > 0:
         raise ParameterError("--speedup", "ecfleet sim", "a float > 0", args.speedup)
     overrides = {
-        "base_port": args.base_port, "host": args.host, "gcs_port": args.gcs_port,
+        "base_port": args.base_port,
+        "host": args.host,
+        "gcs_port": args.gcs_port,
         "local_base_port": args.local_base_port,
     }
     if args.config is not None:
         return load_sim_config(args.config, n_vehicles=args.vehicles, **overrides)
-    cfg = SimConfig.default(n_vehicles=args.vehicles or 4, base_port=14540 if args.base_port is None else args.base_port)
+    cfg = SimConfig.default(
+        n_vehicles=args.vehicles or 4, base_port=14540 if args.base_port is None else args.base_port
+    )
     return cfg.with_overrides(**{k: v for k, v in overrides.items() if k != "base_port"})
 
 

@@ -47,18 +47,35 @@ def logged_simulation(
                 log.measurement(t, it.k, vid, point, float(value))
             if plan.phase != last_phase[0]:
                 last_phase[0] = plan.phase
-                log.event(FleetEvent(t, "info", "phase", f"phase II started at iteration {it.k} (a = {plan.a:.3f})"))
+                log.event(
+                    FleetEvent(
+                        t,
+                        "info",
+                        "phase",
+                        f"phase II started at iteration {it.k} (a = {plan.a:.3f})",
+                    )
+                )
             log.iteration(
-                t, k=it.k, phase=plan.phase, a=plan.a, max_variance=plan.max_variance,
-                mean_variance=plan.mean_variance, min_variance=plan.min_variance,
-                estimated_cost=plan.estimated_cost, vehicles=vehicles, positions=it.positions,
-                targets=plan.targets, measurements=model.estimator.n_measurements_,
+                t,
+                k=it.k,
+                phase=plan.phase,
+                a=plan.a,
+                max_variance=plan.max_variance,
+                mean_variance=plan.mean_variance,
+                min_variance=plan.min_variance,
+                estimated_cost=plan.estimated_cost,
+                vehicles=vehicles,
+                positions=it.positions,
+                targets=plan.targets,
+                measurements=model.estimator.n_measurements_,
             )
             if it.k == 1 or it.k % interval == 0 or plan.complete:
                 log.estimate(t, it.k, model.grid, model.estimator.mean_, model.estimator.variance_)
             log.partition(t, it.k, vehicles, voronoi_cells(model.domain, it.positions))
             if plan.complete:
-                log.event(FleetEvent(t, "info", "complete", f"phase II converged at iteration {it.k}"))
+                log.event(
+                    FleetEvent(t, "info", "complete", f"phase II converged at iteration {it.k}")
+                )
 
         result = run_simulation(spec, rng, estimator_kind=estimator_kind, observer=observer)
         log.summary(result.summary())

@@ -61,7 +61,9 @@ class SimulationResult:
         }
 
 
-def initial_positions(spec: MissionSpec, model: MissionModel, rng: np.random.Generator) -> NDArray[np.float64]:
+def initial_positions(
+    spec: MissionSpec, model: MissionModel, rng: np.random.Generator
+) -> NDArray[np.float64]:
     """``vehicles.starts`` if given, else uniform random points in the domain (the paper's choice)."""
     if spec.vehicles.starts:
         return np.asarray(spec.vehicles.starts, dtype=np.float64)
@@ -94,7 +96,9 @@ def run_simulation(
         Called after every iteration with the model and an :class:`IterationData`.
     """
     if spec.truth is None:
-        raise ConfigError(spec.source, "truth", "is missing; a simulation needs a [truth] field to measure")
+        raise ConfigError(
+            spec.source, "truth", "is missing; a simulation needs a [truth] field to measure"
+        )
     model = build_model(spec, estimator_kind)
     field_fn = truth_field(spec.truth)
     x = initial_positions(spec, model, rng)

@@ -22,11 +22,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     src = p.add_mutually_exclusive_group()
     src.add_argument("--preset", default=None, help="built-in scenario (default: paper)")
-    src.add_argument("--config", metavar="FILE", help="mission TOML with [domain], [truth], [estimator], [planner]")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0); a seed reproduces a run bit for bit")
-    p.add_argument("--planner", choices=PLANNERS, help="planner variant (default: the file's, paper for the preset)")
-    p.add_argument("--estimator", choices=ESTIMATORS, help="estimator (default: the file's, exact for the preset)")
-    p.add_argument("--vehicles", type=int, metavar="N", help="number of agents (default: the file's, 8 for the preset)")
+    src.add_argument(
+        "--config",
+        metavar="FILE",
+        help="mission TOML with [domain], [truth], [estimator], [planner]",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="random seed (default 0); a seed reproduces a run bit for bit",
+    )
+    p.add_argument(
+        "--planner",
+        choices=PLANNERS,
+        help="planner variant (default: the file's, paper for the preset)",
+    )
+    p.add_argument(
+        "--estimator",
+        choices=ESTIMATORS,
+        help="estimator (default: the file's, exact for the preset)",
+    )
+    p.add_argument(
+        "--vehicles",
+        type=int,
+        metavar="N",
+        help="number of agents (default: the file's, 8 for the preset)",
+    )
     p.add_argument("--log", metavar="FILE", help="write the run to an MCAP log")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=run)
@@ -58,7 +80,9 @@ def run(args: argparse.Namespace) -> int:
     if args.log:
         from ecfleet.missions.simlog import logged_simulation
 
-        result = logged_simulation(spec, rng, args.log, estimator_kind=args.estimator, seed=args.seed)
+        result = logged_simulation(
+            spec, rng, args.log, estimator_kind=args.estimator, seed=args.seed
+        )
     else:
         result = run_simulation(spec, rng, estimator_kind=args.estimator)
     summary = result.summary() | {"wall_s": time.perf_counter() - start}
@@ -76,7 +100,8 @@ def _print_summary(s: dict[str, Any]) -> None:
     phase2 = s["iterations_to_phase2"]
     lines = [
         f"phase II reached at iteration   {phase2 if phase2 is not None else 'never'}",
-        f"iterations (total)              {s['iterations_total']}{'' if s['completed'] else ' (stopped at max_iterations)'}",
+        f"iterations (total)              {s['iterations_total']}"
+        + ("" if s["completed"] else " (stopped at max_iterations)"),
         f"measurements                    {s['measurements']}",
         f"coverage cost ratio (H / H*)    {s['coverage_cost_ratio']:.4f}",
         f"final cost H                    {s['final_cost']:.6g}",

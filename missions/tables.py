@@ -33,14 +33,25 @@ class Table:
     def has(self, key: str) -> bool:
         return key in self.data
 
-    def number(self, key: str, default: float | None = None, *, minimum: float | None = None,
-               positive: bool = False, maximum: float | None = None) -> float:
+    def number(
+        self,
+        key: str,
+        default: float | None = None,
+        *,
+        minimum: float | None = None,
+        positive: bool = False,
+        maximum: float | None = None,
+    ) -> float:
         if key not in self.data:
             if default is None:
                 raise self.fail(key, "is missing; add it (a number)")
             return float(default)
         value = self.data[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+        ):
             raise self.fail(key, f"must be a number, got {value!r}")
         if positive and value <= 0:
             raise self.fail(key, f"must be > 0, got {value!r}")
@@ -52,8 +63,9 @@ class Table:
             raise self.fail(key, f"must be <= {maximum:g}, got {value!r}")
         return float(value)
 
-    def integer(self, key: str, default: int | None = None, *, minimum: int = 0,
-                maximum: int | None = None) -> int:
+    def integer(
+        self, key: str, default: int | None = None, *, minimum: int = 0, maximum: int | None = None
+    ) -> int:
         if key not in self.data:
             if default is None:
                 raise self.fail(key, "is missing; add it (an integer)")
@@ -79,25 +91,34 @@ class Table:
             raise self.fail(key, f"must be one of {', '.join(choices)}; got {value!r}")
         return value
 
-    def points(self, key: str, *, min_count: int = 1, required: bool = True) -> list[list[float]] | None:
+    def points(
+        self, key: str, *, min_count: int = 1, required: bool = True
+    ) -> list[list[float]] | None:
         if key not in self.data:
             if required:
                 raise self.fail(key, "is missing; add a list of [north, east] pairs")
             return None
         value = self.data[key]
         ok = isinstance(value, list) and all(
-            isinstance(p, list) and len(p) == 2
-            and all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in p)
+            isinstance(p, list)
+            and len(p) == 2
+            and all(
+                isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)
+                for c in p
+            )
             for p in value
         )
         if not ok:
-            raise self.fail(key, f"must be a list of [north, east] number pairs, got {short(value)}")
+            raise self.fail(
+                key, f"must be a list of [north, east] number pairs, got {short(value)}"
+            )
         if len(value) < min_count:
             raise self.fail(key, f"must have at least {min_count} points, got {len(value)}")
         return [[float(a), float(b)] for a, b in value]
 
-    def int_list(self, key: str, length: int, *, minimum: int, maximum: int,
-                 at_least: bool = False) -> list[int] | None:
+    def int_list(
+        self, key: str, length: int, *, minimum: int, maximum: int, at_least: bool = False
+    ) -> list[int] | None:
         """Distinct ints in ``minimum..maximum``, one per vehicle; None if absent.
 
         With ``at_least`` a longer list is accepted and cut to ``length`` (a command line
@@ -106,7 +127,9 @@ class Table:
         if key not in self.data:
             return None
         value = self.data[key]
-        if not isinstance(value, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+        if not isinstance(value, list) or not all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value
+        ):
             raise self.fail(key, f"must be a list of integers, got {short(value)}")
         if len(value) < length or (len(value) > length and not at_least):
             need = f"at least {length}" if at_least else f"{length}"
@@ -127,7 +150,11 @@ class Table:
         extra = sorted(set(self.data) - known)
         if extra:
             prefix = f"{self.name}." if self.name else ""
-            raise ConfigError(self.source, f"{prefix}{extra[0]}", f"is not a known field; known fields: {', '.join(sorted(known))}")
+            raise ConfigError(
+                self.source,
+                f"{prefix}{extra[0]}",
+                f"is not a known field; known fields: {', '.join(sorted(known))}",
+            )
 
 
 def short(value: Any) -> str:

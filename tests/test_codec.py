@@ -14,18 +14,28 @@ def _messages() -> list[mavlink.MAVLink_message]:
     m = mavlink
     return [
         m.MAVLink_heartbeat_message(2, 12, 157, 393216, 4, 3),
-        m.MAVLink_sys_status_message(0x1000002F, 0x1000002F, 0x1000002F, 150, 12000, 500, 90, 0, 0, 0, 0, 0, 0),
+        m.MAVLink_sys_status_message(
+            0x1000002F, 0x1000002F, 0x1000002F, 150, 12000, 500, 90, 0, 0, 0, 0, 0, 0
+        ),
         m.MAVLink_local_position_ned_message(1234, 1.5, -2.25, -10.0, 0.5, 0.25, -0.125),
-        m.MAVLink_global_position_int_message(1234, 454064000, 118768000, 40000, 10000, 10, -20, 5, 9000),
+        m.MAVLink_global_position_int_message(
+            1234, 454064000, 118768000, 40000, 10000, 10, -20, 5, 9000
+        ),
         m.MAVLink_attitude_message(99, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0),
-        m.MAVLink_command_long_message(1, 1, 400, 0, 1.0, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan),
+        m.MAVLink_command_long_message(
+            1, 1, 400, 0, 1.0, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan
+        ),
         m.MAVLink_command_int_message(1, 1, 0, 176, 0, 0, 1.0, 6.0, 0.0, 0.0, 0, 0, 0.0),
         m.MAVLink_command_ack_message(400, 0, 0, 0, 255, 190),
-        m.MAVLink_set_position_target_local_ned_message(5, 1, 1, 1, 0x09F8, 1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0.5, 0),
+        m.MAVLink_set_position_target_local_ned_message(
+            5, 1, 1, 1, 0x09F8, 1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0.5, 0
+        ),
         m.MAVLink_named_value_float_message(4321, b"FIELD", 17.25),
         m.MAVLink_statustext_message(2, b"Failsafe: offboard control lost, hold", 0, 0),
         m.MAVLink_param_value_message(b"MIS_TAKEOFF_ALT", 2.5, 9, 13, 0),
-        m.MAVLink_home_position_message(454064000, 118768000, 30000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0),
+        m.MAVLink_home_position_message(
+            454064000, 118768000, 30000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0
+        ),
         m.MAVLink_extended_sys_state_message(0, 2),
         m.MAVLink_timesync_message(0, 123456789),
         m.MAVLink_ping_message(1, 2, 0, 0),
@@ -35,7 +45,9 @@ def _messages() -> list[mavlink.MAVLink_message]:
 
 def _key(msg: mavlink.MAVLink_message) -> tuple:
     fields = tuple(
-        "nan" if isinstance(v, float) and math.isnan(v) else (tuple(v) if isinstance(v, list) else v)
+        "nan"
+        if isinstance(v, float) and math.isnan(v)
+        else (tuple(v) if isinstance(v, list) else v)
         for v in (getattr(msg, f) for f in msg.get_fieldnames())
     )
     return (msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(), fields)
@@ -62,7 +74,11 @@ def test_random_chunking_is_invariant(stream: tuple[bytes, list], rng: np.random
     data, msgs = stream
     cuts = np.sort(rng.choice(np.arange(1, len(data)), size=60, replace=False))
     dec = MavlinkCodec(255, 190)
-    chunked = [m for part in np.split(np.frombuffer(data, np.uint8), cuts) for m in dec.feed(part.tobytes())]
+    chunked = [
+        m
+        for part in np.split(np.frombuffer(data, np.uint8), cuts)
+        for m in dec.feed(part.tobytes())
+    ]
     assert [_key(m) for m in chunked] == [_key(m) for m in MavlinkCodec(255, 190).feed(data)]
 
 
@@ -117,7 +133,7 @@ def test_fuzzed_datagrams_never_raise_and_count_as_bad(rng: np.random.Generator)
     # The stream parser is not wedged: it resynchronises (a bad length byte may
     # swallow up to ~280 bytes of what follows first).
     recovered = [m for f in frames * 20 for m in dec.feed(f)]
-    assert [_key(m)[0] for m in recovered[-len(frames):]] == [m.get_type() for m in _messages()]
+    assert [_key(m)[0] for m in recovered[-len(frames) :]] == [m.get_type() for m in _messages()]
 
 
 def test_feed_datagram_drops_leftovers_of_bad_datagrams(rng: np.random.Generator) -> None:
@@ -130,7 +146,9 @@ def test_feed_datagram_drops_leftovers_of_bad_datagrams(rng: np.random.Generator
         bad[int(rng.integers(len(bad)))] ^= int(rng.integers(1, 256))
         dec.feed_datagram(bytes(bad))
         # Every valid datagram after a broken one decodes in full.
-        assert [m.get_type() for m in dec.feed_datagram(frame)] == [_messages()[i % len(frames)].get_type()]
+        assert [m.get_type() for m in dec.feed_datagram(frame)] == [
+            _messages()[i % len(frames)].get_type()
+        ]
 
 
 def test_unknown_message_ids_are_bad_frames() -> None:

@@ -70,7 +70,10 @@ def test_refusals_name_the_problem_in_one_line(vertices: object, words: str) -> 
 
 def test_polygon_with_hole_and_multipolygon_are_refused() -> None:
     holed = shapely.Polygon([(0, 0), (4, 0), (4, 4), (0, 4)], [[(1, 1), (2, 1), (2, 2)]])
-    with pytest.raises(GeometryError, match=r"^The 'polygon' parameter of Domain .* Got a polygon with 1 hole instead\.$"):
+    with pytest.raises(
+        GeometryError,
+        match=r"^The 'polygon' parameter of Domain .* Got a polygon with 1 hole instead\.$",
+    ):
         Domain(holed)
     two = shapely.box(0, 0, 1, 1).union(shapely.box(2, 2, 3, 3))
     with pytest.raises(GeometryError, match="Got a MultiPolygon instead"):
@@ -80,7 +83,9 @@ def test_polygon_with_hole_and_multipolygon_are_refused() -> None:
 
 
 def test_square_refuses_bad_side() -> None:
-    with pytest.raises(ParameterError, match=r"The 'side' parameter of Domain.square must be a float > 0\. Got -1"):
+    with pytest.raises(
+        ParameterError, match=r"The 'side' parameter of Domain.square must be a float > 0\. Got -1"
+    ):
         Domain.square(-1)
 
 

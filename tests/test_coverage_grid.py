@@ -13,7 +13,9 @@ DOMAINS = {
     "square": Domain.square(),
     "offset-square": Domain.square(120.0, origin=(-40.0, 300.0)),
     "triangle": Domain.from_vertices([[0, 0], [1, 0], [0.3, 0.9]]),
-    "hexagon": Domain.from_vertices(np.c_[np.cos(np.arange(6) * np.pi / 3), np.sin(np.arange(6) * np.pi / 3)]),
+    "hexagon": Domain.from_vertices(
+        np.c_[np.cos(np.arange(6) * np.pi / 3), np.sin(np.arange(6) * np.pi / 3)]
+    ),
     "sliver": Domain.from_vertices([[0, 0], [1, 0], [0.5, 1e-3]]),
 }
 
@@ -41,7 +43,9 @@ def test_weights_sum_to_area_and_points_lie_inside_their_cells(name: str, cells:
     assert np.all(grid.weights > 0) and np.all(grid.weights <= step**2 * (1 + 1e-12))
     assert np.all(domain.contains(grid.points))
     lower = grid.origin + grid.index * step
-    assert np.all(grid.points >= lower - 1e-9 * step) and np.all(grid.points <= lower + step * (1 + 1e-9))
+    assert np.all(grid.points >= lower - 1e-9 * step) and np.all(
+        grid.points <= lower + step * (1 + 1e-9)
+    )
     assert len(np.unique(grid.index, axis=0)) == len(grid)
     np.testing.assert_array_equal(grid.origin, b[:2])
 
@@ -75,7 +79,10 @@ def test_to_lattice_scatters_values_and_fills_outside() -> None:
 
 @pytest.mark.parametrize("step", [0, -1.0, float("nan"), float("inf"), "0.1", 1e-5])
 def test_bad_steps_are_refused(step: object) -> None:
-    with pytest.raises(ParameterError, match=r"^The 'step' parameter of QuadratureGrid.from_domain must be a float > 0"):
+    with pytest.raises(
+        ParameterError,
+        match=r"^The 'step' parameter of QuadratureGrid.from_domain must be a float > 0",
+    ):
         QuadratureGrid.from_domain(Domain.square(), step)
 
 

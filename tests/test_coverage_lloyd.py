@@ -39,7 +39,11 @@ def test_costs_never_increase_and_the_result_is_centroidal(rng: np.random.Genera
     assert result.costs.shape == (result.iterations + 1,)
     assert result.costs[0] == pytest.approx(coverage_cost(COARSE, COARSE_MU, start), rel=1e-12)
     assert np.all(np.diff(result.costs) <= 1e-12 * result.costs[0])
-    assert result.cost == result.costs[-1] == pytest.approx(coverage_cost(COARSE, COARSE_MU, result.sites), rel=1e-12)
+    assert (
+        result.cost
+        == result.costs[-1]
+        == pytest.approx(coverage_cost(COARSE, COARSE_MU, result.sites), rel=1e-12)
+    )
     move = np.linalg.norm(centroids(COARSE, COARSE_MU, result.sites) - result.sites, axis=1)
     assert move.max() < 1e-7 * SQUARE.diameter
     assert np.all(SQUARE.contains(result.sites))
@@ -81,7 +85,9 @@ def optimum(fine: tuple[QuadratureGrid, np.ndarray], pytestconfig: pytest.Config
     return best_coverage(grid, mu, 8, np.random.default_rng(pytestconfig.ecfleet_seed))  # type: ignore[attr-defined]
 
 
-def test_best_coverage_finds_the_reference_optimum(fine: tuple[QuadratureGrid, np.ndarray], optimum: LloydResult) -> None:
+def test_best_coverage_finds_the_reference_optimum(
+    fine: tuple[QuadratureGrid, np.ndarray], optimum: LloydResult
+) -> None:
     grid, mu = fine
     assert field_integral(grid, mu) == pytest.approx(FIELD_INTEGRAL, abs=1e-4)
     result = optimum
@@ -90,10 +96,15 @@ def test_best_coverage_finds_the_reference_optimum(fine: tuple[QuadratureGrid, n
     assert result.cost == pytest.approx(coverage_cost(grid, mu, result.sites), rel=1e-12)
     # The optimum is symmetric under the swap (north, east) -> (east, north) of the field.
     swapped = result.sites[:, ::-1]
-    assert np.max(np.min(np.linalg.norm(result.sites[:, None] - swapped[None], axis=-1), axis=1)) < 0.01
+    assert (
+        np.max(np.min(np.linalg.norm(result.sites[:, None] - swapped[None], axis=-1), axis=1))
+        < 0.01
+    )
 
 
-def test_the_naive_node_grid_overstates_h_by_14_percent(fine: tuple[QuadratureGrid, np.ndarray], optimum: LloydResult) -> None:
+def test_the_naive_node_grid_overstates_h_by_14_percent(
+    fine: tuple[QuadratureGrid, np.ndarray], optimum: LloydResult
+) -> None:
     """Documented example: at the optimal sites, the 21 x 21 node grid with weight h^2 counts
     the boundary nodes with a whole cell each (1.1025 of the area, far from every site) and
     overstates H by ~14%; the 20 x 20 cell-centred grid of the same step is within 1%."""

@@ -14,7 +14,9 @@ from ecfleet.coverage.polygons import voronoi_cells
 from ecfleet.coverage.sampling import sample_uniform
 from ecfleet.coverage.voronoi import assign, cell_masses, centroids
 
-HEXAGON = Domain.from_vertices(np.c_[np.cos(np.arange(6) * np.pi / 3), np.sin(np.arange(6) * np.pi / 3)])
+HEXAGON = Domain.from_vertices(
+    np.c_[np.cos(np.arange(6) * np.pi / 3), np.sin(np.arange(6) * np.pi / 3)]
+)
 TRIANGLE = Domain.from_vertices([[0, 0], [100, 0], [30, 90]])
 
 
@@ -26,9 +28,13 @@ def _assert_tiles(domain: Domain, cells: list[shapely.Polygon]) -> None:
         assert a.intersection(b).area <= 1e-9 * domain.area
 
 
-@pytest.mark.parametrize("domain", [Domain.square(), HEXAGON, TRIANGLE], ids=["square", "hexagon", "triangle"])
+@pytest.mark.parametrize(
+    "domain", [Domain.square(), HEXAGON, TRIANGLE], ids=["square", "hexagon", "triangle"]
+)
 @pytest.mark.parametrize("n", [3, 12])
-def test_random_sites_tile_the_domain_in_site_order(domain: Domain, n: int, rng: np.random.Generator) -> None:
+def test_random_sites_tile_the_domain_in_site_order(
+    domain: Domain, n: int, rng: np.random.Generator
+) -> None:
     sites = sample_uniform(domain, n, rng)
     cells = voronoi_cells(domain, sites)
     assert len(cells) == n and all(isinstance(c, shapely.Polygon) for c in cells)
@@ -63,7 +69,11 @@ def test_duplicate_sites_first_gets_the_cell_later_get_empty() -> None:
     _assert_tiles(square, cells)
     assert cells[0].covers(shapely.Point(0.8, 0.5)) and cells[1].covers(shapely.Point(0.2, 0.5))
     all_same = voronoi_cells(square, [[0.3, 0.3]] * 3)
-    assert shapely.equals(all_same[0], square.polygon) and all_same[1].is_empty and all_same[2].is_empty
+    assert (
+        shapely.equals(all_same[0], square.polygon)
+        and all_same[1].is_empty
+        and all_same[2].is_empty
+    )
 
 
 def test_sites_outside_the_domain() -> None:
@@ -74,7 +84,9 @@ def test_sites_outside_the_domain() -> None:
 
 
 @pytest.mark.parametrize("step", [0.05, 0.02])
-def test_grid_centroids_and_masses_agree_with_exact_cells_to_order_step(step: float, rng: np.random.Generator) -> None:
+def test_grid_centroids_and_masses_agree_with_exact_cells_to_order_step(
+    step: float, rng: np.random.Generator
+) -> None:
     grid = QuadratureGrid.from_domain(HEXAGON, step)
     density = np.ones(len(grid))
     sites = sample_uniform(HEXAGON, 10, rng)

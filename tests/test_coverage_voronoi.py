@@ -28,7 +28,9 @@ def test_ties_go_to_the_lowest_index() -> None:
     np.testing.assert_array_equal(assign(GRID.points, duplicates) == 1, False)
 
 
-def test_assign_matches_brute_force_in_any_block_size(rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_assign_matches_brute_force_in_any_block_size(
+    rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch
+) -> None:
     points = rng.random((997, 2))
     sites = rng.random((13, 2))
     brute = np.linalg.norm(points[:, None, :] - sites[None], axis=-1).argmin(axis=1)
@@ -60,24 +62,33 @@ def test_masses_sum_to_the_field_integral(rng: np.random.Generator) -> None:
     sites = sample_uniform(SQUARE, 6, rng)
     masses = cell_masses(GRID, mu, assign(GRID.points, sites), 6)
     assert masses.sum() == pytest.approx(field_integral(GRID, mu), rel=1e-12)
-    np.testing.assert_allclose(centroids(GRID, mu, sites), centroids(GRID, mu, sites, labels=assign(GRID.points, sites)))
+    np.testing.assert_allclose(
+        centroids(GRID, mu, sites), centroids(GRID, mu, sites, labels=assign(GRID.points, sites))
+    )
 
 
 def test_density_must_be_nonnegative_and_labels_in_range() -> None:
     mu = np.ones(len(GRID))
     mu[3] = -0.5
-    with pytest.raises(ParameterError, match=r"^The 'density' parameter of centroids must be .* values >= 0\. Got -0\.5 instead\.$"):
+    with pytest.raises(
+        ParameterError,
+        match=r"^The 'density' parameter of centroids must be .* values >= 0\. Got -0\.5 instead\.$",
+    ):
         centroids(GRID, mu, CORNERS)
     with pytest.raises(ParameterError, match="'density' parameter of coverage_cost"):
         coverage_cost(GRID, np.ones(7), CORNERS)
-    with pytest.raises(ParameterError, match=r"'labels' parameter of cell_masses must be labels in \[0, 4\)"):
+    with pytest.raises(
+        ParameterError, match=r"'labels' parameter of cell_masses must be labels in \[0, 4\)"
+    ):
         cell_masses(GRID, np.ones(len(GRID)), np.full(len(GRID), 4), 4)
 
 
 def test_cost_of_one_central_site_is_the_polar_moment() -> None:
     # int_square |q - (1/2, 1/2)|^2 dq = 1/6; the midpoint rule loses h^2 / 12 per axis.
     h = GRID.step
-    assert coverage_cost(GRID, np.ones(len(GRID)), [0.5, 0.5]) == pytest.approx(1 / 6 - h**2 / 6, abs=1e-13)
+    assert coverage_cost(GRID, np.ones(len(GRID)), [0.5, 0.5]) == pytest.approx(
+        1 / 6 - h**2 / 6, abs=1e-13
+    )
 
 
 def test_cost_matches_brute_force_and_drops_at_the_centroids(rng: np.random.Generator) -> None:

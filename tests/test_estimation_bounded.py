@@ -30,7 +30,9 @@ def cornerless_grid(step: float = 0.1) -> np.ndarray:
 GRIDS = {"tensor": unit_grid, "dense": cornerless_grid}
 
 
-def random_walk(rng: np.random.Generator, iterations: int = 50, agents: int = 8) -> list[np.ndarray]:
+def random_walk(
+    rng: np.random.Generator, iterations: int = 50, agents: int = 8
+) -> list[np.ndarray]:
     """The documented scenario: reflected random walk, step lengths ~ N(0.1, 0.05)."""
     x = rng.uniform(0.0, 1.0, (agents, 2))
     out = []
@@ -44,8 +46,9 @@ def random_walk(rng: np.random.Generator, iterations: int = 50, agents: int = 8)
 
 
 @pytest.mark.parametrize(("s2", "mean_bound", "var_bound"), ERROR_BOUNDS)
-def test_bounded_within_documented_error_of_exact(rng: np.random.Generator, s2: float,
-                                                  mean_bound: float, var_bound: float) -> None:
+def test_bounded_within_documented_error_of_exact(
+    rng: np.random.Generator, s2: float, mean_bound: float, var_bound: float
+) -> None:
     grid = unit_grid()
     exact, bounded = ExactGP(KERNEL, s2, grid), BoundedGP(KERNEL, s2, grid)
     field = paper_field()
@@ -106,8 +109,9 @@ def test_tensor_and_dense_bases_agree(rng: np.random.Generator) -> None:
     np.testing.assert_allclose(tensor.mean_, dense.mean_, rtol=0, atol=1e-7)
     np.testing.assert_allclose(tensor.variance_, dense.variance_, rtol=0, atol=1e-8)
     points = rng.uniform(0, 1, (10, 2))
-    np.testing.assert_allclose(tensor.variance_gradient(points), dense.variance_gradient(points),
-                               rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        tensor.variance_gradient(points), dense.variance_gradient(points), rtol=0, atol=1e-6
+    )
 
 
 @pytest.mark.parametrize("basis", GRIDS)
@@ -129,8 +133,13 @@ def test_variance_gradient_matches_finite_differences(rng: np.random.Generator, 
         est.update(x, paper_field()(x))
     points = rng.uniform(0.0, 1.0, (15, 2))
     h = 1e-6
-    fd = np.stack([(est.predict(points + h * e)[1] - est.predict(points - h * e)[1]) / (2 * h)
-                   for e in np.eye(2)], axis=-1)
+    fd = np.stack(
+        [
+            (est.predict(points + h * e)[1] - est.predict(points - h * e)[1]) / (2 * h)
+            for e in np.eye(2)
+        ],
+        axis=-1,
+    )
     np.testing.assert_allclose(est.variance_gradient(points), fd, rtol=0, atol=1e-6)
 
 
@@ -142,17 +151,28 @@ def test_large_batch_then_small(rng: np.random.Generator) -> None:
     one, many = BoundedGP(KERNEL, 1e-2, grid), BoundedGP(KERNEL, 1e-2, grid)
     one.update(x, y)
     for i in range(0, 600, 8):
-        many.update(x[i:i + 8], y[i:i + 8])
+        many.update(x[i : i + 8], y[i : i + 8])
     np.testing.assert_allclose(many.mean_, one.mean_, rtol=0, atol=1e-8)
     np.testing.assert_allclose(many.variance_, one.variance_, rtol=0, atol=1e-9)
 
 
-@pytest.mark.parametrize(("kwargs", "message"), [
-    ({"rank_tolerance": 0.0}, "The 'rank_tolerance' parameter of BoundedGP must be a float > 0. Got 0.0 instead."),
-    ({"rank_tolerance": 2.0}, "The 'rank_tolerance' parameter of BoundedGP must be a float in (0, 1). Got 2.0 instead."),
-    ({"inducing": np.zeros((4, 3))},
-     "The 'inducing' parameter of BoundedGP must be an array of shape (n, 2). Got 'shape (4, 3)' instead."),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (
+            {"rank_tolerance": 0.0},
+            "The 'rank_tolerance' parameter of BoundedGP must be a float > 0. Got 0.0 instead.",
+        ),
+        (
+            {"rank_tolerance": 2.0},
+            "The 'rank_tolerance' parameter of BoundedGP must be a float in (0, 1). Got 2.0 instead.",
+        ),
+        (
+            {"inducing": np.zeros((4, 3))},
+            "The 'inducing' parameter of BoundedGP must be an array of shape (n, 2). Got 'shape (4, 3)' instead.",
+        ),
+    ],
+)
 def test_validation_messages(kwargs: dict[str, object], message: str) -> None:
     with pytest.raises(ParameterError) as info:
         BoundedGP(KERNEL, 0.1, unit_grid(0.5), **kwargs)  # type: ignore[arg-type]
@@ -161,7 +181,10 @@ def test_validation_messages(kwargs: dict[str, object], message: str) -> None:
 
 def test_update_validation_leaves_state_unchanged() -> None:
     est = BoundedGP(KERNEL, 0.1, unit_grid(0.5))
-    with pytest.raises(ParameterError, match=r"^The 'values' parameter of BoundedGP\.update must be an array of shape \(2,\)\."):
+    with pytest.raises(
+        ParameterError,
+        match=r"^The 'values' parameter of BoundedGP\.update must be an array of shape \(2,\)\.",
+    ):
         est.update(np.zeros((2, 2)), [1.0])
     assert est.n_measurements_ == 0
     np.testing.assert_array_equal(est.variance_, 1.0)

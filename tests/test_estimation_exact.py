@@ -29,7 +29,7 @@ def data(rng: np.random.Generator, n: int, s2: float) -> tuple[np.ndarray, np.nd
 def feed(est: FieldEstimator, x: np.ndarray, y: np.ndarray, sizes: list[int]) -> None:
     start = 0
     for b in sizes:
-        est.update(x[start:start + b], y[start:start + b])
+        est.update(x[start : start + b], y[start : start + b])
         start += b
     assert start == len(x)
 
@@ -97,8 +97,13 @@ def test_variance_gradient_matches_finite_differences(rng: np.random.Generator) 
     est.update(x, y)
     points = rng.uniform(0.0, 1.0, (15, 2))
     h = 1e-6
-    fd = np.stack([(est.predict(points + h * e)[1] - est.predict(points - h * e)[1]) / (2 * h)
-                   for e in np.eye(2)], axis=-1)
+    fd = np.stack(
+        [
+            (est.predict(points + h * e)[1] - est.predict(points - h * e)[1]) / (2 * h)
+            for e in np.eye(2)
+        ],
+        axis=-1,
+    )
     np.testing.assert_allclose(est.variance_gradient(points), fd, rtol=0, atol=1e-6)
 
 
@@ -110,14 +115,23 @@ def test_state_is_read_only(rng: np.random.Generator) -> None:
             arr[0] = 1.0
 
 
-@pytest.mark.parametrize(("call", "message"), [
-    (lambda e: e.update(np.zeros((2, 2)), np.zeros(3)),
-     "The 'values' parameter of ExactGP.update must be an array of shape (2,). Got 'shape (3,)' instead."),
-    (lambda e: e.update([[0.0, np.nan]], [1.0]),
-     "The 'points' parameter of ExactGP.update must be finite (no NaN or inf). Got 'non-finite values' instead."),
-    (lambda e: e.predict(np.zeros((2, 3))),
-     "The 'points' parameter of ExactGP.predict must be an array of shape (n, 2). Got 'shape (2, 3)' instead."),
-])
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (
+            lambda e: e.update(np.zeros((2, 2)), np.zeros(3)),
+            "The 'values' parameter of ExactGP.update must be an array of shape (2,). Got 'shape (3,)' instead.",
+        ),
+        (
+            lambda e: e.update([[0.0, np.nan]], [1.0]),
+            "The 'points' parameter of ExactGP.update must be finite (no NaN or inf). Got 'non-finite values' instead.",
+        ),
+        (
+            lambda e: e.predict(np.zeros((2, 3))),
+            "The 'points' parameter of ExactGP.predict must be an array of shape (n, 2). Got 'shape (2, 3)' instead.",
+        ),
+    ],
+)
 def test_validation_messages(call, message: str) -> None:
     est = ExactGP(KERNEL, 1e-2, unit_grid(0.5))
     with pytest.raises(ParameterError) as info:
@@ -127,11 +141,18 @@ def test_validation_messages(call, message: str) -> None:
 
 
 def test_constructor_validation() -> None:
-    with pytest.raises(ParameterError, match=r"^The 'noise_variance' parameter of ExactGP must be a float > 0\. Got -1\.0 instead\.$"):
+    with pytest.raises(
+        ParameterError,
+        match=r"^The 'noise_variance' parameter of ExactGP must be a float > 0\. Got -1\.0 instead\.$",
+    ):
         ExactGP(KERNEL, -1.0, unit_grid(0.5))
-    with pytest.raises(ParameterError, match=r"^The 'kernel' parameter of ExactGP must be a SquaredExponential\."):
+    with pytest.raises(
+        ParameterError, match=r"^The 'kernel' parameter of ExactGP must be a SquaredExponential\."
+    ):
         ExactGP(None, 1.0, unit_grid(0.5))  # type: ignore[arg-type]
-    with pytest.raises(ParameterError, match=r"^The 'grid' parameter of ExactGP must be a non-empty array"):
+    with pytest.raises(
+        ParameterError, match=r"^The 'grid' parameter of ExactGP must be a non-empty array"
+    ):
         ExactGP(KERNEL, 1.0, np.zeros((0, 2)))
 
 
@@ -149,7 +170,10 @@ def test_direct_validation_and_prior() -> None:
     mean, var = posterior_direct(KERNEL, 0.1, np.zeros((0, 2)), np.zeros(0), unit_grid(0.5))
     np.testing.assert_array_equal(mean, 0.0)
     np.testing.assert_array_equal(var, 1.0)
-    with pytest.raises(ParameterError, match=r"^The 'values' parameter of posterior_direct must be an array of shape \(1,\)"):
+    with pytest.raises(
+        ParameterError,
+        match=r"^The 'values' parameter of posterior_direct must be an array of shape \(1,\)",
+    ):
         posterior_direct(KERNEL, 0.1, [[0.0, 0.0]], [1.0, 2.0], unit_grid(0.5))
 
 
@@ -160,7 +184,9 @@ def test_clip_variance_repairs_round_off_only() -> None:
     with pytest.warns(EstimationWarning, match="clipped 1 posterior variance"):
         clip_variance(var, 1.0, "ExactGP")
     np.testing.assert_array_equal(var, [0.5, 0.0, 0.0])
-    with pytest.raises(EstimationError, match=r"^The 'noise_variance' parameter of ExactGP must be"):
+    with pytest.raises(
+        EstimationError, match=r"^The 'noise_variance' parameter of ExactGP must be"
+    ):
         clip_variance(np.array([0.5, -1e-6]), 1.0, "ExactGP")
 
 

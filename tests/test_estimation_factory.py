@@ -36,8 +36,10 @@ def test_options_reach_the_estimator() -> None:
 def test_unknown_kind_message() -> None:
     with pytest.raises(ParameterError) as info:
         make_estimator("sparse", SquaredExponential(), 0.1, GRID)
-    assert str(info.value) == ("The 'kind' parameter of make_estimator must be one of "
-                               "'exact', 'bounded'. Got 'sparse' instead.")
+    assert str(info.value) == (
+        "The 'kind' parameter of make_estimator must be one of "
+        "'exact', 'bounded'. Got 'sparse' instead."
+    )
     assert info.value.exit_code == 2
 
 
@@ -45,4 +47,5 @@ def test_option_of_another_kind_is_rejected() -> None:
     with pytest.raises(ParameterError) as info:
         make_estimator("exact", SquaredExponential(), 0.1, GRID, inducing=GRID)
     assert str(info.value).startswith(
-        "The 'inducing' parameter of make_estimator must be absent (options of 'exact': capacity).")
+        "The 'inducing' parameter of make_estimator must be absent (options of 'exact': capacity)."
+    )

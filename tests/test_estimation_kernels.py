@@ -33,11 +33,23 @@ def test_gradient_matches_finite_differences(rng: np.random.Generator) -> None:
     np.testing.assert_allclose(grad, fd, atol=1e-7 * np.abs(fd).max())
 
 
-@pytest.mark.parametrize(("kwargs", "message"), [
-    ({"variance": 0.0}, "The 'variance' parameter of SquaredExponential must be a float > 0. Got 0.0 instead."),
-    ({"width": -1}, "The 'width' parameter of SquaredExponential must be a float > 0. Got -1 instead."),
-    ({"width": float("nan")}, "The 'width' parameter of SquaredExponential must be a float > 0. Got nan instead."),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (
+            {"variance": 0.0},
+            "The 'variance' parameter of SquaredExponential must be a float > 0. Got 0.0 instead.",
+        ),
+        (
+            {"width": -1},
+            "The 'width' parameter of SquaredExponential must be a float > 0. Got -1 instead.",
+        ),
+        (
+            {"width": float("nan")},
+            "The 'width' parameter of SquaredExponential must be a float > 0. Got nan instead.",
+        ),
+    ],
+)
 def test_kernel_validation_message(kwargs: dict[str, float], message: str) -> None:
     with pytest.raises(ParameterError) as info:
         SquaredExponential(**kwargs)
@@ -46,5 +58,8 @@ def test_kernel_validation_message(kwargs: dict[str, float], message: str) -> No
 
 
 def test_kernel_rejects_bad_points() -> None:
-    with pytest.raises(ParameterError, match=r"^The 'a' parameter of SquaredExponential must be an array of shape \(n, 2\)"):
+    with pytest.raises(
+        ParameterError,
+        match=r"^The 'a' parameter of SquaredExponential must be an array of shape \(n, 2\)",
+    ):
         SquaredExponential()(np.zeros((3, 3)), np.zeros((1, 2)))

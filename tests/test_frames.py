@@ -32,7 +32,9 @@ def test_vectorised_geodetic_matches_scalar(rng: np.random.Generator) -> None:
     lat, lon, alt = frame.to_geodetic_many(pts)
     for i, (n, e, d) in enumerate(pts):
         g = frame.to_geodetic(n, e, d)
-        assert (lat[i], lon[i], alt[i]) == pytest.approx((g.latitude, g.longitude, g.altitude), abs=1e-9)
+        assert (lat[i], lon[i], alt[i]) == pytest.approx(
+            (g.latitude, g.longitude, g.altitude), abs=1e-9
+        )
 
 
 def test_local_mission_round_trip(rng: np.random.Generator) -> None:
@@ -47,10 +49,13 @@ def test_local_mission_round_trip(rng: np.random.Generator) -> None:
 def test_rigid_transform_agrees_with_geodetic_path(rng: np.random.Generator) -> None:
     """The cached rigid map equals going through latitude/longitude/altitude with pymap3d."""
     frame = MissionFrame(ORIGIN)
-    vehicle_origin = frame.to_geodetic(*rng.uniform(-2000.0, 2000.0, size=2), rng.uniform(-3.0, 3.0))
+    vehicle_origin = frame.to_geodetic(
+        *rng.uniform(-2000.0, 2000.0, size=2), rng.uniform(-3.0, 3.0)
+    )
     for x, y, z in _points(rng, 20, 2000.0):
-        lat, lon, alt = pymap3d.ned2geodetic(x, y, z, vehicle_origin.latitude, vehicle_origin.longitude,
-                                             vehicle_origin.altitude)
+        lat, lon, alt = pymap3d.ned2geodetic(
+            x, y, z, vehicle_origin.latitude, vehicle_origin.longitude, vehicle_origin.altitude
+        )
         expected = frame.from_geodetic(Geodetic(float(lat), float(lon), float(alt)))
         assert frame.local_to_mission(vehicle_origin, x, y, z) == pytest.approx(expected, abs=1e-5)
 
@@ -59,14 +64,18 @@ def test_vehicles_with_different_origins_reach_the_same_point(rng: np.random.Gen
     """Each vehicle flies to its own local coordinates, and all of them land on one geodetic point."""
     frame = MissionFrame(ORIGIN)
     target = (37.0, -12.5, -10.0)
-    spawns = [(50.0 + 3.0 * i, 47.0 - 9.0 * i) for i in range(4)] + [tuple(rng.uniform(-300, 300, 2))]
+    spawns = [(50.0 + 3.0 * i, 47.0 - 9.0 * i) for i in range(4)] + [
+        tuple(rng.uniform(-300, 300, 2))
+    ]
     reached = []
     locals_ = []
     for n0, e0 in spawns:
         origin = frame.to_geodetic(n0, e0, 0.0)
         local = frame.mission_to_local(origin, *target)
         locals_.append(local)
-        lat, lon, alt = pymap3d.ned2geodetic(*local, origin.latitude, origin.longitude, origin.altitude)
+        lat, lon, alt = pymap3d.ned2geodetic(
+            *local, origin.latitude, origin.longitude, origin.altitude
+        )
         reached.append(frame.from_geodetic(Geodetic(float(lat), float(lon), float(alt))))
     for point in reached:
         assert point == pytest.approx(target, abs=1e-6)

@@ -26,7 +26,9 @@ Responder = Callable[[mavlink.MAVLink_message], list[tuple[float, int, int, int]
 class FakeVehicle:
     """Answers COMMAND_LONG as its responder says and records every command it received."""
 
-    def __init__(self, link: MemoryLink, clock: ScaledClock, responder: Responder, sysid: int = 1) -> None:
+    def __init__(
+        self, link: MemoryLink, clock: ScaledClock, responder: Responder, sysid: int = 1
+    ) -> None:
         self.link = link
         self.clock = clock
         self.responder = responder
@@ -42,8 +44,11 @@ class FakeVehicle:
 
     def hello(self) -> None:
         """Send one heartbeat: on udpin the controller can only answer once it heard us."""
-        self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                                    1, 0, 3, 3))
+        self.send(
+            mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1, 0, 3, 3
+            )
+        )
 
     async def run(self) -> None:
         async with asyncio.TaskGroup() as tg:
@@ -58,20 +63,29 @@ class FakeVehicle:
                         for delay, src, result, target in self.responder(msg):
                             tg.create_task(self._ack_later(delay, msg.command, src, result, target))
 
-    async def _ack_later(self, delay: float, command: int, src: int, result: int, target: int) -> None:
+    async def _ack_later(
+        self, delay: float, command: int, src: int, result: int, target: int
+    ) -> None:
         await self.clock.sleep(delay)
-        self.send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, target, GCS[1]), sysid=src)
+        self.send(
+            mavlink.MAVLink_command_ack_message(command, result, 0, 0, target, GCS[1]), sysid=src
+        )
 
 
-async def _with_sender(responder: Responder, body: Callable[[CommandSender, FakeVehicle], object],
-                       retries: int = 3, timeout: float = 2.0) -> tuple[FakeVehicle, list[CommandRecord]]:
+async def _with_sender(
+    responder: Responder,
+    body: Callable[[CommandSender, FakeVehicle], object],
+    retries: int = 3,
+    timeout: float = 2.0,
+) -> tuple[FakeVehicle, list[CommandRecord]]:
     clock = ScaledClock(SPEEDUP)
     ours, theirs = memory_pair()
     router = Router()
     endpoint = Endpoint(ours, router, clock, *GCS)
     records: list[CommandRecord] = []
-    sender = CommandSender(clock, endpoint.send, *GCS, timeout=timeout, retries=retries,
-                           on_record=records.append)
+    sender = CommandSender(
+        clock, endpoint.send, *GCS, timeout=timeout, retries=retries, on_record=records.append
+    )
     router.subscribe(1, "COMMAND_ACK", sender.handle_ack)
     router.subscribe(2, "COMMAND_ACK", sender.handle_ack)
     vehicle = FakeVehicle(theirs, clock, responder)
@@ -114,7 +128,9 @@ def test_link_timeout_after_retries(retries: int) -> None:
     vehicle, records = asyncio.run(_with_sender(lambda m: [], body, retries=retries, timeout=0.5))
     assert len(vehicle.received) == retries + 1  # identical retransmissions
     assert [r.attempt for r in records] == list(range(1, retries + 2))
-    assert all(m.confirmation == 0 and m.command == mavlink.MAV_CMD_NAV_TAKEOFF for m in vehicle.received)
+    assert all(
+        m.confirmation == 0 and m.command == mavlink.MAV_CMD_NAV_TAKEOFF for m in vehicle.received
+    )
 
 
 def test_denied_raises_command_rejected() -> None:
@@ -122,17 +138,25 @@ def test_denied_raises_command_rejected() -> None:
         with pytest.raises(CommandRejected) as info:
             await sender.send(1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
         assert (info.value.command, info.value.result) == (
-            mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_DENIED)
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+            mavlink.MAV_RESULT_DENIED,
+        )
 
-    vehicle, _ = asyncio.run(_with_sender(lambda m: [(0.01, 1, mavlink.MAV_RESULT_DENIED, GCS[0])], body))
+    vehicle, _ = asyncio.run(
+        _with_sender(lambda m: [(0.01, 1, mavlink.MAV_RESULT_DENIED, GCS[0])], body)
+    )
     assert len(vehicle.received) == 1
 
 
 def test_ack_from_wrong_vehicle_or_to_another_gcs_is_ignored() -> None:
     """Only the target's own ACK to us counts: the first attempt's stray ACKs force a retry."""
+
     def responder(msg: mavlink.MAVLink_message) -> list[tuple[float, int, int, int]]:
         if msg.get_seq() == 0:
-            return [(0.01, 2, 0, GCS[0]), (0.02, 1, 0, 77)]  # wrong vehicle; addressed to another GCS
+            return [
+                (0.01, 2, 0, GCS[0]),
+                (0.02, 1, 0, 77),
+            ]  # wrong vehicle; addressed to another GCS
         return [(0.01, 1, 0, GCS[0])]
 
     async def body(sender: CommandSender, vehicle: FakeVehicle) -> None:
@@ -146,6 +170,7 @@ def test_ack_from_wrong_vehicle_or_to_another_gcs_is_ignored() -> None:
 
 def test_in_progress_extends_the_timeout() -> None:
     """IN_PROGRESS acks keep the command alive past several timeouts without retransmission."""
+
     def responder(msg: mavlink.MAVLink_message) -> list[tuple[float, int, int, int]]:
         progress = [(0.5 * k, 1, mavlink.MAV_RESULT_IN_PROGRESS, GCS[0]) for k in range(1, 12)]
         return [*progress, (6.2, 1, mavlink.MAV_RESULT_ACCEPTED, GCS[0])]  # three timeouts later
@@ -159,6 +184,7 @@ def test_in_progress_extends_the_timeout() -> None:
 
 def test_one_outstanding_per_vehicle_and_command() -> None:
     """A second request for the same (vehicle, command) waits; the fake sees them strictly in turn."""
+
     def responder(msg: mavlink.MAVLink_message) -> list[tuple[float, int, int, int]]:
         return [(0.5, 1, 0, GCS[0])]
 
@@ -169,8 +195,9 @@ def test_one_outstanding_per_vehicle_and_command() -> None:
             other = tg.create_task(sender.send(1, mavlink.MAV_CMD_NAV_LAND, []))
             await asyncio.sleep(ScaledClock(SPEEDUP).real_seconds(0.2))
             # While the first ARM waits for its ACK, the LAND went out but the second ARM did not.
-            assert [m.command for m in vehicle.received] == [400, 21] or \
-                [m.command for m in vehicle.received] == [21, 400]
+            assert [m.command for m in vehicle.received] == [400, 21] or [
+                m.command for m in vehicle.received
+            ] == [21, 400]
         assert first.done() and second.done() and other.done()
 
     vehicle, records = asyncio.run(_with_sender(responder, body))

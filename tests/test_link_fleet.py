@@ -49,8 +49,9 @@ class Recorder(NullObserver):
         self.readings.append(reading)
 
 
-async def _record_truth(sim: FleetSimulator, clock: ScaledClock,
-                        out: dict[int, dict[int, tuple[float, float, float]]]) -> None:
+async def _record_truth(
+    sim: FleetSimulator, clock: ScaledClock, out: dict[int, dict[int, tuple[float, float, float]]]
+) -> None:
     """Sample every vehicle's true mission-frame position against its own time_boot_ms."""
     while True:
         for v in sim.vehicle_ids:
@@ -66,12 +67,15 @@ def _gaps(times_ms: list[int], t_ms: np.ndarray) -> np.ndarray:
     return (times[i] - times[i - 1]) / 1000.0
 
 
-def _truth_at(samples: dict[int, tuple[float, float, float]],
-              t_ms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _truth_at(
+    samples: dict[int, tuple[float, float, float]], t_ms: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """True positions at ``t_ms`` (interpolated, shape (m, 3)) and the bracketing sample gap (s, (m,))."""
     times = np.array(sorted(samples), dtype=np.float64)
     pos = np.array([samples[int(t)] for t in times])
-    return np.column_stack([np.interp(t_ms, times, pos[:, k]) for k in range(3)]), _gaps(times, t_ms)
+    return np.column_stack([np.interp(t_ms, times, pos[:, k]) for k in range(3)]), _gaps(
+        times, t_ms
+    )
 
 
 async def _all(coros: list) -> None:
@@ -83,49 +87,73 @@ async def _all(coros: list) -> None:
 async def _fly_eight(seed: int) -> dict:
     rng = np.random.default_rng(seed)
     n = 8
-    cfg = dataclasses.replace(SimConfig.default(n_vehicles=n, base_port=free_udp_base(n, rng)), noise_std=0.0)
+    cfg = dataclasses.replace(
+        SimConfig.default(n_vehicles=n, base_port=free_udp_base(n, rng)), noise_std=0.0
+    )
     clock = ScaledClock(SPEEDUP)
     observer = Recorder()
-    truth: dict[int, dict[int, tuple[float, float, float]]] = {v.system_id: {} for v in cfg.vehicles}
+    truth: dict[int, dict[int, tuple[float, float, float]]] = {
+        v.system_id: {} for v in cfg.vehicles
+    }
     positions: dict[int, list[int]] = {v.system_id: [] for v in cfg.vehicles}
     result: dict = {"cfg": cfg, "observer": observer, "truth": truth, "positions": positions}
     # Generous loss and command timeouts: at speed-up 10 the defaults (3 s, 0.5 s) are 0.3 s and 50 ms
     # of real time, which a busy machine can stall for; loss detection has its own test below.
     config = fleet_config(cfg, heartbeat_timeout=10.0, command_timeout=1.5)
-    async with Fleet(config, clock, observer) as fleet, \
-            FleetSimulator(cfg, clock=clock, rng=rng) as sim:
+    async with (
+        Fleet(config, clock, observer) as fleet,
+        FleetSimulator(cfg, clock=clock, rng=rng) as sim,
+    ):
         await sim.wait_ready()
         await fleet.wait_connected(timeout=10.0)
         ids = fleet.vehicle_ids
         for v in ids:
-            fleet.subscribe(v, "LOCAL_POSITION_NED", lambda m, now, v=v: positions[v].append(m.time_boot_ms))
+            fleet.subscribe(
+                v, "LOCAL_POSITION_NED", lambda m, now, v=v: positions[v].append(m.time_boot_ms)
+            )
         async with asyncio.TaskGroup() as tg:
             recorder = tg.create_task(_record_truth(sim, clock, truth))
             await _all([fleet.arm(v) for v in ids])
             await _all([fleet.takeoff(v, 2.5) for v in ids])
             starts = {v: fleet.telemetry(v) for v in ids}
             altitudes = {v: 6.0 + 2.0 * i for i, v in enumerate(ids)}
-            await _all([fleet.start_offboard(Setpoint(v, starts[v].north, starts[v].east, -altitudes[v]))
-                        for v in ids])
+            await _all(
+                [
+                    fleet.start_offboard(
+                        Setpoint(v, starts[v].north, starts[v].east, -altitudes[v])
+                    )
+                    for v in ids
+                ]
+            )
             angles = rng.uniform(0, 2 * np.pi) + 2 * np.pi * np.arange(n) / n
-            targets = {v: Setpoint(v, 50 + 30 * math.cos(a), 50 + 30 * math.sin(a), -altitudes[v])
-                       for v, a in zip(ids, angles, strict=True)}
+            targets = {
+                v: Setpoint(v, 50 + 30 * math.cos(a), 50 + 30 * math.sin(a), -altitudes[v])
+                for v, a in zip(ids, angles, strict=True)
+            }
             for sp in targets.values():
                 fleet.set_target(sp)
 
             def arrived() -> bool:
                 return all(_distance(fleet.telemetry(v), targets[v]) < 0.3 for v in ids)
 
-            assert await fleet.wait_until(arrived, timeout=30.0), "vehicles did not reach their targets"
+            assert await fleet.wait_until(arrived, timeout=30.0), (
+                "vehicles did not reach their targets"
+            )
             result["arrived"] = {v: (sim.truth(v), targets[v]) for v in ids}
             await _all([fleet.land(v) for v in ids])
             sent_at_land = fleet.stats.setpoints_sent
+
             def down_and_disarmed() -> bool:
-                return all(not fleet.state(v).armed and fleet.state(v).landed_state == "ON_GROUND" for v in ids)
+                return all(
+                    not fleet.state(v).armed and fleet.state(v).landed_state == "ON_GROUND"
+                    for v in ids
+                )
 
             assert await fleet.wait_until(down_and_disarmed, 40.0)
             result["streamed_after_land"] = fleet.stats.setpoints_sent - sent_at_land
-            result["final"] = {v: (fleet.state(v).armed, fleet.state(v).landed_state, sim.truth(v)) for v in ids}
+            result["final"] = {
+                v: (fleet.state(v).armed, fleet.state(v).landed_state, sim.truth(v)) for v in ids
+            }
             recorder.cancel()
         result["readings"] = fleet.drain_readings()
         result["stats"] = fleet.stats
@@ -143,7 +171,12 @@ def flight(request: pytest.FixtureRequest) -> dict:
 
 def test_eight_vehicles_reach_distinct_targets_and_land(flight: dict) -> None:
     for v, (truth, target) in flight["arrived"].items():
-        assert math.dist((truth.north, truth.east, -truth.up), (target.north, target.east, target.down)) < 0.35, v
+        assert (
+            math.dist(
+                (truth.north, truth.east, -truth.up), (target.north, target.east, target.down)
+            )
+            < 0.35
+        ), v
     for v, (armed, landed_state, truth) in flight["final"].items():
         assert not armed and landed_state == "ON_GROUND" and truth.landed and not truth.armed, v
     assert flight["streamed_after_land"] == 0  # land stops the offboard stream
@@ -158,7 +191,9 @@ def test_readings_are_tagged_with_the_true_position(flight: dict) -> None:
     # The observer saw the drained readings first (more may arrive before the link closes).
     assert readings == flight["observer"].readings[: len(readings)]
     cfg: SimConfig = flight["cfg"]
-    by_vehicle = {v.system_id: [r for r in readings if r.vehicle == v.system_id] for v in cfg.vehicles}
+    by_vehicle = {
+        v.system_id: [r for r in readings if r.vehicle == v.system_id] for v in cfg.vehicles
+    }
     worst = 0.0
     for v, rs in by_vehicle.items():
         assert len(rs) > 20, v
@@ -196,8 +231,10 @@ def test_killed_vehicle_is_reported_lost(seed: int) -> None:
         cfg = SimConfig.default(n_vehicles=2, base_port=free_udp_base(2, rng))
         clock = ScaledClock(KILL_SPEEDUP)
         observer = Recorder()
-        async with Fleet(fleet_config(cfg, heartbeat_timeout=HEARTBEAT_TIMEOUT), clock, observer) as fleet, \
-                FleetSimulator(cfg, clock=clock, rng=rng) as sim:
+        async with (
+            Fleet(fleet_config(cfg, heartbeat_timeout=HEARTBEAT_TIMEOUT), clock, observer) as fleet,
+            FleetSimulator(cfg, clock=clock, rng=rng) as sim,
+        ):
             await sim.wait_ready()
             await fleet.wait_connected(timeout=10.0)
             last_heartbeat = fleet.state(2).last_heartbeat
@@ -225,7 +262,9 @@ def test_wait_connected_names_what_is_missing(seed: int) -> None:
         clock = ScaledClock(SPEEDUP)
         async with Fleet(fc, clock) as fleet, FleetSimulator(cfg, clock=clock, rng=rng) as sim:
             await sim.wait_ready()
-            with pytest.raises(LinkTimeout, match=r"vehicle 2 lacks heartbeat, position, home, origin"):
+            with pytest.raises(
+                LinkTimeout, match=r"vehicle 2 lacks heartbeat, position, home, origin"
+            ):
                 await fleet.wait_connected(timeout=2.0)
             await fleet.wait_connected(timeout=2.0, vehicles=[1])
 

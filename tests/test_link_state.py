@@ -22,9 +22,20 @@ def _msg(msg: mavlink.MAVLink_message, sysid: int = 1, compid: int = 1) -> mavli
 
 
 def heartbeat(mode: str, armed: bool, compid: int = 1) -> mavlink.MAVLink_message:
-    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-    return _msg(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
-                                                  px4.custom_mode_for(mode), 4, 3), compid=compid)
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+        mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+    )
+    return _msg(
+        mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR,
+            mavlink.MAV_AUTOPILOT_PX4,
+            base,
+            px4.custom_mode_for(mode),
+            4,
+            3,
+        ),
+        compid=compid,
+    )
 
 
 def local_position(t_ms: int, p: np.ndarray, v: np.ndarray) -> mavlink.MAVLink_message:
@@ -32,8 +43,11 @@ def local_position(t_ms: int, p: np.ndarray, v: np.ndarray) -> mavlink.MAVLink_m
 
 
 def origin_msg(g: Geodetic) -> mavlink.MAVLink_message:
-    return _msg(mavlink.MAVLink_gps_global_origin_message(round(g.latitude * 1e7), round(g.longitude * 1e7),
-                                                          round(g.altitude * 1e3), 0))
+    return _msg(
+        mavlink.MAVLink_gps_global_origin_message(
+            round(g.latitude * 1e7), round(g.longitude * 1e7), round(g.altitude * 1e3), 0
+        )
+    )
 
 
 def reading(t_ms: int, value: float) -> mavlink.MAVLink_message:
@@ -103,7 +117,9 @@ def test_readings_tagged_exactly_on_a_straight_line(rng: np.random.Generator) ->
     for r in out:
         local = p0 + v * r.time_boot_ms / 1000.0
         # Tag accuracy bound from the float32 wire encoding of LOCAL_POSITION_NED (~1e-5 m at 100 m).
-        assert (r.north, r.east, r.down) == pytest.approx(frame.local_to_mission(origin, *local), abs=1e-4)
+        assert (r.north, r.east, r.down) == pytest.approx(
+            frame.local_to_mission(origin, *local), abs=1e-4
+        )
         assert r.vehicle == 3 and r.name == "FIELD"
 
 
@@ -142,13 +158,19 @@ def test_state_mode_armed_link_events() -> None:
     assert state.mode == "HOLD"
     assert state.check_link(3.9, timeout=3.0) is None
     lost = state.check_link(4.1, timeout=3.0)
-    assert lost is not None and lost.kind == "vehicle_lost" and lost.level == "warning" and state.lost
+    assert (
+        lost is not None and lost.kind == "vehicle_lost" and lost.level == "warning" and state.lost
+    )
     assert state.check_link(5.0, timeout=3.0) is None  # reported once
     kinds = [e.kind for e in state.feed(heartbeat("OFFBOARD", armed=True), 5.5)]
     assert kinds == ["vehicle_recovered", "mode"] and not state.lost and state.mode == "OFFBOARD"
-    text = _msg(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING, b"Failsafe: offboard lost"))
+    text = _msg(
+        mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING, b"Failsafe: offboard lost")
+    )
     [event] = state.feed(text, 6.0)
-    assert event.kind == "statustext" and "offboard lost" in event.message and event.level == "warning"
+    assert (
+        event.kind == "statustext" and "offboard lost" in event.message and event.level == "warning"
+    )
 
 
 def test_state_missing_items_and_origin_from_home(rng: np.random.Generator) -> None:
@@ -159,10 +181,24 @@ def test_state_missing_items_and_origin_from_home(rng: np.random.Generator) -> N
     state.feed(local_position(10, np.zeros(3), np.zeros(3)), 0.0)
     home_local = rng.uniform(-5, 5, 3)
     home = frame.to_geodetic(20.0, 30.0, 0.0)
-    state.feed(_msg(mavlink.MAVLink_home_position_message(
-        round(home.latitude * 1e7), round(home.longitude * 1e7), round(home.altitude * 1e3),
-        *map(float, home_local), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)), 0.0)
+    state.feed(
+        _msg(
+            mavlink.MAVLink_home_position_message(
+                round(home.latitude * 1e7),
+                round(home.longitude * 1e7),
+                round(home.altitude * 1e3),
+                *map(float, home_local),
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+            )
+        ),
+        0.0,
+    )
     assert state.missing() == []
     # Without GPS_GLOBAL_ORIGIN the origin is home displaced by -home.local.
     n, e, d = frame.from_geodetic(state.origin)
-    assert (n, e, d) == pytest.approx((20.0 - home_local[0], 30.0 - home_local[1], -home_local[2]), abs=0.02)
+    assert (n, e, d) == pytest.approx(
+        (20.0 - home_local[0], 30.0 - home_local[1], -home_local[2]), abs=0.02
+    )

@@ -53,11 +53,24 @@ async def _peer_session(rng: np.random.Generator) -> dict:
             def send(msg: mavlink.MAVLink_message) -> None:
                 peer.send(codec.encode(msg), ("127.0.0.1", port))
 
-            send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                                   1, px4.custom_mode_for("HOLD"), 3, 3))
-            send(mavlink.MAVLink_gps_global_origin_message(
-                round(vehicle_origin.latitude * 1e7), round(vehicle_origin.longitude * 1e7),
-                round(vehicle_origin.altitude * 1e3), 0))
+            send(
+                mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    mavlink.MAV_AUTOPILOT_PX4,
+                    1,
+                    px4.custom_mode_for("HOLD"),
+                    3,
+                    3,
+                )
+            )
+            send(
+                mavlink.MAVLink_gps_global_origin_message(
+                    round(vehicle_origin.latitude * 1e7),
+                    round(vehicle_origin.longitude * 1e7),
+                    round(vehicle_origin.altitude * 1e3),
+                    0,
+                )
+            )
             assert await fleet.wait_until(lambda: fleet.state(7).transform is not None, timeout=2.0)
             fleet.set_target(target)
             out["target"] = target
@@ -97,14 +110,18 @@ def test_setpoints_in_the_vehicles_local_frame(session: dict) -> None:
     assert len(sps) >= 40  # 20 Hz for 3.5 s, minus scheduling
     target: Setpoint = session["target"]
     frame: MissionFrame = session["frame"]
-    expected = frame.mission_to_local(session["origin_seen"], target.north, target.east, target.down)
+    expected = frame.mission_to_local(
+        session["origin_seen"], target.north, target.east, target.down
+    )
     for m in sps:
         assert (m.target_system, m.target_component) == (7, 1)
         assert m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and m.type_mask == 2552
         assert (m.x, m.y, m.z) == pytest.approx(expected, abs=1e-4)
     # The local target differs from the mission-frame one by about the vehicle's spawn offset.
     spawn = frame.from_geodetic(session["vehicle_origin"])
-    assert (sps[0].x + spawn[0], sps[0].y + spawn[1]) == pytest.approx((target.north, target.east), abs=0.02)
+    assert (sps[0].x + spawn[0], sps[0].y + spawn[1]) == pytest.approx(
+        (target.north, target.east), abs=0.02
+    )
     times = np.array([int(m.time_boot_ms) for m in sps])
     assert np.all(np.diff(times) >= 0)
 
@@ -120,12 +137,17 @@ def test_setpoint_stream_is_observed_and_counted(session: dict) -> None:
 def _heartbeat_peer(port: int, stop: threading.Event, real_period: float) -> None:
     """A vehicle in its own thread, whatever our loop does: per period a heartbeat and 60 other messages."""
     codec = MavlinkCodec(9, 1)
-    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1,
-                                           px4.custom_mode_for("HOLD"), 3, 3)
+    hb = mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1, px4.custom_mode_for("HOLD"), 3, 3
+    )
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         k = 0
         while not stop.wait(real_period / 60):
-            msg = hb if k % 60 == 0 else mavlink.MAVLink_local_position_ned_message(k, 0, 0, 0, 0, 0, 0)
+            msg = (
+                hb
+                if k % 60 == 0
+                else mavlink.MAVLink_local_position_ned_message(k, 0, 0, 0, 0, 0, 0)
+            )
             s.sendto(codec.encode(msg), ("127.0.0.1", port))
             k += 1
 
@@ -147,14 +169,20 @@ def test_own_stall_is_reported_and_not_taken_for_link_loss() -> None:
             def on_event(self, event) -> None:  # type: ignore[no-untyped-def]
                 events.append(event.kind)
 
-        config = FleetConfig((VehicleEndpoint(9, "127.0.0.1", port),), ORIGIN, heartbeat_timeout=3.0)
+        config = FleetConfig(
+            (VehicleEndpoint(9, "127.0.0.1", port),), ORIGIN, heartbeat_timeout=3.0
+        )
         stop = threading.Event()
         async with Fleet(config, clock, Events()) as fleet:
             # 1 Hz heartbeats in clock time, 60 messages per second, like the simulator.
-            peer = threading.Thread(target=_heartbeat_peer, args=(port, stop, clock.real_seconds(1.0)))
+            peer = threading.Thread(
+                target=_heartbeat_peer, args=(port, stop, clock.real_seconds(1.0))
+            )
             peer.start()
             try:
-                assert await fleet.wait_until(lambda: fleet.state(9).last_heartbeat is not None, 5.0)
+                assert await fleet.wait_until(
+                    lambda: fleet.state(9).last_heartbeat is not None, 5.0
+                )
                 _block_event_loop(clock.real_seconds(4.0))  # longer than the heartbeat timeout
                 await clock.sleep(1.0)
                 lost = fleet.is_lost(9)

@@ -19,19 +19,46 @@ from ecfleet.logs.writer import MissionLog
 
 LAM, WIDTH, NOISE, STEP = 1.0, 200.0, 0.25, 10.0
 VERTICES = [[0.0, 0.0], [60.0, 0.0], [60.0, 80.0], [0.0, 80.0]]
-BUMPS = [{"centre": [15.0, 20.0], "amplitude": 20.0, "width": 300.0}, {"centre": [45.0, 60.0], "amplitude": 5.0, "width": 300.0}]
+BUMPS = [
+    {"centre": [15.0, 20.0], "amplitude": 20.0, "width": 300.0},
+    {"centre": [45.0, 60.0], "amplitude": 5.0, "width": 300.0},
+]
 
 
 def _config() -> dict:
     return {
-        "mission": {"name": "synthetic", "altitude": 10.0, "altitude_step": 2.0, "sampling": "arrival",
-                    "arrival_tolerance": 1.0, "step_timeout": 30.0, "end_action": "land", "min_vehicles": 2},
+        "mission": {
+            "name": "synthetic",
+            "altitude": 10.0,
+            "altitude_step": 2.0,
+            "sampling": "arrival",
+            "arrival_tolerance": 1.0,
+            "step_timeout": 30.0,
+            "end_action": "land",
+            "min_vehicles": 2,
+        },
         "origin": {"latitude": 45.4064, "longitude": 11.8768, "altitude": 30.0},
         "domain": {"vertices": VERTICES},
         "vehicles": {"count": 3, "host": "127.0.0.1", "base_port": 14540},
-        "estimator": {"kind": "exact", "kernel_variance": LAM, "kernel_width": WIDTH, "noise_variance": NOISE, "grid_step": STEP},
-        "planner": {"name": "paper", "activation": "linear", "threshold": 0.3, "sigma_c2": 0.1, "sigma_delta2": 0.1,
-                    "step_mean": 10.0, "step_std": 5.0, "phase2_tolerance": 0.5, "max_iterations": 400, "seed": 0},
+        "estimator": {
+            "kind": "exact",
+            "kernel_variance": LAM,
+            "kernel_width": WIDTH,
+            "noise_variance": NOISE,
+            "grid_step": STEP,
+        },
+        "planner": {
+            "name": "paper",
+            "activation": "linear",
+            "threshold": 0.3,
+            "sigma_c2": 0.1,
+            "sigma_delta2": 0.1,
+            "step_mean": 10.0,
+            "step_std": 5.0,
+            "phase2_tolerance": 0.5,
+            "max_iterations": 400,
+            "seed": 0,
+        },
         "truth": {"noise_std": 0.5, "sensor_rate_hz": 5.0, "bumps": BUMPS},
         "log": {"estimate_interval": 1},
     }
@@ -39,8 +66,10 @@ def _config() -> dict:
 
 def _posterior(x: np.ndarray, y: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Exact GP posterior with zero prior mean (the paper's estimator and variance)."""
+
     def k(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return LAM * np.exp(-((a[:, None, :] - b[None, :, :]) ** 2).sum(-1) / WIDTH)
+
     chol = np.linalg.cholesky(k(x, x) + NOISE * np.eye(len(x)))
     kq = k(x, q)
     alpha = np.linalg.solve(chol, kq)
@@ -62,16 +91,51 @@ def _synthetic_log(path: Path, rng: np.random.Generator) -> None:
                 log.measurement(t, k, v, pos[j], value)
                 xs.append(pos[j])
                 ys.append(value)
-                for s in range(5 if (v, k) != (2, 4) else 0):  # vehicle 2 goes silent at iteration 4
+                for s in range(
+                    5 if (v, k) != (2, 4) else 0
+                ):  # vehicle 2 goes silent at iteration 4
                     ts = t + 0.2 * s
-                    log.telemetry(Telemetry(v, ts, int(ts * 1000), pos[j, 0], pos[j, 1], -10.0, 0, 0, 0, 45.4, 11.8, 40.0,
-                                            "OFFBOARD", True, "IN_AIR", True))
+                    log.telemetry(
+                        Telemetry(
+                            v,
+                            ts,
+                            int(ts * 1000),
+                            pos[j, 0],
+                            pos[j, 1],
+                            -10.0,
+                            0,
+                            0,
+                            0,
+                            45.4,
+                            11.8,
+                            40.0,
+                            "OFFBOARD",
+                            True,
+                            "IN_AIR",
+                            True,
+                        )
+                    )
             mean, var = _posterior(np.array(xs), np.array(ys), grid.points)
-            log.iteration(t, k=k, phase=1 if k < 6 else 2, a=1.0 / k, max_variance=var.max(), mean_variance=var.mean(),
-                          min_variance=var.min(), estimated_cost=10.0 / k, vehicles=vehicles, positions=pos,
-                          targets=pos, measurements=len(xs))
+            log.iteration(
+                t,
+                k=k,
+                phase=1 if k < 6 else 2,
+                a=1.0 / k,
+                max_variance=var.max(),
+                mean_variance=var.mean(),
+                min_variance=var.min(),
+                estimated_cost=10.0 / k,
+                vehicles=vehicles,
+                positions=pos,
+                targets=pos,
+                measurements=len(xs),
+            )
             log.estimate(t, k, grid, mean, var)
-            cells = [shapely.box(0, 0, 20, 80), shapely.box(20, 0, 40, 80), shapely.box(40, 0, 60, 80)]
+            cells = [
+                shapely.box(0, 0, 20, 80),
+                shapely.box(20, 0, 40, 80),
+                shapely.box(40, 0, 60, 80),
+            ]
             log.partition(t, k, vehicles, cells)
             if k == 6:
                 log.event(FleetEvent(t, "info", "phase", "phase II started"))
@@ -129,12 +193,24 @@ def test_info_reports_telemetry_gaps(synthetic_log: Path) -> None:
 
 
 def test_export_csv_and_ndjson(mission_log: Path, tmp_path: Path) -> None:
-    rc, out, err = _run("log", "export", str(mission_log), "--topic", "/ec/iteration", "--format", "csv")
+    rc, out, err = _run(
+        "log", "export", str(mission_log), "--topic", "/ec/iteration", "--format", "csv"
+    )
     assert rc == 0, err
     rows = list(csv.DictReader(io.StringIO(out)))
     assert rows and {"k", "positions.0.north", "timestamp.sec", "log_time"} <= rows[0].keys()
     target = tmp_path / "est.ndjson"
-    rc, _, err = _run("log", "export", str(mission_log), "--topic", "/ec/estimate", "--format", "ndjson", "--out", str(target))
+    rc, _, err = _run(
+        "log",
+        "export",
+        str(mission_log),
+        "--topic",
+        "/ec/estimate",
+        "--format",
+        "ndjson",
+        "--out",
+        str(target),
+    )
     assert rc == 0, err
     lines = [json.loads(line) for line in target.read_text().splitlines()]
     assert lines and isinstance(lines[0]["data"]["data"], str)
@@ -146,9 +222,16 @@ def test_plot_writes_pngs(mission_log: Path, tmp_path: Path) -> None:
     rc, out, err = _run("log", "plot", str(mission_log), "--out", str(tmp_path / "fig"))
     assert rc == 0, err
     paths = [Path(p) for p in out.split()]
-    assert {p.name for p in paths} == {"variance_gradient.png", "variance_history.png", "voronoi.png", "trajectories.png"}
+    assert {p.name for p in paths} == {
+        "variance_gradient.png",
+        "variance_history.png",
+        "voronoi.png",
+        "trajectories.png",
+    }
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)
-    rc, _, err = _run("log", "plot", str(mission_log), "--out", str(tmp_path / "f2"), "--iteration", "100000")
+    rc, _, err = _run(
+        "log", "plot", str(mission_log), "--out", str(tmp_path / "f2"), "--iteration", "100000"
+    )
     assert rc == 2 and "no estimate logged at iteration 100000" in err
 
 
@@ -184,14 +267,28 @@ def test_replay_matches_logged_estimate(mission_log: Path) -> None:
 
 
 @pytest.mark.parametrize("kind", ["truncated", "empty", "random", "text", "missing"])
-def test_broken_files_give_one_line_errors(mission_log: Path, tmp_path: Path, kind: str, rng: np.random.Generator) -> None:
+def test_broken_files_give_one_line_errors(
+    mission_log: Path, tmp_path: Path, kind: str, rng: np.random.Generator
+) -> None:
     path = tmp_path / f"{kind}.mcap"
     data = mission_log.read_bytes()
-    content = {"truncated": data[: len(data) // 2], "empty": b"", "random": rng.bytes(4096),
-               "text": b"[mission]\nname = 'x'\n", "missing": None}[kind]
+    content = {
+        "truncated": data[: len(data) // 2],
+        "empty": b"",
+        "random": rng.bytes(4096),
+        "text": b"[mission]\nname = 'x'\n",
+        "missing": None,
+    }[kind]
     if content is not None:
         path.write_bytes(content)
-    for cmd in (["info"], ["plot", "--out", str(tmp_path / "p")], ["export", "--topic", "/events"], ["replay"], ["doctor"], ["recover"]):
+    for cmd in (
+        ["info"],
+        ["plot", "--out", str(tmp_path / "p")],
+        ["export", "--topic", "/events"],
+        ["replay"],
+        ["doctor"],
+        ["recover"],
+    ):
         rc, out, err = _run("log", cmd[0], str(path), *cmd[1:])
         if kind == "truncated" and cmd[0] == "recover":
             assert rc == 3 and "recovered" in out, err

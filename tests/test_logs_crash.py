@@ -38,7 +38,9 @@ CHILD = textwrap.dedent(
 def test_sigkill_loses_at_most_the_last_second(tmp_path: Path) -> None:
     path = tmp_path / "crash.mcap"
     # The child flushes every 0.5 s, so the 1 s bound holds with room for scheduler delays.
-    child = subprocess.Popen([sys.executable, "-c", CHILD, str(path), "0.5"], stdout=subprocess.PIPE, text=True)
+    child = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(path), "0.5"], stdout=subprocess.PIPE, text=True
+    )
     progress: list[tuple[int, float]] = []
     assert child.stdout is not None
     try:
@@ -62,7 +64,9 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path: Path) -> None:
     assert result.out == path and result.lossy
     with path.open("rb") as f:
         reader = make_reader(f)
-        values = {int(json.loads(m.data)["value"]) for _, _, m in reader.iter_messages(topics="/readings")}
+        values = {
+            int(json.loads(m.data)["value"]) for _, _, m in reader.iter_messages(topics="/readings")
+        }
         config = {m.name: m.metadata for m in reader.iter_metadata()}["config"]
     assert set(range(max(older) + 1)) <= values
     assert json.loads(config["json"]) == {"mission": {"name": "crash"}}

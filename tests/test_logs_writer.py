@@ -21,13 +21,32 @@ from ecfleet.logs.schemas import validate
 from ecfleet.logs.writer import MissionLog
 
 START = 1_750_000_000_123_456_789
-CONFIG = {"mission": {"name": "t"}, "domain": {"vertices": [[0.0, 0.0], [40.0, 0.0], [40.0, 60.0], [0.0, 60.0]]}}
+CONFIG = {
+    "mission": {"name": "t"},
+    "domain": {"vertices": [[0.0, 0.0], [40.0, 0.0], [40.0, 60.0], [0.0, 60.0]]},
+}
 
 
 def _telemetry(v: int, t: float, rng: np.random.Generator) -> Telemetry:
     n, e = rng.uniform(0, 40), rng.uniform(0, 60)
-    return Telemetry(v, t, int(t * 1000) + 5000 * v, n, e, -10.0, 1.0, 0.0, 0.0,
-                     45.4 + n * 1e-5, 11.8 + e * 1e-5, 40.0, "OFFBOARD", True, "IN_AIR", True)
+    return Telemetry(
+        v,
+        t,
+        int(t * 1000) + 5000 * v,
+        n,
+        e,
+        -10.0,
+        1.0,
+        0.0,
+        0.0,
+        45.4 + n * 1e-5,
+        11.8 + e * 1e-5,
+        40.0,
+        "OFFBOARD",
+        True,
+        "IN_AIR",
+        True,
+    )
 
 
 def _write_all(path: Path, rng: np.random.Generator, grid: QuadratureGrid) -> dict:
@@ -37,17 +56,37 @@ def _write_all(path: Path, rng: np.random.Generator, grid: QuadratureGrid) -> di
     with MissionLog(path, CONFIG, START) as log:
         for i in range(50):
             t = 0.1 * i
-            log.reading(Reading(1 + i % 2, float(rng.normal()), int(t * 1000) + 5000 * (1 + i % 2), t + 0.004,
-                                float(rng.uniform(0, 40)), float(rng.uniform(0, 60)), -10.0))
+            log.reading(
+                Reading(
+                    1 + i % 2,
+                    float(rng.normal()),
+                    int(t * 1000) + 5000 * (1 + i % 2),
+                    t + 0.004,
+                    float(rng.uniform(0, 40)),
+                    float(rng.uniform(0, 60)),
+                    -10.0,
+                )
+            )
             log.telemetry(_telemetry(1 + i % 2, t, rng))
         log.setpoint(0.2, Setpoint(1, 3.0, 4.0, -10.0), late=True)
         log.command(CommandRecord(1, 0.3, 400, "COMPONENT_ARM_DISARM", (1.0,) + (math.nan,) * 6, 1))
         log.command(CommandRecord(1, 0.35, 400, "COMPONENT_ARM_DISARM", (), 1, result=0))
         log.event(FleetEvent(0.4, "warning", "vehicle_lost", "vehicle 2 lost", 2))
         log.measurement(1.0, 1, 2, np.array([5.0, 6.0]), 2.5)
-        log.iteration(1.0, k=1, phase=1, a=0.8, max_variance=1.0, mean_variance=0.5, min_variance=0.1,
-                      estimated_cost=math.nan, vehicles=[1, 2], positions=[[1, 2], [3, 4]],
-                      targets=[[5, 6], [7, 8]], measurements=2)
+        log.iteration(
+            1.0,
+            k=1,
+            phase=1,
+            a=0.8,
+            max_variance=1.0,
+            mean_variance=0.5,
+            min_variance=0.1,
+            estimated_cost=math.nan,
+            vehicles=[1, 2],
+            positions=[[1, 2], [3, 4]],
+            targets=[[5, 6], [7, 8]],
+            measurements=2,
+        )
         log.estimate(1.0, 1, grid, mean, var)
         log.partition(1.0, 1, [1, 2], cells)
         log.summary({"final_cost": 1.25, "rmse": math.inf})
@@ -59,7 +98,9 @@ def grid() -> QuadratureGrid:
     return QuadratureGrid.from_domain(Domain.from_vertices(CONFIG["domain"]["vertices"]), 7.0)
 
 
-def test_every_topic_round_trips_with_schemas(tmp_path: Path, rng: np.random.Generator, grid: QuadratureGrid) -> None:
+def test_every_topic_round_trips_with_schemas(
+    tmp_path: Path, rng: np.random.Generator, grid: QuadratureGrid
+) -> None:
     path = tmp_path / "m.mcap"
     written = _write_all(path, rng, grid)
     assert path.exists() and not (tmp_path / "m.mcap.part").exists()
@@ -77,9 +118,20 @@ def test_every_topic_round_trips_with_schemas(tmp_path: Path, rng: np.random.Gen
             by_topic.setdefault(channel.topic, []).append((message, payload))
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
         attachments = {a.name: a.data for a in reader.iter_attachments()}
-    expected = {"/readings", "/setpoints", "/commands", "/events", "/ec/measurements", "/ec/iteration",
-                "/ec/estimate", "/ec/partition", "/vehicle/1/telemetry", "/vehicle/2/telemetry",
-                "/vehicle/1/fix", "/vehicle/2/fix"}
+    expected = {
+        "/readings",
+        "/setpoints",
+        "/commands",
+        "/events",
+        "/ec/measurements",
+        "/ec/iteration",
+        "/ec/estimate",
+        "/ec/partition",
+        "/vehicle/1/telemetry",
+        "/vehicle/2/telemetry",
+        "/vehicle/1/fix",
+        "/vehicle/2/fix",
+    }
     assert set(by_topic) == expected
     for topic, items in by_topic.items():
         assert [m.sequence for m, _ in items] == list(range(1, len(items) + 1)), topic
@@ -89,11 +141,21 @@ def test_every_topic_round_trips_with_schemas(tmp_path: Path, rng: np.random.Gen
         assert m.log_time == START + round(p["received"] * 1e9)
         assert p["timestamp"] == {"sec": m.log_time // 10**9, "nsec": m.log_time % 10**9}
     fix = by_topic["/vehicle/1/fix"][0][1]
-    assert {"timestamp", "frame_id", "latitude", "longitude", "altitude", "position_covariance",
-            "position_covariance_type"} <= fix.keys() and len(fix["position_covariance"]) == 9
+    assert {
+        "timestamp",
+        "frame_id",
+        "latitude",
+        "longitude",
+        "altitude",
+        "position_covariance",
+        "position_covariance_type",
+    } <= fix.keys() and len(fix["position_covariance"]) == 9
     commands = [p for _, p in by_topic["/commands"]]
     assert commands[0]["params"][1] is None and commands[1]["result"] == 0
-    assert by_topic["/events"][0][1]["level"] == 3 and by_topic["/events"][0][1]["name"] == "vehicle_lost"
+    assert (
+        by_topic["/events"][0][1]["level"] == 3
+        and by_topic["/events"][0][1]["name"] == "vehicle_lost"
+    )
     assert by_topic["/ec/iteration"][0][1]["estimated_cost"] is None
     assert json.loads(metadata["config"]["json"]) == CONFIG
     assert json.loads(attachments["mission.json"]) == CONFIG
@@ -106,7 +168,10 @@ def test_every_topic_round_trips_with_schemas(tmp_path: Path, rng: np.random.Gen
 def _check_grid(p: dict, grid: QuadratureGrid, written: dict) -> None:
     rows, cols = grid.shape
     assert p["column_count"] == cols and p["cell_stride"] == 8 and p["row_stride"] == 8 * cols
-    assert p["pose"]["position"]["x"] == grid.origin[1] and p["pose"]["position"]["y"] == grid.origin[0]
+    assert (
+        p["pose"]["position"]["x"] == grid.origin[1]
+        and p["pose"]["position"]["y"] == grid.origin[0]
+    )
     assert p["cell_size"] == {"x": grid.step, "y": grid.step}
     assert [f["type"] for f in p["fields"]] == [7, 7]
     raw = np.frombuffer(base64.b64decode(p["data"]), dtype="<f4").reshape(rows, cols, 2)
@@ -157,9 +222,14 @@ def test_error_exit_still_finishes_and_records_event(tmp_path: Path) -> None:
     assert events[-1]["level"] == 4 and meta["writer"]["clean"] == "false"
 
 
-@pytest.mark.parametrize(("kwargs", "name"), [({"flush_interval": 0.0}, "flush_interval"),
-                                               ({"queue_size": 0}, "queue_size"),
-                                               ({"start_time_ns": -5}, "start_time_ns")])
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"flush_interval": 0.0}, "flush_interval"),
+        ({"queue_size": 0}, "queue_size"),
+        ({"start_time_ns": -5}, "start_time_ns"),
+    ],
+)
 def test_bad_parameters_rejected(tmp_path: Path, kwargs: dict, name: str) -> None:
     args = {"path": tmp_path / "x.mcap", "config": {}, "start_time_ns": START} | kwargs
     with pytest.raises(ParameterError, match=f"'{name}' parameter of MissionLog"):
@@ -169,6 +239,6 @@ def test_bad_parameters_rejected(tmp_path: Path, kwargs: dict, name: str) -> Non
 def test_boot_clock_map_tracks_least_delay_and_reboots() -> None:
     m = tp.BootClockMap()
     assert m.to_controller(1, 1000, 10.05) == pytest.approx(10.05)
-    assert m.to_controller(1, 2000, 11.02) == pytest.approx(11.02)   # less delay: new offset
-    assert m.to_controller(1, 3000, 12.5) == pytest.approx(12.02)    # more delay: mapped earlier
-    assert m.to_controller(1, 100, 20.0) == pytest.approx(20.0)      # reboot: offset restarts
+    assert m.to_controller(1, 2000, 11.02) == pytest.approx(11.02)  # less delay: new offset
+    assert m.to_controller(1, 3000, 12.5) == pytest.approx(12.02)  # more delay: mapped earlier
+    assert m.to_controller(1, 100, 20.0) == pytest.approx(20.0)  # reboot: offset restarts

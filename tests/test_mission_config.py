@@ -31,25 +31,40 @@ def test_paper_example_is_the_paper_scaled_by_100() -> None:
     assert spec.estimator.kernel_width == pytest.approx(paper.estimator.kernel_width * L**2)
     assert spec.estimator.grid_step == pytest.approx(paper.estimator.grid_step * L)
     assert spec.planner.step_mean == pytest.approx(paper.planner.step_mean * L)
-    assert [b.width for b in spec.truth.bumps] == pytest.approx([b.width * L**2 for b in paper.truth.bumps])
-    np.testing.assert_allclose([b.centre for b in spec.truth.bumps],
-                               np.array([b.centre for b in paper.truth.bumps]) * L)
+    assert [b.width for b in spec.truth.bumps] == pytest.approx(
+        [b.width * L**2 for b in paper.truth.bumps]
+    )
+    np.testing.assert_allclose(
+        [b.centre for b in spec.truth.bumps], np.array([b.centre for b in paper.truth.bumps]) * L
+    )
     assert spec.planner.sigma_c2 == paper.planner.sigma_c2 == 0.1
     assert spec.planner.threshold == paper.planner.threshold == 0.3
 
 
 BAD = [
     ("[domain]\nvertices = [[0,0],[1,1]]\n", "domain.vertices must have at least 3 points, got 2"),
-    ("[domain]\nvertices = [[0,0],[10,10],[10,0],[0,10]]\n", "domain.vertices must describe a simple polygon"),
-    ("[domain]\nvertices = [[0,0],[10,0],[10,10],[5,2],[0,10]]\n", "domain.vertices must describe a convex polygon"),
+    (
+        "[domain]\nvertices = [[0,0],[10,10],[10,0],[0,10]]\n",
+        "domain.vertices must describe a simple polygon",
+    ),
+    (
+        "[domain]\nvertices = [[0,0],[10,0],[10,10],[5,2],[0,10]]\n",
+        "domain.vertices must describe a convex polygon",
+    ),
     ("[estimator]\nnoise_variance = -0.25\n", "estimator.noise_variance must be > 0, got -0.25"),
-    ("[vehicles]\ncount = \"eight\"\n", "vehicles.count must be an integer, got 'eight'"),
-    ("[vehicles]\ncount = 2\nstarts = [[5, 5], [500, 5]]\n", "vehicles.starts[1] [500, 5] lies outside the domain"),
-    ("[planner]\nname = \"greedy\"\n", "planner.name must be one of paper, maxvar; got 'greedy'"),
-    ("[mission]\nsampling = \"sometimes\"\n", "mission.sampling must be one of arrival, continuous"),
+    ('[vehicles]\ncount = "eight"\n', "vehicles.count must be an integer, got 'eight'"),
+    (
+        "[vehicles]\ncount = 2\nstarts = [[5, 5], [500, 5]]\n",
+        "vehicles.starts[1] [500, 5] lies outside the domain",
+    ),
+    ('[planner]\nname = "greedy"\n', "planner.name must be one of paper, maxvar; got 'greedy'"),
+    ('[mission]\nsampling = "sometimes"\n', "mission.sampling must be one of arrival, continuous"),
     ("[mission]\naltitud = 3\n", "mission.altitud is not a known field"),
     ("[truth]\nnoise_std = 1\n", "truth.bumps must be a non-empty list"),
-    ("[truth]\nbumps = [{centre = [1], amplitude = 1, width = 1}]\n", "truth.bumps[0].centre must be a [north, east] pair"),
+    (
+        "[truth]\nbumps = [{centre = [1], amplitude = 1, width = 1}]\n",
+        "truth.bumps[0].centre must be a [north, east] pair",
+    ),
     ("[vehicles]\ncount = 2\nports = [14540, 14540]\n", "vehicles.ports entries must be distinct"),
     ("this is not toml = = \n", "file is not valid TOML"),
 ]

@@ -25,9 +25,13 @@ SPEEDUP = 20.0
 CLI = [sys.executable, "-m", "ecfleet.missions.cli"]
 
 
-def mission_file(tmp_path: Path, base_port: int, count: int, extra: str = "", planner: str = "paper") -> Path:
+def mission_file(
+    tmp_path: Path, base_port: int, count: int, extra: str = "", planner: str = "paper"
+) -> Path:
     text = example_path("paper.toml").read_text()
-    text = text.replace("count = 8", f"count = {count}").replace("base_port = 14540", f"base_port = {base_port}")
+    text = text.replace("count = 8", f"count = {count}").replace(
+        "base_port = 14540", f"base_port = {base_port}"
+    )
     text = text.replace('name = "paper"\nactivation', f'name = "{planner}"\nactivation')
     path = tmp_path / "mission.toml"
     path.write_text(text + extra)
@@ -57,11 +61,28 @@ class Sim:
         return self.proc.wait(10)
 
 
-def run_mission(path: Path, out: Path, seed: int, timeout: float = 400) -> tuple[dict, subprocess.CompletedProcess[str]]:
+def run_mission(
+    path: Path, out: Path, seed: int, timeout: float = 400
+) -> tuple[dict, subprocess.CompletedProcess[str]]:
     proc = subprocess.run(
-        CLI + ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out), "--json", "--quiet",
-               "--seed", str(seed)],
-        capture_output=True, text=True, timeout=timeout, check=False,
+        CLI
+        + [
+            "mission",
+            "run",
+            str(path),
+            "--speedup",
+            str(SPEEDUP),
+            "--out",
+            str(out),
+            "--json",
+            "--quiet",
+            "--seed",
+            str(seed),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
     )
     assert proc.stdout.strip(), proc.stderr[-3000:]
     return json.loads(proc.stdout.strip().splitlines()[-1]), proc
@@ -70,9 +91,22 @@ def run_mission(path: Path, out: Path, seed: int, timeout: float = 400) -> tuple
 def start_mission(path: Path, out: Path, seed: int) -> subprocess.Popen[str]:
     """`ecfleet mission run` in the background, printing its progress lines (one per iteration) on stderr."""
     return subprocess.Popen(
-        CLI + ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out), "--json",
-               "--seed", str(seed)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        CLI
+        + [
+            "mission",
+            "run",
+            str(path),
+            "--speedup",
+            str(SPEEDUP),
+            "--out",
+            str(out),
+            "--json",
+            "--seed",
+            str(seed),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
 
 
@@ -115,11 +149,16 @@ def _check_log(summary: dict, vehicles: list[int]) -> None:
             assert t["landed_state"] == "ON_GROUND" and t["armed"] is False, (v, t)
 
 
-def test_paper_example_mission_over_mavlink(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
+def test_paper_example_mission_over_mavlink(
+    tmp_path: Path, rng: np.random.Generator, seed: int
+) -> None:
     """The paper example with 4 vehicles, flown to completion (the maxvar planner keeps it short)."""
     base = free_udp_base(4, rng)
     path = mission_file(tmp_path, base, 4, planner="maxvar")
-    sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
+    sim = Sim(
+        ["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)],
+        tmp_path / "sim.log",
+    )
     try:
         summary, proc = run_mission(path, tmp_path / "out", seed)
     finally:
@@ -132,13 +171,18 @@ def test_paper_example_mission_over_mavlink(tmp_path: Path, rng: np.random.Gener
 
 
 @pytest.mark.parametrize("sampling", ["arrival", "continuous"])
-def test_paper_planner_over_mavlink(tmp_path: Path, rng: np.random.Generator, seed: int, sampling: str) -> None:
+def test_paper_planner_over_mavlink(
+    tmp_path: Path, rng: np.random.Generator, seed: int, sampling: str
+) -> None:
     """The paper's Phase I over MAVLink for a bounded number of iterations, then the end action."""
     base = free_udp_base(4, rng)
     path = mission_file(tmp_path, base, 4)
     text = path.read_text().replace("max_iterations = 600", "max_iterations = 12")
     path.write_text(text.replace('sampling = "arrival"', f'sampling = "{sampling}"'))
-    sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
+    sim = Sim(
+        ["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)],
+        tmp_path / "sim.log",
+    )
     try:
         summary, proc = run_mission(path, tmp_path / "out", seed)
     finally:
@@ -152,19 +196,27 @@ def test_paper_planner_over_mavlink(tmp_path: Path, rng: np.random.Generator, se
     assert summary["late_setpoint_fraction"] < 0.2
     _check_log(summary, [1, 2, 3, 4])
     with MissionLogReader(Path(summary["log_path"])) as reader:
-        tags = {(m.data["vehicle"], round(m.data["north"], 6), round(m.data["east"], 6))
-                for m in reader.messages("/readings")}
+        tags = {
+            (m.data["vehicle"], round(m.data["north"], 6), round(m.data["east"], 6))
+            for m in reader.messages("/readings")
+        }
         for m in reader.messages("/ec/measurements"):
             # every measurement is a received reading, at the telemetry position it was tagged with
             assert (m.data["vehicle"], round(m.data["north"], 6), round(m.data["east"], 6)) in tags
 
 
-@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["ctrl-c", "sigterm"])
-def test_ctrl_c_holds_lands_and_finishes_the_log(tmp_path: Path, rng: np.random.Generator, seed: int,
-                                                 sig: int, code: int) -> None:
+@pytest.mark.parametrize(
+    ("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["ctrl-c", "sigterm"]
+)
+def test_ctrl_c_holds_lands_and_finishes_the_log(
+    tmp_path: Path, rng: np.random.Generator, seed: int, sig: int, code: int
+) -> None:
     base = free_udp_base(2, rng)
     path = mission_file(tmp_path, base, 2)
-    sim = Sim(["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "sim.log")
+    sim = Sim(
+        ["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)],
+        tmp_path / "sim.log",
+    )
     out = tmp_path / "out"
     mission = start_mission(path, out, seed)
     try:
@@ -190,11 +242,21 @@ def test_vehicle_lost_mid_mission(tmp_path: Path, rng: np.random.Generator, seed
     base = free_udp_base(4, rng)
     path = mission_file(tmp_path, base, 4, planner="maxvar")
     # Vehicles 1-3 in one simulator process, vehicle 4 in another that is killed mid-mission.
-    main_sim = Sim(["--config", str(path), "--vehicles", "3", "--speedup", str(SPEEDUP), "--seed", str(seed)],
-                   tmp_path / "sim_a.log")
+    main_sim = Sim(
+        ["--config", str(path), "--vehicles", "3", "--speedup", str(SPEEDUP), "--seed", str(seed)],
+        tmp_path / "sim_a.log",
+    )
     lone = tmp_path / "lone.toml"
-    lone.write_text(path.read_text().replace("count = 4", f"count = 1\nports = [{base + 3}]\nsystem_ids = [4]\nstarts = [[50.0, 60.0]]"))
-    lone_sim = Sim(["--config", str(lone), "--speedup", str(SPEEDUP), "--seed", str(seed + 1)], tmp_path / "sim_b.log")
+    lone.write_text(
+        path.read_text().replace(
+            "count = 4",
+            f"count = 1\nports = [{base + 3}]\nsystem_ids = [4]\nstarts = [[50.0, 60.0]]",
+        )
+    )
+    lone_sim = Sim(
+        ["--config", str(lone), "--speedup", str(SPEEDUP), "--seed", str(seed + 1)],
+        tmp_path / "sim_b.log",
+    )
     out = tmp_path / "out"
     mission = start_mission(path, out, seed)
     try:
@@ -221,7 +283,11 @@ def test_vehicle_lost_mid_mission(tmp_path: Path, rng: np.random.Generator, seed
 BAD = [
     ("missing", "[mission]\nname = 'x'\n", "domain.vertices is missing"),
     ("type", None, "vehicles.count must be an integer"),
-    ("two-points", "[domain]\nvertices = [[0,0],[1,1]]\n", "domain.vertices must have at least 3 points, got 2"),
+    (
+        "two-points",
+        "[domain]\nvertices = [[0,0],[1,1]]\n",
+        "domain.vertices must have at least 3 points, got 2",
+    ),
     ("bow-tie", "[domain]\nvertices = [[0,0],[10,10],[10,0],[0,10]]\n", "self-intersecting"),
     ("negative-noise", None, "estimator.noise_variance must be > 0"),
     ("start-outside", None, "vehicles.starts[0] [150, 5] lies outside the domain"),
@@ -229,8 +295,9 @@ BAD = [
 
 
 @pytest.mark.parametrize(("case", "body", "message"), BAD, ids=[b[0] for b in BAD])
-def test_bad_mission_files(tmp_path: Path, case: str, body: str | None, message: str,
-                           capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_mission_files(
+    tmp_path: Path, case: str, body: str | None, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     good = example_path("paper.toml").read_text()
     if body is None:
         body = {
@@ -250,20 +317,34 @@ def test_port_in_use_is_one_line_exit_2(tmp_path: Path, rng: np.random.Generator
     path = mission_file(tmp_path, base, 2)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", base + 1))
-        proc = subprocess.run(CLI + ["mission", "run", str(path), "--out", str(tmp_path / "o"), "--quiet"],
-                              capture_output=True, text=True, timeout=60, check=False)
+        proc = subprocess.run(
+            CLI + ["mission", "run", str(path), "--out", str(tmp_path / "o"), "--quiet"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-    assert proc.stderr.strip().count("\n") == 0 and f"{base + 1}" in proc.stderr and "in use" in proc.stderr
+    assert (
+        proc.stderr.strip().count("\n") == 0
+        and f"{base + 1}" in proc.stderr
+        and "in use" in proc.stderr
+    )
 
 
 def test_demo_refuses_taken_ports(tmp_path: Path, rng: np.random.Generator) -> None:
     base = free_udp_base(2, rng)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", base))
-        proc = subprocess.run(CLI + ["demo", "--vehicles", "2", "--base-port", str(base), "--out", str(tmp_path)],
-                              capture_output=True, text=True, timeout=60, check=False,
-                              env=os.environ | {"MPLBACKEND": "Agg"})
+        proc = subprocess.run(
+            CLI + ["demo", "--vehicles", "2", "--base-port", str(base), "--out", str(tmp_path)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+            env=os.environ | {"MPLBACKEND": "Agg"},
+        )
     assert proc.returncode == 2
     assert "in use" in proc.stderr and "Traceback" not in proc.stderr
 
@@ -272,14 +353,31 @@ def test_demo_end_to_end(tmp_path: Path, rng: np.random.Generator, seed: int) ->
     """`ecfleet demo` as a user runs it: simulator child, mission, log, plots, and no leftover simulator."""
     base = free_udp_base(8, rng)
     proc = subprocess.run(
-        CLI + ["demo", "--base-port", str(base), "--seed", str(seed), "--out", str(tmp_path), "--json", "--quiet"],
-        capture_output=True, text=True, timeout=400, check=False, env=os.environ | {"MPLBACKEND": "Agg"},
+        CLI
+        + [
+            "demo",
+            "--base-port",
+            str(base),
+            "--seed",
+            str(seed),
+            "--out",
+            str(tmp_path),
+            "--json",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=400,
+        check=False,
+        env=os.environ | {"MPLBACKEND": "Agg"},
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["completed"] and summary["vehicles_lost"] == []
     assert summary["coverage_cost_ratio"] < 1.2
-    assert len(summary["plots"]) == 4 and all(Path(p).stat().st_size > 10_000 for p in summary["plots"])
+    assert len(summary["plots"]) == 4 and all(
+        Path(p).stat().st_size > 10_000 for p in summary["plots"]
+    )
     assert Path(summary["log_path"]) == tmp_path / "mission.mcap"
     assert "stopped" in (tmp_path / "sim.log").read_text()  # the simulator exited cleanly
     assert first_busy_udp_port("127.0.0.1", range(base, base + 8)) is None

@@ -38,8 +38,13 @@ def _setup(planner: str = "paper", side: float = 1.0, **options):
     domain = Domain.square(side)
     grid = QuadratureGrid.from_domain(domain, 0.05 * side)
     gp = ExactGP(SquaredExponential(1.0, 0.02 * side**2), 0.25, grid.points)
-    cfg = PlannerConfig(name=planner, step_mean=0.1 * side, step_std=0.05 * side,
-                        phase2_tolerance=1e-3 * side, **options)
+    cfg = PlannerConfig(
+        name=planner,
+        step_mean=0.1 * side,
+        step_std=0.05 * side,
+        phase2_tolerance=1e-3 * side,
+        **options,
+    )
     return domain, grid, gp, ECPlanner(cfg, domain, grid, gp)
 
 
@@ -129,7 +134,9 @@ def test_direction_floor_spreads_directions(rng: np.random.Generator) -> None:
         angles[floor] = np.mod(np.arctan2(d[:, 1], d[:, 0]), 2 * np.pi)
     backwards = lambda a: np.mean(np.abs(a - np.pi) < 0.5)  # noqa: E731
     assert backwards(angles[0.0]) == 0.0
-    assert 0.3 * (1.0 / (2 * np.pi)) * 0.5 < backwards(angles[0.3]) < 0.3 * (1.0 / (2 * np.pi)) * 2.0
+    assert (
+        0.3 * (1.0 / (2 * np.pi)) * 0.5 < backwards(angles[0.3]) < 0.3 * (1.0 / (2 * np.pi)) * 2.0
+    )
 
 
 @pytest.mark.parametrize("planner", ["paper", "maxvar"])
@@ -153,5 +160,7 @@ def test_planner_config_validation() -> None:
         PlannerConfig(threshold=1.5)
     with pytest.raises(ParameterError, match="'name' parameter of PlannerConfig"):
         PlannerConfig(name="greedy")
-    with pytest.raises(ParameterError, match="'step_std' parameter of PlannerConfig must be a float > 0"):
+    with pytest.raises(
+        ParameterError, match="'step_std' parameter of PlannerConfig must be a float > 0"
+    ):
         PlannerConfig(step_std=-1.0)

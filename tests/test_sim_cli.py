@@ -30,10 +30,17 @@ def _env() -> dict[str, str]:
 
 def test_sim_serves_heartbeats_and_exits_cleanly_on_sigint() -> None:
     port = free_port()
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    conn = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
+    )
     proc = subprocess.Popen(
-        _ecfleet("sim", "--vehicles", "2", "--base-port", str(port), "--seed", "3", "--speedup", "2"),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
+        _ecfleet(
+            "sim", "--vehicles", "2", "--base-port", str(port), "--seed", "3", "--speedup", "2"
+        ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
     )
     try:
         lines = []
@@ -46,10 +53,18 @@ def test_sim_serves_heartbeats_and_exits_cleanly_on_sigint() -> None:
                 break
         vehicle_lines = [ln for ln in lines if ln.startswith("vehicle")]
         assert len(vehicle_lines) == 2
-        assert "sysid 1" in vehicle_lines[0] and f":{port}" in vehicle_lines[0] and "lat 45.4" in vehicle_lines[0]
+        assert (
+            "sysid 1" in vehicle_lines[0]
+            and f":{port}" in vehicle_lines[0]
+            and "lat 45.4" in vehicle_lines[0]
+        )
         assert "sysid 2" in vehicle_lines[1] and f":{port + 1}" in vehicle_lines[1]
         hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=WAIT)
-        assert hb is not None and hb.get_srcSystem() == 1 and hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
+        assert (
+            hb is not None
+            and hb.get_srcSystem() == 1
+            and hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
+        )
         conn.mav.command_long_send(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
         ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=WAIT)
         assert ack is not None and ack.result == mavutil.mavlink.MAV_RESULT_UNSUPPORTED
@@ -67,7 +82,10 @@ def test_sim_serves_heartbeats_and_exits_cleanly_on_sigint() -> None:
 def test_sim_exits_on_sigterm() -> None:
     proc = subprocess.Popen(
         _ecfleet("sim", "--vehicles", "1", "--base-port", str(free_port())),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
     )
     try:
         assert proc.stdout.readline().startswith("vehicle")
@@ -86,8 +104,19 @@ def test_port_in_use_is_a_one_line_error_with_exit_2() -> None:
         taken.bind(("127.0.0.1", 0))
         busy = taken.getsockname()[1]
         result = subprocess.run(
-            _ecfleet("sim", "--vehicles", "1", "--base-port", str(free_port()), "--local-base-port", str(busy)),
-            capture_output=True, text=True, timeout=WAIT, env=_env(),
+            _ecfleet(
+                "sim",
+                "--vehicles",
+                "1",
+                "--base-port",
+                str(free_port()),
+                "--local-base-port",
+                str(busy),
+            ),
+            capture_output=True,
+            text=True,
+            timeout=WAIT,
+            env=_env(),
         )
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
@@ -97,6 +126,15 @@ def test_port_in_use_is_a_one_line_error_with_exit_2() -> None:
 def test_bad_config_file_is_a_one_line_error_with_exit_2(tmp_path) -> None:
     path = tmp_path / "bad.toml"
     path.write_text("[domain]\nvertices = [[0.0, 0.0], [1.0, 0.0]]\n")
-    result = subprocess.run(_ecfleet("sim", "--config", str(path)), capture_output=True, text=True, timeout=WAIT, env=_env())
+    result = subprocess.run(
+        _ecfleet("sim", "--config", str(path)),
+        capture_output=True,
+        text=True,
+        timeout=WAIT,
+        env=_env(),
+    )
     assert result.returncode == 2
-    assert result.stderr.strip() == f"ecfleet: error: {path}: domain.vertices must have at least 3 points, got 2"
+    assert (
+        result.stderr.strip()
+        == f"ecfleet: error: {path}: domain.vertices must have at least 3 points, got 2"
+    )

@@ -73,7 +73,11 @@ def test_default_is_the_100m_paper_example() -> None:
     assert np.allclose(starts, [[50, 45.5], [50, 48.5], [50, 51.5], [50, 54.5]])
     points = np.array([[20.0, 20.0], [50.0, 50.0], [80.0, 20.0]])
     assert np.allclose(cfg.field(points), paper_field()(points / 100.0))
-    assert (cfg.origin.latitude, cfg.origin.longitude, cfg.origin.altitude) == (45.4064, 11.8768, 30.0)
+    assert (cfg.origin.latitude, cfg.origin.longitude, cfg.origin.altitude) == (
+        45.4064,
+        11.8768,
+        30.0,
+    )
     assert cfg.noise_std == 0.5 and cfg.sensor_rate_hz == 5.0 and cfg.gcs_port == 0
     assert (cfg.limits.max_speed, cfg.limits.max_accel, cfg.limits.max_climb) == (10.0, 4.0, 3.0)
     assert (cfg.limits.max_descent, cfg.limits.takeoff_altitude) == (2.0, 2.5)
@@ -90,10 +94,16 @@ def test_mission_file_sections(tmp_path: Path) -> None:
     cfg = load_sim_config(_write(tmp_path, MISSION))
     assert cfg.origin == (45.5, 11.9, 42.0)
     assert [v.port for v in cfg.vehicles] == [15000, 15001, 15002]
-    assert np.allclose([[v.start_north, v.start_east] for v in cfg.vehicles], [[100, 47], [100, 50], [100, 53]])
+    assert np.allclose(
+        [[v.start_north, v.start_east] for v in cfg.vehicles], [[100, 47], [100, 50], [100, 53]]
+    )
     assert np.allclose(cfg.field(np.array([[20.0, 30.0], [150.0, 60.0]])), [20.0, 5.0], atol=1e-3)
     assert (cfg.noise_std, cfg.sensor_rate_hz, cfg.gcs_port) == (0.25, 2.0, 14550)
-    assert (cfg.limits.max_speed, cfg.limits.max_accel, cfg.limits.takeoff_altitude) == (6.0, 3.0, 4.0)
+    assert (cfg.limits.max_speed, cfg.limits.max_accel, cfg.limits.takeoff_altitude) == (
+        6.0,
+        3.0,
+        4.0,
+    )
 
 
 def test_explicit_lists_and_overrides(tmp_path: Path) -> None:
@@ -103,17 +113,25 @@ def test_explicit_lists_and_overrides(tmp_path: Path) -> None:
     )
     cfg = load_sim_config(_write(tmp_path, text))
     assert cfg.vehicles == (
-        VehicleSpec(11, 16000, 1.0, 2.0), VehicleSpec(12, 16010, 3.0, 4.0), VehicleSpec(13, 16020, 5.0, 6.0)
+        VehicleSpec(11, 16000, 1.0, 2.0),
+        VehicleSpec(12, 16010, 3.0, 4.0),
+        VehicleSpec(13, 16020, 5.0, 6.0),
     )
     fewer = load_sim_config(_write(tmp_path, text), n_vehicles=2, base_port=17000, gcs_port=0)
     assert [(v.system_id, v.port) for v in fewer.vehicles] == [(11, 17000), (12, 17001)]
     assert fewer.gcs_port == 0
-    with pytest.raises(ConfigError, match=r"vehicles.ports must have at least 5 entries \(one per vehicle\), got 3"):
+    with pytest.raises(
+        ConfigError, match=r"vehicles.ports must have at least 5 entries \(one per vehicle\), got 3"
+    ):
         load_sim_config(_write(tmp_path, text), n_vehicles=5)
 
 
-def test_absent_truth_uses_paper_field_on_the_domain_and_empty_bumps_disable_it(tmp_path: Path) -> None:
-    cfg = load_sim_config(_write(tmp_path, "[domain]\nvertices = [[0, 0], [50, 0], [50, 50], [0, 50]]\n"))
+def test_absent_truth_uses_paper_field_on_the_domain_and_empty_bumps_disable_it(
+    tmp_path: Path,
+) -> None:
+    cfg = load_sim_config(
+        _write(tmp_path, "[domain]\nvertices = [[0, 0], [50, 0], [50, 50], [0, 50]]\n")
+    )
     assert np.allclose(cfg.field(np.array([[10.0, 10.0]])), paper_field()(np.array([[0.2, 0.2]])))
     assert load_sim_config(_write(tmp_path, "[truth]\nbumps = []\n")).field is None
 
@@ -121,14 +139,23 @@ def test_absent_truth_uses_paper_field_on_the_domain_and_empty_bumps_disable_it(
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("[domain]\nvertices = [[0.0, 0.0], [1.0, 0.0]]", "domain.vertices must have at least 3 points, got 2"),
+        (
+            "[domain]\nvertices = [[0.0, 0.0], [1.0, 0.0]]",
+            "domain.vertices must have at least 3 points, got 2",
+        ),
         ("[origin]\nlatitude = 123.0", "origin.latitude must be a number in [-90, 90], got 123.0"),
         ("[vehicles]\ncount = 0", "vehicles.count must be >= 1, got 0"),
         ("[vehicles]\nsystem_ids = [1, 1, 2, 3]", "vehicles.system_ids entries must be distinct"),
         ("[truth]\nnoise_std = -1.0", "truth.noise_std must be >= 0, got -1.0"),
         ("[sim]\nmax_speed = 0", "sim.max_speed must be > 0, got 0"),
-        ("[[truth.bumps]]\ncentre = [1.0]\namplitude = 1.0\nwidth = 1.0", "truth.bumps[0].centre must be a [north, east] pair"),
-        ("[[truth.bumps]]\ncentre = [1.0, 2.0]\namplitude = 1.0\nwidth = -4.0", "truth.bumps[0].width must be > 0, got -4.0"),
+        (
+            "[[truth.bumps]]\ncentre = [1.0]\namplitude = 1.0\nwidth = 1.0",
+            "truth.bumps[0].centre must be a [north, east] pair",
+        ),
+        (
+            "[[truth.bumps]]\ncentre = [1.0, 2.0]\namplitude = 1.0\nwidth = -4.0",
+            "truth.bumps[0].width must be > 0, got -4.0",
+        ),
         ("[sim\nmax_speed = 1", "file is not valid TOML"),
     ],
 )
@@ -154,7 +181,9 @@ def test_home_is_the_origin_displaced_by_the_spawn() -> None:
     assert (b.longitude - a.longitude) * metres_per_deg_lon == pytest.approx(3.0, rel=1e-2)
 
 
-def test_taken_local_port_raises_port_in_use_and_releases_the_others(rng: np.random.Generator) -> None:
+def test_taken_local_port_raises_port_in_use_and_releases_the_others(
+    rng: np.random.Generator,
+) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
         taken.bind(("127.0.0.1", 0))
         busy = taken.getsockname()[1]
@@ -162,7 +191,13 @@ def test_taken_local_port_raises_port_in_use_and_releases_the_others(rng: np.ran
             probe.bind(("127.0.0.1", 0))
             free = probe.getsockname()[1]
         base = SimConfig.default(n_vehicles=2)
-        cfg = replace(base, vehicles=(replace(base.vehicles[0], local_port=free), replace(base.vehicles[1], local_port=busy)))
+        cfg = replace(
+            base,
+            vehicles=(
+                replace(base.vehicles[0], local_port=free),
+                replace(base.vehicles[1], local_port=busy),
+            ),
+        )
 
         async def main() -> None:
             async with FleetSimulator(cfg, rng=rng):

@@ -48,12 +48,19 @@ def test_mavsdk_flies_one_vehicle_through_offboard(rng: np.random.Generator) -> 
 
     async def main() -> None:
         # Speedup 1: MAVSDK's heartbeat timeout and offboard watchdog run on real time.
-        async with FleetSimulator(cfg, clock=ScaledClock(1.0), rng=rng) as sim, _ground_station() as gcs:
+        async with (
+            FleetSimulator(cfg, clock=ScaledClock(1.0), rng=rng) as sim,
+            _ground_station() as gcs,
+        ):
             await sim.wait_ready()
             await gcs.add_any_connection(f"udpin://127.0.0.1:{port}")
             system = await gcs.first_autopilot(timeout_s=WAIT)
             assert system is not None and await system.get_system_id() == 1
-            telemetry, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+            telemetry, action, offboard = (
+                TelemetryAsync(system),
+                ActionAsync(system),
+                OffboardAsync(system),
+            )
             await _first(telemetry.subscribe_health_all_ok(), bool)
             await action.arm()
             await _first(telemetry.subscribe_armed(), bool)
@@ -66,12 +73,20 @@ def test_mavsdk_flies_one_vehicle_through_offboard(rng: np.random.Generator) -> 
 
             def reached() -> bool:
                 t = sim.truth(1)
-                return math.dist((t.north - spawn.start_north, t.east - spawn.start_east, -t.up), target) < 0.5
+                return (
+                    math.dist(
+                        (t.north - spawn.start_north, t.east - spawn.start_east, -t.up), target
+                    )
+                    < 0.5
+                )
 
             await sim.wait_until(reached)
             assert sim.truth(1).mode == "OFFBOARD"
             ned = await telemetry.position_velocity_ned()
-            assert math.dist((ned.position.north_m, ned.position.east_m, ned.position.down_m), target) < 0.6
+            assert (
+                math.dist((ned.position.north_m, ned.position.east_m, ned.position.down_m), target)
+                < 0.6
+            )
             await offboard.stop()
             await sim.wait_until(lambda: sim.truth(1).mode == "HOLD")
             await action.land()
@@ -87,13 +102,20 @@ def test_mavsdk_sees_three_vehicles_at_once(rng: np.random.Generator) -> None:
     ports = [v.port for v in cfg.vehicles]
 
     async def main() -> None:
-        async with FleetSimulator(cfg, clock=ScaledClock(1.0), rng=rng) as sim, _ground_station() as gcs:
+        async with (
+            FleetSimulator(cfg, clock=ScaledClock(1.0), rng=rng) as sim,
+            _ground_station() as gcs,
+        ):
             await sim.wait_ready()
             for p in ports:
                 await gcs.add_any_connection(f"udpin://127.0.0.1:{p}")
 
             async def ids() -> set[int]:
-                return {await s.get_system_id() for s in await gcs.get_systems() if await s.has_autopilot()}
+                return {
+                    await s.get_system_id()
+                    for s in await gcs.get_systems()
+                    if await s.has_autopilot()
+                }
 
             async with asyncio.timeout(WAIT):
                 # MAVSDK signals new systems, not when their autopilot component is known: poll.
@@ -111,7 +133,9 @@ def test_mavsdk_sees_three_vehicles_at_once(rng: np.random.Generator) -> None:
             await params.set_param_int("COM_OBL_RC_ACT", 4)
             assert sim.vehicle(3).params["COM_OBL_RC_ACT"] == 4
             for sysid, system in systems.items():
-                home = await _first(TelemetryAsync(system).subscribe_home(), lambda h: math.isfinite(h.latitude_deg))
+                home = await _first(
+                    TelemetryAsync(system).subscribe_home(), lambda h: math.isfinite(h.latitude_deg)
+                )
                 expected = sim.home(sysid)
                 assert abs(home.latitude_deg - expected.latitude) < 1e-6
                 assert abs(home.longitude_deg - expected.longitude) < 1e-6

@@ -13,7 +13,9 @@ DT = 0.02
 TOL = 1e-9
 
 
-def _fly(state: KinematicState, command: KinematicCommand, limits: Limits, seconds: float) -> list[KinematicState]:
+def _fly(
+    state: KinematicState, command: KinematicCommand, limits: Limits, seconds: float
+) -> list[KinematicState]:
     states = [state]
     for _ in range(int(round(seconds / DT))):
         states.append(step(states[-1], command, DT, limits))
@@ -41,7 +43,9 @@ def _assert_within_limits(states: list[KinematicState], limits: Limits) -> None:
 
 
 @pytest.mark.parametrize("trial", range(6))
-def test_position_tracking_converges_without_overshoot(rng: np.random.Generator, trial: int) -> None:
+def test_position_tracking_converges_without_overshoot(
+    rng: np.random.Generator, trial: int
+) -> None:
     limits = _random_limits(rng)
     start = KinematicState(*rng.uniform(-20, 20, 2), -float(rng.uniform(2, 10)), on_ground=False)
     target = np.array([*rng.uniform(-60, 60, 2), -rng.uniform(1, 20)])
@@ -86,11 +90,15 @@ def test_hold_at_stopping_point_does_not_turn_back(rng: np.random.Generator) -> 
     limits = Limits()
     speed = float(rng.uniform(1.0, limits.max_speed))
     heading = float(rng.uniform(0, 2 * math.pi))
-    moving = KinematicState(0.0, 0.0, -10.0, speed * math.cos(heading), speed * math.sin(heading), 0.0, on_ground=False)
+    moving = KinematicState(
+        0.0, 0.0, -10.0, speed * math.cos(heading), speed * math.sin(heading), 0.0, on_ground=False
+    )
     stop = stopping_point(moving, limits)
     states = _fly(moving, KinematicCommand("position", *stop), limits, 60.0)
     _assert_within_limits(states, limits)
-    along = np.array([[s.north, s.east] for s in states]) @ np.array([math.cos(heading), math.sin(heading)])
+    along = np.array([[s.north, s.east] for s in states]) @ np.array(
+        [math.cos(heading), math.sin(heading)]
+    )
     assert np.all(np.diff(along) >= -1e-9)  # monotone progress along the initial heading
     assert np.allclose([states[-1].north, states[-1].east], stop[:2], atol=1e-3)
 
@@ -109,7 +117,9 @@ def test_idle_on_ground_is_a_fixed_point_and_idle_in_air_falls() -> None:
     limits = Limits()
     parked = KinematicState(3.0, 4.0, 0.0)
     assert step(parked, KinematicCommand("idle"), DT, limits) == parked
-    states = _fly(KinematicState(down=-20.0, on_ground=False), KinematicCommand("idle"), limits, 5.0)
+    states = _fly(
+        KinematicState(down=-20.0, on_ground=False), KinematicCommand("idle"), limits, 5.0
+    )
     assert states[-1].on_ground and states[-1].down == 0.0
 
 

@@ -31,7 +31,9 @@ class Peer:
     """A pymavlink udpin client polled from the event loop (never blocking it)."""
 
     def __init__(self, port: int) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
+        )
         self.seen: list[mavlink.MAVLink_message] = []
 
     def close(self) -> None:
@@ -42,7 +44,9 @@ class Peer:
             if msg.get_type() != "BAD_DATA":
                 self.seen.append(msg)
 
-    async def wait_for(self, pred: Callable[[mavlink.MAVLink_message], bool], timeout: float = WAIT) -> mavlink.MAVLink_message:
+    async def wait_for(
+        self, pred: Callable[[mavlink.MAVLink_message], bool], timeout: float = WAIT
+    ) -> mavlink.MAVLink_message:
         """First message (from now on) satisfying ``pred``."""
         start = len(self.seen)
         async with asyncio.timeout(timeout):
@@ -58,7 +62,9 @@ class Peer:
         p = [*params, *([math.nan] * (7 - len(params)))]
         self.conn.mav.command_long_send(sysid, 1, cmd, 0, *p)
         return await self.wait_for(
-            lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd and m.get_srcSystem() == sysid
+            lambda m: (
+                m.get_type() == "COMMAND_ACK" and m.command == cmd and m.get_srcSystem() == sysid
+            )
         )
 
     def setpoint(self, sysid: int, n: float, e: float, d: float) -> None:
@@ -67,7 +73,9 @@ class Peer:
         )
 
 
-def _heartbeat_from(sysid: int, mode: str | None = None, armed: bool | None = None) -> Callable[[object], bool]:
+def _heartbeat_from(
+    sysid: int, mode: str | None = None, armed: bool | None = None
+) -> Callable[[object], bool]:
     def pred(m: mavlink.MAVLink_message) -> bool:
         if m.get_type() != "HEARTBEAT" or m.get_srcSystem() != sysid:
             return False
@@ -78,7 +86,12 @@ def _heartbeat_from(sysid: int, mode: str | None = None, armed: bool | None = No
     return pred
 
 
-async def _stream(peer: Peer | dict[int, Peer], clock: ScaledClock, targets: dict[int, tuple[float, float, float]], seconds: float) -> None:
+async def _stream(
+    peer: Peer | dict[int, Peer],
+    clock: ScaledClock,
+    targets: dict[int, tuple[float, float, float]],
+    seconds: float,
+) -> None:
     """Send each vehicle its setpoint at 10 Hz sim time for ``seconds`` of sim time (one peer or one per vehicle)."""
     peers = peer if isinstance(peer, dict) else dict.fromkeys(targets, peer)
     end = clock.now() + seconds
@@ -95,7 +108,9 @@ async def _takeoff(peer: Peer, sysid: int) -> None:
     await peer.wait_for(_heartbeat_from(sysid, mode="HOLD", armed=True))
 
 
-def test_pymavlink_sees_every_vehicle_on_a_shared_port_and_gets_acks(rng: np.random.Generator) -> None:
+def test_pymavlink_sees_every_vehicle_on_a_shared_port_and_gets_acks(
+    rng: np.random.Generator,
+) -> None:
     port = free_port()
     base = SimConfig.default(n_vehicles=3, base_port=port)
     cfg = replace(base, vehicles=tuple(replace(v, port=port) for v in base.vehicles))
@@ -107,17 +122,27 @@ def test_pymavlink_sees_every_vehicle_on_a_shared_port_and_gets_acks(rng: np.ran
                 await sim.wait_ready()
                 for kind in ("HEARTBEAT", "LOCAL_POSITION_NED", "NAMED_VALUE_FLOAT"):
                     for sysid in (1, 2, 3):
-                        await peer.wait_for(lambda m, k=kind, s=sysid: m.get_type() == k and m.get_srcSystem() == s)
+                        await peer.wait_for(
+                            lambda m, k=kind, s=sysid: m.get_type() == k and m.get_srcSystem() == s
+                        )
                 for sysid in (1, 2, 3):
                     ack = await peer.command(sysid, 31999)  # unknown command
                     assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
-                    assert (ack.target_system, ack.target_component, ack.get_srcComponent()) == (255, 190, 1)
+                    assert (ack.target_system, ack.target_component, ack.get_srcComponent()) == (
+                        255,
+                        190,
+                        1,
+                    )
                 # Readings carry the LOCAL_POSITION_NED clock and nothing about where they were taken.
                 for sysid in (1, 2, 3):
                     mine = [m for m in peer.seen if m.get_srcSystem() == sysid]
                     field = [m for m in mine if m.get_type() == "NAMED_VALUE_FLOAT"]
                     local = [m.time_boot_ms for m in mine if m.get_type() == "LOCAL_POSITION_NED"]
-                    assert {m.name for m in field} == {"FIELD"} and field[0].get_fieldnames() == ["time_boot_ms", "name", "value"]
+                    assert {m.name for m in field} == {"FIELD"} and field[0].get_fieldnames() == [
+                        "time_boot_ms",
+                        "name",
+                        "value",
+                    ]
                     assert min(local) <= field[-1].time_boot_ms <= max(local) + 100
                 ack = await peer.command(2, 400, 1)
                 assert ack.result == mavlink.MAV_RESULT_ACCEPTED
@@ -131,10 +156,14 @@ def test_pymavlink_sees_every_vehicle_on_a_shared_port_and_gets_acks(rng: np.ran
     asyncio.run(main())
 
 
-def test_offboard_refused_without_stream_and_failsafe_on_stream_loss(rng: np.random.Generator) -> None:
+def test_offboard_refused_without_stream_and_failsafe_on_stream_loss(
+    rng: np.random.Generator,
+) -> None:
     port = free_port()
     cfg = SimConfig.default(n_vehicles=1, base_port=port)
-    clock = ScaledClock(2.5)  # the 10 Hz stream then tolerates 0.4 s real stalls before COM_OF_LOSS_T
+    clock = ScaledClock(
+        2.5
+    )  # the 10 Hz stream then tolerates 0.4 s real stalls before COM_OF_LOSS_T
 
     async def main() -> None:
         peer = Peer(port)
@@ -151,9 +180,16 @@ def test_offboard_refused_without_stream_and_failsafe_on_stream_loss(rng: np.ran
                 t = sim.truth(1)
                 spawn = cfg.vehicles[0]
                 assert t.mode == "OFFBOARD"
-                assert math.dist((t.north - spawn.start_north, t.east - spawn.start_east, -t.up), target) < 0.5
+                assert (
+                    math.dist(
+                        (t.north - spawn.start_north, t.east - spawn.start_east, -t.up), target
+                    )
+                    < 0.5
+                )
                 last = clock.now()
-                text = await peer.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "offboard" in m.text.lower())
+                text = await peer.wait_for(
+                    lambda m: m.get_type() == "STATUSTEXT" and "offboard" in m.text.lower()
+                )
                 assert text.severity <= mavlink.MAV_SEVERITY_CRITICAL
                 hb = await peer.wait_for(_heartbeat_from(1, mode="HOLD"))
                 assert hb.system_status == mavlink.MAV_STATE_CRITICAL
@@ -181,17 +217,23 @@ def test_auto_disarm_after_ten_seconds_on_the_ground(rng: np.random.Generator) -
                 await peer.wait_for(_heartbeat_from(1, armed=True))
                 await peer.wait_for(_heartbeat_from(1, armed=False))
                 assert clock.now() - armed_at >= 10.0
-                assert any(m.get_type() == "STATUSTEXT" and "disarm" in m.text.lower() for m in peer.seen)
+                assert any(
+                    m.get_type() == "STATUSTEXT" and "disarm" in m.text.lower() for m in peer.seen
+                )
         finally:
             peer.close()
 
     asyncio.run(main())
 
 
-def test_spawn_frames_differ_but_map_one_mission_point_consistently(rng: np.random.Generator) -> None:
+def test_spawn_frames_differ_but_map_one_mission_point_consistently(
+    rng: np.random.Generator,
+) -> None:
     port_a, port_b = free_port(), free_port()
     base = SimConfig.default(n_vehicles=2, base_port=port_a)
-    cfg = replace(base, vehicles=(VehicleSpec(1, port_a, 40.0, 45.0), VehicleSpec(2, port_b, 55.0, 60.0)))
+    cfg = replace(
+        base, vehicles=(VehicleSpec(1, port_a, 40.0, 45.0), VehicleSpec(2, port_b, 55.0, 60.0))
+    )
     clock = ScaledClock(2.5)
     point = np.array([50.0, 50.0, -8.0])  # mission frame: north, east, down
     o = cfg.origin
@@ -203,25 +245,39 @@ def test_spawn_frames_differ_but_map_one_mission_point_consistently(rng: np.rand
                 local_targets = {}
                 for sysid, peer in peers.items():
                     await peer.wait_for(_heartbeat_from(sysid))
-                    assert (await peer.command(sysid, 512, 242)).result == mavlink.MAV_RESULT_ACCEPTED
+                    assert (
+                        await peer.command(sysid, 512, 242)
+                    ).result == mavlink.MAV_RESULT_ACCEPTED
                     home = await peer.wait_for(lambda m: m.get_type() == "HOME_POSITION")
                     origin = await peer.wait_for(lambda m: m.get_type() == "GPS_GLOBAL_ORIGIN")
                     assert (origin.latitude, origin.longitude) == (home.latitude, home.longitude)
-                    n, e, _ = pymap3d.geodetic2ned(home.latitude / 1e7, home.longitude / 1e7, home.altitude / 1e3,
-                                                   o.latitude, o.longitude, o.altitude)
+                    n, e, _ = pymap3d.geodetic2ned(
+                        home.latitude / 1e7,
+                        home.longitude / 1e7,
+                        home.altitude / 1e3,
+                        o.latitude,
+                        o.longitude,
+                        o.altitude,
+                    )
                     spec = cfg.vehicles[sysid - 1]
                     assert math.hypot(n - spec.start_north, e - spec.start_east) < 0.05
                     local_targets[sysid] = (point[0] - n, point[1] - e, point[2])
                     await _takeoff(peer, sysid)
                 await _stream(peers, clock, local_targets, 1.0)
                 for sysid, peer in peers.items():
-                    assert (await peer.command(sysid, 176, 129, 6, 0)).result == mavlink.MAV_RESULT_ACCEPTED
+                    assert (
+                        await peer.command(sysid, 176, 129, 6, 0)
+                    ).result == mavlink.MAV_RESULT_ACCEPTED
                 await _stream(peers, clock, local_targets, 8.0)
                 locals_ = {}
                 for sysid, peer in peers.items():
                     t = sim.truth(sysid)
                     assert math.dist((t.north, t.east, -t.up), point) < 0.3
-                    lp = await peer.wait_for(lambda m, s=sysid: m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == s)
+                    lp = await peer.wait_for(
+                        lambda m, s=sysid: (
+                            m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == s
+                        )
+                    )
                     locals_[sysid] = np.array([lp.x, lp.y, lp.z])
                     assert np.allclose(locals_[sysid], local_targets[sysid], atol=0.3)
                 spawn_gap = np.array([15.0, 15.0, 0.0])
@@ -235,7 +291,9 @@ def test_spawn_frames_differ_but_map_one_mission_point_consistently(rng: np.rand
 
 def test_gcs_link_and_replies_to_any_peer_and_kill(rng: np.random.Generator) -> None:
     port, gcs_port = free_port(), free_port()
-    cfg = replace(SimConfig.default(n_vehicles=2, base_port=port), gcs_port=gcs_port, host="localhost")
+    cfg = replace(
+        SimConfig.default(n_vehicles=2, base_port=port), gcs_port=gcs_port, host="localhost"
+    )
     cfg = replace(cfg, vehicles=tuple(replace(v, port=port) for v in cfg.vehicles))
 
     async def main() -> None:
@@ -247,13 +305,18 @@ def test_gcs_link_and_replies_to_any_peer_and_kill(rng: np.random.Generator) -> 
                         await p.wait_for(_heartbeat_from(sysid))
                 # A third client talks to vehicle 2 directly from its own port and gets answers.
                 host, vport = sim.local_address(2)
-                other = mavutil.mavlink_connection(f"udpout:{host}:{vport}", source_system=254, source_component=190)
+                other = mavutil.mavlink_connection(
+                    f"udpout:{host}:{vport}", source_system=254, source_component=190
+                )
                 try:
                     other.mav.command_long_send(2, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
                     async with asyncio.timeout(WAIT):
                         while (ack := other.recv_match(type="COMMAND_ACK", blocking=False)) is None:  # noqa: ASYNC110
                             await asyncio.sleep(0.005)
-                    assert ack.get_srcSystem() == 2 and (ack.target_system, ack.target_component) == (254, 190)
+                    assert ack.get_srcSystem() == 2 and (
+                        ack.target_system,
+                        ack.target_component,
+                    ) == (254, 190)
                     # The ACK went to the asker only, telemetry to it as well from now on.
                     assert not any(m.get_type() == "COMMAND_ACK" for m in peer.seen + gcs.seen)
                     async with asyncio.timeout(WAIT):

@@ -43,9 +43,19 @@ class Bench:
         assert len(acks) == 1 and acks[0].command == cmd
         return acks[0]
 
-    def setpoint(self, n: float, e: float, d: float, frame: int = mavlink.MAV_FRAME_LOCAL_NED, mask: int = POS_MASK) -> None:
-        self.send(mavlink.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, frame, mask, n, e, d, 0, 0, 0, 0, 0, 0, 0.0, 0.0))
+    def setpoint(
+        self,
+        n: float,
+        e: float,
+        d: float,
+        frame: int = mavlink.MAV_FRAME_LOCAL_NED,
+        mask: int = POS_MASK,
+    ) -> None:
+        self.send(
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, frame, mask, n, e, d, 0, 0, 0, 0, 0, 0, 0.0, 0.0
+            )
+        )
 
     def advance(self, seconds: float, stream: tuple[float, float, float] | None = None) -> None:
         """Tick at 50 Hz for ``seconds``; stream a setpoint at 10 Hz if given."""
@@ -124,7 +134,9 @@ def test_offboard_loss_fails_safe_to_hold_after_com_of_loss_t() -> None:
     assert b.v.mode == "HOLD" and b.v.failsafe
     assert any("offboard" in t.lower() for t in b.texts())
     hb = b.of_type("HEARTBEAT")[-1]
-    assert px4.mode_name(hb.custom_mode) == "HOLD" and hb.system_status == mavlink.MAV_STATE_CRITICAL
+    assert (
+        px4.mode_name(hb.custom_mode) == "HOLD" and hb.system_status == mavlink.MAV_STATE_CRITICAL
+    )
     b.advance(3.0)  # holds where it was
     assert np.allclose([b.v.state.north, b.v.state.east, b.v.state.down], target, atol=0.3)
 
@@ -153,7 +165,10 @@ def test_land_touches_down_and_disarms_after_com_disarm_land() -> None:
     assert b.command(21).result == mavlink.MAV_RESULT_ACCEPTED
     while not b.v.state.on_ground:
         b.advance(PHYSICS_DT)
-        assert b.v.landed_state() in (mavlink.MAV_LANDED_STATE_LANDING, mavlink.MAV_LANDED_STATE_ON_GROUND)
+        assert b.v.landed_state() in (
+            mavlink.MAV_LANDED_STATE_LANDING,
+            mavlink.MAV_LANDED_STATE_ON_GROUND,
+        )
     b.advance(1.8)
     assert b.v.armed
     b.advance(0.4)
@@ -163,7 +178,9 @@ def test_land_touches_down_and_disarms_after_com_disarm_land() -> None:
 def test_takeoff_requires_arming_and_uses_mis_takeoff_alt() -> None:
     b = Bench()
     assert b.command(22).result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-    set_alt = mavlink.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 6.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    set_alt = mavlink.MAVLink_param_set_message(
+        1, 1, b"MIS_TAKEOFF_ALT", 6.0, mavlink.MAV_PARAM_TYPE_REAL32
+    )
     (value,) = b.send(set_alt)
     assert value.get_type() == "PARAM_VALUE" and value.param_value == pytest.approx(6.0)
     b.fly_to_hold(altitude=6.0)
@@ -188,8 +205,17 @@ def test_params_list_and_bytewise_int_encoding() -> None:
     assert len(values) == values[0].param_count >= 9
     assert sorted(v.param_index for v in values) == list(range(len(values)))
     by_name = {v.param_id: v for v in values}
-    for name in ("MIS_TAKEOFF_ALT", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DL_LOSS_T", "NAV_DLL_ACT",
-                 "COM_DISARM_LAND", "COM_DISARM_PRFLT", "MAV_SYS_ID", "MPC_XY_VEL_MAX"):
+    for name in (
+        "MIS_TAKEOFF_ALT",
+        "COM_OF_LOSS_T",
+        "COM_OBL_RC_ACT",
+        "COM_DL_LOSS_T",
+        "NAV_DLL_ACT",
+        "COM_DISARM_LAND",
+        "COM_DISARM_PRFLT",
+        "MAV_SYS_ID",
+        "MPC_XY_VEL_MAX",
+    ):
         assert name in by_name
     sys_id = by_name["MAV_SYS_ID"]
     assert sys_id.param_type == mavlink.MAV_PARAM_TYPE_INT32
@@ -197,30 +223,52 @@ def test_params_list_and_bytewise_int_encoding() -> None:
     (read,) = b.send(mavlink.MAVLink_param_request_read_message(7, 1, b"COM_OF_LOSS_T", -1))
     assert read.param_id == "COM_OF_LOSS_T" and read.param_value == pytest.approx(1.0)
     encoded = ParamTable.encode(4, mavlink.MAV_PARAM_TYPE_INT32)
-    (echo,) = b.send(mavlink.MAVLink_param_set_message(7, 1, b"COM_OBL_RC_ACT", encoded, mavlink.MAV_PARAM_TYPE_INT32))
+    (echo,) = b.send(
+        mavlink.MAVLink_param_set_message(
+            7, 1, b"COM_OBL_RC_ACT", encoded, mavlink.MAV_PARAM_TYPE_INT32
+        )
+    )
     assert ParamTable.decode(echo.param_value, echo.param_type) == 4
     assert b.v.params["COM_OBL_RC_ACT"] == 4
 
 
 def test_message_interval_and_request_message() -> None:
     b = Bench()
-    assert b.command(511, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 500_000).result == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        b.command(511, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 500_000).result
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     b.advance(5.0)
     assert 9 <= len(b.of_type("LOCAL_POSITION_NED")) <= 11
     assert b.command(511, 9999, 1000).result == mavlink.MAV_RESULT_UNSUPPORTED
     b.out.clear()
-    for msg_id, name in ((148, "AUTOPILOT_VERSION"), (242, "HOME_POSITION"), (49, "GPS_GLOBAL_ORIGIN")):
+    for msg_id, name in (
+        (148, "AUTOPILOT_VERSION"),
+        (242, "HOME_POSITION"),
+        (49, "GPS_GLOBAL_ORIGIN"),
+    ):
         assert b.command(512, msg_id).result == mavlink.MAV_RESULT_ACCEPTED
         assert b.out[-1].get_type() == name
     assert b.command(512, 9999).result == mavlink.MAV_RESULT_UNSUPPORTED
-    assert b.command(520, 1).result == mavlink.MAV_RESULT_ACCEPTED and b.out[-1].get_type() == "AUTOPILOT_VERSION"
-    assert b.command(410).result == mavlink.MAV_RESULT_ACCEPTED and b.out[-1].get_type() == "HOME_POSITION"
+    assert (
+        b.command(520, 1).result == mavlink.MAV_RESULT_ACCEPTED
+        and b.out[-1].get_type() == "AUTOPILOT_VERSION"
+    )
+    assert (
+        b.command(410).result == mavlink.MAV_RESULT_ACCEPTED
+        and b.out[-1].get_type() == "HOME_POSITION"
+    )
 
 
 def test_ping_timesync_and_empty_mission() -> None:
     b = Bench()
     (pong,) = b.send(mavlink.MAVLink_ping_message(123456, 9, 0, 0))
-    assert (pong.time_usec, pong.seq, pong.target_system, pong.target_component) == (123456, 9, 255, 190)
+    assert (pong.time_usec, pong.seq, pong.target_system, pong.target_component) == (
+        123456,
+        9,
+        255,
+        190,
+    )
     (ts,) = b.send(mavlink.MAVLink_timesync_message(0, 777))
     assert ts.ts1 == 777 and ts.tc1 > 0
     (count,) = b.send(mavlink.MAVLink_mission_request_list_message(1, 1, 0))
@@ -230,13 +278,29 @@ def test_ping_timesync_and_empty_mission() -> None:
 def test_telemetry_rates_and_health_bits() -> None:
     b = Bench()
     b.advance(10.0)
-    counts = {name: len(b.of_type(name)) for name in (
-        "HEARTBEAT", "SYS_STATUS", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE",
-        "GPS_RAW_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "SYSTEM_TIME", "EXTENDED_SYS_STATE")}
+    counts = {
+        name: len(b.of_type(name))
+        for name in (
+            "HEARTBEAT",
+            "SYS_STATUS",
+            "LOCAL_POSITION_NED",
+            "GLOBAL_POSITION_INT",
+            "ATTITUDE",
+            "GPS_RAW_INT",
+            "HOME_POSITION",
+            "GPS_GLOBAL_ORIGIN",
+            "SYSTEM_TIME",
+            "EXTENDED_SYS_STATE",
+        )
+    }
     assert counts["HEARTBEAT"] in (10, 11) and counts["SYS_STATUS"] in (10, 11)
     assert 295 <= counts["LOCAL_POSITION_NED"] <= 305
     assert 99 <= counts["GLOBAL_POSITION_INT"] <= 101 and 99 <= counts["ATTITUDE"] <= 101
-    assert counts["HOME_POSITION"] >= 5 and counts["GPS_GLOBAL_ORIGIN"] >= 5 and counts["SYSTEM_TIME"] >= 10
+    assert (
+        counts["HOME_POSITION"] >= 5
+        and counts["GPS_GLOBAL_ORIGIN"] >= 5
+        and counts["SYSTEM_TIME"] >= 10
+    )
     status = b.of_type("SYS_STATUS")[-1]
     needed = mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_PREARM_CHECK | 7
     assert status.onboard_control_sensors_health & needed == needed
@@ -267,11 +331,19 @@ def test_sensor_reads_the_field_at_the_true_position(rng: np.random.Generator) -
 
 def test_command_int_is_handled_like_command_long() -> None:
     b = Bench()
-    msg = mavlink.MAVLink_command_int_message(1, 1, mavlink.MAV_FRAME_GLOBAL, 400, 0, 0, 1.0, 0, 0, 0, 0, 0, 0.0)
+    msg = mavlink.MAVLink_command_int_message(
+        1, 1, mavlink.MAV_FRAME_GLOBAL, 400, 0, 0, 1.0, 0, 0, 0, 0, 0, 0.0
+    )
     (ack, *_) = b.send(msg)
-    assert ack.get_type() == "COMMAND_ACK" and ack.command == 400 and ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        ack.get_type() == "COMMAND_ACK"
+        and ack.command == 400
+        and ack.result == mavlink.MAV_RESULT_ACCEPTED
+    )
     assert b.v.armed
-    (ack, *_) = b.send(mavlink.MAVLink_command_int_message(1, 1, 0, 31999, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+    (ack, *_) = b.send(
+        mavlink.MAVLink_command_int_message(1, 1, 0, 31999, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    )
     assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
 
 
@@ -298,39 +370,67 @@ def test_velocity_setpoints_local_and_body_frame() -> None:
 
 def test_reposition_holds_at_the_geodetic_target() -> None:
     b = Bench()
-    assert b.command(192, -1, 1, 0, NAN, 45.4065, 11.8769, 40.0).result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert (
+        b.command(192, -1, 1, 0, NAN, 45.4065, 11.8769, 40.0).result
+        == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    )
     b.fly_to_hold()
     lat, lon, _ = HOME.to_global(12.0, -7.0, 0.0)
-    assert b.command(192, -1, 1, 0, NAN, lat, lon, HOME.altitude + 6.0).result == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        b.command(192, -1, 1, 0, NAN, lat, lon, HOME.altitude + 6.0).result
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     b.advance(15.0)
     s = b.v.state
     # COMMAND_LONG carries degrees as float32 (~0.5 m resolution); COMMAND_INT is exact below.
-    assert b.v.mode == "HOLD" and (s.north, s.east, s.down) == pytest.approx((12.0, -7.0, -6.0), abs=0.5)
+    assert b.v.mode == "HOLD" and (s.north, s.east, s.down) == pytest.approx(
+        (12.0, -7.0, -6.0), abs=0.5
+    )
     back = HOME.to_local(*HOME.to_global(30.0, 40.0, -5.0))
     assert back == pytest.approx((30.0, 40.0, -5.0), abs=1e-6)
     msg = mavlink.MAVLink_command_int_message(
-        1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 192, 0, 0, -1, 1, 0, NAN,
-        round(HOME.latitude * 1e7), round(HOME.longitude * 1e7), 3.0)
+        1,
+        1,
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        192,
+        0,
+        0,
+        -1,
+        1,
+        0,
+        NAN,
+        round(HOME.latitude * 1e7),
+        round(HOME.longitude * 1e7),
+        3.0,
+    )
     (ack, *_) = b.send(msg)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
     b.advance(15.0)
-    assert (b.v.state.north, b.v.state.east, b.v.state.down) == pytest.approx((0.0, 0.0, -3.0), abs=0.05)
+    assert (b.v.state.north, b.v.state.east, b.v.state.down) == pytest.approx(
+        (0.0, 0.0, -3.0), abs=0.05
+    )
 
 
 def test_data_link_loss_action_when_enabled() -> None:
     b = Bench()
-    gcs_heartbeat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+    gcs_heartbeat = mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+    )
     b.send(gcs_heartbeat)
     b.fly_to_hold()
     b.advance(15.0)  # NAV_DLL_ACT = 0 (default): silence is fine
     assert b.v.mode == "HOLD" and not b.v.failsafe
     rtl = ParamTable.encode(2, mavlink.MAV_PARAM_TYPE_INT32)
-    b.send(mavlink.MAVLink_param_set_message(1, 1, b"NAV_DLL_ACT", rtl, mavlink.MAV_PARAM_TYPE_INT32))
+    b.send(
+        mavlink.MAVLink_param_set_message(1, 1, b"NAV_DLL_ACT", rtl, mavlink.MAV_PARAM_TYPE_INT32)
+    )
     b.send(gcs_heartbeat)
     last = b.now
     while b.v.mode != "RTL":
         b.advance(PHYSICS_DT)
-    assert b.v.params["COM_DL_LOSS_T"] < b.now - last <= b.v.params["COM_DL_LOSS_T"] + 2 * PHYSICS_DT
+    assert (
+        b.v.params["COM_DL_LOSS_T"] < b.now - last <= b.v.params["COM_DL_LOSS_T"] + 2 * PHYSICS_DT
+    )
     assert b.v.failsafe and any("data link lost" in t for t in b.texts())
     b.send(gcs_heartbeat)
     assert any("regained" in t for t in b.texts())

@@ -15,8 +15,17 @@ from ecfleet.missions.config import preset_mission
 from ecfleet.missions.simulate import run_simulation
 
 KEYS = {
-    "iterations_to_phase2", "iterations_total", "measurements", "coverage_cost_ratio", "rmse",
-    "max_variance", "distance_travelled", "final_cost", "best_known_cost", "final_positions", "wall_s",
+    "iterations_to_phase2",
+    "iterations_total",
+    "measurements",
+    "coverage_cost_ratio",
+    "rmse",
+    "max_variance",
+    "distance_travelled",
+    "final_cost",
+    "best_known_cost",
+    "final_positions",
+    "wall_s",
 }
 
 
@@ -32,7 +41,9 @@ def test_paper_reproduction_over_seeds(planner: str, seed: int) -> None:
         r = run_simulation(spec, np.random.default_rng(s), estimator_kind="bounded")
         assert r.iterations_to_phase2 is not None, f"seed {s} never reached phase II"
         assert r.completed, f"seed {s}: phase II did not converge"
-        assert r.coverage_cost_ratio < RATIO_BOUND[planner], f"seed {s}: H/H* = {r.coverage_cost_ratio:.4f}"
+        assert r.coverage_cost_ratio < RATIO_BOUND[planner], (
+            f"seed {s}: H/H* = {r.coverage_cost_ratio:.4f}"
+        )
         assert r.best_known_cost == pytest.approx(0.078321, abs=1e-4)
         assert r.measurements == 8 * r.iterations_total
 
@@ -41,15 +52,35 @@ def test_maxvar_reaches_phase_two_sooner(seed: int) -> None:
     its = {}
     for planner in ("paper", "maxvar"):
         spec = preset_mission("paper", {"planner": {"name": planner}})
-        its[planner] = np.median([
-            run_simulation(spec, np.random.default_rng(s), estimator_kind="bounded").iterations_to_phase2
-            for s in range(seed, seed + 3)
-        ])
+        its[planner] = np.median(
+            [
+                run_simulation(
+                    spec, np.random.default_rng(s), estimator_kind="bounded"
+                ).iterations_to_phase2
+                for s in range(seed, seed + 3)
+            ]
+        )
     assert its["maxvar"] < 0.6 * its["paper"]
 
 
-def test_simulate_json_has_the_documented_keys(capsys: pytest.CaptureFixture[str], seed: int) -> None:
-    assert main(["simulate", "--preset", "paper", "--seed", str(seed), "--estimator", "bounded", "--json"]) == 0
+def test_simulate_json_has_the_documented_keys(
+    capsys: pytest.CaptureFixture[str], seed: int
+) -> None:
+    assert (
+        main(
+            [
+                "simulate",
+                "--preset",
+                "paper",
+                "--seed",
+                str(seed),
+                "--estimator",
+                "bounded",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert set(out) >= KEYS
     assert len(out["final_positions"]) == 8
@@ -72,8 +103,21 @@ def test_custom_config_file(tmp_path: Path, seed: int) -> None:
         "[truth]\nbumps = [{centre = [1.0, 0.6], amplitude = 10.0, width = 0.1}]\n"
     )
     spec_out = subprocess.run(
-        [sys.executable, "-m", "ecfleet.missions.cli", "simulate", "--config", str(path), "--seed", str(seed), "--json"],
-        capture_output=True, text=True, timeout=240, check=False,
+        [
+            sys.executable,
+            "-m",
+            "ecfleet.missions.cli",
+            "simulate",
+            "--config",
+            str(path),
+            "--seed",
+            str(seed),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        check=False,
     )
     assert spec_out.returncode == 0, spec_out.stderr
     out = json.loads(spec_out.stdout)
@@ -86,7 +130,10 @@ def test_bad_config_is_one_line_exit_2(tmp_path: Path) -> None:
     path.write_text("[domain]\nvertices = [[0,0],[1,1]]\n")
     proc = subprocess.run(
         [sys.executable, "-m", "ecfleet.missions.cli", "simulate", "--config", str(path)],
-        capture_output=True, text=True, timeout=60, check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
     assert proc.returncode == 2
     assert proc.stderr.strip().count("\n") == 0

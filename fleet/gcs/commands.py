@@ -29,8 +29,12 @@ def command_name(command: int) -> str:
     return entry.name.removeprefix("MAV_CMD_") if entry is not None else str(command)
 
 
-def command_long(target_system: int, command: int, params: Sequence[float],
-                 target_component: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> Message:
+def command_long(
+    target_system: int,
+    command: int,
+    params: Sequence[float],
+    target_component: int = mavlink.MAV_COMP_ID_AUTOPILOT1,
+) -> Message:
     """A COMMAND_LONG with ``params`` padded to seven with NaN (unused, PX4 convention)."""
     if len(params) > 7:
         raise ProtocolViolation(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
@@ -70,9 +74,16 @@ class CommandSender:
         Receives a :class:`CommandRecord` for every transmission and every matched ACK.
     """
 
-    def __init__(self, clock: ScaledClock, send: SendFn, system_id: int, component_id: int,
-                 timeout: float = 0.5, retries: int = 3,
-                 on_record: Callable[[CommandRecord], None] | None = None) -> None:
+    def __init__(
+        self,
+        clock: ScaledClock,
+        send: SendFn,
+        system_id: int,
+        component_id: int,
+        timeout: float = 0.5,
+        retries: int = 3,
+        on_record: Callable[[CommandRecord], None] | None = None,
+    ) -> None:
         self.clock = clock
         self._send = send
         self.system_id = system_id
@@ -88,14 +99,20 @@ class CommandSender:
         """Feed one COMMAND_ACK; return True if it completed or extended a pending command."""
         if msg.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1:
             return False
-        if msg.target_system not in (0, self.system_id) or msg.target_component not in (0, self.component_id):
+        if msg.target_system not in (0, self.system_id) or msg.target_component not in (
+            0,
+            self.component_id,
+        ):
             return False
         key = (msg.get_srcSystem(), msg.command)
         pending = self._pending.get(key)
         # An ACK's record carries the attempt it answers (0 when nothing was pending).
         attempt = pending.attempt if pending is not None else 0
-        self._on_record(CommandRecord(key[0], now, msg.command, command_name(msg.command), (), attempt,
-                                      int(msg.result)))
+        self._on_record(
+            CommandRecord(
+                key[0], now, msg.command, command_name(msg.command), (), attempt, int(msg.result)
+            )
+        )
         if pending is None or pending.done.done():
             self.unmatched_acks += 1
             return False
@@ -105,8 +122,14 @@ class CommandSender:
             pending.done.set_result(int(msg.result))
         return True
 
-    async def send(self, vehicle: int, command: int, params: Sequence[float],
-                   timeout: float | None = None, retries: int | None = None) -> None:
+    async def send(
+        self,
+        vehicle: int,
+        command: int,
+        params: Sequence[float],
+        timeout: float | None = None,
+        retries: int | None = None,
+    ) -> None:
         """Send a command and wait until it is ACCEPTED.
 
         Raises
@@ -120,8 +143,14 @@ class CommandSender:
         if result != mavlink.MAV_RESULT_ACCEPTED:
             raise CommandRejected(vehicle, command, result, command_name(command))
 
-    async def request(self, vehicle: int, command: int, params: Sequence[float],
-                      timeout: float | None = None, retries: int | None = None) -> int:
+    async def request(
+        self,
+        vehicle: int,
+        command: int,
+        params: Sequence[float],
+        timeout: float | None = None,
+        retries: int | None = None,
+    ) -> int:
         """Send a command and return the final MAV_RESULT of its ACK (raises LinkTimeout)."""
         key = (vehicle, command)
         lock = self._locks.setdefault(key, asyncio.Lock())
@@ -129,22 +158,43 @@ class CommandSender:
             pending = _Pending(asyncio.get_running_loop().create_future())
             self._pending[key] = pending
             try:
-                return await self._attempts(vehicle, command, params, pending,
-                                            self.timeout if timeout is None else timeout,
-                                            self.retries if retries is None else retries)
+                return await self._attempts(
+                    vehicle,
+                    command,
+                    params,
+                    pending,
+                    self.timeout if timeout is None else timeout,
+                    self.retries if retries is None else retries,
+                )
             finally:
                 del self._pending[key]
 
-    async def _attempts(self, vehicle: int, command: int, params: Sequence[float], pending: _Pending,
-                        timeout: float, retries: int) -> int:
+    async def _attempts(
+        self,
+        vehicle: int,
+        command: int,
+        params: Sequence[float],
+        pending: _Pending,
+        timeout: float,
+        retries: int,
+    ) -> int:
         timeout = max(timeout, MIN_REPLY_REAL * self.clock.speedup)
         msg = command_long(vehicle, command, params)
-        record_params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
-                         msg.param7)
+        record_params = (
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            msg.param5,
+            msg.param6,
+            msg.param7,
+        )
         name = command_name(command)
         for attempt in range(1, retries + 2):
             pending.attempt = attempt
-            self._on_record(CommandRecord(vehicle, self.clock.now(), command, name, record_params, attempt))
+            self._on_record(
+                CommandRecord(vehicle, self.clock.now(), command, name, record_params, attempt)
+            )
             self._send(vehicle, msg)
             deadline = self.clock.now() + timeout
             while not pending.done.done():
@@ -153,8 +203,11 @@ class CommandSender:
                     break
                 progress = asyncio.ensure_future(pending.progress.wait())
                 try:
-                    await asyncio.wait({pending.done, progress}, timeout=self.clock.real_seconds(remaining),
-                                       return_when=asyncio.FIRST_COMPLETED)
+                    await asyncio.wait(
+                        {pending.done, progress},
+                        timeout=self.clock.real_seconds(remaining),
+                        return_when=asyncio.FIRST_COMPLETED,
+                    )
                 finally:
                     progress.cancel()
                 if pending.progress.is_set():  # IN_PROGRESS: the vehicle is working on it

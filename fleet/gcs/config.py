@@ -33,8 +33,14 @@ class VehicleEndpoint:
     def __post_init__(self) -> None:
         check_int(self.system_id, "system_id", "VehicleEndpoint", minimum=1)
         if self.system_id > 254:
-            raise ParameterError("system_id", "VehicleEndpoint", "an int in [1, 254]", self.system_id)
-        if isinstance(self.port, bool) or not isinstance(self.port, int) or not 1 <= self.port <= 65535:
+            raise ParameterError(
+                "system_id", "VehicleEndpoint", "an int in [1, 254]", self.system_id
+            )
+        if (
+            isinstance(self.port, bool)
+            or not isinstance(self.port, int)
+            or not 1 <= self.port <= 65535
+        ):
             raise ParameterError("port", "VehicleEndpoint", "an int in [1, 65535]", self.port)
         if not isinstance(self.host, str) or not self.host:
             raise ParameterError("host", "VehicleEndpoint", "a non-empty str", self.host)
@@ -76,7 +82,9 @@ class FleetConfig:
         vehicles = tuple(self.vehicles)
         object.__setattr__(self, "vehicles", vehicles)
         if not vehicles or not all(isinstance(v, VehicleEndpoint) for v in vehicles):
-            raise ParameterError("vehicles", owner, "a non-empty tuple of VehicleEndpoint", self.vehicles)
+            raise ParameterError(
+                "vehicles", owner, "a non-empty tuple of VehicleEndpoint", self.vehicles
+            )
         ids = [v.system_id for v in vehicles]
         if len(set(ids)) != len(ids):
             raise ParameterError("vehicles", owner, "endpoints with distinct system ids", ids)
@@ -189,4 +197,3 @@ class FleetStats:
     def rate_out(self) -> float:
         """Messages per clock second sent, all vehicles."""
         return self.messages_out / self.elapsed if self.elapsed > 0 else 0.0
-

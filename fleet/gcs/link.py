@@ -61,7 +61,9 @@ class Fleet(FleetCommands):
         Receives telemetry, setpoints, commands, events and readings.
     """
 
-    def __init__(self, config: FleetConfig, clock: ScaledClock, observer: FleetObserver | None = None) -> None:
+    def __init__(
+        self, config: FleetConfig, clock: ScaledClock, observer: FleetObserver | None = None
+    ) -> None:
         if not isinstance(config, FleetConfig):
             raise ParameterError("config", "Fleet", "a FleetConfig", config)
         self.config = config
@@ -77,9 +79,15 @@ class Fleet(FleetCommands):
         self._router = Router()
         self._endpoints: list[Endpoint] = []
         self._endpoint_of: dict[int, Endpoint] = {}
-        self._commands = CommandSender(clock, self._send, config.system_id, config.component_id,
-                                       config.command_timeout, config.command_retries,
-                                       on_record=lambda r: self._emit(self.observer.on_command, r))
+        self._commands = CommandSender(
+            clock,
+            self._send,
+            config.system_id,
+            config.component_id,
+            config.command_timeout,
+            config.command_retries,
+            on_record=lambda r: self._emit(self.observer.on_command, r),
+        )
         self._readings: list[Reading] = []
         self._waiters: set[asyncio.Future[None]] = set()
         self._tasks: asyncio.TaskGroup | None = None
@@ -104,8 +112,9 @@ class Fleet(FleetCommands):
         try:
             for (host, port), ids in addresses.items():
                 link = await UdpLink.bind(host, port)
-                endpoint = Endpoint(link, self._router, self.clock, self.config.system_id,
-                                    self.config.component_id)
+                endpoint = Endpoint(
+                    link, self._router, self.clock, self.config.system_id, self.config.component_id
+                )
                 self._endpoints.append(endpoint)
                 self._endpoint_of.update(dict.fromkeys(ids, endpoint))
         except BaseException:
@@ -119,8 +128,12 @@ class Fleet(FleetCommands):
         self._loop_task = self._tasks.create_task(self._stream_loop())
         return self
 
-    async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                        tb: TracebackType | None) -> None:
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         if self._loop_task is not None:
             self._loop_task.cancel()
         self._close_links()  # readers return on ConnectionError
@@ -136,7 +149,9 @@ class Fleet(FleetCommands):
             endpoint.link.close()
 
     # ------------------------------------------------------------- inbound
-    def _state_handler(self, state: VehicleState) -> Callable[[mavlink.MAVLink_message, float], None]:
+    def _state_handler(
+        self, state: VehicleState
+    ) -> Callable[[mavlink.MAVLink_message, float], None]:
         tagger = self._taggers[state.system_id]
 
         def handle(msg: mavlink.MAVLink_message, now: float) -> None:
@@ -150,7 +165,9 @@ class Fleet(FleetCommands):
 
         return handle
 
-    def _reading_handler(self, tagger: ReadingTagger) -> Callable[[mavlink.MAVLink_message, float], None]:
+    def _reading_handler(
+        self, tagger: ReadingTagger
+    ) -> Callable[[mavlink.MAVLink_message, float], None]:
         def handle(msg: mavlink.MAVLink_message, now: float) -> None:
             self._deliver(tagger.add(msg, now))
 
@@ -164,7 +181,9 @@ class Fleet(FleetCommands):
     def _emit(self, method: Callable[..., None], *args: object) -> None:
         try:
             method(*args)
-        except Exception:  # observer code must not break the link: log it with its traceback, count it
+        except (
+            Exception
+        ):  # observer code must not break the link: log it with its traceback, count it
             self.stats.observer_errors += 1
             log.exception("fleet observer %s failed", getattr(method, "__name__", method))
 
@@ -210,10 +229,16 @@ class Fleet(FleetCommands):
         self.stats.loop_stalls += 1
         if now - self._last_stall_event >= STALL_EVENT_INTERVAL:
             self._last_stall_event = now
-            self._emit(self.observer.on_event, FleetEvent(
-                now, "warning", "link_stall",
-                f"fleet link loop stalled for {gap:.2f} s (the event loop was blocked; vehicles "
-                f"fall back from OFFBOARD after 1 s without setpoints)"))
+            self._emit(
+                self.observer.on_event,
+                FleetEvent(
+                    now,
+                    "warning",
+                    "link_stall",
+                    f"fleet link loop stalled for {gap:.2f} s (the event loop was blocked; vehicles "
+                    f"fall back from OFFBOARD after 1 s without setpoints)",
+                ),
+            )
         return True
 
     def _send_setpoints(self, now: float) -> None:
@@ -228,8 +253,9 @@ class Fleet(FleetCommands):
             self._emit(self.observer.on_setpoint, now, due.setpoint, due.late)
 
     def _send_heartbeats(self) -> None:
-        msg = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
-                                                0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+        msg = mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+        )
         for endpoint in self._endpoints:
             self.stats.heartbeats_sent += endpoint.broadcast(msg)
 
@@ -254,7 +280,9 @@ class Fleet(FleetCommands):
         try:
             return self._states[vehicle]
         except KeyError:
-            raise ParameterError("vehicle", "Fleet", f"one of {self.vehicle_ids}", vehicle) from None
+            raise ParameterError(
+                "vehicle", "Fleet", f"one of {self.vehicle_ids}", vehicle
+            ) from None
 
     def telemetry(self, vehicle: int) -> Telemetry | None:
         """Latest snapshot of ``vehicle`` in the mission frame, or None before position and origin are known."""
@@ -273,8 +301,12 @@ class Fleet(FleetCommands):
         """The raw per-vehicle state (mode, armed, landed state, home, origin, history)."""
         return self._state(vehicle)
 
-    def subscribe(self, vehicle: int, msg_type: str | None,
-                  handler: Callable[[mavlink.MAVLink_message, float], None]) -> None:
+    def subscribe(
+        self,
+        vehicle: int,
+        msg_type: str | None,
+        handler: Callable[[mavlink.MAVLink_message, float], None],
+    ) -> None:
         """Tap raw messages: ``handler(msg, now)`` for each ``msg_type`` (None: all) from ``vehicle``.
 
         Handlers run in the reader task after the link's own processing and must not block.
@@ -323,6 +355,7 @@ class Fleet(FleetCommands):
                 raise ParameterError(name, "Setpoint", "a finite float", getattr(setpoint, name))
         transform = state.transform
         if transform is None:
-            raise ProtocolViolation(f"vehicle {setpoint.vehicle}: local origin unknown; "
-                                    "call wait_connected first")
+            raise ProtocolViolation(
+                f"vehicle {setpoint.vehicle}: local origin unknown; call wait_connected first"
+            )
         self._streams.set(setpoint, transform, self.clock.now())

@@ -105,11 +105,16 @@ class ReadingTagger:
             self._pending = keep
             return []
         newest = history.latest[0]
-        ready = [p for p, e in zip(self._pending, expired, strict=True) if e or p.time_boot_ms <= newest]
+        ready = [
+            p for p, e in zip(self._pending, expired, strict=True) if e or p.time_boot_ms <= newest
+        ]
         if not ready:
             return []
-        self._pending = [p for p, e in zip(self._pending, expired, strict=True)
-                         if not (e or p.time_boot_ms <= newest)]
+        self._pending = [
+            p
+            for p, e in zip(self._pending, expired, strict=True)
+            if not (e or p.time_boot_ms <= newest)
+        ]
         return self._tag(ready, transform)
 
     def _tag(self, ready: list[_Pending], transform: LocalTransform) -> list[Reading]:
@@ -128,6 +133,8 @@ class ReadingTagger:
         self.stats.tagged += len(ready)
         vehicle = self.state.system_id
         return [
-            Reading(vehicle, p.value, p.time_boot_ms, p.received, float(n), float(e), float(d), p.name)
+            Reading(
+                vehicle, p.value, p.time_boot_ms, p.received, float(n), float(e), float(d), p.name
+            )
             for p, (n, e, d) in zip(ready, ned.tolist(), strict=True)
         ]

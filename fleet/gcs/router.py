@@ -47,7 +47,9 @@ class Router:
         """Route one message; a failing handler is logged with its traceback and counted."""
         sysid = msg.get_srcSystem()
         self.stats.by_system[sysid] = self.stats.by_system.get(sysid, 0) + 1
-        handlers = self._handlers.get((sysid, msg.get_type()), []) + self._handlers.get((sysid, None), [])
+        handlers = self._handlers.get((sysid, msg.get_type()), []) + self._handlers.get(
+            (sysid, None), []
+        )
         if not handlers:
             self.stats.unrouted += 1
             return
@@ -75,8 +77,9 @@ class Endpoint:
         Our ids, stamped on every message we encode.
     """
 
-    def __init__(self, link: DatagramLink, router: Router, clock: Clock,
-                 system_id: int, component_id: int) -> None:
+    def __init__(
+        self, link: DatagramLink, router: Router, clock: Clock, system_id: int, component_id: int
+    ) -> None:
         self.link = link
         self.router = router
         self.clock = clock

@@ -42,23 +42,30 @@ class FleetCommands:
     vehicle_ids: list[int]
 
     if TYPE_CHECKING:  # provided by Fleet
+
         def _state(self, vehicle: int) -> VehicleState: ...
         def _send(self, vehicle: int, msg: mavlink.MAVLink_message) -> bool: ...
         def set_target(self, setpoint: Setpoint) -> None: ...
         async def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool: ...
 
-    async def _confirm(self, vehicle: int, predicate: Callable[[VehicleState], bool], what: str,
-                       since: float) -> None:
+    async def _confirm(
+        self, vehicle: int, predicate: Callable[[VehicleState], bool], what: str, since: float
+    ) -> None:
         """Wait for a heartbeat newer than ``since`` whose state satisfies ``predicate``."""
         state = self._state(vehicle)
 
         def ok() -> bool:
-            return state.last_heartbeat is not None and state.last_heartbeat >= since and predicate(state)
+            return (
+                state.last_heartbeat is not None
+                and state.last_heartbeat >= since
+                and predicate(state)
+            )
 
         timeout = self.config.heartbeat_timeout
         if not await self.wait_until(ok, timeout):
-            raise LinkTimeout(f"{what} (heartbeat shows mode {state.mode}, armed={state.armed})",
-                              timeout, vehicle)
+            raise LinkTimeout(
+                f"{what} (heartbeat shows mode {state.mode}, armed={state.armed})", timeout, vehicle
+            )
 
     async def wait_connected(self, timeout: float, vehicles: Iterable[int] | None = None) -> None:
         """Pre-flight: wait until every vehicle heartbeats and has position, home and origin.
@@ -82,12 +89,15 @@ class FleetCommands:
                 detail = "; ".join(f"vehicle {v} lacks {', '.join(m)}" for v, m in missing.items())
                 raise LinkTimeout(f"pre-flight state ({detail})", timeout)
             self._request_missing(missing)
-            await self.wait_until(lambda: not any(s.missing() for s in states),
-                                   min(REQUEST_INTERVAL, remaining))
+            await self.wait_until(
+                lambda: not any(s.missing() for s in states), min(REQUEST_INTERVAL, remaining)
+            )
 
     def _request_missing(self, missing: dict[int, list[str]]) -> None:
-        wanted = {"home": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
-                  "origin": mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN}
+        wanted = {
+            "home": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+            "origin": mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+        }
         for v, items in missing.items():
             for item in items:
                 if item in wanted and self._endpoint_of[v].knows(v):
@@ -116,20 +126,24 @@ class FleetCommands:
         """
         state = self._state(vehicle)
         if state.home is None:
-            raise ProtocolViolation(f"vehicle {vehicle}: home position unknown; call wait_connected first")
+            raise ProtocolViolation(
+                f"vehicle {vehicle}: home position unknown; call wait_connected first"
+            )
         amsl = state.home.geodetic.altitude + float(altitude)
         since = self.clock.now()
-        await self._commands.send(vehicle, mavlink.MAV_CMD_NAV_TAKEOFF,
-                                  [math.nan] * 6 + [amsl])
-        await self._confirm(vehicle, lambda s: s.mode in ("TAKEOFF", "HOLD"), "TAKEOFF or HOLD mode", since)
+        await self._commands.send(vehicle, mavlink.MAV_CMD_NAV_TAKEOFF, [math.nan] * 6 + [amsl])
+        await self._confirm(
+            vehicle, lambda s: s.mode in ("TAKEOFF", "HOLD"), "TAKEOFF or HOLD mode", since
+        )
 
     async def _set_mode(self, vehicle: int, mode: str) -> int:
         main, sub = MODES[mode]
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if self._state(vehicle).armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        return await self._commands.request(vehicle, mavlink.MAV_CMD_DO_SET_MODE,
-                                            [float(base), float(main), float(sub)])
+        return await self._commands.request(
+            vehicle, mavlink.MAV_CMD_DO_SET_MODE, [float(base), float(main), float(sub)]
+        )
 
     async def start_offboard(self, setpoint: Setpoint) -> None:
         """Stream ``setpoint`` for at least a second, then switch its vehicle to OFFBOARD.

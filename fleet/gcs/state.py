@@ -61,8 +61,12 @@ class PositionHistory:
         """The newest sample, shape (7,), or None."""
         return self._data[self.n - 1] if self.n else None
 
-    def add(self, time_boot_ms: int, position: tuple[float, float, float],
-            velocity: tuple[float, float, float]) -> bool:
+    def add(
+        self,
+        time_boot_ms: int,
+        position: tuple[float, float, float],
+        velocity: tuple[float, float, float],
+    ) -> bool:
         """Insert one sample; return True if it became the newest."""
         row = (float(time_boot_ms), *position, *velocity)
         if self.n and time_boot_ms < self._data[self.n - 1, 0] - REBOOT_JUMP_MS:
@@ -201,24 +205,43 @@ class VehicleState:
         return handler(self, msg, now) if handler is not None else []
 
     def _on_heartbeat(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
-        if msg.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1 or msg.type == mavlink.MAV_TYPE_GCS:
+        if (
+            msg.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1
+            or msg.type == mavlink.MAV_TYPE_GCS
+        ):
             return []
         events: list[FleetEvent] = []
         self.last_heartbeat = now
         if self.lost:
             self.lost = False
-            events.append(FleetEvent(now, "info", "vehicle_recovered",
-                                     f"vehicle {self.system_id}: heartbeat back", self.system_id))
+            events.append(
+                FleetEvent(
+                    now,
+                    "info",
+                    "vehicle_recovered",
+                    f"vehicle {self.system_id}: heartbeat back",
+                    self.system_id,
+                )
+            )
         self.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         if msg.custom_mode != self.custom_mode:
             old = self.mode
             self.custom_mode = msg.custom_mode
             self.mode = px4.mode_name(msg.custom_mode)
-            events.append(FleetEvent(now, "info", "mode",
-                                     f"vehicle {self.system_id}: mode {old} -> {self.mode}", self.system_id))
+            events.append(
+                FleetEvent(
+                    now,
+                    "info",
+                    "mode",
+                    f"vehicle {self.system_id}: mode {old} -> {self.mode}",
+                    self.system_id,
+                )
+            )
         return events
 
-    def check_link(self, now: float, timeout: float, listening_since: float = -math.inf) -> FleetEvent | None:
+    def check_link(
+        self, now: float, timeout: float, listening_since: float = -math.inf
+    ) -> FleetEvent | None:
         """Mark the vehicle lost once no heartbeat arrived for ``timeout`` seconds.
 
         Silence is counted from the later of the last heartbeat and ``listening_since``
@@ -231,9 +254,13 @@ class VehicleState:
         if silent <= timeout:
             return None
         self.lost = True
-        return FleetEvent(now, "warning", "vehicle_lost",
-                          f"vehicle {self.system_id}: no heartbeat for {now - self.last_heartbeat:.1f} s",
-                          self.system_id)
+        return FleetEvent(
+            now,
+            "warning",
+            "vehicle_lost",
+            f"vehicle {self.system_id}: no heartbeat for {now - self.last_heartbeat:.1f} s",
+            self.system_id,
+        )
 
     def _on_local_position(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
         if self.history.add(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)):
@@ -241,15 +268,20 @@ class VehicleState:
         return []
 
     def _on_home(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
-        home = Home(Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3),
-                    (float(msg.x), float(msg.y), float(msg.z)))
+        home = Home(
+            Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3),
+            (float(msg.x), float(msg.y), float(msg.z)),
+        )
         changed = self.home is not None and home != self.home
         self.home = home
         if self.gps_origin is None:
             self._transform = None
         if changed:
-            return [FleetEvent(now, "info", "home", f"vehicle {self.system_id}: home changed",
-                               self.system_id)]
+            return [
+                FleetEvent(
+                    now, "info", "home", f"vehicle {self.system_id}: home changed", self.system_id
+                )
+            ]
         return []
 
     def _on_origin(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
@@ -270,7 +302,11 @@ class VehicleState:
     def _on_statustext(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
         level = "warning" if msg.severity <= mavlink.MAV_SEVERITY_WARNING else "info"
         text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else str(msg.text)
-        return [FleetEvent(now, level, "statustext", f"vehicle {self.system_id}: {text}", self.system_id)]
+        return [
+            FleetEvent(
+                now, level, "statustext", f"vehicle {self.system_id}: {text}", self.system_id
+            )
+        ]
 
 
 _HANDLERS = {

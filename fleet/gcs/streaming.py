@@ -18,8 +18,9 @@ POSITION_YAW_MASK = 2552
 LATE_PERIODS = 1.5
 
 
-def setpoint_message(time_boot_ms: int, vehicle: int, local: tuple[float, float, float],
-                     yaw: float = 0.0) -> mavlink.MAVLink_message:
+def setpoint_message(
+    time_boot_ms: int, vehicle: int, local: tuple[float, float, float], yaw: float = 0.0
+) -> mavlink.MAVLink_message:
     """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED for ``vehicle``'s autopilot.
 
     Parameters
@@ -35,8 +36,23 @@ def setpoint_message(time_boot_ms: int, vehicle: int, local: tuple[float, float,
     """
     x, y, z = local
     return mavlink.MAVLink_set_position_target_local_ned_message(
-        time_boot_ms & 0xFFFFFFFF, vehicle, mavlink.MAV_COMP_ID_AUTOPILOT1, mavlink.MAV_FRAME_LOCAL_NED,
-        POSITION_YAW_MASK, x, y, z, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw, 0.0)
+        time_boot_ms & 0xFFFFFFFF,
+        vehicle,
+        mavlink.MAV_COMP_ID_AUTOPILOT1,
+        mavlink.MAV_FRAME_LOCAL_NED,
+        POSITION_YAW_MASK,
+        x,
+        y,
+        z,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        yaw,
+        0.0,
+    )
 
 
 @dataclass

@@ -38,24 +38,47 @@ class TelemetryBuilder:
     def _fresh(self, state: VehicleState) -> bool:
         cached = self._cache.get(state.system_id)
         latest = state.history.latest
-        return (cached is not None and latest is not None and cached.time_boot_ms == int(latest[0])
-                and cached.mode == state.mode and cached.armed == state.armed
-                and cached.landed_state == state.landed_state and cached.link_ok == (not state.lost))
+        return (
+            cached is not None
+            and latest is not None
+            and cached.time_boot_ms == int(latest[0])
+            and cached.mode == state.mode
+            and cached.armed == state.armed
+            and cached.landed_state == state.landed_state
+            and cached.link_ok == (not state.lost)
+        )
 
     def _build(self, states: list[VehicleState], now: float) -> list[Telemetry]:
         ready = [s for s in states if s.transform is not None and s.history.n > 0]
         if not ready:
             return []
         latest = np.array([s.history.latest for s in ready])
-        pos = np.array([s.transform.to_mission(row[1:4]) for s, row in zip(ready, latest, strict=True)])
-        vel = np.array([s.transform.velocity_to_mission(row[4:7])
-                        for s, row in zip(ready, latest, strict=True)])
+        pos = np.array(
+            [s.transform.to_mission(row[1:4]) for s, row in zip(ready, latest, strict=True)]
+        )
+        vel = np.array(
+            [
+                s.transform.velocity_to_mission(row[4:7])
+                for s, row in zip(ready, latest, strict=True)
+            ]
+        )
         lat, lon, alt = self.frame.to_geodetic_many(pos)
         out = []
         for i, s in enumerate(ready):
-            t = Telemetry(s.system_id, now, int(latest[i, 0]), *map(float, pos[i]), *map(float, vel[i]),
-                          float(lat[i]), float(lon[i]), float(alt[i]), s.mode, s.armed, s.landed_state,
-                          not s.lost)
+            t = Telemetry(
+                s.system_id,
+                now,
+                int(latest[i, 0]),
+                *map(float, pos[i]),
+                *map(float, vel[i]),
+                float(lat[i]),
+                float(lon[i]),
+                float(alt[i]),
+                s.mode,
+                s.armed,
+                s.landed_state,
+                not s.lost,
+            )
             self._cache[s.system_id] = t
             out.append(t)
         return out

@@ -1,1 +1,1 @@
-"""What the ground station and the simulator share: MAVLink codec, datagram transports, PX4 modes, geodesy, clocks, errors."""
+"""What the ground station and the simulator share: codec, datagram transports, PX4 modes, geodesy, clocks, errors."""

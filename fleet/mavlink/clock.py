@@ -39,7 +39,9 @@ class ScaledClock:
 
     def __init__(self, speedup: float = 1.0) -> None:
         if not speedup > 0:
-            raise ValueError(f"The 'speedup' parameter of ScaledClock must be a float > 0. Got {speedup!r} instead.")
+            raise ValueError(
+                f"The 'speedup' parameter of ScaledClock must be a float > 0. Got {speedup!r} instead."
+            )
         self._speedup = float(speedup)
         self._t0 = time.monotonic()
 

@@ -41,7 +41,10 @@ class Geodetic:
 def _ned_axes(origin: Geodetic) -> NDArray[np.float64]:
     """Columns are the ECEF directions of north, east and down at ``origin``, shape (3, 3)."""
     # pymap3d's vector rotation ECEF -> NED applied to the ECEF unit vectors gives the rows of R^T.
-    rows = [np.asarray(pymap3d.ecef2nedv(*unit, origin.latitude, origin.longitude)) for unit in np.eye(3)]
+    rows = [
+        np.asarray(pymap3d.ecef2nedv(*unit, origin.latitude, origin.longitude))
+        for unit in np.eye(3)
+    ]
     return np.array(rows)
 
 

@@ -99,7 +99,9 @@ class UdpLink(_QueueReceiver):
         self._transport: asyncio.DatagramTransport | None = None
 
     @classmethod
-    async def bind(cls, host: str = "127.0.0.1", port: int = 0, maxsize: int = DEFAULT_QUEUE) -> UdpLink:
+    async def bind(
+        cls, host: str = "127.0.0.1", port: int = 0, maxsize: int = DEFAULT_QUEUE
+    ) -> UdpLink:
         """Bind a UDP socket on ``host:port`` (0 picks a free port).
 
         Raises
@@ -264,8 +266,14 @@ def first_busy_udp_port(host: str, ports: Iterable[int]) -> int | None:
     return None
 
 
-def free_udp_base(count: int, rng: np.random.Generator, host: str = "127.0.0.1",
-                  low: int = 20000, high: int = 60000, attempts: int = 200) -> int:
+def free_udp_base(
+    count: int,
+    rng: np.random.Generator,
+    host: str = "127.0.0.1",
+    low: int = 20000,
+    high: int = 60000,
+    attempts: int = 200,
+) -> int:
     """A base port such that ``base .. base + count - 1`` are all free UDP ports on ``host`` now.
 
     Bases are drawn at random in ``[low, high - count)`` so that parallel users rarely collide.

@@ -123,7 +123,12 @@ class SimConfig:
         if isinstance(n_vehicles, bool) or not isinstance(n_vehicles, int) or n_vehicles < 1:
             raise ParameterError("n_vehicles", "SimConfig.default", "an int >= 1", n_vehicles)
         starts = default_starts(np.asarray(DEFAULT_DOMAIN), n_vehicles)
-        vehicles = _specs(range(1, n_vehicles + 1), [base_port + i for i in range(n_vehicles)], starts, local_base_port)
+        vehicles = _specs(
+            range(1, n_vehicles + 1),
+            [base_port + i for i in range(n_vehicles)],
+            starts,
+            local_base_port,
+        )
         base = {"field": paper_field().scaled(100.0), "host": host, "gcs_port": gcs_port}
         base.update(overrides)
         return cls(vehicles=vehicles, **base)
@@ -157,11 +162,18 @@ class SimConfig:
                 last = vehicles[-1]
                 sid = next(i for i in range(1, 255) if i not in used)
                 used.add(sid)
-                vehicles.append(VehicleSpec(sid, last.port + 1, last.start_north, last.start_east + SPAWN_SPACING))
+                vehicles.append(
+                    VehicleSpec(
+                        sid, last.port + 1, last.start_north, last.start_east + SPAWN_SPACING
+                    )
+                )
         if base_port is not None:
             vehicles = [replace(v, port=base_port + i) for i, v in enumerate(vehicles)]
         if local_base_port is not None:
-            vehicles = [replace(v, local_port=local_base_port + i if local_base_port else 0) for i, v in enumerate(vehicles)]
+            vehicles = [
+                replace(v, local_port=local_base_port + i if local_base_port else 0)
+                for i, v in enumerate(vehicles)
+            ]
         return replace(
             self,
             vehicles=tuple(vehicles),
@@ -170,9 +182,17 @@ class SimConfig:
         )
 
 
-def _specs(ids: Any, ports: list[int], starts: np.ndarray, local_base_port: int = 0) -> tuple[VehicleSpec, ...]:
+def _specs(
+    ids: Any, ports: list[int], starts: np.ndarray, local_base_port: int = 0
+) -> tuple[VehicleSpec, ...]:
     return tuple(
-        VehicleSpec(int(sid), int(port), float(s[0]), float(s[1]), local_base_port + i if local_base_port else 0)
+        VehicleSpec(
+            int(sid),
+            int(port),
+            float(s[0]),
+            float(s[1]),
+            local_base_port + i if local_base_port else 0,
+        )
         for i, (sid, port, s) in enumerate(zip(ids, ports, starts, strict=True))
     )
 
@@ -210,19 +230,25 @@ def _validate(cfg: SimConfig) -> None:
         raise ConfigError(src, "vehicles.count", "must be at least 1, got 0")
     ids = [v.system_id for v in cfg.vehicles]
     if any(not 1 <= i <= 254 for i in ids) or len(set(ids)) != len(ids):
-        raise ConfigError(src, "vehicles.system_ids", f"must be distinct ints in [1, 254], got {ids}")
+        raise ConfigError(
+            src, "vehicles.system_ids", f"must be distinct ints in [1, 254], got {ids}"
+        )
     ports = [v.port for v in cfg.vehicles]
     if any(not 1 <= p <= 65535 for p in ports):
         raise ConfigError(src, "vehicles.ports", f"must be ints in [1, 65535], got {ports}")
     locals_ = [v.local_port for v in cfg.vehicles if v.local_port]
     if any(not 1 <= p <= 65535 for p in locals_) or len(set(locals_)) != len(locals_):
-        raise ConfigError(src, "vehicles.local_ports", f"must be distinct ints in [1, 65535], got {locals_}")
+        raise ConfigError(
+            src, "vehicles.local_ports", f"must be distinct ints in [1, 65535], got {locals_}"
+        )
     if not 0 <= cfg.gcs_port <= 65535:
         raise ConfigError(src, "sim.gcs_port", f"must be an int in [0, 65535], got {cfg.gcs_port}")
     if not (math.isfinite(cfg.noise_std) and cfg.noise_std >= 0):
         raise ConfigError(src, "truth.noise_std", f"must be a float >= 0, got {cfg.noise_std!r}")
     if not (math.isfinite(cfg.sensor_rate_hz) and cfg.sensor_rate_hz > 0):
-        raise ConfigError(src, "truth.sensor_rate_hz", f"must be a float > 0, got {cfg.sensor_rate_hz!r}")
+        raise ConfigError(
+            src, "truth.sensor_rate_hz", f"must be a float > 0, got {cfg.sensor_rate_hz!r}"
+        )
     for name in ("max_speed", "max_accel", "max_climb", "max_descent", "takeoff_altitude"):
         value = getattr(cfg.limits, name)
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -244,8 +270,11 @@ def _load_truth(truth: Table, vertices: np.ndarray) -> GaussianBumps | None:
     for k, bump in enumerate(bumps):
         r = Table(bump, truth.source, f"truth.bumps[{k}]")
         centre = bump.get("centre")
-        if not (isinstance(centre, list) and len(centre) == 2
-                and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in centre)):
+        if not (
+            isinstance(centre, list)
+            and len(centre) == 2
+            and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in centre)
+        ):
             raise r.fail("centre", f"must be a [north, east] pair of numbers, got {short(centre)}")
         centres.append([float(c) for c in centre])
         amplitudes.append(r.number("amplitude"))
@@ -290,16 +319,24 @@ def load_sim_config(
     given = root.table("domain").points("vertices", min_count=3, required=False)
     vertices = np.asarray(DEFAULT_DOMAIN if given is None else given, dtype=np.float64)
     if not Polygon(vertices).is_valid or Polygon(vertices).area <= 0:
-        raise ConfigError(source, "domain.vertices", "must form a simple polygon with positive area")
+        raise ConfigError(
+            source, "domain.vertices", "must form a simple polygon with positive area"
+        )
     v = root.table("vehicles")
     count = n_vehicles if n_vehicles is not None else v.integer("count", 4, minimum=1, maximum=254)
     ports = v.int_list("ports", count, minimum=1, maximum=65535, at_least=True)
     if ports is None:
         first = v.integer("base_port", 14540, minimum=1, maximum=65535 - count)
         ports = [first + i for i in range(count)]
-    ids = v.int_list("system_ids", count, minimum=1, maximum=254, at_least=True) or list(range(1, count + 1))
+    ids = v.int_list("system_ids", count, minimum=1, maximum=254, at_least=True) or list(
+        range(1, count + 1)
+    )
     starts_given = v.points("starts", min_count=count, required=False)
-    starts = default_starts(vertices, count) if starts_given is None else np.asarray(starts_given[:count])
+    starts = (
+        default_starts(vertices, count)
+        if starts_given is None
+        else np.asarray(starts_given[:count])
+    )
     vhost = v.text("host", "127.0.0.1")
     t = root.table("truth")
     s = root.table("sim")
@@ -321,6 +358,13 @@ def load_sim_config(
         gcs_port=s.integer("gcs_port", 0, minimum=0, maximum=65535),
         source=source,
     )
-    if base_port is not None or host is not None or gcs_port is not None or local_base_port is not None:
-        cfg = cfg.with_overrides(base_port=base_port, host=host, gcs_port=gcs_port, local_base_port=local_base_port)
+    if (
+        base_port is not None
+        or host is not None
+        or gcs_port is not None
+        or local_base_port is not None
+    ):
+        cfg = cfg.with_overrides(
+            base_port=base_port, host=host, gcs_port=gcs_port, local_base_port=local_base_port
+        )
     return cfg

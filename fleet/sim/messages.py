@@ -69,7 +69,9 @@ class Geodetic:
         lon = self.longitude + math.degrees(east / r_lon)
         return lat, lon, self.altitude - down
 
-    def to_local(self, latitude: float, longitude: float, altitude: float) -> tuple[float, float, float]:
+    def to_local(
+        self, latitude: float, longitude: float, altitude: float
+    ) -> tuple[float, float, float]:
         """Inverse of :meth:`to_global`: local ``(north, east, down)`` metres of a geodetic point."""
         r_lat, r_lon = self._radii()
         north = math.radians(latitude - self.latitude) * r_lat
@@ -104,7 +106,9 @@ class TelemetryBuilder:
             base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
             base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         elif mode == "POSCTL":
-            base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+            base |= (
+                mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+            )
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         if armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -113,7 +117,12 @@ class TelemetryBuilder:
         else:
             status = mavlink.MAV_STATE_CRITICAL if failsafe else mavlink.MAV_STATE_ACTIVE
         return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, px4.custom_mode_for(mode), status, 3
+            mavlink.MAV_TYPE_QUADROTOR,
+            mavlink.MAV_AUTOPILOT_PX4,
+            base,
+            px4.custom_mode_for(mode),
+            status,
+            3,
         )
 
     @staticmethod
@@ -127,7 +136,9 @@ class TelemetryBuilder:
     @staticmethod
     def extended_sys_state(landed_state: int) -> Message:
         """EXTENDED_SYS_STATE (landed_state drives MAVSDK's in_air)."""
-        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed_state)
+        return mavlink.MAVLink_extended_sys_state_message(
+            mavlink.MAV_VTOL_STATE_UNDEFINED, landed_state
+        )
 
     @staticmethod
     def local_position(time_boot_ms: int, s: KinematicState) -> Message:
@@ -141,8 +152,15 @@ class TelemetryBuilder:
         lat, lon, alt = self.home.to_global(s.north, s.east, s.down)
         heading = round(math.degrees(s.yaw) % 360.0 * 100) % 36000
         return mavlink.MAVLink_global_position_int_message(
-            time_boot_ms, _e7(lat), _e7(lon), round(alt * 1000), round(-s.down * 1000),
-            round(s.v_north * 100), round(s.v_east * 100), round(s.v_down * 100), heading,
+            time_boot_ms,
+            _e7(lat),
+            _e7(lon),
+            round(alt * 1000),
+            round(-s.down * 1000),
+            round(s.v_north * 100),
+            round(s.v_east * 100),
+            round(s.v_down * 100),
+            heading,
         )
 
     @staticmethod
@@ -157,15 +175,33 @@ class TelemetryBuilder:
         vel = round(math.hypot(s.v_north, s.v_east) * 100)
         cog = round(math.degrees(math.atan2(s.v_east, s.v_north)) % 360.0 * 100) % 36000
         return mavlink.MAVLink_gps_raw_int_message(
-            time_usec, mavlink.GPS_FIX_TYPE_3D_FIX, _e7(lat), _e7(lon), round(alt * 1000), 80, 120, vel, cog, 12
+            time_usec,
+            mavlink.GPS_FIX_TYPE_3D_FIX,
+            _e7(lat),
+            _e7(lon),
+            round(alt * 1000),
+            80,
+            120,
+            vel,
+            cog,
+            12,
         )
 
     def home_position(self, time_usec: int) -> Message:
         """HOME_POSITION: home geodetic, local x,y,z = 0 (home is the local origin)."""
         h = self.home
         return mavlink.MAVLink_home_position_message(
-            _e7(h.latitude), _e7(h.longitude), round(h.altitude * 1000), 0.0, 0.0, 0.0,
-            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_usec,
+            _e7(h.latitude),
+            _e7(h.longitude),
+            round(h.altitude * 1000),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            time_usec,
         )
 
     def gps_global_origin(self, time_usec: int) -> Message:
@@ -178,8 +214,18 @@ class TelemetryBuilder:
     def autopilot_version(self) -> Message:
         """AUTOPILOT_VERSION with the capabilities MAVSDK and MAVProxy look for."""
         return mavlink.MAVLink_autopilot_version_message(
-            _CAPABILITIES, _FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
-            0x4543464C00000000 + self.system_id, [0] * 18,
+            _CAPABILITIES,
+            _FLIGHT_SW_VERSION,
+            0,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0,
+            0,
+            0x4543464C00000000 + self.system_id,
+            [0] * 18,
         )
 
     @staticmethod
@@ -246,7 +292,11 @@ class ParamTable:
         """PARAM_VALUE of one parameter."""
         t = self._types[name]
         return mavlink.MAVLink_param_value_message(
-            name.encode(), self.encode(self._values[name], t), t, len(self._names), self._names.index(name)
+            name.encode(),
+            self.encode(self._values[name], t),
+            t,
+            len(self._names),
+            self._names.index(name),
         )
 
     def all_messages(self) -> list[Message]:

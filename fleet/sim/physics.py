@@ -115,7 +115,9 @@ def _approach_speed(distance: float, v_max: float, accel: float) -> float:
     return min(v_max, _POSITION_GAIN * distance, math.sqrt(2.0 * brake * distance))
 
 
-def _toward(current: tuple[float, float], target: tuple[float, float], dv_max: float) -> tuple[float, float]:
+def _toward(
+    current: tuple[float, float], target: tuple[float, float], dv_max: float
+) -> tuple[float, float]:
     """Move the 2-vector ``current`` toward ``target`` by at most ``dv_max`` (Euclidean)."""
     dn, de = target[0] - current[0], target[1] - current[1]
     norm = math.hypot(dn, de)
@@ -125,7 +127,9 @@ def _toward(current: tuple[float, float], target: tuple[float, float], dv_max: f
     return current[0] + s * dn, current[1] + s * de
 
 
-def _horizontal_velocity_target(state: KinematicState, command: KinematicCommand, limits: Limits) -> tuple[float, float]:
+def _horizontal_velocity_target(
+    state: KinematicState, command: KinematicCommand, limits: Limits
+) -> tuple[float, float]:
     if command.kind == "velocity":
         vn, ve = command.v_north, command.v_east
         speed = math.hypot(vn, ve)
@@ -140,7 +144,9 @@ def _horizontal_velocity_target(state: KinematicState, command: KinematicCommand
     return speed * dn / d, speed * de / d
 
 
-def _vertical_velocity_target(state: KinematicState, command: KinematicCommand, limits: Limits) -> float:
+def _vertical_velocity_target(
+    state: KinematicState, command: KinematicCommand, limits: Limits
+) -> float:
     if command.kind == "velocity":
         return min(max(command.v_down, -limits.max_climb), limits.max_descent)
     if command.kind == "land":
@@ -180,7 +186,9 @@ def _is_at_rest(state: KinematicState, command: KinematicCommand) -> bool:
     return False
 
 
-def step(state: KinematicState, command: KinematicCommand, dt: float, limits: Limits) -> KinematicState:
+def step(
+    state: KinematicState, command: KinematicCommand, dt: float, limits: Limits
+) -> KinematicState:
     """Advance one vehicle by ``dt`` seconds.
 
     The velocity is steered toward a target velocity with the acceleration capped at
@@ -210,7 +218,8 @@ def step(state: KinematicState, command: KinematicCommand, dt: float, limits: Li
     if command.kind == "idle":
         return _fall(state, dt)
     climbing = command.kind != "land" and (
-        (command.kind == "velocity" and command.v_down < 0) or (command.kind == "position" and command.down < -0.01)
+        (command.kind == "velocity" and command.v_down < 0)
+        or (command.kind == "position" and command.down < -0.01)
     )
     if state.on_ground and not climbing:
         # Resting on the ground: a quadrotor does not slide.
@@ -235,7 +244,9 @@ def step(state: KinematicState, command: KinematicCommand, dt: float, limits: Li
     if down >= 0.0:
         down, vd, on_ground = 0.0, 0.0, True
         vn, ve = 0.0, 0.0
-    return KinematicState(north, east, down, vn, ve, vd, _step_yaw(state.yaw, command.yaw, dt), on_ground)
+    return KinematicState(
+        north, east, down, vn, ve, vd, _step_yaw(state.yaw, command.yaw, dt), on_ground
+    )
 
 
 def _no_pass(before: float, after: float, target: float, v: float) -> tuple[float, float]:

@@ -165,7 +165,9 @@ def _cmd_reposition(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResu
     s = v.state
     lat, lon, alt = v.build.home.to_global(s.north, s.east, s.down)
     n, e, d = v.build.home.to_local(
-        p[4] if math.isfinite(p[4]) else lat, p[5] if math.isfinite(p[5]) else lon, p[6] if math.isfinite(p[6]) else alt
+        p[4] if math.isfinite(p[4]) else lat,
+        p[5] if math.isfinite(p[5]) else lon,
+        p[6] if math.isfinite(p[6]) else alt,
     )
     v.enter_mode("HOLD")
     v.target = (n, e, min(d, -0.5))  # never a target below half a metre above home
@@ -186,12 +188,16 @@ _COMMANDS: dict[int, Callable[[Vehicle, tuple[float, ...], float], CommandResult
 }
 
 
-def _command(v: Vehicle, msg: Message, command: int, params: tuple[float, ...], now: float) -> list[Outgoing]:
+def _command(
+    v: Vehicle, msg: Message, command: int, params: tuple[float, ...], now: float
+) -> list[Outgoing]:
     if not _targets(v, msg.target_system, msg.target_component):
         return []
     handler = _COMMANDS.get(command)
     result, extra = handler(v, params, now) if handler else (_UNSUPPORTED, [])
-    ack = M.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+    ack = M.MAVLink_command_ack_message(
+        command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+    )
     return [(ack, REPLY), *extra]
 
 
@@ -223,8 +229,14 @@ def setpoint_command(v: Vehicle, msg: Message) -> KinematicCommand | None:
     """
     mask, s = msg.type_mask, v.state
     yaw = msg.yaw if not mask & _IGNORE_YAW and math.isfinite(msg.yaw) else math.nan
-    pos = [x if not mask & bit and math.isfinite(x) else None for x, bit in zip((msg.x, msg.y, msg.z), _IGNORE_POS, strict=True)]
-    vel = [x if not mask & bit and math.isfinite(x) else None for x, bit in zip((msg.vx, msg.vy, msg.vz), _IGNORE_VEL, strict=True)]
+    pos = [
+        x if not mask & bit and math.isfinite(x) else None
+        for x, bit in zip((msg.x, msg.y, msg.z), _IGNORE_POS, strict=True)
+    ]
+    vel = [
+        x if not mask & bit and math.isfinite(x) else None
+        for x, bit in zip((msg.vx, msg.vy, msg.vz), _IGNORE_VEL, strict=True)
+    ]
     if msg.coordinate_frame == M.MAV_FRAME_BODY_NED:
         pos = [None, None, None]
         if any(x is not None for x in vel):
@@ -283,7 +295,9 @@ def _on_param_set(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
 def _on_ping(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
     if msg.target_system != 0:
         return []  # a reply to someone's ping, not a request
-    reply = M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())
+    reply = M.MAVLink_ping_message(
+        msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+    )
     return [(reply, REPLY)]
 
 
@@ -297,7 +311,9 @@ def _on_timesync(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
 def _on_mission_request_list(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
     if not _targets(v, msg.target_system, msg.target_component):
         return []
-    count = M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type)
+    count = M.MAVLink_mission_count_message(
+        msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
+    )
     return [(count, REPLY)]
 
 

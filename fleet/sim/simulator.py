@@ -31,7 +31,9 @@ COMPONENT_ID = 1
 def home_of(config: SimConfig, spec: VehicleSpec) -> Geodetic:
     """Geodetic home of a vehicle: the mission origin displaced by its spawn point, at the origin's altitude."""
     o = config.origin
-    lat, lon, _ = pymap3d.ned2geodetic(spec.start_north, spec.start_east, 0.0, o.latitude, o.longitude, o.altitude)
+    lat, lon, _ = pymap3d.ned2geodetic(
+        spec.start_north, spec.start_east, 0.0, o.latitude, o.longitude, o.altitude
+    )
     return Geodetic(float(lat), float(lon), o.altitude)
 
 
@@ -110,7 +112,9 @@ class FleetSimulator:
         self.clock: Clock = clock if clock is not None else ScaledClock(1.0)
         self._rng = rng if rng is not None else np.random.default_rng()
         speedup = self.clock.speedup
-        self.tick_interval = tick_interval if tick_interval is not None else min(0.1, max(0.02, 0.02 * speedup))
+        self.tick_interval = (
+            tick_interval if tick_interval is not None else min(0.1, max(0.02, 0.02 * speedup))
+        )
         self._units: dict[int, _Unit] = {}
         self._tg: asyncio.TaskGroup | None = None
         self._tasks: list[asyncio.Task[None]] = []
@@ -145,9 +149,13 @@ class FleetSimulator:
         cfg = self.config
         # Resolve once, so replies from "localhost" peers match the fixed destination.
         try:
-            infos = await asyncio.get_running_loop().getaddrinfo(cfg.host, None, family=socket.AF_INET)
+            infos = await asyncio.get_running_loop().getaddrinfo(
+                cfg.host, None, family=socket.AF_INET
+            )
         except OSError as exc:
-            raise ConfigError(cfg.source, "vehicles.host", f"cannot be resolved to an IPv4 address ({exc})") from None
+            raise ConfigError(
+                cfg.source, "vehicles.host", f"cannot be resolved to an IPv4 address ({exc})"
+            ) from None
         host = infos[0][4][0]
         now = self.clock.now()
         unix_offset = time.time() - now
@@ -161,8 +169,15 @@ class FleetSimulator:
                     links.append(await UdpLink.bind(host, 0))
                     fixed.append((1, (host, cfg.gcs_port)))
                 vehicle = Vehicle(
-                    spec.system_id, (spec.start_north, spec.start_east), home_of(cfg, spec), cfg.limits, now,
-                    field=cfg.field, noise_std=cfg.noise_std, sensor_rate_hz=cfg.sensor_rate_hz, rng=rng,
+                    spec.system_id,
+                    (spec.start_north, spec.start_east),
+                    home_of(cfg, spec),
+                    cfg.limits,
+                    now,
+                    field=cfg.field,
+                    noise_std=cfg.noise_std,
+                    sensor_rate_hz=cfg.sensor_rate_hz,
+                    rng=rng,
                     unix_offset=unix_offset,
                 )
                 self._units[spec.system_id] = _Unit(vehicle, spec, links, fixed)

@@ -155,8 +155,15 @@ class Vehicle:
         """The true state in the mission frame."""
         s = self.state
         return VehicleTruth(
-            self.start[0] + s.north, self.start[1] + s.east, 0.0 - s.down,
-            s.v_north, s.v_east, 0.0 - s.v_down, self.mode, self.armed, s.on_ground,
+            self.start[0] + s.north,
+            self.start[1] + s.east,
+            0.0 - s.down,
+            s.v_north,
+            s.v_east,
+            0.0 - s.v_down,
+            self.mode,
+            self.armed,
+            s.on_ground,
         )
 
     def landed_state(self) -> int:
@@ -221,7 +228,9 @@ class Vehicle:
 
     def has_offboard_signal(self, now: float) -> bool:
         """True if a valid setpoint arrived within COM_OF_LOSS_T."""
-        return self.offboard is not None and now - self.last_setpoint <= self.params["COM_OF_LOSS_T"]
+        return (
+            self.offboard is not None and now - self.last_setpoint <= self.params["COM_OF_LOSS_T"]
+        )
 
     def apply_params(self) -> None:
         """Refresh the kinematic limits from the MPC_* parameters."""
@@ -291,7 +300,12 @@ class Vehicle:
         """PX4 data-link loss: no GCS HEARTBEAT for COM_DL_LOSS_T -> NAV_DLL_ACT (0 = disabled)."""
         action = int(self.params["NAV_DLL_ACT"])
         heard = math.isfinite(self.last_gcs)
-        if action == 0 or self.gcs_lost or not heard or t - self.last_gcs <= self.params["COM_DL_LOSS_T"]:
+        if (
+            action == 0
+            or self.gcs_lost
+            or not heard
+            or t - self.last_gcs <= self.params["COM_DL_LOSS_T"]
+        ):
             return
         self.gcs_lost = True
         if action in (5, 6):  # terminate / disarm
@@ -309,7 +323,9 @@ class Vehicle:
         mode = {3: "RTL", 4: "LAND"}.get(action, "HOLD")
         self.enter_mode(mode)
         self.failsafe = True
-        self.status(mavlink.MAV_SEVERITY_CRITICAL, f"Failsafe: offboard control lost, {mode.lower()}")
+        self.status(
+            mavlink.MAV_SEVERITY_CRITICAL, f"Failsafe: offboard control lost, {mode.lower()}"
+        )
         self._events.append(self._heartbeat())
 
     def _sample(self) -> Message:
@@ -330,7 +346,9 @@ class Vehicle:
             self._after_step()
             if self.field is not None and self.t >= self.next_sample:
                 out.append(self._sample())
-                self.next_sample = max(self.next_sample + self.sensor_interval, self.t - self.sensor_interval)
+                self.next_sample = max(
+                    self.next_sample + self.sensor_interval, self.t - self.sensor_interval
+                )
         out.extend(self._due_streams(now))
         out.extend(self.drain_events())
         return out
