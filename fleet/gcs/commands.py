@@ -9,13 +9,12 @@ from dataclasses import dataclass, field
 
 from ecfleet.fleet.gcs.records import CommandRecord
 from ecfleet.fleet.mavlink.clock import ScaledClock
-from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.errors import CommandRejected, LinkTimeout, ProtocolViolation
 
 __all__ = ["CommandSender", "command_long", "command_name"]
 
 NAN = math.nan
-Message = mavlink.MAVLink_message
 # Sends one message to one vehicle; returns False if it could not be sent (peer never heard).
 SendFn = Callable[[int, Message], bool]
 # Replies travel in real time (scheduling, network), not in clock time: however fast the clock

@@ -7,14 +7,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from ecfleet.fleet.mavlink.clock import Clock
-from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
+from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message
 from ecfleet.fleet.mavlink.transport import Address, DatagramLink
 
 __all__ = ["Endpoint", "Handler", "Router", "RouterStats"]
 
 log = logging.getLogger(__name__)
 
-Message = mavlink.MAVLink_message
 Handler = Callable[[Message, float], None]
 
 

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["CodecStats", "MavlinkCodec", "mavlink"]
+__all__ = ["CodecStats", "MavlinkCodec", "Message", "mavlink"]
 
-Message = mavlink.MAVLink_message
+# A decoded or to-be-encoded MAVLink message. pymavlink generates one class per message at import
+# time and ships no type information, so fields are read by name: the one alias for them all.
+Message: TypeAlias = Any
 
 
 @dataclass

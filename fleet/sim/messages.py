@@ -7,12 +7,11 @@ import struct
 from dataclasses import dataclass
 
 from ecfleet.fleet.mavlink import px4
-from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.sim.physics import KinematicState, Limits
 
 __all__ = ["Geodetic", "ParamTable", "TelemetryBuilder", "default_params"]
 
-Message = mavlink.MAVLink_message
 
 # WGS84 ellipsoid, for the local tangent-plane conversion around each vehicle's home.
 _WGS84_A = 6378137.0

@@ -7,7 +7,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from ecfleet.fleet.mavlink import px4
-from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.sim.physics import KinematicCommand
 
 if TYPE_CHECKING:
@@ -16,7 +16,6 @@ if TYPE_CHECKING:
 __all__ = ["BROADCAST", "REPLY", "dispatch"]
 
 M = mavlink
-Message = mavlink.MAVLink_message
 REPLY = "reply"  # send to the address the handled message came from
 BROADCAST = "all"  # send to every telemetry destination
 Outgoing = tuple[Message, str]

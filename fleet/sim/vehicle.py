@@ -9,14 +9,13 @@ import numpy as np
 
 from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.validation import ParameterError
-from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.sim.messages import Geodetic, ParamTable, TelemetryBuilder, default_params
 from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
 from ecfleet.fleet.sim.protocol import BROADCAST, REPLY, Outgoing, dispatch
 
 __all__ = ["BROADCAST", "PHYSICS_DT", "REPLY", "Vehicle", "VehicleTruth"]
 
-Message = mavlink.MAVLink_message
 
 PHYSICS_DT = 0.02  # s, 50 Hz physics
 _HOLD_LIKE = {"HOLD", "POSCTL", "READY"}
