@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.logs.records import IterationRecord
 
 READINGS = "/readings"
 SETPOINTS = "/setpoints"
@@ -236,22 +237,22 @@ def _points(vehicles: list[int], xy: Any) -> list[dict[str, Any]]:
     ]
 
 
-def iteration_payload(ns: int, **kw: Any) -> dict[str, Any]:
-    """Payload of ``/ec/iteration`` from the keyword arguments of :meth:`MissionLog.iteration`."""
-    vehicles = [int(v) for v in kw["vehicles"]]
+def iteration_payload(ns: int, record: IterationRecord) -> dict[str, Any]:
+    """Payload of ``/ec/iteration`` for one :class:`~ecfleet.logs.records.IterationRecord`."""
+    vehicles = [int(v) for v in record.vehicles]
     return {
         "timestamp": stamp(ns),
-        "k": int(kw["k"]),
-        "phase": int(kw["phase"]),
-        "a": float(kw["a"]),
-        "max_variance": float(kw["max_variance"]),
-        "mean_variance": float(kw["mean_variance"]),
-        "min_variance": float(kw["min_variance"]),
-        "estimated_cost": _num(kw["estimated_cost"]),
+        "k": int(record.k),
+        "phase": int(record.phase),
+        "a": float(record.a),
+        "max_variance": float(record.max_variance),
+        "mean_variance": float(record.mean_variance),
+        "min_variance": float(record.min_variance),
+        "estimated_cost": _num(record.estimated_cost),
         "vehicles": vehicles,
-        "positions": _points(vehicles, kw["positions"]),
-        "targets": _points(vehicles, kw["targets"]),
-        "measurements": int(kw["measurements"]),
+        "positions": _points(vehicles, record.positions),
+        "targets": _points(vehicles, record.targets),
+        "measurements": int(record.measurements),
     }
 
 

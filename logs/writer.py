@@ -18,6 +18,7 @@ from mcap.writer import CompressionType, Writer
 from ecfleet.coverage.validation import ParameterError, check_int, check_positive
 from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 from ecfleet.logs import topics as tp
+from ecfleet.logs.records import IterationRecord
 from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
 
 LOG_FORMAT = "ecfleet-mission-log"
@@ -216,32 +217,9 @@ class MissionLog:
         """
         self._put(("measurement", time, k, vehicle, np.array(point, dtype=np.float64), value))
 
-    def iteration(self, time: float, **kw: Any) -> None:
-        """Log one EC iteration (``/ec/iteration``).
-
-        Keyword arguments: ``k, phase, a, max_variance, mean_variance, min_variance,
-        estimated_cost, vehicles`` (list of N ids), ``positions, targets`` (arrays (N, 2)
-        [north, east] m) and ``measurements`` (count used so far).
-        """
-        missing = {
-            "k",
-            "phase",
-            "a",
-            "max_variance",
-            "mean_variance",
-            "min_variance",
-            "estimated_cost",
-            "vehicles",
-            "positions",
-            "targets",
-            "measurements",
-        } - kw.keys()
-        if missing:
-            raise TypeError(f"MissionLog.iteration() missing keyword arguments: {sorted(missing)}")
-        kw["positions"] = np.array(kw["positions"], dtype=np.float64)
-        kw["targets"] = np.array(kw["targets"], dtype=np.float64)
-        kw["vehicles"] = list(kw["vehicles"])
-        self._put(("iteration", time, kw))
+    def iteration(self, time: float, record: IterationRecord) -> None:
+        """Log one EC iteration (``/ec/iteration``) at controller time ``time``, s."""
+        self._put(("iteration", time, record))
 
     def estimate(self, time: float, k: int, grid: Any, mean: Any, variance: Any) -> None:
         """Log the posterior on ``grid`` at iteration ``k`` (``/ec/estimate``, foxglove.Grid).
@@ -348,7 +326,7 @@ class MissionLog:
         elif kind == "measurement":
             self._emit(tp.MEASUREMENTS, tp.measurement_payload(*item[2:], ns), ns)
         elif kind == "iteration":
-            self._emit(tp.ITERATION, tp.iteration_payload(ns, **item[2]), ns)
+            self._emit(tp.ITERATION, tp.iteration_payload(ns, item[2]), ns)
         elif kind == "estimate":
             self._emit(tp.ESTIMATE, tp.grid_payload(*item[2:], ns), ns)
         elif kind == "partition":

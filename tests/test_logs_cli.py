@@ -15,6 +15,7 @@ import shapely
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.fleet.gcs.records import FleetEvent, Reading, Telemetry
+from ecfleet.logs.records import IterationRecord
 from ecfleet.logs.writer import MissionLog
 
 LAM, WIDTH, NOISE, STEP = 1.0, 200.0, 0.25, 10.0
@@ -118,17 +119,20 @@ def _synthetic_log(path: Path, rng: np.random.Generator) -> None:
             mean, var = _posterior(np.array(xs), np.array(ys), grid.points)
             log.iteration(
                 t,
-                k=k,
-                phase=1 if k < 6 else 2,
-                a=1.0 / k,
-                max_variance=var.max(),
-                mean_variance=var.mean(),
-                min_variance=var.min(),
-                estimated_cost=10.0 / k,
-                vehicles=vehicles,
-                positions=pos,
-                targets=pos,
-                measurements=len(xs),
+                IterationRecord(
+                    k=k,
+                    phase=1 if k < 6 else 2,
+                    complete=False,
+                    a=1.0 / k,
+                    max_variance=float(var.max()),
+                    mean_variance=float(var.mean()),
+                    min_variance=float(var.min()),
+                    estimated_cost=10.0 / k,
+                    vehicles=tuple(vehicles),
+                    positions=pos,
+                    targets=pos,
+                    measurements=len(xs),
+                ),
             )
             log.estimate(t, k, grid, mean, var)
             cells = [

@@ -17,6 +17,7 @@ from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.validation import ParameterError
 from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 from ecfleet.logs import topics as tp
+from ecfleet.logs.records import IterationRecord
 from ecfleet.logs.schemas import validate
 from ecfleet.logs.writer import MissionLog
 
@@ -75,17 +76,20 @@ def _write_all(path: Path, rng: np.random.Generator, grid: QuadratureGrid) -> di
         log.measurement(1.0, 1, 2, np.array([5.0, 6.0]), 2.5)
         log.iteration(
             1.0,
-            k=1,
-            phase=1,
-            a=0.8,
-            max_variance=1.0,
-            mean_variance=0.5,
-            min_variance=0.1,
-            estimated_cost=math.nan,
-            vehicles=[1, 2],
-            positions=[[1, 2], [3, 4]],
-            targets=[[5, 6], [7, 8]],
-            measurements=2,
+            IterationRecord(
+                k=1,
+                phase=1,
+                complete=False,
+                a=0.8,
+                max_variance=1.0,
+                mean_variance=0.5,
+                min_variance=0.1,
+                estimated_cost=math.nan,
+                vehicles=(1, 2),
+                positions=np.array([[1.0, 2.0], [3.0, 4.0]]),
+                targets=np.array([[5.0, 6.0], [7.0, 8.0]]),
+                measurements=2,
+            ),
         )
         log.estimate(1.0, 1, grid, mean, var)
         log.partition(1.0, 1, [1, 2], cells)
