@@ -155,9 +155,23 @@ async def _fly_eight(seed: int) -> dict:
                 v: (fleet.state(v).armed, fleet.state(v).landed_state, sim.truth(v)) for v in ids
             }
             recorder.cancel()
+        ports = {v.port for v in cfg.vehicles} | {sim.local_address(v)[1] for v in sim.vehicle_ids}
+        result["kernel_drops"] = kernel_drops(ports)
         result["readings"] = fleet.drain_readings()
         result["stats"] = fleet.stats
     return result
+
+
+def kernel_drops(ports: set[int]) -> int:
+    """Datagrams the kernel dropped on full receive queues of the loopback UDP sockets on ``ports``."""
+    total = 0
+    with open("/proc/net/udp") as f:
+        next(f)
+        for line in f:
+            fields = line.split()
+            if int(fields[1].split(":")[1], 16) in ports:
+                total += int(fields[-1])
+    return total
 
 
 def _distance(t, sp: Setpoint) -> float:
@@ -182,6 +196,7 @@ def test_eight_vehicles_reach_distinct_targets_and_land(flight: dict) -> None:
     assert flight["streamed_after_land"] == 0  # land stops the offboard stream
     stats = flight["stats"]
     assert stats.setpoints_sent > 0 and stats.bad_frames == 0 and stats.observer_errors == 0
+    assert flight["kernel_drops"] == 0  # every socket drains its kernel queue on each wake-up
     kinds = {e.kind for e in flight["observer"].events}
     assert {"mode", "statustext"} <= kinds and "vehicle_lost" not in kinds
 

@@ -70,3 +70,27 @@ class PortInUse(FleetError):
         super().__init__(
             f"UDP port {host}:{port} is already in use; stop the other process or choose another base port"
         )
+
+
+class HostUnavailable(FleetError):
+    """A host to bind does not resolve or is not an address of this machine.
+
+    Attributes
+    ----------
+    host : str
+        The host as configured.
+    problem : str
+        What is wrong with it.
+    field : str
+        The configuration field that named it.
+    """
+
+    exit_code = 2
+
+    def __init__(self, host: str, problem: str, field: str = "host") -> None:
+        self.host = host
+        self.problem = problem
+        self.field = field
+        super().__init__(
+            f"{field} {host!r} {problem}; use an address of this machine such as 127.0.0.1"
+        )

@@ -5,17 +5,21 @@ from __future__ import annotations
 import asyncio
 import errno
 import socket
-from collections.abc import Iterable
+from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
-from ecfleet.fleet.mavlink.errors import PortInUse
+from ecfleet.fleet.mavlink.errors import HostUnavailable, PortInUse
 
 Address = tuple[str, int]
 
 DEFAULT_QUEUE = 4096
+# Datagrams read per readiness event, and the kernel receive queue asked for (bytes).
+READ_BATCH = 512
+RECEIVE_BUFFER = 4 * 1024 * 1024
+MAX_DATAGRAM = 65535
 
 
 class DatagramLink(Protocol):
@@ -37,6 +41,10 @@ class DatagramLink(Protocol):
     def local_address(self) -> Address:
         """The address this endpoint is bound to."""
         ...
+
+
+# Opens one datagram link bound to (host, port); port 0 picks a free one. UdpLink.bind is one.
+LinkFactory = Callable[[str, int], Awaitable["DatagramLink"]]
 
 
 @dataclass
@@ -89,14 +97,22 @@ class _QueueReceiver:
 
 
 class UdpLink(_QueueReceiver):
-    """An asyncio UDP socket with a bounded receive queue.
+    """A non-blocking UDP socket read by the event loop, with a bounded receive queue.
 
-    Create it with :meth:`bind` inside a running event loop.
+    Create it with :meth:`bind` inside a running event loop. Every readiness
+    event drains up to :data:`READ_BATCH` datagrams from the kernel (asyncio's
+    own datagram transport reads one per event, which lets the kernel queue
+    overflow under load), and the socket asks for a :data:`RECEIVE_BUFFER`
+    kernel queue (capped by ``net.core.rmem_max``).
     """
 
-    def __init__(self, maxsize: int = DEFAULT_QUEUE) -> None:
+    def __init__(self, sock: socket.socket, maxsize: int = DEFAULT_QUEUE) -> None:
         super().__init__(maxsize)
-        self._transport: asyncio.DatagramTransport | None = None
+        self._sock = sock
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(sock.fileno(), self._read_ready)
+        host, port = sock.getsockname()[:2]
+        self._address: Address = (host, port)
 
     @classmethod
     async def bind(
@@ -108,53 +124,70 @@ class UdpLink(_QueueReceiver):
         ------
         PortInUse
             If the port is already bound by another socket.
+        HostUnavailable
+            If ``host`` does not resolve, or is not an address of this machine.
         """
-        link = cls(maxsize)
         loop = asyncio.get_running_loop()
         try:
-            transport, _ = await loop.create_datagram_endpoint(
-                lambda: _UdpProtocol(link), local_addr=(host, port)
+            infos = await loop.getaddrinfo(
+                host, port, type=socket.SOCK_DGRAM, flags=socket.AI_PASSIVE
             )
+        except socket.gaierror as exc:
+            raise HostUnavailable(host, f"does not resolve ({exc.strerror})") from None
+        # IPv4 first, as the simulator resolves its peers in IPv4.
+        infos.sort(key=lambda info: info[0] != socket.AF_INET)
+        family, kind, proto, _, address = infos[0]
+        sock = socket.socket(family, kind, proto)
+        try:
+            sock.setblocking(False)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+            sock.bind(address)
         except OSError as exc:
+            sock.close()
             if exc.errno == errno.EADDRINUSE:
                 raise PortInUse(host, port) from None
+            if exc.errno == errno.EADDRNOTAVAIL:
+                raise HostUnavailable(host, "is not an address of this machine") from None
             raise
-        link._transport = transport  # type: ignore[assignment]
-        return link
+        return cls(sock, maxsize)
 
     @property
     def local_address(self) -> Address:
-        assert self._transport is not None
-        host, port = self._transport.get_extra_info("sockname")[:2]
-        return (host, port)
+        return self._address
+
+    @property
+    def receive_buffer(self) -> int:
+        """The kernel receive queue size granted to this socket, bytes."""
+        return int(self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+
+    def _read_ready(self) -> None:
+        for _ in range(READ_BATCH):
+            try:
+                data, addr = self._sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                # ICMP port-unreachable on loopback when the peer is not listening yet: count, carry on.
+                self.stats.send_errors += 1
+                continue
+            self._deliver(data, (addr[0], addr[1]))
 
     def send(self, data: bytes, address: Address) -> None:
-        if self.closed or self._transport is None:
+        if self.closed:
             return
         try:
-            self._transport.sendto(data, address)
-        except OSError:
+            self._sock.sendto(data, address)
+        except OSError:  # a full send buffer or an unreachable peer: UDP drops, we count
             self.stats.send_errors += 1
             return
         self.stats.datagrams_out += 1
         self.stats.bytes_out += len(data)
 
     def close(self) -> None:
-        if self._transport is not None:
-            self._transport.close()
+        if not self.closed:
+            self._loop.remove_reader(self._sock.fileno())
+            self._sock.close()
         self._mark_closed()
-
-
-class _UdpProtocol(asyncio.DatagramProtocol):
-    def __init__(self, link: UdpLink) -> None:
-        self._link = link
-
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        self._link._deliver(data, (addr[0], addr[1]))
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port-unreachable on loopback when the peer is not listening yet: count, carry on.
-        self._link.stats.send_errors += 1
 
 
 class MemoryLink(_QueueReceiver):
