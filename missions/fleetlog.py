@@ -20,7 +20,6 @@ class LoggingObserver:
     def __init__(self, log: MissionLog, progress: Progress | None = None) -> None:
         self.log = log
         self.progress = progress
-        self.readings_received = 0
 
     def on_telemetry(self, t: Telemetry) -> None:
         self.log.telemetry(t)
@@ -38,5 +37,4 @@ class LoggingObserver:
             self.progress.message(f"{event.level}: {who}{event.message}")
 
     def on_reading(self, reading: Reading) -> None:
-        self.readings_received += 1
         self.log.reading(reading)

@@ -29,9 +29,12 @@ KEYS = {
 }
 
 
-# Bounds on H/H*: the paper planner's worst of 300 seeds was 1.1618 (one seed above 1.15);
-# maxvar reaches Phase II with far fewer readings and has the heavier tail (worst 1.1991).
-RATIO_BOUND = {"paper": 1.15, "maxvar": 1.25}
+# Bounds on H/H* that hold for every seed. With the local Phase II start a run ends in the true
+# field's best Lloyd basin (1.00-1.04) or its second one (1.11-1.15); over 300 seeds the paper
+# planner's worst was 1.1618 and maxvar's (fewer readings before Phase II) 1.1991. A bound at the
+# second basin fails about one run in 75; these bounds sit clear of both basins' tails and catch a
+# planner or estimator that is broken, not a seed that found the second basin.
+RATIO_BOUND = {"paper": 1.3, "maxvar": 1.4}
 
 
 @pytest.mark.parametrize("planner", ["paper", "maxvar"])
@@ -92,7 +95,7 @@ def test_same_seed_same_run(seed: int) -> None:
     a = run_simulation(spec, np.random.default_rng(seed))
     b = run_simulation(spec, np.random.default_rng(seed))
     np.testing.assert_array_equal(a.final_positions, b.final_positions)
-    assert a.summary() == b.summary()
+    assert a.as_dict() == b.as_dict()
 
 
 def test_custom_config_file(tmp_path: Path, seed: int) -> None:

@@ -1,0 +1,314 @@
+"""The EC core: one iteration of Algorithm EC, its record, the scorer and the summary, for every run path.
+
+Both the in-process simulation (:mod:`ecfleet.missions.simulate`) and the MAVLink runner
+(:mod:`ecfleet.missions.runner`) drive an :class:`ECCore`: they collect the iteration's
+measurements their own way (ideal agents or telemetry-tagged readings), hand them to
+:meth:`ECCore.iterate`, and send the vehicles to the returned targets. Logging
+(:class:`IterationLogger`) and scoring (:func:`score`) are shared the same way, so a
+planner or estimator change is made once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.fields import GaussianBumps
+from ecfleet.coverage.polygons import voronoi_cells
+from ecfleet.fleet.gcs.records import FleetEvent
+from ecfleet.logs.records import IterationRecord
+from ecfleet.missions.config import MissionSpec, TruthSpec, truth_field
+from ecfleet.missions.planner import Plan
+from ecfleet.missions.reference import Reference, best_known
+from ecfleet.missions.setup import MissionModel
+
+# ``reference(domain, field, n_agents)``: the best-known coverage of ``field`` with n agents.
+ReferenceFn = Callable[[Domain, GaussianBumps, int], Reference]
+
+
+class RunStreams(NamedTuple):
+    """Independent random streams of one EC run, all children of the run's seed.
+
+    A seed gives the planner the same stream whichever path flies it: the simulated
+    sensor and the initial positions of the in-process run draw from streams of their own.
+    """
+
+    planner: np.random.Generator
+    sensor: np.random.Generator
+    starts: np.random.Generator
+
+
+def run_streams(rng: np.random.Generator) -> RunStreams:
+    """Split ``rng`` into the planner, sensor and start-position streams (``rng.spawn(3)``)."""
+    planner, sensor, starts = rng.spawn(3)
+    return RunStreams(planner, sensor, starts)
+
+
+class ECCore:
+    """One EC iteration (paper, Algorithm EC): measurements in, estimate updated, plan out.
+
+    Parameters
+    ----------
+    model : MissionModel
+        Domain, grid, estimator and planner of the mission.
+    """
+
+    def __init__(self, model: MissionModel) -> None:
+        self.model = model
+        self.last: Plan | None = None
+        self.distance = 0.0
+
+    def iterate(
+        self,
+        positions: NDArray[np.float64],
+        vehicles: Sequence[int],
+        points: NDArray[np.float64],
+        values: NDArray[np.float64],
+        rng: np.random.Generator,
+    ) -> tuple[Plan, IterationRecord]:
+        """Run one iteration.
+
+        Parameters
+        ----------
+        positions : array of shape (N, 2)
+            Where the N vehicles of the partition are, [north, east] (domain units).
+        vehicles : sequence of int
+            Their system ids, in the order of ``positions``.
+        points : array of shape (b, 2)
+            Where this iteration's b measurements were taken.
+        values : array of shape (b,)
+            The measured values.
+        rng : numpy.random.Generator
+            The planner's stream (Phase I randomness).
+
+        Returns
+        -------
+        plan : Plan
+            The planner's decision (targets of shape (N, 2)).
+        record : IterationRecord
+            What the mission log stores for this iteration.
+        """
+        estimator = self.model.estimator
+        estimator.update(points, values)  # eqs. (Esmu), (Varmu) with the new measurements
+        plan = self.model.planner.plan(positions, rng)
+        self.last = plan
+        record = IterationRecord(
+            k=plan.k,
+            phase=plan.phase,
+            complete=plan.complete,
+            a=plan.a,
+            max_variance=plan.max_variance,
+            mean_variance=plan.mean_variance,
+            min_variance=plan.min_variance,
+            estimated_cost=plan.estimated_cost,
+            vehicles=tuple(int(v) for v in vehicles),
+            positions=np.array(positions, dtype=np.float64),
+            targets=np.array(plan.targets, dtype=np.float64),
+            measurements=estimator.n_measurements_,
+        )
+        return plan, record
+
+    def travelled(self, before: NDArray[np.float64], after: NDArray[np.float64]) -> None:
+        """Add the straight-line distance from ``before`` to ``after`` (both (N, 2)) to the total."""
+        self.distance += float(np.linalg.norm(after - before, axis=1).sum())
+
+    def summary(
+        self,
+        positions: NDArray[np.float64],
+        truth: TruthSpec | None,
+        reference: ReferenceFn | None = best_known,
+    ) -> ECSummary:
+        """The run's outcome with the vehicles at ``positions`` (M, 2), scored against ``truth`` if known."""
+        est, plan = self.model.estimator, self.last
+        scored = score(self.model, truth, positions, reference)
+        return ECSummary(
+            iterations_to_phase2=self.model.planner.switched_at,
+            iterations_total=plan.k if plan is not None else 0,
+            measurements=est.n_measurements_,
+            coverage_cost_ratio=scored.ratio,
+            rmse=scored.rmse,
+            max_variance=float(est.max_variance_),
+            distance_travelled=self.distance,
+            final_cost=scored.final_cost,
+            best_known_cost=scored.best_known_cost,
+            final_positions=np.array(positions, dtype=np.float64).reshape(-1, 2),
+            completed=bool(plan is not None and plan.complete),
+        )
+
+
+class Score(NamedTuple):
+    """How good the final state is against the simulated truth; None where it cannot be scored.
+
+    Attributes
+    ----------
+    final_cost, best_known_cost : float or None
+        H(x; mu) of the final positions and of the best-known configuration (fine grid).
+    ratio : float or None
+        ``final_cost / best_known_cost``.
+    rmse : float or None
+        Area-weighted RMS error of the estimate against the truth on the estimation grid.
+    """
+
+    final_cost: float | None
+    best_known_cost: float | None
+    ratio: float | None
+    rmse: float | None
+
+
+def score(
+    model: MissionModel,
+    truth: TruthSpec | None,
+    positions: NDArray[np.float64],
+    reference: ReferenceFn | None = best_known,
+) -> Score:
+    """Score ``positions`` (M, 2) and the estimate against ``truth``.
+
+    The coverage ratio needs the best-known cost (``reference``; None skips it, the
+    ratio and costs are then None); the RMSE needs only the truth.
+    """
+    if truth is None:
+        return Score(None, None, None, None)
+    field = truth_field(truth)
+    on_grid = field(model.grid.points)
+    err2 = model.grid.integrate((model.estimator.mean_ - on_grid) ** 2) / model.domain.area
+    rmse = float(np.sqrt(err2))
+    x = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    if reference is None or x.shape[0] == 0:
+        return Score(None, None, None, rmse)
+    ref = reference(model.domain, field, x.shape[0])
+    final = ref.cost_of(x)
+    return Score(final, ref.cost, final / ref.cost, rmse)
+
+
+@dataclass(frozen=True, eq=False)  # eq=False: holds an array
+class ECSummary:
+    """Outcome of one EC run, the same for ``ecfleet simulate`` and ``ecfleet mission run``.
+
+    Attributes
+    ----------
+    iterations_to_phase2 : int or None
+        Iteration at which Phase II started (None: never).
+    iterations_total : int
+        Iterations run.
+    measurements : int
+        Measurements in the estimator.
+    coverage_cost_ratio, final_cost, best_known_cost, rmse : float or None
+        See :class:`Score`.
+    max_variance : float
+        Maximum posterior variance on the grid at the end.
+    distance_travelled : float
+        Sum over vehicles of the straight-line distance between consecutive positions (domain units).
+    final_positions : array of shape (M, 2)
+        Where the vehicles of the partition ended, [north, east].
+    completed : bool
+        Phase II converged.
+    """
+
+    iterations_to_phase2: int | None
+    iterations_total: int
+    measurements: int
+    coverage_cost_ratio: float | None
+    rmse: float | None
+    max_variance: float
+    distance_travelled: float
+    final_cost: float | None
+    best_known_cost: float | None
+    final_positions: NDArray[np.float64]
+    completed: bool
+
+    def as_dict(self) -> dict[str, Any]:
+        """The JSON keys of ``--json`` (callers add their own, e.g. ``wall_s``)."""
+        return {
+            "iterations_to_phase2": self.iterations_to_phase2,
+            "iterations_total": self.iterations_total,
+            "measurements": self.measurements,
+            "coverage_cost_ratio": self.coverage_cost_ratio,
+            "rmse": self.rmse,
+            "max_variance": self.max_variance,
+            "distance_travelled": self.distance_travelled,
+            "final_cost": self.final_cost,
+            "best_known_cost": self.best_known_cost,
+            "final_positions": self.final_positions.tolist(),
+            "completed": self.completed,
+        }
+
+
+class LogSink(Protocol):
+    """The part of :class:`~ecfleet.logs.writer.MissionLog` the iteration logger writes to."""
+
+    def event(self, event: FleetEvent) -> None: ...
+    def measurement(
+        self, time: float, k: int, vehicle: int, point: NDArray[np.float64], value: float
+    ) -> None: ...
+    def iteration(self, time: float, record: IterationRecord) -> None: ...
+    def estimate(
+        self, time: float, k: int, grid: Any, mean: NDArray[np.float64], var: NDArray[np.float64]
+    ) -> None: ...
+    def partition(self, time: float, k: int, vehicles: list[int], cells: list[Any]) -> None: ...
+
+
+# ``event(time, level, kind, message)``: where milestone events go (the log, and the console if wanted).
+EventFn = Callable[[float, str, str, str], None]
+
+
+class IterationLogger:
+    """Writes one EC iteration to the mission log, the same way for every run path.
+
+    Per iteration: the measurements used, ``/ec/iteration``, the posterior grid (at the
+    first and last iteration and every ``estimate_interval``), the Voronoi partition, and
+    milestone events (phase II started, converged).
+
+    Parameters
+    ----------
+    log : LogSink
+    model : MissionModel
+        Its spec's ``[log] estimate_interval`` sets how often the posterior grid is logged.
+    event : callable, optional
+        ``event(time, level, kind, message)``; default: straight into the log.
+    """
+
+    def __init__(self, log: LogSink, model: MissionModel, event: EventFn | None = None) -> None:
+        self.log, self.model = log, model
+        self.interval = int(model.spec.log.get("estimate_interval", 1))
+        self.event: EventFn = event or (
+            lambda t, level, kind, msg: log.event(FleetEvent(t, level, kind, msg))
+        )
+        self._phase = 1
+
+    def record(
+        self,
+        time: float,
+        record: IterationRecord,
+        measurements: Iterable[tuple[int, NDArray[np.float64], float]],
+    ) -> None:
+        """Log ``record`` at controller time ``time`` (s) with its ``(vehicle, point, value)`` measurements."""
+        log, model, k = self.log, self.model, record.k
+        for vehicle, point, value in measurements:
+            log.measurement(time, k, int(vehicle), point, float(value))
+        if record.phase != self._phase:
+            self._phase = record.phase
+            self.event(
+                time, "info", "phase", f"phase II started at iteration {k} (a = {record.a:.3f})"
+            )
+        log.iteration(time, record)
+        if k == 1 or k % self.interval == 0 or record.complete:
+            est = model.estimator
+            log.estimate(time, k, model.grid, est.mean_, est.variance_)
+        log.partition(time, k, list(record.vehicles), voronoi_cells(model.domain, record.positions))
+        if record.complete:
+            self.event(time, "info", "complete", f"phase II converged at iteration {k}")
+
+
+def log_config(
+    spec: MissionSpec, estimator_kind: str | None, run: dict[str, Any]
+) -> dict[str, Any]:
+    """The mission config stored in a log: the expanded spec, the estimator used, how it was run."""
+    config = spec.to_dict()
+    config["estimator"]["kind"] = estimator_kind or spec.estimator.kind
+    config["run"] = dict(run)
+    return config
