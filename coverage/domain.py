@@ -12,9 +12,13 @@ from ecfleet.coverage.errors import GeometryError
 from ecfleet.coverage.validation import check_points, check_positive
 
 _EXPECTED = "a convex polygon with >= 3 vertices"
-# Turn (cross product of consecutive edges) below this fraction of extent**2 counts as
-# collinear: such vertices are dropped rather than called reflex.
+# A turn (cross product of consecutive edges) below this fraction of the product of the two
+# edge lengths (the sine of the turning angle), or within the round-off of the coordinates,
+# counts as collinear: such vertices are dropped rather than called reflex. Relative to the
+# edges, not to the extent: a fine convex polygon (100,000 vertices on a circle) turns by
+# 6e-5 rad per vertex, far below extent**2 * 1e-12.
 _COLLINEAR_RTOL = 1e-12
+_EPS = float(np.finfo(np.float64).eps)
 
 
 class Domain:
@@ -96,8 +100,7 @@ class Domain:
         shapely.prepare(self._polygon)
         lo, hi = vertices.min(axis=0), vertices.max(axis=0)
         self._bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
-        gaps = vertices[:, None, :] - vertices[None, :, :]
-        self._diameter = float(np.sqrt((gaps**2).sum(axis=-1).max()))
+        self._diameter = _convex_diameter(vertices)
 
     @property
     def polygon(self) -> shapely.Polygon:
@@ -149,7 +152,7 @@ class Domain:
         distance : array of shape (n,), in the units of the coordinates
         """
         p = check_points(points, "points", "Domain.distance_outside", allow_empty=True)
-        return shapely.distance(self._polygon, shapely.points(p)).astype(np.float64)
+        return np.asarray(shapely.distance(self._polygon, shapely.points(p)), dtype=np.float64)
 
     def __repr__(self) -> str:
         return f"Domain.from_vertices({self._vertices.tolist()!r})"
@@ -201,17 +204,49 @@ def _normalised_vertices(polygon: Any, parameter: str) -> NDArray[np.float64]:
     e_out = np.roll(v, -1, axis=0) - v
     turn = e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0]
     orientation = np.sign(_signed_area(v))
-    tol = _COLLINEAR_RTOL * extent**2
+    len_in, len_out = np.hypot(e_in[:, 0], e_in[:, 1]), np.hypot(e_out[:, 0], e_out[:, 1])
+    scale = float(np.abs(v).max())
+    tol = _COLLINEAR_RTOL * len_in * len_out + 8 * _EPS * scale * (len_in + len_out)
     reflex = np.flatnonzero(orientation * turn < -tol)
     if reflex.size:
         i = int(reflex[0])
         where = f"vertex {int(keep[i])} at ({v[i, 0]:g}, {v[i, 1]:g}) is a reflex vertex"
         raise refuse(f"a non-convex polygon ({where})")
     v = v[np.abs(turn) > tol]
+    if v.shape[0] < 3:
+        raise refuse(f"{v.shape[0]} vertices that are not collinear")
     if orientation < 0:
         v = v[::-1]
     start = np.lexsort((v[:, 1], v[:, 0]))[0]
     return np.ascontiguousarray(np.roll(v, -start, axis=0))
+
+
+def _convex_diameter(v: NDArray[np.float64]) -> float:
+    """Largest vertex distance of a convex polygon (k, 2), in O(k) memory.
+
+    Rotating calipers: for each edge, the farthest vertex from its line advances
+    monotonically around the polygon, and the diameter is attained between an edge's
+    endpoints and its antipodal vertex.
+    """
+    k = v.shape[0]
+    if k <= 512:
+        gaps = v[:, None, :] - v[None, :, :]
+        return float(np.sqrt((gaps**2).sum(axis=-1).max()))
+    pts = v.tolist()
+
+    def area2(a: list[float], b: list[float], c: list[float]) -> float:
+        return abs((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+    best, j = 0.0, 1
+    for i in range(k):
+        a, b = pts[i], pts[(i + 1) % k]
+        while area2(a, b, pts[(j + 1) % k]) > area2(a, b, pts[j]):
+            j = (j + 1) % k
+        c = pts[j]
+        best = max(
+            best, (a[0] - c[0]) ** 2 + (a[1] - c[1]) ** 2, (b[0] - c[0]) ** 2 + (b[1] - c[1]) ** 2
+        )
+    return float(np.sqrt(best))
 
 
 def _signed_area(v: NDArray[np.float64]) -> float:

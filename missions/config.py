@@ -1,154 +1,66 @@
-"""Mission files: the TOML format, its validation with one-line errors, and the built-in presets."""
+"""Mission files: reading the TOML, validating every field with one-line errors, the built-in presets."""
 
 from __future__ import annotations
 
 import copy
 import tomllib
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import shapely
 
 from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.validation import ConfigError, ParameterError
-from ecfleet.estimation.factory import ESTIMATORS
+from ecfleet.missions import limits as lim
 from ecfleet.missions.activation import ACTIVATIONS
-from ecfleet.missions.planner import GRADIENTS, PHASE2_DENSITIES, PLANNERS, PlannerConfig
-from ecfleet.missions.tables import Table, short
+from ecfleet.missions.budget import check_memory
+from ecfleet.missions.planner import (
+    GRADIENTS,
+    PHASE2_DENSITIES,
+    PLANNERS,
+    PlannerConfig,
+)
+from ecfleet.missions.sections import (
+    END_ACTIONS,
+    SAMPLING_MODES,
+    extent_of,
+    parse_domain,
+    parse_estimator,
+    parse_flight,
+    parse_origin,
+    parse_sim,
+    parse_truth,
+    parse_vehicles,
+)
+from ecfleet.missions.specs import (
+    Bump,
+    EstimatorSpec,
+    FlightSpec,
+    MissionSpec,
+    SimSpec,
+    TruthSpec,
+    VehiclesSpec,
+)
+from ecfleet.missions.tables import Table
 
-SAMPLING_MODES = ("arrival", "continuous")
-END_ACTIONS = ("land", "hold", "rtl")
-
-
-@dataclass(frozen=True)
-class Bump:
-    """One Gaussian bump ``amplitude * exp(-|x - centre|^2 / width)`` of the simulated truth."""
-
-    centre: tuple[float, float]
-    amplitude: float
-    width: float
-
-
-@dataclass(frozen=True)
-class TruthSpec:
-    """The simulated field and sensor (the [truth] table)."""
-
-    bumps: tuple[Bump, ...]
-    noise_std: float = 0.5
-    sensor_rate_hz: float = 5.0
-
-
-@dataclass(frozen=True)
-class EstimatorSpec:
-    """The [estimator] table: GP kernel, noise and grid."""
-
-    kind: str = "exact"
-    kernel_variance: float = 1.0
-    kernel_width: float = 0.02
-    noise_variance: float = 0.25
-    grid_step: float = 0.05
-
-
-@dataclass(frozen=True)
-class VehiclesSpec:
-    """The [vehicles] table."""
-
-    count: int = 8
-    host: str = "127.0.0.1"
-    base_port: int = 14540
-    ports: tuple[int, ...] = ()
-    system_ids: tuple[int, ...] = ()
-    starts: tuple[tuple[float, float], ...] = ()
-
-
-@dataclass(frozen=True)
-class FlightSpec:
-    """The [mission] table: flight and EC-loop settings."""
-
-    name: str = "mission"
-    altitude: float = 10.0
-    altitude_step: float = 2.0
-    sampling: str = "arrival"
-    arrival_tolerance: float = 1.0
-    step_timeout: float = 30.0
-    end_action: str = "land"
-    min_vehicles: int = 1
-
-
-@dataclass(frozen=True)
-class MissionSpec:
-    """A validated mission file.
-
-    Attributes
-    ----------
-    source : str
-        Where it came from (a path or ``"<preset NAME>"``).
-    flight, vehicles, estimator, truth : see the section dataclasses
-    origin : tuple[float, float, float]
-        Geodetic mission origin (latitude deg, longitude deg, altitude m AMSL).
-    vertices : tuple[tuple[float, float], ...]
-        Domain polygon, mission frame [north, east].
-    planner : PlannerConfig
-    sim : dict
-        The [sim] table as given (validated by the simulator).
-    log : dict
-        The [log] table (``estimate_interval``).
-    """
-
-    source: str
-    flight: FlightSpec
-    origin: tuple[float, float, float]
-    vertices: tuple[tuple[float, float], ...]
-    vehicles: VehiclesSpec
-    estimator: EstimatorSpec
-    planner: PlannerConfig
-    truth: TruthSpec | None
-    sim: dict[str, Any] = field(default_factory=dict)
-    log: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def vehicle_ids(self) -> list[int]:
-        """System ids, default ``1 + i``."""
-        return list(self.vehicles.system_ids) or [1 + i for i in range(self.vehicles.count)]
-
-    @property
-    def ports(self) -> list[int]:
-        """UDP ports, default ``base_port + i``."""
-        return list(self.vehicles.ports) or [
-            self.vehicles.base_port + i for i in range(self.vehicles.count)
-        ]
-
-    def to_dict(self) -> dict[str, Any]:
-        """The fully expanded mission as a JSON-able dict in the TOML file's structure."""
-        truth = None
-        if self.truth is not None:
-            truth = {
-                "noise_std": self.truth.noise_std,
-                "sensor_rate_hz": self.truth.sensor_rate_hz,
-                "bumps": [asdict(b) | {"centre": list(b.centre)} for b in self.truth.bumps],
-            }
-        out: dict[str, Any] = {
-            "mission": asdict(self.flight),
-            "origin": dict(zip(("latitude", "longitude", "altitude"), self.origin, strict=True)),
-            "domain": {"vertices": [list(v) for v in self.vertices]},
-            "vehicles": {k: v for k, v in asdict(self.vehicles).items() if k != "starts"}
-            | {
-                "ports": self.ports,
-                "system_ids": self.vehicle_ids,
-            }
-            | ({"starts": [list(s) for s in self.vehicles.starts]} if self.vehicles.starts else {}),
-            "estimator": asdict(self.estimator),
-            "planner": asdict(self.planner),
-            "sim": dict(self.sim),
-            "log": dict(self.log),
-            "source": self.source,
-        }
-        if truth is not None:
-            out["truth"] = truth
-        return out
-
+__all__ = [
+    "END_ACTIONS",
+    "PRESETS",
+    "SAMPLING_MODES",
+    "Bump",
+    "EstimatorSpec",
+    "FlightSpec",
+    "MissionSpec",
+    "SimSpec",
+    "TruthSpec",
+    "VehiclesSpec",
+    "check_memory",
+    "load_mission",
+    "paper_preset",
+    "parse_mission",
+    "preset_mission",
+    "truth_field",
+]
 
 # "run" records how a logged run was started (kind, seed); informational only.
 _TOP = {
@@ -167,25 +79,48 @@ _TOP = {
 
 
 def load_mission(path: str | Path, overrides: dict[str, Any] | None = None) -> MissionSpec:
-    """Read and validate a mission TOML file.
+    """Read and validate a mission TOML file (UTF-8, an optional BOM, at most 1 MiB).
+
+    Parameters
+    ----------
+    path : str or Path
+    overrides : dict, optional
+        Tables merged over the file's before validation (command-line options).
 
     Raises
     ------
     ConfigError
         One line naming the file, the field and the fix.
     """
-    p = Path(path)
     source = str(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            raw = f.read(lim.MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(source, "file", "does not exist; check the path") from None
     except OSError as exc:
         raise ConfigError(source, "file", f"cannot be read ({exc.strerror})") from None
+    if len(raw) > lim.MAX_FILE_BYTES:
+        raise ConfigError(
+            source, "file", f"is larger than {lim.MAX_FILE_BYTES} bytes; is it a mission file?"
+        )
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            source,
+            "file",
+            f"is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}); "
+            "save it as UTF-8",
+        ) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(source, "file", f"is not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(
+            source, "file", "nests arrays or tables too deeply; a mission needs three levels"
+        ) from None
     return parse_mission(_merge(data, overrides or {}), source)
 
 
@@ -200,116 +135,63 @@ def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
 
 
 def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
-    """Validate a mission dict (the TOML structure) and return a :class:`MissionSpec`."""
+    """Validate a mission dict (the TOML structure) and return a :class:`MissionSpec`.
+
+    Every field is checked against the bounds of :mod:`ecfleet.missions.limits`, and the
+    estimator's memory is estimated before anything is allocated (:func:`check_memory`).
+    """
     root = Table(data, source, "")
     root.unknown_keys(_TOP)
-    vertices = _parse_domain(root.table("domain"))
-    flight = _parse_flight(root.table("mission"))
-    origin_t = root.table("origin")
-    origin_t.unknown_keys({"latitude", "longitude", "altitude"})
-    origin = (
-        origin_t.number("latitude", 45.4064, minimum=-90, maximum=90),
-        origin_t.number("longitude", 11.8768, minimum=-180, maximum=180),
-        origin_t.number("altitude", 30.0),
-    )
-    vehicles = _parse_vehicles(root.table("vehicles"), vertices)
-    estimator = _parse_estimator(root.table("estimator"))
-    planner = _parse_planner(root.table("planner"))
-    truth = _parse_truth(root.table("truth")) if "truth" in data else None
+    vertices = parse_domain(root.table("domain"))
+    extent = extent_of(vertices)
+    flight = parse_flight(root.table("mission"))
+    origin = parse_origin(root.table("origin"))
+    vehicles = parse_vehicles(root.table("vehicles"), vertices)
+    top = flight.altitude + (vehicles.count - 1) * flight.altitude_step
+    if top > lim.MAX_ALTITUDE:
+        raise ConfigError(
+            source,
+            "mission.altitude_step",
+            f"puts the highest of {vehicles.count} vehicles at {top:g} m (altitude + "
+            f"(count - 1) * altitude_step), above {lim.MAX_ALTITUDE:g} m; lower altitude "
+            "or altitude_step",
+        )
     if flight.min_vehicles > vehicles.count:
         raise ConfigError(
             source,
             "mission.min_vehicles",
             f"must be <= vehicles.count ({vehicles.count}), got {flight.min_vehicles}",
         )
-    sim = root.table("sim").data
+    estimator = parse_estimator(root.table("estimator"), extent)
+    planner_t = root.table("planner")
+    planner = _parse_planner(planner_t)
+    _check_planner_scale(planner_t, planner, extent)
+    truth = parse_truth(root.table("truth"), extent) if "truth" in data else None
+    sim = parse_sim(root.table("sim"), vehicles)
     log = root.table("log")
     log.unknown_keys({"estimate_interval"})
-    log_dict = {"estimate_interval": log.integer("estimate_interval", 1, minimum=1)}
-    return MissionSpec(
-        source, flight, origin, vertices, vehicles, estimator, planner, truth, dict(sim), log_dict
+    interval = log.integer("estimate_interval", 1, minimum=1, maximum=lim.MAX_LOG_INTERVAL)
+    spec = MissionSpec(
+        source,
+        flight,
+        origin,
+        vertices,
+        vehicles,
+        estimator,
+        planner,
+        truth,
+        sim,
+        {"estimate_interval": interval},
     )
-
-
-def _parse_domain(t: Table) -> tuple[tuple[float, float], ...]:
-    t.unknown_keys({"vertices"})
-    pts = t.points("vertices", min_count=3)
-    assert pts is not None
-    poly = shapely.Polygon(pts)
-    if not poly.is_valid:
-        raise t.fail(
-            "vertices",
-            "must describe a simple polygon; the edges cross each other (self-intersecting)",
-        )
-    if poly.area <= 0:
-        raise t.fail("vertices", "must enclose a non-zero area")
-    hull = poly.convex_hull
-    if abs(hull.area - poly.area) > 1e-9 * hull.area:
-        raise t.fail(
-            "vertices", "must describe a convex polygon (the EC algorithm assumes a convex domain)"
-        )
-    return tuple((a, b) for a, b in pts)
-
-
-def _parse_flight(t: Table) -> FlightSpec:
-    t.unknown_keys({f for f in FlightSpec.__dataclass_fields__})
-    d = FlightSpec()
-    return FlightSpec(
-        name=t.text("name", d.name),
-        altitude=t.number("altitude", d.altitude, positive=True),
-        altitude_step=t.number("altitude_step", d.altitude_step, minimum=0),
-        sampling=t.text("sampling", d.sampling, choices=SAMPLING_MODES),
-        arrival_tolerance=t.number("arrival_tolerance", d.arrival_tolerance, positive=True),
-        step_timeout=t.number("step_timeout", d.step_timeout, positive=True),
-        end_action=t.text("end_action", d.end_action, choices=END_ACTIONS),
-        min_vehicles=t.integer("min_vehicles", d.min_vehicles, minimum=1),
-    )
-
-
-def _parse_vehicles(t: Table, vertices: tuple[tuple[float, float], ...]) -> VehiclesSpec:
-    t.unknown_keys({f for f in VehiclesSpec.__dataclass_fields__})
-    count = t.integer("count", 8, minimum=1, maximum=254)
-    base_port = t.integer("base_port", 14540, minimum=1, maximum=65535 - count)
-    ports = t.int_list("ports", count, minimum=1, maximum=65535)
-    system_ids = t.int_list("system_ids", count, minimum=1, maximum=254)
-    starts = t.points("starts", required=False)
-    if starts is not None:
-        if len(starts) != count:
-            raise t.fail("starts", f"must have {count} points (one per vehicle), got {len(starts)}")
-        poly = shapely.Polygon(vertices)
-        for i, (n, e) in enumerate(starts):
-            if not poly.covers(shapely.Point(n, e)):
-                raise t.fail(
-                    f"starts[{i}]",
-                    f"[{n:g}, {e:g}] lies outside the domain; move it inside domain.vertices",
-                )
-    return VehiclesSpec(
-        count=count,
-        host=t.text("host", "127.0.0.1"),
-        base_port=base_port,
-        ports=tuple(ports or ()),
-        system_ids=tuple(system_ids or ()),
-        starts=tuple((a, b) for a, b in starts) if starts else (),
-    )
-
-
-def _parse_estimator(t: Table) -> EstimatorSpec:
-    t.unknown_keys({f for f in EstimatorSpec.__dataclass_fields__})
-    d = EstimatorSpec()
-    return EstimatorSpec(
-        kind=t.text("kind", d.kind, choices=ESTIMATORS),
-        kernel_variance=t.number("kernel_variance", d.kernel_variance, positive=True),
-        kernel_width=t.number("kernel_width", d.kernel_width, positive=True),
-        noise_variance=t.number("noise_variance", d.noise_variance, positive=True),
-        grid_step=t.number("grid_step", d.grid_step, positive=True),
-    )
+    check_memory(spec)
+    return spec
 
 
 def _parse_planner(t: Table) -> PlannerConfig:
     known = {f for f in PlannerConfig.__dataclass_fields__} | {"seed"}
     t.unknown_keys(known)
     d = PlannerConfig()
-    kwargs = dict(
+    kwargs: dict[str, Any] = dict(
         name=t.text("name", d.name, choices=PLANNERS),
         activation=t.text("activation", d.activation, choices=ACTIVATIONS),
         activation_power=t.number("activation_power", d.activation_power, positive=True),
@@ -330,36 +212,20 @@ def _parse_planner(t: Table) -> PlannerConfig:
         raise t.fail(exc.parameter, f"must be {exc.expected}, got {exc.got!r}") from None
 
 
-def _parse_truth(t: Table) -> TruthSpec:
-    t.unknown_keys({"bumps", "noise_std", "sensor_rate_hz"})
-    raw = t.data.get("bumps")
-    if not isinstance(raw, list) or not raw:
-        raise t.fail(
-            "bumps", "must be a non-empty list of {centre = [n, e], amplitude, width} tables"
-        )
-    bumps = []
-    for i, b in enumerate(raw):
-        bt = Table(b, t.source, f"{t.name}.bumps[{i}]")
-        bt.unknown_keys({"centre", "amplitude", "width"})
-        c = b.get("centre")
-        if not (
-            isinstance(c, list)
-            and len(c) == 2
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in c)
-        ):
-            raise bt.fail("centre", f"must be a [north, east] pair of numbers, got {short(c)}")
-        bumps.append(
-            Bump(
-                (float(c[0]), float(c[1])),
-                bt.number("amplitude"),
-                bt.number("width", positive=True),
+def _check_planner_scale(t: Table, planner: PlannerConfig, extent: float) -> None:
+    """Planner lengths no larger than the domain, and a bounded number of iterations."""
+    for name in ("step_mean", "step_std", "phase2_tolerance"):
+        value = getattr(planner, name)
+        if value > extent:
+            raise t.fail(
+                name,
+                f"must be <= the domain width ({extent:g} m), got {value:g}; lengths are "
+                "metres in the mission frame",
             )
+    if planner.max_iterations > lim.MAX_ITERATIONS:
+        raise t.fail(
+            "max_iterations", f"must be <= {lim.MAX_ITERATIONS}, got {planner.max_iterations}"
         )
-    return TruthSpec(
-        bumps=tuple(bumps),
-        noise_std=t.number("noise_std", 0.5, minimum=0),
-        sensor_rate_hz=t.number("sensor_rate_hz", 5.0, positive=True),
-    )
 
 
 def truth_field(truth: TruthSpec) -> GaussianBumps:

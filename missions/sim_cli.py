@@ -6,8 +6,12 @@ import argparse
 import asyncio
 import signal
 import sys
+from typing import TYPE_CHECKING
 
-__all__ = ["register", "run"]
+if TYPE_CHECKING:
+    from ecfleet.fleet.sim.config import SimConfig
+
+__all__ = ["register", "run", "sim_config_from_args"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,14 +29,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="number of vehicles (default 4, or the file's count)",
+        help="number of vehicles (default: the file's count; 8 in the paper example)",
     )
     p.add_argument(
         "--base-port",
         type=int,
         default=None,
         metavar="PORT",
-        help="vehicle i sends to PORT+i (default 14540)",
+        help="vehicle i sends to PORT+i (default: the file's vehicles.base_port, 14540)",
     )
     p.add_argument(
         "--speedup",
@@ -52,7 +56,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--config",
         default=None,
         metavar="FILE",
-        help="mission TOML ([origin], [domain], [vehicles], [truth], [sim])",
+        help="mission file, read like `ecfleet mission run` reads it (default: the shipped "
+        "paper example, missions/examples/paper.toml)",
+    )
+    p.add_argument(
+        "--no-sensor",
+        action="store_true",
+        help="fly without a sensor (no readings); the only way to simulate a mission without [truth]",
     )
     p.add_argument(
         "--gcs-port",
@@ -62,7 +72,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also send to P like PX4's GCS link (e.g. 14550; 0 = off)",
     )
     p.add_argument(
-        "--host", default=None, help="address to send to and bind on (default 127.0.0.1)"
+        "--host",
+        default=None,
+        help="address to send to and bind on (default: the file's vehicles.host)",
     )
     p.add_argument(
         "--local-base-port",
@@ -74,29 +86,37 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _config(args: argparse.Namespace):  # -> SimConfig
-    from ecfleet.coverage.validation import ParameterError
-    from ecfleet.fleet.sim.config import SimConfig, load_sim_config
+def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
+    """The simulator configuration of an ``ecfleet sim`` command line.
+
+    The mission file (``--config``, default the shipped paper example) is read by
+    :func:`~ecfleet.missions.config.load_mission` like every other command reads it, with
+    ``--vehicles``, ``--base-port``, ``--host`` and ``--gcs-port`` merged over its tables.
+    """
+    from ecfleet.coverage.validation import ConfigError, ParameterError
+    from ecfleet.missions.config import load_mission
+    from ecfleet.missions.run_cli import example_path
+    from ecfleet.missions.sim_setup import sim_config, sim_overrides
 
     if args.vehicles is not None and args.vehicles < 1:
         raise ParameterError("--vehicles", "ecfleet sim", "an int >= 1", args.vehicles)
     if not args.speedup > 0:
         raise ParameterError("--speedup", "ecfleet sim", "a float > 0", args.speedup)
-    overrides = {
-        "base_port": args.base_port,
-        "host": args.host,
-        "gcs_port": args.gcs_port,
-        "local_base_port": args.local_base_port,
-    }
-    if args.config is not None:
-        return load_sim_config(args.config, n_vehicles=args.vehicles, **overrides)
-    cfg = SimConfig.default(
-        n_vehicles=args.vehicles or 4, base_port=14540 if args.base_port is None else args.base_port
+    path = args.config if args.config is not None else example_path("paper.toml")
+    overrides = sim_overrides(
+        vehicles=args.vehicles, base_port=args.base_port, host=args.host, gcs_port=args.gcs_port
     )
-    return cfg.with_overrides(**{k: v for k, v in overrides.items() if k != "base_port"})
+    spec = load_mission(path, overrides)
+    if args.base_port is not None and spec.vehicles.ports:
+        raise ConfigError(
+            spec.source,
+            "vehicles.ports",
+            "lists every vehicle's port, so --base-port cannot move them; drop one of the two",
+        )
+    return sim_config(spec, sensor=not args.no_sensor, local_base_port=args.local_base_port)
 
 
-async def _serve(cfg, speedup: float, seed: int | None) -> None:
+async def _serve(cfg: SimConfig, speedup: float, seed: int | None) -> None:
     import numpy as np
 
     from ecfleet.fleet.mavlink.clock import ScaledClock
@@ -130,7 +150,7 @@ async def _serve(cfg, speedup: float, seed: int | None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Handler of ``ecfleet sim``: returns 0 after a clean shutdown."""
-    cfg = _config(args)
+    cfg = sim_config_from_args(args)
     asyncio.run(_serve(cfg, args.speedup, args.seed))
     sys.stdout.flush()
     return 0

@@ -51,7 +51,10 @@ BAD = [
         "[domain]\nvertices = [[0,0],[10,0],[10,10],[5,2],[0,10]]\n",
         "domain.vertices must describe a convex polygon",
     ),
-    ("[estimator]\nnoise_variance = -0.25\n", "estimator.noise_variance must be > 0, got -0.25"),
+    (
+        "[estimator]\ngrid_step = 5.0\nnoise_variance = -0.25\n",
+        "estimator.noise_variance must be a number in [1e-08, 1e+12]",
+    ),
     ('[vehicles]\ncount = "eight"\n', "vehicles.count must be an integer, got 'eight'"),
     (
         "[vehicles]\ncount = 2\nstarts = [[5, 5], [500, 5]]\n",
@@ -65,7 +68,10 @@ BAD = [
         "[truth]\nbumps = [{centre = [1], amplitude = 1, width = 1}]\n",
         "truth.bumps[0].centre must be a [north, east] pair",
     ),
-    ("[vehicles]\ncount = 2\nports = [14540, 14540]\n", "vehicles.ports entries must be distinct"),
+    (
+        "[vehicles]\ncount = 2\nports = [14540, 14540]\n",
+        "vehicles.ports entries must be distinct, 14540 appears twice",
+    ),
     ("this is not toml = = \n", "file is not valid TOML"),
 ]
 

@@ -1,4 +1,4 @@
-"""Simulator configuration: defaults, the mission TOML, overrides, validation and port collisions."""
+"""Simulator configuration from mission files: one reader, the shared defaults, overrides, ports."""
 
 from __future__ import annotations
 
@@ -9,12 +9,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
 
 from ecfleet.coverage.fields import paper_field
 from ecfleet.coverage.validation import ConfigError
 from ecfleet.fleet.mavlink.errors import PortInUse
-from ecfleet.fleet.sim.config import SimConfig, VehicleSpec, default_starts, load_sim_config
+from ecfleet.fleet.mavlink.frames import Geodetic
+from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
 from ecfleet.fleet.sim.simulator import FleetSimulator, home_of
+from ecfleet.missions.cli import build_parser
+from ecfleet.missions.config import load_mission
+from ecfleet.missions.run_cli import example_path
+from ecfleet.missions.sim_cli import sim_config_from_args
+from ecfleet.missions.sim_setup import default_starts, example_sim_config, sim_config
+
+EXAMPLES = sorted(p.name for p in example_path().parent.glob("*.toml"))
 
 MISSION = """
 [mission]
@@ -36,6 +45,8 @@ base_port = 15000
 
 [estimator]
 kind = "exact"
+kernel_width = 400.0
+grid_step = 10.0
 
 [truth]
 noise_std = 0.25
@@ -65,22 +76,54 @@ def _write(tmp_path: Path, text: str) -> Path:
     return path
 
 
-def test_default_is_the_100m_paper_example() -> None:
-    cfg = SimConfig.default(n_vehicles=4, base_port=14540)
-    assert [v.port for v in cfg.vehicles] == [14540, 14541, 14542, 14543]
-    assert cfg.system_ids == [1, 2, 3, 4]
+def _sim(*argv: str) -> SimConfig:
+    return sim_config_from_args(build_parser().parse_args(["sim", *argv]))
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_sim_simulate_and_mission_run_read_every_example_alike(name: str) -> None:
+    """`sim --config F` builds its simulator from the MissionSpec `simulate` and `mission run` fly."""
+    path = example_path(name)
+    cfg = _sim("--config", str(path))
+    spec = load_mission(path)  # what `simulate --config F` and `mission run F` read
+    assert spec.truth is not None and cfg.field is not None
+    assert len(cfg.vehicles) == spec.vehicles.count
+    assert cfg.system_ids == spec.vehicle_ids
+    assert [v.port for v in cfg.vehicles] == spec.ports
+    assert cfg.host == spec.vehicles.host
+    assert cfg.origin == Geodetic(*spec.origin)
+    np.testing.assert_array_equal(cfg.field.centres, [b.centre for b in spec.truth.bumps])
+    np.testing.assert_array_equal(cfg.field.amplitudes, [b.amplitude for b in spec.truth.bumps])
+    np.testing.assert_array_equal(cfg.field.widths, [b.width for b in spec.truth.bumps])
+    assert (cfg.noise_std, cfg.sensor_rate_hz) == (spec.truth.noise_std, spec.truth.sensor_rate_hz)
+    assert cfg.limits.max_speed == spec.sim.max_speed and cfg.gcs_port == spec.sim.gcs_port
+    domain = shapely.Polygon(spec.vertices)
+    starts = [(v.start_north, v.start_east) for v in cfg.vehicles]
+    assert all(domain.covers(shapely.Point(p)) for p in starts)
+    if spec.vehicles.starts:
+        assert starts == list(spec.vehicles.starts)
+
+
+def test_sim_without_config_is_the_shipped_paper_example() -> None:
+    cfg = _sim()
+    spec = load_mission(example_path("paper.toml"))
+    assert cfg.system_ids == spec.vehicle_ids == list(range(1, 9))
+    assert [v.port for v in cfg.vehicles] == spec.ports
     starts = np.array([[v.start_north, v.start_east] for v in cfg.vehicles])
-    assert np.allclose(starts, [[50, 45.5], [50, 48.5], [50, 51.5], [50, 54.5]])
+    np.testing.assert_allclose(starts, default_starts(spec.vertices, 8))
     points = np.array([[20.0, 20.0], [50.0, 50.0], [80.0, 20.0]])
-    assert np.allclose(cfg.field(points), paper_field()(points / 100.0))
-    assert (cfg.origin.latitude, cfg.origin.longitude, cfg.origin.altitude) == (
-        45.4064,
-        11.8768,
-        30.0,
-    )
-    assert cfg.noise_std == 0.5 and cfg.sensor_rate_hz == 5.0 and cfg.gcs_port == 0
-    assert (cfg.limits.max_speed, cfg.limits.max_accel, cfg.limits.max_climb) == (10.0, 4.0, 3.0)
-    assert (cfg.limits.max_descent, cfg.limits.takeoff_altitude) == (2.0, 2.5)
+    np.testing.assert_allclose(cfg.field(points), paper_field()(points / 100.0))
+    assert cfg.origin == Geodetic(45.4064, 11.8768, 30.0)
+    assert (cfg.noise_std, cfg.sensor_rate_hz, cfg.gcs_port) == (0.5, 5.0, 0)
+
+
+def test_command_line_overrides(tmp_path: Path) -> None:
+    cfg = _sim("--vehicles", "2", "--base-port", "17000", "--host", "localhost", "--gcs-port", "0")
+    assert [(v.system_id, v.port) for v in cfg.vehicles] == [(1, 17000), (2, 17001)]
+    assert cfg.host == "localhost" and cfg.gcs_port == 0
+    local = _sim("--vehicles", "3", "--local-base-port", "18000")
+    assert [v.local_port for v in local.vehicles] == [18000, 18001, 18002]
+    assert example_sim_config(3, 16000).system_ids == [1, 2, 3]
 
 
 def test_default_starts_are_centred_on_the_centroid() -> None:
@@ -91,8 +134,8 @@ def test_default_starts_are_centred_on_the_centroid() -> None:
 
 
 def test_mission_file_sections(tmp_path: Path) -> None:
-    cfg = load_sim_config(_write(tmp_path, MISSION))
-    assert cfg.origin == (45.5, 11.9, 42.0)
+    cfg = _sim("--config", str(_write(tmp_path, MISSION)))
+    assert cfg.origin == Geodetic(45.5, 11.9, 42.0)
     assert [v.port for v in cfg.vehicles] == [15000, 15001, 15002]
     assert np.allclose(
         [[v.start_north, v.start_east] for v in cfg.vehicles], [[100, 47], [100, 50], [100, 53]]
@@ -106,74 +149,89 @@ def test_mission_file_sections(tmp_path: Path) -> None:
     )
 
 
-def test_explicit_lists_and_overrides(tmp_path: Path) -> None:
+def test_explicit_lists_and_their_conflicts(tmp_path: Path) -> None:
     text = MISSION.replace(
         "base_port = 15000",
-        "ports = [16000, 16010, 16020]\nsystem_ids = [11, 12, 13]\nstarts = [[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]",
+        "ports = [16000, 16010, 16020]\nsystem_ids = [11, 12, 13]\n"
+        "starts = [[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]",
     )
-    cfg = load_sim_config(_write(tmp_path, text))
+    path = str(_write(tmp_path, text))
+    cfg = _sim("--config", path)
     assert cfg.vehicles == (
         VehicleSpec(11, 16000, 1.0, 2.0),
         VehicleSpec(12, 16010, 3.0, 4.0),
         VehicleSpec(13, 16020, 5.0, 6.0),
     )
-    fewer = load_sim_config(_write(tmp_path, text), n_vehicles=2, base_port=17000, gcs_port=0)
-    assert [(v.system_id, v.port) for v in fewer.vehicles] == [(11, 17000), (12, 17001)]
-    assert fewer.gcs_port == 0
+    # `simulate --vehicles 2` refuses a three-entry list the same way
     with pytest.raises(
-        ConfigError, match=r"vehicles.ports must have at least 5 entries \(one per vehicle\), got 3"
+        ConfigError, match=r"vehicles.ports must have 2 entries \(one per vehicle\), got 3"
     ):
-        load_sim_config(_write(tmp_path, text), n_vehicles=5)
+        _sim("--config", path, "--vehicles", "2")
+    with pytest.raises(ConfigError, match="--base-port cannot move them"):
+        _sim("--config", path, "--base-port", "17000")
 
 
-def test_absent_truth_uses_paper_field_on_the_domain_and_empty_bumps_disable_it(
-    tmp_path: Path,
-) -> None:
-    cfg = load_sim_config(
-        _write(tmp_path, "[domain]\nvertices = [[0, 0], [50, 0], [50, 50], [0, 50]]\n")
+def test_a_mission_without_truth_is_refused_unless_sensorless(tmp_path: Path) -> None:
+    path = str(_write(tmp_path, MISSION[: MISSION.index("[truth]")]))
+    with pytest.raises(ConfigError) as info:
+        _sim("--config", path)
+    assert str(info.value).startswith(f"{path}: truth is missing;") and "--no-sensor" in str(
+        info.value
     )
-    assert np.allclose(cfg.field(np.array([[10.0, 10.0]])), paper_field()(np.array([[0.2, 0.2]])))
-    assert load_sim_config(_write(tmp_path, "[truth]\nbumps = []\n")).field is None
+    assert _sim("--config", path, "--no-sensor").field is None
+    assert sim_config(load_mission(example_path("paper.toml")), sensor=False).field is None
 
 
 @pytest.mark.parametrize(
-    ("text", "message"),
+    ("old", "new", "message"),
     [
+        (MISSION, "", "domain.vertices is missing"),
+        ("max_speed = 6.0", "max_spede = 6.0", "sim.max_spede is not a known field"),
+        ("[sim]", "[simulator]", "simulator is not a known field"),
         (
-            "[domain]\nvertices = [[0.0, 0.0], [1.0, 0.0]]",
-            "domain.vertices must have at least 3 points, got 2",
+            "max_speed = 6.0",
+            "max_speed = 0",
+            "sim.max_speed must be a number in (0, 50] m/s, got 0",
         ),
-        ("[origin]\nlatitude = 123.0", "origin.latitude must be a number in [-90, 90], got 123.0"),
-        ("[vehicles]\ncount = 0", "vehicles.count must be >= 1, got 0"),
-        ("[vehicles]\nsystem_ids = [1, 1, 2, 3]", "vehicles.system_ids entries must be distinct"),
-        ("[truth]\nnoise_std = -1.0", "truth.noise_std must be >= 0, got -1.0"),
-        ("[sim]\nmax_speed = 0", "sim.max_speed must be > 0, got 0"),
+        ("gcs_port = 14550", "gcs_port = 15001", "sim.gcs_port must be 0 (off) or a free port"),
         (
-            "[[truth.bumps]]\ncentre = [1.0]\namplitude = 1.0\nwidth = 1.0",
-            "truth.bumps[0].centre must be a [north, east] pair",
+            "altitude = 42.0",
+            "altitude = 1e300",
+            "origin.altitude must be a number in [-500, 10000]",
         ),
         (
-            "[[truth.bumps]]\ncentre = [1.0, 2.0]\namplitude = 1.0\nwidth = -4.0",
-            "truth.bumps[0].width must be > 0, got -4.0",
+            "amplitude = 5.0",
+            "amplitude = 1e200",
+            "truth.bumps[1].amplitude must be a number in (0, 1e+06]",
         ),
-        ("[sim\nmax_speed = 1", "file is not valid TOML"),
+        (
+            "base_port = 15000",
+            "starts = [[1, 1], [2, 2], [900, 1]]",
+            "vehicles.starts[2] [900, 1] lies outside",
+        ),
     ],
 )
-def test_bad_fields_name_file_and_field(tmp_path: Path, text: str, message: str) -> None:
-    path = _write(tmp_path, text)
-    with pytest.raises(ConfigError) as info:
-        load_sim_config(path)
-    assert str(info.value).startswith(f"{path}: {message}")
-    assert info.value.exit_code == 2
+def test_bad_files_are_refused_like_mission_run(
+    tmp_path: Path, old: str, new: str, message: str
+) -> None:
+    """`sim --config` refuses exactly what `mission run` refuses, with the same line."""
+    assert old in MISSION
+    path = _write(tmp_path, MISSION.replace(old, new, 1))
+    with pytest.raises(ConfigError) as sim_error:
+        _sim("--config", str(path))
+    with pytest.raises(ConfigError) as run_error:
+        load_mission(path)
+    assert str(sim_error.value) == str(run_error.value)
+    assert str(sim_error.value).startswith(f"{path}: ") and message in str(sim_error.value)
 
 
 def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match="cannot be read"):
-        load_sim_config(tmp_path / "nope.toml")
+    with pytest.raises(ConfigError, match="does not exist"):
+        _sim("--config", str(tmp_path / "nope.toml"))
 
 
 def test_home_is_the_origin_displaced_by_the_spawn() -> None:
-    cfg = SimConfig.default(n_vehicles=2)
+    cfg = example_sim_config(2)
     a, b = (home_of(cfg, v) for v in cfg.vehicles)
     assert a.altitude == b.altitude == cfg.origin.altitude
     assert a.latitude == pytest.approx(b.latitude, abs=1e-9)  # same north
@@ -190,7 +248,7 @@ def test_taken_local_port_raises_port_in_use_and_releases_the_others(
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
             probe.bind(("127.0.0.1", 0))
             free = probe.getsockname()[1]
-        base = SimConfig.default(n_vehicles=2)
+        base = example_sim_config(2)
         cfg = replace(
             base,
             vehicles=(

@@ -1,0 +1,88 @@
+"""The parse-time memory check: refuse a mission whose grid or estimator would not fit."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ecfleet.coverage.validation import ConfigError
+from ecfleet.missions import limits as lim
+from ecfleet.missions.specs import SENSOR_RATE_HZ, MissionSpec
+
+
+def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstimate:
+    """Estimate the grid and estimator memory of ``spec`` and refuse what would not fit.
+
+    Parameters
+    ----------
+    spec : MissionSpec
+    kind : str, optional
+        The estimator that will run (default ``spec.estimator.kind``; pass a command-line
+        override here).
+
+    Returns
+    -------
+    MemoryEstimate
+
+    Raises
+    ------
+    ConfigError
+        If the estimate exceeds :func:`~ecfleet.missions.limits.memory_limit`; the message
+        states the estimate, the limit and the fix.
+    """
+    kind = kind or spec.estimator.kind
+    v = np.asarray(spec.vertices)
+    height, width = np.ptp(v, axis=0)
+    step = spec.estimator.grid_step
+    cells = lim.lattice_cells(float(height), float(width), step)
+    rate = spec.truth.sensor_rate_hz if spec.truth is not None else SENSOR_RATE_HZ
+    readings = lim.readings_bound(
+        spec.vehicles.count,
+        spec.planner.max_iterations,
+        spec.flight.sampling == "continuous",
+        rate,
+        spec.flight.step_timeout,
+    )
+    est = lim.estimate(kind, cells, readings, spec.vehicles.count)
+    limit = lim.memory_limit()
+    if est.estimator_bytes <= limit:
+        return est
+    need = lim.describe_bytes(est.estimator_bytes)
+    what = (
+        f"the {kind} estimator would need ~{need} for {cells} grid cells"
+        + (f" and up to {readings} readings" if kind == "exact" else "")
+        + f" (limit {lim.describe_bytes(limit)})"
+    )
+    coarser = _coarsest_fit(kind, float(height), float(width), step, readings, spec, limit)
+    if coarser is None:
+        raise ConfigError(
+            spec.source,
+            "estimator.kind",
+            f'is too large: {what}; use kind = "bounded" (its memory does not grow with '
+            "readings), fewer planner.max_iterations or arrival sampling",
+        )
+    raise ConfigError(
+        spec.source,
+        "estimator.grid_step",
+        f"is too fine: {what}; use grid_step >= {coarser:.3g}, a smaller domain"
+        + (" or the bounded estimator" if kind == "exact" else ""),
+    )
+
+
+def _coarsest_fit(
+    kind: str,
+    height: float,
+    width: float,
+    step: float,
+    readings: int,
+    spec: MissionSpec,
+    limit: int,
+) -> float | None:
+    """The smallest grid step (trying 1.25x coarser each time) whose estimate fits, or None."""
+    for _ in range(200):
+        step *= 1.25
+        cells = lim.lattice_cells(height, width, step)
+        if lim.estimate(kind, cells, readings, spec.vehicles.count).estimator_bytes <= limit:
+            return step
+        if cells == 1:
+            return None
+    return None

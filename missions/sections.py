@@ -1,0 +1,258 @@
+"""Parsers of the mission file's tables other than [planner]: bounds checked, one-line errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.errors import GeometryError
+from ecfleet.estimation.factory import ESTIMATORS
+from ecfleet.missions import limits as lim
+from ecfleet.missions.specs import (
+    SENSOR_RATE_HZ,
+    Bump,
+    EstimatorSpec,
+    FlightSpec,
+    SimSpec,
+    TruthSpec,
+    VehiclesSpec,
+)
+from ecfleet.missions.tables import Table
+
+SAMPLING_MODES = ("arrival", "continuous")
+END_ACTIONS = ("land", "hold", "rtl")
+
+
+def extent_of(vertices: tuple[tuple[float, float], ...]) -> float:
+    """Largest side of the domain's bounding box (the domain width used by the bounds)."""
+    v = np.asarray(vertices)
+    return float(np.ptp(v, axis=0).max())
+
+
+def parse_domain(t: Table) -> tuple[tuple[float, float], ...]:
+    t.unknown_keys({"vertices"})
+    pts = t.points(
+        "vertices", min_count=3, max_count=lim.MAX_VERTICES, magnitude=lim.MAX_COORDINATE
+    )
+    assert pts is not None
+    poly = shapely.Polygon(pts)
+    if not poly.is_valid:
+        raise t.fail(
+            "vertices",
+            "must describe a simple polygon; the edges cross each other (self-intersecting)",
+        )
+    if poly.area <= 0:
+        raise t.fail("vertices", "must enclose a non-zero area")
+    hull = poly.convex_hull
+    if abs(hull.area - poly.area) > 1e-9 * hull.area:
+        raise t.fail(
+            "vertices", "must describe a convex polygon (the EC algorithm assumes a convex domain)"
+        )
+    extent = float(np.ptp(np.asarray(pts), axis=0).max())
+    if extent < lim.MIN_EXTENT:
+        raise t.fail(
+            "vertices", f"must span at least {lim.MIN_EXTENT:g} m, the polygon spans {extent:g} m"
+        )
+    try:
+        Domain.from_vertices(np.asarray(pts))
+    except GeometryError as exc:
+        raise t.fail("vertices", f"must describe {exc.expected}, got {exc.got}") from None
+    return tuple((a, b) for a, b in pts)
+
+
+def parse_flight(t: Table) -> FlightSpec:
+    t.unknown_keys({f for f in FlightSpec.__dataclass_fields__})
+    d = FlightSpec()
+    return FlightSpec(
+        name=t.text("name", d.name),
+        altitude=t.number(
+            "altitude",
+            d.altitude,
+            positive=True,
+            maximum=lim.MAX_ALTITUDE,
+            unit="m",
+            why="height above the origin",
+        ),
+        altitude_step=t.number(
+            "altitude_step", d.altitude_step, minimum=0, maximum=lim.MAX_ALTITUDE_STEP, unit="m"
+        ),
+        sampling=t.text("sampling", d.sampling, choices=SAMPLING_MODES),
+        arrival_tolerance=t.number(
+            "arrival_tolerance",
+            d.arrival_tolerance,
+            positive=True,
+            maximum=lim.MAX_ARRIVAL_TOLERANCE,
+            unit="m",
+        ),
+        step_timeout=t.number(
+            "step_timeout",
+            d.step_timeout,
+            minimum=lim.STEP_TIMEOUT[0],
+            maximum=lim.STEP_TIMEOUT[1],
+            unit="s",
+            why="time a vehicle gets to reach its next point",
+        ),
+        end_action=t.text("end_action", d.end_action, choices=END_ACTIONS),
+        min_vehicles=t.integer("min_vehicles", d.min_vehicles, minimum=1, maximum=254),
+    )
+
+
+def parse_origin(t: Table) -> tuple[float, float, float]:
+    t.unknown_keys({"latitude", "longitude", "altitude"})
+    low, high = lim.ORIGIN_ALTITUDE
+    return (
+        t.number("latitude", 45.4064, minimum=-90, maximum=90, unit="deg"),
+        t.number("longitude", 11.8768, minimum=-180, maximum=180, unit="deg"),
+        t.number("altitude", 30.0, minimum=low, maximum=high, unit="m AMSL"),
+    )
+
+
+def parse_vehicles(t: Table, vertices: tuple[tuple[float, float], ...]) -> VehiclesSpec:
+    t.unknown_keys({f for f in VehiclesSpec.__dataclass_fields__})
+    d = VehiclesSpec()
+    count = t.integer("count", d.count, minimum=1, maximum=254)
+    low, high = lim.PORTS
+    base_port = t.integer("base_port", d.base_port, minimum=low, maximum=high - count + 1)
+    ports = t.int_list("ports", count, minimum=low, maximum=high)
+    system_ids = t.int_list("system_ids", count, minimum=1, maximum=254)
+    starts = t.points("starts", required=False, max_count=254, magnitude=lim.MAX_COORDINATE)
+    if starts is not None:
+        if len(starts) != count:
+            raise t.fail("starts", f"must have {count} points (one per vehicle), got {len(starts)}")
+        poly = shapely.Polygon(vertices)
+        seen: dict[tuple[float, float], int] = {}
+        for i, (n, e) in enumerate(starts):
+            if not poly.covers(shapely.Point(n, e)):
+                raise t.fail(
+                    f"starts[{i}]",
+                    f"[{n:g}, {e:g}] lies outside the domain; move it inside domain.vertices",
+                )
+            if (n, e) in seen:
+                raise t.fail(
+                    f"starts[{i}]",
+                    f"[{n:g}, {e:g}] is also starts[{seen[n, e]}]; two vehicles cannot spawn "
+                    "at one point",
+                )
+            seen[n, e] = i
+    return VehiclesSpec(
+        count=count,
+        host=t.host("host", d.host),
+        base_port=base_port,
+        ports=tuple(ports or ()),
+        system_ids=tuple(system_ids or ()),
+        starts=tuple((a, b) for a, b in starts) if starts else (),
+    )
+
+
+def parse_estimator(t: Table, extent: float) -> EstimatorSpec:
+    t.unknown_keys({f for f in EstimatorSpec.__dataclass_fields__})
+    d = EstimatorSpec()
+    lam = t.number(
+        "kernel_variance",
+        d.kernel_variance,
+        minimum=lim.KERNEL_VARIANCE[0],
+        maximum=lim.KERNEL_VARIANCE[1],
+        why="prior variance, field units squared",
+    )
+    step = t.number(
+        "grid_step",
+        d.grid_step,
+        minimum=extent / lim.MAX_CELLS_ACROSS,
+        maximum=extent / lim.MIN_CELLS_ACROSS,
+        why=f"{lim.MIN_CELLS_ACROSS} to {lim.MAX_CELLS_ACROSS} cells across a domain "
+        f"{extent:g} m wide",
+    )
+    k_low, k_high = lim.KERNEL_LENGTH
+    return EstimatorSpec(
+        kind=t.text("kind", d.kind, choices=ESTIMATORS),
+        kernel_variance=lam,
+        kernel_width=t.number(
+            "kernel_width",
+            d.kernel_width,
+            minimum=(k_low * step) ** 2,
+            maximum=(k_high * extent) ** 2,
+            why=f"length scale sqrt(w) from grid_step/{1 / k_low:g} to {k_high:g}x the domain "
+            "width",
+        ),
+        noise_variance=t.number(
+            "noise_variance",
+            d.noise_variance,
+            minimum=lim.MIN_NOISE_RATIO * lam,
+            maximum=lim.MAX_NOISE_VARIANCE,
+            why=f"at least {lim.MIN_NOISE_RATIO:g} x kernel_variance keeps the GP solve stable",
+        ),
+        grid_step=step,
+    )
+
+
+def parse_truth(t: Table, extent: float) -> TruthSpec:
+    t.unknown_keys({"bumps", "noise_std", "sensor_rate_hz"})
+    raw = t.data.get("bumps")
+    if not isinstance(raw, list) or not raw:
+        raise t.fail(
+            "bumps", "must be a non-empty list of {centre = [n, e], amplitude, width} tables"
+        )
+    if len(raw) > lim.MAX_BUMPS:
+        raise t.fail("bumps", f"must have at most {lim.MAX_BUMPS} bumps, got {len(raw)}")
+    low, high = lim.BUMP_LENGTH
+    bumps = []
+    for i, b in enumerate(raw):
+        bt = Table(b, t.source, f"{t.name}.bumps[{i}]")
+        bt.unknown_keys({"centre", "amplitude", "width"})
+        bumps.append(
+            Bump(
+                bt.pair("centre", magnitude=lim.MAX_COORDINATE),
+                bt.number(
+                    "amplitude",
+                    positive=True,
+                    maximum=lim.MAX_AMPLITUDE,
+                    why="peak of a density, field units",
+                ),
+                bt.number(
+                    "width",
+                    minimum=(low * extent) ** 2,
+                    maximum=(high * extent) ** 2,
+                    unit="m^2",
+                    why=f"sqrt(width) from {low:g} to {high:g}x the domain width",
+                ),
+            )
+        )
+    d = SENSOR_RATE_HZ
+    return TruthSpec(
+        bumps=tuple(bumps),
+        noise_std=t.number("noise_std", 0.5, minimum=0, maximum=lim.MAX_NOISE_STD),
+        sensor_rate_hz=t.number(
+            "sensor_rate_hz",
+            d,
+            minimum=lim.SENSOR_RATE_HZ[0],
+            maximum=lim.SENSOR_RATE_HZ[1],
+            unit="Hz",
+        ),
+    )
+
+
+def parse_sim(t: Table, vehicles: VehiclesSpec) -> SimSpec:
+    t.unknown_keys({f for f in SimSpec.__dataclass_fields__})
+    d = SimSpec()
+    vertical = lim.MAX_VERTICAL_SPEED
+
+    def rate(key: str, maximum: float, unit: str) -> float:
+        return t.number(key, getattr(d, key), positive=True, maximum=maximum, unit=unit)
+
+    sim = SimSpec(
+        max_speed=rate("max_speed", lim.MAX_SPEED, "m/s"),
+        max_accel=rate("max_accel", lim.MAX_ACCEL, "m/s^2"),
+        max_climb=rate("max_climb", vertical, "m/s"),
+        max_descent=rate("max_descent", vertical, "m/s"),
+        takeoff_altitude=rate("takeoff_altitude", lim.MAX_TAKEOFF_ALTITUDE, "m"),
+        gcs_port=t.integer("gcs_port", d.gcs_port, minimum=0, maximum=lim.PORTS[1]),
+    )
+    ports = list(vehicles.ports) or [vehicles.base_port + i for i in range(vehicles.count)]
+    if 0 < sim.gcs_port < lim.PORTS[0] or sim.gcs_port in ports:
+        raise t.fail(
+            "gcs_port",
+            f"must be 0 (off) or a free port in {lim.PORTS[0]}..{lim.PORTS[1]} other than the "
+            f"vehicles' ports, got {sim.gcs_port}",
+        )
+    return sim

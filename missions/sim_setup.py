@@ -1,0 +1,155 @@
+"""The simulator's configuration built from a parsed mission, with the defaults every command shares."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from shapely.geometry import Polygon
+
+from ecfleet.coverage.validation import ConfigError
+from ecfleet.fleet.mavlink.frames import Geodetic
+from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
+from ecfleet.fleet.sim.physics import Limits
+from ecfleet.missions.config import MissionSpec, load_mission, truth_field
+from ecfleet.missions.specs import SENSOR_RATE_HZ
+
+__all__ = ["SPAWN_SPACING", "default_starts", "example_sim_config", "sim_config", "sim_overrides"]
+
+SPAWN_SPACING = 3.0  # m between default spawn points
+
+
+def default_starts(vertices: ArrayLike, count: int) -> NDArray[np.float64]:
+    """Default spawn points: ``count`` points 3 m apart on the east-west line through the centroid.
+
+    Parameters
+    ----------
+    vertices : array_like of shape (k, 2)
+        Domain polygon, [north, east] m.
+    count : int
+        Number of vehicles.
+
+    Returns
+    -------
+    starts : array of shape (count, 2)
+        ``[centroid_north, centroid_east + 3 (i - (count - 1) / 2)]``.
+    """
+    c = Polygon(np.asarray(vertices, dtype=np.float64)).centroid
+    offsets = SPAWN_SPACING * (np.arange(count) - (count - 1) / 2.0)
+    return np.column_stack([np.full(count, c.x), c.y + offsets])
+
+
+def sim_overrides(
+    *,
+    vehicles: int | None = None,
+    base_port: int | None = None,
+    host: str | None = None,
+    gcs_port: int | None = None,
+) -> dict[str, Any]:
+    """Command-line options of ``ecfleet sim`` as mission-table overrides for :func:`load_mission`.
+
+    A vehicle count also lowers ``mission.min_vehicles`` to 1: that is the controller's
+    abort threshold, which the simulator does not use.
+    """
+    table: dict[str, Any] = {}
+    if vehicles is not None:
+        table["count"] = vehicles
+    if base_port is not None:
+        table["base_port"] = base_port
+    if host is not None:
+        table["host"] = host
+    out: dict[str, Any] = {"vehicles": table} if table else {}
+    if vehicles is not None:
+        out["mission"] = {"min_vehicles": 1}
+    if gcs_port is not None:
+        out["sim"] = {"gcs_port": gcs_port}
+    return out
+
+
+def sim_config(
+    spec: MissionSpec, *, sensor: bool = True, local_base_port: int | None = None
+) -> SimConfig:
+    """The simulator for ``spec``: its vehicles, ports, host, origin, [truth] field and [sim] limits.
+
+    Vehicles spawn at ``vehicles.starts``, or on :func:`default_starts` when the file has none.
+
+    Parameters
+    ----------
+    spec : MissionSpec
+    sensor : bool, default True
+        False runs the vehicles without a sensor (no readings), with or without [truth].
+    local_base_port : int, optional
+        Vehicle i binds ``local_base_port + i``; default ephemeral ports.
+
+    Raises
+    ------
+    ConfigError
+        If ``sensor`` is asked for and the mission has no [truth] table: a simulator without a
+        field would report nothing to measure.
+    """
+    if sensor and spec.truth is None:
+        raise ConfigError(
+            spec.source,
+            "truth",
+            "is missing; the simulator needs a field to measure: add a [truth] table with "
+            "bumps, or pass --no-sensor to fly without a sensor",
+        )
+    starts = spec.vehicles.starts or default_starts(spec.vertices, spec.vehicles.count)
+    vehicles = tuple(
+        VehicleSpec(
+            sid,
+            port,
+            float(north),
+            float(east),
+            local_base_port + i if local_base_port else 0,
+        )
+        for i, (sid, port, (north, east)) in enumerate(
+            zip(spec.vehicle_ids, spec.ports, starts, strict=True)
+        )
+    )
+    s = spec.sim
+    limits = Limits(s.max_speed, s.max_accel, s.max_climb, s.max_descent, s.takeoff_altitude)
+    truth = spec.truth if sensor else None
+    return SimConfig(
+        origin=Geodetic(*spec.origin),
+        host=spec.vehicles.host,
+        vehicles=vehicles,
+        field=truth_field(truth) if truth is not None else None,
+        noise_std=truth.noise_std if truth is not None else 0.0,
+        sensor_rate_hz=truth.sensor_rate_hz if truth is not None else SENSOR_RATE_HZ,
+        limits=limits,
+        gcs_port=s.gcs_port,
+        source=spec.source,
+    )
+
+
+def example_sim_config(
+    n_vehicles: int | None = None,
+    base_port: int | None = None,
+    *,
+    host: str | None = None,
+    gcs_port: int | None = None,
+    local_base_port: int | None = None,
+    **fields: Any,
+) -> SimConfig:
+    """The simulator of the shipped paper example (``missions/examples/paper.toml``).
+
+    Parameters
+    ----------
+    n_vehicles, base_port, host, gcs_port :
+        Overrides, as ``ecfleet sim`` takes them (default: the file's).
+    local_base_port : int, optional
+        Vehicle i binds ``local_base_port + i``.
+    **fields
+        Replace any other :class:`SimConfig` field (``noise_std``, ``limits``, ...).
+    """
+    from ecfleet.missions.run_cli import example_path
+
+    overrides = sim_overrides(
+        vehicles=n_vehicles, base_port=base_port, host=host, gcs_port=gcs_port
+    )
+    spec = load_mission(example_path("paper.toml"), overrides)
+    cfg = sim_config(spec, local_base_port=local_base_port)
+    return replace(cfg, **fields) if fields else cfg

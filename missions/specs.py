@@ -1,0 +1,152 @@
+"""The validated contents of a mission file: one frozen dataclass per TOML table."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from ecfleet.fleet.sim.physics import Limits
+from ecfleet.missions.planner import PlannerConfig
+
+# Readings per second of a vehicle's sensor when the mission has no [truth] table.
+SENSOR_RATE_HZ = 5.0
+_LIMITS = Limits()
+
+
+@dataclass(frozen=True)
+class Bump:
+    """One Gaussian bump ``amplitude * exp(-|x - centre|^2 / width)`` of the simulated truth."""
+
+    centre: tuple[float, float]
+    amplitude: float
+    width: float
+
+
+@dataclass(frozen=True)
+class TruthSpec:
+    """The simulated field and sensor (the [truth] table)."""
+
+    bumps: tuple[Bump, ...]
+    noise_std: float = 0.5
+    sensor_rate_hz: float = SENSOR_RATE_HZ
+
+
+@dataclass(frozen=True)
+class EstimatorSpec:
+    """The [estimator] table: GP kernel, noise and grid."""
+
+    kind: str = "exact"
+    kernel_variance: float = 1.0
+    kernel_width: float = 0.02
+    noise_variance: float = 0.25
+    grid_step: float = 0.05
+
+
+@dataclass(frozen=True)
+class VehiclesSpec:
+    """The [vehicles] table."""
+
+    count: int = 8
+    host: str = "127.0.0.1"
+    base_port: int = 14540
+    ports: tuple[int, ...] = ()
+    system_ids: tuple[int, ...] = ()
+    starts: tuple[tuple[float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class FlightSpec:
+    """The [mission] table: flight and EC-loop settings."""
+
+    name: str = "mission"
+    altitude: float = 10.0
+    altitude_step: float = 2.0
+    sampling: str = "arrival"
+    arrival_tolerance: float = 1.0
+    step_timeout: float = 30.0
+    end_action: str = "land"
+    min_vehicles: int = 1
+
+
+@dataclass(frozen=True)
+class SimSpec:
+    """The [sim] table: the simulator's kinematic limits (defaults: the simulator's) and GCS port."""
+
+    max_speed: float = _LIMITS.max_speed
+    max_accel: float = _LIMITS.max_accel
+    max_climb: float = _LIMITS.max_climb
+    max_descent: float = _LIMITS.max_descent
+    takeoff_altitude: float = _LIMITS.takeoff_altitude
+    gcs_port: int = 0
+
+
+@dataclass(frozen=True)
+class MissionSpec:
+    """A validated mission file.
+
+    Attributes
+    ----------
+    source : str
+        Where it came from (a path or ``"<preset NAME>"``).
+    flight, vehicles, estimator, truth : see the section dataclasses
+    origin : tuple[float, float, float]
+        Geodetic mission origin (latitude deg, longitude deg, altitude m AMSL).
+    vertices : tuple[tuple[float, float], ...]
+        Domain polygon, mission frame [north, east].
+    planner : PlannerConfig
+    sim : SimSpec
+    log : dict
+        The [log] table (``estimate_interval``).
+    """
+
+    source: str
+    flight: FlightSpec
+    origin: tuple[float, float, float]
+    vertices: tuple[tuple[float, float], ...]
+    vehicles: VehiclesSpec
+    estimator: EstimatorSpec
+    planner: PlannerConfig
+    truth: TruthSpec | None
+    sim: SimSpec = field(default_factory=SimSpec)
+    log: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def vehicle_ids(self) -> list[int]:
+        """System ids, default ``1 + i``."""
+        return list(self.vehicles.system_ids) or [1 + i for i in range(self.vehicles.count)]
+
+    @property
+    def ports(self) -> list[int]:
+        """UDP ports, default ``base_port + i``."""
+        return list(self.vehicles.ports) or [
+            self.vehicles.base_port + i for i in range(self.vehicles.count)
+        ]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fully expanded mission as a JSON-able dict in the TOML file's structure."""
+        truth = None
+        if self.truth is not None:
+            truth = {
+                "noise_std": self.truth.noise_std,
+                "sensor_rate_hz": self.truth.sensor_rate_hz,
+                "bumps": [asdict(b) | {"centre": list(b.centre)} for b in self.truth.bumps],
+            }
+        out: dict[str, Any] = {
+            "mission": asdict(self.flight),
+            "origin": dict(zip(("latitude", "longitude", "altitude"), self.origin, strict=True)),
+            "domain": {"vertices": [list(v) for v in self.vertices]},
+            "vehicles": {k: v for k, v in asdict(self.vehicles).items() if k != "starts"}
+            | {
+                "ports": self.ports,
+                "system_ids": self.vehicle_ids,
+            }
+            | ({"starts": [list(s) for s in self.vehicles.starts]} if self.vehicles.starts else {}),
+            "estimator": asdict(self.estimator),
+            "planner": asdict(self.planner),
+            "sim": asdict(self.sim),
+            "log": dict(self.log),
+            "source": self.source,
+        }
+        if truth is not None:
+            out["truth"] = truth
+        return out
