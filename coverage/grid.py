@@ -109,7 +109,7 @@ class QuadratureGrid:
         )
         area = shapely.area(clipped)
         keep = area > 0.0
-        clip_points = _inside(domain, shapely.get_coordinates(shapely.centroid(clipped[keep])))
+        clip_points = pull_inside(domain, shapely.get_coordinates(shapely.centroid(clipped[keep])))
 
         index = np.concatenate([np.column_stack([r, c]), np.column_stack([br[keep], bc[keep]])])
         points = np.concatenate([whole_points, clip_points])
@@ -205,11 +205,19 @@ def _classify_cells(
     return whole, missed
 
 
-def _inside(domain: Domain, points: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Pull centroids of boundary slivers that rounding put just outside back into the domain.
+def pull_inside(domain: Domain, points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Pull points that rounding put just outside the domain back in, in place; return ``points``.
 
-    The centroid of a convex piece of the domain is inside in exact arithmetic; GEOS may put
-    it ~1e-17 outside. Shrinking towards the domain centroid by a relative 1e-12 fixes that.
+    Centroids of convex pieces of the domain (a clipped cell, a Voronoi cell) are inside in
+    exact arithmetic; floating point may put them ~1e-17 outside. Shrinking those towards the
+    domain centroid by a relative 1e-12 fixes that and moves no point that is inside. Meant
+    for round-off only: a point further out stays outside.
+
+    Parameters
+    ----------
+    domain : Domain
+    points : array of shape (n, 2)
+        Modified in place.
     """
     out = ~domain.contains(points)
     if np.any(out):

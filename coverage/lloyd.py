@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -86,15 +88,20 @@ def best_coverage(
     starts: int = 24,
     tol: float = 1e-7,
     max_iter: int = 1000,
+    *,
+    initial: ArrayLike | None = None,
+    map_fn: MapFn | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> LloydResult:
     """Multi-start Lloyd: the lowest-cost centroidal configuration found from ``starts`` seeds.
 
-    Half the seeds (rounded up) are density-weighted k-means++ draws (each new site picked
-    with probability proportional to ``mu`` x squared distance to the sites so far), the
-    others uniform samples of the domain. On grids of more than :data:`COARSE_ABOVE` points
-    every start first runs on the grid binned into blocks of lattice cells (each block a
-    point mass at its mu-centroid), and the best few distinct results are then iterated to
-    convergence on the full grid.
+    The seeds are the ``initial`` configurations (if any), then ``ceil(starts / 2)``
+    density-weighted k-means++ draws (each new site picked with probability proportional to
+    ``mu`` x squared distance to the sites so far), then uniform samples of the domain, up to
+    ``starts`` in all. On grids of more than :data:`COARSE_ABOVE` points every start first
+    runs on the grid binned into blocks of lattice cells (each block a point mass at its
+    mu-centroid), and the best few distinct results are then iterated to convergence on the
+    full grid.
 
     Parameters
     ----------
@@ -106,14 +113,23 @@ def best_coverage(
     rng : numpy.random.Generator
         Source of the seeds.
     starts : int
-        Number of seeds (>= 1).
+        Number of seeds (>= 1), ``initial`` included.
     tol, max_iter
         As in :func:`lloyd`, for every run.
+    initial : array_like of shape (S, N, 2), optional
+        Configurations to start from before the drawn seeds (S <= ``starts``).
+    map_fn : callable, optional
+        ``map_fn(function, iterable)`` with the semantics of the builtin :func:`map` (results in
+        input order), e.g. ``concurrent.futures.Executor.map`` to run the starts in parallel;
+        default :func:`map`. The function it gets is picklable.
+    progress : callable, optional
+        ``progress(done, total)`` after each Lloyd run (starts, then full-grid polishes).
 
     Returns
     -------
     LloydResult
-        The full-grid run with the lowest final cost; its ``costs`` start at its seed.
+        The full-grid run with the lowest final cost (the first of equal costs, in seed
+        order); its ``costs`` start at its seed.
     """
     owner = "best_coverage"
     mu = check_density(grid, density, owner)
@@ -123,17 +139,69 @@ def best_coverage(
     starts = check_int(starts, "starts", owner)
     tol = check_positive(tol, "tol", owner)
     max_iter = check_int(max_iter, "max_iter", owner, minimum=0)
+    given = _check_initial(initial, n_sites, starts, owner)
 
     mass = grid.weights * mu
     step_tol = tol * _diameter(grid)
     points, coarse_mass = (grid.points, mass) if len(grid) <= COARSE_ABOVE else _binned(grid, mass)
-    seeds = _seeds(grid, points, coarse_mass, n_sites, starts, rng)
-    runs = [_iterate(points, coarse_mass, s, step_tol, max_iter) for s in seeds]
-    if points is not grid.points:
-        runs = [
-            _iterate(grid.points, mass, r.sites, step_tol, max_iter) for r in _distinct_best(runs)
-        ]
+    seeds = given + _seeds(grid, points, coarse_mass, n_sites, starts - len(given), rng)
+    polished = points is not grid.points
+    total = len(seeds) + (min(_POLISHED, len(seeds)) if polished else 0)
+    run_all = map_fn if map_fn is not None else map
+
+    def tracked(jobs: list[_Job], done_before: int) -> list[LloydResult]:
+        out = []
+        for result in run_all(_run_job, jobs):
+            out.append(result)
+            if progress is not None:
+                progress(done_before + len(out), total)
+        return out
+
+    runs = tracked([_Job(points, coarse_mass, s, step_tol, max_iter) for s in seeds], 0)
+    if polished:
+        best = _distinct_best(runs)
+        total = len(seeds) + len(best)  # fewer polishes when starts share a minimum
+        runs = tracked(
+            [_Job(grid.points, mass, r.sites, step_tol, max_iter) for r in best], len(seeds)
+        )
     return min(runs, key=lambda r: r.cost)
+
+
+MapFn = Callable[[Callable[[Any], LloydResult], Iterable[Any]], Iterator[LloydResult]]
+
+
+@dataclass(frozen=True, eq=False)
+class _Job:
+    """One Lloyd run of :func:`best_coverage` (picklable, for process pools)."""
+
+    points: NDArray[np.float64]
+    mass: NDArray[np.float64]
+    sites: NDArray[np.float64]
+    step_tol: float
+    max_iter: int
+
+
+def _run_job(job: _Job) -> LloydResult:
+    return _iterate(job.points, job.mass, job.sites, job.step_tol, job.max_iter)
+
+
+def _check_initial(
+    initial: ArrayLike | None, n_sites: int, starts: int, owner: str
+) -> list[NDArray[np.float64]]:
+    """``initial`` as a list of (N, 2) configurations, at most ``starts`` of them."""
+    if initial is None:
+        return []
+    arr = np.asarray(initial, dtype=np.float64)
+    if arr.ndim != 3 or arr.shape[1:] != (n_sites, 2) or arr.shape[0] > starts:
+        raise ParameterError(
+            "initial",
+            owner,
+            f"an array of shape (S, {n_sites}, 2) with S <= starts ({starts})",
+            f"shape {arr.shape}",
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError("initial", owner, "finite coordinates", "non-finite values")
+    return [a.copy() for a in arr]
 
 
 def _iterate(

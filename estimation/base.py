@@ -71,6 +71,19 @@ class FieldEstimator(Protocol):
         """``max(variance_)``, the quantity Phase I drives down."""
         ...
 
+    @property
+    def watched_variance_(self) -> NDArray[np.float64]:
+        """Posterior variance at the :meth:`watch` points, shape (P,), read-only (P = 0 unwatched)."""
+        ...
+
+    def watch(self, points: NDArray[np.float64]) -> None:
+        """Keep the posterior variance at ``points`` (P, 2) up to date at every update, as on the grid.
+
+        Replaces any earlier watch set. Costs what P more grid points would, which for a few
+        points is far less than :meth:`predict` after each update.
+        """
+        ...
+
     def update(self, points: NDArray[np.float64], values: NDArray[np.float64]) -> None:
         """Absorb a batch of measurements: ``points`` (b, 2), ``values`` (b,); b == 0 is a no-op."""
         ...
@@ -151,6 +164,7 @@ class GridPosterior:
     _grid: NDArray[np.float64]
     _mean: NDArray[np.float64]
     _var: NDArray[np.float64]
+    _watch_var: NDArray[np.float64]
     _n: int
 
     @property
@@ -177,6 +191,11 @@ class GridPosterior:
     def variance_(self) -> NDArray[np.float64]:
         """Posterior variance on the grid, shape (G,) (eq. Varmu)."""
         return read_only(self._var)
+
+    @property
+    def watched_variance_(self) -> NDArray[np.float64]:
+        """Posterior variance at the watched points, shape (P,)."""
+        return read_only(self._watch_var)
 
     @property
     def n_measurements_(self) -> int:

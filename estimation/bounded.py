@@ -126,6 +126,14 @@ class BoundedGP(GridPosterior):
         self._n = 0
         self._mean = np.zeros(self._grid.shape[0])
         self._var = np.full(self._grid.shape[0], kernel.variance)
+        self._watch_map = self._basis.grid_map(np.zeros((0, 2)))
+        self._watch_var = np.zeros(0)
+
+    def watch(self, points: NDArray[np.float64]) -> None:
+        """Keep the DTC variance at ``points`` (P, 2) current, as for the grid (P more rows of the map)."""
+        p = check_points(points, "points", "BoundedGP.watch", allow_empty=True)
+        self._watch_map = self._basis.grid_map(p)
+        self._watch_var = self.predict(p)[1].copy()
 
     # -- read-only state ------------------------------------------------------------------
 
@@ -163,6 +171,7 @@ class BoundedGP(GridPosterior):
             self._kalman_step(x[i : i + _CHUNK], y[i : i + _CHUNK])
         if x.shape[0]:
             clip_variance(self._var, self._kernel.variance, OWNER)
+            clip_variance(self._watch_var, self._kernel.variance, OWNER)
 
     def _kalman_step(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> None:
         """One Kalman update of ``(m, S)`` and of the grid state with b <= _CHUNK measurements."""
@@ -189,6 +198,8 @@ class BoundedGP(GridPosterior):
         d = self._grid_map(c)  # (G, b): the grid's share of the update
         self._mean += d @ e
         self._var -= np.einsum("ij,ij->i", d, d)
+        dw = self._watch_map(c)
+        self._watch_var -= np.einsum("ij,ij->i", dw, dw)
         self._n += b
 
     def _times_cov(self, a: NDArray[np.float64]) -> NDArray[np.float64]:

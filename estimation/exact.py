@@ -68,6 +68,21 @@ class ExactGP(GridPosterior):
         self._inverses: list[NDArray[np.float64]] = []  # of completed diagonal blocks of L
         self._mean = np.zeros(n_grid)
         self._var = np.full(n_grid, self._kernel.variance)
+        self._watch = np.zeros((0, 2))
+        self._Vw = np.zeros((cap, 0))  # L^{-1} K(X, watched), like V for the grid
+        self._watch_var = np.zeros(0)
+
+    def watch(self, points: NDArray[np.float64]) -> None:
+        """Keep the variance at ``points`` (P, 2) current: P more columns of ``V``, O(n^2 P) once."""
+        p = check_points(points, "points", "ExactGP.watch", allow_empty=True)
+        self._watch = p.copy()
+        self._Vw = np.zeros((self._L.shape[0], p.shape[0]))
+        self._watch_var = np.full(p.shape[0], self._kernel.variance)
+        if self._n and p.shape[0]:
+            n = self._n
+            self._Vw[:n] = _forward(self._L, n, self._kernel.matrix(self._X[:n], p), self._inverses)
+            self._watch_var -= np.einsum("ij,ij->j", self._Vw[:n], self._Vw[:n])
+            clip_variance(self._watch_var, self._kernel.variance, "ExactGP")
 
     # -- updates -------------------------------------------------------------------------
 
@@ -91,19 +106,21 @@ class ExactGP(GridPosterior):
         for i in range(0, x.shape[0], _BULK):
             self._append(x[i : i + _BULK], y[i : i + _BULK])
         clip_variance(self._var, self._kernel.variance, "ExactGP")
+        clip_variance(self._watch_var, self._kernel.variance, "ExactGP")
 
     def _append(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> None:
         """Append b <= _BULK rows to L, V and w (block Cholesky update)."""
-        b, n = x.shape[0], self._n
+        b, n, g = x.shape[0], self._n, self._grid.shape[0]
         k = self._kernel.matrix
         schur = k(x, x)
         schur.flat[:: b + 1] += self._s2  # new diagonal block of Kbar + s2 I
-        k_new_grid = k(x, self._grid)
+        k_new_grid = np.column_stack([k(x, self._grid), k(x, self._watch)])
         if n:
             # Off-diagonal block: L21 = K(x, X) L11^{-T}; Schur complement S = K22 + s2 I - L21 L21^T.
             l21 = _forward(self._L, n, k(self._X[:n], x), self._inverses).T
             schur -= l21 @ l21.T
-            k_new_grid -= l21 @ self._V[:n]
+            k_new_grid[:, :g] -= l21 @ self._V[:n]
+            k_new_grid[:, g:] -= l21 @ self._Vw[:n]
             y = y - l21 @ self._w[:n]
         try:
             l22 = np.linalg.cholesky(schur)
@@ -115,17 +132,19 @@ class ExactGP(GridPosterior):
                 self._s2,
             ) from None
         sol = _forward(l22, b, np.column_stack([k_new_grid, y]), [])  # O(b^2 G), triangular
-        v_new, w_new = sol[:, :-1], sol[:, -1]
+        v_new, vw_new, w_new = sol[:, :g], sol[:, g:-1], sol[:, -1]
         if n:
             self._L[n : n + b, :n] = l21
         self._L[n : n + b, n : n + b] = l22
         self._V[n : n + b] = v_new
+        self._Vw[n : n + b] = vw_new
         self._w[n : n + b] = w_new
         self._X[n : n + b] = x
         self._n = n + b
         # mean = V^T w and var = lam - colsum(V^2): only the new rows change them.
         self._mean += v_new.T @ w_new
         self._var -= np.einsum("ij,ij->j", v_new, v_new)
+        self._watch_var -= np.einsum("ij,ij->j", vw_new, vw_new)
 
     def _reserve(self, needed: int) -> None:
         """Make room for ``needed`` measurements, at least doubling the capacity."""
@@ -139,9 +158,11 @@ class ExactGP(GridPosterior):
         V[:n] = self._V[:n]
         w = np.zeros(new)
         w[:n] = self._w[:n]
+        Vw = np.zeros((new, self._watch.shape[0]))
+        Vw[:n] = self._Vw[:n]
         X = np.zeros((new, 2))
         X[:n] = self._X[:n]
-        self._L, self._V, self._w, self._X = L, V, w, X
+        self._L, self._V, self._Vw, self._w, self._X = L, V, Vw, w, X
 
     # -- queries -------------------------------------------------------------------------
 

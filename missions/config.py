@@ -17,6 +17,7 @@ from ecfleet.missions.budget import check_memory
 from ecfleet.missions.planner import (
     GRADIENTS,
     PHASE2_DENSITIES,
+    PHASE2_STARTS,
     PLANNERS,
     PlannerConfig,
 )
@@ -203,6 +204,12 @@ def _parse_planner(t: Table) -> PlannerConfig:
         variance_gradient=t.text("variance_gradient", d.variance_gradient, choices=GRADIENTS),
         direction_floor=t.number("direction_floor", d.direction_floor, minimum=0.0, maximum=0.99),
         phase2_density=t.text("phase2_density", d.phase2_density, choices=PHASE2_DENSITIES),
+        phase2_start=t.text("phase2_start", d.phase2_start, choices=PHASE2_STARTS),
+        global_starts=t.integer("global_starts", d.global_starts, minimum=1),
+        # None (null in a logged config) selects the default of the Phase II start.
+        significance=(
+            None if t.data.get("significance") is None else t.number("significance", minimum=0.0)
+        ),
         phase2_tolerance=t.number("phase2_tolerance", d.phase2_tolerance, positive=True),
         max_iterations=t.integer("max_iterations", d.max_iterations, minimum=1),
     )

@@ -8,9 +8,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtr, ndtri
 
+from ecfleet.coverage.assignment import match_sites
 from ecfleet.coverage.cost import coverage_cost
 from ecfleet.coverage.domain import Domain
-from ecfleet.coverage.grid import QuadratureGrid
+from ecfleet.coverage.grid import QuadratureGrid, pull_inside
+from ecfleet.coverage.lloyd import best_coverage
+from ecfleet.coverage.sampling import boundary_points
 from ecfleet.coverage.validation import ParameterError, check_int, check_points, check_positive
 from ecfleet.coverage.voronoi import assign, centroids
 from ecfleet.estimation.base import FieldEstimator
@@ -20,6 +23,10 @@ from ecfleet.missions.gradient import gradient_at, grid_gradient
 PLANNERS = ("paper", "maxvar")
 GRADIENTS = ("grid", "analytic")
 PHASE2_DENSITIES = ("live", "frozen")
+PHASE2_STARTS = ("local", "global")
+# Posterior standard deviations an estimate must exceed to count in Phase II with the global
+# start when ``significance`` is not given (see PlannerConfig.significance).
+GLOBAL_SIGNIFICANCE = 2.0
 TWO_PI = 2.0 * np.pi
 
 
@@ -61,6 +68,20 @@ class PlannerConfig:
         The density Phase II's Lloyd steps use. ``live``: the current estimate, which keeps
         taking the agents' measurements (Algorithm EC updates the estimate every iteration).
         ``frozen``: the estimate at the switch, mu_hat_{k_bar} of the paper's Proposition 2.
+    phase2_start : {"local", "global"}
+        ``local`` (the paper): Phase II's Lloyd starts from wherever Phase I left the agents
+        and ends in that configuration's basin. ``global``: at the switch, multi-start Lloyd
+        on the Phase II density (starts: the current positions, k-means++ seeds on the
+        density, uniform random ones), the agents are assigned to the best configuration
+        found by least summed squared distance and fly there in one iteration (the plan is
+        marked ``reassigned``); Lloyd then continues from there.
+    global_starts : int
+        Number of multi-start Lloyd runs of the global start, the current positions included.
+    significance : float or None
+        Phase II density: the estimate where it exceeds ``significance`` posterior standard
+        deviations, 0 elsewhere (``mu_hat [mu_hat > z sqrt(V)]``), so that regions where the
+        estimate is indistinguishable from noise carry no mass. None: 2 with the global start,
+        0 (the estimate clipped at 0, the paper's density) with the local start.
     phase2_tolerance : float
         Phase II ends (mission complete) when every agent is within it of its centroid.
     max_iterations : int
@@ -78,6 +99,9 @@ class PlannerConfig:
     variance_gradient: str = "grid"
     direction_floor: float = 0.1
     phase2_density: str = "live"
+    phase2_start: str = "local"
+    global_starts: int = 48
+    significance: float | None = None
     phase2_tolerance: float = 1e-3
     max_iterations: int = 600
 
@@ -93,6 +117,15 @@ class PlannerConfig:
             raise ParameterError(
                 "phase2_density", owner, f"one of {PHASE2_DENSITIES}", self.phase2_density
             )
+        if self.phase2_start not in PHASE2_STARTS:
+            raise ParameterError(
+                "phase2_start", owner, f"one of {PHASE2_STARTS}", self.phase2_start
+            )
+        check_int(self.global_starts, "global_starts", owner)
+        if self.significance is not None and not (
+            isinstance(self.significance, (int, float)) and self.significance >= 0.0
+        ):
+            raise ParameterError("significance", owner, "a float >= 0 or None", self.significance)
         if self.activation not in ACTIVATIONS:
             raise ParameterError("activation", owner, f"one of {ACTIVATIONS}", self.activation)
         for attr in (
@@ -135,10 +168,20 @@ class Plan:
         Estimated Voronoi centroids at the current positions.
     refused : array of shape (N,), bool
         Phase I moves refused because they left the domain (the agent stays).
-    max_variance, mean_variance, min_variance : float
-        Posterior variance statistics over the domain (the mean is the area average).
+    max_variance : float
+        Maximum posterior variance over X, the argument of a(t): the largest of the
+        estimator's variance at the grid points and at boundary points of X at most half a
+        grid step apart (vertices included), where the variance peaks since the boundary has
+        data on one side only.
+    mean_variance, min_variance : float
+        Area average and minimum of the posterior variance on the grid.
     estimated_cost : float
-        H(x; mu_hat) at the current positions, with the estimate clipped at 0.
+        H(x; mu_tilde) at the current positions, mu_tilde the coverage density (see
+        :meth:`ECPlanner.density`).
+    reassigned : bool
+        This iteration is the global start's move: ``targets`` is the best multi-start
+        configuration, matched to the agents (one event per mission, see
+        :attr:`PlannerConfig.phase2_start`).
     """
 
     k: int
@@ -152,15 +195,17 @@ class Plan:
     mean_variance: float
     min_variance: float
     estimated_cost: float
+    reassigned: bool = False
 
 
 @dataclass
 class ECPlanner:
     """EC trajectory update (paper, Algorithm EC step 3 and Section "Description of agents dynamics").
 
-    The planner reads the estimator's state; whoever owns the estimator feeds it the
-    measurements. ``plan`` is called once per iteration, after the iteration's
-    measurements entered the estimator.
+    The planner reads the estimator's state (and asks it to watch the variance at boundary
+    samples of the domain, for a(t)); whoever owns the estimator feeds it the measurements.
+    ``plan`` is called once per iteration, after the iteration's measurements entered the
+    estimator.
 
     Parameters
     ----------
@@ -184,12 +229,35 @@ class ECPlanner:
         self._a_of_t = make_activation(
             self.config.activation, self.estimator.kernel.variance, self.config.activation_power
         )
+        # The estimator keeps the variance at boundary samples current (see max_variance).
+        self.estimator.watch(boundary_points(self.domain, 0.5 * self.grid.step))
+
+    @property
+    def significance(self) -> float:
+        """z of the Phase II density (:attr:`PlannerConfig.significance`, its default resolved)."""
+        if self.config.significance is not None:
+            return float(self.config.significance)
+        return GLOBAL_SIGNIFICANCE if self.config.phase2_start == "global" else 0.0
 
     def density(self) -> NDArray[np.float64]:
-        """The coverage step's density, shape (G,): the estimate clipped at 0 (frozen in Phase II if so configured)."""
+        """The coverage density mu_tilde, shape (G,).
+
+        Phase I: the estimate clipped at 0. Phase II: the estimate where it exceeds
+        :attr:`significance` posterior standard deviations, else 0 (with z = 0 the estimate
+        clipped at 0), frozen at the switch if so configured.
+        """
         if self._frozen_density is not None:
             return self._frozen_density
-        return np.maximum(self.estimator.mean_, 0.0)
+        mean = self.estimator.mean_
+        if self.phase == 1:
+            return np.maximum(mean, 0.0)
+        significant = mean > self.significance * np.sqrt(self.estimator.variance_)
+        return np.where(significant, mean, 0.0)
+
+    def max_variance(self) -> float:
+        """max_{x in X} V(x), the argument of a(t): over the grid and the boundary samples."""
+        on_boundary = self.estimator.watched_variance_
+        return max(float(self.estimator.variance_.max()), float(on_boundary.max(initial=0.0)))
 
     def plan(self, positions: NDArray[np.float64], rng: np.random.Generator) -> Plan:
         """Decide every agent's next position.
@@ -199,24 +267,27 @@ class ECPlanner:
         positions : array of shape (N, 2)
             Current agent positions, inside the domain.
         rng : numpy.random.Generator
-            Source of Phase I randomness.
+            Source of Phase I randomness and of the global start's seeds.
         """
         x = check_points(positions, "positions", "ECPlanner.plan")
         self.k += 1
         variance = self.estimator.variance_
-        max_var = float(variance.max())
+        max_var = self.max_variance()
         a = self._a_of_t(max_var)
-        if self.phase == 1 and a < self.config.threshold:
-            # Phase II: Lloyd with mu set to the estimate at the switch (paper, eq. phaseII).
+        switching = self.phase == 1 and a < self.config.threshold
+        if switching:
+            # Phase II: Lloyd with mu set to the estimate (paper, eq. phaseII).
             self.phase, self.switched_at = 2, self.k
             if self.config.phase2_density == "frozen":
-                self._frozen_density = np.maximum(self.estimator.mean_, 0.0)
+                self._frozen_density = self.density()
         density = self.density()
         labels = assign(self.grid.points, x)
         c = centroids(self.grid, density, x, labels=labels)
         refused = np.zeros(x.shape[0], dtype=bool)
-        complete = False
-        if self.phase == 2:
+        complete = reassigned = False
+        if switching and self.config.phase2_start == "global":
+            targets, reassigned = self._global_start(x, density, rng), True
+        elif self.phase == 2:
             complete = bool(np.max(np.linalg.norm(c - x, axis=1)) < self.config.phase2_tolerance)
             targets = x.copy() if complete else c
         elif self.config.name == "paper":
@@ -235,7 +306,22 @@ class ECPlanner:
             mean_variance=float(self.grid.integrate(variance) / self.domain.area),
             min_variance=float(variance.min()),
             estimated_cost=float(coverage_cost(self.grid, density, x)),
+            reassigned=reassigned,
         )
+
+    def _global_start(
+        self, x: NDArray[np.float64], density: NDArray[np.float64], rng: np.random.Generator
+    ) -> NDArray[np.float64]:
+        """Best multi-start Lloyd configuration on ``density``, matched to the agents ``x``.
+
+        The current positions are one of the starts, so the result is never worse (on the
+        density) than the local start's Lloyd. Centroids of grid points lie in the convex
+        domain; :func:`~ecfleet.coverage.grid.pull_inside` removes round-off outside it.
+        """
+        best = best_coverage(
+            self.grid, density, x.shape[0], rng, starts=self.config.global_starts, initial=x[None]
+        )
+        return pull_inside(self.domain, best.sites[match_sites(x, best.sites)])
 
     def _paper_step(
         self, x: NDArray[np.float64], c: NDArray[np.float64], a: float, rng: np.random.Generator

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ecfleet.coverage.cost import coverage_cost
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.fields import paper_field
 from ecfleet.coverage.grid import QuadratureGrid
@@ -164,3 +165,88 @@ def test_planner_config_validation() -> None:
         ParameterError, match="'step_std' parameter of PlannerConfig must be a float > 0"
     ):
         PlannerConfig(step_std=-1.0)
+
+
+def _measured_everywhere(gp: ExactGP, grid: QuadratureGrid, rng: np.random.Generator) -> None:
+    """Dense readings of the paper field: the posterior variance is low at once (Phase II at k = 1)."""
+    gp.update(grid.points, paper_field()(grid.points) + 0.5 * rng.standard_normal(len(grid)))
+
+
+def test_global_start_reassigns_once_inside_the_domain(rng: np.random.Generator) -> None:
+    domain, grid, gp, pl = _setup(phase2_start="global", global_starts=12)
+    _measured_everywhere(gp, grid, rng)
+    x = sample_uniform(domain, 8, rng)
+    plan = pl.plan(x, rng)
+    assert plan.phase == 2 and plan.reassigned
+    assert np.all(domain.contains(plan.targets))
+    # The targets are a centroidal configuration of the Phase II density.
+    c = pl.density()
+    from ecfleet.coverage.voronoi import centroids
+
+    np.testing.assert_allclose(centroids(grid, c, plan.targets), plan.targets, atol=1e-4)
+    reassigned = [plan.reassigned]
+    for _ in range(30):
+        plan = pl.plan(plan.targets, rng)
+        reassigned.append(plan.reassigned)
+        assert np.all(domain.contains(plan.targets))
+    assert sum(reassigned) == 1
+
+
+def test_global_assignment_is_the_cheapest_permutation(rng: np.random.Generator) -> None:
+    from itertools import permutations
+
+    from ecfleet.coverage.assignment import match_sites
+
+    x, s = rng.random((6, 2)), rng.random((6, 2))
+    perm = match_sites(x, s)
+    assert sorted(perm.tolist()) == list(range(6))
+    cost = lambda p: float(((x - s[list(p)]) ** 2).sum())  # noqa: E731
+    assert cost(perm) <= min(cost(p) for p in permutations(range(6))) + 1e-12
+
+
+def test_global_start_is_deterministic_for_a_seed(seed: int) -> None:
+    def run() -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        domain, grid, gp, pl = _setup(phase2_start="global", global_starts=8)
+        _measured_everywhere(gp, grid, rng)
+        return pl.plan(sample_uniform(domain, 8, rng), rng).targets
+
+    np.testing.assert_array_equal(run(), run())
+
+
+def test_global_start_is_not_worse_than_local_on_a_trap(rng: np.random.Generator) -> None:
+    """All agents crowded on the weak bumps' diagonal: local Lloyd stays in a poor basin."""
+    runs = {}
+    for start in ("local", "global"):
+        domain, grid, gp, pl = _setup(phase2_start=start, global_starts=16, significance=0.0)
+        gp.update(grid.points, paper_field()(grid.points))  # noiseless: same estimate both times
+        x = np.column_stack([np.linspace(0.7, 0.9, 8), np.linspace(0.1, 0.3, 8)])
+        plan = pl.plan(x, np.random.default_rng(rng.integers(2**32)))
+        for _ in range(300):
+            if plan.complete:
+                break
+            x = plan.targets
+            plan = pl.plan(x, rng)
+        runs[start] = coverage_cost(grid, pl.density(), x)
+    assert runs["global"] <= runs["local"] * (1 + 1e-9)
+
+
+def test_significance_removes_noise_level_estimates(rng: np.random.Generator) -> None:
+    domain, grid, gp, pl = _setup(phase2_start="global", global_starts=4)
+    assert pl.significance == 2.0
+    gp.update(grid.points, 0.5 * rng.standard_normal(len(grid)))  # a zero field, noise only
+    pl.plan(sample_uniform(domain, 8, rng), rng)
+    assert pl.phase == 2
+    share = np.mean(pl.density() > 0)
+    clipped = np.mean(np.maximum(gp.mean_, 0.0) > 0)
+    assert share < 0.5 * clipped
+
+
+def test_a_of_t_sees_the_boundary(rng: np.random.Generator) -> None:
+    domain, grid, gp, pl = _setup()
+    inner = grid.points[np.all((grid.points > 0.1) & (grid.points < 0.9), axis=1)]
+    gp.update(inner, np.zeros(len(inner)))
+    assert pl.max_variance() > gp.variance_.max()
+    assert pl.max_variance() == pytest.approx(
+        max(gp.variance_.max(), gp.predict(np.array([[0.0, 0.0], [1.0, 1.0]]))[1].max()), rel=0.2
+    )
