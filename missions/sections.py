@@ -37,6 +37,8 @@ def parse_domain(t: Table) -> tuple[tuple[float, float], ...]:
     )
     assert pts is not None
     poly = shapely.Polygon(pts)
+    if poly.convex_hull.area <= 0:
+        raise t.fail("vertices", "must enclose a non-zero area; the vertices are collinear")
     if not poly.is_valid:
         raise t.fail(
             "vertices",

@@ -101,3 +101,20 @@ def test_distance_outside() -> None:
     d = Domain.square()
     points = np.array([[0.5, 0.5], [1.0, 0.3], [2.0, 0.5], [2.0, 2.0], [-0.5, 0.5]])
     np.testing.assert_allclose(d.distance_outside(points), [0.0, 0.0, 1.0, np.sqrt(2.0), 0.5])
+
+
+def test_a_fine_convex_polygon_keeps_its_vertices_and_diameter() -> None:
+    """60,000 vertices on an ellipse turn by 1e-4 rad each: convex, not collinear."""
+    t = np.linspace(0.0, 2.0 * np.pi, 60_000, endpoint=False)
+    d = Domain.from_vertices(np.column_stack([50.0 * np.cos(t), 30.0 * np.sin(t)]))
+    assert d.vertices.shape == (60_000, 2)
+    assert d.diameter == pytest.approx(100.0, rel=1e-9)  # the major axis
+
+
+def test_diameter_of_a_many_sided_polygon_matches_all_pairs(rng: np.random.Generator) -> None:
+    angles = np.sort(rng.uniform(0.0, 2.0 * np.pi, 800))
+    radii = rng.uniform(1.0, 3.0, size=2)
+    v = np.column_stack([radii[0] * np.cos(angles), radii[1] * np.sin(angles)])
+    d = Domain.from_vertices(v)
+    gaps = d.vertices[:, None, :] - d.vertices[None, :, :]
+    assert d.diameter == pytest.approx(float(np.sqrt((gaps**2).sum(axis=-1).max())), rel=1e-12)
