@@ -137,9 +137,42 @@ def test_best_coverage_without_a_domain_and_from_one_start(rng: np.random.Genera
         ({"starts": 0}, r"The 'starts' parameter of best_coverage must be an int >= 1"),
         ({"n_sites": 0}, r"The 'n_sites' parameter of best_coverage must be an int >= 1"),
         ({"rng": 7}, r"The 'rng' parameter of best_coverage must be a numpy.random.Generator"),
+        ({"initial": np.zeros((1, 3, 2))}, r"The 'initial' parameter of best_coverage must be"),
     ],
 )
 def test_best_coverage_refusals(kwargs: dict, pattern: str, rng: np.random.Generator) -> None:
     args = {"n_sites": 4, "rng": rng} | kwargs
     with pytest.raises(ParameterError, match=pattern):
         best_coverage(COARSE, COARSE_MU, **args)
+
+
+def test_best_coverage_from_an_initial_configuration(rng: np.random.Generator) -> None:
+    """The given start is run first: the result is never worse than Lloyd from it."""
+    x0 = sample_uniform(SQUARE, 8, rng)
+    local = lloyd(COARSE, COARSE_MU, x0)
+    best = best_coverage(COARSE, COARSE_MU, 8, rng, starts=1, initial=x0[None])
+    np.testing.assert_array_equal(best.sites, local.sites)
+    more = best_coverage(COARSE, COARSE_MU, 8, rng, starts=6, initial=x0[None])
+    assert more.cost <= local.cost
+
+
+def test_best_coverage_in_a_thread_pool_matches_and_reports_progress(seed: int) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    fine = QuadratureGrid.from_domain(SQUARE, 1 / 120)  # above COARSE_ABOVE: starts + polishes
+    mu = FIELD(fine.points)
+    serial = best_coverage(fine, mu, 4, np.random.default_rng(seed), starts=5)
+    calls: list[tuple[int, int]] = []
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        pooled = best_coverage(
+            fine,
+            mu,
+            4,
+            np.random.default_rng(seed),
+            starts=5,
+            map_fn=pool.map,
+            progress=lambda done, total: calls.append((done, total)),
+        )
+    np.testing.assert_array_equal(pooled.sites, serial.sites)
+    assert [d for d, _ in calls] == list(range(1, len(calls) + 1))
+    assert calls[-1][0] == calls[-1][1] and 5 < calls[-1][1] <= 8
