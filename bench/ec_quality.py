@@ -1,11 +1,15 @@
-"""EC quality on the paper preset: coverage cost ratio, phase-II iterations and run time per planner.
+"""EC quality: coverage cost ratio H/H*, Phase II timing and flight distance, per planner x start x estimator.
 
-Runs SEEDS seeds of ``ecfleet simulate --preset paper`` for every planner (and estimator) side by
-side and prints median / mean coverage_cost_ratio, the fraction of runs within 1 % of the best-known
-cost, median iterations_to_phase2 and median wall time per run (the cached best-known computation
-is done once up front and excluded).
+Runs SEEDS seeds (from --first-seed) of ``run_simulation`` for every combination of planner
+(paper, maxvar), Phase II start (local, global) and estimator (exact, bounded) on the paper
+scenario, and planner x start with the bounded estimator on three more scenarios: a rectangle
+with a ramp, a hexagon with one narrow plume near an edge and nothing else, N = 16 on the paper
+field. H/H* is the final positions' cost on the independent 400x400 fine grid over the
+best-known cost (computed once per scenario up front, cached, excluded from timings). "extra
+dist" is the median over seeds of (distance flown with the global start) - (with the local
+start), same seed, planner and estimator.
 
-    python bench/ec_quality.py [--seeds 20] [--estimator bounded] [--json]
+    python bench/ec_quality.py [--seeds 30] [--first-seed 1000] [--workers 2] [--quick] [--json]
 """
 
 from __future__ import annotations
@@ -16,76 +20,121 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
+import itertools
 import json
 import statistics
-import time
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
 
 import numpy as np
 
+from ecfleet.estimation.factory import ESTIMATORS
 from ecfleet.missions.config import preset_mission, truth_field
-from ecfleet.missions.planner import PLANNERS
+from ecfleet.missions.planner import PHASE2_STARTS, PLANNERS
 from ecfleet.missions.reference import best_known
 from ecfleet.missions.setup import build_model
 from ecfleet.missions.simulate import run_simulation
 
+_HEXAGON = [[0.5, 1.0], [0.933, 0.75], [0.933, 0.25], [0.5, 0.0], [0.067, 0.25], [0.067, 0.75]]
+SCENARIOS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "ramp": {
+        "domain": {"vertices": [[0.0, 0.0], [1.5, 0.0], [1.5, 1.0], [0.0, 1.0]]},
+        "truth": {"bumps": [{"centre": [2.5, 0.5], "amplitude": 12.0, "width": 4.0}]},
+    },
+    "plume": {
+        "domain": {"vertices": _HEXAGON},
+        "truth": {"bumps": [{"centre": [0.85, 0.5], "amplitude": 20.0, "width": 0.006}]},
+    },
+    "n16": {"vehicles": {"count": 16}},
+}
+
+
+def _spec(scenario: str, planner: str, start: str) -> Any:
+    overrides = SCENARIOS[scenario] | {"planner": {"name": planner, "phase2_start": start}}
+    return preset_mission("paper", overrides)
+
+
+def _run(job: tuple[str, str, str, str, int]) -> dict[str, Any]:
+    scenario, planner, start, estimator, seed = job
+    r = run_simulation(
+        _spec(scenario, planner, start), np.random.default_rng(seed), estimator_kind=estimator
+    )
+    return {
+        "ratio": r.coverage_cost_ratio,
+        "phase2": r.iterations_to_phase2,
+        "distance": r.distance_travelled,
+    }
+
+
+def _row(runs: list[dict[str, Any]], local: list[dict[str, Any]] | None) -> dict[str, Any]:
+    ratios = [r["ratio"] for r in runs]
+    phase2 = [r["phase2"] for r in runs if r["phase2"] is not None]
+    extra = None
+    if local is not None:
+        extra = statistics.median(g["distance"] - b["distance"] for g, b in zip(runs, local))
+    return {
+        "runs": len(runs),
+        "reached_phase2": len(phase2),
+        "median_ratio": statistics.median(ratios),
+        "mean_ratio": statistics.fmean(ratios),
+        "max_ratio": max(ratios),
+        "within_1pct": sum(x <= 1.01 for x in ratios) / len(ratios),
+        "median_iterations_to_phase2": statistics.median(phase2) if phase2 else None,
+        "median_extra_distance": extra,
+    }
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=20)
-    parser.add_argument("--estimator", default="bounded", choices=["exact", "bounded"])
+    parser.add_argument("--seeds", type=int, default=30)
+    parser.add_argument("--first-seed", type=int, default=1000)
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--quick", action="store_true", help="paper scenario only")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
 
-    base = preset_mission("paper")
-    model = build_model(base)
-    best_known(model.domain, truth_field(base.truth), base.vehicles.count)  # warm the cache
-
-    rows = {}
-    for planner in PLANNERS:
-        spec = preset_mission("paper", {"planner": {"name": planner}})
-        ratios, phase2, walls, totals, reached = [], [], [], [], 0
-        for seed in range(args.seeds):
-            t0 = time.perf_counter()
-            r = run_simulation(spec, np.random.default_rng(seed), estimator_kind=args.estimator)
-            walls.append(time.perf_counter() - t0)
-            ratios.append(r.coverage_cost_ratio)
-            totals.append(r.iterations_total)
-            if r.iterations_to_phase2 is not None:
-                reached += 1
-                phase2.append(r.iterations_to_phase2)
-        rows[planner] = {
-            "runs": args.seeds,
-            "reached_phase2": reached,
-            "median_ratio": statistics.median(ratios),
-            "mean_ratio": statistics.fmean(ratios),
-            "max_ratio": max(ratios),
-            "within_1pct": sum(r <= 1.01 for r in ratios) / len(ratios),
-            "median_iterations_to_phase2": statistics.median(phase2) if phase2 else None,
-            "median_iterations_total": statistics.median(totals),
-            "median_wall_s": statistics.median(walls),
-        }
-    if args.json:
-        print(json.dumps({"estimator": args.estimator, "planners": rows}))
-        return
-    print(f"paper preset, {args.seeds} seeds, estimator={args.estimator}")
-    header = (
-        f"{'planner':8s} {'phase II':>8s} {'median H/H*':>11s} {'mean H/H*':>9s} {'max H/H*':>8s} "
-        f"{'<=1%':>5s} {'med it->II':>10s} {'med it':>6s} {'med wall s':>10s}"
-    )
-    print(header)
-    for name, r in rows.items():
-        print(
-            f"{name:8s} {r['reached_phase2']:>4d}/{r['runs']:<3d} {r['median_ratio']:11.4f} "
-            f"{r['mean_ratio']:9.4f} {r['max_ratio']:8.4f} {r['within_1pct']:5.2f} "
-            f"{r['median_iterations_to_phase2']!s:>10s} {r['median_iterations_total']!s:>6s} "
-            f"{r['median_wall_s']:10.3f}"
+    combos = [
+        ("paper", p, s, e) for p, s, e in itertools.product(PLANNERS, PHASE2_STARTS, ESTIMATORS)
+    ]
+    if not args.quick:
+        combos += [
+            (sc, p, s, "bounded")
+            for sc in SCENARIOS
+            if sc != "paper"
+            for p, s in itertools.product(PLANNERS, PHASE2_STARTS)
+        ]
+    for scenario in {c[0] for c in combos}:  # warm the best-known cache once per scenario
+        spec = _spec(scenario, "paper", "local")
+        best_known(build_model(spec).domain, truth_field(spec.truth), spec.vehicles.count)
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    jobs = [c + (s,) for c in combos for s in seeds]
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        results = list(pool.map(_run, jobs, chunksize=4))
+    by_combo = {c: results[i * args.seeds : (i + 1) * args.seeds] for i, c in enumerate(combos)}
+    rows = []
+    for (scenario, planner, start, estimator), runs in by_combo.items():
+        local = by_combo[(scenario, planner, "local", estimator)] if start == "global" else None
+        rows.append(
+            {"scenario": scenario, "planner": planner, "start": start, "estimator": estimator}
+            | _row(runs, local)
         )
-    paper, fast = rows["paper"], rows["maxvar"]
-    if paper["median_iterations_to_phase2"] and fast["median_iterations_to_phase2"]:
+    if args.json:
+        print(json.dumps({"seeds": list(seeds), "rows": rows}))
+        return
+    print(f"seeds {seeds.start}-{seeds.stop - 1}; H/H* on the 400x400 fine grid")
+    print(
+        "| scenario | planner | start | estimator | phase II | median H/H* | mean | max "
+        "| within 1 % | median it. to II | extra dist |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        extra = "" if r["median_extra_distance"] is None else f"{r['median_extra_distance']:+.2f}"
         print(
-            f"maxvar reaches phase II in "
-            f"{fast['median_iterations_to_phase2'] / paper['median_iterations_to_phase2']:.2f}x "
-            "the paper planner's iterations (median)"
+            f"| {r['scenario']} | {r['planner']} | {r['start']} | {r['estimator']} "
+            f"| {r['reached_phase2']}/{r['runs']} | {r['median_ratio']:.4f} | {r['mean_ratio']:.4f} "
+            f"| {r['max_ratio']:.4f} | {100 * r['within_1pct']:.0f} % "
+            f"| {r['median_iterations_to_phase2']} | {extra} |"
         )
 
 

@@ -26,7 +26,7 @@ PHASE2_DENSITIES = ("live", "frozen")
 PHASE2_STARTS = ("local", "global")
 # Posterior standard deviations an estimate must exceed to count in Phase II with the global
 # start when ``significance`` is not given (see PlannerConfig.significance).
-GLOBAL_SIGNIFICANCE = 2.0
+GLOBAL_SIGNIFICANCE = 3.0
 TWO_PI = 2.0 * np.pi
 
 
@@ -80,7 +80,7 @@ class PlannerConfig:
     significance : float or None
         Phase II density: the estimate where it exceeds ``significance`` posterior standard
         deviations, 0 elsewhere (``mu_hat [mu_hat > z sqrt(V)]``), so that regions where the
-        estimate is indistinguishable from noise carry no mass. None: 2 with the global start,
+        estimate is indistinguishable from noise carry no mass. None: 3 with the global start,
         0 (the estimate clipped at 0, the paper's density) with the local start.
     phase2_tolerance : float
         Phase II ends (mission complete) when every agent is within it of its centroid.

@@ -14,7 +14,12 @@ from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.missions.activation import ACTIVATIONS, make_activation
-from ecfleet.missions.planner import ECPlanner, PlannerConfig, _truncated_normal
+from ecfleet.missions.planner import (
+    GLOBAL_SIGNIFICANCE,
+    ECPlanner,
+    PlannerConfig,
+    _truncated_normal,
+)
 
 
 @pytest.mark.parametrize("name", ACTIVATIONS)
@@ -233,7 +238,7 @@ def test_global_start_is_not_worse_than_local_on_a_trap(rng: np.random.Generator
 
 def test_significance_removes_noise_level_estimates(rng: np.random.Generator) -> None:
     domain, grid, gp, pl = _setup(phase2_start="global", global_starts=4)
-    assert pl.significance == 2.0
+    assert pl.significance == GLOBAL_SIGNIFICANCE
     gp.update(grid.points, 0.5 * rng.standard_normal(len(grid)))  # a zero field, noise only
     pl.plan(sample_uniform(domain, 8, rng), rng)
     assert pl.phase == 2
