@@ -72,7 +72,9 @@ def _row(runs: list[dict[str, Any]], local: list[dict[str, Any]] | None) -> dict
     phase2 = [r["phase2"] for r in runs if r["phase2"] is not None]
     extra = None
     if local is not None:
-        extra = statistics.median(g["distance"] - b["distance"] for g, b in zip(runs, local))
+        extra = statistics.median(
+            g["distance"] - b["distance"] for g, b in zip(runs, local, strict=True)
+        )
     return {
         "runs": len(runs),
         "reached_phase2": len(phase2),

@@ -8,16 +8,33 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-FORBIDDEN = {"asyncio", "socket", "time", "random", "selectors", "threading", "subprocess"}
+FORBIDDEN = {
+    "asyncio",
+    "socket",
+    "time",
+    "random",
+    "selectors",
+    "threading",
+    "subprocess",
+    "concurrent",
+    "multiprocessing",
+}
 
 # Pure packages in full, plus the pure modules of the packages that also hold I/O.
 PURE_DIRS = ["estimation", "coverage"]
+# (missions/reference.py is not listed: it caches on disk and runs a thread pool.)
 PURE_MODULES = [
     "fleet/mavlink/codec.py",
+    "fleet/mavlink/px4.py",
+    "fleet/mavlink/frames.py",
     "fleet/sim/physics.py",
     "fleet/sim/vehicle.py",
     "fleet/sim/messages.py",
     "fleet/sim/protocol.py",
+    "fleet/gcs/state.py",
+    "fleet/gcs/readings.py",
+    "fleet/gcs/streaming.py",
+    "fleet/gcs/telemetry.py",
     "missions/planner.py",
     "missions/activation.py",
     "missions/gradient.py",
@@ -26,8 +43,7 @@ PURE_MODULES = [
 
 def _pure_files() -> list[Path]:
     files = [p for d in PURE_DIRS for p in sorted((ROOT / d).glob("*.py"))]
-    files += [ROOT / m for m in PURE_MODULES if (ROOT / m).exists()]
-    return files
+    return files + [ROOT / m for m in PURE_MODULES]
 
 
 def _imports(path: Path) -> set[str]:
@@ -48,4 +64,5 @@ def test_pure_module_imports_no_io(path: Path) -> None:
 
 
 def test_pure_modules_exist() -> None:
-    assert len(_pure_files()) >= 4
+    missing = [str(p.relative_to(ROOT)) for p in _pure_files() if not p.exists()]
+    assert not missing, f"listed pure modules are gone: {missing}"
