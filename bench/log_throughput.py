@@ -52,13 +52,60 @@ def bench_grids(path: Path, n: int, rng: np.random.Generator) -> dict[str, float
     return {"rate": n / elapsed, "dropped": log.dropped, "bytes": path.stat().st_size}
 
 
+def bench_zero_tail(tmp: Path, n: int, tail_mb: int) -> dict[str, float]:
+    """`doctor` and `recover` on a crashed log (``n`` readings) with and without a zero tail.
+
+    A crash after the file grew but before its pages were written leaves zeros; the ratio
+    (with tail / without) shows what the tail costs beyond one read of it.
+    """
+    from ecfleet.logs.integrity import doctor, recover
+
+    log = MissionLog(tmp / "crash.mcap", {"bench": "zero-tail"}, START, queue_size=n + 1)
+    log.__enter__()
+    for i in range(n):
+        log.reading(Reading(1, float(i), i, 0.001 * i, 0.0, 0.0, -10.0))
+    log.close()
+    whole = (tmp / "crash.mcap").read_bytes()
+    cut = tmp / "cut.mcap.part"
+    cut.write_bytes(whole[: len(whole) - 100])  # no summary: a crashed log
+    tailed = tmp / "tailed.mcap.part"
+    with tailed.open("wb") as f:
+        f.write(cut.read_bytes())
+        f.truncate(cut.stat().st_size + tail_mb * 2**20)  # a sparse run of zeros
+    times = {}
+    for name, path in (("cut", cut), ("tailed", tailed)):
+        t0 = time.perf_counter()
+        doctor(path)
+        t1 = time.perf_counter()
+        recover(path, tmp / f"{name}.recovered.mcap")
+        times[name] = (t1 - t0, time.perf_counter() - t1)
+    return {
+        "tail_mb": tail_mb,
+        "doctor_s": times["tailed"][0],
+        "recover_s": times["tailed"][1],
+        "doctor_ratio": times["tailed"][0] / times["cut"][0],
+        "recover_ratio": times["tailed"][1] / times["cut"][1],
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--readings", type=int, default=100_000)
     parser.add_argument("--grids", type=int, default=2_000)
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument(
+        "--zero-tail",
+        type=int,
+        metavar="MB",
+        help="only time doctor/recover on a crashed log ending in MB of zeros, against no tail",
+    )
     args = parser.parse_args()
+    if args.zero_tail is not None:
+        with tempfile.TemporaryDirectory() as tmp:
+            tail = bench_zero_tail(Path(tmp), args.readings, args.zero_tail)
+        print(json.dumps(tail) if args.json else "  ".join(f"{k} {v:.3g}" for k, v in tail.items()))
+        return 0
     rng = np.random.default_rng(0)
     runs: dict[str, list[dict[str, float]]] = {"readings": [], "grids": []}
     with tempfile.TemporaryDirectory() as tmp:

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
-import json
+import io
 from collections import Counter
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, BinaryIO
 
+import numpy as np
 from mcap.records import (
     Attachment,
     Channel,
@@ -22,11 +26,16 @@ from mcap.records import (
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from ecfleet.logs import metadata as md
+from ecfleet.logs import topics as tp
 from ecfleet.logs.errors import LogFileError
-from ecfleet.logs.reader import MissionLogReader, check_magic
-from ecfleet.logs.schemas import validate
+from ecfleet.logs.reader import MAGIC, check_magic, loads
+from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, validate
 
 _MAX_SCHEMA_PROBLEMS = 20
+ZERO_BLOCK = 1 << 20  # bytes read per step when looking for the end of a zero-filled tail
+_ZEROS = bytes(ZERO_BLOCK)
+ZERO_SLACK = 4096  # zeros kept after the last non-zero byte (a record may end in zero bytes)
 
 
 @dataclass
@@ -56,104 +65,238 @@ class DoctorReport:
         }
 
 
-def _scan(
-    path: Path, report: DoctorReport, backwards: dict[str, list[int]]
-) -> tuple[Statistics | None, Counter, int, int, int]:
-    """Linear pass with CRC checks; returns statistics, per-channel counts, start, end, chunk indexes.
+@dataclass
+class _Scan:
+    """What one linear pass over a file found."""
 
-    ``backwards`` collects, per topic, the sequence numbers at which ``log_time`` decreased.
-    """
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    counts: Counter = Counter()
-    last_time: dict[int, int] = {}
-    start, end, chunk_indexes = -1, -1, 0
     stats: Statistics | None = None
-    seen = {"data_end": False, "footer": False}
-    schema_problems = 0
-    parsed: dict[int, dict] = {}
+    counts: Counter[int] = field(default_factory=Counter)
+    start: int = -1
+    end: int = -1
+    chunk_indexes: int = 0
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    backwards: dict[str, list[int]] = field(default_factory=dict)  # topic -> sequences
+    latest: dict[int, int] = field(default_factory=dict)  # channel -> latest log_time so far
+    data_end: bool = False
+    footer: bool = False
+
+
+def zero_tail(path: Path) -> int:
+    """Offset just past the last non-zero byte of ``path`` (its size if it does not end in zeros).
+
+    Reads backwards in blocks of :data:`ZERO_BLOCK` bytes, so a crash that left the file
+    extended with zeros costs one linear read of the tail, not a record per 9 zero bytes.
+    """
     with path.open("rb") as f:
+        end = f.seek(0, 2)
+        while end > 0:
+            start = max(0, end - ZERO_BLOCK)
+            f.seek(start)
+            block = f.read(end - start)
+            if block != _ZEROS[: len(block)]:  # a memcmp; the rare mixed block is searched
+                return start + int(np.flatnonzero(np.frombuffer(block, dtype=np.uint8))[-1]) + 1
+            end = start
+    return 0
+
+
+class _Prefix(io.RawIOBase):
+    """The first ``limit`` bytes of an open binary file, as a raw stream."""
+
+    def __init__(self, f: BinaryIO, limit: int) -> None:
+        super().__init__()
+        self._f, self._left = f, limit
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer: Any) -> int:
+        view = memoryview(buffer).cast("B")
+        data = self._f.read(min(len(view), self._left))
+        view[: len(data)] = data
+        self._left -= len(data)
+        return len(data)
+
+
+@contextmanager
+def _records(path: Path, emit_chunks: bool) -> Iterator[tuple[StreamReader, int | None]]:
+    """A CRC-checking stream reader of ``path`` and the offset of its zero-filled tail (or None).
+
+    The reader stops :data:`ZERO_SLACK` bytes into a zero tail longer than that (a record of
+    the data may end in a few zero bytes); no record may be longer than the file.
+    """
+    size = path.stat().st_size
+    end = zero_tail(path)
+    limit = min(size, end + ZERO_SLACK)
+    with path.open("rb") as f:
+        reader = StreamReader(
+            _Prefix(f, limit),
+            validate_crcs=True,
+            emit_chunks=emit_chunks,
+            record_size_limit=max(size, 1),
+        )
+        yield reader, (end if limit < size else None)
+
+
+def _describe(exc: Exception) -> str:
+    """``Type: message`` of an exception, or ``Type`` alone when it has no message (one line)."""
+    text = " ".join(str(exc).split())[:200]
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _tail_note(path: Path, tail: int | None) -> str:
+    size = path.stat().st_size
+    return "" if tail is None else f"the last {size - tail} bytes are zeros (from offset {tail})"
+
+
+def _scan(path: Path, report: DoctorReport) -> _Scan:
+    """Linear pass with CRC checks: records, counts, statistics, metadata and out-of-order times."""
+    scan = _Scan()
+    parsed: dict[int, Any] = {}
+    budget = [_MAX_SCHEMA_PROBLEMS]
+    with _records(path, emit_chunks=True) as (stream, tail):
         try:
-            for rec in StreamReader(f, validate_crcs=True, emit_chunks=True).records:
+            for rec in stream.records:
                 if isinstance(rec, Chunk):
                     report.chunks += 1
                     records = breakup_chunk(rec, validate_crc=True)
                 else:
                     records = [rec]
                 for r in records:
-                    if isinstance(r, Schema):
-                        schemas[r.id] = r
-                        if r.encoding == "jsonschema":
-                            try:
-                                parsed[r.id] = json.loads(r.data)
-                            except ValueError:
-                                report.problems.append(
-                                    f"schema {r.id} ({r.name}): data is not valid JSON"
-                                )
-                    elif isinstance(r, Channel):
-                        channels[r.id] = r
-                        if r.schema_id == 0:
-                            report.problems.append(f"channel {r.topic}: no schema (schema id 0)")
-                        elif r.schema_id not in schemas:
-                            report.problems.append(
-                                f"channel {r.topic}: references unknown schema {r.schema_id}"
-                            )
-                    elif isinstance(r, Message):
-                        ch = channels.get(r.channel_id)
-                        if ch is None:
-                            report.problems.append(
-                                f"message on channel {r.channel_id} before its channel record"
-                            )
-                            continue
-                        counts[r.channel_id] += 1
-                        start = r.log_time if start < 0 else min(start, r.log_time)
-                        end = max(end, r.log_time)
-                        if r.log_time < last_time.get(r.channel_id, r.log_time):
-                            backwards.setdefault(ch.topic, []).append(r.sequence)
-                        last_time[r.channel_id] = max(
-                            r.log_time, last_time.get(r.channel_id, r.log_time)
-                        )
-                        schema = parsed.get(ch.schema_id)
-                        if (
-                            schema is not None
-                            and ch.message_encoding == "json"
-                            and schema_problems < _MAX_SCHEMA_PROBLEMS
-                        ):
-                            issues = _check_payload(r.data, schema)
-                            for issue in issues[:3]:
-                                report.problems.append(
-                                    f"channel {ch.topic} sequence {r.sequence}: {issue}"
-                                )
-                            schema_problems += bool(issues)
-                    elif isinstance(r, ChunkIndex):
-                        chunk_indexes += 1
-                    elif isinstance(r, Statistics):
-                        stats = r
-                    elif isinstance(r, DataEnd):
-                        seen["data_end"] = True
-                    elif isinstance(r, Footer):
-                        seen["footer"] = True
+                    _visit(r, scan, parsed, report, budget)
         except (
             Exception
         ) as exc:  # truncation or corruption: EndOfFile, struct.error, CRC, zstd errors
             report.problems.append(
-                f"file cut short or corrupt after {sum(counts.values())} messages: "
-                f"{type(exc).__name__}: {exc}"
+                f"file cut short or corrupt after {sum(scan.counts.values())} messages: "
+                f"{_describe(exc)}"
             )
-    if not seen["data_end"]:
+        if tail is not None:
+            report.problems.append(f"zero-filled tail: {_tail_note(path, tail)}")
+    if not scan.data_end:
         report.problems.append("no DataEnd record")
-    if not seen["footer"]:
+    if not scan.footer:
         report.problems.append("no Footer record (unfinished file; try `ecfleet log recover`)")
-    report.messages = sum(counts.values())
-    return stats, counts, start, end, chunk_indexes
+    report.messages = sum(scan.counts.values())
+    return scan
 
 
-def _check_payload(data: bytes, schema: dict) -> list[str]:
+def _visit(
+    r: Any, scan: _Scan, parsed: dict[int, Any], report: DoctorReport, budget: list[int]
+) -> None:
+    """Account for one record of the scan."""
+    if isinstance(r, Schema):
+        scan.schemas[r.id] = r
+        if r.encoding == SCHEMA_ENCODING:
+            try:
+                parsed[r.id] = loads(r.data)
+            except ValueError:
+                report.problems.append(f"schema {r.id} ({r.name[:40]}): data is not valid JSON")
+    elif isinstance(r, Channel):
+        scan.channels[r.id] = r
+        if r.schema_id == 0:
+            report.problems.append(f"channel {r.topic}: no schema (schema id 0)")
+        elif r.schema_id not in scan.schemas:
+            report.problems.append(f"channel {r.topic}: references unknown schema {r.schema_id}")
+    elif isinstance(r, Message):
+        _visit_message(r, scan, parsed, report, budget)
+    elif isinstance(r, Metadata):
+        scan.metadata[r.name] = dict(r.metadata)
+    elif isinstance(r, ChunkIndex):
+        scan.chunk_indexes += 1
+    elif isinstance(r, Statistics):
+        scan.stats = r
+    elif isinstance(r, DataEnd):
+        scan.data_end = True
+    elif isinstance(r, Footer):
+        scan.footer = True
+
+
+def _visit_message(
+    r: Message, scan: _Scan, parsed: dict[int, Any], report: DoctorReport, budget: list[int]
+) -> None:
+    ch = scan.channels.get(r.channel_id)
+    if ch is None:
+        report.problems.append(f"message on channel {r.channel_id} before its channel record")
+        return
+    scan.counts[r.channel_id] += 1
+    scan.start = r.log_time if scan.start < 0 else min(scan.start, r.log_time)
+    scan.end = max(scan.end, r.log_time)
+    latest = scan.latest.get(r.channel_id, r.log_time)
+    if r.log_time < latest:
+        scan.backwards.setdefault(ch.topic, []).append(r.sequence)
+    scan.latest[r.channel_id] = max(r.log_time, latest)
+    schema = parsed.get(ch.schema_id)
+    if schema is not None and ch.message_encoding == MESSAGE_ENCODING and budget[0] > 0:
+        issues = _check_payload(r.data, schema)
+        for issue in issues[:3]:
+            report.problems.append(f"channel {ch.topic} sequence {r.sequence}: {issue}")
+        budget[0] -= bool(issues)
+
+
+def _check_payload(data: bytes, schema: Any) -> list[str]:
     try:
-        payload = json.loads(data)
+        payload = loads(data)
     except ValueError:
         return ["payload is not valid JSON"]
-    return validate(payload, schema)
+    try:
+        return validate(payload, schema)
+    except RecursionError:
+        return ["payload nested too deeply to check"]
+
+
+def _check_statistics(scan: _Scan, report: DoctorReport) -> None:
+    stats = scan.stats
+    if stats is None:
+        report.problems.append("no Statistics record in the summary")
+        return
+    if stats.message_count != report.messages:
+        report.problems.append(
+            f"statistics say {stats.message_count} messages, scan found {report.messages}"
+        )
+    if dict(stats.channel_message_counts) != {k: v for k, v in scan.counts.items() if v}:
+        report.problems.append("statistics per-channel counts differ from the scan")
+    if report.messages and (stats.message_start_time, stats.message_end_time) != (
+        scan.start,
+        scan.end,
+    ):
+        report.problems.append("statistics start/end times differ from the scan")
+    if stats.chunk_count != report.chunks:
+        report.problems.append(
+            f"statistics say {stats.chunk_count} chunks, scan found {report.chunks}"
+        )
+
+
+def _check_mission_metadata(scan: _Scan, report: DoctorReport) -> None:
+    """The ``log`` and ``config`` records, and (in a mission log) every mission topic's schema."""
+    log = scan.metadata.get(md.LOG)
+    if log is not None and (problem := md.start_time_problem(log)) is not None:
+        report.problems.append(problem)
+    config = scan.metadata.get(md.CONFIG)
+    if config is None:
+        report.warnings.append(
+            "no 'config' metadata (not a mission log, or written by another tool)"
+        )
+    elif (problem := md.config_problem(config, log)) is not None:
+        report.problems.append(problem)
+    elif "sha256" not in config:
+        report.warnings.append("the 'config' metadata has no checksum (a log of format version 1)")
+    if not md.is_mission_log(log):
+        return
+    for ch in scan.channels.values():
+        expected = tp.expected_schema(ch.topic)
+        schema = scan.schemas.get(ch.schema_id)
+        if expected is not None and (schema is None or schema.name != expected):
+            got = schema.name[:40] if schema is not None else "none"
+            report.problems.append(
+                f"channel {ch.topic}: schema {got!r}, a mission log uses {expected!r}"
+            )
+        if ch.message_encoding != MESSAGE_ENCODING:
+            report.problems.append(
+                f"channel {ch.topic}: message encoding {ch.message_encoding[:40]!r}, "
+                f"a mission log uses {MESSAGE_ENCODING!r}"
+            )
 
 
 def doctor(path: str | Path, strict_message_order: bool = False) -> DoctorReport:
@@ -161,46 +304,29 @@ def doctor(path: str | Path, strict_message_order: bool = False) -> DoctorReport
 
     Checks: leading and trailing magic, chunk CRCs (``validate_crcs``), every channel has a
     known schema, no message before its channel, JSON payloads valid against their channel's
-    schema, Statistics equal to a full scan, one chunk index per chunk, and the mission
-    metadata (``config``) present. A channel whose ``log_time`` decreases is a warning (MCAP
-    allows it and readers sort by log time; a reading is logged at its receive time, which
-    can precede a reading logged just before it), or a problem with ``strict_message_order``.
+    schema, Statistics equal to a full scan, one chunk index per chunk, the mission metadata
+    (``config`` present and matching its SHA-256, an integer ``start_time_ns``) and, in a
+    mission log, the schema of every mission topic. A zero-filled tail (a crash after the
+    file grew but before its data reached the disk) is reported, and read in linear time.
+    A channel whose ``log_time`` decreases is a warning (MCAP allows it and readers sort by
+    log time; a reading is logged at its receive time, which can precede a reading logged
+    just before it), or a problem with ``strict_message_order``.
     """
     p = Path(path)
     check_magic(p)
     report = DoctorReport(str(p))
     with p.open("rb") as f:
-        f.seek(-8, 2)
-        if f.read(8) != b"\x89MCAP0\r\n":
+        f.seek(-min(8, p.stat().st_size), 2)
+        if f.read(8) != MAGIC:
             report.problems.append("no trailing magic (file truncated or unfinished)")
-    backwards: dict[str, list[int]] = {}
-    stats, counts, start, end, chunk_indexes = _scan(p, report, backwards)
-    for topic, seqs in backwards.items():
+    scan = _scan(p, report)
+    for topic, seqs in scan.backwards.items():
         line = f"channel {topic}: log_time goes backwards {len(seqs)} times (first at sequence {seqs[0]})"
         (report.problems if strict_message_order else report.warnings).append(line)
-    if stats is None:
-        report.problems.append("no Statistics record in the summary")
-    else:
-        if stats.message_count != report.messages:
-            report.problems.append(
-                f"statistics say {stats.message_count} messages, scan found {report.messages}"
-            )
-        if dict(stats.channel_message_counts) != {k: v for k, v in counts.items() if v}:
-            report.problems.append("statistics per-channel counts differ from the scan")
-        if report.messages and (stats.message_start_time, stats.message_end_time) != (start, end):
-            report.problems.append("statistics start/end times differ from the scan")
-        if stats.chunk_count != report.chunks:
-            report.problems.append(
-                f"statistics say {stats.chunk_count} chunks, scan found {report.chunks}"
-            )
-    if report.chunks and chunk_indexes != report.chunks:
-        report.warnings.append(f"{report.chunks} chunks but {chunk_indexes} chunk indexes")
-    if not report.problems:
-        with MissionLogReader(p) as reader:
-            if reader.config() is None:
-                report.warnings.append(
-                    "no 'config' metadata (not a mission log, or written by another tool)"
-                )
+    _check_statistics(scan, report)
+    if report.chunks and scan.chunk_indexes != report.chunks:
+        report.warnings.append(f"{report.chunks} chunks but {scan.chunk_indexes} chunk indexes")
+    _check_mission_metadata(scan, report)
     return report
 
 
@@ -247,9 +373,9 @@ def recover(path: str | Path, out: str | Path | None = None) -> RecoverResult:
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
     messages, complete, reason = 0, False, ""
-    with src.open("rb") as f:
+    with _records(src, emit_chunks=False) as (stream, tail):
         try:
-            for r in StreamReader(f, validate_crcs=True).records:
+            for r in stream.records:
                 if isinstance(r, Schema):
                     schema_ids[r.id] = writer.register_schema(r.name, r.encoding, r.data)
                 elif isinstance(r, Channel):
@@ -268,8 +394,10 @@ def recover(path: str | Path, out: str | Path | None = None) -> RecoverResult:
                 elif isinstance(r, DataEnd):
                     complete = True
         except Exception as exc:  # the end of what can be saved: EndOfFile, struct.error, CRC, zstd
-            reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            reason = _describe(exc)
             complete = False
+        if tail is not None:
+            reason = f"{reason}; {_tail_note(src, tail)}" if reason else _tail_note(src, tail)
     writer.finish()
     if messages == 0:
         tmp.unlink()

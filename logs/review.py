@@ -13,7 +13,7 @@ import numpy as np
 from ecfleet.logs import topics as tp
 from ecfleet.logs.reader import MissionLogReader
 
-_VEHICLE_TOPIC = re.compile(r"^/vehicle/(\d+)/")
+_VEHICLE_TOPIC = re.compile(r"^/vehicle/([0-9]{1,9})/")
 GAP_FACTOR = 3.0
 
 
@@ -40,14 +40,33 @@ def _sequence_gaps(seqs: list[int]) -> int:
     return int(np.clip(np.diff(s) - 1, 0, None).sum() + max(0, s[0] - 1))
 
 
+def _phases(reader: MissionLogReader) -> tuple[int, list[dict[str, Any]]]:
+    """Distinct iterations and, per phase, its first/last k, start time and iteration count."""
+    phases: dict[int, dict[str, Any]] = {}
+    iterations: set[int] = set()
+    if tp.ITERATION not in reader.topics:
+        return 0, []
+    for m in reader.messages(tp.ITERATION, log_time_order=False):
+        k, phase, t = int(m.data["k"]), int(m.data["phase"]), reader.seconds(m.log_time)
+        iterations.add(k)
+        entry = phases.setdefault(
+            phase, {"phase": phase, "first_k": k, "last_k": k, "start_s": t, "iterations": 0}
+        )
+        entry["first_k"], entry["last_k"] = min(entry["first_k"], k), max(entry["last_k"], k)
+        entry["start_s"] = min(entry["start_s"], t)
+        entry["iterations"] += 1
+    return len(iterations), [phases[p] for p in sorted(phases)]
+
+
 def info(reader: MissionLogReader) -> dict[str, Any]:
     """Everything `ecfleet log info` shows, as a JSON-able dict.
 
     Keys: ``path, start_time_ns, duration_s, messages, vehicles, topics`` (per topic: schema,
     count, rate_hz, sequence_gaps), ``iterations, phases`` (from /ec/iteration), ``summary``
     (metadata), ``dropped, failed, closed_cleanly`` (writer metadata) and ``vehicle_gaps``.
+    Payloads are decoded only for ``/ec/iteration``, so foreign MCAP files can be summarised.
     """
-    stats = reader.summary.statistics
+    stats = reader.statistics
     start = reader.start_time_ns
     duration = (
         max(0, stats.message_end_time - stats.message_start_time) / 1e9
@@ -56,47 +75,29 @@ def info(reader: MissionLogReader) -> dict[str, Any]:
     )
     seqs: dict[str, list[int]] = defaultdict(list)
     telemetry_times: dict[int, list[int]] = defaultdict(list)
-    phases: dict[int, dict[str, Any]] = {}
-    iterations: set[int] = set()
-    for m in reader.messages(log_time_order=False):
-        seqs[m.topic].append(m.sequence)
-        match = _VEHICLE_TOPIC.match(m.topic)
-        if match and m.topic.endswith("/telemetry"):
-            telemetry_times[int(match.group(1))].append(m.log_time)
-        elif m.topic == tp.ITERATION:
-            k, phase = int(m.data["k"]), int(m.data["phase"])
-            iterations.add(k)
-            entry = phases.setdefault(
-                phase,
-                {
-                    "phase": phase,
-                    "first_k": k,
-                    "last_k": k,
-                    "start_s": reader.seconds(m.log_time),
-                    "iterations": 0,
-                },
-            )
-            entry["first_k"], entry["last_k"] = min(entry["first_k"], k), max(entry["last_k"], k)
-            entry["start_s"] = min(entry["start_s"], reader.seconds(m.log_time))
-            entry["iterations"] += 1
-    topic_rows = []
-    counts = {
-        c.topic: stats.channel_message_counts.get(cid, 0) for cid, c in reader.channels.items()
-    }
-    for topic in reader.topics:
-        ch = next(c for c in reader.channels.values() if c.topic == topic)
-        schema = reader.schemas.get(ch.schema_id)
-        n = counts[topic]
-        topic_rows.append(
-            {
-                "topic": topic,
-                "schema": schema.name if schema else "",
-                "count": n,
-                "rate_hz": n / duration if duration > 0 else None,
-                "sequence_gaps": _sequence_gaps(seqs.get(topic, [])),
-            }
-        )
-    vehicles = sorted({int(m.group(1)) for t in reader.topics if (m := _VEHICLE_TOPIC.match(t))})
+    for topic, log_time, sequence in reader.stamps():
+        seqs[topic].append(sequence)
+        match = _VEHICLE_TOPIC.match(topic)
+        if match and topic.endswith("/telemetry"):
+            telemetry_times[int(match.group(1))].append(log_time)
+    n_iterations, phases = _phases(reader)
+    counts: dict[str, int] = defaultdict(int)
+    schemas: dict[str, str] = {}
+    for cid, c in reader.channels.items():
+        counts[c.topic] += stats.channel_message_counts.get(cid, 0)
+        schema = reader.schemas.get(c.schema_id)
+        schemas.setdefault(c.topic, schema.name if schema else "")
+    topic_rows = [
+        {
+            "topic": topic,
+            "schema": schemas[topic],
+            "count": counts[topic],
+            "rate_hz": counts[topic] / duration if duration > 0 else None,
+            "sequence_gaps": _sequence_gaps(seqs.get(topic, [])),
+        }
+        for topic in sorted(counts)
+    ]
+    vehicles = sorted({int(v.group(1)) for t in counts if (v := _VEHICLE_TOPIC.match(t))})
     writer = reader.metadata().get("writer", {})
     return {
         "path": str(reader.path),
@@ -105,11 +106,11 @@ def info(reader: MissionLogReader) -> dict[str, Any]:
         "messages": int(stats.message_count),
         "vehicles": vehicles,
         "topics": topic_rows,
-        "iterations": len(iterations),
-        "phases": [phases[p] for p in sorted(phases)],
+        "iterations": n_iterations,
+        "phases": phases,
         "summary": reader.final_summary(),
-        "dropped": int(writer["dropped"]) if "dropped" in writer else None,
-        "failed": int(writer["failed"]) if "failed" in writer else None,
+        "dropped": reader.writer_count("dropped"),
+        "failed": reader.writer_count("failed"),
         "closed_cleanly": writer.get("clean") == "true" if writer else None,
         "vehicle_gaps": {
             str(v): _time_gaps(np.asarray(telemetry_times[v], dtype=np.int64)) for v in vehicles
@@ -181,7 +182,7 @@ def export(reader: MissionLogReader, topic: str, fmt: str, out: TextIO) -> int:
     """
     reader.require_topic(topic)
     rows, n = [], 0
-    for m in reader.messages(topic):
+    for m in reader.messages(topic, validated=False):
         n += 1
         head = {
             "time": reader.seconds(m.log_time),

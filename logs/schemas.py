@@ -247,40 +247,62 @@ def _type_ok(value: Any, name: str) -> bool:
     return isinstance(value, _TYPES[name])
 
 
-def validate(value: Any, schema: dict[str, Any], path: str = "$") -> list[str]:
+def _type_names(types: Any) -> list[str]:
+    """The known type names of a ``type`` keyword (a name or a list of names); others are ignored."""
+    names = [types] if isinstance(types, str) else types if isinstance(types, list) else []
+    return [t for t in names if isinstance(t, str) and t in _TYPES]
+
+
+def validate(value: Any, schema: Any, path: str = "$") -> list[str]:
     """Check ``value`` against the JSON-schema subset the log schemas use.
 
     Supported keywords: ``type`` (a name or a list of names), ``properties``, ``required``,
-    ``items``, ``minItems``, ``maxItems``, ``enum``, ``minimum``. Unknown keywords are ignored.
+    ``items``, ``minItems``, ``maxItems``, ``enum``, ``minimum``. Unknown keywords, and
+    keywords whose value has the wrong shape (a foreign or damaged schema), are ignored.
 
     Returns
     -------
     problems : list of str
         One line per violation, each starting with the JSON path; empty when valid.
     """
-    types = schema.get("type")
-    if types is not None:
-        names = [types] if isinstance(types, str) else list(types)
-        if not any(_type_ok(value, t) for t in names):
-            return [f"{path}: expected {'|'.join(names)}, got {type(value).__name__}"]
+    if not isinstance(schema, dict):
+        return []
+    names = _type_names(schema.get("type"))
+    if names and not any(_type_ok(value, t) for t in names):
+        return [f"{path}: expected {'|'.join(names)}, got {type(value).__name__}"]
     problems: list[str] = []
-    if "enum" in schema and value not in schema["enum"]:
-        problems.append(f"{path}: {value!r} not in {schema['enum']}")
-    if "minimum" in schema and isinstance(value, (int, float)) and value < schema["minimum"]:
-        problems.append(f"{path}: {value!r} < minimum {schema['minimum']}")
+    enum, minimum = schema.get("enum"), schema.get("minimum")
+    if isinstance(enum, list) and value not in enum:
+        problems.append(f"{path}: {value!r} not in {enum}")
+    if (
+        isinstance(minimum, (int, float))
+        and isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and value < minimum
+    ):
+        problems.append(f"{path}: {value!r} < minimum {minimum}")
     if isinstance(value, dict):
-        problems += [
-            f"{path}: missing required '{k}'" for k in schema.get("required", ()) if k not in value
-        ]
-        for key, sub in schema.get("properties", {}).items():
+        required = schema.get("required")
+        if isinstance(required, list):
+            problems += [f"{path}: missing required '{k}'" for k in required if k not in value]
+        properties = schema.get("properties")
+        for key, sub in properties.items() if isinstance(properties, dict) else ():
             if key in value:
                 problems += validate(value[key], sub, f"{path}.{key}")
     if isinstance(value, list):
-        if "minItems" in schema and len(value) < schema["minItems"]:
-            problems.append(f"{path}: {len(value)} items < minItems {schema['minItems']}")
-        if "maxItems" in schema and len(value) > schema["maxItems"]:
-            problems.append(f"{path}: {len(value)} items > maxItems {schema['maxItems']}")
-        if "items" in schema:
-            for i, item in enumerate(value):
-                problems += validate(item, schema["items"], f"{path}[{i}]")
+        problems += _validate_list(value, schema, path)
+    return problems
+
+
+def _validate_list(value: list[Any], schema: dict[str, Any], path: str) -> list[str]:
+    problems: list[str] = []
+    low, high = schema.get("minItems"), schema.get("maxItems")
+    if isinstance(low, int) and len(value) < low:
+        problems.append(f"{path}: {len(value)} items < minItems {low}")
+    if isinstance(high, int) and len(value) > high:
+        problems.append(f"{path}: {len(value)} items > maxItems {high}")
+    items = schema.get("items")
+    if isinstance(items, dict):
+        for i, item in enumerate(value):
+            problems += validate(item, items, f"{path}[{i}]")
     return problems

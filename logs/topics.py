@@ -26,8 +26,9 @@ topic                       schema                  one message per
 ``/ec/partition``           ``foxglove.SceneUpdate`` Voronoi cells, entity ``cell-<vehicle>``
 =========================== ======================= ==============================================
 
-Metadata records: ``log`` (format, ``start_time_ns``; written at open), ``config`` (key ``json``:
-the fully expanded mission configuration; written at open, also attached as ``mission.json``),
+Metadata records: ``log`` (format, version, ``start_time_ns``; written at open), ``config`` (key
+``json``: the fully expanded mission configuration as canonical JSON, key ``sha256``: its digest;
+written at open, also attached as ``mission.json``; see :mod:`ecfleet.logs.metadata`),
 ``summary`` (key ``json``: final metrics, written when :meth:`MissionLog.summary` is called) and
 ``writer`` (dropped / failed message counts, written at a clean or error close).
 
@@ -37,7 +38,9 @@ Grids and scenes use the ENU frame ``map``: x = east, y = north (metres), z = up
 from __future__ import annotations
 
 import base64
+import binascii
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -73,6 +76,9 @@ _IDENTITY_POSE = {
     "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
 }
 _FLOAT32 = 7
+_VEHICLE_TOPIC = re.compile(r"/vehicle/[0-9]+/(telemetry|fix)")
+_CELL_ID = re.compile(r"cell-([0-9]{1,9})")
+_GRID_FIELDS = [("mean", 0, _FLOAT32), ("variance", 4, _FLOAT32)]
 
 
 def telemetry_topic(vehicle: int) -> str:
@@ -90,6 +96,14 @@ def schema_of(topic: str) -> str:
     if topic.startswith("/vehicle/"):
         return "foxglove.LocationFix" if topic.endswith("/fix") else "ecfleet.Telemetry"
     return TOPIC_SCHEMAS[topic]
+
+
+def expected_schema(topic: str) -> str | None:
+    """Schema name a mission log uses for ``topic``, or None for a topic it never writes."""
+    match = _VEHICLE_TOPIC.fullmatch(topic)
+    if match:
+        return "foxglove.LocationFix" if match.group(1) == "fix" else "ecfleet.Telemetry"
+    return TOPIC_SCHEMAS.get(topic)
 
 
 def stamp(ns: int) -> dict[str, int]:
@@ -289,10 +303,44 @@ def grid_payload(k: int, grid: Any, mean: Any, variance: Any, ns: int) -> dict[s
 
 
 def decode_grid(payload: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and variance lattices, each of shape (rows, cols) float32, from a Grid payload."""
-    raw = np.frombuffer(base64.b64decode(payload["data"]), dtype="<f4")
-    cols = int(payload["column_count"])
-    lattice = raw.reshape(-1, cols, 2)
+    """Mean and variance lattices, each of shape (rows, cols) float32, from a Grid payload.
+
+    Raises
+    ------
+    ValueError
+        Naming the field, for a payload that is not the mean/variance FLOAT32 layout of
+        :func:`grid_payload` (a foreign or damaged Grid).
+    """
+    cols = payload.get("column_count")
+    if isinstance(cols, bool) or not isinstance(cols, int) or cols < 1:
+        raise ValueError(f"column_count must be an integer >= 1, got {cols!r}")
+    if payload.get("cell_stride") != 8 or payload.get("row_stride") != 8 * cols:
+        raise ValueError(
+            f"cell_stride and row_stride must be 8 and {8 * cols} (two FLOAT32 fields), "
+            f"got {payload.get('cell_stride')!r} and {payload.get('row_stride')!r}"
+        )
+    size = payload.get("cell_size")
+    steps = [size.get(a) for a in ("x", "y")] if isinstance(size, dict) else []
+    if not steps or not all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in steps
+    ):
+        raise ValueError(f"cell_size must have x and y > 0, got {size!r:.80}")
+    fields = payload.get("fields")
+    layout = [
+        (f.get("name"), f.get("offset"), f.get("type"))
+        for f in (fields if isinstance(fields, list) else [])
+        if isinstance(f, dict)
+    ]
+    if layout != _GRID_FIELDS:
+        raise ValueError(f"fields must be {_GRID_FIELDS} (name, offset, type), got {layout[:4]}")
+    data = payload.get("data")
+    try:
+        raw = base64.b64decode(data if isinstance(data, str) else b"!", validate=True)
+    except binascii.Error:
+        raise ValueError("data must be base64 text") from None
+    if not raw or len(raw) % (8 * cols):
+        raise ValueError(f"data holds {len(raw)} bytes, not a whole number of {cols}-cell rows")
+    lattice = np.frombuffer(raw, dtype="<f4").reshape(-1, cols, 2)
     return lattice[..., 0], lattice[..., 1]
 
 
@@ -363,10 +411,20 @@ def partition_payload(k: int, vehicles: list[int], cells: list[Any], ns: int) ->
 
 
 def partition_cells(payload: dict[str, Any]) -> dict[int, np.ndarray]:
-    """Vehicle -> polygon vertices of shape (m, 2) [north, east] from a SceneUpdate payload."""
+    """Vehicle -> polygon vertices of shape (m, 2) [north, east] from a SceneUpdate payload.
+
+    The payload must be valid against the ``foxglove.SceneUpdate`` schema.
+
+    Raises
+    ------
+    ValueError
+        For an entity id that is not ``cell-<vehicle>``.
+    """
     out: dict[int, np.ndarray] = {}
     for entity in payload["entities"]:
-        vehicle = int(entity["id"].split("-", 1)[1])
+        match = _CELL_ID.fullmatch(entity["id"])
+        if match is None:
+            raise ValueError(f"entity id must be 'cell-<vehicle>', got {entity['id'][:40]!r}")
         pts = [(p["y"], p["x"]) for line in entity["lines"] for p in line["points"]]
-        out[vehicle] = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+        out[int(match.group(1))] = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
     return out

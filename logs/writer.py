@@ -17,12 +17,11 @@ from mcap.writer import CompressionType, Writer
 
 from ecfleet.coverage.validation import ParameterError, check_int, check_positive
 from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.logs import metadata as md
 from ecfleet.logs import topics as tp
 from ecfleet.logs.records import IterationRecord
 from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
 
-LOG_FORMAT = "ecfleet-mission-log"
-LOG_FORMAT_VERSION = "1"
 PART_SUFFIX = ".part"
 _STOP = object()
 
@@ -54,7 +53,8 @@ class MissionLog:
         Final file name. While open the data goes to ``NAME.mcap.part``, renamed on close.
     config : dict
         The fully expanded mission configuration (JSON-able). Written at open as metadata
-        ``config`` and attachment ``mission.json``, so even a crashed log is self-describing.
+        ``config`` (canonical JSON text with its SHA-256, as MCAP metadata has no CRC) and
+        attachment ``mission.json``, so even a crashed log is self-describing.
     start_time_ns : int
         Unix time in ns of controller time 0: ``log_time = start_time_ns + round(t * 1e9)``.
     flush_interval : float
@@ -121,16 +121,9 @@ class MissionLog:
             raise RuntimeError("MissionLog is already open")
         self._part.parent.mkdir(parents=True, exist_ok=True)
         writer = Writer(str(self._part), chunk_size=512 * 1024, compression=CompressionType.ZSTD)
-        writer.start(profile="", library=f"ecfleet {LOG_FORMAT}/{LOG_FORMAT_VERSION}")
-        writer.add_metadata(
-            "log",
-            {
-                "format": LOG_FORMAT,
-                "version": LOG_FORMAT_VERSION,
-                "start_time_ns": str(self._start),
-            },
-        )
-        writer.add_metadata("config", {"json": self._config_json})
+        writer.start(profile="", library=f"ecfleet {md.LOG_FORMAT}/{md.LOG_FORMAT_VERSION}")
+        writer.add_metadata(md.LOG, md.log_record(self._start))
+        writer.add_metadata(md.CONFIG, md.config_record(self._config_json))
         writer.add_attachment(
             self._start, self._start, "mission.json", "application/json", self._config_json.encode()
         )
@@ -324,11 +317,13 @@ class MissionLog:
         if kind == "setpoint":
             self._emit(tp.SETPOINTS, tp.setpoint_payload(item[2], item[3], ns), ns)
         elif kind == "measurement":
-            self._emit(tp.MEASUREMENTS, tp.measurement_payload(*item[2:], ns), ns)
+            k, vehicle, point, value = item[2:6]
+            self._emit(tp.MEASUREMENTS, tp.measurement_payload(k, vehicle, point, value, ns), ns)
         elif kind == "iteration":
             self._emit(tp.ITERATION, tp.iteration_payload(ns, item[2]), ns)
         elif kind == "estimate":
-            self._emit(tp.ESTIMATE, tp.grid_payload(*item[2:], ns), ns)
+            k, grid, mean, variance = item[2:6]
+            self._emit(tp.ESTIMATE, tp.grid_payload(k, grid, mean, variance, ns), ns)
         elif kind == "partition":
             self._emit(tp.PARTITION, tp.partition_payload(item[2], item[3], item[4], ns), ns)
         else:  # pragma: no cover - the producer methods above are the only sources

@@ -20,7 +20,7 @@ COMMAND_MODULES = (
     "ecfleet.missions.simulate_cli",
     "ecfleet.missions.run_cli",
     "ecfleet.missions.sim_cli",
-    "ecfleet.logs.cli",
+    "ecfleet.missions.log_cli",
 )
 
 

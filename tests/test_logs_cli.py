@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
+from mcap.reader import make_reader
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
@@ -270,6 +271,15 @@ def test_replay_matches_logged_estimate(mission_log: Path) -> None:
     assert r["max_rel_mean_diff"] < 1e-5 and r["max_rel_variance_diff"] < 1e-5
 
 
+def _first_chunk_end(path: Path) -> int:
+    """Offset just past the first chunk: a cut there keeps one whole chunk, whatever the seed."""
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.chunk_indexes
+    first = min(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    return int(first.chunk_start_offset + first.chunk_length)
+
+
 @pytest.mark.parametrize("kind", ["truncated", "empty", "random", "text", "missing"])
 def test_broken_files_give_one_line_errors(
     mission_log: Path, tmp_path: Path, kind: str, rng: np.random.Generator
@@ -277,7 +287,7 @@ def test_broken_files_give_one_line_errors(
     path = tmp_path / f"{kind}.mcap"
     data = mission_log.read_bytes()
     content = {
-        "truncated": data[: len(data) // 2],
+        "truncated": data[: _first_chunk_end(mission_log) + 1],
         "empty": b"",
         "random": rng.bytes(4096),
         "text": b"[mission]\nname = 'x'\n",

@@ -8,12 +8,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.lloyd import lloyd
 from ecfleet.logs import topics as tp
 from ecfleet.logs.errors import LogUsageError
 from ecfleet.logs.reader import LogMessage, MissionLogReader
+from ecfleet.missions.config import MissionSpec, truth_field
+from ecfleet.missions.logged import logged_spec
+from ecfleet.missions.reference import fine_grid
 
-LLOYD_ITERATIONS = 200
-FINE_CELLS = 160
+FINE_CELLS = 160  # cells along the longer side of the domain for the true-field centroids
 
 
 def _lattice_axes(
@@ -27,11 +31,10 @@ def _lattice_axes(
     return north, east
 
 
-def _domain_ring(config: dict[str, Any] | None) -> NDArray[np.float64] | None:
-    verts = (config or {}).get("domain", {}).get("vertices")
-    if not verts:
+def _domain_ring(spec: MissionSpec | None) -> NDArray[np.float64] | None:
+    if spec is None:
         return None
-    v = np.asarray(verts, dtype=np.float64)
+    v = np.asarray(spec.vertices, dtype=np.float64)
     return np.vstack([v, v[:1]])
 
 
@@ -42,62 +45,50 @@ def _iteration_positions(iterations: list[LogMessage], k: int) -> NDArray[np.flo
     return np.zeros((0, 2))
 
 
-def true_centroids(
-    config: dict[str, Any], start: NDArray[np.float64]
-) -> NDArray[np.float64] | None:
-    """Centroidal positions on the true density by a discrete Lloyd iteration from ``start``.
+def true_centroids(spec: MissionSpec, start: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """Centroidal positions on the true field, by Lloyd's iteration from ``start``.
 
-    The density is the config's ``truth.bumps`` evaluated on a fine lattice (FINE_CELLS per
-    side) of the domain; each step assigns lattice points to the nearest agent and moves
-    every agent to its cell's density-weighted centroid (the phase-II update of the paper).
+    The density is the mission's truth field (:func:`~ecfleet.missions.config.truth_field`)
+    on a fine grid of the domain (:data:`FINE_CELLS` cells along its longer side), iterated
+    by :func:`ecfleet.coverage.lloyd.lloyd` (the phase-II update of the paper).
 
     Parameters
     ----------
+    spec : MissionSpec
+        The logged mission (see :func:`~ecfleet.missions.logged.logged_spec`).
     start : array of shape (N, 2)
-        [north, east] starting positions (the final agent positions).
+        [north, east] starting positions (the final agent positions), m.
 
     Returns
     -------
-    centroids : array of shape (N, 2), or None without a truth section.
+    centroids : array of shape (N, 2), or None without a truth section or agents.
     """
-    import shapely
-
-    from ecfleet.coverage.fields import GaussianBumps
-
-    bumps = (config.get("truth") or {}).get("bumps")
-    ring = _domain_ring(config)
-    if not bumps or ring is None or start.shape[0] == 0:
+    if spec.truth is None or start.shape[0] == 0:
         return None
-    field = GaussianBumps(
-        centres=np.array([b["centre"] for b in bumps], dtype=np.float64),
-        amplitudes=np.array([b["amplitude"] for b in bumps], dtype=np.float64),
-        widths=np.array([b["width"] for b in bumps], dtype=np.float64),
-    )
-    lo, hi = ring.min(axis=0), ring.max(axis=0)
-    n0, n1 = (np.linspace(lo[i], hi[i], FINE_CELLS) for i in range(2))
-    pts = np.stack(np.meshgrid(n0, n1, indexing="ij"), axis=-1).reshape(-1, 2)
-    pts = pts[
-        shapely.contains_xy(shapely.Polygon(ring), pts[:, 0], pts[:, 1])
-        | shapely.intersects_xy(shapely.Polygon(ring).boundary, pts[:, 0], pts[:, 1])
-    ]
-    density = field(pts)
-    x = start.astype(np.float64).copy()
-    for _ in range(LLOYD_ITERATIONS):
-        owner = np.argmin(((pts[:, None, :] - x[None, :, :]) ** 2).sum(-1), axis=1)
-        mass = np.bincount(owner, weights=density, minlength=x.shape[0])
-        moments = np.stack(
-            [
-                np.bincount(owner, weights=density * pts[:, i], minlength=x.shape[0])
-                for i in range(2)
-            ],
-            -1,
-        )
-        new = np.where(mass[:, None] > 0, moments / np.maximum(mass, 1e-300)[:, None], x)
-        if np.max(np.abs(new - x)) < 1e-9 * max(1.0, float(np.abs(hi - lo).max())):
-            x = new
-            break
-        x = new
-    return x
+    grid = fine_grid(Domain.from_vertices(np.asarray(spec.vertices, dtype=np.float64)), FINE_CELLS)
+    density = truth_field(spec.truth)(grid.points)
+    return lloyd(grid, density, start).sites
+
+
+def _draw_field(
+    ax: Any,
+    east: NDArray[np.float64],
+    north: NDArray[np.float64],
+    z: NDArray[Any],
+    cmap: str,
+    label: str,
+) -> None:
+    """Filled contours of the lattice ``z`` (rows north, cols east) with a colour bar.
+
+    A lattice too small or too empty to contour (fewer than 2 x 2 cells, or no two distinct
+    finite values) is drawn cell by cell instead.
+    """
+    finite = z[np.isfinite(z)]
+    if min(z.shape) >= 2 and finite.size and finite.min() < finite.max():
+        art = ax.contourf(east, north, z, levels=20, cmap=cmap)
+    else:
+        art = ax.pcolormesh(east, north, np.ma.masked_invalid(z), shading="nearest", cmap=cmap)
+    ax.figure.colorbar(art, ax=ax, label=label)
 
 
 def _setup_axes(ax: Any, ring: NDArray[np.float64] | None, title: str) -> None:
@@ -124,18 +115,24 @@ def _pick_estimate(estimates: list[LogMessage], k: int | None) -> LogMessage:
 
 
 def plot_gradient(
-    ax: Any, est: LogMessage, iterations: list[LogMessage], ring: NDArray[np.float64] | None
+    ax: Any,
+    est: LogMessage,
+    lattices: tuple[NDArray[np.float32], NDArray[np.float32]],
+    iterations: list[LogMessage],
+    ring: NDArray[np.float64] | None,
 ) -> None:
-    """Posterior-variance contour with the gradient quiver and the agents (paper, first figure)."""
-    _, var = tp.decode_grid(est.data)
+    """Posterior-variance contour with the gradient quiver and the agents (paper, first figure).
+
+    ``lattices`` are the mean and variance (rows, cols) of ``est`` (:meth:`MissionLogReader.grid`).
+    """
+    _, var = lattices
     var = var.astype(np.float64)
     north, east = _lattice_axes(est.data, var.shape)
     step_n, step_e = float(est.data["cell_size"]["y"]), float(est.data["cell_size"]["x"])
-    cs = ax.contourf(east, north, var, levels=20, cmap="viridis")
-    ax.figure.colorbar(cs, ax=ax, label="posterior variance")
-    d_north, d_east = (
-        np.gradient(var, step_n, step_e) if min(var.shape) > 1 else (np.zeros_like(var),) * 2
-    )
+    _draw_field(ax, east, north, var, "viridis", "posterior variance")
+    d_north = d_east = np.zeros_like(var)
+    if min(var.shape) > 1:
+        d_north, d_east = (np.asarray(g) for g in np.gradient(var, step_n, step_e))
     if np.nanmax(np.abs(np.hypot(d_north, d_east)), initial=0.0) > 0:
         s = max(1, max(var.shape) // 20)
         ee, nn = np.meshgrid(east[::s], north[::s])
@@ -161,17 +158,19 @@ def plot_history(ax: Any, iterations: list[LogMessage]) -> None:
 def plot_voronoi(
     ax: Any,
     est: LogMessage,
-    partition: LogMessage | None,
+    mean: NDArray[np.float32],
+    cells: dict[int, NDArray[np.float64]],
     iterations: list[LogMessage],
-    config: dict[str, Any] | None,
+    spec: MissionSpec | None,
 ) -> None:
-    """Voronoi regions over the final estimate, agents and true-field centroids (paper, third figure)."""
-    mean, _ = tp.decode_grid(est.data)
+    """Voronoi regions over the final estimate, agents and true-field centroids (paper, third figure).
+
+    ``mean`` is the (rows, cols) mean lattice of ``est``; ``cells`` the last logged partition.
+    """
     north, east = _lattice_axes(est.data, mean.shape)
-    cs = ax.contourf(east, north, mean.astype(np.float64), levels=20, cmap="magma")
-    ax.figure.colorbar(cs, ax=ax, label="estimated field")
-    if partition is not None:
-        for cell in tp.partition_cells(partition.data).values():
+    _draw_field(ax, east, north, mean.astype(np.float64), "magma", "estimated field")
+    if cells:
+        for cell in cells.values():
             if cell.shape[0]:
                 loop = np.vstack([cell, cell[:1]])
                 ax.plot(loop[:, 1], loop[:, 0], color="w", lw=1)
@@ -181,7 +180,7 @@ def plot_voronoi(
         else np.zeros((0, 2))
     )
     ax.plot(final[:, 1], final[:, 0], "o", mfc="none", mec="r", mew=2, ms=9, label="agents (final)")
-    centroids = true_centroids(config, final) if config else None
+    centroids = true_centroids(spec, final) if spec is not None else None
     if centroids is not None:
         ax.plot(
             centroids[:, 1],
@@ -194,7 +193,7 @@ def plot_voronoi(
             label="centroids of the true field",
         )
     ax.legend(loc="upper right", fontsize="small")
-    _setup_axes(ax, _domain_ring(config), "Voronoi regions on the final estimate")
+    _setup_axes(ax, _domain_ring(spec), "Voronoi regions on the final estimate")
 
 
 def plot_tracks(
@@ -215,7 +214,7 @@ def _tracks(
 ) -> dict[int, NDArray[np.float64]]:
     """Telemetry tracks per vehicle, else the EC positions per iteration."""
     tracks: dict[int, list[tuple[float, float]]] = {}
-    telemetry = [t for t in reader.topics if t.startswith("/vehicle/") and t.endswith("/telemetry")]
+    telemetry = [t for t in reader.topics if tp.expected_schema(t) == "ecfleet.Telemetry"]
     if telemetry:
         for m in reader.messages(telemetry):
             tracks.setdefault(int(m.data["vehicle"]), []).append((m.data["north"], m.data["east"]))
@@ -236,23 +235,27 @@ def plot_log(
     import matplotlib.pyplot as plt
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    config = reader.config()
-    ring = _domain_ring(config)
+    spec = logged_spec(reader)
+    ring = _domain_ring(spec)
     estimates = list(reader.messages(tp.ESTIMATE)) if tp.ESTIMATE in reader.topics else []
     iterations = list(reader.messages(tp.ITERATION)) if tp.ITERATION in reader.topics else []
     partitions = list(reader.messages(tp.PARTITION)) if tp.PARTITION in reader.topics else []
     est = _pick_estimate(estimates, iteration)
+    lattices, final = reader.grid(est), reader.grid(estimates[-1])
+    cells = reader.cells(partitions[-1]) if partitions else {}
+    tracks = _tracks(reader, iterations)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise LogUsageError(f"cannot create the output directory {out} ({exc.strerror})") from None
     jobs = [
-        ("variance_gradient.png", lambda ax: plot_gradient(ax, est, iterations, ring)),
+        ("variance_gradient.png", lambda ax: plot_gradient(ax, est, lattices, iterations, ring)),
         ("variance_history.png", lambda ax: plot_history(ax, iterations)),
         (
             "voronoi.png",
-            lambda ax: plot_voronoi(
-                ax, estimates[-1], partitions[-1] if partitions else None, iterations, config
-            ),
+            lambda ax: plot_voronoi(ax, estimates[-1], final[0], cells, iterations, spec),
         ),
-        ("trajectories.png", lambda ax: plot_tracks(ax, _tracks(reader, iterations), ring)),
+        ("trajectories.png", lambda ax: plot_tracks(ax, tracks, ring)),
     ]
     paths = []
     for name, draw in jobs:
