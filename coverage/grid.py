@@ -94,8 +94,8 @@ class QuadratureGrid:
                 f"a float > 0 giving at most {MAX_CELLS} cells ({rows} x {cols} here)",
                 step,
             )
-        n0 = min0 + step * np.arange(rows + 1)
-        n1 = min1 + step * np.arange(cols + 1)
+        n0 = np.asarray(min0 + step * np.arange(rows + 1), dtype=np.float64)
+        n1 = np.asarray(min1 + step * np.arange(cols + 1), dtype=np.float64)
         n0[-1], n1[-1] = max(n0[-1], max0), max(n1[-1], max1)
 
         whole, missed = _classify_cells(domain, n0, n1)

@@ -249,7 +249,7 @@ def _binned(
     f = max(2, math.ceil(math.sqrt(len(grid) / _COARSE_TARGET)))
     block = grid.index // f
     key = block[:, 0] * (grid.shape[1] // f + 1) + block[:, 1]
-    m = np.bincount(key, weights=mass)
+    m = np.bincount(key, weights=mass).astype(np.float64)
     first = np.bincount(key, weights=mass * grid.points[:, 0])
     second = np.bincount(key, weights=mass * grid.points[:, 1])
     full = m > 0.0

@@ -85,7 +85,7 @@ def cell_masses(
     n_sites = check_int(n_sites, "n_sites", owner)
     mu = check_density(grid, density, owner)
     lab = _check_labels(labels, len(grid), n_sites, owner)
-    return np.bincount(lab, weights=grid.weights * mu, minlength=n_sites)
+    return np.bincount(lab, weights=grid.weights * mu, minlength=n_sites).astype(np.float64)
 
 
 def centroids(

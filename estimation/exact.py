@@ -123,7 +123,7 @@ class ExactGP(GridPosterior):
             k_new_grid[:, g:] -= l21 @ self._Vw[:n]
             y = y - l21 @ self._w[:n]
         try:
-            l22 = np.linalg.cholesky(schur)
+            l22 = np.asarray(np.linalg.cholesky(schur), dtype=np.float64)
         except np.linalg.LinAlgError:
             raise EstimationError(
                 "noise_variance",
@@ -258,9 +258,10 @@ def _diag_solve(
     """Apply the inverse (or inverse transpose) of the diagonal block ``L[i0:i1, i0:i1]``."""
     if i1 - i0 < _BLOCK:  # the last, still-growing block: solve directly
         block = np.tril(L[i0:i1, i0:i1])
-        return np.linalg.solve(block.T if transpose else block, rhs)
+        return np.asarray(np.linalg.solve(block.T if transpose else block, rhs), dtype=np.float64)
     while len(inverses) <= j:
         k0 = len(inverses) * _BLOCK
-        inverses.append(np.linalg.inv(np.tril(L[k0 : k0 + _BLOCK, k0 : k0 + _BLOCK])))
+        block = np.tril(L[k0 : k0 + _BLOCK, k0 : k0 + _BLOCK])
+        inverses.append(np.asarray(np.linalg.inv(block), dtype=np.float64))
     inv = inverses[j]
     return (inv.T if transpose else inv) @ rhs
