@@ -29,14 +29,14 @@ import numpy as np
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
 from ecfleet.fleet.gcs.records import Setpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
-from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.sim.config import SimConfig
+from ecfleet.missions.sim_setup import example_sim_config
 
 TICKS = os.sysconf("SC_CLK_TCK")
 
 
 def _sim_config(n: int, base_port: int) -> SimConfig:
-    return SimConfig.default(n_vehicles=n, base_port=base_port)
+    return example_sim_config(n_vehicles=n, base_port=base_port)
 
 
 def _run_simulator(n: int, base_port: int, seed: int, conn: Connection) -> None:
@@ -82,7 +82,7 @@ async def _fly(n: int, base_port: int, window: float, seed: int) -> dict:
     rng = np.random.default_rng(seed)
     fc = FleetConfig(
         tuple(VehicleEndpoint(v.system_id, cfg.host, v.port) for v in cfg.vehicles),
-        Geodetic(*cfg.origin),
+        cfg.origin,
         setpoint_rate_hz=20.0,
     )
     ctx = mp.get_context("spawn")

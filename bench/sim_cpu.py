@@ -93,11 +93,11 @@ def tick_cost(vehicles: int, sim_seconds: float, flying: bool) -> dict[str, floa
     import numpy as np
 
     from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
-    from ecfleet.fleet.sim.config import SimConfig
     from ecfleet.fleet.sim.simulator import home_of
     from ecfleet.fleet.sim.vehicle import Vehicle
+    from ecfleet.missions.sim_setup import example_sim_config
 
-    cfg = SimConfig.default(n_vehicles=vehicles)
+    cfg = example_sim_config(n_vehicles=vehicles)
     fleet, codecs = [], []
     for spec, rng in zip(cfg.vehicles, np.random.default_rng(0).spawn(vehicles), strict=True):
         v = Vehicle(

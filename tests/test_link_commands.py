@@ -14,7 +14,7 @@ from ecfleet.fleet.gcs.router import Endpoint, Router
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.errors import CommandRejected, LinkTimeout
-from ecfleet.fleet.mavlink.transport import MemoryLink, memory_pair
+from ecfleet.fleet.mavlink.memnet import MemoryLink, MemoryNetwork
 
 GCS = (245, 190)
 SPEEDUP = 20.0  # 2 s command timeouts take 100 ms of real time
@@ -79,7 +79,8 @@ async def _with_sender(
     timeout: float = 2.0,
 ) -> tuple[FakeVehicle, list[CommandRecord]]:
     clock = ScaledClock(SPEEDUP)
-    ours, theirs = memory_pair()
+    net = MemoryNetwork()
+    ours, theirs = await net.bind("mem", 1), await net.bind("mem", 2)
     router = Router()
     endpoint = Endpoint(ours, router, clock, *GCS)
     records: list[CommandRecord] = []

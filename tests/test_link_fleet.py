@@ -17,6 +17,7 @@ from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
+from ecfleet.missions.sim_setup import example_sim_config
 
 SPEEDUP = 10.0
 # Tag error bound, per reading. LOCAL_POSITION_NED reaches us once per simulator tick (gap T, 0.1 s
@@ -34,7 +35,7 @@ TAG_SLACK = 0.01
 
 def fleet_config(cfg: SimConfig, **kwargs: float) -> FleetConfig:
     endpoints = tuple(VehicleEndpoint(v.system_id, cfg.host, v.port) for v in cfg.vehicles)
-    return FleetConfig(endpoints, Geodetic(*cfg.origin), **kwargs)  # type: ignore[arg-type]
+    return FleetConfig(endpoints, cfg.origin, **kwargs)  # type: ignore[arg-type]
 
 
 class Recorder(NullObserver):
@@ -88,7 +89,7 @@ async def _fly_eight(seed: int) -> dict:
     rng = np.random.default_rng(seed)
     n = 8
     cfg = dataclasses.replace(
-        SimConfig.default(n_vehicles=n, base_port=free_udp_base(n, rng)), noise_std=0.0
+        example_sim_config(n_vehicles=n, base_port=free_udp_base(n, rng)), noise_std=0.0
     )
     clock = ScaledClock(SPEEDUP)
     observer = Recorder()
@@ -243,7 +244,7 @@ HEARTBEAT_TIMEOUT = 3.0
 def test_killed_vehicle_is_reported_lost(seed: int) -> None:
     async def scenario() -> tuple[float, float, FleetEvent, set[int]]:
         rng = np.random.default_rng(seed)
-        cfg = SimConfig.default(n_vehicles=2, base_port=free_udp_base(2, rng))
+        cfg = example_sim_config(n_vehicles=2, base_port=free_udp_base(2, rng))
         clock = ScaledClock(KILL_SPEEDUP)
         observer = Recorder()
         async with (
@@ -271,7 +272,7 @@ def test_killed_vehicle_is_reported_lost(seed: int) -> None:
 def test_wait_connected_names_what_is_missing(seed: int) -> None:
     async def scenario() -> None:
         rng = np.random.default_rng(seed)
-        cfg = SimConfig.default(n_vehicles=1, base_port=free_udp_base(2, rng))
+        cfg = example_sim_config(n_vehicles=1, base_port=free_udp_base(2, rng))
         extra = VehicleEndpoint(2, cfg.host, cfg.vehicles[0].port + 1)  # nobody flies this one
         fc = dataclasses.replace(fleet_config(cfg), vehicles=(*fleet_config(cfg).vehicles, extra))
         clock = ScaledClock(SPEEDUP)

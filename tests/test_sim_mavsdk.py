@@ -16,8 +16,8 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.transport import free_udp_base
-from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
+from ecfleet.missions.sim_setup import example_sim_config
 
 WAIT = 30.0  # real seconds, bound of each phase (never reached when things work)
 
@@ -42,7 +42,7 @@ async def _first(stream, predicate, timeout: float = WAIT):
 
 def test_mavsdk_flies_one_vehicle_through_offboard(rng: np.random.Generator) -> None:
     port = free_port()
-    cfg = SimConfig.default(n_vehicles=1, base_port=port)
+    cfg = example_sim_config(n_vehicles=1, base_port=port)
     spawn = cfg.vehicles[0]
     target = (3.0, 2.0, -4.0)  # local NED, short so real-time MAVSDK timers are not stretched
 
@@ -98,7 +98,7 @@ def test_mavsdk_flies_one_vehicle_through_offboard(rng: np.random.Generator) -> 
 
 
 def test_mavsdk_sees_three_vehicles_at_once(rng: np.random.Generator) -> None:
-    cfg = SimConfig.default(n_vehicles=3, base_port=free_udp_base(3, rng))
+    cfg = example_sim_config(n_vehicles=3, base_port=free_udp_base(3, rng))
     ports = [v.port for v in cfg.vehicles]
 
     async def main() -> None:

@@ -15,8 +15,9 @@ from pymavlink import mavutil
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import mavlink
-from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
+from ecfleet.fleet.sim.config import VehicleSpec
 from ecfleet.fleet.sim.simulator import FleetSimulator
+from ecfleet.missions.sim_setup import example_sim_config
 
 WAIT = 20.0  # real seconds, upper bound of every wait (never reached when things work)
 
@@ -112,7 +113,7 @@ def test_pymavlink_sees_every_vehicle_on_a_shared_port_and_gets_acks(
     rng: np.random.Generator,
 ) -> None:
     port = free_port()
-    base = SimConfig.default(n_vehicles=3, base_port=port)
+    base = example_sim_config(n_vehicles=3, base_port=port)
     cfg = replace(base, vehicles=tuple(replace(v, port=port) for v in base.vehicles))
 
     async def main() -> None:
@@ -160,7 +161,7 @@ def test_offboard_refused_without_stream_and_failsafe_on_stream_loss(
     rng: np.random.Generator,
 ) -> None:
     port = free_port()
-    cfg = SimConfig.default(n_vehicles=1, base_port=port)
+    cfg = example_sim_config(n_vehicles=1, base_port=port)
     clock = ScaledClock(
         2.5
     )  # the 10 Hz stream then tolerates 0.4 s real stalls before COM_OF_LOSS_T
@@ -204,7 +205,7 @@ def test_offboard_refused_without_stream_and_failsafe_on_stream_loss(
 
 def test_auto_disarm_after_ten_seconds_on_the_ground(rng: np.random.Generator) -> None:
     port = free_port()
-    cfg = SimConfig.default(n_vehicles=1, base_port=port)
+    cfg = example_sim_config(n_vehicles=1, base_port=port)
     clock = ScaledClock(10.0)
 
     async def main() -> None:
@@ -230,7 +231,7 @@ def test_spawn_frames_differ_but_map_one_mission_point_consistently(
     rng: np.random.Generator,
 ) -> None:
     port_a, port_b = free_port(), free_port()
-    base = SimConfig.default(n_vehicles=2, base_port=port_a)
+    base = example_sim_config(n_vehicles=2, base_port=port_a)
     cfg = replace(
         base, vehicles=(VehicleSpec(1, port_a, 40.0, 45.0), VehicleSpec(2, port_b, 55.0, 60.0))
     )
@@ -292,7 +293,7 @@ def test_spawn_frames_differ_but_map_one_mission_point_consistently(
 def test_gcs_link_and_replies_to_any_peer_and_kill(rng: np.random.Generator) -> None:
     port, gcs_port = free_port(), free_port()
     cfg = replace(
-        SimConfig.default(n_vehicles=2, base_port=port), gcs_port=gcs_port, host="localhost"
+        example_sim_config(n_vehicles=2, base_port=port), gcs_port=gcs_port, host="localhost"
     )
     cfg = replace(cfg, vehicles=tuple(replace(v, port=port) for v in cfg.vehicles))
 

@@ -26,9 +26,9 @@ from ecfleet.fleet.gcs.streaming import SetpointStreams, setpoint_message
 from ecfleet.fleet.gcs.telemetry import TelemetryBuilder
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import mavlink
-from ecfleet.fleet.mavlink.errors import ProtocolViolation
+from ecfleet.fleet.mavlink.errors import HostUnavailable, ProtocolViolation
 from ecfleet.fleet.mavlink.frames import MissionFrame
-from ecfleet.fleet.mavlink.transport import UdpLink
+from ecfleet.fleet.mavlink.transport import LinkFactory, UdpLink
 
 __all__ = ["Fleet", "FleetConfig", "FleetObserver", "FleetStats", "NullObserver", "VehicleEndpoint"]
 
@@ -59,10 +59,18 @@ class Fleet(FleetCommands):
         Controller clock shared with whatever sets the pace (simulator speed-up).
     observer : FleetObserver, optional
         Receives telemetry, setpoints, commands, events and readings.
+    bind : LinkFactory, optional
+        Opens every link the fleet listens on (default :meth:`UdpLink.bind`; e.g.
+        :meth:`~ecfleet.fleet.mavlink.memnet.MemoryNetwork.bind` in tests).
     """
 
     def __init__(
-        self, config: FleetConfig, clock: ScaledClock, observer: FleetObserver | None = None
+        self,
+        config: FleetConfig,
+        clock: ScaledClock,
+        observer: FleetObserver | None = None,
+        *,
+        bind: LinkFactory | None = None,
     ) -> None:
         if not isinstance(config, FleetConfig):
             raise ParameterError("config", "Fleet", "a FleetConfig", config)
@@ -72,6 +80,7 @@ class Fleet(FleetCommands):
         self.frame = MissionFrame(config.origin)
         self.vehicle_ids: list[int] = [v.system_id for v in config.vehicles]
         self.stats = FleetStats()
+        self._bind: LinkFactory = bind if bind is not None else UdpLink.bind
         self._states = {v: VehicleState(v, self.frame) for v in self.vehicle_ids}
         self._taggers = {v: ReadingTagger(s) for v, s in self._states.items()}
         self._telemetry = TelemetryBuilder(self.frame)
@@ -89,7 +98,8 @@ class Fleet(FleetCommands):
             on_record=lambda r: self._emit(self.observer.on_command, r),
         )
         self._readings: list[Reading] = []
-        self._waiters: set[asyncio.Future[None]] = set()
+        # Insertion-ordered (a dict, not a set), so waiters wake in the same order on every run.
+        self._waiters: dict[asyncio.Future[None], None] = {}
         self._tasks: asyncio.TaskGroup | None = None
         self._loop_task: asyncio.Task[None] | None = None
         self._t0 = 0.0
@@ -111,7 +121,10 @@ class Fleet(FleetCommands):
             addresses.setdefault((v.host, v.port), []).append(v.system_id)
         try:
             for (host, port), ids in addresses.items():
-                link = await UdpLink.bind(host, port)
+                try:
+                    link = await self._bind(host, port)
+                except HostUnavailable as exc:
+                    raise HostUnavailable(exc.host, exc.problem, "vehicles.host") from None
                 endpoint = Endpoint(
                     link, self._router, self.clock, self.config.system_id, self.config.component_id
                 )
@@ -333,11 +346,11 @@ class Fleet(FleetCommands):
             if remaining <= 0:
                 return False
             fut: asyncio.Future[None] = loop.create_future()
-            self._waiters.add(fut)
+            self._waiters[fut] = None
             try:
                 await asyncio.wait({fut}, timeout=self.clock.real_seconds(min(remaining, 0.25)))
             finally:
-                self._waiters.discard(fut)
+                self._waiters.pop(fut, None)
         return True
 
     # ------------------------------------------------------------- streaming

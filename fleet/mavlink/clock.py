@@ -24,12 +24,29 @@ class Clock(Protocol):
         ...
 
 
+def loop_time() -> float:
+    """The running event loop's time (virtual under a virtual-time loop), else ``time.monotonic()``.
+
+    asyncio's own loops read ``time.monotonic()``, so outside a virtual-time loop
+    both sources are one clock.
+    """
+    try:
+        return asyncio.get_running_loop().time()
+    except RuntimeError:
+        return time.monotonic()
+
+
 class ScaledClock:
-    """Monotonic clock running ``speedup`` times faster than real time.
+    """Monotonic clock running ``speedup`` times faster than the event loop's time.
 
     ``speedup=1`` is real time. All simulator and controller timing (rates,
     timeouts, ``time_boot_ms``) reads one of these, so a whole mission can run
-    several times faster than the wall clock.
+    several times faster than the wall clock. The clock reads the running loop's
+    :meth:`~asyncio.AbstractEventLoop.time` (:func:`loop_time`), so under a
+    :class:`~ecfleet.fleet.mavlink.virtual_time.VirtualTimeLoop` it is virtual and
+    its sleeps take no real time. It starts at 0 on its first reading, which may
+    come before the loop runs (then from ``time.monotonic()``, the normal loop's
+    time); a clock used under a virtual-time loop must first be read there.
 
     Parameters
     ----------
@@ -43,14 +60,17 @@ class ScaledClock:
                 f"The 'speedup' parameter of ScaledClock must be a float > 0. Got {speedup!r} instead."
             )
         self._speedup = float(speedup)
-        self._t0 = time.monotonic()
+        self._t0: float | None = None
 
     @property
     def speedup(self) -> float:
         return self._speedup
 
     def now(self) -> float:
-        return (time.monotonic() - self._t0) * self._speedup
+        t = loop_time()
+        if self._t0 is None:
+            self._t0 = t
+        return (t - self._t0) * self._speedup
 
     async def sleep(self, seconds: float) -> None:
         await asyncio.sleep(max(0.0, seconds) / self._speedup)
@@ -60,5 +80,5 @@ class ScaledClock:
         await self.sleep(deadline - self.now())
 
     def real_seconds(self, seconds: float) -> float:
-        """Convert a duration of this clock into real seconds."""
+        """Convert a duration of this clock into real seconds (event-loop seconds)."""
         return seconds / self._speedup

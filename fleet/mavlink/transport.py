@@ -1,4 +1,4 @@
-"""Datagram transports behind one small Protocol: asyncio UDP, an in-memory pair, fault wrappers."""
+"""Datagram transports behind one small Protocol: UDP on the event loop, and fault wrappers."""
 
 from __future__ import annotations
 
@@ -62,8 +62,8 @@ class LinkStats:
 _CLOSED = object()
 
 
-class _QueueReceiver:
-    """Bounded receive queue shared by the UDP and in-memory links."""
+class QueuedLink:
+    """Base of the UDP and in-memory links: a bounded receive queue and the link's counters."""
 
     def __init__(self, maxsize: int) -> None:
         self._queue: asyncio.Queue[object] = asyncio.Queue(maxsize=maxsize + 1)
@@ -71,7 +71,8 @@ class _QueueReceiver:
         self.stats = LinkStats()
         self.closed = False
 
-    def _deliver(self, data: bytes, address: Address) -> None:
+    def deliver(self, data: bytes, address: Address) -> None:
+        """Queue one datagram received from ``address`` (dropped and counted when the queue is full)."""
         if self.closed:
             return
         if self._queue.qsize() >= self._maxsize:
@@ -96,7 +97,7 @@ class _QueueReceiver:
             self._queue.put_nowait(_CLOSED)
 
 
-class UdpLink(_QueueReceiver):
+class UdpLink(QueuedLink):
     """A non-blocking UDP socket read by the event loop, with a bounded receive queue.
 
     Create it with :meth:`bind` inside a running event loop. Every readiness
@@ -170,7 +171,7 @@ class UdpLink(_QueueReceiver):
                 # ICMP port-unreachable on loopback when the peer is not listening yet: count, carry on.
                 self.stats.send_errors += 1
                 continue
-            self._deliver(data, (addr[0], addr[1]))
+            self.deliver(data, (addr[0], addr[1]))
 
     def send(self, data: bytes, address: Address) -> None:
         if self.closed:
@@ -188,37 +189,6 @@ class UdpLink(_QueueReceiver):
             self._loop.remove_reader(self._sock.fileno())
             self._sock.close()
         self._mark_closed()
-
-
-class MemoryLink(_QueueReceiver):
-    """One end of an in-memory datagram pair (see :func:`memory_pair`)."""
-
-    def __init__(self, address: Address, maxsize: int = DEFAULT_QUEUE) -> None:
-        super().__init__(maxsize)
-        self._address = address
-        self.peer: MemoryLink | None = None
-
-    @property
-    def local_address(self) -> Address:
-        return self._address
-
-    def send(self, data: bytes, address: Address) -> None:
-        if self.closed or self.peer is None:
-            return
-        self.stats.datagrams_out += 1
-        self.stats.bytes_out += len(data)
-        self.peer._deliver(bytes(data), self._address)
-
-    def close(self) -> None:
-        self._mark_closed()
-
-
-def memory_pair(maxsize: int = DEFAULT_QUEUE) -> tuple[MemoryLink, MemoryLink]:
-    """Two in-memory links joined back to back (addresses ``mem:1`` and ``mem:2``)."""
-    a = MemoryLink(("mem", 1), maxsize)
-    b = MemoryLink(("mem", 2), maxsize)
-    a.peer, b.peer = b, a
-    return a, b
 
 
 class LossyLink:

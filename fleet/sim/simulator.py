@@ -12,10 +12,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import pymap3d
 
-from ecfleet.coverage.validation import ConfigError, ParameterError
+from ecfleet.coverage.validation import ParameterError
 from ecfleet.fleet.mavlink.clock import Clock, ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec
-from ecfleet.fleet.mavlink.transport import Address, UdpLink
+from ecfleet.fleet.mavlink.errors import HostUnavailable
+from ecfleet.fleet.mavlink.transport import Address, DatagramLink, LinkFactory, UdpLink
 from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
 from ecfleet.fleet.sim.messages import Geodetic
 from ecfleet.fleet.sim.vehicle import REPLY, Message, Vehicle, VehicleTruth
@@ -43,7 +44,7 @@ class _Unit:
 
     vehicle: Vehicle
     spec: VehicleSpec
-    links: list[UdpLink]
+    links: list[DatagramLink]
     fixed: list[tuple[int, Address]]  # (link index, address) always sent to
     peers: dict[tuple[int, Address], float] = field(default_factory=dict)  # -> last heard (sim s)
     parsers: dict[tuple[int, Address], MavlinkCodec] = field(default_factory=dict)
@@ -93,6 +94,9 @@ class FleetSimulator:
     tick_interval : float, optional
         Sim seconds between wake-ups of the stepping task; default
         ``clamp(0.02 * speedup, 0.02, 0.1)`` (50 Hz physics runs in between).
+    bind : LinkFactory, optional
+        Opens every link of every vehicle (default :meth:`UdpLink.bind`). With a
+        custom one, ``config.host`` is used as given, without name resolution.
 
     Examples
     --------
@@ -107,6 +111,8 @@ class FleetSimulator:
         clock: Clock | None = None,
         rng: np.random.Generator | None = None,
         tick_interval: float | None = None,
+        *,
+        bind: LinkFactory | None = None,
     ) -> None:
         self.config = config
         self.clock: Clock = clock if clock is not None else ScaledClock(1.0)
@@ -115,6 +121,7 @@ class FleetSimulator:
         self.tick_interval = (
             tick_interval if tick_interval is not None else min(0.1, max(0.02, 0.02 * speedup))
         )
+        self._bind_link: LinkFactory | None = bind
         self._units: dict[int, _Unit] = {}
         self._tg: asyncio.TaskGroup | None = None
         self._tasks: list[asyncio.Task[None]] = []
@@ -145,28 +152,38 @@ class FleetSimulator:
             self._tasks.clear()
             self._tg = None
 
-    async def _bind(self) -> None:
-        cfg = self.config
+    async def _resolve(self) -> tuple[str, LinkFactory]:
+        """The host to bind and send to, and the link factory."""
+        host = self.config.host
+        if self._bind_link is not None:
+            return host, self._bind_link
         # Resolve once, so replies from "localhost" peers match the fixed destination.
         try:
-            infos = await asyncio.get_running_loop().getaddrinfo(
-                cfg.host, None, family=socket.AF_INET
-            )
+            infos = await asyncio.get_running_loop().getaddrinfo(host, None, family=socket.AF_INET)
         except OSError as exc:
-            raise ConfigError(
-                cfg.source, "vehicles.host", f"cannot be resolved to an IPv4 address ({exc})"
-            ) from None
-        host = infos[0][4][0]
+            problem = f"does not resolve to an IPv4 address ({exc.strerror or exc})"
+            raise HostUnavailable(host, problem, "vehicles.host") from None
+        return str(infos[0][4][0]), UdpLink.bind
+
+    async def _open(self, bind: LinkFactory, host: str, port: int) -> DatagramLink:
+        try:
+            return await bind(host, port)
+        except HostUnavailable as exc:
+            raise HostUnavailable(exc.host, exc.problem, "vehicles.host") from None
+
+    async def _bind(self) -> None:
+        cfg = self.config
+        host, bind = await self._resolve()
         now = self.clock.now()
         unix_offset = time.time() - now
         rngs = self._rng.spawn(len(cfg.vehicles))
-        links: list[UdpLink] = []
+        links: list[DatagramLink] = []
         try:
             for spec, rng in zip(cfg.vehicles, rngs, strict=True):
-                links = [await UdpLink.bind(host, spec.local_port)]
+                links = [await self._open(bind, host, spec.local_port)]
                 fixed = [(0, (host, spec.port))]
                 if cfg.gcs_port:
-                    links.append(await UdpLink.bind(host, 0))
+                    links.append(await self._open(bind, host, 0))
                     fixed.append((1, (host, cfg.gcs_port)))
                 vehicle = Vehicle(
                     spec.system_id,
@@ -232,7 +249,7 @@ class FleetSimulator:
             deadline = max(deadline + self.tick_interval, now)
             await self.clock.sleep(deadline - self.clock.now())
 
-    async def _receive(self, unit: _Unit, index: int, link: UdpLink) -> None:
+    async def _receive(self, unit: _Unit, index: int, link: DatagramLink) -> None:
         while True:
             try:
                 data, address = await link.recv()
