@@ -19,6 +19,7 @@ from ecfleet.missions.planner import (
     PHASE2_DENSITIES,
     PHASE2_STARTS,
     PLANNERS,
+    VARIANCE_MAXIMA,
     PlannerConfig,
 )
 from ecfleet.missions.sections import (
@@ -204,6 +205,7 @@ def _parse_planner(t: Table) -> PlannerConfig:
         variance_gradient=t.text("variance_gradient", d.variance_gradient, choices=GRADIENTS),
         direction_floor=t.number("direction_floor", d.direction_floor, minimum=0.0, maximum=0.99),
         phase2_density=t.text("phase2_density", d.phase2_density, choices=PHASE2_DENSITIES),
+        max_variance_over=t.text("max_variance_over", d.max_variance_over, choices=VARIANCE_MAXIMA),
         phase2_start=t.text("phase2_start", d.phase2_start, choices=PHASE2_STARTS),
         global_starts=t.integer("global_starts", d.global_starts, minimum=1),
         # None (null in a logged config) selects the default of the Phase II start.

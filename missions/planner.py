@@ -24,6 +24,7 @@ PLANNERS = ("paper", "maxvar")
 GRADIENTS = ("grid", "analytic")
 PHASE2_DENSITIES = ("live", "frozen")
 PHASE2_STARTS = ("local", "global")
+VARIANCE_MAXIMA = ("grid", "domain")
 # Posterior standard deviations an estimate must exceed to count in Phase II with the global
 # start when ``significance`` is not given (see PlannerConfig.significance).
 GLOBAL_SIGNIFICANCE = 3.0
@@ -68,6 +69,15 @@ class PlannerConfig:
         The density Phase II's Lloyd steps use. ``live``: the current estimate, which keeps
         taking the agents' measurements (Algorithm EC updates the estimate every iteration).
         ``frozen``: the estimate at the switch, mu_hat_{k_bar} of the paper's Proposition 2.
+    max_variance_over : {"grid", "domain"}
+        Where a(t)'s maximum posterior variance is taken. ``grid``: the estimator's grid
+        points (cell centres and clipped-cell centroids; they leave out the boundary strip).
+        ``domain``: max over X as the paper defines it, evaluated at the grid points and at
+        boundary samples at most half a grid step apart, vertices included (the variance
+        peaks on the boundary, which has data on one side only); the estimator keeps those
+        samples current at each update (:meth:`~ecfleet.estimation.base.FieldEstimator.watch`).
+        ``domain`` switches later (paper planner, paper scenario: median 63-487 iterations
+        over 6 seeds, bounded estimator; some seeds need more than 600).
     phase2_start : {"local", "global"}
         ``local`` (the paper): Phase II's Lloyd starts from wherever Phase I left the agents
         and ends in that configuration's basin. ``global``: at the switch, multi-start Lloyd
@@ -99,6 +109,7 @@ class PlannerConfig:
     variance_gradient: str = "grid"
     direction_floor: float = 0.1
     phase2_density: str = "live"
+    max_variance_over: str = "grid"
     phase2_start: str = "local"
     global_starts: int = 48
     significance: float | None = None
@@ -116,6 +127,10 @@ class PlannerConfig:
         if self.phase2_density not in PHASE2_DENSITIES:
             raise ParameterError(
                 "phase2_density", owner, f"one of {PHASE2_DENSITIES}", self.phase2_density
+            )
+        if self.max_variance_over not in VARIANCE_MAXIMA:
+            raise ParameterError(
+                "max_variance_over", owner, f"one of {VARIANCE_MAXIMA}", self.max_variance_over
             )
         if self.phase2_start not in PHASE2_STARTS:
             raise ParameterError(
@@ -169,10 +184,8 @@ class Plan:
     refused : array of shape (N,), bool
         Phase I moves refused because they left the domain (the agent stays).
     max_variance : float
-        Maximum posterior variance over X, the argument of a(t): the largest of the
-        estimator's variance at the grid points and at boundary points of X at most half a
-        grid step apart (vertices included), where the variance peaks since the boundary has
-        data on one side only.
+        The argument of a(t): the maximum posterior variance over the grid, or over X (see
+        :attr:`PlannerConfig.max_variance_over`).
     mean_variance, min_variance : float
         Area average and minimum of the posterior variance on the grid.
     estimated_cost : float
@@ -202,8 +215,9 @@ class Plan:
 class ECPlanner:
     """EC trajectory update (paper, Algorithm EC step 3 and Section "Description of agents dynamics").
 
-    The planner reads the estimator's state (and asks it to watch the variance at boundary
-    samples of the domain, for a(t)); whoever owns the estimator feeds it the measurements.
+    The planner reads the estimator's state (and with ``max_variance_over = "domain"`` asks it
+    to watch the variance at boundary samples of the domain, for a(t)); whoever owns the
+    estimator feeds it the measurements.
     ``plan`` is called once per iteration, after the iteration's measurements entered the
     estimator.
 
@@ -229,8 +243,9 @@ class ECPlanner:
         self._a_of_t = make_activation(
             self.config.activation, self.estimator.kernel.variance, self.config.activation_power
         )
-        # The estimator keeps the variance at boundary samples current (see max_variance).
-        self.estimator.watch(boundary_points(self.domain, 0.5 * self.grid.step))
+        if self.config.max_variance_over == "domain":
+            # The estimator keeps the variance at boundary samples current (see max_variance).
+            self.estimator.watch(boundary_points(self.domain, 0.5 * self.grid.step))
 
     @property
     def significance(self) -> float:
@@ -255,9 +270,11 @@ class ECPlanner:
         return np.where(significant, mean, 0.0)
 
     def max_variance(self) -> float:
-        """max_{x in X} V(x), the argument of a(t): over the grid and the boundary samples."""
-        on_boundary = self.estimator.watched_variance_
-        return max(float(self.estimator.variance_.max()), float(on_boundary.max(initial=0.0)))
+        """The argument of a(t): max V over the grid, and over the boundary samples for ``domain``."""
+        on_grid = float(self.estimator.variance_.max())
+        if self.config.max_variance_over == "grid":
+            return on_grid
+        return max(on_grid, float(self.estimator.watched_variance_.max(initial=0.0)))
 
     def plan(self, positions: NDArray[np.float64], rng: np.random.Generator) -> Plan:
         """Decide every agent's next position.

@@ -248,10 +248,11 @@ def test_significance_removes_noise_level_estimates(rng: np.random.Generator) ->
 
 
 def test_a_of_t_sees_the_boundary(rng: np.random.Generator) -> None:
-    domain, grid, gp, pl = _setup()
+    domain, grid, gp, pl = _setup(max_variance_over="domain")
     inner = grid.points[np.all((grid.points > 0.1) & (grid.points < 0.9), axis=1)]
     gp.update(inner, np.zeros(len(inner)))
-    assert pl.max_variance() > gp.variance_.max()
+    on_grid = ECPlanner(PlannerConfig(), domain, grid, gp).max_variance()
+    assert on_grid == gp.variance_.max() < pl.max_variance()
     assert pl.max_variance() == pytest.approx(
         max(gp.variance_.max(), gp.predict(np.array([[0.0, 0.0], [1.0, 1.0]]))[1].max()), rel=0.2
     )
