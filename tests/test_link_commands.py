@@ -82,7 +82,7 @@ async def _with_sender(
     net = MemoryNetwork()
     ours, theirs = await net.bind("mem", 1), await net.bind("mem", 2)
     router = Router()
-    endpoint = Endpoint(ours, router, clock, *GCS)
+    endpoint = Endpoint(ours, router, clock, *GCS, vehicles=(1, 2))
     records: list[CommandRecord] = []
     sender = CommandSender(
         clock, endpoint.send, *GCS, timeout=timeout, retries=retries, on_record=records.append

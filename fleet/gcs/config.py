@@ -145,7 +145,7 @@ class FleetStats:
     late_setpoints : int
         Of those, sent more than 1.5 periods (clock time) after the previous one to that vehicle.
     heartbeats_sent : int
-        GCS heartbeats sent (one per peer).
+        GCS heartbeats sent (one per discovered vehicle address).
     messages_in, messages_out, bad_frames : int
         Totals over all endpoints.
     elapsed : float
@@ -161,6 +161,10 @@ class FleetStats:
     loop_stalls : int
         Ticks that came more than 0.5 s after the previous one (each also a ``link_stall`` event,
         rate-limited): something blocked the event loop.
+    dropped : dict[str, int]
+        Decoded messages refused before routing, per reason (see
+        :data:`ecfleet.fleet.gcs.peers.DROP_REASONS`: ``foreign_source``, ``unknown_system``,
+        ``undiscovered``).
     """
 
     setpoints_sent: int = 0
@@ -175,6 +179,7 @@ class FleetStats:
     observer_errors: int = 0
     max_loop_gap: float = 0.0
     loop_stalls: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
 
     @property
     def late_fraction(self) -> float:

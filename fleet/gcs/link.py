@@ -17,6 +17,7 @@ from ecfleet.fleet.gcs.config import (
     NullObserver,
     VehicleEndpoint,
 )
+from ecfleet.fleet.gcs.peers import DROP_REASONS
 from ecfleet.fleet.gcs.readings import ReadingTagger
 from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint, Telemetry
 from ecfleet.fleet.gcs.router import Endpoint, Router
@@ -126,7 +127,13 @@ class Fleet(FleetCommands):
                 except HostUnavailable as exc:
                     raise HostUnavailable(exc.host, exc.problem, "vehicles.host") from None
                 endpoint = Endpoint(
-                    link, self._router, self.clock, self.config.system_id, self.config.component_id
+                    link,
+                    self._router,
+                    self.clock,
+                    self.config.system_id,
+                    self.config.component_id,
+                    ids,
+                    on_event=lambda event: self._emit(self.observer.on_event, event),
                 )
                 self._endpoints.append(endpoint)
                 self._endpoint_of.update(dict.fromkeys(ids, endpoint))
@@ -286,6 +293,9 @@ class Fleet(FleetCommands):
         s.messages_in = sum(e.messages_in for e in self._endpoints)
         s.messages_out = sum(e.messages_out for e in self._endpoints)
         s.bad_frames = sum(e.bad_frames for e in self._endpoints)
+        s.dropped = {
+            reason: sum(e.peers.drops[reason] for e in self._endpoints) for reason in DROP_REASONS
+        }
         s.messages_in_by_vehicle = {v: st.messages_in for v, st in self._states.items()}
 
     # ------------------------------------------------------------- queries

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
+from ecfleet.fleet.gcs.peers import PeerTable
+from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.fleet.mavlink.clock import Clock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message
 from ecfleet.fleet.mavlink.transport import Address, DatagramLink
@@ -62,68 +64,85 @@ class Router:
 
 
 class Endpoint:
-    """One bound datagram link (udpin): decodes per peer address and replies to the peers heard.
+    """One bound datagram link (udpin): admits each vehicle from the address it was discovered at.
+
+    Datagrams from addresses no vehicle was discovered at share one decoder (a
+    datagram holds whole frames, so no parser state is kept per stranger); each
+    discovered address gets its own codec (its outgoing sequence numbers). Every
+    decoded message passes the endpoint's :class:`~ecfleet.fleet.gcs.peers.PeerTable`
+    before routing, and nothing is ever sent to an address that is not a
+    discovered vehicle's.
 
     Parameters
     ----------
     link : DatagramLink
         The bound link; this endpoint's :meth:`run` is its only reader.
     router : Router
-        Where decoded messages go.
+        Where admitted messages go.
     clock : Clock
         Timestamps for the router (controller seconds).
     system_id, component_id : int
         Our ids, stamped on every message we encode.
+    vehicles : iterable of int
+        System ids flown on this endpoint; other ids are dropped.
+    on_event : callable, optional
+        Receives the trust boundary's events (foreign sources, duplicate system ids).
     """
 
     def __init__(
-        self, link: DatagramLink, router: Router, clock: Clock, system_id: int, component_id: int
+        self,
+        link: DatagramLink,
+        router: Router,
+        clock: Clock,
+        system_id: int,
+        component_id: int,
+        vehicles: Iterable[int],
+        on_event: Callable[[FleetEvent], None] | None = None,
     ) -> None:
         self.link = link
         self.router = router
         self.clock = clock
         self.system_id = system_id
         self.component_id = component_id
+        self.peers = PeerTable(vehicles)
+        self._on_event = on_event or (lambda event: None)
+        self._stranger = MavlinkCodec(system_id, component_id)
         self._codecs: dict[Address, MavlinkCodec] = {}
-        self._peer_of: dict[int, Address] = {}
         self.unsent = 0
 
-    def _codec(self, address: Address) -> MavlinkCodec:
-        codec = self._codecs.get(address)
-        if codec is None:
-            codec = self._codecs[address] = MavlinkCodec(self.system_id, self.component_id)
-        return codec
-
-    @property
-    def peers(self) -> list[Address]:
-        """Peer addresses heard so far."""
-        return list(self._codecs)
+    def _all_codecs(self) -> list[MavlinkCodec]:
+        return [self._stranger, *self._codecs.values()]
 
     @property
     def messages_in(self) -> int:
-        """Messages decoded on this endpoint."""
-        return sum(c.stats.messages_in for c in self._codecs.values())
+        """Messages decoded on this endpoint (admitted or not)."""
+        return sum(c.stats.messages_in for c in self._all_codecs())
 
     @property
     def messages_out(self) -> int:
         """Messages encoded on this endpoint."""
-        return sum(c.stats.messages_out for c in self._codecs.values())
+        return sum(c.stats.messages_out for c in self._all_codecs())
 
     @property
     def bad_frames(self) -> int:
         """Frames that failed to decode on this endpoint."""
-        return sum(c.stats.bad_frames for c in self._codecs.values())
+        return sum(c.stats.bad_frames for c in self._all_codecs())
 
     def knows(self, system_id: int) -> bool:
-        """True once a message from ``system_id`` arrived here (so we can reply to it)."""
-        return system_id in self._peer_of
+        """True once ``system_id`` was discovered here (so we can reply to it)."""
+        return system_id in self.peers.address_of
 
     def feed(self, data: bytes, address: Address) -> None:
-        """Decode one datagram from ``address`` and route its messages."""
+        """Decode one datagram from ``address``, admit its messages and route them."""
         now = self.clock.now()
-        for msg in self._codec(address).feed(data):
-            self._peer_of[msg.get_srcSystem()] = address
-            self.router.dispatch(msg, now)
+        for msg in self._codecs.get(address, self._stranger).feed_datagram(data):
+            verdict = self.peers.admit(msg, address, now)
+            for event in verdict.events:
+                self._on_event(event)
+            if verdict.reason is None:
+                if address not in self._codecs:  # just discovered
+                    self._codecs[address] = MavlinkCodec(self.system_id, self.component_id)
+                self.router.dispatch(msg, now)
 
     async def run(self) -> None:
         """Read datagrams until the link closes."""
@@ -135,16 +154,17 @@ class Endpoint:
             self.feed(data, address)
 
     def send(self, system_id: int, msg: Message) -> bool:
-        """Encode ``msg`` for the peer that ``system_id`` talks from; False if it was never heard."""
-        address = self._peer_of.get(system_id)
+        """Encode ``msg`` for the address ``system_id`` was discovered at; False if it was not yet."""
+        address = self.peers.address_of.get(system_id)
         if address is None:
             self.unsent += 1
             return False
-        self.link.send(self._codec(address).encode(msg), address)
+        self.link.send(self._codecs[address].encode(msg), address)
         return True
 
     def broadcast(self, msg: Message) -> int:
-        """Send ``msg`` to every peer heard; return how many."""
-        for address, codec in self._codecs.items():
-            self.link.send(codec.encode(msg), address)
-        return len(self._codecs)
+        """Send ``msg`` once to each discovered vehicle address; return how many."""
+        addresses = self.peers.addresses
+        for address in addresses:
+            self.link.send(self._codecs[address].encode(msg), address)
+        return len(addresses)

@@ -14,7 +14,12 @@ from ecfleet.fleet.gcs.state import VehicleState
 from ecfleet.fleet.gcs.streaming import SetpointStreams
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import mavlink
-from ecfleet.fleet.mavlink.errors import CommandRejected, LinkTimeout, ProtocolViolation
+from ecfleet.fleet.mavlink.errors import (
+    CommandRejected,
+    DuplicateSystemId,
+    LinkTimeout,
+    ProtocolViolation,
+)
 from ecfleet.fleet.mavlink.px4 import MODES
 
 __all__ = ["FleetCommands"]
@@ -72,17 +77,26 @@ class FleetCommands:
 
         Missing HOME_POSITION / GPS_GLOBAL_ORIGIN are requested (REQUEST_MESSAGE) once a second.
 
+        Discovery ends here: each vehicle's address is the one its first heartbeat came
+        from, and a second address heartbeating with one of these system ids fails the
+        pre-flight (afterwards it is a ``duplicate_system_id`` event).
+
         Raises
         ------
         LinkTimeout
             Naming each vehicle and what it still lacks.
+        DuplicateSystemId
+            If two addresses heartbeat as one of the vehicles.
         """
         ids = list(self.vehicle_ids if vehicles is None else vehicles)
         states = [self._state(v) for v in ids]
         deadline = self.clock.now() + timeout
         while True:
+            self._check_duplicates(ids)
             missing = {s.system_id: s.missing() for s in states if s.missing()}
             if not missing:
+                for v in ids:
+                    self._endpoint_of[v].peers.settle([v])
                 return
             remaining = deadline - self.clock.now()
             if remaining <= 0:
@@ -92,6 +106,13 @@ class FleetCommands:
             await self.wait_until(
                 lambda: not any(s.missing() for s in states), min(REQUEST_INTERVAL, remaining)
             )
+
+    def _check_duplicates(self, ids: list[int]) -> None:
+        for v in ids:
+            peers = self._endpoint_of[v].peers
+            other = peers.duplicates.get(v)
+            if other is not None:
+                raise DuplicateSystemId(v, peers.address_of[v], other)
 
     def _request_missing(self, missing: dict[int, list[str]]) -> None:
         wanted = {

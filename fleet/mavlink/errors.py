@@ -94,3 +94,26 @@ class HostUnavailable(FleetError):
         super().__init__(
             f"{field} {host!r} {problem}; use an address of this machine such as 127.0.0.1"
         )
+
+
+class DuplicateSystemId(FleetError):
+    """Two addresses heartbeat with one vehicle's system id (two simulators or vehicles alike).
+
+    Attributes
+    ----------
+    system_id : int
+        The contested id.
+    first, second : tuple of (str, int)
+        The address the vehicle was discovered at, and the other one.
+    """
+
+    exit_code = 2
+
+    def __init__(self, system_id: int, first: tuple[str, int], second: tuple[str, int]) -> None:
+        self.system_id = system_id
+        self.first = first
+        self.second = second
+        super().__init__(
+            f"system id {system_id} heartbeats from both {first[0]}:{first[1]} and "
+            f"{second[0]}:{second[1]}; stop the second vehicle or simulator, or give it other ids"
+        )
