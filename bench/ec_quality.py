@@ -4,10 +4,11 @@ Runs SEEDS seeds (from --first-seed) of ``run_simulation`` for every combination
 (paper, maxvar), Phase II start (local, global) and estimator (exact, bounded) on the paper
 scenario, and planner x start with the bounded estimator on three more scenarios: a rectangle
 with a ramp, a hexagon with one narrow plume near an edge and nothing else, N = 16 on the paper
-field; a(t) from the maximum variance over X (``max_variance_over = "domain"``). H/H* is the
-final positions' cost on the independent 400x400 fine grid over the best-known cost
-(computed once per scenario up front and cached). "extra dist" is the median over seeds of (distance flown with the global start) - (with the local
-start), same seed, planner and estimator.
+field; a(t) from the maximum variance over X (``max_variance_over = "domain"``). H/H* is
+the final positions' cost on the independent 400x400 fine grid over the best-known cost
+(computed once per scenario up front and cached). "extra dist" is the median over seeds of
+(distance flown with the global start) - (with the local start), same seed, planner and
+estimator.
 
     python bench/ec_quality.py [--seeds 30] [--first-seed 1000] [--workers 2] [--quick] [--json]
 """
