@@ -237,7 +237,7 @@ def _max_gradient(cfg: SimConfig) -> float:
     return float(np.hypot(dn, de).max()) * 1.1
 
 
-KILL_SPEEDUP = 5.0  # the default 3 s loss timeout is then 0.6 s of real time
+KILL_SPEEDUP = 2.0  # the default 3 s loss timeout is then 1.5 s of real time, the floor
 HEARTBEAT_TIMEOUT = 3.0
 
 

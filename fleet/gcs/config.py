@@ -9,7 +9,18 @@ from ecfleet.coverage.validation import ParameterError, check_int, check_positiv
 from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 from ecfleet.fleet.mavlink.frames import Geodetic
 
-__all__ = ["FleetConfig", "FleetObserver", "FleetStats", "NullObserver", "VehicleEndpoint"]
+__all__ = [
+    "MIN_LOSS_REAL",
+    "FleetConfig",
+    "FleetObserver",
+    "FleetStats",
+    "NullObserver",
+    "VehicleEndpoint",
+]
+
+# Real seconds of silence a vehicle needs, whatever the speed-up, before it counts as lost: the
+# event loop of a busy host can stall this long (the command protocol's floor is MIN_REPLY_REAL).
+MIN_LOSS_REAL = 1.5
 
 
 @dataclass(frozen=True)
@@ -57,7 +68,11 @@ class FleetConfig:
     origin : Geodetic
         Mission frame origin.
     heartbeat_timeout : float
-        Clock seconds without a HEARTBEAT before a vehicle counts as lost.
+        Clock seconds without a HEARTBEAT before a vehicle counts as lost, and the bound on
+        waiting for a heartbeat to confirm a command. Either also lasts at least
+        :data:`MIN_LOSS_REAL` real seconds (``MIN_LOSS_REAL * speedup`` clock seconds): at
+        speed-up 20 the default 3 s is 150 ms of real time, which a loaded machine can stall
+        for without any vehicle going silent. See :meth:`loss_timeout`.
     setpoint_rate_hz : float
         Offboard setpoint stream rate (>= 10 Hz clock time).
     command_timeout : float
@@ -76,6 +91,10 @@ class FleetConfig:
     command_retries: int = 3
     system_id: int = 245
     component_id: int = 190
+
+    def loss_timeout(self, speedup: float) -> float:
+        """Clock seconds of silence before a vehicle counts as lost, on a clock at ``speedup``."""
+        return max(self.heartbeat_timeout, MIN_LOSS_REAL * speedup)
 
     def __post_init__(self) -> None:
         owner = "FleetConfig"

@@ -82,6 +82,7 @@ class Fleet(FleetCommands):
         self.vehicle_ids: list[int] = [v.system_id for v in config.vehicles]
         self.stats = FleetStats()
         self._bind: LinkFactory = bind if bind is not None else UdpLink.bind
+        self._loss_timeout = config.loss_timeout(clock.speedup)
         self._states = {v: VehicleState(v, self.frame) for v in self.vehicle_ids}
         self._taggers = {v: ReadingTagger(s) for v, s in self._states.items()}
         self._telemetry = TelemetryBuilder(self.frame)
@@ -281,7 +282,7 @@ class Fleet(FleetCommands):
 
     def _housekeeping(self, now: float) -> None:
         for v, state in self._states.items():
-            event = state.check_link(now, self.config.heartbeat_timeout, self._listening_since)
+            event = state.check_link(now, self._loss_timeout, self._listening_since)
             if event is not None:
                 self._emit(self.observer.on_event, event)
                 self._notify()
@@ -312,7 +313,7 @@ class Fleet(FleetCommands):
         return self._telemetry.snapshot(self._state(vehicle), self.clock.now())
 
     def is_lost(self, vehicle: int) -> bool:
-        """True while ``vehicle`` has sent no heartbeat for ``heartbeat_timeout``."""
+        """True while ``vehicle`` has sent no heartbeat for :meth:`FleetConfig.loss_timeout`."""
         return self._state(vehicle).lost
 
     @property

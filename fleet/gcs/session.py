@@ -66,7 +66,7 @@ class FleetCommands:
                 and predicate(state)
             )
 
-        timeout = self.config.heartbeat_timeout
+        timeout = self.config.loss_timeout(self.clock.speedup)
         if not await self.wait_until(ok, timeout):
             raise LinkTimeout(
                 f"{what} (heartbeat shows mode {state.mode}, armed={state.armed})", timeout, vehicle

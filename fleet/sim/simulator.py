@@ -49,7 +49,8 @@ class _Unit:
     peers: dict[tuple[int, Address], float] = field(default_factory=dict)  # -> last heard (sim s)
     parsers: dict[tuple[int, Address], MavlinkCodec] = field(default_factory=dict)
     encoders: dict[tuple[int, Address], MavlinkCodec] = field(default_factory=dict)
-    dead: bool = False
+    dead: bool = False  # killed: no physics, no traffic
+    silent: bool = False  # keeps flying, sends and hears nothing
 
     def _encoder(self, key: tuple[int, Address]) -> MavlinkCodec:
         codec = self.encoders.get(key)
@@ -239,7 +240,9 @@ class FleetSimulator:
                 if unit.dead:
                     continue
                 try:
-                    unit.broadcast(unit.vehicle.tick(now), now)
+                    out = unit.vehicle.tick(now)
+                    if not unit.silent:
+                        unit.broadcast(out, now)
                 except Exception:  # one vehicle's bug must not stop the fleet
                     self.errors += 1
                     log.exception("vehicle %d: tick failed", unit.vehicle.system_id)
@@ -255,7 +258,7 @@ class FleetSimulator:
                 data, address = await link.recv()
             except ConnectionError:
                 return
-            if unit.dead:
+            if unit.dead or unit.silent:
                 continue
             key = (index, address)
             parser = unit.parsers.get(key)
@@ -306,6 +309,14 @@ class FleetSimulator:
     def kill(self, system_id: int) -> None:
         """Silence ``system_id`` immediately: no telemetry, no replies (a crash or link loss)."""
         self._unit(system_id, "FleetSimulator.kill").dead = True
+
+    def silence(self, system_id: int, silent: bool) -> None:
+        """Stop (``silent=True``) or resume all traffic of ``system_id``; it keeps flying meanwhile.
+
+        While silent the vehicle neither sends nor hears anything, as on a broken radio
+        link, so its own failsafes (offboard loss, data-link loss) run as they would.
+        """
+        self._unit(system_id, "FleetSimulator.silence").silent = bool(silent)
 
     def local_address(self, system_id: int) -> Address:
         """The address the vehicle's main socket is bound to."""
