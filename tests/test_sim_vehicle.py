@@ -10,7 +10,8 @@ import pytest
 from ecfleet.coverage.fields import paper_field
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
-from ecfleet.fleet.sim.messages import Geodetic, ParamTable
+from ecfleet.fleet.mavlink.frames import Geodetic
+from ecfleet.fleet.sim.messages import ParamTable, global_to_local, local_to_global
 from ecfleet.fleet.sim.physics import Limits
 from ecfleet.fleet.sim.vehicle import PHYSICS_DT, Vehicle
 
@@ -375,7 +376,7 @@ def test_reposition_holds_at_the_geodetic_target() -> None:
         == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     )
     b.fly_to_hold()
-    lat, lon, _ = HOME.to_global(12.0, -7.0, 0.0)
+    lat, lon, _ = local_to_global(HOME, 12.0, -7.0, 0.0)
     assert (
         b.command(192, -1, 1, 0, NAN, lat, lon, HOME.altitude + 6.0).result
         == mavlink.MAV_RESULT_ACCEPTED
@@ -386,7 +387,7 @@ def test_reposition_holds_at_the_geodetic_target() -> None:
     assert b.v.mode == "HOLD" and (s.north, s.east, s.down) == pytest.approx(
         (12.0, -7.0, -6.0), abs=0.5
     )
-    back = HOME.to_local(*HOME.to_global(30.0, 40.0, -5.0))
+    back = global_to_local(HOME, *local_to_global(HOME, 30.0, 40.0, -5.0))
     assert back == pytest.approx((30.0, 40.0, -5.0), abs=1e-6)
     msg = mavlink.MAVLink_command_int_message(
         1,

@@ -6,6 +6,7 @@ import asyncio
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from ecfleet.fleet.gcs.records import CommandRecord
 from ecfleet.fleet.mavlink.clock import ScaledClock
@@ -201,9 +202,10 @@ class CommandSender:
                 if remaining <= 0:
                     break
                 progress = asyncio.ensure_future(pending.progress.wait())
+                waited: set[asyncio.Future[Any]] = {pending.done, progress}
                 try:
                     await asyncio.wait(
-                        {pending.done, progress},
+                        waited,
                         timeout=self.clock.real_seconds(remaining),
                         return_when=asyncio.FIRST_COMPLETED,
                     )

@@ -204,20 +204,3 @@ class FleetStats:
     def late_fraction(self) -> float:
         """``late_setpoints / setpoints_sent`` (0 when nothing was sent)."""
         return self.late_setpoints / self.setpoints_sent if self.setpoints_sent else 0.0
-
-    @property
-    def message_rates(self) -> dict[int, float]:
-        """Messages per clock second received from each vehicle since the link started."""
-        if self.elapsed <= 0:
-            return {v: 0.0 for v in self.messages_in_by_vehicle}
-        return {v: n / self.elapsed for v, n in self.messages_in_by_vehicle.items()}
-
-    @property
-    def rate_in(self) -> float:
-        """Messages per clock second received, all vehicles."""
-        return self.messages_in / self.elapsed if self.elapsed > 0 else 0.0
-
-    @property
-    def rate_out(self) -> float:
-        """Messages per clock second sent, all vehicles."""
-        return self.messages_out / self.elapsed if self.elapsed > 0 else 0.0

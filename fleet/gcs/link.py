@@ -26,7 +26,7 @@ from ecfleet.fleet.gcs.state import STATE_MESSAGES, VehicleState
 from ecfleet.fleet.gcs.streaming import SetpointStreams, setpoint_message
 from ecfleet.fleet.gcs.telemetry import TelemetryBuilder
 from ecfleet.fleet.mavlink.clock import ScaledClock
-from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.errors import HostUnavailable, ProtocolViolation
 from ecfleet.fleet.mavlink.frames import MissionFrame
 from ecfleet.fleet.mavlink.transport import LinkFactory, UdpLink
@@ -170,12 +170,10 @@ class Fleet(FleetCommands):
             endpoint.link.close()
 
     # ------------------------------------------------------------- inbound
-    def _state_handler(
-        self, state: VehicleState
-    ) -> Callable[[mavlink.MAVLink_message, float], None]:
+    def _state_handler(self, state: VehicleState) -> Callable[[Message, float], None]:
         tagger = self._taggers[state.system_id]
 
-        def handle(msg: mavlink.MAVLink_message, now: float) -> None:
+        def handle(msg: Message, now: float) -> None:
             for event in state.feed(msg, now):
                 self._emit(self.observer.on_event, event)
             if msg.get_type() == "LOCAL_POSITION_NED":
@@ -186,10 +184,8 @@ class Fleet(FleetCommands):
 
         return handle
 
-    def _reading_handler(
-        self, tagger: ReadingTagger
-    ) -> Callable[[mavlink.MAVLink_message, float], None]:
-        def handle(msg: mavlink.MAVLink_message, now: float) -> None:
+    def _reading_handler(self, tagger: ReadingTagger) -> Callable[[Message, float], None]:
+        def handle(msg: Message, now: float) -> None:
             self._deliver(tagger.add(msg, now))
 
         return handle
@@ -214,7 +210,7 @@ class Fleet(FleetCommands):
                 fut.set_result(None)
 
     # ------------------------------------------------------------- outbound
-    def _send(self, vehicle: int, msg: mavlink.MAVLink_message) -> bool:
+    def _send(self, vehicle: int, msg: Message) -> bool:
         return self._endpoint_of[vehicle].send(vehicle, msg)
 
     def _time_boot_ms(self) -> int:
@@ -329,7 +325,7 @@ class Fleet(FleetCommands):
         self,
         vehicle: int,
         msg_type: str | None,
-        handler: Callable[[mavlink.MAVLink_message, float], None],
+        handler: Callable[[Message, float], None],
     ) -> None:
         """Tap raw messages: ``handler(msg, now)`` for each ``msg_type`` (None: all) from ``vehicle``.
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from ecfleet.fleet.gcs.records import Reading
 from ecfleet.fleet.gcs.state import VehicleState
-from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.codec import Message
 from ecfleet.fleet.mavlink.frames import LocalTransform
 
 __all__ = ["ReadingTagger", "TaggerStats"]
@@ -80,7 +80,7 @@ class ReadingTagger:
         """Readings waiting for a newer position."""
         return len(self._pending)
 
-    def add(self, msg: mavlink.MAVLink_message, now: float) -> list[Reading]:
+    def add(self, msg: Message, now: float) -> list[Reading]:
         """Accept one NAMED_VALUE_FLOAT received at ``now``; return the readings now taggable."""
         name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else str(msg.name)
         self._pending.append(_Pending(int(msg.time_boot_ms), float(msg.value), name, now))
@@ -104,7 +104,7 @@ class ReadingTagger:
             self.stats.dropped += len(self._pending) - len(keep)
             self._pending = keep
             return []
-        newest = history.latest[0]
+        newest = history.samples[-1, 0]
         ready = [
             p for p, e in zip(self._pending, expired, strict=True) if e or p.time_boot_ms <= newest
         ]
@@ -121,7 +121,7 @@ class ReadingTagger:
         history = self.state.history
         t = np.array([p.time_boot_ms for p in ready], dtype=np.float64)
         local = history.interpolate(t)
-        latest = history.latest
+        latest = history.samples[-1]
         ahead = t > latest[0]
         if ahead.any():
             # Stalled position stream: extrapolate with the newest velocity.

@@ -145,9 +145,10 @@ class FleetEvent:
     level : str
         ``"debug"``, ``"info"``, ``"warning"`` or ``"error"``.
     kind : str
-        Stable machine-readable key, e.g. ``"vehicle_lost"``, ``"statustext"``.
+        Stable machine-readable key, e.g. ``"vehicle_lost"``, ``"vehicle_recovered"``,
+        ``"statustext"``, ``"foreign_source"``, ``"duplicate_system_id"``, ``"link_stall"``.
     message : str
-        Human-readable text.
+        Human-readable text; it does not repeat ``vehicle`` (the printer names it).
     vehicle : int | None
         System id, when the event concerns one vehicle.
     """

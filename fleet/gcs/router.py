@@ -16,7 +16,8 @@ __all__ = ["Endpoint", "Handler", "Router", "RouterStats"]
 
 log = logging.getLogger(__name__)
 
-Handler = Callable[[Message, float], None]
+# Called with each routed message and the time it arrived; whatever it returns is ignored.
+Handler = Callable[[Message, float], object]
 
 
 @dataclass

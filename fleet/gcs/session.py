@@ -13,7 +13,7 @@ from ecfleet.fleet.gcs.router import Endpoint
 from ecfleet.fleet.gcs.state import VehicleState
 from ecfleet.fleet.gcs.streaming import SetpointStreams
 from ecfleet.fleet.mavlink.clock import ScaledClock
-from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.errors import (
     CommandRejected,
     DuplicateSystemId,
@@ -49,7 +49,7 @@ class FleetCommands:
     if TYPE_CHECKING:  # provided by Fleet
 
         def _state(self, vehicle: int) -> VehicleState: ...
-        def _send(self, vehicle: int, msg: mavlink.MAVLink_message) -> bool: ...
+        def _send(self, vehicle: int, msg: Message) -> bool: ...
         def set_target(self, setpoint: Setpoint) -> None: ...
         async def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool: ...
 

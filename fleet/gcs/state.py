@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.fleet.mavlink import px4
-from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic, LocalTransform, MissionFrame
 
 __all__ = ["LANDED_STATES", "PositionHistory", "VehicleState"]
@@ -173,10 +173,6 @@ class VehicleState:
         """True once at least one LOCAL_POSITION_NED arrived."""
         return self.history.n > 0
 
-    def heartbeat_age(self, now: float) -> float:
-        """Seconds since the last heartbeat (inf if none)."""
-        return float("inf") if self.last_heartbeat is None else now - self.last_heartbeat
-
     def missing(self) -> list[str]:
         """What a pre-flight check still lacks: 'heartbeat', 'position', 'home', 'origin'."""
         out = []
@@ -191,7 +187,7 @@ class VehicleState:
         return out
 
     # ----------------------------------------------------------------- updates
-    def feed(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+    def feed(self, msg: Message, now: float) -> list[FleetEvent]:
         """Update from one message of this vehicle; return the events it causes.
 
         Handles HEARTBEAT (autopilot component only), LOCAL_POSITION_NED,
@@ -204,7 +200,7 @@ class VehicleState:
         handler = _HANDLERS.get(msg.get_type())
         return handler(self, msg, now) if handler is not None else []
 
-    def _on_heartbeat(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+    def _on_heartbeat(self, msg: Message, now: float) -> list[FleetEvent]:
         if (
             msg.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1
             or msg.type == mavlink.MAV_TYPE_GCS
@@ -219,7 +215,7 @@ class VehicleState:
                     now,
                     "info",
                     "vehicle_recovered",
-                    f"vehicle {self.system_id}: heartbeat back",
+                    "heartbeat back",
                     self.system_id,
                 )
             )
@@ -233,7 +229,7 @@ class VehicleState:
                     now,
                     "info",
                     "mode",
-                    f"vehicle {self.system_id}: mode {old} -> {self.mode}",
+                    f"mode {old} -> {self.mode}",
                     self.system_id,
                 )
             )
@@ -258,16 +254,16 @@ class VehicleState:
             now,
             "warning",
             "vehicle_lost",
-            f"vehicle {self.system_id}: no heartbeat for {now - self.last_heartbeat:.1f} s",
+            f"no heartbeat for {now - self.last_heartbeat:.1f} s",
             self.system_id,
         )
 
-    def _on_local_position(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+    def _on_local_position(self, msg: Message, now: float) -> list[FleetEvent]:
         if self.history.add(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)):
             self.position_time = now
         return []
 
-    def _on_home(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+    def _on_home(self, msg: Message, now: float) -> list[FleetEvent]:
         home = Home(
             Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3),
             (float(msg.x), float(msg.y), float(msg.z)),
@@ -277,36 +273,28 @@ class VehicleState:
         if self.gps_origin is None:
             self._transform = None
         if changed:
-            return [
-                FleetEvent(
-                    now, "info", "home", f"vehicle {self.system_id}: home changed", self.system_id
-                )
-            ]
+            return [FleetEvent(now, "info", "home", "home changed", self.system_id)]
         return []
 
-    def _on_origin(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+    def _on_origin(self, msg: Message, now: float) -> list[FleetEvent]:
         origin = Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
         if origin != self.gps_origin:
             self.gps_origin = origin
             self._transform = None
         return []
 
-    def _on_extended_state(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+    def _on_extended_state(self, msg: Message, now: float) -> list[FleetEvent]:
         self.landed_state = LANDED_STATES.get(msg.landed_state, "UNDEFINED")
         return []
 
-    def _on_global_position(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+    def _on_global_position(self, msg: Message, now: float) -> list[FleetEvent]:
         self.global_position = Geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
         return []
 
-    def _on_statustext(self, msg: mavlink.MAVLink_message, now: float) -> list[FleetEvent]:
+    def _on_statustext(self, msg: Message, now: float) -> list[FleetEvent]:
         level = "warning" if msg.severity <= mavlink.MAV_SEVERITY_WARNING else "info"
         text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else str(msg.text)
-        return [
-            FleetEvent(
-                now, level, "statustext", f"vehicle {self.system_id}: {text}", self.system_id
-            )
-        ]
+        return [FleetEvent(now, level, "statustext", text, self.system_id)]
 
 
 _HANDLERS = {

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 
 from ecfleet.fleet.gcs.records import Setpoint
-from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.frames import LocalTransform
 
 __all__ = ["POSITION_YAW_MASK", "SetpointStreams", "setpoint_message"]
@@ -20,7 +20,7 @@ LATE_PERIODS = 1.5
 
 def setpoint_message(
     time_boot_ms: int, vehicle: int, local: tuple[float, float, float], yaw: float = 0.0
-) -> mavlink.MAVLink_message:
+) -> Message:
     """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED for ``vehicle``'s autopilot.
 
     Parameters

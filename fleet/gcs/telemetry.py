@@ -49,18 +49,17 @@ class TelemetryBuilder:
         )
 
     def _build(self, states: list[VehicleState], now: float) -> list[Telemetry]:
-        ready = [s for s in states if s.transform is not None and s.history.n > 0]
-        if not ready:
+        pairs = [(s, s.transform) for s in states if s.history.n > 0]
+        known = [(s, tf) for s, tf in pairs if tf is not None]
+        if not known:
             return []
-        latest = np.array([s.history.latest for s in ready])
+        ready = [s for s, _ in known]
+        latest = np.array([s.history.samples[-1] for s in ready])
         pos = np.array(
-            [s.transform.to_mission(row[1:4]) for s, row in zip(ready, latest, strict=True)]
+            [tf.to_mission(row[1:4]) for (_, tf), row in zip(known, latest, strict=True)]
         )
         vel = np.array(
-            [
-                s.transform.velocity_to_mission(row[4:7])
-                for s, row in zip(ready, latest, strict=True)
-            ]
+            [tf.velocity_to_mission(row[4:7]) for (_, tf), row in zip(known, latest, strict=True)]
         )
         lat, lon, alt = self.frame.to_geodetic_many(pos)
         out = []
@@ -69,8 +68,12 @@ class TelemetryBuilder:
                 s.system_id,
                 now,
                 int(latest[i, 0]),
-                *map(float, pos[i]),
-                *map(float, vel[i]),
+                float(pos[i, 0]),
+                float(pos[i, 1]),
+                float(pos[i, 2]),
+                float(vel[i, 0]),
+                float(vel[i, 1]),
+                float(vel[i, 2]),
                 float(lat[i]),
                 float(lon[i]),
                 float(alt[i]),

@@ -51,10 +51,6 @@ class CommandRejected(FleetError):
         super().__init__(f"vehicle {vehicle}: command {label} rejected with MAV_RESULT {result}")
 
 
-class MalformedMessage(FleetError):
-    """The peer sent bytes that do not decode as a MAVLink message (the peer broke the protocol)."""
-
-
 class ProtocolViolation(FleetError):
     """We were asked to send something that breaks the protocol (a bug on our side)."""
 

@@ -187,11 +187,6 @@ class MemoryNetwork:
         link.outbound = faults.corrupting
         return faults
 
-    def clear_faults(self, address: Address) -> None:
-        """Remove the fault wrappers of the link bound at ``address``."""
-        link = self._links[address]
-        link.outbound = _Wire(self, link)
-
     def block(self, address: Address) -> None:
         """Silence ``address``: nothing it sends and nothing sent to it gets through (counted)."""
         self._blocked.add(address)

@@ -156,11 +156,6 @@ class UdpLink(QueuedLink):
     def local_address(self) -> Address:
         return self._address
 
-    @property
-    def receive_buffer(self) -> int:
-        """The kernel receive queue size granted to this socket, bytes."""
-        return int(self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
-
     def _read_ready(self) -> None:
         for _ in range(READ_BATCH):
             try:

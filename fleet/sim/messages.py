@@ -4,13 +4,19 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
 
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.codec import Message, mavlink
+from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.sim.physics import KinematicState, Limits
 
-__all__ = ["Geodetic", "ParamTable", "TelemetryBuilder", "default_params"]
+__all__ = [
+    "ParamTable",
+    "VehicleMessageBuilder",
+    "default_params",
+    "global_to_local",
+    "local_to_global",
+]
 
 
 # WGS84 ellipsoid, for the local tangent-plane conversion around each vehicle's home.
@@ -37,52 +43,44 @@ _FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF  # "1.15.0 release
 _AUTO_MODES = {"READY", "TAKEOFF", "HOLD", "MISSION", "RTL", "LAND"}
 
 
-@dataclass(frozen=True, slots=True)
-class Geodetic:
-    """Flat-earth map from a vehicle's local NED frame to WGS84 around its home.
+def _radii(home: Geodetic) -> tuple[float, float]:
+    """Metres per radian of latitude and of longitude at home (WGS84 M + h, (N + h) cos phi)."""
+    phi = math.radians(home.latitude)
+    s2 = math.sin(phi) ** 2
+    prime = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s2)  # prime-vertical radius N
+    meridian = prime * (1.0 - _WGS84_E2) / (1.0 - _WGS84_E2 * s2)  # meridian radius M
+    return meridian + home.altitude, (prime + home.altitude) * math.cos(phi)
 
-    Attributes
-    ----------
-    latitude, longitude : float
-        Home, degrees.
-    altitude : float
-        Home altitude, m AMSL.
+
+def local_to_global(
+    home: Geodetic, north: float, east: float, down: float
+) -> tuple[float, float, float]:
+    """``(lat_deg, lon_deg, alt_m)`` of a point of the vehicle's local NED frame (metres from home).
+
+    The flat-earth map a PX4 vehicle uses around its home (reference 1.4); accurate to
+    millimetres over the few hundred metres a mission spans.
     """
+    r_lat, r_lon = _radii(home)
+    lat = home.latitude + math.degrees(north / r_lat)
+    lon = home.longitude + math.degrees(east / r_lon)
+    return lat, lon, home.altitude - down
 
-    latitude: float
-    longitude: float
-    altitude: float
 
-    def _radii(self) -> tuple[float, float]:
-        """Metres per radian of latitude and of longitude at home (WGS84 M + h, (N + h) cos phi)."""
-        phi = math.radians(self.latitude)
-        s2 = math.sin(phi) ** 2
-        prime = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s2)  # prime-vertical radius N
-        meridian = prime * (1.0 - _WGS84_E2) / (1.0 - _WGS84_E2 * s2)  # meridian radius M
-        return meridian + self.altitude, (prime + self.altitude) * math.cos(phi)
-
-    def to_global(self, north: float, east: float, down: float) -> tuple[float, float, float]:
-        """Return ``(lat_deg, lon_deg, alt_m)`` of a local NED point (metres from home)."""
-        r_lat, r_lon = self._radii()
-        lat = self.latitude + math.degrees(north / r_lat)
-        lon = self.longitude + math.degrees(east / r_lon)
-        return lat, lon, self.altitude - down
-
-    def to_local(
-        self, latitude: float, longitude: float, altitude: float
-    ) -> tuple[float, float, float]:
-        """Inverse of :meth:`to_global`: local ``(north, east, down)`` metres of a geodetic point."""
-        r_lat, r_lon = self._radii()
-        north = math.radians(latitude - self.latitude) * r_lat
-        east = math.radians(longitude - self.longitude) * r_lon
-        return north, east, self.altitude - altitude
+def global_to_local(
+    home: Geodetic, latitude: float, longitude: float, altitude: float
+) -> tuple[float, float, float]:
+    """Inverse of :func:`local_to_global`: local ``(north, east, down)`` metres of a geodetic point."""
+    r_lat, r_lon = _radii(home)
+    north = math.radians(latitude - home.latitude) * r_lat
+    east = math.radians(longitude - home.longitude) * r_lon
+    return north, east, home.altitude - altitude
 
 
 def _e7(deg: float) -> int:
     return round(deg * 1e7)
 
 
-class TelemetryBuilder:
+class VehicleMessageBuilder:
     """Builds the vehicle's outgoing messages from plain values (no state of its own).
 
     Parameters
@@ -148,7 +146,7 @@ class TelemetryBuilder:
 
     def global_position(self, time_boot_ms: int, s: KinematicState) -> Message:
         """GLOBAL_POSITION_INT (lat/lon 1e-7 deg, altitudes mm, velocities cm/s)."""
-        lat, lon, alt = self.home.to_global(s.north, s.east, s.down)
+        lat, lon, alt = local_to_global(self.home, s.north, s.east, s.down)
         heading = round(math.degrees(s.yaw) % 360.0 * 100) % 36000
         return mavlink.MAVLink_global_position_int_message(
             time_boot_ms,
@@ -170,7 +168,7 @@ class TelemetryBuilder:
 
     def gps_raw(self, time_usec: int, s: KinematicState) -> Message:
         """GPS_RAW_INT: 3-D fix, 12 satellites, at the true position."""
-        lat, lon, alt = self.home.to_global(s.north, s.east, s.down)
+        lat, lon, alt = local_to_global(self.home, s.north, s.east, s.down)
         vel = round(math.hypot(s.v_north, s.v_east) * 100)
         cog = round(math.degrees(math.atan2(s.v_east, s.v_north)) % 360.0 * 100) % 36000
         return mavlink.MAVLink_gps_raw_int_message(

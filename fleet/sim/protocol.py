@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.codec import Message, mavlink
+from ecfleet.fleet.sim.messages import global_to_local, local_to_global
 from ecfleet.fleet.sim.physics import KinematicCommand
 
 if TYPE_CHECKING:
@@ -162,8 +163,9 @@ def _cmd_reposition(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResu
     if not v.armed or v.state.on_ground:
         return _TEMP, []
     s = v.state
-    lat, lon, alt = v.build.home.to_global(s.north, s.east, s.down)
-    n, e, d = v.build.home.to_local(
+    lat, lon, alt = local_to_global(v.build.home, s.north, s.east, s.down)
+    n, e, d = global_to_local(
+        v.build.home,
         p[4] if math.isfinite(p[4]) else lat,
         p[5] if math.isfinite(p[5]) else lon,
         p[6] if math.isfinite(p[6]) else alt,

@@ -14,12 +14,12 @@ import pymap3d
 
 from ecfleet.coverage.validation import ParameterError
 from ecfleet.fleet.mavlink.clock import Clock, ScaledClock
-from ecfleet.fleet.mavlink.codec import MavlinkCodec
+from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message
 from ecfleet.fleet.mavlink.errors import HostUnavailable
+from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.transport import Address, DatagramLink, LinkFactory, UdpLink
 from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
-from ecfleet.fleet.sim.messages import Geodetic
-from ecfleet.fleet.sim.vehicle import REPLY, Message, Vehicle, VehicleTruth
+from ecfleet.fleet.sim.vehicle import REPLY, Vehicle, VehicleTruth
 
 __all__ = ["FleetSimulator", "VehicleTruth", "home_of"]
 

@@ -10,7 +10,8 @@ import numpy as np
 from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.validation import ParameterError
 from ecfleet.fleet.mavlink.codec import Message, mavlink
-from ecfleet.fleet.sim.messages import Geodetic, ParamTable, TelemetryBuilder, default_params
+from ecfleet.fleet.mavlink.frames import Geodetic
+from ecfleet.fleet.sim.messages import ParamTable, VehicleMessageBuilder, default_params
 from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
 from ecfleet.fleet.sim.protocol import BROADCAST, REPLY, Outgoing, dispatch
 
@@ -63,10 +64,6 @@ class VehicleTruth:
     mode: str
     armed: bool
     landed: bool
-
-
-def _finite(x: float) -> bool:
-    return isinstance(x, (int, float)) and math.isfinite(x)
 
 
 class Vehicle:
@@ -123,7 +120,7 @@ class Vehicle:
         self.sensor_interval = 1.0 / sensor_rate_hz
         self.rng = rng
         self.unix_offset = unix_offset
-        self.build = TelemetryBuilder(system_id, home)
+        self.build = VehicleMessageBuilder(system_id, home)
         self.params = ParamTable(default_params(system_id, limits))
         self.boot = now
         self.t = now  # time of self.state
