@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import json
 import math
 import multiprocessing as mp
@@ -29,14 +30,27 @@ import numpy as np
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
 from ecfleet.fleet.gcs.records import Setpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
-from ecfleet.fleet.sim.config import SimConfig
+from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
 from ecfleet.missions.sim_setup import example_sim_config
 
 TICKS = os.sysconf("SC_CLK_TCK")
 
 
 def _sim_config(n: int, base_port: int) -> SimConfig:
-    return example_sim_config(n_vehicles=n, base_port=base_port)
+    """The shipped example's simulator (origin, field, limits) with ``n`` vehicles 3 m apart.
+
+    The vehicles are set here rather than through the mission file, whose own checks
+    (estimator memory for that many vehicles) have nothing to do with the link.
+    """
+    base = example_sim_config(n_vehicles=1, base_port=base_port)
+    spawn = base.vehicles[0]
+    vehicles = tuple(
+        VehicleSpec(
+            i + 1, base_port + i, spawn.start_north, spawn.start_east + 3.0 * (i - (n - 1) / 2)
+        )
+        for i in range(n)
+    )
+    return dataclasses.replace(base, vehicles=vehicles)
 
 
 def _run_simulator(n: int, base_port: int, seed: int, conn: Connection) -> None:

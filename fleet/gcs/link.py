@@ -45,7 +45,7 @@ class Fleet(FleetCommands):
     """Talks MAVLink to every vehicle of a fleet and presents them in one mission frame.
 
     Use as ``async with Fleet(config, clock) as fleet: ...``. Entering binds one
-    UDP socket per distinct endpoint address and starts, in one task group, a
+    link (UDP by default, see ``bind``) per distinct endpoint address and starts, in one task group, a
     reader per socket and the streaming loop (setpoints at
     ``config.setpoint_rate_hz``, our GCS heartbeat at 1 Hz, link-loss checks).
     All waits are bounded on the clock; failures raise
