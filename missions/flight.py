@@ -45,12 +45,27 @@ class FlightOps:
         # Poll often in sim time but never more than ~100 times per real second.
         self.poll_interval = max(0.05, 0.01 * clock.speedup)
 
-    async def launch(self, vehicles: list[int]) -> None:
-        """Arm, take off to each vehicle's altitude and start offboard, all vehicles at once."""
-        async with asyncio.TaskGroup() as tg:
-            for v in vehicles:
-                tg.create_task(self._launch_one(v))
-        self.event("info", "takeoff", f"{len(vehicles)} vehicles airborne in offboard")
+    async def launch(self, vehicles: list[int]) -> list[int]:
+        """Arm, take off to each vehicle's altitude and start offboard, all vehicles at once.
+
+        Returns
+        -------
+        list of int
+            The vehicles that failed (each failure is logged as an error naming its cause).
+        """
+        failed: list[int] = []
+
+        async def one(v: int) -> None:
+            try:
+                await self._launch_one(v)
+            except FleetError as exc:
+                self.event("error", "takeoff", f"launch failed: {exc}", v)
+                failed.append(v)
+
+        await asyncio.gather(*(one(v) for v in vehicles))
+        ok = len(vehicles) - len(failed)
+        self.event("info", "takeoff", f"{ok} vehicles airborne in offboard")
+        return sorted(failed)
 
     async def _launch_one(self, v: int) -> None:
         alt = self.altitude[v]
@@ -119,7 +134,7 @@ class FlightOps:
                     self.event(
                         "warning",
                         "step_timeout",
-                        f"vehicle {v} did not reach its target within {timeout:g} s",
+                        f"did not reach its target within {timeout:g} s",
                         v,
                     )
                 return arrived
@@ -145,7 +160,7 @@ class FlightOps:
             self.event(
                 "warning",
                 "offboard_reengage",
-                f"vehicle {v} is in {t.mode}, not OFFBOARD; re-engaging offboard",
+                f"is in {t.mode}, not OFFBOARD; re-engaging offboard",
                 v,
             )
             try:
@@ -154,7 +169,7 @@ class FlightOps:
                 self.event(
                     "error",
                     "offboard_reengage",
-                    f"vehicle {v} could not re-enter OFFBOARD: {exc}",
+                    f"could not re-enter OFFBOARD: {exc}",
                     v,
                 )
                 failed.append(v)
@@ -163,17 +178,46 @@ class FlightOps:
         return failed
 
     async def finish(self, vehicles: list[int], action: str) -> None:
-        """The end action for every vehicle: ``land`` (and wait for disarm), ``rtl`` or ``hold``."""
-        async with asyncio.TaskGroup() as tg:
-            for v in vehicles:
-                tg.create_task(self._finish_one(v, action))
+        """The end action for every vehicle: ``land`` (and wait for disarm), ``rtl`` or ``hold``.
+
+        Never raises for one vehicle: each failure is logged and the others carry on.
+        """
+
+        async def one(v: int) -> None:
+            try:
+                await self._finish_one(v, action)
+            except FleetError as exc:
+                self.event("error", "end_action", f"{action} failed: {exc}", v)
+
+        await asyncio.gather(*(one(v) for v in vehicles))
         self.event("info", "end", f"end action '{action}' done for {len(vehicles)} vehicles")
+
+    async def command_home(self, v: int) -> None:
+        """Send ``v`` home (RTL); a failure is logged, not raised (the end waits for it anyway)."""
+        try:
+            await self.fleet.rtl(v)
+        except FleetError as exc:
+            self.event("error", "vehicle_home", f"RTL failed: {exc}", v)
+
+    async def wait_down(self, vehicles: list[int]) -> None:
+        """Wait until each of ``vehicles`` (already landing or returning) is down and disarmed, or lost."""
+
+        async def one(v: int) -> None:
+            try:
+                await self._wait_landed(v, "rtl")
+            except FleetError as exc:
+                self.event("error", "end_action", str(exc), v)
+
+        await asyncio.gather(*(one(v) for v in vehicles))
 
     async def _finish_one(self, v: int, action: str) -> None:
         if action == "hold":
             await self.fleet.hold(v)
             return
         await (self.fleet.land(v) if action == "land" else self.fleet.rtl(v))
+        await self._wait_landed(v, action)
+
+    async def _wait_landed(self, v: int, action: str) -> None:
         timeout = 120.0 + 3.0 * self.altitude[v]
 
         def down_and_disarmed() -> bool:
@@ -188,7 +232,7 @@ class FlightOps:
             v,
         )
         if self.fleet.is_lost(v):
-            self.event("warning", "end_action", f"vehicle {v} was lost during '{action}'", v)
+            self.event("warning", "end_action", f"lost during '{action}'", v)
 
     async def safe_stop(self, vehicles: list[int], action: str) -> None:
         """Hold every vehicle, then the end action; never raises (each failure is logged)."""

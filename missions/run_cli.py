@@ -80,15 +80,16 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
 def _run(args: argparse.Namespace) -> int:
     from ecfleet.missions.config import load_mission
 
-    spec = load_mission(args.file)
+    overrides = {"estimator": {"kind": args.estimator}} if args.estimator else {}
+    spec = load_mission(args.file, overrides)
     summary = _fly(spec, args, speedup=args.speedup, connect_timeout=args.connect_timeout)
-    _report(summary, args)
-    return 0 if summary.get("completed") else 1
+    return _finish(summary, spec, args)
 
 
 def _fly(
     spec: Any, args: argparse.Namespace, speedup: float, connect_timeout: float
 ) -> dict[str, Any]:
+    """Fly ``spec``; on any error the summary is still printed with ``--json`` before the error line."""
     import asyncio
 
     import numpy as np
@@ -101,6 +102,7 @@ def _fly(
     out.mkdir(parents=True, exist_ok=True)
     progress = Progress(quiet=args.quiet)
     terminated = False
+    outcome: dict[str, Any] = {}
 
     async def fly() -> dict[str, Any]:
         # SIGTERM stops the mission like Ctrl-C does: safe stop, log finished.
@@ -119,17 +121,29 @@ def _fly(
             clock=ScaledClock(speedup),
             rng=np.random.default_rng(args.seed),
             progress=progress,
-            estimator_kind=args.estimator,
             connect_timeout=connect_timeout,
+            outcome=outcome,
         )
 
     try:
         return asyncio.run(fly())
-    except asyncio.CancelledError:
-        if terminated:
+    except BaseException as exc:
+        if args.json and "summary" in outcome:
+            _print_json(outcome["summary"])
+        if isinstance(exc, asyncio.CancelledError) and terminated:
             print("ecfleet: terminated", file=sys.stderr)
             raise SystemExit(143) from None
         raise
+
+
+def _finish(summary: dict[str, Any], spec: Any, args: argparse.Namespace) -> int:
+    """Report ``summary``; the exit code says whether Phase II converged and every vehicle is down."""
+    from ecfleet.missions.outcome import VehiclesNotDown
+
+    _report(summary, args)
+    if summary["vehicles_not_down"]:
+        raise VehiclesNotDown(summary["vehicles_not_down"], spec.flight.end_action)
+    return 0 if summary.get("completed") else 1
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -146,7 +160,8 @@ def _demo(args: argparse.Namespace) -> int:
         {
             "vehicles": {"count": args.vehicles, "base_port": args.base_port},
             "mission": {"min_vehicles": 1},
-        },
+        }
+        | ({"estimator": {"kind": args.estimator}} if args.estimator else {}),
     )
     check_ports_free(spec.vehicles.host, spec.ports)
     out = Path(args.out)
@@ -161,14 +176,12 @@ def _demo(args: argparse.Namespace) -> int:
     ):
         summary = _fly(spec, args, speedup=args.speedup, connect_timeout=30.0)
     summary["plots"] = [str(p) for p in write_plots(Path(summary["log_path"]), out)]
-    _report(summary, args)
-    return 0 if summary.get("completed") else 1
+    return _finish(summary, spec, args)
 
 
 def _report(summary: dict[str, Any], args: argparse.Namespace) -> None:
     if args.json:
-        json.dump(summary, sys.stdout)
-        sys.stdout.write("\n")
+        _print_json(summary)
         return
     ratio = summary.get("coverage_cost_ratio")
     lines = [
@@ -179,10 +192,28 @@ def _report(summary: dict[str, Any], args: argparse.Namespace) -> None:
         f"  coverage cost ratio       {ratio:.4f}"
         if ratio is not None
         else "  coverage cost ratio       (no simulated truth)",
-        f"  vehicles lost             {summary['vehicles_lost'] or 'none'}",
+        f"  vehicles dropped          {summary['vehicles_lost'] or 'none'}",
+        f"  vehicles                  {_states(summary['vehicles'])}",
         f"  late setpoints            {100 * summary['late_setpoint_fraction']:.2f} %",
         f"  wall time                 {summary['wall_s']:.1f} s",
         f"  log                       {summary['log_path']}",
     ]
     lines += [f"  plot                      {p}" for p in summary.get("plots", [])]
     print("\n".join(lines))
+
+
+def _states(vehicles: dict[str, dict[str, Any]]) -> str:
+    """``"8 landed"`` or ``"6 landed; in_air: 3, 5"``: the final state of the vehicles the mission armed."""
+    by_state: dict[str, list[str]] = {}
+    for v, st in vehicles.items():
+        if st["launched"]:
+            by_state.setdefault(st["state"], []).append(v)
+    landed = len(by_state.pop("landed", []))
+    rest = "; ".join(f"{state}: {', '.join(ids)}" for state, ids in sorted(by_state.items()))
+    return f"{landed} landed" + (f"; {rest}" if rest else "")
+
+
+def _print_json(summary: dict[str, Any]) -> None:
+    json.dump(summary, sys.stdout)
+    sys.stdout.write("\n")
+    sys.stdout.flush()

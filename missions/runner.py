@@ -4,32 +4,37 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Sequence
+from collections.abc import Awaitable, Callable
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import shapely
 from numpy.typing import NDArray
+from shapely.ops import nearest_points
 
-from ecfleet.coverage.polygons import voronoi_cells
+from ecfleet.coverage.domain import Domain
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
 from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.frames import Geodetic
-from ecfleet.missions.config import MissionSpec, truth_field
+from ecfleet.fleet.mavlink.transport import LinkFactory
+from ecfleet.logs.records import IterationRecord
+from ecfleet.missions.config import MissionSpec
+from ecfleet.missions.core import ECCore, IterationLogger, ReferenceFn, log_config, run_streams
 from ecfleet.missions.fleetlog import LoggingObserver
 from ecfleet.missions.flight import FlightOps
+from ecfleet.missions.outcome import MissionAborted, VehicleAccount, abort_reason
 from ecfleet.missions.planner import Plan
 from ecfleet.missions.progress import Progress
 from ecfleet.missions.reference import best_known
 from ecfleet.missions.setup import MissionModel, build_model
+from ecfleet.missions.specs import SENSOR_RATE_HZ
 
-
-class MissionAborted(Exception):
-    """The mission stopped early for a reason the operator must know (too few vehicles left, ...)."""
-
-    exit_code = 1
+T = TypeVar("T")
+# Runs a blocking computation without stalling the event loop (default: a worker thread).
+Offload = Callable[[Callable[[], T]], Awaitable[T]]
 
 
 class GeofenceViolation(Exception):
@@ -47,6 +52,10 @@ def fleet_config(spec: MissionSpec) -> FleetConfig:
     return FleetConfig(vehicles=endpoints, origin=Geodetic(*spec.origin))
 
 
+async def _in_thread(fn: Callable[[], T]) -> T:
+    return await asyncio.to_thread(fn)
+
+
 async def run_mission(
     spec: MissionSpec,
     *,
@@ -56,60 +65,56 @@ async def run_mission(
     progress: Progress,
     estimator_kind: str | None = None,
     connect_timeout: float = 30.0,
+    bind: LinkFactory | None = None,
+    offload: Offload[Any] = _in_thread,
+    reference: ReferenceFn | None = best_known,
+    outcome: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Fly ``spec`` with the EC algorithm and return the final summary (``out_dir`` must exist).
 
     Pre-flight checks, arm, take off to distinct altitudes, start offboard, fly to the
-    start formation, run EC iterations until Phase II converges, then the end action.
-    Ctrl-C or any error: every vehicle is told to hold, then the end action (land or
-    return); the log is always finished. Everything goes to ``out_dir/mission.mcap``.
+    start formation, run EC iterations until Phase II converges, then the end action for
+    every vehicle the mission armed. Ctrl-C or any error: every armed vehicle is told to
+    hold, then the end action; the log is always finished and the summary always built
+    (also stored in ``outcome["summary"]`` before an error propagates, for ``--json``).
+
+    Parameters
+    ----------
+    bind : LinkFactory, optional
+        Opens the fleet link's datagram sockets (default: UDP).
+    offload : callable
+        Runs estimation and planning off the event loop (default: a worker thread);
+        in-process tests pass an inline one so that runs are deterministic.
+    reference : callable or None
+        Best-known coverage for the cost ratio when the mission has a [truth]; None skips it.
     """
     from ecfleet.logs.writer import MissionLog
 
     model = build_model(spec, estimator_kind)
-    config = spec.to_dict()
-    config["estimator"]["kind"] = estimator_kind or spec.estimator.kind
-    config["run"] = {"kind": "mission", "speedup": clock.speedup}
+    config = log_config(spec, estimator_kind, {"kind": "mission", "speedup": clock.speedup})
     log_path = out_dir / "mission.mcap"
     wall0 = time.perf_counter()
+    outcome = {} if outcome is None else outcome
     with MissionLog(log_path, config, start_time_ns=time.time_ns()) as log:
         observer = LoggingObserver(log, progress)
-        async with Fleet(fleet_config(spec), clock, observer) as fleet:
-            mission = ECMission(spec, model, fleet, log, clock, rng, progress)
+        async with Fleet(fleet_config(spec), clock, observer, bind=bind) as fleet:
+            mission = ECMission(spec, model, fleet, log, clock, rng, progress, offload)
+            error: BaseException | None = None
             try:
-                await fleet.wait_connected(connect_timeout)
-                mission.event(
-                    "info", "preflight", "all vehicles heartbeating with position, home and origin"
-                )
-                await mission.ops.launch(mission.active)
-                await mission.fly_formation()
-                await mission.ec_loop()
-                await mission.ops.finish(mission.live(), spec.flight.end_action)
-                mission.log_final_state()
+                await mission.fly(connect_timeout)
             except BaseException as exc:
+                error = exc
                 task = asyncio.current_task()
                 if isinstance(exc, asyncio.CancelledError) and task is not None:
                     task.uncancel()  # let the bounded safe stop run to completion
-                reason = (
-                    "interrupted"
-                    if isinstance(exc, (asyncio.CancelledError, KeyboardInterrupt))
-                    else str(exc)
-                )
-                flying = mission.flying()
-                then = (
-                    f"; holding, then {spec.flight.end_action}: vehicles {flying}" if flying else ""
-                )
-                # The command line prints the error itself; say more only when vehicles must come down.
-                mission.event(
-                    "error", "abort", f"mission stopped: {reason}{then}", echo=bool(flying)
-                )
-                await mission.ops.safe_stop(flying, spec.flight.end_action)
-                mission.log_final_state()
-                raise
+                await mission.safe_stop(abort_reason(exc))
             finally:
                 progress.close()
-            summary = mission.summary(wall0, log_path, fleet.stats.late_fraction)
+            summary = mission.summary(wall0, log_path, fleet.stats.late_fraction, reference, error)
         log.summary(summary)
+    outcome["summary"] = summary
+    if error is not None:
+        raise error
     return summary
 
 
@@ -125,19 +130,21 @@ class ECMission:
         clock: ScaledClock,
         rng: np.random.Generator,
         progress: Progress,
+        offload: Offload[Any],
     ) -> None:
         self.spec, self.model, self.fleet, self.log = spec, model, fleet, log
-        self.clock, self.rng, self.progress = clock, rng, progress
+        self.clock, self.progress, self.offload = clock, progress, offload
+        self.rng = run_streams(rng).planner
+        self.core = ECCore(model)
+        self.logger = IterationLogger(log, model, event=self._milestone)
         self.active: list[int] = list(spec.vehicle_ids)
         self.altitude = {
             v: spec.flight.altitude + i * spec.flight.altitude_step
             for i, v in enumerate(spec.vehicle_ids)
         }
         self.ops = FlightOps(fleet, clock, self.altitude, spec.flight.arrival_tolerance, self.event)
+        self.account = VehicleAccount(fleet, spec.flight.end_action)
         self.pending: dict[int, list[Reading]] = {v: [] for v in self.active}
-        self.lost: list[int] = []
-        self.distance = 0.0
-        self.last_plan: Plan | None = None
         self.arrival: dict[int, float] = {}
 
     # -- helpers -------------------------------------------------------------------------
@@ -154,45 +161,20 @@ class ECMission:
         if echo is None:
             echo = level in ("warning", "error") or kind in ("phase", "complete", "vehicle_dropped")
         if echo:
-            self.progress.message(message)
+            who = f"vehicle {vehicle}: " if vehicle is not None else ""
+            self.progress.message(f"{who}{message}")
 
-    def live(self) -> list[int]:
-        return [v for v in self.active if not self.fleet.is_lost(v)]
-
-    def flying(self) -> list[int]:
-        """Live vehicles that are armed or off the ground: the ones a safe stop must bring down."""
-        out = []
-        for v in self.live():
-            t = self.fleet.telemetry(v)
-            if t is not None and (t.armed or t.landed_state not in ("ON_GROUND", "UNDEFINED")):
-                out.append(v)
-        return out
-
-    def log_final_state(self) -> None:
-        """Log every vehicle's latest telemetry, so the log ends with the state the mission ended in."""
-        for v in self.spec.vehicle_ids:
-            t = self.fleet.telemetry(v)
-            if t is not None:
-                self.log.telemetry(t)
+    def _milestone(self, time: float, level: str, kind: str, message: str) -> None:
+        self.event(level, kind, message)
 
     def positions(self) -> NDArray[np.float64]:
-        """Mission-frame [north, east] of the active vehicles, shape (N, 2)."""
+        """Mission-frame [north, east] of the active vehicles, moved onto the domain, shape (N, 2)."""
         rows = []
         for v in self.active:
             t = self.fleet.telemetry(v)
-            assert t is not None
+            assert t is not None  # pre-flight waited for every vehicle's position
             rows.append((t.north, t.east))
-        return np.asarray(rows, dtype=np.float64)
-
-    def _to_domain(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Points moved onto the domain where telemetry puts them slightly outside."""
-        out = points.copy()
-        poly = self.model.domain.polygon
-        for i, p in enumerate(points):
-            if not self.model.domain.contains(p[None, :])[0]:
-                q = shapely.ops.nearest_points(poly, shapely.Point(p))[0]
-                out[i] = (q.x, q.y)
-        return out
+        return to_domain(self.model.domain, np.asarray(rows, dtype=np.float64).reshape(-1, 2))
 
     def send_targets(self, targets: NDArray[np.float64]) -> None:
         """Geofence-check every target, then hand it to the streaming loop."""
@@ -200,15 +182,27 @@ class ECMission:
         if not np.all(inside):
             bad = int(np.flatnonzero(~inside)[0])
             raise GeofenceViolation(
-                f"planner target {targets[bad].tolist()} for vehicle {self.active[bad]} lies outside the domain"
+                f"planner target {targets[bad].tolist()} for vehicle {self.active[bad]} "
+                "lies outside the domain"
             )
         for v, (n, e) in zip(self.active, targets, strict=True):
             self.fleet.set_target(Setpoint(v, float(n), float(e), -self.altitude[v]))
 
     # -- phases ----------------------------------------------------------------------------
+    async def fly(self, connect_timeout: float) -> None:
+        """Pre-flight, launch, start formation, EC iterations, end action."""
+        await self.fleet.wait_connected(connect_timeout)
+        self.event("info", "preflight", "all vehicles heartbeating with position, home and origin")
+        self.account.launched.update(self.active)
+        failed = await self.ops.launch(self.active)
+        self.drop(failed, "could not be launched")
+        await self.fly_formation()
+        await self.ec_loop()
+        await self.end()
+
     async def fly_formation(self) -> None:
         """Fly every vehicle to its start point: its spawn position, moved into the domain if needed."""
-        start = self._to_domain(self.positions())
+        start = self.positions()
         self.send_targets(start)
         self.arrival = await self.ops.wait_arrival(
             self.active, start, self.spec.flight.step_timeout
@@ -217,27 +211,29 @@ class ECMission:
 
     async def ec_loop(self) -> None:
         """EC iterations (paper, Algorithm EC) until Phase II converges or max_iterations."""
-        x = self._to_domain(self.positions())
+        x = self.positions()
         for _ in range(self.spec.planner.max_iterations):
-            points, values, vids = await self.collect()
-            now = self.clock.now()
-            for vid, p, y in zip(vids, points, values, strict=True):
-                self.log.measurement(now, self.model.planner.k + 1, vid, p, float(y))
+            batch = await self.collect()
+            points = np.array([(r.north, r.east) for r in batch], dtype=np.float64).reshape(-1, 2)
+            values = np.array([r.value for r in batch], dtype=np.float64)
+            vehicles = list(self.active)
             # Estimation and planning run off the event loop so setpoints and heartbeats keep flowing.
-            plan, cells = await asyncio.to_thread(self._think, x, points, values)
-            self.record(plan, x, cells)
+            plan, record = await self.offload(
+                partial(self.core.iterate, x, vehicles, points, values, self.rng)
+            )
+            self.record(plan, record, batch)
             if plan.complete:
-                self.event("info", "complete", f"phase II converged at iteration {plan.k}")
                 return
             self.send_targets(plan.targets)
             self.arrival = await self.ops.wait_arrival(
                 self.active, plan.targets, self.spec.flight.step_timeout
             )
-            before = list(self.active)
-            self.drop_lost(await self.ops.reengage(self.active))
-            new_x = self._to_domain(self.positions())
-            keep = [i for i, v in enumerate(before) if v in self.active]
-            self.distance += float(np.linalg.norm(new_x - x[keep], axis=1).sum())
+            self.drop(await self.ops.reengage(self.active), "is out of offboard control")
+            self.drop([v for v in self.active if self.fleet.is_lost(v)], "was lost")
+            await self.send_home_recovered()
+            new_x = self.positions()
+            keep = [i for i, v in enumerate(vehicles) if v in self.active]
+            self.core.travelled(x[keep], new_x)
             x = new_x
         self.event(
             "warning",
@@ -245,142 +241,144 @@ class ECMission:
             f"stopped after {self.spec.planner.max_iterations} iterations",
         )
 
-    def drop_lost(self, uncontrollable: Sequence[int] = ()) -> None:
-        """Remove lost (or uncontrollable) vehicles from the partition; abort below the minimum."""
-        lost_now = [v for v in self.active if self.fleet.is_lost(v) or v in uncontrollable]
-        for v in lost_now:
+    def drop(self, vehicles: list[int], why: str) -> None:
+        """Remove ``vehicles`` from the partition (they are still accounted for); abort below the minimum."""
+        for v in vehicles:
+            if v not in self.active:
+                continue
             self.active.remove(v)
-            self.lost.append(v)
-            why = "lost" if self.fleet.is_lost(v) else "out of offboard control"
+            self.account.dropped.add(v)
             self.event(
                 "warning",
                 "vehicle_dropped",
-                f"vehicle {v} {why}; {len(self.active)} vehicles cover the domain",
+                f"{why}; {len(self.active)} vehicles cover the domain",
                 vehicle=v,
             )
         if len(self.active) < self.spec.flight.min_vehicles:
             raise MissionAborted(
-                f"only {len(self.active)} vehicles left, below mission.min_vehicles = {self.spec.flight.min_vehicles}"
+                f"only {len(self.active)} vehicles left, below mission.min_vehicles = "
+                f"{self.spec.flight.min_vehicles}"
             )
 
-    async def collect(self) -> tuple[NDArray[np.float64], NDArray[np.float64], list[int]]:
-        """This iteration's measurements: (points (b, 2), values (b,), vehicle ids).
+    async def send_home_recovered(self) -> None:
+        """A dropped vehicle whose link came back is sent home (RTL) once; it stays out of the partition."""
+        for v in sorted(self.account.dropped - self.account.sent_home):
+            if self.fleet.is_lost(v):
+                continue
+            self.account.sent_home.add(v)
+            self.event(
+                "warning",
+                "vehicle_home",
+                "link is back after the vehicle was dropped; sending it home (RTL)",
+                vehicle=v,
+            )
+            await self.ops.command_home(v)
+
+    async def collect(self) -> list[Reading]:
+        """This iteration's readings, each tagged with the telemetry position it was taken at.
 
         ``arrival``: per vehicle, the first reading received after it arrived (the paper's
         measurement at the reached point). ``continuous``: every reading since the last call.
-        Each reading's point is the telemetry position it was tagged with.
         """
         continuous = self.spec.flight.sampling == "continuous"
-        rate = self.spec.truth.sensor_rate_hz if self.spec.truth else 5.0
+        rate = self.spec.truth.sensor_rate_hz if self.spec.truth else SENSOR_RATE_HZ
         deadline = self.clock.now() + 3.0 / rate + 2.0
         chosen: dict[int, Reading] = {}
         while True:
             for r in self.fleet.drain_readings():
                 if r.vehicle in self.pending:
                     self.pending[r.vehicle].append(r)
+            expired = self.clock.now() >= deadline
             if continuous:
                 batch = [r for v in self.active for r in self.pending[v]]
-                if batch or self.clock.now() >= deadline:
-                    for v in self.pending:
-                        self.pending[v] = []
+                if batch or expired:
                     break
             else:
                 for v in self.active:
-                    if v not in chosen:
-                        after = [
-                            r for r in self.pending[v] if r.received >= self.arrival.get(v, 0.0)
-                        ]
-                        if after:
-                            chosen[v] = after[0]
-                waiting = [v for v in self.live() if v not in chosen]
-                if not waiting or self.clock.now() >= deadline:
-                    for v in self.pending:
-                        self.pending[v] = []
+                    after = [r for r in self.pending[v] if r.received >= self.arrival.get(v, 0.0)]
+                    if v not in chosen and after:
+                        chosen[v] = after[0]
+                waiting = [v for v in self.active if v not in chosen and not self.fleet.is_lost(v)]
+                if not waiting or expired:
                     batch = [chosen[v] for v in self.active if v in chosen]
                     break
             await self.clock.sleep(self.ops.poll_interval)
-        points = np.array([(r.north, r.east) for r in batch], dtype=np.float64).reshape(-1, 2)
-        values = np.array([r.value for r in batch], dtype=np.float64)
-        return points, values, [r.vehicle for r in batch]
+        for v in self.pending:
+            self.pending[v] = []
+        return batch
 
-    def _think(
-        self, x: NDArray[np.float64], points: NDArray[np.float64], values: NDArray[np.float64]
-    ) -> tuple[Plan, list[Any]]:
-        """Estimate update (eqs. Esmu, Varmu), the planner's decision and the partition to log."""
-        self.model.estimator.update(points, values)
-        plan = self.model.planner.plan(x, self.rng)
-        return plan, voronoi_cells(self.model.domain, x)
-
-    def record(self, plan: Plan, x: NDArray[np.float64], cells: list[Any]) -> None:
+    def record(self, plan: Plan, record: IterationRecord, batch: list[Reading]) -> None:
         """Log and print one iteration."""
-        now = self.clock.now()
-        est = self.model.estimator
-        if self.last_plan is not None and plan.phase != self.last_plan.phase:
-            self.event(
-                "info", "phase", f"phase II started at iteration {plan.k} (a = {plan.a:.3f})"
-            )
-        self.last_plan = plan
-        self.log.iteration(
-            now,
-            k=plan.k,
-            phase=plan.phase,
-            a=plan.a,
-            max_variance=plan.max_variance,
-            mean_variance=plan.mean_variance,
-            min_variance=plan.min_variance,
-            estimated_cost=plan.estimated_cost,
-            vehicles=list(self.active),
-            positions=x,
-            targets=plan.targets,
-            measurements=est.n_measurements_,
-        )
-        interval = int(self.spec.log.get("estimate_interval", 1))
-        if plan.k == 1 or plan.k % interval == 0 or plan.complete:
-            self.log.estimate(now, plan.k, self.model.grid, est.mean_, est.variance_)
-        self.log.partition(now, plan.k, list(self.active), cells)
+        measurements = [(r.vehicle, np.array((r.north, r.east)), r.value) for r in batch]
+        self.logger.record(self.clock.now(), record, measurements)
         self.progress.iteration(
             k=plan.k,
             phase=plan.phase,
             a=plan.a,
             max_variance=plan.max_variance,
             estimated_cost=plan.estimated_cost,
-            healthy=len(self.live()),
+            healthy=len([v for v in self.active if not self.fleet.is_lost(v)]),
             total=len(self.spec.vehicle_ids),
-            readings=est.n_measurements_,
+            readings=record.measurements,
         )
 
-    def summary(self, wall0: float, log_path: Path, late_fraction: float) -> dict[str, Any]:
-        """The final summary: ``ecfleet simulate --json`` keys plus fleet figures."""
-        est, plan = self.model.estimator, self.last_plan
-        x = self._to_domain(self.positions()) if self.active else np.zeros((0, 2))
-        out: dict[str, Any] = {
-            "iterations_to_phase2": self.model.planner.switched_at,
-            "iterations_total": plan.k if plan else 0,
-            "measurements": est.n_measurements_,
-            "coverage_cost_ratio": None,
-            "rmse": None,
-            "max_variance": float(est.max_variance_),
-            "distance_travelled": self.distance,
-            "final_cost": None,
-            "best_known_cost": None,
-            "final_positions": x.tolist(),
-            "completed": bool(plan and plan.complete),
-        }
-        if self.spec.truth is not None and len(x):
-            field_fn = truth_field(self.spec.truth)
-            ref = best_known(self.model.domain, field_fn, len(x))
-            truth = field_fn(self.model.grid.points)
-            err2 = self.model.grid.integrate((est.mean_ - truth) ** 2) / self.model.domain.area
-            out |= {
-                "final_cost": ref.cost_of(x),
-                "best_known_cost": ref.cost,
-                "coverage_cost_ratio": ref.cost_of(x) / ref.cost,
-                "rmse": float(np.sqrt(err2)),
-            }
+    # -- the end ---------------------------------------------------------------------------
+    async def end(self) -> None:
+        """The end action for every vehicle the mission armed and can still reach."""
+        action = self.spec.flight.end_action
+        reachable = [v for v in self.account.airborne() if not self.fleet.is_lost(v)]
+        homing = [v for v in reachable if v in self.account.sent_home]
+        await self.ops.finish([v for v in reachable if v not in homing], action)
+        await self.ops.wait_down(homing)
+        self.log_final_state()
+
+    async def safe_stop(self, reason: str) -> None:
+        """After an error or interrupt: hold, then the end action, for every armed vehicle; never raises."""
+        flying = self.account.airborne()
+        action = self.spec.flight.end_action
+        then = f"; holding, then {action}: vehicles {flying}" if flying else ""
+        # The command line prints the error itself; say more only when vehicles must come down.
+        self.event("error", "abort", f"mission stopped: {reason}{then}", echo=bool(flying))
+        await self.ops.safe_stop(flying, action)
+        self.log_final_state()
+
+    def log_final_state(self) -> None:
+        """Log every vehicle's latest telemetry, so the log ends with the state the mission ended in."""
+        for v in self.spec.vehicle_ids:
+            t = self.fleet.telemetry(v)
+            if t is not None:
+                self.log.telemetry(t)
+
+    def summary(
+        self,
+        wall0: float,
+        log_path: Path,
+        late_fraction: float,
+        reference: ReferenceFn | None,
+        error: BaseException | None,
+    ) -> dict[str, Any]:
+        """The final summary: the EC summary of ``ecfleet simulate`` plus fleet figures and vehicle states."""
+        known = [v for v in self.active if self.fleet.telemetry(v) is not None]
+        x = self.positions() if known == self.active and known else np.zeros((0, 2))
+        out = self.core.summary(x, self.spec.truth, reference).as_dict()
+        final = self.account.final_states()
         out |= {
             "wall_s": time.perf_counter() - wall0,
-            "vehicles_lost": sorted(self.lost),
+            "vehicles_lost": sorted(self.account.dropped),
+            "vehicles": final,
+            "vehicles_not_down": self.account.not_down(final),
             "late_setpoint_fraction": late_fraction,
             "log_path": str(log_path),
+            "error": None if error is None else abort_reason(error),
         }
         return out
+
+
+def to_domain(domain: Domain, points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``points`` (M, 2) with each one outside the domain moved to its nearest point of the domain."""
+    out = np.array(points, dtype=np.float64)
+    outside = ~domain.contains(out)
+    for i in np.flatnonzero(outside):
+        q = nearest_points(domain.polygon, shapely.Point(out[i]))[0]
+        out[i] = (q.x, q.y)
+    return out

@@ -65,6 +65,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         out["planner"] = {"name": args.planner}
     if args.vehicles is not None:
         out["vehicles"] = {"count": args.vehicles}
+    if args.estimator:  # through the reader, so its memory estimate covers the estimator used
+        out["estimator"] = {"kind": args.estimator}
     return out
 
 
@@ -87,16 +89,14 @@ def run(args: argparse.Namespace) -> int:
         from ecfleet.logs.writer import MissionLog
         from ecfleet.missions.core import log_config
 
-        config = log_config(spec, args.estimator, {"kind": "simulate", "seed": args.seed})
+        config = log_config(spec, None, {"kind": "simulate", "seed": args.seed})
         with MissionLog(args.log, config, start_time_ns=time.time_ns()) as log:
-            result = run_simulation(
-                spec, rng, estimator_kind=args.estimator, log=log, reference=reference
-            )
+            result = run_simulation(spec, rng, log=log, reference=reference)
             summary = result.as_dict() | {"wall_s": time.perf_counter() - start}
             log.summary(summary)
         summary["log_path"] = str(args.log)
     else:
-        result = run_simulation(spec, rng, estimator_kind=args.estimator, reference=reference)
+        result = run_simulation(spec, rng, reference=reference)
         summary = result.as_dict() | {"wall_s": time.perf_counter() - start}
     if args.json:
         json.dump(summary, sys.stdout)

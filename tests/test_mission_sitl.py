@@ -268,9 +268,13 @@ def test_vehicle_lost_mid_mission(tmp_path: Path, rng: np.random.Generator, seed
             mission.kill()
         lone_sim.stop(signal.SIGKILL)
         main_sim.stop()
-    assert mission.returncode == 0, stderr[-3000:]
+    # Phase II converged with the survivors, but vehicle 4 was armed and never seen on the ground again.
+    assert mission.returncode == 4, stderr[-3000:]
+    assert "vehicles [4] not confirmed landed and disarmed" in stderr
     summary = json.loads(stdout.strip().splitlines()[-1])
-    assert summary["vehicles_lost"] == [4]
+    assert summary["vehicles_lost"] == [4] and summary["vehicles_not_down"] == [4]
+    assert summary["vehicles"]["4"]["link"] == "lost"
+    assert all(summary["vehicles"][str(v)]["state"] == "landed" for v in (1, 2, 3))
     assert summary["completed"]
     assert len(summary["final_positions"]) == 3
     with MissionLogReader(Path(summary["log_path"])) as reader:

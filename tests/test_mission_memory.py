@@ -1,0 +1,331 @@
+"""The mission runner, the real fleet link and the real simulator in one process, over in-memory links.
+
+Everything runs on a virtual-time event loop, so a run is deterministic for its seed and takes
+a few real seconds however long it flies.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+from collections.abc import Callable, Coroutine
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from ecfleet.fleet.mavlink import virtual_time
+from ecfleet.fleet.mavlink.clock import ScaledClock
+from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
+from ecfleet.fleet.mavlink.memnet import MemoryNetwork
+from ecfleet.fleet.sim.config import SimConfig
+from ecfleet.fleet.sim.simulator import FleetSimulator
+from ecfleet.logs.reader import MissionLogReader
+from ecfleet.logs.records import IterationRecord
+from ecfleet.missions import sim_setup
+from ecfleet.missions.config import MissionSpec, load_mission
+from ecfleet.missions.outcome import MissionAborted
+from ecfleet.missions.progress import Progress
+from ecfleet.missions.run_cli import example_path
+from ecfleet.missions.runner import run_mission
+from ecfleet.missions.simulate import run_simulation
+
+TICK = 0.1  # s between simulator steps (physics runs at 50 Hz in between)
+
+
+def mission(tmp_path: Path, count: int, **tables: dict[str, Any]) -> MissionSpec:
+    """The shipped paper example with ``count`` vehicles and the given table overrides."""
+    overrides: dict[str, Any] = {"vehicles": {"count": count}}
+    for name, table in tables.items():
+        overrides[name] = overrides.get(name, {}) | table
+    return load_mission(example_path("paper.toml"), overrides)
+
+
+def sim_config(spec: MissionSpec, starts: np.ndarray, noise_std: float) -> SimConfig:
+    """The simulator of ``spec`` (as ``ecfleet sim --config`` builds it), spawned at ``starts``."""
+    cfg = sim_setup.sim_config(spec)
+    vehicles = tuple(
+        dataclasses.replace(v, start_north=float(n), start_east=float(e))
+        for v, (n, e) in zip(cfg.vehicles, starts, strict=True)
+    )
+    return dataclasses.replace(cfg, vehicles=vehicles, noise_std=noise_std)
+
+
+async def _inline(fn: Callable[[], Any]) -> Any:
+    return fn()
+
+
+Scenario = Callable[[FleetSimulator, MemoryNetwork], Coroutine[Any, Any, None]]
+
+
+def fly(
+    spec: MissionSpec,
+    cfg: SimConfig,
+    out: Path,
+    seed: int,
+    scenario: Scenario | None = None,
+    net: MemoryNetwork | None = None,
+) -> tuple[dict[str, Any], BaseException | None, dict[int, Any]]:
+    """Fly ``spec`` against ``cfg`` in memory; returns (summary, error, final truth per vehicle)."""
+    net = net or MemoryNetwork()
+    out.mkdir(parents=True, exist_ok=True)
+
+    async def main() -> tuple[dict[str, Any], BaseException | None, dict[int, Any]]:
+        clock = ScaledClock(1.0)  # virtual: real-time floors (loss, replies) are loop seconds
+        clock.now()
+        outcome: dict[str, Any] = {}
+        error: BaseException | None = None
+        sim = FleetSimulator(
+            cfg, clock=clock, rng=np.random.default_rng(seed + 1), tick_interval=TICK, bind=net.bind
+        )
+        async with sim:
+            await sim.wait_ready()
+            side = asyncio.create_task(scenario(sim, net)) if scenario is not None else None
+            try:
+                await run_mission(
+                    spec,
+                    out_dir=out,
+                    clock=clock,
+                    rng=np.random.default_rng(seed),
+                    progress=Progress(quiet=True),
+                    bind=net.bind,
+                    offload=_inline,
+                    outcome=outcome,
+                )
+            except Exception as exc:  # the test inspects it
+                error = exc
+            if side is not None:
+                side.cancel()
+            truth = {v: sim.truth(v) for v in sim.vehicle_ids}
+        return outcome["summary"], error, truth
+
+    return virtual_time.run(main())
+
+
+def starts_of(spec: MissionSpec, rng: np.random.Generator) -> np.ndarray:
+    """Distinct spawn points inside the example's 100 m square, at least 8 m apart."""
+    pts: list[np.ndarray] = []
+    while len(pts) < spec.vehicles.count:
+        p = rng.uniform(10.0, 90.0, size=2)
+        if all(np.linalg.norm(p - q) >= 8.0 for q in pts):
+            pts.append(p)
+    return np.array(pts)
+
+
+class Records:
+    """A log sink for :func:`run_simulation` that keeps the iteration records."""
+
+    def __init__(self) -> None:
+        self.iterations: list[IterationRecord] = []
+
+    def iteration(self, time: float, record: IterationRecord) -> None:
+        self.iterations.append(record)
+
+    def event(self, *args: Any) -> None: ...
+    def measurement(self, *args: Any) -> None: ...
+    def estimate(self, *args: Any) -> None: ...
+    def partition(self, *args: Any) -> None: ...
+
+
+def logged_iterations(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    with MissionLogReader(Path(summary["log_path"])) as reader:
+        return [m.data for m in reader.messages("/ec/iteration")]
+
+
+def test_simulate_and_mission_run_share_the_first_iterations(tmp_path: Path, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    spec = mission(tmp_path, 4, planner={"max_iterations": 3}, mission={"arrival_tolerance": 0.05})
+    starts = starts_of(spec, rng)
+    spec = dataclasses.replace(
+        spec, vehicles=dataclasses.replace(spec.vehicles, starts=tuple(map(tuple, starts)))
+    )
+    assert spec.truth is not None
+    ideal_spec = dataclasses.replace(spec, truth=dataclasses.replace(spec.truth, noise_std=0.0))
+    ideal = Records()
+    run_simulation(ideal_spec, np.random.default_rng(seed), log=ideal, reference=None)
+    summary, error, _ = fly(spec, sim_config(spec, starts, noise_std=0.0), tmp_path / "out", seed)
+    assert error is None and not summary["completed"]  # stopped at max_iterations = 3
+    flown = logged_iterations(summary)
+    assert [it["k"] for it in flown] == [r.k for r in ideal.iterations] == [1, 2, 3]
+    for it, ref in zip(flown, ideal.iterations, strict=True):
+        assert it["phase"] == ref.phase and it["vehicles"] == list(ref.vehicles)
+        assert it["a"] == pytest.approx(ref.a, abs=0.02)
+        pos = np.array([(p["north"], p["east"]) for p in it["positions"]])
+        tgt = np.array([(p["north"], p["east"]) for p in it["targets"]])
+        # Vehicles stop within arrival_tolerance of the ideal agents' points; the planner draws
+        # the same random numbers, so its targets differ only by that offset carried through.
+        assert np.abs(pos - ref.positions).max() < 0.2
+        assert np.abs(tgt - ref.targets).max() < 1.0
+
+
+def test_same_seed_same_mission(tmp_path: Path, seed: int) -> None:
+    spec = mission(tmp_path, 3, planner={"max_iterations": 2, "name": "maxvar"})
+    starts = starts_of(spec, np.random.default_rng(seed))
+    runs = [
+        fly(spec, sim_config(spec, starts, 0.5), tmp_path / f"run{i}", seed)[0] for i in range(2)
+    ]
+    a, b = (logged_iterations(s) for s in runs)
+    assert [(x["positions"], x["targets"], x["a"]) for x in a] == [
+        (x["positions"], x["targets"], x["a"]) for x in b
+    ]
+    assert runs[0]["measurements"] == runs[1]["measurements"] == 6
+
+
+def test_vehicle_silenced_past_the_loss_timeout_comes_back_and_every_vehicle_lands(
+    tmp_path: Path, seed: int
+) -> None:
+    # A higher threshold than the example's: Phase II (and the end) comes in a few dozen iterations.
+    spec = mission(tmp_path, 4, planner={"name": "maxvar", "threshold": 0.6, "max_iterations": 80})
+    starts = starts_of(spec, np.random.default_rng(seed))
+    cfg = sim_config(spec, starts, 0.5)
+    silenced: dict[str, float] = {}
+
+    async def silence_vehicle_4(sim: FleetSimulator, net: MemoryNetwork) -> None:
+        address = sim.local_address(4)
+        # Wait until it flies in offboard, then cut its link for 10 s (loss timeout: 3 s).
+        while not (sim.truth(4).armed and sim.vehicle(4).mode == "OFFBOARD"):
+            await sim.clock.sleep(0.5)
+        await sim.clock.sleep(15.0)
+        net.block(address)
+        silenced["at"] = sim.clock.now()
+        await sim.clock.sleep(10.0)
+        net.unblock(address)
+
+    summary, error, truth = fly(spec, cfg, tmp_path / "out", seed, silence_vehicle_4)
+    assert "at" in silenced
+    assert error is None, error
+    assert summary["completed"]
+    assert summary["vehicles_lost"] == [4] and summary["vehicles_not_down"] == []
+    for v, t in truth.items():
+        assert t.landed and not t.armed, (v, t)
+    assert all(st["state"] == "landed" for st in summary["vehicles"].values())
+    with MissionLogReader(Path(summary["log_path"])) as reader:
+        names = [m.data.get("name") for m in reader.messages("/events")]
+    assert "vehicle_dropped" in names and "vehicle_home" in names
+
+
+def test_abort_below_min_vehicles_names_the_cause_and_lands_the_rest(
+    tmp_path: Path, seed: int
+) -> None:
+    spec = mission(tmp_path, 3, planner={"name": "maxvar"}, mission={"min_vehicles": 3})
+    cfg = sim_config(spec, starts_of(spec, np.random.default_rng(seed)), 0.5)
+
+    async def kill_vehicle_2(sim: FleetSimulator, net: MemoryNetwork) -> None:
+        while sim.vehicle(2).mode != "OFFBOARD":
+            await sim.clock.sleep(0.5)
+        await sim.clock.sleep(20.0)
+        sim.kill(2)
+
+    summary, error, truth = fly(spec, cfg, tmp_path / "out", seed, kill_vehicle_2)
+    assert isinstance(error, MissionAborted)
+    assert "only 2 vehicles left, below mission.min_vehicles = 3" in str(error)
+    assert summary["error"] == str(error) and not summary["completed"]
+    assert summary["vehicles_not_down"] == [2]
+    for v in (1, 3):
+        assert truth[v].landed and not truth[v].armed
+        assert summary["vehicles"][str(v)]["state"] == "landed"
+
+
+def test_spawn_outside_the_domain_is_flown_into_it(tmp_path: Path, seed: int) -> None:
+    spec = mission(tmp_path, 2, planner={"name": "maxvar", "max_iterations": 2})
+    starts = starts_of(spec, np.random.default_rng(seed))
+    starts[0] = (-6.0, 50.0)  # 6 m south of the domain's edge
+    summary, error, _ = fly(spec, sim_config(spec, starts, 0.5), tmp_path / "out", seed)
+    assert error is None
+    first = logged_iterations(summary)[0]
+    p = first["positions"][0]
+    assert p["north"] == pytest.approx(0.0, abs=spec.flight.arrival_tolerance + 0.1)
+    assert p["east"] == pytest.approx(50.0, abs=1.0)
+
+
+def test_lossy_links_still_fly_the_mission(tmp_path: Path, seed: int) -> None:
+    spec = mission(tmp_path, 3, planner={"name": "maxvar", "max_iterations": 3})
+    cfg = sim_config(spec, starts_of(spec, np.random.default_rng(seed)), 0.5)
+    net = MemoryNetwork()
+    faults: list[Any] = []
+
+    async def lossy(sim: FleetSimulator, net: MemoryNetwork) -> None:
+        rng = np.random.default_rng(seed + 7)
+        for v in sim.vehicle_ids:
+            faults.append(net.faults(sim.local_address(v), rng, loss=0.1, corruption=0.02))
+
+    summary, error, truth = fly(spec, cfg, tmp_path / "out", seed, lossy, net)
+    assert error is None
+    assert summary["iterations_total"] == 3 and summary["vehicles_not_down"] == []
+    assert sum(f.dropped for f in faults) > 0 and sum(f.corrupted for f in faults) > 0
+    assert all(t.landed and not t.armed for t in truth.values())
+    assert math.isfinite(summary["max_variance"])
+
+
+def test_packets_forged_with_a_vehicles_id_reach_nothing_and_every_vehicle_lands(
+    tmp_path: Path, seed: int
+) -> None:
+    spec = mission(tmp_path, 3, planner={"name": "maxvar", "max_iterations": 4})
+    cfg = sim_config(spec, starts_of(spec, np.random.default_rng(seed)), 0.5)
+    net = MemoryNetwork()
+    heard: list[bytes] = []
+    sent = [0]
+
+    async def inject(sim: FleetSimulator, net: MemoryNetwork) -> None:
+        """From a foreign address, claim to be vehicle 2: heartbeats, positions and a huge reading."""
+        link = await net.bind(spec.vehicles.host, 0)
+        codec = MavlinkCodec(2, 1)
+
+        async def listen() -> None:
+            while True:
+                data, _ = await link.recv()
+                heard.append(data)
+
+        listener = asyncio.create_task(listen())
+        while sim.vehicle(2).mode != "OFFBOARD":  # discovered and flying: now take it over
+            await sim.clock.sleep(0.5)
+        try:
+            gcs = (spec.vehicles.host, spec.ports[1])
+            while True:
+                ms = int(sim.clock.now() * 1000)
+                for msg in (
+                    mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3),
+                    mavlink.MAVLink_local_position_ned_message(ms, 500.0, 500.0, -10.0, 0, 0, 0),
+                    mavlink.MAVLink_named_value_float_message(ms, b"FIELD", 1.0e6),
+                ):
+                    link.send(codec.encode(msg), gcs)
+                    sent[0] += 1
+                await sim.clock.sleep(0.5)
+        finally:
+            listener.cancel()
+
+    summary, error, truth = fly(spec, cfg, tmp_path / "out", seed, inject, net)
+    assert error is None, error
+    assert sent[0] > 50 and heard == []  # no setpoint, command or heartbeat went to the injector
+    assert summary["vehicles_not_down"] == [] and summary["vehicles_lost"] == []
+    assert all(t.landed and not t.armed for t in truth.values())
+    with MissionLogReader(Path(summary["log_path"])) as reader:
+        values = [m.data["value"] for m in reader.messages("/ec/measurements")]
+        positions = [
+            (p["north"], p["east"])
+            for m in reader.messages("/ec/iteration")
+            for p in m.data["positions"]
+        ]
+    assert len(values) == summary["measurements"] and max(values) < 1.0e5
+    assert all(0.0 <= n <= 100.0 and 0.0 <= e <= 100.0 for n, e in positions)
+
+
+def test_a_second_source_for_one_system_id_stops_preflight(tmp_path: Path, seed: int) -> None:
+    spec = mission(tmp_path, 2, planner={"name": "maxvar", "max_iterations": 2})
+    cfg = sim_config(spec, starts_of(spec, np.random.default_rng(seed)), 0.5)
+
+    async def impostor(sim: FleetSimulator, net: MemoryNetwork) -> None:
+        link = await net.bind(spec.vehicles.host, 0)
+        codec = MavlinkCodec(1, 1)
+        while True:
+            heartbeat = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)
+            link.send(codec.encode(heartbeat), (spec.vehicles.host, spec.ports[0]))
+            await sim.clock.sleep(0.2)
+
+    summary, error, truth = fly(spec, cfg, tmp_path / "out", seed, impostor)
+    assert error is not None and getattr(error, "exit_code", None) == 2
+    assert "system id 1" in str(error) or "system id 1" in summary["error"]
+    assert summary["iterations_total"] == 0 and summary["vehicles_not_down"] == []
+    assert not any(t.armed for t in truth.values())
