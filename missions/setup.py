@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -12,7 +11,7 @@ from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.factory import make_estimator
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.missions.config import MissionSpec, parse_mission
+from ecfleet.missions.config import MissionSpec
 from ecfleet.missions.planner import ECPlanner
 
 
@@ -44,10 +43,3 @@ def build_model(spec: MissionSpec, estimator_kind: str | None = None) -> Mission
     )
     planner = ECPlanner(spec.planner, domain, grid, estimator)
     return MissionModel(spec, domain, grid, estimator, planner)
-
-
-def estimator_from_config(config: dict[str, Any]) -> tuple[FieldEstimator, QuadratureGrid, Domain]:
-    """Rebuild a fresh estimator, its grid and the domain from a logged mission config dict."""
-    body = {k: v for k, v in config.items() if k != "source"}
-    model = build_model(parse_mission(body, str(config.get("source", "<log config>"))))
-    return model.estimator, model.grid, model.domain

@@ -9,7 +9,7 @@ import time
 from typing import Any
 
 from ecfleet.estimation.factory import ESTIMATORS
-from ecfleet.missions.planner import PLANNERS
+from ecfleet.missions.planner import PHASE2_STARTS, PLANNERS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -51,6 +51,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--log", metavar="FILE", help="write the run to an MCAP log")
     p.add_argument(
+        "--phase2-start",
+        choices=PHASE2_STARTS,
+        help="Phase II start: local (the paper: Lloyd from where the agents are) or global "
+        "(multi-start Lloyd on the estimate, then the agents reassigned); default: the file's",
+    )
+    p.add_argument(
         "--no-reference",
         action="store_true",
         help="skip the best-known cost (coverage_cost_ratio, final_cost, best_known_cost are null)",
@@ -65,6 +71,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         out["planner"] = {"name": args.planner}
     if args.vehicles is not None:
         out["vehicles"] = {"count": args.vehicles}
+    if args.phase2_start:
+        out["planner"] = out.get("planner", {}) | {"phase2_start": args.phase2_start}
     if args.estimator:  # through the reader, so its memory estimate covers the estimator used
         out["estimator"] = {"kind": args.estimator}
     return out
@@ -107,10 +115,31 @@ def run(args: argparse.Namespace) -> int:
 
 
 def best_known_with_progress(domain: Any, field: Any, n_agents: int) -> Any:
-    """The best-known coverage (:func:`~ecfleet.missions.reference.best_known`), saying so on stderr."""
+    """The best-known coverage (:func:`~ecfleet.missions.reference.best_known`), with progress on stderr.
+
+    A new field takes a few seconds (the result is cached): on a terminal one line counts the
+    Lloyd runs; otherwise one line says what is being computed.
+    """
     from ecfleet.missions.reference import best_known
 
-    return best_known(domain, field, n_agents)
+    tty = sys.stderr.isatty()
+    shown = False
+
+    def say(message: str) -> None:
+        nonlocal shown
+        if tty:
+            print("\r" + message, end="", file=sys.stderr, flush=True)
+        elif not shown:
+            print(
+                f"{message.split(':')[0]}: computing for this field (cached afterwards)",
+                file=sys.stderr,
+            )
+        shown = True
+
+    reference = best_known(domain, field, n_agents, progress=say)
+    if shown and tty:
+        print(file=sys.stderr)
+    return reference
 
 
 def _print_summary(s: dict[str, Any]) -> None:
