@@ -50,7 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     demo.add_argument("--vehicles", type=int, default=8, help="number of vehicles (default 8)")
     demo.add_argument(
-        "--speedup", type=float, default=20.0, help="simulation speed-up (default 20)"
+        "--speedup", type=float, default=5.0, help="simulation speed-up (default 5)"
     )
     demo.add_argument(
         "--base-port", type=int, default=14540, help="vehicle i uses UDP base-port + i"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -21,18 +22,18 @@ from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.cli import main
 from ecfleet.missions.run_cli import example_path
 
-SPEEDUP = 20.0
+SPEEDUP = 10.0
 CLI = [sys.executable, "-m", "ecfleet.missions.cli"]
 
 
 def mission_file(
-    tmp_path: Path, base_port: int, count: int, extra: str = "", planner: str = "paper"
+    tmp_path: Path, base_port: int, count: int, extra: str = "", planner: str = "maxvar"
 ) -> Path:
     text = example_path("paper.toml").read_text()
     text = text.replace("count = 8", f"count = {count}").replace(
         "base_port = 14540", f"base_port = {base_port}"
     )
-    text = text.replace('name = "paper"\nactivation', f'name = "{planner}"\nactivation')
+    text = re.sub(r'(?m)^name = "maxvar"(.*)$', f'name = "{planner}"', text, count=1)
     path = tmp_path / "mission.toml"
     path.write_text(text + extra)
     return path
@@ -248,10 +249,12 @@ def test_vehicle_lost_mid_mission(tmp_path: Path, rng: np.random.Generator, seed
     )
     lone = tmp_path / "lone.toml"
     lone.write_text(
-        path.read_text().replace(
+        path.read_text()
+        .replace(
             "count = 4",
             f"count = 1\nports = [{base + 3}]\nsystem_ids = [4]\nstarts = [[50.0, 60.0]]",
         )
+        .replace("min_vehicles = 2", "min_vehicles = 1")
     )
     lone_sim = Sim(
         ["--config", str(lone), "--speedup", str(SPEEDUP), "--seed", str(seed + 1)],
@@ -293,7 +296,7 @@ BAD = [
         "domain.vertices must have at least 3 points, got 2",
     ),
     ("bow-tie", "[domain]\nvertices = [[0,0],[10,10],[10,0],[0,10]]\n", "self-intersecting"),
-    ("negative-noise", None, "estimator.noise_variance must be > 0"),
+    ("negative-noise", None, "estimator.noise_variance must be a number in [1e-08"),
     ("start-outside", None, "vehicles.starts[0] [150, 5] lies outside the domain"),
 ]
 

@@ -101,10 +101,14 @@ class PositionHistory:
         caller decides whether that is acceptable (see :mod:`ecfleet.fleet.gcs.readings`).
         """
         s = self.samples
-        t = np.asarray(time_boot_ms, dtype=np.float64)
+        t = np.clip(np.asarray(time_boot_ms, dtype=np.float64).reshape(-1), s[0, 0], s[-1, 0])
         if self.n == 1:
             return np.repeat(s[:1, 1:4], t.size, axis=0)
-        return np.column_stack([np.interp(t, s[:, 0], s[:, k]) for k in (1, 2, 3)])
+        # One search for all three axes (the tagger calls this for every reading).
+        i = np.clip(np.searchsorted(s[:, 0], t, side="right"), 1, self.n - 1)
+        t0, t1 = s[i - 1, 0], s[i, 0]
+        w = ((t - t0) / (t1 - t0))[:, None]
+        return s[i - 1, 1:4] + w * (s[i, 1:4] - s[i - 1, 1:4])
 
 
 @dataclass

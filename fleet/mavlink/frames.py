@@ -106,6 +106,41 @@ class LocalTransform:
         return np.asarray(v_local, dtype=np.float64) @ self.rotation.T
 
 
+# WGS84
+_A = 6378137.0
+_F = 1.0 / 298.257223563
+_B = _A * (1.0 - _F)
+_E2 = _F * (2.0 - _F)
+_EP2 = (_A**2 - _B**2) / _B**2
+
+
+def _ecef_to_geodetic(
+    x: NDArray[np.float64], y: NDArray[np.float64], z: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """WGS84 ECEF (m) to latitude, longitude (degrees) and ellipsoid height (m), shapes (n,).
+
+    Heikkinen's closed form (Zhu 1993): exact up to rounding away from the Earth's centre.
+    """
+    r = np.hypot(x, y)
+    e2_big = _A**2 - _B**2
+    f = 54.0 * _B**2 * z**2
+    g = r**2 + (1.0 - _E2) * z**2 - _E2 * e2_big
+    c = _E2**2 * f * r**2 / g**3
+    s = np.cbrt(1.0 + c + np.sqrt(c**2 + 2.0 * c))
+    p = f / (3.0 * (s + 1.0 / s + 1.0) ** 2 * g**2)
+    q = np.sqrt(1.0 + 2.0 * _E2**2 * p)
+    r0 = -(p * _E2 * r) / (1.0 + q) + np.sqrt(
+        0.5 * _A**2 * (1.0 + 1.0 / q) - p * (1.0 - _E2) * z**2 / (q * (1.0 + q)) - 0.5 * p * r**2
+    )
+    u = np.hypot(r - _E2 * r0, z)
+    v = np.sqrt((r - _E2 * r0) ** 2 + (1.0 - _E2) * z**2)
+    z0 = _B**2 * z / (_A * v)
+    height = u * (1.0 - _B**2 / (_A * v))
+    lat = np.degrees(np.arctan2(z + _EP2 * z0, r))
+    lon = np.degrees(np.arctan2(y, x))
+    return lat, lon, height
+
+
 class MissionFrame:
     """The shared mission frame: NED metres from one geodetic origin.
 
@@ -120,6 +155,8 @@ class MissionFrame:
             raise ParameterError("origin", "MissionFrame", "a Geodetic", origin)
         self.origin = origin
         self._transforms: dict[Geodetic, LocalTransform] = {}
+        self._ecef_origin: NDArray[np.float64] | None = None
+        self._ned_to_ecef: NDArray[np.float64] | None = None
 
     def to_geodetic(self, north: float, east: float, down: float) -> Geodetic:
         """Geodetic position of a mission-frame point (metres)."""
@@ -142,8 +179,16 @@ class MissionFrame:
             Degrees, degrees, metres AMSL.
         """
         p = np.asarray(ned, dtype=np.float64).reshape(-1, 3)
-        lat, lon, alt = pymap3d.ned2geodetic(p[:, 0], p[:, 1], p[:, 2], *_llh(self.origin))
-        return np.asarray(lat), np.asarray(lon), np.asarray(alt)
+        if self._ecef_origin is None:
+            self._ecef_origin = np.array(
+                pymap3d.geodetic2ecef(*_llh(self.origin)), dtype=np.float64
+            )
+            self._ned_to_ecef = _ned_axes(self.origin)
+        assert self._ned_to_ecef is not None
+        # NED -> ECEF is a rotation and a shift; ECEF -> geodetic in closed form (the telemetry
+        # stream converts every vehicle at every tick: pymap3d's general path costs ~1 ms a call).
+        x, y, z = (self._ecef_origin + p @ self._ned_to_ecef.T).T
+        return _ecef_to_geodetic(x, y, z)
 
     def from_geodetic(self, g: Geodetic) -> tuple[float, float, float]:
         """Mission-frame ``(north, east, down)`` of a geodetic position, metres."""

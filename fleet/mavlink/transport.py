@@ -17,7 +17,7 @@ Address = tuple[str, int]
 
 DEFAULT_QUEUE = 4096
 # Datagrams read per readiness event, and the kernel receive queue asked for (bytes).
-READ_BATCH = 512
+READ_BATCH = 64
 RECEIVE_BUFFER = 4 * 1024 * 1024
 MAX_DATAGRAM = 65535
 
