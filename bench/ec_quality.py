@@ -30,11 +30,11 @@ from typing import Any
 import numpy as np
 
 from ecfleet.estimation.factory import ESTIMATORS
-from ecfleet.missions.config import preset_mission, truth_field
-from ecfleet.missions.planner import PHASE2_STARTS, PLANNERS
-from ecfleet.missions.reference import best_known
-from ecfleet.missions.setup import build_model
-from ecfleet.missions.simulate import run_simulation
+from ecfleet.missions.ec.model import build_model
+from ecfleet.missions.ec.planner import PHASE2_STARTS, PLANNERS
+from ecfleet.missions.ec.reference import best_known
+from ecfleet.missions.files.config import preset_mission, truth_field
+from ecfleet.missions.run.simulate import run_simulation
 
 _HEXAGON = [[0.5, 1.0], [0.933, 0.75], [0.933, 0.25], [0.5, 0.0], [0.067, 0.25], [0.067, 0.75]]
 SCENARIOS: dict[str, dict[str, Any]] = {

@@ -26,7 +26,7 @@ import numpy as np
 
 from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.logs.reader import MissionLogReader
-from ecfleet.missions.run_cli import example_path
+from ecfleet.missions.examples import example_path
 
 CLI = [sys.executable, "-m", "ecfleet.missions.cli"]
 

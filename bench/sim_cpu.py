@@ -95,7 +95,7 @@ def tick_cost(vehicles: int, sim_seconds: float, flying: bool) -> dict[str, floa
     from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
     from ecfleet.fleet.sim.simulator import home_of
     from ecfleet.fleet.sim.vehicle import Vehicle
-    from ecfleet.missions.sim_setup import example_sim_config
+    from ecfleet.missions.run.sim_setup import example_sim_config
 
     cfg = example_sim_config(n_vehicles=vehicles)
     fleet, codecs = [], []

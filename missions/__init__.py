@@ -1,1 +1,1 @@
-"""Missions: the EC planner, mission files, and the `ecfleet` command line."""
+"""Missions: files/ (mission files), ec/ (the EC algorithm), run/ (flying them), review/ and cli/ (the commands)."""

@@ -14,7 +14,7 @@ from ecfleet.fleet.mavlink.errors import FleetError, HostUnavailable
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.simulator import FleetSimulator
-from ecfleet.missions.sim_setup import example_sim_config
+from ecfleet.missions.run.sim_setup import example_sim_config
 
 ORIGIN = Geodetic(45.4064, 11.8768, 30.0)
 # Does not resolve (RFC 2606 reserves .invalid); a documentation address no machine has (RFC 5737).

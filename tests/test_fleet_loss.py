@@ -14,7 +14,7 @@ from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.memnet import MemoryNetwork
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
-from ecfleet.missions.sim_setup import example_sim_config
+from ecfleet.missions.run.sim_setup import example_sim_config
 
 HEARTBEAT_TIMEOUT = 3.0
 

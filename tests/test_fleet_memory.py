@@ -18,7 +18,7 @@ from ecfleet.fleet.mavlink.errors import PortInUse
 from ecfleet.fleet.mavlink.memnet import LinkFaults, MemoryNetwork
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
-from ecfleet.missions.sim_setup import example_sim_config
+from ecfleet.missions.run.sim_setup import example_sim_config
 
 SPEEDUP = 5.0  # only sets the simulator's tick (0.1 s); virtual time costs no real time anyway
 

@@ -20,7 +20,7 @@ from ecfleet.fleet.mavlink.memnet import MemoryNetwork
 from ecfleet.fleet.mavlink.transport import DatagramLink, UdpLink, free_udp_base
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
-from ecfleet.missions.sim_setup import example_sim_config
+from ecfleet.missions.run.sim_setup import example_sim_config
 
 FAR = 5000.0  # m: a position no vehicle of these tests ever reports
 

@@ -17,7 +17,7 @@ from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
-from ecfleet.missions.sim_setup import example_sim_config
+from ecfleet.missions.run.sim_setup import example_sim_config
 
 SPEEDUP = 10.0
 # Tag error bound, per reading. LOCAL_POSITION_NED reaches us once per simulator tick (gap T, 0.1 s

@@ -42,9 +42,13 @@ def test_log_module_does_not_import_missions(path: Path) -> None:
 def test_the_check_sees_every_import_form(tmp_path: Path) -> None:
     probe = tmp_path / "probe.py"
     probe.write_text(
-        "import ecfleet.missions.config\nfrom ecfleet import missions\n"
-        "def f():\n    from ecfleet.missions.setup import build_model\n"
+        "import ecfleet.missions.files.config\nfrom ecfleet import missions\n"
+        "def f():\n    from ecfleet.missions.ec.model import build_model\n"
     )
     found = _imported_modules(probe)
-    assert {"ecfleet.missions.config", "ecfleet.missions", "ecfleet.missions.setup"} <= found
+    assert {
+        "ecfleet.missions.files.config",
+        "ecfleet.missions",
+        "ecfleet.missions.ec.model",
+    } <= found
     assert len(LOG_MODULES) >= 8

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from ecfleet.coverage.validation import ConfigError
-from ecfleet.missions.config import load_mission, parse_mission, preset_mission
-from ecfleet.missions.run_cli import example_path
+from ecfleet.missions.examples import example_path
+from ecfleet.missions.files.config import load_mission, parse_mission, preset_mission
 
 EXAMPLES = ["paper.toml", "hexagon.toml"]
 

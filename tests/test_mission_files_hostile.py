@@ -18,8 +18,8 @@ import pytest
 
 from ecfleet.coverage.validation import ConfigError
 from ecfleet.missions.cli import main
-from ecfleet.missions.config import load_mission
-from ecfleet.missions.run_cli import example_path
+from ecfleet.missions.examples import example_path
+from ecfleet.missions.files.config import load_mission
 
 PAPER = example_path("paper.toml").read_text()
 SQUARE = "vertices = [[0.0, 0.0], [100.0, 0.0], [100.0, 100.0], [0.0, 100.0]]"
@@ -155,7 +155,7 @@ CASES: dict[str, bytes] = {
     "estimator-unknown": sub('kind = "exact"', 'kind = "gp"'),
     "continuous-exact-memory": sub('sampling = "arrival"', 'sampling = "continuous"'),
     # -- [planner]
-    "planner-unknown": sub('name = "paper"\nactivation', 'name = "greedy"\nactivation'),
+    "planner-unknown": sub('name = "maxvar"', 'name = "greedy"'),
     "max-iterations-huge": sub("max_iterations = 600", "max_iterations = 10000000"),
     "max-iterations-0": sub("max_iterations = 600", "max_iterations = 0"),
     "step-mean-huge": sub("step_mean = 10.0", "step_mean = 1e9"),

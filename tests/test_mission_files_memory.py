@@ -14,9 +14,9 @@ from ecfleet.coverage.sampling import sample_uniform
 from ecfleet.coverage.validation import ConfigError
 from ecfleet.estimation.factory import make_estimator
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.missions.config import MissionSpec, check_memory, load_mission
-from ecfleet.missions.limits import MEMORY_CAP, memory_limit
-from ecfleet.missions.run_cli import example_path
+from ecfleet.missions.examples import example_path
+from ecfleet.missions.files.config import MissionSpec, check_memory, load_mission
+from ecfleet.missions.files.limits import MEMORY_CAP, memory_limit
 
 
 def test_a_grid_too_fine_for_memory_is_refused_at_parse_time_with_the_fix() -> None:

@@ -24,13 +24,13 @@ from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.logs.records import IterationRecord
-from ecfleet.missions import sim_setup
-from ecfleet.missions.config import MissionSpec, load_mission
-from ecfleet.missions.outcome import MissionAborted
-from ecfleet.missions.progress import Progress
-from ecfleet.missions.run_cli import example_path
-from ecfleet.missions.runner import run_mission
-from ecfleet.missions.simulate import run_simulation
+from ecfleet.missions.examples import example_path
+from ecfleet.missions.files.config import MissionSpec, load_mission
+from ecfleet.missions.run import sim_setup
+from ecfleet.missions.run.outcome import MissionAborted
+from ecfleet.missions.run.progress import Progress
+from ecfleet.missions.run.runner import run_mission
+from ecfleet.missions.run.simulate import run_simulation
 
 TICK = 0.1  # s between simulator steps (physics runs at 50 Hz in between)
 

@@ -20,7 +20,7 @@ from ecfleet.fleet.mavlink.transport import first_busy_udp_port, free_udp_base
 from ecfleet.logs.integrity import doctor
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.cli import main
-from ecfleet.missions.run_cli import example_path
+from ecfleet.missions.examples import example_path
 
 SPEEDUP = 10.0
 CLI = [sys.executable, "-m", "ecfleet.missions.cli"]

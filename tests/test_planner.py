@@ -13,8 +13,8 @@ from ecfleet.coverage.sampling import sample_uniform
 from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.missions.activation import ACTIVATIONS, make_activation
-from ecfleet.missions.planner import (
+from ecfleet.missions.ec.activation import ACTIVATIONS, make_activation
+from ecfleet.missions.ec.planner import (
     GLOBAL_SIGNIFICANCE,
     ECPlanner,
     PlannerConfig,

@@ -22,7 +22,7 @@ FORBIDDEN = {
 
 # Pure packages in full, plus the pure modules of the packages that also hold I/O.
 PURE_DIRS = ["estimation", "coverage"]
-# (missions/reference.py is not listed: it caches on disk and runs a thread pool.)
+# (missions/ec/reference.py is not listed: it caches on disk and runs a thread pool.)
 PURE_MODULES = [
     "fleet/mavlink/codec.py",
     "fleet/mavlink/px4.py",
@@ -35,9 +35,9 @@ PURE_MODULES = [
     "fleet/gcs/readings.py",
     "fleet/gcs/streaming.py",
     "fleet/gcs/telemetry.py",
-    "missions/planner.py",
-    "missions/activation.py",
-    "missions/gradient.py",
+    "missions/ec/planner.py",
+    "missions/ec/activation.py",
+    "missions/ec/gradient.py",
 ]
 
 

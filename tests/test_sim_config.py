@@ -18,10 +18,10 @@ from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
 from ecfleet.fleet.sim.simulator import FleetSimulator, home_of
 from ecfleet.missions.cli import build_parser
-from ecfleet.missions.config import load_mission
-from ecfleet.missions.run_cli import example_path
-from ecfleet.missions.sim_cli import sim_config_from_args
-from ecfleet.missions.sim_setup import default_starts, example_sim_config, sim_config
+from ecfleet.missions.cli.sim import sim_config_from_args
+from ecfleet.missions.examples import example_path
+from ecfleet.missions.files.config import load_mission
+from ecfleet.missions.run.sim_setup import default_starts, example_sim_config, sim_config
 
 EXAMPLES = sorted(p.name for p in example_path().parent.glob("*.toml"))
 

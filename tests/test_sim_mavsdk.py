@@ -17,7 +17,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.simulator import FleetSimulator
-from ecfleet.missions.sim_setup import example_sim_config
+from ecfleet.missions.run.sim_setup import example_sim_config
 
 WAIT = 30.0  # real seconds, bound of each phase (never reached when things work)
 

@@ -17,7 +17,7 @@ from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import mavlink
 from ecfleet.fleet.sim.config import VehicleSpec
 from ecfleet.fleet.sim.simulator import FleetSimulator
-from ecfleet.missions.sim_setup import example_sim_config
+from ecfleet.missions.run.sim_setup import example_sim_config
 
 WAIT = 20.0  # real seconds, upper bound of every wait (never reached when things work)
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from ecfleet.missions.cli import main
-from ecfleet.missions.config import preset_mission
-from ecfleet.missions.simulate import run_simulation
+from ecfleet.missions.files.config import preset_mission
+from ecfleet.missions.run.simulate import run_simulation
 
 KEYS = {
     "iterations_to_phase2",

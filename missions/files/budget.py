@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from ecfleet.coverage.validation import ConfigError
-from ecfleet.missions import limits as lim
-from ecfleet.missions.specs import SENSOR_RATE_HZ, MissionSpec
+from ecfleet.missions.files import limits as lim
+from ecfleet.missions.files.specs import SENSOR_RATE_HZ, MissionSpec
 
 
 def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstimate:
@@ -26,7 +26,7 @@ def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstima
     Raises
     ------
     ConfigError
-        If the estimate exceeds :func:`~ecfleet.missions.limits.memory_limit`; the message
+        If the estimate exceeds :func:`~ecfleet.missions.files.limits.memory_limit`; the message
         states the estimate, the limit and the fix.
     """
     kind = kind or spec.estimator.kind

@@ -9,7 +9,7 @@ import time
 from typing import Any
 
 from ecfleet.estimation.factory import ESTIMATORS
-from ecfleet.missions.planner import PHASE2_STARTS, PLANNERS
+from ecfleet.missions.ec.planner import PHASE2_STARTS, PLANNERS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -82,8 +82,8 @@ def run(args: argparse.Namespace) -> int:
     """Handler of ``ecfleet simulate``."""
     import numpy as np
 
-    from ecfleet.missions.config import load_mission, preset_mission
-    from ecfleet.missions.simulate import run_simulation
+    from ecfleet.missions.files.config import load_mission, preset_mission
+    from ecfleet.missions.run.simulate import run_simulation
 
     overrides = _overrides(args)
     if args.config:
@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     if args.log:
         from ecfleet.logs.writer import MissionLog
-        from ecfleet.missions.core import log_config
+        from ecfleet.missions.ec.core import log_config
 
         config = log_config(spec, None, {"kind": "simulate", "seed": args.seed})
         with MissionLog(args.log, config, start_time_ns=time.time_ns()) as log:
@@ -115,12 +115,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def best_known_with_progress(domain: Any, field: Any, n_agents: int) -> Any:
-    """The best-known coverage (:func:`~ecfleet.missions.reference.best_known`), with progress on stderr.
+    """The best-known coverage (:func:`~ecfleet.missions.ec.reference.best_known`), with progress on stderr.
 
     A new field takes a few seconds (the result is cached): on a terminal one line counts the
     Lloyd runs; otherwise one line says what is being computed.
     """
-    from ecfleet.missions.reference import best_known
+    from ecfleet.missions.ec.reference import best_known
 
     tty = sys.stderr.isatty()
     shown = False

@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from ecfleet.fleet.sim.physics import Limits
-from ecfleet.missions.planner import PlannerConfig
+from ecfleet.missions.ec.planner import PlannerConfig
 
 # Readings per second of a vehicle's sensor when the mission has no [truth] table.
 SENSOR_RATE_HZ = 5.0

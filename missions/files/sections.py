@@ -8,8 +8,8 @@ import shapely
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.errors import GeometryError
 from ecfleet.estimation.factory import ESTIMATORS
-from ecfleet.missions import limits as lim
-from ecfleet.missions.specs import (
+from ecfleet.missions.files import limits as lim
+from ecfleet.missions.files.specs import (
     SENSOR_RATE_HZ,
     Bump,
     EstimatorSpec,
@@ -18,7 +18,7 @@ from ecfleet.missions.specs import (
     TruthSpec,
     VehiclesSpec,
 )
-from ecfleet.missions.tables import Table
+from ecfleet.missions.files.tables import Table
 
 SAMPLING_MODES = ("arrival", "continuous")
 END_ACTIONS = ("land", "hold", "rtl")

@@ -17,8 +17,8 @@ from ecfleet.coverage.sampling import boundary_points
 from ecfleet.coverage.validation import ParameterError, check_int, check_points, check_positive
 from ecfleet.coverage.voronoi import assign, centroids
 from ecfleet.estimation.base import FieldEstimator
-from ecfleet.missions.activation import ACTIVATIONS, make_activation
-from ecfleet.missions.gradient import gradient_at, grid_gradient
+from ecfleet.missions.ec.activation import ACTIVATIONS, make_activation
+from ecfleet.missions.ec.gradient import gradient_at, grid_gradient
 
 PLANNERS = ("paper", "maxvar")
 GRADIENTS = ("grid", "analytic")
@@ -41,7 +41,7 @@ class PlannerConfig:
         ``paper``: Phase I exactly as the paper's Example 1. ``maxvar``: each agent steps
         toward the maximum-variance grid point of its own Voronoi cell (same Phase II).
     activation : {"linear", "power", "smoothstep"}
-        Shape of a(t), see :func:`ecfleet.missions.activation.make_activation`.
+        Shape of a(t), see :func:`ecfleet.missions.ec.activation.make_activation`.
     activation_power : float
         Exponent of the ``power`` shape.
     threshold : float

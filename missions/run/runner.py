@@ -21,16 +21,16 @@ from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.transport import LinkFactory
 from ecfleet.logs.records import IterationRecord
-from ecfleet.missions.config import MissionSpec
-from ecfleet.missions.core import ECCore, IterationLogger, ReferenceFn, log_config, run_streams
-from ecfleet.missions.fleetlog import LoggingObserver
-from ecfleet.missions.flight import FlightOps
-from ecfleet.missions.outcome import MissionAborted, VehicleAccount, abort_reason
-from ecfleet.missions.planner import Plan
-from ecfleet.missions.progress import Progress
-from ecfleet.missions.reference import best_known
-from ecfleet.missions.setup import MissionModel, build_model
-from ecfleet.missions.specs import SENSOR_RATE_HZ
+from ecfleet.missions.ec.core import ECCore, IterationLogger, ReferenceFn, log_config, run_streams
+from ecfleet.missions.ec.model import MissionModel, build_model
+from ecfleet.missions.ec.planner import Plan
+from ecfleet.missions.ec.reference import best_known
+from ecfleet.missions.files.config import MissionSpec
+from ecfleet.missions.files.specs import SENSOR_RATE_HZ
+from ecfleet.missions.run.fleetlog import LoggingObserver
+from ecfleet.missions.run.flight import FlightOps
+from ecfleet.missions.run.outcome import MissionAborted, VehicleAccount, abort_reason
+from ecfleet.missions.run.progress import Progress
 
 T = TypeVar("T")
 # Runs a blocking computation without stalling the event loop (default: a worker thread).

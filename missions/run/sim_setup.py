@@ -13,8 +13,8 @@ from ecfleet.coverage.validation import ConfigError
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
 from ecfleet.fleet.sim.physics import Limits
-from ecfleet.missions.config import MissionSpec, load_mission, truth_field
-from ecfleet.missions.specs import SENSOR_RATE_HZ
+from ecfleet.missions.files.config import MissionSpec, load_mission, truth_field
+from ecfleet.missions.files.specs import SENSOR_RATE_HZ
 
 __all__ = ["SPAWN_SPACING", "default_starts", "example_sim_config", "sim_config", "sim_overrides"]
 
@@ -145,7 +145,7 @@ def example_sim_config(
     **fields
         Replace any other :class:`SimConfig` field (``noise_std``, ``limits``, ...).
     """
-    from ecfleet.missions.run_cli import example_path
+    from ecfleet.missions.examples import example_path
 
     overrides = sim_overrides(
         vehicles=n_vehicles, base_port=base_port, host=host, gcs_port=gcs_port

@@ -11,10 +11,8 @@ import numpy as np
 
 from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.validation import ConfigError, ParameterError
-from ecfleet.missions import limits as lim
-from ecfleet.missions.activation import ACTIVATIONS
-from ecfleet.missions.budget import check_memory
-from ecfleet.missions.planner import (
+from ecfleet.missions.ec.activation import ACTIVATIONS
+from ecfleet.missions.ec.planner import (
     GRADIENTS,
     PHASE2_DENSITIES,
     PHASE2_STARTS,
@@ -22,7 +20,9 @@ from ecfleet.missions.planner import (
     VARIANCE_MAXIMA,
     PlannerConfig,
 )
-from ecfleet.missions.sections import (
+from ecfleet.missions.files import limits as lim
+from ecfleet.missions.files.budget import check_memory
+from ecfleet.missions.files.sections import (
     END_ACTIONS,
     SAMPLING_MODES,
     extent_of,
@@ -34,7 +34,7 @@ from ecfleet.missions.sections import (
     parse_truth,
     parse_vehicles,
 )
-from ecfleet.missions.specs import (
+from ecfleet.missions.files.specs import (
     Bump,
     EstimatorSpec,
     FlightSpec,
@@ -43,7 +43,7 @@ from ecfleet.missions.specs import (
     TruthSpec,
     VehiclesSpec,
 )
-from ecfleet.missions.tables import Table
+from ecfleet.missions.files.tables import Table
 
 __all__ = [
     "END_ACTIONS",
@@ -139,7 +139,7 @@ def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
 def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
     """Validate a mission dict (the TOML structure) and return a :class:`MissionSpec`.
 
-    Every field is checked against the bounds of :mod:`ecfleet.missions.limits`, and the
+    Every field is checked against the bounds of :mod:`ecfleet.missions.files.limits`, and the
     estimator's memory is estimated before anything is allocated (:func:`check_memory`).
     """
     root = Table(data, source, "")

@@ -8,7 +8,7 @@ import re
 from typing import Any
 
 from ecfleet.coverage.validation import ConfigError
-from ecfleet.missions.limits import MAX_TEXT
+from ecfleet.missions.files.limits import MAX_TEXT
 
 # RFC 1123 host names: dot-separated labels of letters, digits and inner hyphens.
 _LABEL = re.compile(r"(?!-)[A-Za-z0-9-]{1,63}(?<!-)")

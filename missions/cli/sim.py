@@ -90,13 +90,13 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
     """The simulator configuration of an ``ecfleet sim`` command line.
 
     The mission file (``--config``, default the shipped paper example) is read by
-    :func:`~ecfleet.missions.config.load_mission` like every other command reads it, with
+    :func:`~ecfleet.missions.files.config.load_mission` like every other command reads it, with
     ``--vehicles``, ``--base-port``, ``--host`` and ``--gcs-port`` merged over its tables.
     """
     from ecfleet.coverage.validation import ConfigError, ParameterError
-    from ecfleet.missions.config import load_mission
-    from ecfleet.missions.run_cli import example_path
-    from ecfleet.missions.sim_setup import sim_config, sim_overrides
+    from ecfleet.missions.examples import example_path
+    from ecfleet.missions.files.config import load_mission
+    from ecfleet.missions.run.sim_setup import sim_config, sim_overrides
 
     if args.vehicles is not None and args.vehicles < 1:
         raise ParameterError("--vehicles", "ecfleet sim", "an int >= 1", args.vehicles)

@@ -6,16 +6,11 @@ import argparse
 import json
 import signal
 import sys
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from ecfleet.estimation.factory import ESTIMATORS
-
-
-def example_path(name: str = "paper.toml") -> Path:
-    """Path of a mission file shipped in ``ecfleet.missions/examples``."""
-    return Path(str(resources.files("ecfleet.missions") / "examples" / name))
+from ecfleet.missions.examples import example_path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -49,9 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "against it as a real MAVLink client, write the MCAP log and the review plots to DIR.",
     )
     demo.add_argument("--vehicles", type=int, default=8, help="number of vehicles (default 8)")
-    demo.add_argument(
-        "--speedup", type=float, default=5.0, help="simulation speed-up (default 5)"
-    )
+    demo.add_argument("--speedup", type=float, default=5.0, help="simulation speed-up (default 5)")
     demo.add_argument(
         "--base-port", type=int, default=14540, help="vehicle i uses UDP base-port + i"
     )
@@ -78,7 +71,7 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ecfleet.missions.config import load_mission
+    from ecfleet.missions.files.config import load_mission
 
     overrides = {"estimator": {"kind": args.estimator}} if args.estimator else {}
     spec = load_mission(args.file, overrides)
@@ -95,8 +88,8 @@ def _fly(
     import numpy as np
 
     from ecfleet.fleet.mavlink.clock import ScaledClock
-    from ecfleet.missions.progress import Progress
-    from ecfleet.missions.runner import run_mission
+    from ecfleet.missions.run.progress import Progress
+    from ecfleet.missions.run.runner import run_mission
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -138,7 +131,7 @@ def _fly(
 
 def _finish(summary: dict[str, Any], spec: Any, args: argparse.Namespace) -> int:
     """Report ``summary``; the exit code says whether Phase II converged and every vehicle is down."""
-    from ecfleet.missions.outcome import VehiclesNotDown
+    from ecfleet.missions.run.outcome import VehiclesNotDown
 
     _report(summary, args)
     if summary["vehicles_not_down"]:
@@ -147,8 +140,8 @@ def _finish(summary: dict[str, Any], spec: Any, args: argparse.Namespace) -> int
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from ecfleet.missions.config import load_mission
-    from ecfleet.missions.demo import SimulatorProcess, check_ports_free, write_plots
+    from ecfleet.missions.files.config import load_mission
+    from ecfleet.missions.run.demo import SimulatorProcess, check_ports_free, write_plots
 
     if args.vehicles < 1:
         from ecfleet.coverage.validation import ParameterError

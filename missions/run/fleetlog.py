@@ -8,7 +8,7 @@ from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoi
 
 if TYPE_CHECKING:
     from ecfleet.logs.writer import MissionLog
-    from ecfleet.missions.progress import Progress
+    from ecfleet.missions.run.progress import Progress
 
 
 class LoggingObserver:

@@ -1,7 +1,7 @@
 """The EC core: one iteration of Algorithm EC, its record, the scorer and the summary, for every run path.
 
-Both the in-process simulation (:mod:`ecfleet.missions.simulate`) and the MAVLink runner
-(:mod:`ecfleet.missions.runner`) drive an :class:`ECCore`: they collect the iteration's
+Both the in-process simulation (:mod:`ecfleet.missions.run.simulate`) and the MAVLink runner
+(:mod:`ecfleet.missions.run.runner`) drive an :class:`ECCore`: they collect the iteration's
 measurements their own way (ideal agents or telemetry-tagged readings), hand them to
 :meth:`ECCore.iterate`, and send the vehicles to the returned targets. Logging
 (:class:`IterationLogger`) and scoring (:func:`score`) are shared the same way, so a
@@ -22,10 +22,10 @@ from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.polygons import voronoi_cells
 from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.logs.records import IterationRecord
-from ecfleet.missions.config import MissionSpec, TruthSpec, truth_field
-from ecfleet.missions.planner import Plan
-from ecfleet.missions.reference import Reference, best_known
-from ecfleet.missions.setup import MissionModel
+from ecfleet.missions.ec.model import MissionModel
+from ecfleet.missions.ec.planner import Plan
+from ecfleet.missions.ec.reference import Reference, best_known
+from ecfleet.missions.files.config import MissionSpec, TruthSpec, truth_field
 
 # ``reference(domain, field, n_agents)``: the best-known coverage of ``field`` with n agents.
 ReferenceFn = Callable[[Domain, GaussianBumps, int], Reference]

@@ -13,9 +13,9 @@ from ecfleet.coverage.lloyd import lloyd
 from ecfleet.logs import topics as tp
 from ecfleet.logs.errors import LogUsageError
 from ecfleet.logs.reader import LogMessage, MissionLogReader
-from ecfleet.missions.config import MissionSpec, truth_field
-from ecfleet.missions.logged import logged_spec
-from ecfleet.missions.reference import fine_grid
+from ecfleet.missions.ec.reference import fine_grid
+from ecfleet.missions.files.config import MissionSpec, truth_field
+from ecfleet.missions.review.logged import logged_spec
 
 FINE_CELLS = 160  # cells along the longer side of the domain for the true-field centroids
 
@@ -48,14 +48,14 @@ def _iteration_positions(iterations: list[LogMessage], k: int) -> NDArray[np.flo
 def true_centroids(spec: MissionSpec, start: NDArray[np.float64]) -> NDArray[np.float64] | None:
     """Centroidal positions on the true field, by Lloyd's iteration from ``start``.
 
-    The density is the mission's truth field (:func:`~ecfleet.missions.config.truth_field`)
+    The density is the mission's truth field (:func:`~ecfleet.missions.files.config.truth_field`)
     on a fine grid of the domain (:data:`FINE_CELLS` cells along its longer side), iterated
     by :func:`ecfleet.coverage.lloyd.lloyd` (the phase-II update of the paper).
 
     Parameters
     ----------
     spec : MissionSpec
-        The logged mission (see :func:`~ecfleet.missions.logged.logged_spec`).
+        The logged mission (see :func:`~ecfleet.missions.review.logged.logged_spec`).
     start : array of shape (N, 2)
         [north, east] starting positions (the final agent positions), m.
 

@@ -117,7 +117,7 @@ class SimulatorProcess:
 def write_plots(log_path: Path, out_dir: Path) -> list[Path]:
     """The review figures of a mission log (see ``ecfleet log plot``)."""
     from ecfleet.logs.reader import MissionLogReader
-    from ecfleet.missions.plots import plot_log
+    from ecfleet.missions.review.plots import plot_log
 
     with MissionLogReader(log_path) as reader:
         return list(plot_log(reader, out_dir))

@@ -11,8 +11,8 @@ from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.factory import make_estimator
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.missions.config import MissionSpec
-from ecfleet.missions.planner import ECPlanner
+from ecfleet.missions.ec.planner import ECPlanner
+from ecfleet.missions.files.config import MissionSpec
 
 
 @dataclass

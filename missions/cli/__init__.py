@@ -17,10 +17,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 # Each module exposes ``register(subparsers)`` and keeps heavy imports inside its handlers,
 # so `ecfleet --help` stays fast.
 COMMAND_MODULES = (
-    "ecfleet.missions.simulate_cli",
-    "ecfleet.missions.run_cli",
-    "ecfleet.missions.sim_cli",
-    "ecfleet.missions.log_cli",
+    "ecfleet.missions.cli.simulate",
+    "ecfleet.missions.cli.run",
+    "ecfleet.missions.cli.sim",
+    "ecfleet.missions.cli.log",
 )
 
 
@@ -80,7 +80,3 @@ def _user_error(exc: BaseException) -> BaseException | None:
         leaves = [_user_error(e) for e in exc.exceptions]
         return leaves[0] if leaves and all(leaf is not None for leaf in leaves) else None
     return exc if getattr(type(exc), "exit_code", None) is not None else None
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ecfleet.logs.reader import MissionLogReader
-from ecfleet.missions.config import MissionSpec, parse_mission
+from ecfleet.missions.files.config import MissionSpec, parse_mission
 
 
 def logged_spec(reader: MissionLogReader) -> MissionSpec | None:

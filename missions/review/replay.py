@@ -9,8 +9,8 @@ import numpy as np
 from ecfleet.logs import topics as tp
 from ecfleet.logs.errors import LogFileError
 from ecfleet.logs.reader import LogMessage, MissionLogReader
-from ecfleet.missions.logged import logged_spec
-from ecfleet.missions.setup import build_model
+from ecfleet.missions.ec.model import build_model
+from ecfleet.missions.review.logged import logged_spec
 
 
 def _last(reader: MissionLogReader, topic: str) -> LogMessage:
@@ -38,8 +38,8 @@ def replay(reader: MissionLogReader) -> dict[str, Any]:
     """Refit the estimator on ``/ec/measurements`` and compare with the last ``/ec/estimate``.
 
     The estimator is built from the logged config by the mission-file reader
-    (:func:`~ecfleet.missions.config.parse_mission` and
-    :func:`~ecfleet.missions.setup.build_model`), so the same validation applies.
+    (:func:`~ecfleet.missions.files.config.parse_mission` and
+    :func:`~ecfleet.missions.ec.model.build_model`), so the same validation applies.
     Measurements are fed in iteration order, one ``update`` per iteration ``k``, up to and
     including the ``k`` of the last logged estimate.
 

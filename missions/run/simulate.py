@@ -7,8 +7,7 @@ from numpy.typing import NDArray
 
 from ecfleet.coverage.sampling import sample_uniform
 from ecfleet.coverage.validation import ConfigError
-from ecfleet.missions.config import MissionSpec, truth_field
-from ecfleet.missions.core import (
+from ecfleet.missions.ec.core import (
     ECCore,
     ECSummary,
     IterationLogger,
@@ -16,8 +15,9 @@ from ecfleet.missions.core import (
     ReferenceFn,
     run_streams,
 )
-from ecfleet.missions.reference import best_known
-from ecfleet.missions.setup import MissionModel, build_model
+from ecfleet.missions.ec.model import MissionModel, build_model
+from ecfleet.missions.ec.reference import best_known
+from ecfleet.missions.files.config import MissionSpec, truth_field
 
 
 def initial_positions(
@@ -49,13 +49,13 @@ def run_simulation(
     spec : MissionSpec
         Must have a [truth] table.
     rng : numpy.random.Generator
-        The only randomness, split by :func:`~ecfleet.missions.core.run_streams`: a seed
+        The only randomness, split by :func:`~ecfleet.missions.ec.core.run_streams`: a seed
         reproduces a run bit for bit, and gives the planner the same stream as
         ``ecfleet mission run`` with that seed.
     estimator_kind : str, optional
         Overrides the spec's estimator.
     log : MissionLog, optional
-        Receives every iteration (see :class:`~ecfleet.missions.core.IterationLogger`).
+        Receives every iteration (see :class:`~ecfleet.missions.ec.core.IterationLogger`).
     reference : callable or None
         Best-known coverage for the cost ratio; None skips it (the ratio is then None).
     """

@@ -95,7 +95,7 @@ def _info(args: argparse.Namespace) -> int:
 
 def _plot(args: argparse.Namespace) -> int:
     from ecfleet.logs.reader import MissionLogReader
-    from ecfleet.missions.plots import plot_log
+    from ecfleet.missions.review.plots import plot_log
 
     with MissionLogReader(args.file) as reader:
         paths = plot_log(reader, args.out, args.iteration)
@@ -125,7 +125,7 @@ def _export(args: argparse.Namespace) -> int:
 
 def _replay(args: argparse.Namespace) -> int:
     from ecfleet.logs.reader import MissionLogReader
-    from ecfleet.missions.replay import format_replay, replay
+    from ecfleet.missions.review.replay import format_replay, replay
 
     with MissionLogReader(args.file) as reader:
         result = replay(reader)

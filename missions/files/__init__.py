@@ -1,0 +1,1 @@
+"""Mission files: the one TOML reader, its validated dataclasses, physical bounds and the memory budget."""

@@ -1,0 +1,1 @@
+"""Log review that needs the mission model: replay of the estimate, the paper's figures."""
