@@ -1,8 +1,8 @@
 """Simulator configuration: the vehicles, origin, true field and limits the simulator runs with.
 
 A plain validated value: it reads no file. Mission files are read by
-``ecfleet.missions.config.load_mission`` and turned into a :class:`SimConfig` by
-``ecfleet.missions.sim_setup.sim_config``, so every command shares one reader and one set of
+``ecfleet.missions.files.config.load_mission`` and turned into a :class:`SimConfig` by
+``ecfleet.missions.run.sim_setup.sim_config``, so every command shares one reader and one set of
 defaults.
 """
 
