@@ -285,8 +285,13 @@ class IterationLogger:
         time: float,
         record: IterationRecord,
         measurements: Iterable[tuple[int, NDArray[np.float64], float]],
+        *,
+        reassigned: bool = False,
     ) -> None:
-        """Log ``record`` at controller time ``time`` (s) with its ``(vehicle, point, value)`` measurements."""
+        """Log ``record`` at controller time ``time`` (s) with its ``(vehicle, point, value)`` measurements.
+
+        ``reassigned``: this iteration is the global Phase II start (one event says so).
+        """
         log, model, k = self.log, self.model, record.k
         for vehicle, point, value in measurements:
             log.measurement(time, k, int(vehicle), point, float(value))
@@ -294,6 +299,14 @@ class IterationLogger:
             self._phase = record.phase
             self.event(
                 time, "info", "phase", f"phase II started at iteration {k} (a = {record.a:.3f})"
+            )
+        if reassigned:
+            self.event(
+                time,
+                "info",
+                "phase2_start",
+                f"global Phase II start at iteration {k}: vehicles sent to the best Lloyd "
+                "configuration of the estimate",
             )
         log.iteration(time, record)
         if k == 1 or k % self.interval == 0 or record.complete:

@@ -159,7 +159,12 @@ class ECMission:
         """Log an event; warnings, errors and milestones are also printed unless ``echo`` is False."""
         self.log.event(FleetEvent(self.clock.now(), level, kind, message, vehicle))
         if echo is None:
-            echo = level in ("warning", "error") or kind in ("phase", "complete", "vehicle_dropped")
+            echo = level in ("warning", "error") or kind in (
+                "phase",
+                "phase2_start",
+                "complete",
+                "vehicle_dropped",
+            )
         if echo:
             who = f"vehicle {vehicle}: " if vehicle is not None else ""
             self.progress.message(f"{who}{message}")
@@ -310,7 +315,7 @@ class ECMission:
     def record(self, plan: Plan, record: IterationRecord, batch: list[Reading]) -> None:
         """Log and print one iteration."""
         measurements = [(r.vehicle, np.array((r.north, r.east)), r.value) for r in batch]
-        self.logger.record(self.clock.now(), record, measurements)
+        self.logger.record(self.clock.now(), record, measurements, reassigned=plan.reassigned)
         self.progress.iteration(
             k=plan.k,
             phase=plan.phase,

@@ -74,7 +74,12 @@ def run_simulation(
         values = field(x) + spec.truth.noise_std * streams.sensor.standard_normal(x.shape[0])
         plan, record = core.iterate(x, vehicles, x, values, streams.planner)
         if logger is not None:
-            logger.record(float(plan.k), record, zip(vehicles, x, values, strict=True))
+            logger.record(
+                float(plan.k),
+                record,
+                zip(vehicles, x, values, strict=True),
+                reassigned=plan.reassigned,
+            )
         if plan.complete:
             break
         core.travelled(x, plan.targets)
