@@ -58,7 +58,8 @@ def bench_zero_tail(tmp: Path, n: int, tail_mb: int) -> dict[str, float]:
     A crash after the file grew but before its pages were written leaves zeros; the ratio
     (with tail / without) shows what the tail costs beyond one read of it.
     """
-    from ecfleet.logs.integrity import doctor, recover
+    from ecfleet.logs.integrity import doctor
+    from ecfleet.logs.recover import recover
 
     log = MissionLog(tmp / "crash.mcap", {"bench": "zero-tail"}, START, queue_size=n + 1)
     log.__enter__()

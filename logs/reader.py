@@ -13,6 +13,7 @@ from mcap.reader import SeekingReader, make_reader
 from mcap.records import Channel, Schema, Statistics
 
 from ecfleet.logs import metadata as md
+from ecfleet.logs import scenes as sc
 from ecfleet.logs import topics as tp
 from ecfleet.logs.errors import LogFileError, LogUsageError
 from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMAS, validate
@@ -301,15 +302,15 @@ class MissionLogReader:
             raise LogFileError(self.path, f"corrupt data ({type(exc).__name__}: {exc})") from None
 
     def grid(self, m: LogMessage) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and variance lattices (rows, cols) of an ``/ec/estimate`` message (see :func:`topics.decode_grid`)."""
+        """Mean and variance lattices (rows, cols) of an ``/ec/estimate`` message (see :func:`scenes.decode_grid`)."""
         try:
-            return tp.decode_grid(m.data)
+            return sc.decode_grid(m.data)
         except ValueError as exc:
             raise LogFileError(self.path, f"topic {m.topic} message {m.sequence}: {exc}") from None
 
     def cells(self, m: LogMessage) -> dict[int, np.ndarray]:
-        """Voronoi cells of an ``/ec/partition`` message (see :func:`topics.partition_cells`)."""
+        """Voronoi cells of an ``/ec/partition`` message (see :func:`scenes.partition_cells`)."""
         try:
-            return tp.partition_cells(m.data)
+            return sc.partition_cells(m.data)
         except ValueError as exc:
             raise LogFileError(self.path, f"topic {m.topic} message {m.sequence}: {exc}") from None

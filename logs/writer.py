@@ -18,6 +18,7 @@ from mcap.writer import CompressionType, Writer
 from ecfleet.coverage.validation import ParameterError, check_int, check_positive
 from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 from ecfleet.logs import metadata as md
+from ecfleet.logs import scenes as sc
 from ecfleet.logs import topics as tp
 from ecfleet.logs.records import IterationRecord
 from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
@@ -323,9 +324,9 @@ class MissionLog:
             self._emit(tp.ITERATION, tp.iteration_payload(ns, item[2]), ns)
         elif kind == "estimate":
             k, grid, mean, variance = item[2:6]
-            self._emit(tp.ESTIMATE, tp.grid_payload(k, grid, mean, variance, ns), ns)
+            self._emit(tp.ESTIMATE, sc.grid_payload(k, grid, mean, variance, ns), ns)
         elif kind == "partition":
-            self._emit(tp.PARTITION, tp.partition_payload(item[2], item[3], item[4], ns), ns)
+            self._emit(tp.PARTITION, sc.partition_payload(item[2], item[3], item[4], ns), ns)
         else:  # pragma: no cover - the producer methods above are the only sources
             raise ValueError(f"unknown log item {kind!r}")
 

@@ -13,7 +13,8 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from ecfleet.logs.integrity import doctor, recover
+from ecfleet.logs.integrity import doctor
+from ecfleet.logs.recover import recover
 
 CHILD = textwrap.dedent(
     """

@@ -14,12 +14,8 @@ from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.missions.ec.activation import ACTIVATIONS, make_activation
-from ecfleet.missions.ec.planner import (
-    GLOBAL_SIGNIFICANCE,
-    ECPlanner,
-    PlannerConfig,
-    _truncated_normal,
-)
+from ecfleet.missions.ec.draws import truncated_normal
+from ecfleet.missions.ec.planner import GLOBAL_SIGNIFICANCE, ECPlanner, PlannerConfig
 
 
 @pytest.mark.parametrize("name", ACTIVATIONS)
@@ -57,7 +53,7 @@ def _setup(planner: str = "paper", side: float = 1.0, **options):
 def test_truncated_normal_stays_in_bounds_and_matches_its_mean(rng: np.random.Generator) -> None:
     mean = np.full(20000, 0.3)
     std = np.full(20000, 0.2)
-    s = _truncated_normal(mean, std, 0.0, 2 * np.pi, rng)
+    s = truncated_normal(mean, std, 0.0, 2 * np.pi, rng)
     assert np.all((s >= 0) & (s <= 2 * np.pi))
     # mean of N(0.3, 0.2^2) truncated at 0: mu + sigma * phi(a)/(1 - Phi(a)), a = -1.5
     from scipy.stats import norm

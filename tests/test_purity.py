@@ -38,6 +38,7 @@ PURE_MODULES = [
     "missions/ec/planner.py",
     "missions/ec/activation.py",
     "missions/ec/gradient.py",
+    "missions/ec/draws.py",
 ]
 
 

@@ -160,8 +160,8 @@ class MissionFrame:
 
     def to_geodetic(self, north: float, east: float, down: float) -> Geodetic:
         """Geodetic position of a mission-frame point (metres)."""
-        lat, lon, alt = pymap3d.ned2geodetic(north, east, down, *_llh(self.origin))
-        return Geodetic(float(lat), float(lon), float(alt))
+        lat, lon, alt = self.to_geodetic_many(np.array([[north, east, down]], dtype=np.float64))
+        return Geodetic(float(lat[0]), float(lon[0]), float(alt[0]))
 
     def to_geodetic_many(
         self, ned: ArrayLike

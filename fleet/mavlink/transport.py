@@ -186,7 +186,27 @@ class UdpLink(QueuedLink):
         self._mark_closed()
 
 
-class LossyLink:
+class _OutboundFilter:
+    """A link whose sends pass through :meth:`send` of a subclass; receiving is the inner link's."""
+
+    def __init__(self, inner: DatagramLink) -> None:
+        self.inner = inner
+
+    async def recv(self) -> tuple[bytes, Address]:
+        return await self.inner.recv()
+
+    def send(self, data: bytes, address: Address) -> None:
+        self.inner.send(data, address)
+
+    def close(self) -> None:
+        self.inner.close()
+
+    @property
+    def local_address(self) -> Address:
+        return self.inner.local_address
+
+
+class LossyLink(_OutboundFilter):
     """Wrap a link and drop each outgoing datagram with probability ``loss``.
 
     Parameters
@@ -200,13 +220,10 @@ class LossyLink:
     """
 
     def __init__(self, inner: DatagramLink, loss: float, rng: np.random.Generator) -> None:
-        self.inner = inner
+        super().__init__(inner)
         self.loss = float(loss)
         self.rng = rng
         self.dropped = 0
-
-    async def recv(self) -> tuple[bytes, Address]:
-        return await self.inner.recv()
 
     def send(self, data: bytes, address: Address) -> None:
         if self.rng.random() < self.loss:
@@ -214,25 +231,15 @@ class LossyLink:
             return
         self.inner.send(data, address)
 
-    def close(self) -> None:
-        self.inner.close()
 
-    @property
-    def local_address(self) -> Address:
-        return self.inner.local_address
-
-
-class CorruptingLink:
+class CorruptingLink(_OutboundFilter):
     """Wrap a link and flip one random byte of each outgoing datagram with probability ``rate``."""
 
     def __init__(self, inner: DatagramLink, rate: float, rng: np.random.Generator) -> None:
-        self.inner = inner
+        super().__init__(inner)
         self.rate = float(rate)
         self.rng = rng
         self.corrupted = 0
-
-    async def recv(self) -> tuple[bytes, Address]:
-        return await self.inner.recv()
 
     def send(self, data: bytes, address: Address) -> None:
         if data and self.rng.random() < self.rate:
@@ -242,13 +249,6 @@ class CorruptingLink:
             data = bytes(buf)
             self.corrupted += 1
         self.inner.send(data, address)
-
-    def close(self) -> None:
-        self.inner.close()
-
-    @property
-    def local_address(self) -> Address:
-        return self.inner.local_address
 
 
 def first_busy_udp_port(host: str, ports: Iterable[int]) -> int | None:

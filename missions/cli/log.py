@@ -154,7 +154,7 @@ def _doctor(args: argparse.Namespace) -> int:
 
 
 def _recover(args: argparse.Namespace) -> int:
-    from ecfleet.logs.integrity import recover
+    from ecfleet.logs.recover import recover
 
     result = recover(args.file, args.out)
     state = (

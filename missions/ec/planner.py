@@ -6,7 +6,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import ndtr, ndtri
 
 from ecfleet.coverage.assignment import match_sites
 from ecfleet.coverage.cost import coverage_cost
@@ -18,6 +17,7 @@ from ecfleet.coverage.validation import ParameterError, check_int, check_points,
 from ecfleet.coverage.voronoi import assign, centroids
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.missions.ec.activation import ACTIVATIONS, make_activation
+from ecfleet.missions.ec.draws import TWO_PI, direction, truncated_normal
 from ecfleet.missions.ec.gradient import gradient_at, grid_gradient
 
 PLANNERS = ("paper", "maxvar")
@@ -28,7 +28,6 @@ VARIANCE_MAXIMA = ("grid", "domain")
 # Posterior standard deviations an estimate must exceed to count in Phase II with the global
 # start when ``significance`` is not given (see PlannerConfig.significance).
 GLOBAL_SIGNIFICANCE = 3.0
-TWO_PI = 2.0 * np.pi
 
 
 @dataclass(frozen=True)
@@ -345,12 +344,12 @@ class ECPlanner:
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """Phase I of the paper's Example 1: u = rho e^{j theta}; moves leaving X are refused."""
         n = x.shape[0]
-        theta_c = _direction(c - x, rng)
+        theta_c = direction(c - x, rng)
         if self.config.variance_gradient == "grid":
             grad = gradient_at(self.grid, grid_gradient(self.grid, self.estimator.variance_), x)
         else:
             grad = self.estimator.variance_gradient(x)
-        theta_delta = _direction(grad, rng)
+        theta_delta = direction(grad, rng)
         # p(theta) = (1-a)/b exp(-(theta-theta_C)^2/sigma_C^2) + a/c exp(-(theta-theta_D)^2/sigma_D^2)
         # on [0, 2 pi]: each mode is a normal of variance sigma^2/2 truncated to [0, 2 pi].
         use_gradient = rng.random(n) < a
@@ -358,10 +357,10 @@ class ECPlanner:
         spread = np.sqrt(
             np.where(use_gradient, self.config.sigma_delta2, self.config.sigma_c2) / 2.0
         )
-        theta = _truncated_normal(centre, spread, 0.0, TWO_PI, rng)
+        theta = truncated_normal(centre, spread, 0.0, TWO_PI, rng)
         uniform = rng.random(n) < self.config.direction_floor
         theta = np.where(uniform, rng.random(n) * TWO_PI, theta)
-        rho = _truncated_normal(
+        rho = truncated_normal(
             np.full(n, self.config.step_mean), np.full(n, self.config.step_std), 0.0, np.inf, rng
         )
         proposal = x + rho[:, None] * np.column_stack([np.cos(theta), np.sin(theta)])
@@ -389,26 +388,3 @@ class ECPlanner:
         # Convex domain: the segment stays inside; guard anyway against round-off at the boundary.
         inside = self.domain.contains(targets)
         return np.where(inside[:, None], targets, x)
-
-
-def _direction(vectors: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.float64]:
-    """Angles in [0, 2 pi) of ``vectors`` (N, 2); a uniform random angle where a vector vanishes."""
-    norm = np.linalg.norm(vectors, axis=1)
-    angle = np.mod(np.arctan2(vectors[:, 1], vectors[:, 0]), TWO_PI)
-    random_angle = rng.random(vectors.shape[0]) * TWO_PI
-    return np.where(norm > 1e-12, angle, random_angle)
-
-
-def _truncated_normal(
-    mean: NDArray[np.float64],
-    std: NDArray[np.float64],
-    low: float,
-    high: float,
-    rng: np.random.Generator,
-) -> NDArray[np.float64]:
-    """Samples of N(mean, std^2) truncated to [low, high], by inverting the CDF (vectorised)."""
-    lo = ndtr((low - mean) / std)
-    hi = ndtr((high - mean) / std)
-    u = lo + rng.random(mean.shape) * (hi - lo)
-    u = np.clip(u, 1e-300, 1.0 - 1e-16)
-    return np.clip(mean + std * ndtri(u), low, high)
