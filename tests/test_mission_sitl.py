@@ -224,13 +224,21 @@ def test_ctrl_c_holds_lands_and_finishes_the_log(
     try:
         wait_for_iteration(mission, 2)
         mission.send_signal(sig)
-        _, stderr = mission.communicate(timeout=200)
+        stdout, stderr = mission.communicate(timeout=200)
     finally:
         if mission.poll() is None:
             mission.kill()
         sim.stop()
     assert mission.returncode == code, stderr[-2000:]
     assert "Traceback" not in stderr
+    # --json prints the summary on this exit path too, with the cause and every vehicle down.
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    assert summary["error"] == "interrupted" and not summary["completed"]
+    assert summary["vehicles_not_down"] == []
+    assert {v: st["state"] for v, st in summary["vehicles"].items()} == {
+        "1": "landed",
+        "2": "landed",
+    }
     log = out / "mission.mcap"
     assert log.exists() and not (out / "mission.mcap.part").exists()
     with MissionLogReader(log) as reader:
