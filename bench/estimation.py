@@ -139,6 +139,7 @@ def accuracy(seeds: int) -> list[dict[str, float]]:
     return rows
 
 
+# Over 60 lines: a benchmark driver that runs and prints every case side by side in one pass.
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")

@@ -90,6 +90,7 @@ async def _gather(coros: list) -> int:
     return len(failed)
 
 
+# Over 60 lines: one scripted flight whose phases are timed together; split, they would not share state.
 async def _fly(n: int, base_port: int, window: float, seed: int) -> dict:
     cfg = _sim_config(n, base_port)
     clock = ScaledClock(1.0)

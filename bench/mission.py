@@ -37,6 +37,7 @@ def _cpu_of(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+# Over 60 lines: start both processes, fly, measure CPU of each and read the log, in one place.
 def run_one(speedup: float, iterations: int, vehicles: int, workdir: Path) -> dict:
     base = free_udp_base(vehicles, np.random.default_rng())
     text = example_path("paper.toml").read_text()

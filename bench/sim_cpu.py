@@ -88,6 +88,7 @@ def measure(vehicles: int, seconds: float, speedup: float) -> dict[str, float]:
     }
 
 
+# Over 60 lines: one measurement loop with its set-up, kept together so the timed part is visible.
 def tick_cost(vehicles: int, sim_seconds: float, flying: bool) -> dict[str, float]:
     """CPU seconds the sans-I/O vehicles need per sim second (physics + telemetry encoding, no sockets)."""
     import numpy as np

@@ -80,6 +80,8 @@ def lloyd(
     return _iterate(grid.points, grid.weights * mu, x, tol * _diameter(grid), max_iter)
 
 
+# Over 60 lines: most of it is the docstring; the body is one multi-start loop that must draw its
+# starts in a fixed order to stay reproducible whatever the number of workers.
 def best_coverage(
     grid: QuadratureGrid,
     density: ArrayLike,

@@ -186,6 +186,8 @@ def _is_at_rest(state: KinematicState, command: KinematicCommand) -> bool:
     return False
 
 
+# Over 60 lines: one physics step in the order PX4's position controller applies it (docstring included);
+# the helpers above hold each sub-step.
 def step(
     state: KinematicState, command: KinematicCommand, dt: float, limits: Limits
 ) -> KinematicState:

@@ -8,6 +8,8 @@ import os
 import sys
 
 
+# Over 60 lines: one declarative argparse block per `ecfleet log` sub-command; splitting it would
+# only scatter the command-line reference.
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``log`` and its sub-commands (info, plot, export, replay, doctor, recover) to ``subparsers``."""
     log = subparsers.add_parser(

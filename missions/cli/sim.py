@@ -14,6 +14,7 @@ if TYPE_CHECKING:
 __all__ = ["register", "run", "sim_config_from_args"]
 
 
+# Over 60 lines: the `ecfleet sim` options as one declarative argparse block (the command's reference).
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``sim`` sub-command to ``subparsers``."""
     p = subparsers.add_parser(

@@ -53,6 +53,7 @@ def fine_grid(domain: Domain, cells: int = FINE_CELLS) -> QuadratureGrid:
     return QuadratureGrid.from_domain(domain, max(b[2] - b[0], b[3] - b[1]) / cells)
 
 
+# Over 60 lines: a long docstring and the cache read / compute / write sequence kept in one place.
 def best_known(
     domain: Domain,
     field: GaussianBumps,
