@@ -123,6 +123,28 @@ def test_readings_tagged_exactly_on_a_straight_line(rng: np.random.Generator) ->
         assert r.vehicle == 3 and r.name == "FIELD"
 
 
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), 1.0e30])
+def test_implausible_positions_and_readings_never_reach_the_mission(
+    rng: np.random.Generator, bad: float
+) -> None:
+    state, _, _ = _state_with_origin(rng)
+    tagger = ReadingTagger(state)
+    p0, v = _line(rng)
+    state.feed(local_position(1000, p0, v), 0.0)
+    before = state.history.samples.copy()
+    for k in range(3):  # a broken position estimate: position or velocity out of bounds
+        p, vel = p0.copy(), v.copy()
+        (p if k < 2 else vel)[k % 3] = bad
+        state.feed(local_position(1033 + 33 * k, p, vel), 0.033 * (k + 1))
+    np.testing.assert_array_equal(state.history.samples, before)
+    assert state.implausible == 3
+    out = tagger.add(reading(1010, bad), 0.2) + tagger.add(reading(1020, 4.0), 0.2)
+    state.feed(local_position(1100, p0 + v * 0.1, v), 0.21)  # a good position releases the reading
+    out += tagger.release(0.21)
+    assert [r.value for r in out] == [4.0] and tagger.stats.implausible == 1
+    assert all(np.isfinite((r.north, r.east, r.down)).all() for r in out)
+
+
 def test_readings_out_of_order_and_extrapolation(rng: np.random.Generator) -> None:
     state, frame, spawn = _state_with_origin(rng)
     tagger = ReadingTagger(state, hold_timeout=0.25)

@@ -31,11 +31,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ecfleet.fleet.gcs.records import Reading
-from ecfleet.fleet.gcs.state import VehicleState
+from ecfleet.fleet.gcs.state import VehicleState, plausible
 from ecfleet.fleet.mavlink.codec import Message
 from ecfleet.fleet.mavlink.frames import LocalTransform
 
-__all__ = ["ReadingTagger", "TaggerStats"]
+__all__ = ["MAX_READING", "ReadingTagger", "TaggerStats"]
+
+# Largest magnitude a field reading may have; beyond it (or NaN, inf) the reading is refused.
+MAX_READING = 1.0e12
 
 
 @dataclass
@@ -47,6 +50,7 @@ class TaggerStats:
     extrapolated: int = 0
     stale: int = 0
     dropped: int = 0
+    implausible: int = 0
 
 
 @dataclass(slots=True)
@@ -83,6 +87,9 @@ class ReadingTagger:
     def add(self, msg: Message, now: float) -> list[Reading]:
         """Accept one NAMED_VALUE_FLOAT received at ``now``; return the readings now taggable."""
         name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else str(msg.name)
+        if not plausible((msg.value,), MAX_READING):
+            self.stats.implausible += 1  # one NaN must not reach (and abort) the estimator
+            return self.release(now)
         self._pending.append(_Pending(int(msg.time_boot_ms), float(msg.value), name, now))
         out = self.release(now)
         if self._pending and self._pending[-1].received == now:

@@ -23,6 +23,16 @@ LANDED_STATES = {
     mavlink.MAV_LANDED_STATE_LANDING: "LANDING",
 }
 
+# Physical bounds on a LOCAL_POSITION_NED sample: metres from the vehicle's origin, m/s.
+MAX_LOCAL_DISTANCE = 1.0e6
+MAX_SPEED = 1.0e3
+
+
+def plausible(values: tuple[float, ...], bound: float) -> bool:
+    """True if every value is finite and at most ``bound`` in magnitude."""
+    return all(math.isfinite(v) and abs(v) <= bound for v in values)
+
+
 # A time_boot_ms this far behind the newest sample means the vehicle rebooted.
 REBOOT_JUMP_MS = 10_000
 
@@ -145,6 +155,7 @@ class VehicleState:
         self.gps_origin: Geodetic | None = None
         self.global_position: Geodetic | None = None
         self.position_time: float | None = None
+        self.implausible = 0
         self.lost = False
         self.messages_in = 0
         self.first_message: float | None = None
@@ -263,7 +274,11 @@ class VehicleState:
         )
 
     def _on_local_position(self, msg: Message, now: float) -> list[FleetEvent]:
-        if self.history.add(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)):
+        position, velocity = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
+        if not plausible(position, MAX_LOCAL_DISTANCE) or not plausible(velocity, MAX_SPEED):
+            self.implausible += 1  # a broken estimator or sensor: never let it reach the mission
+            return []
+        if self.history.add(msg.time_boot_ms, position, velocity):
             self.position_time = now
         return []
 
