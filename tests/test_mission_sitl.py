@@ -62,24 +62,17 @@ class Sim:
         return self.proc.wait(10)
 
 
+def mission_command(path: Path, out: Path, seed: int, *extra: str) -> list[str]:
+    """`ecfleet mission run` of ``path`` at the tests' speed-up, with the JSON summary on stdout."""
+    run = ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out)]
+    return [*CLI, *run, "--json", "--seed", str(seed), *extra]
+
+
 def run_mission(
     path: Path, out: Path, seed: int, timeout: float = 400
 ) -> tuple[dict, subprocess.CompletedProcess[str]]:
     proc = subprocess.run(
-        CLI
-        + [
-            "mission",
-            "run",
-            str(path),
-            "--speedup",
-            str(SPEEDUP),
-            "--out",
-            str(out),
-            "--json",
-            "--quiet",
-            "--seed",
-            str(seed),
-        ],
+        mission_command(path, out, seed, "--quiet"),
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -92,19 +85,7 @@ def run_mission(
 def start_mission(path: Path, out: Path, seed: int) -> subprocess.Popen[str]:
     """`ecfleet mission run` in the background, printing its progress lines (one per iteration) on stderr."""
     return subprocess.Popen(
-        CLI
-        + [
-            "mission",
-            "run",
-            str(path),
-            "--speedup",
-            str(SPEEDUP),
-            "--out",
-            str(out),
-            "--json",
-            "--seed",
-            str(seed),
-        ],
+        mission_command(path, out, seed),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
