@@ -102,6 +102,11 @@ class Telemetry:
     landed_state: str
     link_ok: bool
 
+    @property
+    def landed(self) -> bool:
+        """On the ground and disarmed: where every end action must leave a vehicle."""
+        return self.landed_state == "ON_GROUND" and not self.armed
+
 
 @dataclass(frozen=True, slots=True)
 class CommandRecord:

@@ -220,13 +220,13 @@ class FlightOps:
     async def _wait_landed(self, v: int, action: str) -> None:
         timeout = 120.0 + 3.0 * self.altitude[v]
 
-        def down_and_disarmed() -> bool:
+        def landed_or_lost() -> bool:
             t = self.fleet.telemetry(v)
-            return t is not None and t.landed_state == "ON_GROUND" and not t.armed
+            return (t is not None and t.landed) or self.fleet.is_lost(v)
 
         # A vehicle that goes silent meanwhile cannot be waited for: its own failsafe takes over.
         await self._wait(
-            lambda: down_and_disarmed() or self.fleet.is_lost(v),
+            landed_or_lost,
             timeout,
             f"vehicle {v} to land and disarm",
             v,

@@ -56,7 +56,7 @@ class VehicleAccount:
     def down(self, vehicle: int) -> bool:
         """True if the latest telemetry of ``vehicle`` says it is on the ground and disarmed."""
         t = self.fleet.telemetry(vehicle)
-        return t is not None and not t.armed and t.landed_state == "ON_GROUND"
+        return t is not None and t.landed
 
     def airborne(self) -> list[int]:
         """Armed vehicles not confirmed down (including lost ones: they may still hear us)."""
