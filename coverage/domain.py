@@ -154,6 +154,25 @@ class Domain:
         p = check_points(points, "points", "Domain.distance_outside", allow_empty=True)
         return np.asarray(shapely.distance(self._polygon, shapely.points(p)), dtype=np.float64)
 
+    def nearest(self, points: ArrayLike) -> NDArray[np.float64]:
+        """Each point moved to its nearest point of the closed domain (points inside stay put).
+
+        Parameters
+        ----------
+        points : array_like of shape (n, 2) or (2,)
+
+        Returns
+        -------
+        nearest : array of shape (n, 2), a new array
+        """
+        p = np.array(check_points(points, "points", "Domain.nearest", allow_empty=True))
+        outside = ~self.contains(p)
+        if np.any(outside):
+            boundary = self._polygon.exterior
+            along = shapely.line_locate_point(boundary, shapely.points(p[outside]))
+            p[outside] = shapely.get_coordinates(shapely.line_interpolate_point(boundary, along))
+        return p
+
     def __repr__(self) -> str:
         return f"Domain.from_vertices({self._vertices.tolist()!r})"
 

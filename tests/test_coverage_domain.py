@@ -118,3 +118,19 @@ def test_diameter_of_a_many_sided_polygon_matches_all_pairs(rng: np.random.Gener
     d = Domain.from_vertices(v)
     gaps = d.vertices[:, None, :] - d.vertices[None, :, :]
     assert d.diameter == pytest.approx(float(np.sqrt((gaps**2).sum(axis=-1).max())), rel=1e-12)
+
+
+def test_nearest_moves_outside_points_onto_the_boundary_and_keeps_inside_ones(
+    rng: np.random.Generator,
+) -> None:
+    hexagon = Domain.from_vertices(
+        [[50, 100], [93.3, 75], [93.3, 25], [50, 0], [6.7, 25], [6.7, 75]]
+    )
+    pts = rng.uniform(-50, 150, (300, 2))
+    moved = hexagon.nearest(pts)
+    inside = hexagon.contains(pts)
+    np.testing.assert_array_equal(moved[inside], pts[inside])
+    assert np.all(hexagon.distance_outside(moved) < 1e-9)
+    # Each outside point goes to the closest point of the polygon, nowhere nearer exists.
+    for p, q in zip(pts[~inside], moved[~inside], strict=True):
+        assert np.linalg.norm(p - q) == pytest.approx(float(hexagon.distance_outside(p)[0]))

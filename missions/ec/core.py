@@ -11,7 +11,7 @@ planner or estimator change is made once.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, NamedTuple, Protocol
 
 import numpy as np
@@ -223,19 +223,9 @@ class ECSummary:
 
     def as_dict(self) -> dict[str, Any]:
         """The JSON keys of ``--json`` (callers add their own, e.g. ``wall_s``)."""
-        return {
-            "iterations_to_phase2": self.iterations_to_phase2,
-            "iterations_total": self.iterations_total,
-            "measurements": self.measurements,
-            "coverage_cost_ratio": self.coverage_cost_ratio,
-            "rmse": self.rmse,
-            "max_variance": self.max_variance,
-            "distance_travelled": self.distance_travelled,
-            "final_cost": self.final_cost,
-            "best_known_cost": self.best_known_cost,
-            "final_positions": self.final_positions.tolist(),
-            "completed": self.completed,
-        }
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["final_positions"] = self.final_positions.tolist()
+        return out
 
 
 class LogSink(Protocol):
@@ -287,10 +277,13 @@ class IterationLogger:
         measurements: Iterable[tuple[int, NDArray[np.float64], float]],
         *,
         reassigned: bool = False,
+        cells: list[Any] | None = None,
     ) -> None:
         """Log ``record`` at controller time ``time`` (s) with its ``(vehicle, point, value)`` measurements.
 
         ``reassigned``: this iteration is the global Phase II start (one event says so).
+        ``cells``: the Voronoi cells of ``record.positions`` if the caller computed them off
+        its event loop (:func:`partition_of`); computed here otherwise.
         """
         log, model, k = self.log, self.model, record.k
         for vehicle, point, value in measurements:
@@ -312,9 +305,16 @@ class IterationLogger:
         if k == 1 or k % self.interval == 0 or record.complete:
             est = model.estimator
             log.estimate(time, k, model.grid, est.mean_, est.variance_)
-        log.partition(time, k, list(record.vehicles), voronoi_cells(model.domain, record.positions))
+        if cells is None:
+            cells = partition_of(model, record)
+        log.partition(time, k, list(record.vehicles), cells)
         if record.complete:
             self.event(time, "info", "complete", f"phase II converged at iteration {k}")
+
+
+def partition_of(model: MissionModel, record: IterationRecord) -> list[Any]:
+    """The Voronoi cells (shapely polygons) of ``record.positions`` in the mission's domain."""
+    return voronoi_cells(model.domain, record.positions)
 
 
 def log_config(

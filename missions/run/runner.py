@@ -10,18 +10,22 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
-import shapely
 from numpy.typing import NDArray
-from shapely.ops import nearest_points
 
-from ecfleet.coverage.domain import Domain
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
 from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.transport import LinkFactory
 from ecfleet.logs.records import IterationRecord
-from ecfleet.missions.ec.core import ECCore, IterationLogger, ReferenceFn, log_config, run_streams
+from ecfleet.missions.ec.core import (
+    ECCore,
+    IterationLogger,
+    ReferenceFn,
+    log_config,
+    partition_of,
+    run_streams,
+)
 from ecfleet.missions.ec.model import MissionModel, build_model
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import best_known
@@ -179,7 +183,7 @@ class ECMission:
             t = self.fleet.telemetry(v)
             assert t is not None  # pre-flight waited for every vehicle's position
             rows.append((t.north, t.east))
-        return to_domain(self.model.domain, np.asarray(rows, dtype=np.float64).reshape(-1, 2))
+        return self.model.domain.nearest(np.asarray(rows, dtype=np.float64).reshape(-1, 2))
 
     def send_targets(self, targets: NDArray[np.float64]) -> None:
         """Geofence-check every target, then hand it to the streaming loop."""
@@ -222,11 +226,12 @@ class ECMission:
             points = np.array([(r.north, r.east) for r in batch], dtype=np.float64).reshape(-1, 2)
             values = np.array([r.value for r in batch], dtype=np.float64)
             vehicles = list(self.active)
-            # Estimation and planning run off the event loop so setpoints and heartbeats keep flowing.
-            plan, record = await self.offload(
-                partial(self.core.iterate, x, vehicles, points, values, self.rng)
+            # Estimation, planning and the partition to log run off the event loop so setpoints
+            # and heartbeats keep flowing.
+            plan, record, cells = await self.offload(
+                partial(self.think, x, vehicles, points, values)
             )
-            self.record(plan, record, batch)
+            self.record(plan, record, batch, cells)
             if plan.complete:
                 return
             self.send_targets(plan.targets)
@@ -312,10 +317,25 @@ class ECMission:
             self.pending[v] = []
         return batch
 
-    def record(self, plan: Plan, record: IterationRecord, batch: list[Reading]) -> None:
+    def think(
+        self,
+        x: NDArray[np.float64],
+        vehicles: list[int],
+        points: NDArray[np.float64],
+        values: NDArray[np.float64],
+    ) -> tuple[Plan, IterationRecord, list[Any]]:
+        """One EC iteration (see :meth:`ECCore.iterate`) and the Voronoi cells to log with it."""
+        plan, record = self.core.iterate(x, vehicles, points, values, self.rng)
+        return plan, record, partition_of(self.model, record)
+
+    def record(
+        self, plan: Plan, record: IterationRecord, batch: list[Reading], cells: list[Any]
+    ) -> None:
         """Log and print one iteration."""
         measurements = [(r.vehicle, np.array((r.north, r.east)), r.value) for r in batch]
-        self.logger.record(self.clock.now(), record, measurements, reassigned=plan.reassigned)
+        self.logger.record(
+            self.clock.now(), record, measurements, reassigned=plan.reassigned, cells=cells
+        )
         self.progress.iteration(
             k=plan.k,
             phase=plan.phase,
@@ -377,13 +397,3 @@ class ECMission:
             "error": None if error is None else abort_reason(error),
         }
         return out
-
-
-def to_domain(domain: Domain, points: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``points`` (M, 2) with each one outside the domain moved to its nearest point of the domain."""
-    out = np.array(points, dtype=np.float64)
-    outside = ~domain.contains(out)
-    for i in np.flatnonzero(outside):
-        q = nearest_points(domain.polygon, shapely.Point(out[i]))[0]
-        out[i] = (q.x, q.y)
-    return out
