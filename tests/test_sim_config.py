@@ -123,6 +123,9 @@ def test_command_line_overrides(tmp_path: Path) -> None:
     assert cfg.host == "localhost" and cfg.gcs_port == 0
     local = _sim("--vehicles", "3", "--local-base-port", "18000")
     assert [v.local_port for v in local.vehicles] == [18000, 18001, 18002]
+    for bad in ("65534", "80"):  # three ports past 65535, or below 1024
+        with pytest.raises(ConfigError, match="--local-base-port must leave room for 3 ports"):
+            _sim("--vehicles", "3", "--local-base-port", bad)
     assert example_sim_config(3, 16000).system_ids == [1, 2, 3]
 
 

@@ -14,6 +14,7 @@ from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
 from ecfleet.fleet.sim.physics import Limits
 from ecfleet.missions.files.config import MissionSpec, load_mission, truth_field
+from ecfleet.missions.files.limits import PORTS
 from ecfleet.missions.files.specs import SENSOR_RATE_HZ
 
 __all__ = ["SPAWN_SPACING", "default_starts", "example_sim_config", "sim_config", "sim_overrides"]
@@ -86,8 +87,8 @@ def sim_config(
     Raises
     ------
     ConfigError
-        If ``sensor`` is asked for and the mission has no [truth] table: a simulator without a
-        field would report nothing to measure.
+        If ``sensor`` is asked for and the mission has no [truth] table (a simulator without a
+        field would report nothing to measure), or the local ports do not fit.
     """
     if sensor and spec.truth is None:
         raise ConfigError(
@@ -96,7 +97,14 @@ def sim_config(
             "is missing; the simulator needs a field to measure: add a [truth] table with "
             "bumps, or pass --no-sensor to fly without a sensor",
         )
-    starts = spec.vehicles.starts or default_starts(spec.vertices, spec.vehicles.count)
+    count = spec.vehicles.count
+    if local_base_port and not PORTS[0] <= local_base_port <= PORTS[1] - count + 1:
+        raise ConfigError(
+            spec.source,
+            "--local-base-port",
+            f"must leave room for {count} ports in {PORTS[0]}..{PORTS[1]}, got {local_base_port}",
+        )
+    starts = spec.vehicles.starts or default_starts(spec.vertices, count)
     vehicles = tuple(
         VehicleSpec(
             sid,
