@@ -1,12 +1,12 @@
 """EC quality: coverage cost ratio H/H*, Phase II timing and flight distance, per planner x start x estimator.
 
-Runs SEEDS seeds (from --first-seed) of ``run_simulation`` for every combination of planner
-(paper, maxvar), Phase II start (local, global) and estimator (exact, bounded) on the paper
+Runs SEEDS seeds (from --first-seed) of ``ecfleet sweep``'s runs, on a local Dask cluster, for
+every combination of planner (paper, maxvar), Phase II start (local, global) and estimator (exact, bounded) on the paper
 scenario, and planner x start with the bounded estimator on three more scenarios: a rectangle
 with a ramp, a hexagon with one narrow plume near an edge and nothing else, N = 16 on the paper
 field; a(t) from the maximum variance over X (``max_variance_over = "domain"``). H/H* is
 the final positions' cost on the independent 400x400 fine grid over the best-known cost
-(computed once per scenario up front and cached). "extra dist" is the median over seeds of
+(computed once per scenario and cached). "extra dist" is the median over seeds of
 (distance flown with the global start) - (with the local start), same seed, planner and
 estimator.
 
@@ -24,17 +24,12 @@ import argparse
 import itertools
 import json
 import statistics
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
-import numpy as np
-
 from ecfleet.estimation.factory import ESTIMATORS
-from ecfleet.missions.ec.model import build_model
 from ecfleet.missions.ec.planner import PHASE2_STARTS, PLANNERS
-from ecfleet.missions.ec.reference import best_known
-from ecfleet.missions.files.config import preset_mission, truth_field
-from ecfleet.missions.run.simulate import run_simulation
+from ecfleet.missions.files.config import preset_mission
+from ecfleet.missions.run.sweep import SweepJob, job_params, run_sweep, summarize
 
 _HEXAGON = [[0.5, 1.0], [0.933, 0.75], [0.933, 0.25], [0.5, 0.0], [0.067, 0.25], [0.067, 0.75]]
 SCENARIOS: dict[str, dict[str, Any]] = {
@@ -51,45 +46,15 @@ SCENARIOS: dict[str, dict[str, Any]] = {
 }
 
 
-def _spec(scenario: str, planner: str, start: str) -> Any:
+def _spec(scenario: str, planner: str, start: str, estimator: str) -> Any:
     planner_table = {"name": planner, "phase2_start": start, "max_variance_over": "domain"}
-    overrides = SCENARIOS[scenario] | {"planner": planner_table}
+    overrides = SCENARIOS[scenario] | {"planner": planner_table, "estimator": {"kind": estimator}}
     return preset_mission("paper", overrides)
 
 
-def _run(job: tuple[str, str, str, str, int]) -> dict[str, Any]:
-    scenario, planner, start, estimator, seed = job
-    r = run_simulation(
-        _spec(scenario, planner, start), np.random.default_rng(seed), estimator_kind=estimator
-    )
-    return {
-        "ratio": r.coverage_cost_ratio,
-        "phase2": r.iterations_to_phase2,
-        "distance": r.distance_travelled,
-    }
-
-
-def _row(runs: list[dict[str, Any]], local: list[dict[str, Any]] | None) -> dict[str, Any]:
-    ratios = [r["ratio"] for r in runs]
-    phase2 = [r["phase2"] for r in runs if r["phase2"] is not None]
-    extra = None
-    if local is not None:
-        extra = statistics.median(
-            g["distance"] - b["distance"] for g, b in zip(runs, local, strict=True)
-        )
-    return {
-        "runs": len(runs),
-        "reached_phase2": len(phase2),
-        "median_ratio": statistics.median(ratios),
-        "mean_ratio": statistics.fmean(ratios),
-        "max_ratio": max(ratios),
-        "within_1pct": sum(x <= 1.01 for x in ratios) / len(ratios),
-        "median_iterations_to_phase2": statistics.median(phase2) if phase2 else None,
-        "median_extra_distance": extra,
-    }
-
-
 def main() -> None:
+    from distributed import Client, LocalCluster
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=30)
     parser.add_argument("--first-seed", type=int, default=1000)
@@ -108,20 +73,30 @@ def main() -> None:
             if sc != "paper"
             for p, s in itertools.product(PLANNERS, PHASE2_STARTS)
         ]
-    for scenario in {c[0] for c in combos}:  # warm the best-known cache once per scenario
-        spec = _spec(scenario, "paper", "local")
-        best_known(build_model(spec).domain, truth_field(spec.truth), spec.vehicles.count)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    jobs = [c + (s,) for c in combos for s in seeds]
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        results = list(pool.map(_run, jobs, chunksize=4))
+    jobs = []
+    for combo in combos:
+        spec = _spec(*combo)
+        jobs += [SweepJob(spec, s, job_params(spec, combo[0])) for s in seeds]
+    cluster = LocalCluster(
+        n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=None
+    )
+    with cluster, Client(cluster) as client:
+        results = run_sweep(jobs, client)
     by_combo = {c: results[i * args.seeds : (i + 1) * args.seeds] for i, c in enumerate(combos)}
     rows = []
     for (scenario, planner, start, estimator), runs in by_combo.items():
-        local = by_combo[(scenario, planner, "local", estimator)] if start == "global" else None
+        extra = None
+        if start == "global":
+            local = by_combo[(scenario, planner, "local", estimator)]
+            extra = statistics.median(
+                g["distance_travelled"] - b["distance_travelled"]
+                for g, b in zip(runs, local, strict=True)
+            )
         rows.append(
             {"scenario": scenario, "planner": planner, "start": start, "estimator": estimator}
-            | _row(runs, local)
+            | summarize(runs)
+            | {"median_extra_distance": extra}
         )
     if args.json:
         print(json.dumps({"seeds": list(seeds), "rows": rows}))

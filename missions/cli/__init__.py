@@ -18,6 +18,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 # so `ecfleet --help` stays fast.
 COMMAND_MODULES = (
     "ecfleet.missions.cli.simulate",
+    "ecfleet.missions.cli.sweep",
     "ecfleet.missions.cli.run",
     "ecfleet.missions.cli.sim",
     "ecfleet.missions.cli.log",

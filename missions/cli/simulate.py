@@ -65,31 +65,42 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+def scenario_overrides(
+    planner: str | None = None,
+    vehicles: int | None = None,
+    phase2_start: str | None = None,
+    estimator: str | None = None,
+) -> dict[str, Any]:
+    """Mission tables for the command-line options that override a file or preset."""
     out: dict[str, Any] = {}
-    if args.planner:
-        out["planner"] = {"name": args.planner}
-    if args.vehicles is not None:
-        out["vehicles"] = {"count": args.vehicles}
-    if args.phase2_start:
-        out["planner"] = out.get("planner", {}) | {"phase2_start": args.phase2_start}
-    if args.estimator:  # through the reader, so its memory estimate covers the estimator used
-        out["estimator"] = {"kind": args.estimator}
+    if planner:
+        out["planner"] = {"name": planner}
+    if vehicles is not None:
+        out["vehicles"] = {"count": vehicles}
+    if phase2_start:
+        out["planner"] = out.get("planner", {}) | {"phase2_start": phase2_start}
+    if estimator:  # through the reader, so its memory estimate covers the estimator used
+        out["estimator"] = {"kind": estimator}
     return out
+
+
+def load_scenario(config: str | None, preset: str | None, overrides: dict[str, Any]) -> Any:
+    """The validated mission of ``--config FILE`` or ``--preset NAME`` (default: paper)."""
+    from ecfleet.missions.files.config import load_mission, preset_mission
+
+    if config:
+        return load_mission(config, overrides)
+    return preset_mission(preset or "paper", overrides)
 
 
 def run(args: argparse.Namespace) -> int:
     """Handler of ``ecfleet simulate``."""
     import numpy as np
 
-    from ecfleet.missions.files.config import load_mission, preset_mission
     from ecfleet.missions.run.simulate import run_simulation
 
-    overrides = _overrides(args)
-    if args.config:
-        spec = load_mission(args.config, overrides)
-    else:
-        spec = preset_mission(args.preset or "paper", overrides)
+    overrides = scenario_overrides(args.planner, args.vehicles, args.phase2_start, args.estimator)
+    spec = load_scenario(args.config, args.preset, overrides)
     rng = np.random.default_rng(args.seed)
     reference = None if args.no_reference else best_known_with_progress
     start = time.perf_counter()
