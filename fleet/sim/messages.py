@@ -341,4 +341,6 @@ def default_params(system_id: int, limits: Limits) -> dict[str, tuple[float, int
         "MPC_Z_VEL_MAX_DN": (limits.max_descent, _REAL),
         "MPC_ACC_HOR": (limits.max_accel, _REAL),
         "RTL_RETURN_ALT": (15.0, _REAL),
+        "NAV_ACC_RAD": (10.0, _REAL),
+        "NAV_MC_ALT_RAD": (0.8, _REAL),
     }

@@ -9,6 +9,8 @@ from typing import TYPE_CHECKING
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.sim.messages import global_to_local, local_to_global
+from ecfleet.fleet.sim.mission import MISSION_MESSAGES
+from ecfleet.fleet.sim.mission_mode import cmd_mission_start, cmd_set_mission_current
 from ecfleet.fleet.sim.physics import KinematicCommand
 
 if TYPE_CHECKING:
@@ -117,8 +119,7 @@ def _cmd_set_mode(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResult
     if name == "TAKEOFF" and not v.armed:
         return _TEMP, []
     if name == "MISSION":
-        v.status(M.MAV_SEVERITY_CRITICAL, "Switching to Mission is currently not available")
-        return _TEMP, []
+        return v.mission_mode.start(v), []
     if name in _NO_RC_MODES:
         v.status(M.MAV_SEVERITY_CRITICAL, "No manual control input")
         return _TEMP, []
@@ -186,6 +187,8 @@ _COMMANDS: dict[int, Callable[[Vehicle, tuple[float, ...], float], CommandResult
     M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _cmd_capabilities,
     M.MAV_CMD_GET_HOME_POSITION: _cmd_get_home,
     M.MAV_CMD_DO_REPOSITION: _cmd_reposition,
+    M.MAV_CMD_MISSION_START: cmd_mission_start,
+    M.MAV_CMD_DO_SET_MISSION_CURRENT: cmd_set_mission_current,
 }
 
 
@@ -309,22 +312,10 @@ def _on_timesync(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
     return [(M.MAVLink_timesync_message(tc1, msg.ts1), REPLY)]
 
 
-def _on_mission_request_list(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
+def _on_mission(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
     if not _targets(v, msg.target_system, msg.target_component):
         return []
-    count = M.MAVLink_mission_count_message(
-        msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
-    )
-    return [(count, REPLY)]
-
-
-def _on_mission_clear_all(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
-    if not _targets(v, msg.target_system, msg.target_component):
-        return []
-    ack = M.MAVLink_mission_ack_message(
-        msg.get_srcSystem(), msg.get_srcComponent(), M.MAV_MISSION_ACCEPTED, msg.mission_type
-    )
-    return [(ack, REPLY)]
+    return [(m, REPLY) for m in v.mission.handle(msg, now)]
 
 
 def _on_heartbeat(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
@@ -343,8 +334,7 @@ _HANDLERS: dict[str, Callable[[Vehicle, Message, float], list[Outgoing]]] = {
     "PARAM_SET": _on_param_set,
     "PING": _on_ping,
     "TIMESYNC": _on_timesync,
-    "MISSION_REQUEST_LIST": _on_mission_request_list,
-    "MISSION_CLEAR_ALL": _on_mission_clear_all,
+    **dict.fromkeys(MISSION_MESSAGES, _on_mission),
 }
 
 

@@ -12,6 +12,8 @@ from ecfleet.coverage.validation import ParameterError
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.sim.messages import ParamTable, VehicleMessageBuilder, default_params
+from ecfleet.fleet.sim.mission import MissionServer
+from ecfleet.fleet.sim.mission_mode import MissionMode
 from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
 from ecfleet.fleet.sim.protocol import BROADCAST, REPLY, Outgoing, dispatch
 
@@ -34,6 +36,7 @@ DEFAULT_INTERVALS: dict[int, float] = {
     M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 2.0,
     M.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
 }
 
 
@@ -121,6 +124,8 @@ class Vehicle:
         self.rng = rng
         self.unix_offset = unix_offset
         self.build = VehicleMessageBuilder(system_id, home)
+        self.mission = MissionServer()
+        self.mission_mode = MissionMode(self.mission, home)
         self.params = ParamTable(default_params(system_id, limits))
         self.boot = now
         self.t = now  # time of self.state
@@ -168,6 +173,8 @@ class Vehicle:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
         if self.mode == "TAKEOFF":
             return mavlink.MAV_LANDED_STATE_TAKEOFF
+        if self.mode == "MISSION":
+            return self.mission_mode.landed_state()
         if self.mode == "LAND" or (self.mode == "RTL" and self.rtl_phase == "land"):
             return mavlink.MAV_LANDED_STATE_LANDING
         return mavlink.MAV_LANDED_STATE_IN_AIR
@@ -176,6 +183,10 @@ class Vehicle:
     def status(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT for every destination."""
         self._events.append(self.build.statustext(severity, text))
+
+    def emit(self, msg: Message) -> None:
+        """Queue an event message (MISSION_CURRENT, MISSION_ITEM_REACHED) for every destination."""
+        self._events.append(msg)
 
     def _heartbeat(self) -> Message:
         return self.build.heartbeat(self.mode, self.armed, self.failsafe)
@@ -247,6 +258,8 @@ class Vehicle:
         n, e, d = self.target
         if self.mode == "OFFBOARD" and self.offboard is not None:
             return self.offboard
+        if self.mode == "MISSION":
+            return self.mission_mode.command(self)
         if self.mode == "LAND" or (self.mode == "RTL" and self.rtl_phase == "land"):
             return KinematicCommand("land", n, e)
         return KinematicCommand("position", n, e, d)
@@ -340,12 +353,14 @@ class Vehicle:
             self.state = step(self.state, self._command(), PHYSICS_DT, self.limits)
             self.t += PHYSICS_DT
             self._after_step()
+            self.mission_mode.step(self)
             if self.field is not None and self.t >= self.next_sample:
                 out.append(self._sample())
                 self.next_sample = max(
                     self.next_sample + self.sensor_interval, self.t - self.sensor_interval
                 )
         out.extend(self._due_streams(now))
+        out.extend(self.mission.tick(now))
         out.extend(self.drain_events())
         return out
 
@@ -390,6 +405,8 @@ class Vehicle:
             return b.home_position(usec)
         if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return b.extended_sys_state(self.landed_state())
+        if msg_id == M.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return self.mission_mode.current_message(self)
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return b.autopilot_version()
         return None
