@@ -61,7 +61,7 @@ class MissionMode:
         self._speed_set = False
         self._started = False
         self.completed = False
-        self._announced: tuple[int, ...] | None = None
+        self._announced: tuple[int, int, bool, bool, bool] | None = None
 
     # ------------------------------------------------------------------ views
     def state(self, v: Vehicle) -> int:
@@ -121,16 +121,21 @@ class MissionMode:
         return M.MAV_RESULT_ACCEPTED
 
     def step(self, v: Vehicle) -> None:
-        """Advance the mission after a physics step and announce MISSION_CURRENT changes."""
+        """Advance the mission after a physics step and announce MISSION_CURRENT changes.
+
+        Runs after every physics step of every vehicle, so the idle path is a few
+        comparisons: MISSION_CURRENT is built only when one of its inputs changed.
+        """
         s = self.server
+        in_mission = v.mode == "MISSION"
         if s.revision != self._revision:  # a new upload or a clear
             self._revision = s.revision
             self._started = self.completed = False
             self._entered = None
-        if self._speed_set and (v.mode != "MISSION" or self.completed):
+        if self._speed_set and (not in_mission or self.completed):
             self._speed_set = False  # PX4 drops a mission's cruise speed when the mission ends
             v.apply_params()
-        if v.mode != "MISSION":
+        if not in_mission:
             self._entered = None
         elif s.count == 0:
             v.status(M.MAV_SEVERITY_INFO, "Mission cleared, holding")
@@ -141,10 +146,8 @@ class MissionMode:
                 self._enter(v)
             else:
                 self._progress(v)
-        self._announce(v)
-
-    def _announce(self, v: Vehicle) -> None:
-        key = (self.server.current, self.server.count, self.state(v), v.mode == "MISSION")
+        # The inputs of current_message (state() reads count, completed, started and the mode).
+        key = (s.current, s.count, self.completed, self._started, v.mode == "MISSION")
         if key != self._announced:
             self._announced = key
             v.emit(self.current_message(v))
