@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from numpy.typing import ArrayLike
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.validation import check_points
@@ -30,8 +31,18 @@ def coverage_cost(grid: QuadratureGrid, density: ArrayLike, sites: ArrayLike) ->
     """
     mu = check_density(grid, density, "coverage_cost")
     x = check_points(sites, "sites", "coverage_cost")
-    # Each point belongs to its nearest site, so the integrand is min_i |q - x_i|^2 mu(q).
-    return float((grid.weights * mu) @ nearest(grid.points, x)[1])
+    return cost_of_partition(grid, mu, nearest(grid.points, x)[1])
+
+
+def cost_of_partition(
+    grid: QuadratureGrid, density: NDArray[np.float64], d2: NDArray[np.float64]
+) -> float:
+    """H from each grid point's squared distance to its nearest site, ``d2`` (G,) (see :func:`nearest`).
+
+    Each point belongs to its nearest site, so the integrand is min_i |q - x_i|^2 mu(q);
+    ``density`` (G,) is assumed checked. For callers that already hold the partition.
+    """
+    return float((grid.weights * density) @ d2)
 
 
 def field_integral(grid: QuadratureGrid, density: ArrayLike) -> float:

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
 
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.validation import ParameterError, check_int, check_points, check_values
 
 # Largest (points x sites) block of squared distances held at once (32 MiB of float64).
 _BLOCK = 1 << 22
+# From this many sites a k-d tree finds the nearest one faster than distances to every site.
+_TREE_SITES = 64
 
 
 def assign(points: ArrayLike, sites: ArrayLike) -> NDArray[np.intp]:
@@ -48,6 +51,15 @@ def nearest(
     d2 : array of shape (G,)
         ``|points[g] - sites[labels[g]]|^2``.
     """
+    if sites.shape[0] >= _TREE_SITES and points.shape[0] > 0:
+        return _nearest_tree(points, sites)
+    return _nearest_blocks(points, sites)
+
+
+def _nearest_blocks(
+    points: NDArray[np.float64], sites: NDArray[np.float64]
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """:func:`nearest` by squared distances to every site, in bounded blocks of points."""
     g, n = points.shape[0], sites.shape[0]
     labels = np.empty(g, dtype=np.intp)
     d2 = np.empty(g, dtype=np.float64)
@@ -59,6 +71,33 @@ def nearest(
         lab = block.argmin(axis=1)
         labels[lo : lo + chunk] = lab
         d2[lo : lo + chunk] = np.take_along_axis(block, lab[:, None], axis=1)[:, 0]
+    return labels, d2
+
+
+def _squared(points: NDArray[np.float64], sites: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``|points[g] - sites[g]|^2`` row by row, rounded exactly as the brute-force blocks are."""
+    d = (points[:, 0] - sites[:, 0]) ** 2
+    d += (points[:, 1] - sites[:, 1]) ** 2
+    return d
+
+
+def _nearest_tree(
+    points: NDArray[np.float64], sites: NDArray[np.float64]
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """:func:`nearest` through a k-d tree: O(G log N) instead of O(G N) for many sites.
+
+    The tree's two nearest candidates are compared with the brute-force formula, and points
+    where they tie are settled by the blocks, so labels, distances and the tie rule (lowest
+    index) are those of :func:`nearest` on every input.
+    """
+    _, idx = cKDTree(sites).query(points, k=2)
+    first, second = idx[:, 0].astype(np.intp), idx[:, 1].astype(np.intp)
+    d_first, d_second = _squared(points, sites[first]), _squared(points, sites[second])
+    labels = np.where(d_second < d_first, second, first)
+    d2 = np.minimum(d_first, d_second)
+    tied = np.flatnonzero(d_first == d_second)  # maybe more sites at that distance: ask them all
+    if tied.size:
+        labels[tied], d2[tied] = _nearest_blocks(points[tied], sites)
     return labels, d2
 
 

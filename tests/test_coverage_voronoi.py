@@ -98,3 +98,17 @@ def test_cost_matches_brute_force_and_drops_at_the_centroids(rng: np.random.Gene
     h = coverage_cost(GRID, mu, sites)
     assert h == pytest.approx(float(np.sum(GRID.weights * mu * d2)), rel=1e-12)
     assert coverage_cost(GRID, mu, centroids(GRID, mu, sites)) <= h * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("snap", [False, True])
+def test_tree_search_for_many_sites_equals_the_blocks(rng: np.random.Generator, snap: bool) -> None:
+    """Labels, distances and ties (lowest index) agree exactly, bisector points included."""
+    from ecfleet.coverage.voronoi import _nearest_blocks, _nearest_tree
+
+    points = rng.uniform(0.0, 1000.0, (20_000, 2))
+    sites = rng.uniform(0.0, 1000.0, (200, 2))
+    if snap:  # points and sites on lattices: many points equidistant from 2-4 sites
+        points, sites = np.round(points / 5.0) * 5.0, np.round(sites / 50.0) * 50.0
+    tree, blocks = _nearest_tree(points, sites), _nearest_blocks(points, sites)
+    np.testing.assert_array_equal(tree[0], blocks[0])
+    np.testing.assert_array_equal(tree[1], blocks[1])

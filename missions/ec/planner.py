@@ -8,13 +8,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecfleet.coverage.assignment import match_sites
-from ecfleet.coverage.cost import coverage_cost
+from ecfleet.coverage.cost import cost_of_partition
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid, pull_inside
 from ecfleet.coverage.lloyd import best_coverage
 from ecfleet.coverage.sampling import boundary_points
 from ecfleet.coverage.validation import ParameterError, check_int, check_points, check_positive
-from ecfleet.coverage.voronoi import assign, centroids
+from ecfleet.coverage.voronoi import centroids, nearest
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.missions.ec.activation import ACTIVATIONS, make_activation
 from ecfleet.missions.ec.draws import TWO_PI, direction, truncated_normal
@@ -297,7 +297,7 @@ class ECPlanner:
             if self.config.phase2_density == "frozen":
                 self._frozen_density = self.density()
         density = self.density()
-        labels = assign(self.grid.points, x)
+        labels, d2 = nearest(self.grid.points, x)
         c = centroids(self.grid, density, x, labels=labels)
         refused = np.zeros(x.shape[0], dtype=bool)
         complete = reassigned = False
@@ -321,7 +321,7 @@ class ECPlanner:
             max_variance=max_var,
             mean_variance=float(self.grid.integrate(variance) / self.domain.area),
             min_variance=float(variance.min()),
-            estimated_cost=float(coverage_cost(self.grid, density, x)),
+            estimated_cost=cost_of_partition(self.grid, density, d2),
             reassigned=reassigned,
         )
 
@@ -334,8 +334,17 @@ class ECPlanner:
         density) than the local start's Lloyd. Centroids of grid points lie in the convex
         domain; :func:`~ecfleet.coverage.grid.pull_inside` removes round-off outside it.
         """
+        # Converged to Phase II's own stopping rule (no site moves phase2_tolerance): finer
+        # polishing is undone by the vehicles' arrival tolerance and costs Lloyd iterations.
+        tol = self.config.phase2_tolerance / self.domain.diameter
         best = best_coverage(
-            self.grid, density, x.shape[0], rng, starts=self.config.global_starts, initial=x[None]
+            self.grid,
+            density,
+            x.shape[0],
+            rng,
+            starts=self.config.global_starts,
+            tol=tol,
+            initial=x[None],
         )
         return pull_inside(self.domain, best.sites[match_sites(x, best.sites)])
 
