@@ -45,7 +45,9 @@ class Sim:
     def __init__(self, args: list[str], log: Path) -> None:
         self.log = log
         with open(log, "wb") as out:
-            self.proc = subprocess.Popen(CLI + ["sim", *args], stdout=out, stderr=subprocess.STDOUT)
+            # No GCS link: several simulators at once would all send to 14550.
+            argv = CLI + ["sim", "--gcs-port", "0", *args]
+            self.proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT)
         deadline = time.monotonic() + 30
         while "ready" not in log.read_text():
             assert self.proc.poll() is None, log.read_text()

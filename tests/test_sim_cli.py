@@ -35,7 +35,17 @@ def test_sim_serves_heartbeats_and_exits_cleanly_on_sigint() -> None:
     )
     proc = subprocess.Popen(
         _ecfleet(
-            "sim", "--vehicles", "2", "--base-port", str(port), "--seed", "3", "--speedup", "2"
+            "sim",
+            "--vehicles",
+            "2",
+            "--base-port",
+            str(port),
+            "--seed",
+            "3",
+            "--speedup",
+            "2",
+            "--gcs-port",
+            "0",
         ),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -112,6 +122,8 @@ def test_port_in_use_is_a_one_line_error_with_exit_2() -> None:
                 str(free_port()),
                 "--local-base-port",
                 str(busy),
+                "--gcs-port",
+                "0",
             ),
             capture_output=True,
             text=True,

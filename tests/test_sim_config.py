@@ -18,7 +18,7 @@ from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
 from ecfleet.fleet.sim.simulator import FleetSimulator, home_of
 from ecfleet.missions.cli import build_parser
-from ecfleet.missions.cli.sim import sim_config_from_args
+from ecfleet.missions.cli.sim import PX4_GCS_PORT, sim_config_from_args
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
 from ecfleet.missions.run.sim_setup import default_starts, example_sim_config, sim_config
@@ -96,7 +96,8 @@ def test_sim_simulate_and_mission_run_read_every_example_alike(name: str) -> Non
     np.testing.assert_array_equal(cfg.field.amplitudes, [b.amplitude for b in spec.truth.bumps])
     np.testing.assert_array_equal(cfg.field.widths, [b.width for b in spec.truth.bumps])
     assert (cfg.noise_std, cfg.sensor_rate_hz) == (spec.truth.noise_std, spec.truth.sensor_rate_hz)
-    assert cfg.limits.max_speed == spec.sim.max_speed and cfg.gcs_port == spec.sim.gcs_port
+    assert cfg.limits.max_speed == spec.sim.max_speed
+    assert cfg.gcs_port == (spec.sim.gcs_port or PX4_GCS_PORT)  # PX4 SITL's unless the file says
     domain = shapely.Polygon(spec.vertices)
     starts = [(v.start_north, v.start_east) for v in cfg.vehicles]
     assert all(domain.covers(shapely.Point(p)) for p in starts)
@@ -114,13 +115,16 @@ def test_sim_without_config_is_the_shipped_paper_example() -> None:
     points = np.array([[20.0, 20.0], [50.0, 50.0], [80.0, 20.0]])
     np.testing.assert_allclose(cfg.field(points), paper_field()(points / 100.0))
     assert cfg.origin == Geodetic(45.4064, 11.8768, 30.0)
-    assert (cfg.noise_std, cfg.sensor_rate_hz, cfg.gcs_port) == (0.5, 5.0, 0)
+    assert (cfg.noise_std, cfg.sensor_rate_hz, cfg.gcs_port) == (0.5, 5.0, 14550)
 
 
 def test_command_line_overrides(tmp_path: Path) -> None:
     cfg = _sim("--vehicles", "2", "--base-port", "17000", "--host", "localhost", "--gcs-port", "0")
     assert [(v.system_id, v.port) for v in cfg.vehicles] == [(1, 17000), (2, 17001)]
     assert cfg.host == "localhost" and cfg.gcs_port == 0
+    # 14550 is a vehicle's port: no GCS link unless asked for (another port).
+    assert _sim("--vehicles", "3", "--base-port", "14549").gcs_port == 0
+    assert _sim("--vehicles", "3", "--base-port", "14549", "--gcs-port", "15000").gcs_port == 15000
     local = _sim("--vehicles", "3", "--local-base-port", "18000")
     assert [v.local_port for v in local.vehicles] == [18000, 18001, 18002]
     for bad in ("65534", "80"):  # three ports past 65535, or below 1024

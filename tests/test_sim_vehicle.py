@@ -10,8 +10,8 @@ import pytest
 from ecfleet.coverage.fields import paper_field
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
-from ecfleet.fleet.mavlink.frames import Geodetic
-from ecfleet.fleet.sim.messages import ParamTable, global_to_local, local_to_global
+from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
+from ecfleet.fleet.sim.messages import ParamTable
 from ecfleet.fleet.sim.physics import Limits
 from ecfleet.fleet.sim.vehicle import PHYSICS_DT, Vehicle
 
@@ -144,9 +144,9 @@ def test_offboard_loss_fails_safe_to_hold_after_com_of_loss_t() -> None:
 
 def test_setpoint_in_unsupported_frame_is_dropped_with_statustext() -> None:
     b = Bench()
-    b.setpoint(1.0, 1.0, -2.0, frame=mavlink.MAV_FRAME_LOCAL_OFFSET_NED)
+    b.setpoint(1.0, 1.0, -2.0, frame=mavlink.MAV_FRAME_BODY_FRD)
     assert b.v.offboard is None
-    assert any("frame 7 unsupported" in t for t in b.texts())
+    assert any("frame 12 unsupported" in t for t in b.texts())
     assert b.command(176, 129, 6, 0).result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 
 
@@ -250,7 +250,7 @@ def test_message_interval_and_request_message() -> None:
     ):
         assert b.command(512, msg_id).result == mavlink.MAV_RESULT_ACCEPTED
         assert b.out[-1].get_type() == name
-    assert b.command(512, 9999).result == mavlink.MAV_RESULT_UNSUPPORTED
+    assert b.command(512, 9999).result == mavlink.MAV_RESULT_DENIED
     assert (
         b.command(520, 1).result == mavlink.MAV_RESULT_ACCEPTED
         and b.out[-1].get_type() == "AUTOPILOT_VERSION"
@@ -376,7 +376,9 @@ def test_reposition_holds_at_the_geodetic_target() -> None:
         == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     )
     b.fly_to_hold()
-    lat, lon, _ = local_to_global(HOME, 12.0, -7.0, 0.0)
+    frame = MissionFrame(HOME)
+    point = frame.to_geodetic(12.0, -7.0, 0.0)
+    lat, lon = point.latitude, point.longitude
     assert (
         b.command(192, -1, 1, 0, NAN, lat, lon, HOME.altitude + 6.0).result
         == mavlink.MAV_RESULT_ACCEPTED
@@ -387,8 +389,6 @@ def test_reposition_holds_at_the_geodetic_target() -> None:
     assert b.v.mode == "HOLD" and (s.north, s.east, s.down) == pytest.approx(
         (12.0, -7.0, -6.0), abs=0.5
     )
-    back = global_to_local(HOME, *local_to_global(HOME, 30.0, 40.0, -5.0))
-    assert back == pytest.approx((30.0, 40.0, -5.0), abs=1e-6)
     msg = mavlink.MAVLink_command_int_message(
         1,
         1,

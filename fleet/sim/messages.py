@@ -7,21 +7,17 @@ import struct
 
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.codec import Message, mavlink
-from ecfleet.fleet.mavlink.frames import Geodetic
+from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
 from ecfleet.fleet.sim.physics import KinematicState, Limits
 
 __all__ = [
     "ParamTable",
+    "ProtocolVersionMessage",
     "VehicleMessageBuilder",
     "default_params",
-    "global_to_local",
-    "local_to_global",
+    "ftp_nak",
 ]
 
-
-# WGS84 ellipsoid, for the local tangent-plane conversion around each vehicle's home.
-_WGS84_A = 6378137.0
-_WGS84_E2 = 6.69437999014e-3
 
 _SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -42,38 +38,81 @@ _CAPABILITIES = (
 _FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF  # "1.15.0 release", PX4 layout
 _AUTO_MODES = {"READY", "TAKEOFF", "HOLD", "MISSION", "RTL", "LAND"}
 
+# Accuracies GPS_RAW_INT claims: PX4 SITL's simulated receiver (eph 0.9 m, epv 1.78 m, speed
+# 0.4 m/s, course 0.1 rad); the reported fix is the true position, well inside them.
+_GPS_H_ACC_MM = 900
+_GPS_V_ACC_MM = 1780
+_GPS_VEL_ACC_MM_S = 400
+_GPS_HDG_ACC_DEGE5 = round(math.degrees(0.1) * 1e5)
+_HOVER_THROTTLE = 50  # % (PX4 MPC_THR_HOVER 0.5), VFR_HUD throttle while flying
+_NO_RANGE_FINDER = -1.0  # ALTITUDE.bottom_clearance: negative = no measurement
 
-def _radii(home: Geodetic) -> tuple[float, float]:
-    """Metres per radian of latitude and of longitude at home (WGS84 M + h, (N + h) cos phi)."""
-    phi = math.radians(home.latitude)
-    s2 = math.sin(phi) ** 2
-    prime = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s2)  # prime-vertical radius N
-    meridian = prime * (1.0 - _WGS84_E2) / (1.0 - _WGS84_E2 * s2)  # meridian radius M
-    return meridian + home.altitude, (prime + home.altitude) * math.cos(phi)
+# MAVFTP (FILE_TRANSFER_PROTOCOL payload): header layout, NAK opcode and error codes.
+_FTP_HEADER = struct.Struct(
+    "<HBBBBBBI"
+)  # seq, session, opcode, size, req_opcode, burst, pad, offset
+_FTP_NAK = 129
+_FTP_ERR_FAIL = 1
+_FTP_ERR_FILE_NOT_FOUND = 10
+_FTP_READ_OPS = {3, 4, 14, 15}  # ListDirectory, OpenFileRO, CalcFileCRC32, BurstReadFile
 
 
-def local_to_global(
-    home: Geodetic, north: float, east: float, down: float
-) -> tuple[float, float, float]:
-    """``(lat_deg, lon_deg, alt_m)`` of a point of the vehicle's local NED frame (metres from home).
+def ftp_nak(request: Message) -> Message:
+    """The NAK a vehicle without a file system answers a MAVFTP request with.
 
-    The flat-earth map a PX4 vehicle uses around its home (reference 1.4); accurate to
-    millimetres over the few hundred metres a mission spans.
+    Reads (list, open, CRC, burst read) fail with FileNotFound, everything else with Fail,
+    so clients such as MAVProxy's parameter download fall back at once instead of timing out.
     """
-    r_lat, r_lon = _radii(home)
-    lat = home.latitude + math.degrees(north / r_lat)
-    lon = home.longitude + math.degrees(east / r_lon)
-    return lat, lon, home.altitude - down
+    payload = bytes(request.payload)
+    seq, session, opcode = _FTP_HEADER.unpack_from(payload.ljust(_FTP_HEADER.size, b"\0"))[:3]
+    error = _FTP_ERR_FILE_NOT_FOUND if opcode in _FTP_READ_OPS else _FTP_ERR_FAIL
+    header = _FTP_HEADER.pack((seq + 1) & 0xFFFF, session, _FTP_NAK, 1, opcode, 0, 0, 0)
+    data = (header + bytes([error])).ljust(251, b"\0")
+    return mavlink.MAVLink_file_transfer_protocol_message(
+        0, request.get_srcSystem(), request.get_srcComponent(), list(data)
+    )
 
 
-def global_to_local(
-    home: Geodetic, latitude: float, longitude: float, altitude: float
-) -> tuple[float, float, float]:
-    """Inverse of :func:`local_to_global`: local ``(north, east, down)`` metres of a geodetic point."""
-    r_lat, r_lon = _radii(home)
-    north = math.radians(latitude - home.latitude) * r_lat
-    east = math.radians(longitude - home.longitude) * r_lon
-    return north, east, home.altitude - altitude
+class ProtocolVersionMessage(mavlink.MAVLink_message):
+    """PROTOCOL_VERSION (id 300), which pymavlink's common dialect does not generate.
+
+    Fields as in MAVLink's ``minimal.xml``: ``version``, ``min_version`` and ``max_version``
+    (version * 100), and the first 8 bytes of the spec and library git hashes (0: unknown).
+    """
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    fieldnames = [
+        "version",
+        "min_version",
+        "max_version",
+        "spec_version_hash",
+        "library_version_hash",
+    ]
+    ordered_fieldnames = fieldnames
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8s8s")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, version: int = 200, min_version: int = 100, max_version: int = 200) -> None:
+        super().__init__(self.id, self.msgname)
+        self._fieldnames = self.fieldnames
+        self._instance_field = None
+        self._instance_offset = -1
+        self.version, self.min_version, self.max_version = version, min_version, max_version
+        self.spec_version_hash = self.library_version_hash = bytes(8)
+
+    def pack(self, mav: object, force_mavlink1: bool = False) -> bytes:
+        """The MAVLink 2 frame (``mav`` supplies the ids and sequence)."""
+        body = self.unpacker.pack(
+            self.version,
+            self.min_version,
+            self.max_version,
+            self.spec_version_hash,
+            self.library_version_hash,
+        )
+        return bytes(self._pack(mav, self.crc_extra, body, force_mavlink1=force_mavlink1))
 
 
 def _e7(deg: float) -> int:
@@ -81,19 +120,51 @@ def _e7(deg: float) -> int:
 
 
 class VehicleMessageBuilder:
-    """Builds the vehicle's outgoing messages from plain values (no state of its own).
+    """Builds the vehicle's outgoing messages from plain values and the vehicle's home.
+
+    Geodetic positions go through :class:`~ecfleet.fleet.mavlink.frames.MissionFrame` at the
+    local origin, the one conversion between NED metres and WGS84 of the whole fleet.
 
     Parameters
     ----------
     system_id : int
         The vehicle's MAVLink system id (used in AUTOPILOT_VERSION's uid).
     home : Geodetic
-        Home position, also the local NED origin.
+        Home position at boot on the ground, and the local NED origin for the whole boot.
+
+    Attributes
+    ----------
+    frame : MissionFrame
+        The local NED frame (origin ``home``).
+    home_local : tuple of float
+        Current home in the local frame, ``(north, east, down)`` m; DO_SET_HOME moves it.
     """
 
     def __init__(self, system_id: int, home: Geodetic) -> None:
         self.system_id = system_id
         self.home = home
+        self.frame = MissionFrame(home)
+        self.home_local = (0.0, 0.0, 0.0)
+        self._last: tuple[tuple[float, float, float], Geodetic] | None = None
+
+    def to_geodetic(self, north: float, east: float, down: float) -> Geodetic:
+        """Geodetic position of a local NED point (metres from the origin).
+
+        The last answer is kept: the messages due in one tick, and every message of a parked
+        vehicle, convert the same point.
+        """
+        point = (north, east, down)
+        if self._last is None or self._last[0] != point:
+            self._last = (point, self.frame.to_geodetic(north, east, down))
+        return self._last[1]
+
+    def to_local(self, g: Geodetic) -> tuple[float, float, float]:
+        """Local NED ``(north, east, down)`` metres of a geodetic position."""
+        return self.frame.from_geodetic(g)
+
+    def home_altitude(self) -> float:
+        """Altitude of the current home, m AMSL (the reference of relative altitudes)."""
+        return self.home.altitude - self.home_local[2]
 
     @staticmethod
     def heartbeat(mode: str, armed: bool, failsafe: bool) -> Message:
@@ -146,14 +217,14 @@ class VehicleMessageBuilder:
 
     def global_position(self, time_boot_ms: int, s: KinematicState) -> Message:
         """GLOBAL_POSITION_INT (lat/lon 1e-7 deg, altitudes mm, velocities cm/s)."""
-        lat, lon, alt = local_to_global(self.home, s.north, s.east, s.down)
+        g = self.to_geodetic(s.north, s.east, s.down)
         heading = round(math.degrees(s.yaw) % 360.0 * 100) % 36000
         return mavlink.MAVLink_global_position_int_message(
             time_boot_ms,
-            _e7(lat),
-            _e7(lon),
-            round(alt * 1000),
-            round(-s.down * 1000),
+            _e7(g.latitude),
+            _e7(g.longitude),
+            round(g.altitude * 1000),
+            round((g.altitude - self.home_altitude()) * 1000),
             round(s.v_north * 100),
             round(s.v_east * 100),
             round(s.v_down * 100),
@@ -167,33 +238,80 @@ class VehicleMessageBuilder:
         return mavlink.MAVLink_attitude_message(time_boot_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
 
     def gps_raw(self, time_usec: int, s: KinematicState) -> Message:
-        """GPS_RAW_INT: 3-D fix, 12 satellites, at the true position."""
-        lat, lon, alt = local_to_global(self.home, s.north, s.east, s.down)
+        """GPS_RAW_INT: 3-D fix, 12 satellites, at the true position, with PX4 SITL's accuracies.
+
+        The simulated world's geoid is the WGS84 ellipsoid (as in PX4 SITL), so
+        ``alt_ellipsoid`` equals ``alt``; ``yaw`` is 0 (no dual-antenna heading).
+        """
+        g = self.to_geodetic(s.north, s.east, s.down)
         vel = round(math.hypot(s.v_north, s.v_east) * 100)
         cog = round(math.degrees(math.atan2(s.v_east, s.v_north)) % 360.0 * 100) % 36000
+        alt_mm = round(g.altitude * 1000)
         return mavlink.MAVLink_gps_raw_int_message(
             time_usec,
             mavlink.GPS_FIX_TYPE_3D_FIX,
-            _e7(lat),
-            _e7(lon),
-            round(alt * 1000),
+            _e7(g.latitude),
+            _e7(g.longitude),
+            alt_mm,
             80,
             120,
             vel,
             cog,
             12,
+            alt_mm,
+            _GPS_H_ACC_MM,
+            _GPS_V_ACC_MM,
+            _GPS_VEL_ACC_MM_S,
+            _GPS_HDG_ACC_DEGE5,
+            0,
         )
 
+    def altitude(self, time_usec: int, s: KinematicState) -> Message:
+        """ALTITUDE (m): AMSL (also the monotonic one), local, above home, above the flat ground.
+
+        The ground is the local frame's plane ``down = 0``, so the height above terrain is
+        ``-down``; there is no range finder (``bottom_clearance`` -1).
+        """
+        amsl = self.to_geodetic(s.north, s.east, s.down).altitude
+        return mavlink.MAVLink_altitude_message(
+            time_usec,
+            amsl,
+            amsl,
+            -s.down,
+            amsl - self.home_altitude(),
+            -s.down,
+            _NO_RANGE_FINDER,
+        )
+
+    def vfr_hud(self, s: KinematicState, flying: bool) -> Message:
+        """VFR_HUD: no wind (airspeed = ground speed), heading deg, hover throttle while flying."""
+        speed = math.hypot(s.v_north, s.v_east)
+        heading = round(math.degrees(s.yaw)) % 360
+        return mavlink.MAVLink_vfr_hud_message(
+            speed,
+            speed,
+            heading,
+            _HOVER_THROTTLE if flying else 0,
+            self.home.altitude - s.down,
+            -s.v_down,
+        )
+
+    @staticmethod
+    def protocol_version() -> Message:
+        """PROTOCOL_VERSION: MAVLink 2 (200), accepts 1 to 2."""
+        return ProtocolVersionMessage()
+
     def home_position(self, time_usec: int) -> Message:
-        """HOME_POSITION: home geodetic, local x,y,z = 0 (home is the local origin)."""
-        h = self.home
+        """HOME_POSITION: the current home, geodetic and in the local frame."""
+        n, e, d = self.home_local
+        h = self.to_geodetic(n, e, d)
         return mavlink.MAVLink_home_position_message(
             _e7(h.latitude),
             _e7(h.longitude),
             round(h.altitude * 1000),
-            0.0,
-            0.0,
-            0.0,
+            n,
+            e,
+            d,
             [1.0, 0.0, 0.0, 0.0],
             0.0,
             0.0,

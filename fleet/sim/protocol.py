@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
+from ecfleet.coverage.validation import ParameterError
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.codec import Message, mavlink
-from ecfleet.fleet.sim.messages import global_to_local, local_to_global
+from ecfleet.fleet.mavlink.frames import Geodetic
+from ecfleet.fleet.sim.messages import ProtocolVersionMessage, ftp_nak
 from ecfleet.fleet.sim.mission import MISSION_MESSAGES
 from ecfleet.fleet.sim.mission_mode import cmd_mission_start, cmd_set_mission_current
 from ecfleet.fleet.sim.physics import KinematicCommand
@@ -30,6 +33,7 @@ _ACCEPTED = M.MAV_RESULT_ACCEPTED
 _TEMP = M.MAV_RESULT_TEMPORARILY_REJECTED
 _DENIED = M.MAV_RESULT_DENIED
 _UNSUPPORTED = M.MAV_RESULT_UNSUPPORTED
+_CANCELLED = 6  # MAV_RESULT_CANCELLED (MAVLink; pymavlink 2.4.50 omits it, MAVSDK decodes it)
 
 # type_mask ignore bits of SET_POSITION_TARGET_LOCAL_NED
 _IGNORE_POS = (1, 2, 4)
@@ -141,9 +145,10 @@ def _cmd_message_interval(v: Vehicle, p: tuple[float, ...], now: float) -> Comma
 
 
 def _send_once(v: Vehicle, msg_id: int) -> CommandResult:
+    """The message once, ACCEPTED; DENIED for a message this vehicle never sends (PX4)."""
     msg = v.message(msg_id)
     if msg is None:
-        return _UNSUPPORTED, []
+        return _DENIED, []
     return _ACCEPTED, [(msg, REPLY)]
 
 
@@ -159,21 +164,102 @@ def _cmd_get_home(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResult
     return _send_once(v, M.MAVLINK_MSG_ID_HOME_POSITION)
 
 
+def _local_point(
+    v: Vehicle, lat: float, lon: float, alt: float
+) -> tuple[float, float, float] | None:
+    """Local NED of degrees / m AMSL, NaN keeping the vehicle's own; None if not a position."""
+    s = v.state
+    here = v.build.to_geodetic(s.north, s.east, s.down)
+    try:
+        g = Geodetic(
+            lat if math.isfinite(lat) else here.latitude,
+            lon if math.isfinite(lon) else here.longitude,
+            alt if math.isfinite(alt) else here.altitude,
+        )
+    except ParameterError:
+        return None
+    return v.build.to_local(g)
+
+
 def _cmd_reposition(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResult:
     """DO_REPOSITION (MAVSDK goto_location): hold at p5/p6 degrees, p7 m AMSL; NaN keeps the axis."""
     if not v.armed or v.state.on_ground:
         return _TEMP, []
-    s = v.state
-    lat, lon, alt = local_to_global(v.build.home, s.north, s.east, s.down)
-    n, e, d = global_to_local(
-        v.build.home,
-        p[4] if math.isfinite(p[4]) else lat,
-        p[5] if math.isfinite(p[5]) else lon,
-        p[6] if math.isfinite(p[6]) else alt,
-    )
+    point = _local_point(v, p[4], p[5], p[6])
+    if point is None:
+        return _DENIED, []
+    n, e, d = point
     v.enter_mode("HOLD")
     v.target = (n, e, min(d, -0.5))  # never a target below half a metre above home
     return _ACCEPTED, []
+
+
+# DO_CHANGE_SPEED param1 -> the limit it sets, and the MPC_* parameter that caps it.
+_SPEED_TYPES = {
+    0: ("max_speed", "MPC_XY_VEL_MAX"),  # airspeed: no wind, so ground speed
+    1: ("max_speed", "MPC_XY_VEL_MAX"),
+    2: ("max_climb", "MPC_Z_VEL_MAX_UP"),
+    3: ("max_descent", "MPC_Z_VEL_MAX_DN"),
+}
+
+
+def _cmd_change_speed(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResult:
+    """DO_CHANGE_SPEED: p1 0/1 horizontal, 2 climb, 3 descent; p2 m/s (-1 keep, -2 default).
+
+    The speed caps every mode (offboard, hold, goto, return) up to its MPC_* parameter.
+    """
+    kind = _SPEED_TYPES.get(_i(p[0], -1))
+    speed = p[1]
+    if kind is None or not math.isfinite(speed) or (speed <= 0 and speed not in (-1.0, -2.0)):
+        return _DENIED, []
+    if speed == -1.0:
+        return _ACCEPTED, []
+    field, param = kind
+    ceiling = max(0.1, v.params[param])
+    v.limits = replace(v.limits, **{field: ceiling if speed == -2.0 else min(speed, ceiling)})
+    return _ACCEPTED, []
+
+
+def _cmd_set_home(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResult:
+    """DO_SET_HOME: p1 = 1 the current position, else p5/p6 degrees and p7 m AMSL.
+
+    Moves HOME_POSITION, the return point and the reference of relative altitudes; the
+    local NED origin (GPS_GLOBAL_ORIGIN) stays, as on PX4.
+    """
+    s = v.state
+    point: tuple[float, float, float] | None
+    if _i(p[0]) == 1:
+        point = (s.north, s.east, s.down)
+    elif all(math.isfinite(x) for x in p[4:7]):
+        point = _local_point(v, p[4], p[5], p[6])
+    else:
+        point = None
+    if point is None:
+        return _DENIED, []
+    v.build.home_local = point
+    home = v.message(M.MAVLINK_MSG_ID_HOME_POSITION)
+    return _ACCEPTED, [(home, BROADCAST)]
+
+
+def _cmd_land_start(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResult:
+    """DO_LAND_START without a mission landing sequence: CANCELLED, as PX4's navigator answers."""
+    v.status(M.MAV_SEVERITY_WARNING, "Planned mission landing not available")
+    return _CANCELLED, []
+
+
+def _cmd_reboot(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResult:
+    """PREFLIGHT_REBOOT_SHUTDOWN p1 = 1: reboot after the ACK, only while disarmed (PX4)."""
+    if v.armed:
+        v.status(M.MAV_SEVERITY_CRITICAL, "Reboot denied: vehicle armed")
+        return _DENIED, []
+    if _i(p[0]) != 1:
+        return _UNSUPPORTED, []  # nothing for the autopilot (0), or no shutdown / bootloader
+    v.reboot_requested = True
+    return _ACCEPTED, []
+
+
+def _cmd_protocol_version(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResult:
+    return _send_once(v, ProtocolVersionMessage.id)
 
 
 _COMMANDS: dict[int, Callable[[Vehicle, tuple[float, ...], float], CommandResult]] = {
@@ -187,6 +273,11 @@ _COMMANDS: dict[int, Callable[[Vehicle, tuple[float, ...], float], CommandResult
     M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _cmd_capabilities,
     M.MAV_CMD_GET_HOME_POSITION: _cmd_get_home,
     M.MAV_CMD_DO_REPOSITION: _cmd_reposition,
+    M.MAV_CMD_DO_CHANGE_SPEED: _cmd_change_speed,
+    M.MAV_CMD_DO_SET_HOME: _cmd_set_home,
+    M.MAV_CMD_DO_LAND_START: _cmd_land_start,
+    M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: _cmd_reboot,
+    M.MAV_CMD_REQUEST_PROTOCOL_VERSION: _cmd_protocol_version,
     M.MAV_CMD_MISSION_START: cmd_mission_start,
     M.MAV_CMD_DO_SET_MISSION_CURRENT: cmd_set_mission_current,
 }
@@ -210,43 +301,54 @@ def _on_command_long(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
     return _command(v, msg, msg.command, tuple(float(x) for x in params), now)
 
 
-_RELATIVE_FRAMES = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+_RELATIVE_FRAMES = (
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    M.MAV_FRAME_GLOBAL_TERRAIN_ALT,  # the terrain is flat, at home altitude
+    M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+)
+_ABSOLUTE_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
+_POSITION_COMMANDS = (M.MAV_CMD_DO_REPOSITION, M.MAV_CMD_DO_SET_HOME)
 
 
 def _on_command_int(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
     x, y, z = float(msg.x), float(msg.y), float(msg.z)
-    if msg.command == M.MAV_CMD_DO_REPOSITION:
+    if msg.command in _POSITION_COMMANDS:
         # Global frames carry degrees * 1e7 in x/y; make z AMSL like COMMAND_LONG's param7.
         x, y = x * 1e-7, y * 1e-7
         if msg.frame in _RELATIVE_FRAMES:
-            z += v.build.home.altitude
+            z += v.build.home_altitude()
     params = (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4), x, y, z)
     return _command(v, msg, msg.command, params, now)
 
 
 # --------------------------------------------------------------------------- setpoints
-def setpoint_command(v: Vehicle, msg: Message) -> KinematicCommand | None:
-    """Turn a SET_POSITION_TARGET_LOCAL_NED into a kinematic command, or None if it sets nothing.
+_OFFSET_FRAMES = (M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED)
+_BODY_FRAMES = (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED)
+_LOCAL_FRAMES = (M.MAV_FRAME_LOCAL_NED, *_OFFSET_FRAMES)
+Axes = list[float | None]
 
-    Position axes that are ignored (or NaN) while others are set keep the current
-    position; ignored velocity axes are zero. Position wins over velocity.
-    """
-    mask, s = msg.type_mask, v.state
-    yaw = msg.yaw if not mask & _IGNORE_YAW and math.isfinite(msg.yaw) else math.nan
-    pos = [
+
+def _axes(values: tuple[float, float, float], bits: tuple[int, ...], mask: int) -> Axes:
+    """The three values with ignored (type_mask) or non-finite ones as None."""
+    return [
         x if not mask & bit and math.isfinite(x) else None
-        for x, bit in zip((msg.x, msg.y, msg.z), _IGNORE_POS, strict=True)
+        for x, bit in zip(values, bits, strict=True)
     ]
-    vel = [
-        x if not mask & bit and math.isfinite(x) else None
-        for x, bit in zip((msg.vx, msg.vy, msg.vz), _IGNORE_VEL, strict=True)
-    ]
-    if msg.coordinate_frame == M.MAV_FRAME_BODY_NED:
-        pos = [None, None, None]
-        if any(x is not None for x in vel):
-            fwd, right = vel[0] or 0.0, vel[1] or 0.0
-            c, sn = math.cos(s.yaw), math.sin(s.yaw)
-            vel = [c * fwd - sn * right, sn * fwd + c * right, vel[2]]
+
+
+def _from_body(axes: Axes, yaw: float) -> Axes:
+    """Forward / right / down at heading ``yaw`` (rad) to north / east / down."""
+    if axes[0] is None and axes[1] is None:
+        return axes
+    fwd, right = axes[0] or 0.0, axes[1] or 0.0
+    c, sn = math.cos(yaw), math.sin(yaw)
+    return [c * fwd - sn * right, sn * fwd + c * right, axes[2]]
+
+
+def _kinematic(v: Vehicle, pos: Axes, vel: Axes, yaw: float) -> KinematicCommand | None:
+    """Position (unset axes keep the current position) wins over velocity (unset axes 0)."""
+    s = v.state
     if any(x is not None for x in pos):
         current = (s.north, s.east, s.down)
         n, e, d = (x if x is not None else c for x, c in zip(pos, current, strict=True))
@@ -257,18 +359,97 @@ def setpoint_command(v: Vehicle, msg: Message) -> KinematicCommand | None:
     return None
 
 
+def _yaw(msg: Message) -> float:
+    """The absolute heading target of a setpoint, rad (NaN: keep the heading)."""
+    return msg.yaw if not msg.type_mask & _IGNORE_YAW and math.isfinite(msg.yaw) else math.nan
+
+
+def setpoint_command(v: Vehicle, msg: Message) -> KinematicCommand | None:
+    """Turn a SET_POSITION_TARGET_LOCAL_NED into a kinematic command, or None if it sets nothing.
+
+    LOCAL_NED positions are absolute; LOCAL_OFFSET_NED, BODY_NED and BODY_OFFSET_NED
+    positions are offsets from the current position (MAVProxy's ``position`` sends
+    BODY_NED), in north / east / down for the first and forward / right / down at the
+    current heading for the body frames, whose velocities are forward / right / down too.
+    Ignored (or NaN) position axes keep the current position; ignored velocity axes are
+    zero. Position wins over velocity; yaw is absolute in every frame.
+    """
+    mask, s, frame = msg.type_mask, v.state, msg.coordinate_frame
+    pos = _axes((msg.x, msg.y, msg.z), _IGNORE_POS, mask)
+    vel = _axes((msg.vx, msg.vy, msg.vz), _IGNORE_VEL, mask)
+    if frame in _BODY_FRAMES:
+        pos, vel = _from_body(pos, s.yaw), _from_body(vel, s.yaw)
+    if frame in _OFFSET_FRAMES and any(x is not None for x in pos):
+        here = (s.north, s.east, s.down)
+        pos = [h + (x or 0.0) for h, x in zip(here, pos, strict=True)]
+    return _kinematic(v, pos, vel, _yaw(msg))
+
+
+def _offset_key(msg: Message) -> tuple[float, ...]:
+    fields = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.yaw)
+    return (msg.coordinate_frame, msg.type_mask, *fields)
+
+
 def _on_setpoint(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
     if not _targets(v, msg.target_system, msg.target_component):
         return []
-    if msg.coordinate_frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED):
-        v.status(M.MAV_SEVERITY_CRITICAL, f"coordinate frame {msg.coordinate_frame} unsupported")
+    frame = msg.coordinate_frame
+    if frame not in _LOCAL_FRAMES:
+        v.status(M.MAV_SEVERITY_CRITICAL, f"coordinate frame {frame} unsupported")
         return []
-    command = setpoint_command(v, msg)
-    if command is None:
-        return []
-    v.offboard = command
-    v.last_setpoint = now
+    # A stream repeating one offset setpoint keeps the target it first resolved to, so the
+    # vehicle goes the offset once instead of chasing a target that moves with it.
+    key = _offset_key(msg) if frame in _OFFSET_FRAMES else None
+    held = v.offset_setpoint
+    if key is not None and held is not None and held[0] == key and v.has_offboard_signal(now):
+        command: KinematicCommand | None = held[1]
+    else:
+        command = setpoint_command(v, msg)
+        if key is not None and command is not None and command.kind == "position":
+            v.offset_setpoint = (key, command)
+    return _use_setpoint(v, command, now)
+
+
+def _use_setpoint(v: Vehicle, command: KinematicCommand | None, now: float) -> list[Outgoing]:
+    """Record a valid setpoint: the offboard target and the proof of life (any mode)."""
+    if command is not None:
+        v.offboard = command
+        v.last_setpoint = now
     return []
+
+
+def global_setpoint_command(v: Vehicle, msg: Message) -> KinematicCommand | None:
+    """Turn a SET_POSITION_TARGET_GLOBAL_INT into a kinematic command (None: sets nothing).
+
+    ``lat_int`` / ``lon_int`` are degrees * 1e7, ``alt`` metres AMSL (GLOBAL, GLOBAL_INT) or
+    above home (the relative and terrain frames: the terrain is flat at home altitude);
+    velocities are north / east / down m/s. Type mask as for the local setpoint.
+    """
+    mask = msg.type_mask
+    lat, lon, alt = _axes((msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt), _IGNORE_POS, mask)
+    vel = _axes((msg.vx, msg.vy, msg.vz), _IGNORE_VEL, mask)
+    pos: Axes = [None, None, None]
+    if lat is not None or lon is not None or alt is not None:
+        if alt is not None and msg.coordinate_frame in _RELATIVE_FRAMES:
+            alt += v.build.home_altitude()
+        nan = math.nan
+        point = _local_point(
+            v, nan if lat is None else lat, nan if lon is None else lon, nan if alt is None else alt
+        )
+        if point is None:
+            return None
+        pos = list(point)
+    return _kinematic(v, pos, vel, _yaw(msg))
+
+
+def _on_setpoint_global(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
+    if not _targets(v, msg.target_system, msg.target_component):
+        return []
+    frame = msg.coordinate_frame
+    if frame not in _ABSOLUTE_FRAMES + _RELATIVE_FRAMES:
+        v.status(M.MAV_SEVERITY_CRITICAL, f"coordinate frame {frame} unsupported")
+        return []
+    return _use_setpoint(v, global_setpoint_command(v, msg), now)
 
 
 # --------------------------------------------------------------------------- parameters, misc
@@ -318,6 +499,13 @@ def _on_mission(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
     return [(m, REPLY) for m in v.mission.handle(msg, now)]
 
 
+def _on_ftp(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
+    """MAVFTP: no file system here, so every request is refused at once with a NAK."""
+    if not _targets(v, msg.target_system, msg.target_component):
+        return []
+    return [(ftp_nak(msg), REPLY)]
+
+
 def _on_heartbeat(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
     if msg.type == M.MAV_TYPE_GCS:
         v.gcs_heartbeat(now)
@@ -329,6 +517,8 @@ _HANDLERS: dict[str, Callable[[Vehicle, Message, float], list[Outgoing]]] = {
     "COMMAND_LONG": _on_command_long,
     "COMMAND_INT": _on_command_int,
     "SET_POSITION_TARGET_LOCAL_NED": _on_setpoint,
+    "SET_POSITION_TARGET_GLOBAL_INT": _on_setpoint_global,
+    "FILE_TRANSFER_PROTOCOL": _on_ftp,
     "PARAM_REQUEST_LIST": _on_param_list,
     "PARAM_REQUEST_READ": _on_param_read,
     "PARAM_SET": _on_param_set,

@@ -17,7 +17,14 @@ from ecfleet.fleet.mavlink.clock import Clock, ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message
 from ecfleet.fleet.mavlink.errors import HostUnavailable
 from ecfleet.fleet.mavlink.frames import Geodetic
-from ecfleet.fleet.mavlink.transport import Address, DatagramLink, LinkFactory, UdpLink
+from ecfleet.fleet.mavlink.signing import LinkSigning, MessageSigning, SigningStats
+from ecfleet.fleet.mavlink.transport import (
+    Address,
+    DatagramLink,
+    FaultyLink,
+    LinkFactory,
+    UdpLink,
+)
 from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
 from ecfleet.fleet.sim.vehicle import REPLY, Vehicle, VehicleTruth
 
@@ -49,14 +56,20 @@ class _Unit:
     peers: dict[tuple[int, Address], float] = field(default_factory=dict)  # -> last heard (sim s)
     parsers: dict[tuple[int, Address], MavlinkCodec] = field(default_factory=dict)
     encoders: dict[tuple[int, Address], MavlinkCodec] = field(default_factory=dict)
+    signing: list[LinkSigning] | None = None  # per link index, on a signed simulator
     dead: bool = False  # killed: no physics, no traffic
     silent: bool = False  # keeps flying, sends and hears nothing
 
     def _encoder(self, key: tuple[int, Address]) -> MavlinkCodec:
         codec = self.encoders.get(key)
         if codec is None:
-            codec = self.encoders[key] = MavlinkCodec(self.vehicle.system_id, COMPONENT_ID)
+            codec = self.encoders[key] = self.codec(key[0])
         return codec
+
+    def codec(self, index: int) -> MavlinkCodec:
+        """A new codec for a peer of link ``index`` (signing with that link's id when keyed)."""
+        signing = self.signing[index] if self.signing is not None else None
+        return MavlinkCodec(self.vehicle.system_id, COMPONENT_ID, signing)
 
     def send(self, msg: Message, key: tuple[int, Address]) -> None:
         self.links[key[0]].send(self._encoder(key).encode(msg), key[1])
@@ -123,6 +136,11 @@ class FleetSimulator:
             tick_interval if tick_interval is not None else min(0.1, max(0.02, 0.02 * speedup))
         )
         self._bind_link: LinkFactory | None = bind
+        # Signing timestamps are UTC wall-clock time, whatever the clock's speed-up.
+        self._signing = (
+            MessageSigning(config.signing_key, time.time) if config.signing_key else None
+        )
+        self._fault_rng: np.random.Generator | None = None
         self._units: dict[int, _Unit] = {}
         self._tg: asyncio.TaskGroup | None = None
         self._tasks: list[asyncio.Task[None]] = []
@@ -168,9 +186,13 @@ class FleetSimulator:
 
     async def _open(self, bind: LinkFactory, host: str, port: int) -> DatagramLink:
         try:
-            return await bind(host, port)
+            link = await bind(host, port)
         except HostUnavailable as exc:
             raise HostUnavailable(exc.host, exc.problem, "vehicles.host") from None
+        if self._fault_rng is None:
+            return link
+        faults = self.config.faults
+        return FaultyLink(link, self._fault_rng.spawn(1)[0], send=faults, receive=faults)
 
     async def _bind(self) -> None:
         cfg = self.config
@@ -178,6 +200,11 @@ class FleetSimulator:
         now = self.clock.now()
         unix_offset = time.time() - now
         rngs = self._rng.spawn(len(cfg.vehicles))
+        if cfg.faults.active:  # drawn after the vehicles' streams, which stay as without faults
+            seed = cfg.fault_seed
+            self._fault_rng = (
+                np.random.default_rng(seed) if seed is not None else self._rng.spawn(1)[0]
+            )
         links: list[DatagramLink] = []
         try:
             for spec, rng in zip(cfg.vehicles, rngs, strict=True):
@@ -197,8 +224,13 @@ class FleetSimulator:
                     sensor_rate_hz=cfg.sensor_rate_hz,
                     rng=rng,
                     unix_offset=unix_offset,
+                    battery=cfg.battery,
+                    charge=spec.charge,
                 )
-                self._units[spec.system_id] = _Unit(vehicle, spec, links, fixed)
+                signing = None
+                if self._signing is not None:  # link id = link index: 0 main, 1 GCS link
+                    signing = [self._signing.link(i) for i in range(len(links))]
+                self._units[spec.system_id] = _Unit(vehicle, spec, links, fixed, signing=signing)
         except BaseException:
             for link in links:
                 link.close()
@@ -263,7 +295,7 @@ class FleetSimulator:
             key = (index, address)
             parser = unit.parsers.get(key)
             if parser is None:
-                parser = unit.parsers[key] = MavlinkCodec(unit.vehicle.system_id, COMPONENT_ID)
+                parser = unit.parsers[key] = unit.codec(index)
             now = self.clock.now()
             msgs = parser.feed_datagram(data)
             if msgs:  # only a peer that speaks MAVLink becomes a telemetry destination
@@ -285,6 +317,8 @@ class FleetSimulator:
             else:
                 broadcast.append(reply)
         unit.broadcast(broadcast, now)
+        if unit.vehicle.reboot_requested:  # PREFLIGHT_REBOOT_SHUTDOWN, acknowledged above
+            self.restart(unit.vehicle.system_id)
 
     # ------------------------------------------------------------------ test API
     @property
@@ -310,6 +344,32 @@ class FleetSimulator:
         """Silence ``system_id`` immediately: no telemetry, no replies (a crash or link loss)."""
         self._unit(system_id, "FleetSimulator.kill").dead = True
 
+    def restart(self, system_id: int) -> None:
+        """Reboot ``system_id`` now: a new boot on the ground at its spawn point, disarmed, no peers.
+
+        Like an autopilot restart: ``time_boot_ms`` starts from 0, sequence numbers restart,
+        every stream and parameter is back to its default, and it sends from the same
+        socket (PX4 SITL binds fixed ports). A killed vehicle comes back too.
+        """
+        unit = self._unit(system_id, "FleetSimulator.restart")
+        old = unit.vehicle
+        unit.vehicle = Vehicle(
+            old.system_id,
+            old.start,
+            old.build.home,
+            old.limits,
+            self.clock.now(),
+            field=old.field,
+            noise_std=old.noise_std,
+            sensor_rate_hz=1.0 / old.sensor_interval,
+            rng=old.rng,
+            unix_offset=old.unix_offset,
+        )
+        unit.peers.clear()
+        unit.parsers.clear()
+        unit.encoders.clear()
+        unit.dead = False
+
     def silence(self, system_id: int, silent: bool) -> None:
         """Stop (``silent=True``) or resume all traffic of ``system_id``; it keeps flying meanwhile.
 
@@ -318,9 +378,25 @@ class FleetSimulator:
         """
         self._unit(system_id, "FleetSimulator.silence").silent = bool(silent)
 
+    @property
+    def faulty_links(self) -> list[FaultyLink]:
+        """The fault wrappers of every vehicle link, with their counters (none without faults)."""
+        links = (link for unit in self._units.values() for link in unit.links)
+        return [link for link in links if isinstance(link, FaultyLink)]
+
     def local_address(self, system_id: int) -> Address:
         """The address the vehicle's main socket is bound to."""
         return self._unit(system_id, "FleetSimulator.local_address").links[0].local_address
+
+    @property
+    def signing_stats(self) -> SigningStats | None:
+        """Frames signed, accepted and dropped per reason by all vehicles; None when not keyed."""
+        return self._signing.stats if self._signing is not None else None
+
+    def gcs_address(self, system_id: int) -> Address | None:
+        """The address the vehicle's GCS-link socket is bound to (None without a GCS port)."""
+        links = self._unit(system_id, "FleetSimulator.gcs_address").links
+        return links[1].local_address if len(links) > 1 else None
 
     def home(self, system_id: int) -> Geodetic:
         """Geodetic home (= local NED origin) of ``system_id``."""

@@ -11,7 +11,19 @@ from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.validation import ParameterError
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic
-from ecfleet.fleet.sim.messages import ParamTable, VehicleMessageBuilder, default_params
+from ecfleet.fleet.sim.battery import (
+    DEFAULT_BATTERY,
+    BatteryModel,
+    SimBattery,
+    battery_params,
+    power_draw,
+)
+from ecfleet.fleet.sim.messages import (
+    ParamTable,
+    ProtocolVersionMessage,
+    VehicleMessageBuilder,
+    default_params,
+)
 from ecfleet.fleet.sim.mission import MissionServer
 from ecfleet.fleet.sim.mission_mode import MissionMode
 from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
@@ -37,6 +49,9 @@ DEFAULT_INTERVALS: dict[int, float] = {
     M.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
     M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    M.MAVLINK_MSG_ID_ALTITUDE: 1.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 0.25,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
 }
 
 
@@ -97,6 +112,10 @@ class Vehicle:
         Source of sensor noise; required when ``noise_std > 0``.
     unix_offset : float
         Unix time minus sim time, s (for SYSTEM_TIME).
+    battery : BatteryModel
+        The pack and power draw (:mod:`ecfleet.fleet.sim.battery`).
+    charge : float
+        Battery charge at boot, fraction 0..1.
     """
 
     def __init__(
@@ -112,6 +131,8 @@ class Vehicle:
         sensor_rate_hz: float = 5.0,
         rng: np.random.Generator | None = None,
         unix_offset: float = 0.0,
+        battery: BatteryModel = DEFAULT_BATTERY,
+        charge: float = 1.0,
     ) -> None:
         if noise_std > 0 and rng is None:
             raise ParameterError("rng", "Vehicle", "a numpy Generator when noise_std > 0", rng)
@@ -126,7 +147,8 @@ class Vehicle:
         self.build = VehicleMessageBuilder(system_id, home)
         self.mission = MissionServer()
         self.mission_mode = MissionMode(self.mission, home)
-        self.params = ParamTable(default_params(system_id, limits))
+        self.params = ParamTable(default_params(system_id, limits) | battery_params(battery))
+        self.battery = SimBattery(battery, charge)
         self.boot = now
         self.t = now  # time of self.state
         self.state = KinematicState()
@@ -136,6 +158,8 @@ class Vehicle:
         self.target = (0.0, 0.0, 0.0)  # hold / takeoff / land / RTL point, local NED
         self.rtl_phase = ""
         self.offboard: KinematicCommand | None = None
+        # The last offset-frame setpoint and the target it resolved to (see protocol._on_setpoint).
+        self.offset_setpoint: tuple[tuple[float, ...], KinematicCommand] | None = None
         self.last_setpoint = -math.inf
         self.ground_since = now
         self.flown = False
@@ -146,6 +170,7 @@ class Vehicle:
         self.intervals: dict[int, float | None] = dict(DEFAULT_INTERVALS)
         self.due = dict.fromkeys(self.intervals, now)
         self._events: list[Message] = []
+        self.reboot_requested = False  # PREFLIGHT_REBOOT_SHUTDOWN accepted: the simulator reboots
 
     # ------------------------------------------------------------------ views
     def time_boot_ms(self) -> int:
@@ -293,10 +318,11 @@ class Vehicle:
     def _rtl_progress(self) -> None:
         s = self.state
         n, e, d = self.target
+        hn, he, _ = self.build.home_local
         if self.rtl_phase == "climb" and abs(s.down - d) < 0.2:
-            self.rtl_phase, self.target = "return", (0.0, 0.0, d)
-        elif self.rtl_phase == "return" and math.hypot(s.north, s.east) < 0.3:
-            self.rtl_phase, self.target = "land", (0.0, 0.0, 0.0)
+            self.rtl_phase, self.target = "return", (hn, he, d)
+        elif self.rtl_phase == "return" and math.hypot(s.north - hn, s.east - he) < 0.3:
+            self.rtl_phase, self.target = "land", (hn, he, 0.0)
 
     def gcs_heartbeat(self, now: float) -> None:
         """Record a ground-station HEARTBEAT (the data-link proof of life)."""
@@ -337,6 +363,21 @@ class Vehicle:
         )
         self._events.append(self._heartbeat())
 
+    def _battery_step(self) -> None:
+        """Drain the battery over one physics step; PX4's low-battery warnings and failsafe."""
+        s = self.state
+        speed = math.sqrt(s.v_north**2 + s.v_east**2 + s.v_down**2)
+        power = power_draw(self.battery.model, self.armed, s.on_ground, speed)
+        flying = self.armed and not s.on_ground
+        alert = self.battery.step(power, PHYSICS_DT, self.params, self.armed, flying)
+        if alert is not None:
+            self.status(alert.severity, alert.text)
+        mode = self.battery.required_mode(self.mode) if flying else None
+        if mode is not None:
+            self.enter_mode(mode)
+            self.failsafe = True
+            self._events.append(self._heartbeat())
+
     def _sample(self) -> Message:
         s = self.state
         point = np.array([[self.start[0] + s.north, self.start[1] + s.east]])
@@ -354,6 +395,7 @@ class Vehicle:
             self.t += PHYSICS_DT
             self._after_step()
             self.mission_mode.step(self)
+            self._battery_step()
             if self.field is not None and self.t >= self.next_sample:
                 out.append(self._sample())
                 self.next_sample = max(
@@ -388,7 +430,7 @@ class Vehicle:
         if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
             return self._heartbeat()
         if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
-            return b.sys_status(max(5, 100 - int(self.flight_time / 36.0)))
+            return self.battery.fill_sys_status(b.sys_status(self.battery.percent()))
         if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
             return b.system_time(int((self.t + self.unix_offset) * 1e6), tb)
         if msg_id == M.MAVLINK_MSG_ID_GPS_RAW_INT:
@@ -407,6 +449,14 @@ class Vehicle:
             return b.extended_sys_state(self.landed_state())
         if msg_id == M.MAVLINK_MSG_ID_MISSION_CURRENT:
             return self.mission_mode.current_message(self)
+        if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return self.battery.status_message()
+        if msg_id == M.MAVLINK_MSG_ID_ALTITUDE:
+            return b.altitude(usec, s)
+        if msg_id == M.MAVLINK_MSG_ID_VFR_HUD:
+            return b.vfr_hud(s, self.armed and not s.on_ground)
+        if msg_id == ProtocolVersionMessage.id:
+            return b.protocol_version()
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return b.autopilot_version()
         return None

@@ -9,9 +9,12 @@ import sys
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from ecfleet.fleet.mavlink.transport import Faults
     from ecfleet.fleet.sim.config import SimConfig
 
-__all__ = ["register", "run", "sim_config_from_args"]
+__all__ = ["PX4_GCS_PORT", "register", "run", "sim_config_from_args"]
+
+PX4_GCS_PORT = 14550  # where PX4 SITL's GCS link sends, and QGroundControl listens
 
 
 # Over 60 lines: the `ecfleet sim` options as one declarative argparse block (the command's reference).
@@ -22,7 +25,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run simulated PX4-like quadrotors on UDP (like PX4 multi-vehicle SITL)",
         description=(
             "Run N kinematic quadrotors speaking MAVLink 2 like PX4 SITL: vehicle i (system id i+1) "
-            "sends to HOST:BASE_PORT+i and answers whoever talks to it. Runs until Ctrl-C or SIGTERM."
+            "sends to HOST:BASE_PORT+i (the offboard/API link, PX4: 14540+i) and, from a second "
+            f"socket, to HOST:{PX4_GCS_PORT} (the GCS link QGroundControl and MAVProxy listen on), "
+            "and answers whoever talks to it on either. The offboard socket binds an ephemeral port "
+            "unless --local-base-port is given (PX4 SITL binds 14580+i), the GCS socket an "
+            "ephemeral one (PX4: 18570+i). Runs until Ctrl-C or SIGTERM."
         ),
     )
     p.add_argument(
@@ -70,7 +77,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=int,
         default=None,
         metavar="P",
-        help="also send to P like PX4's GCS link (e.g. 14550; 0 = off)",
+        help=f"the GCS link sends to P (default: the file's [sim] gcs_port, else {PX4_GCS_PORT} "
+        "like PX4 SITL unless a vehicle uses that port; 0 = off)",
     )
     p.add_argument(
         "--host",
@@ -84,6 +92,42 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="PORT",
         help="vehicle i binds PORT+i (PX4 SITL uses 14580); default: ephemeral ports",
     )
+    p.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="FILE",
+        help="sign everything with MAVLink 2 signing and obey only packets signed with this key "
+        "(a mode-0600 file of 64 hex characters; default: the file's [link] signing_key, if any)",
+    )
+    p.add_argument(
+        "--loss",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="drop each datagram with probability P, on what the vehicles send and, "
+        "independently, on what they receive (default 0)",
+    )
+    p.add_argument(
+        "--duplicate",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="deliver each datagram twice with probability P, each direction (default 0)",
+    )
+    p.add_argument(
+        "--latency",
+        type=float,
+        default=0.0,
+        metavar="MS",
+        help="hold every datagram MS real milliseconds, each direction, order kept (default 0)",
+    )
+    p.add_argument(
+        "--fault-seed",
+        type=int,
+        default=None,
+        metavar="N",
+        help="seed of the loss and duplication draws (default: derived from --seed)",
+    )
     p.set_defaults(func=run)
 
 
@@ -92,8 +136,12 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
 
     The mission file (``--config``, default the shipped paper example) is read by
     :func:`~ecfleet.missions.files.config.load_mission` like every other command reads it, with
-    ``--vehicles``, ``--base-port``, ``--host`` and ``--gcs-port`` merged over its tables.
+    ``--vehicles``, ``--base-port``, ``--host``, ``--gcs-port`` and ``--signing-key`` merged over
+    its tables.
     """
+    import dataclasses
+    from pathlib import Path
+
     from ecfleet.coverage.validation import ConfigError, ParameterError
     from ecfleet.missions.examples import example_path
     from ecfleet.missions.files.config import load_mission
@@ -107,6 +155,8 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
     overrides = sim_overrides(
         vehicles=args.vehicles, base_port=args.base_port, host=args.host, gcs_port=args.gcs_port
     )
+    if args.signing_key is not None:  # relative to where the command runs, not to the file
+        overrides["link"] = {"signing_key": str(Path(args.signing_key).absolute())}
     spec = load_mission(path, overrides)
     if args.base_port is not None and spec.vehicles.ports:
         raise ConfigError(
@@ -114,7 +164,25 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
             "vehicles.ports",
             "lists every vehicle's port, so --base-port cannot move them; drop one of the two",
         )
-    return sim_config(spec, sensor=not args.no_sensor, local_base_port=args.local_base_port)
+    cfg = sim_config(spec, sensor=not args.no_sensor, local_base_port=args.local_base_port)
+    if args.gcs_port is None and cfg.gcs_port == 0 and PX4_GCS_PORT not in spec.ports:
+        cfg = dataclasses.replace(cfg, gcs_port=PX4_GCS_PORT)
+    return dataclasses.replace(
+        cfg, signing_key=spec.link.load_key(), faults=_faults(args), fault_seed=args.fault_seed
+    )
+
+
+def _faults(args: argparse.Namespace) -> Faults:
+    """The link faults of ``--loss``, ``--duplicate`` and ``--latency`` (one line naming a bad one)."""
+    from ecfleet.coverage.validation import ParameterError
+    from ecfleet.fleet.mavlink.transport import Faults
+
+    for flag, value in (("--loss", args.loss), ("--duplicate", args.duplicate)):
+        if not 0.0 <= value <= 1.0:
+            raise ParameterError(flag, "ecfleet sim", "a probability in [0, 1]", value)
+    if not 0.0 <= args.latency < 60_000.0:
+        raise ParameterError("--latency", "ecfleet sim", "milliseconds in [0, 60000)", args.latency)
+    return Faults(args.loss, args.duplicate, args.latency / 1000.0)
 
 
 async def _serve(cfg: SimConfig, speedup: float, seed: int | None) -> None:
@@ -134,18 +202,39 @@ async def _serve(cfg: SimConfig, speedup: float, seed: int | None) -> None:
                 spec = next(v for v in cfg.vehicles if v.system_id == sid)
                 home = sim.home(sid)
                 local = sim.local_address(sid)
+                gcs_local = sim.gcs_address(sid)
+                gcs_link = (
+                    f", GCS link to {cfg.host}:{cfg.gcs_port} from {gcs_local[0]}:{gcs_local[1]}"
+                    if gcs_local is not None
+                    else ""
+                )
                 print(
                     f"vehicle sysid {sid}: sends to {cfg.host}:{spec.port} from {local[0]}:{local[1]}"
-                    f" home lat {home.latitude:.7f} lon {home.longitude:.7f} alt {home.altitude:.1f}",
+                    f"{gcs_link} home lat {home.latitude:.7f} lon {home.longitude:.7f}"
+                    f" alt {home.altitude:.1f}",
                     flush=True,
                 )
             await sim.wait_ready()
-            gcs = f", GCS link to {cfg.host}:{cfg.gcs_port}" if cfg.gcs_port else ""
-            print(f"ready: {len(sim.vehicle_ids)} vehicles, speedup {speedup:g}{gcs}", flush=True)
+            gcs = f", GCS link to {cfg.host}:{cfg.gcs_port}" if cfg.gcs_port else ", no GCS link"
+            signed = ", signed" if cfg.signing_key is not None else ""
+            f = cfg.faults
+            faults = (
+                f", each way loss {f.loss:g} duplicate {f.duplicate:g} latency {f.latency * 1e3:g} ms"
+                if f.active
+                else ""
+            )
+            print(
+                f"ready: {len(sim.vehicle_ids)} vehicles, speedup {speedup:g}{gcs}{signed}{faults}",
+                flush=True,
+            )
             await stop.wait()
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
+    stats = sim.signing_stats
+    if stats is not None:
+        drops = ", ".join(f"{n} {reason}" for reason, n in stats.drops.items())
+        print(f"signing: {stats.signed} signed, {stats.accepted} accepted, dropped {drops}")
     print("stopped", flush=True)
 
 
