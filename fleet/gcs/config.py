@@ -81,6 +81,10 @@ class FleetConfig:
         Retransmissions after the first attempt.
     system_id, component_id : int
         Our ground-station ids (MAVSDK's 245/190 by default).
+    signing_key : bytes or None
+        32-byte MAVLink 2 signing key (see :func:`~ecfleet.fleet.mavlink.signing.load_signing_key`):
+        everything sent is signed, and unsigned or wrongly signed packets are dropped and counted
+        in :attr:`FleetStats.dropped`. None (default): no signing.
     """
 
     vehicles: tuple[VehicleEndpoint, ...]
@@ -91,6 +95,7 @@ class FleetConfig:
     command_retries: int = 3
     system_id: int = 245
     component_id: int = 190
+    signing_key: bytes | None = field(default=None, repr=False)
 
     def loss_timeout(self, speedup: float) -> float:
         """Clock seconds of silence before a vehicle counts as lost, on a clock at ``speedup``."""
@@ -119,6 +124,9 @@ class FleetConfig:
             value = check_int(getattr(self, name), name, owner, minimum=1)
             if value > 255:
                 raise ParameterError(name, owner, "an int in [1, 255]", value)
+        key = self.signing_key
+        if key is not None and (not isinstance(key, bytes) or len(key) != 32):
+            raise ParameterError("signing_key", owner, "None or 32 bytes", type(key).__name__)
 
 
 class FleetObserver(Protocol):
@@ -183,7 +191,9 @@ class FleetStats:
     dropped : dict[str, int]
         Decoded messages refused before routing, per reason (see
         :data:`ecfleet.fleet.gcs.peers.DROP_REASONS`: ``foreign_source``, ``unknown_system``,
-        ``undiscovered``).
+        ``undiscovered``; on a signed link also
+        :data:`ecfleet.fleet.mavlink.signing.SIGNING_DROP_REASONS`: ``unsigned``,
+        ``bad_signature``, ``replayed``, ``stale_stream``).
     """
 
     setpoints_sent: int = 0

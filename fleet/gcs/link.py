@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import time
 from collections.abc import Callable
 from types import TracebackType
 
@@ -29,6 +30,7 @@ from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.errors import HostUnavailable, ProtocolViolation
 from ecfleet.fleet.mavlink.frames import MissionFrame
+from ecfleet.fleet.mavlink.signing import SIGNING_DROP_REASONS, MessageSigning
 from ecfleet.fleet.mavlink.transport import LinkFactory, UdpLink
 
 __all__ = ["Fleet", "FleetConfig", "FleetObserver", "FleetStats", "NullObserver", "VehicleEndpoint"]
@@ -39,6 +41,8 @@ log = logging.getLogger(__name__)
 # 1 s offboard-loss timeout. Stall events are rate-limited.
 STALL_GAP = 0.5
 STALL_EVENT_INTERVAL = 5.0
+# Packets dropped by the signature checks are reported at most this often (clock s).
+SIGNING_EVENT_INTERVAL = 10.0
 
 
 class Fleet(FleetCommands):
@@ -106,6 +110,12 @@ class Fleet(FleetCommands):
         self._loop_task: asyncio.Task[None] | None = None
         self._t0 = 0.0
         self._last_stall_event = -math.inf
+        # Signing timestamps are UTC wall-clock time, whatever the clock's speed-up.
+        self._signing = (
+            MessageSigning(config.signing_key, time.time) if config.signing_key else None
+        )
+        self._signing_reported = 0
+        self._last_signing_event = -math.inf
         self._listening_since = -math.inf
         self._subscribe()
 
@@ -122,7 +132,7 @@ class Fleet(FleetCommands):
         for v in self.config.vehicles:
             addresses.setdefault((v.host, v.port), []).append(v.system_id)
         try:
-            for (host, port), ids in addresses.items():
+            for index, ((host, port), ids) in enumerate(addresses.items()):
                 try:
                     link = await self._bind(host, port)
                 except HostUnavailable as exc:
@@ -135,6 +145,7 @@ class Fleet(FleetCommands):
                     self.config.component_id,
                     ids,
                     on_event=lambda event: self._emit(self.observer.on_event, event),
+                    signing=self._signing.link(index % 256) if self._signing else None,
                 )
                 self._endpoints.append(endpoint)
                 self._endpoint_of.update(dict.fromkeys(ids, endpoint))
@@ -294,6 +305,27 @@ class Fleet(FleetCommands):
             reason: sum(e.peers.drops[reason] for e in self._endpoints) for reason in DROP_REASONS
         }
         s.messages_in_by_vehicle = {v: st.messages_in for v, st in self._states.items()}
+        if self._signing is not None:
+            s.dropped |= self._signing.stats.drops
+            self._report_signing(now)
+
+    def _report_signing(self, now: float) -> None:
+        """One ``signing_drops`` warning per interval while packets fail the signature checks."""
+        stats = self._signing.stats if self._signing is not None else None
+        if stats is None or stats.dropped == self._signing_reported:
+            return
+        if now - self._last_signing_event < SIGNING_EVENT_INTERVAL:
+            return
+        new = stats.dropped - self._signing_reported
+        self._signing_reported = stats.dropped
+        self._last_signing_event = now
+        counts = ", ".join(f"{stats.drops[r]} {r}" for r in SIGNING_DROP_REASONS if stats.drops[r])
+        text = (
+            f"{new} packets failed the MAVLink signature checks and were dropped (so far: "
+            f"{counts}): unsigned or bad_signature come from a sender without our key, replayed "
+            "from a duplicating link or a replay"
+        )
+        self._emit(self.observer.on_event, FleetEvent(now, "warning", "signing_drops", text))
 
     # ------------------------------------------------------------- queries
     def _state(self, vehicle: int) -> VehicleState:

@@ -10,6 +10,7 @@ from ecfleet.fleet.gcs.peers import PeerTable
 from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.fleet.mavlink.clock import Clock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message
+from ecfleet.fleet.mavlink.signing import LinkSigning
 from ecfleet.fleet.mavlink.transport import Address, DatagramLink
 
 __all__ = ["Endpoint", "Handler", "Router", "RouterStats"]
@@ -88,6 +89,8 @@ class Endpoint:
         System ids flown on this endpoint; other ids are dropped.
     on_event : callable, optional
         Receives the trust boundary's events (foreign sources, duplicate system ids).
+    signing : LinkSigning, optional
+        Signs everything sent and drops what is not correctly signed, before the trust boundary.
     """
 
     def __init__(
@@ -99,6 +102,7 @@ class Endpoint:
         component_id: int,
         vehicles: Iterable[int],
         on_event: Callable[[FleetEvent], None] | None = None,
+        signing: LinkSigning | None = None,
     ) -> None:
         self.link = link
         self.router = router
@@ -107,7 +111,8 @@ class Endpoint:
         self.component_id = component_id
         self.peers = PeerTable(vehicles)
         self._on_event = on_event or (lambda event: None)
-        self._stranger = MavlinkCodec(system_id, component_id)
+        self.signing = signing
+        self._stranger = MavlinkCodec(system_id, component_id, signing)
         self._codecs: dict[Address, MavlinkCodec] = {}
         self.unsent = 0
 
@@ -142,7 +147,9 @@ class Endpoint:
                 self._on_event(event)
             if verdict.reason is None:
                 if address not in self._codecs:  # just discovered
-                    self._codecs[address] = MavlinkCodec(self.system_id, self.component_id)
+                    self._codecs[address] = MavlinkCodec(
+                        self.system_id, self.component_id, self.signing
+                    )
                 self.router.dispatch(msg, now)
 
     async def run(self) -> None:

@@ -7,6 +7,8 @@ from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from ecfleet.fleet.mavlink.signing import LinkSigning
+
 __all__ = ["CodecStats", "MavlinkCodec", "Message", "mavlink"]
 
 # A decoded or to-be-encoded MAVLink message. pymavlink generates one class per message at import
@@ -21,17 +23,20 @@ class CodecStats:
     Attributes
     ----------
     messages_in : int
-        Messages decoded successfully.
+        Messages decoded successfully (and, on a signed link, accepted).
     bad_frames : int
         Frames or byte runs that failed to decode (bad prefix, CRC, length, unknown id).
     bytes_in : int
         Bytes fed in.
     messages_out : int
         Messages encoded.
+    rejected : int
+        Messages decoded but dropped by the signature checks (reasons counted by the signing).
     """
 
     messages_in: int = 0
     bad_frames: int = 0
+    rejected: int = 0
     bytes_in: int = 0
     messages_out: int = 0
 
@@ -48,11 +53,17 @@ class MavlinkCodec:
         Our system id (1..255), stamped on every encoded message.
     src_component : int
         Our component id (0..255).
+    signing : LinkSigning, optional
+        With it, every encoded frame is signed, and only correctly signed frames with a fresh
+        timestamp are returned by :meth:`feed` (the others are dropped and counted).
     """
 
-    def __init__(self, src_system: int, src_component: int) -> None:
+    def __init__(
+        self, src_system: int, src_component: int, signing: LinkSigning | None = None
+    ) -> None:
         self.src_system = src_system
         self.src_component = src_component
+        self.signing = signing
         self.stats = CodecStats()
         self._mav = self._new_parser(seq=0)
 
@@ -77,6 +88,8 @@ class MavlinkCodec:
                 # check (no CRC_EXTRA to check with): on our dialect they are noise.
                 if msg.get_type() == "BAD_DATA" or isinstance(msg, mavlink.MAVLink_unknown):
                     self.stats.bad_frames += 1
+                elif self.signing is not None and self.signing.check(msg.get_msgbuf()):
+                    self.stats.rejected += 1
                 else:
                     out.append(msg)
         except Exception:  # pymavlink can raise struct or Unicode errors on fuzzed frames
@@ -100,8 +113,10 @@ class MavlinkCodec:
         return self.feed(data)
 
     def encode(self, msg: Message) -> bytes:
-        """Return the MAVLink 2 frame for ``msg`` and advance our sequence number."""
+        """Return the MAVLink 2 frame for ``msg`` (signed on a signed link); advance our sequence."""
         frame = msg.pack(self._mav)
+        if self.signing is not None:
+            frame = self.signing.sign(frame, msg.crc_extra)
         self._mav.seq = (self._mav.seq + 1) % 256
         self.stats.messages_out += 1
         return bytes(frame)

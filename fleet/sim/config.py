@@ -9,6 +9,7 @@ defaults.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from ecfleet.coverage.fields import GaussianBumps
@@ -66,6 +67,9 @@ class SimConfig:
         Second ground-station link port (PX4 SITL: 14550); 0 disables it.
     source : str
         Where the configuration came from (for messages).
+    signing_key : bytes or None
+        32-byte MAVLink 2 signing key: every vehicle signs all it sends and obeys only
+        correctly signed packets with fresh timestamps; None (default): no signing.
 
     Raises
     ------
@@ -82,6 +86,8 @@ class SimConfig:
     limits: Limits = Limits()
     gcs_port: int = 0
     source: str = "<SimConfig>"
+    # Not in the repr: a configuration printed or logged must not show the key.
+    signing_key: bytes | None = dataclasses.field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.origin, Geodetic):

@@ -68,13 +68,22 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
     p.add_argument("--estimator", choices=ESTIMATORS, help="override the file's estimator")
     p.add_argument("--json", action="store_true", help="print the final summary as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no live progress lines")
+    p.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing with the key in FILE (mode 0600, 64 hex characters); overrides "
+        "the file's [link] signing_key",
+    )
 
 
 def _run(args: argparse.Namespace) -> int:
     from ecfleet.missions.files.config import load_mission
 
     overrides = {"estimator": {"kind": args.estimator}} if args.estimator else {}
+    overrides |= _signing_override(args.signing_key)
     spec = load_mission(args.file, overrides)
+    spec.link.load_key()  # a bad key file fails before anything is written
     summary = _fly(spec, args, speedup=args.speedup, connect_timeout=args.connect_timeout)
     return _finish(summary, spec, args)
 
@@ -139,7 +148,31 @@ def _finish(summary: dict[str, Any], spec: Any, args: argparse.Namespace) -> int
     return 0 if summary.get("completed") else 1
 
 
+def _signing_override(key_file: str | None) -> dict[str, Any]:
+    """The [link] override of ``--signing-key`` (a path relative to where the command runs)."""
+    if key_file is None:
+        return {}
+    return {"link": {"signing_key": str(Path(key_file).absolute())}}
+
+
 def _demo(args: argparse.Namespace) -> int:
+    """``ecfleet demo``: always signed, with ``--signing-key`` or a fresh key in a 0600 temp file."""
+    import tempfile
+
+    from ecfleet.fleet.mavlink.signing import create_key_file, load_signing_key
+
+    if args.signing_key is not None:
+        load_signing_key(args.signing_key)
+        return _demo_signed(args, Path(args.signing_key).absolute())
+    # The simulator is a child process: both sides read the key from the one file, which lives
+    # in a private folder removed with the demo.
+    with tempfile.TemporaryDirectory(prefix="ecfleet-demo-key-") as folder:
+        key_file = Path(folder) / "signing.key"
+        create_key_file(key_file)
+        return _demo_signed(args, key_file)
+
+
+def _demo_signed(args: argparse.Namespace, key_file: Path) -> int:
     from ecfleet.missions.files.config import load_mission
     from ecfleet.missions.run.demo import SimulatorProcess, check_ports_free, write_plots
 
@@ -154,19 +187,22 @@ def _demo(args: argparse.Namespace) -> int:
             "vehicles": {"count": args.vehicles, "base_port": args.base_port},
             "mission": {"min_vehicles": 1},
         }
-        | ({"estimator": {"kind": args.estimator}} if args.estimator else {}),
+        | ({"estimator": {"kind": args.estimator}} if args.estimator else {})
+        | _signing_override(str(key_file)),
     )
     check_ports_free(spec.vehicles.host, spec.ports)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with SimulatorProcess(
+    simulator = SimulatorProcess(
         path,
         vehicles=args.vehicles,
         base_port=args.base_port,
         speedup=args.speedup,
         seed=args.seed,
         log_dir=out,
-    ):
+    )
+    simulator.args += ["--signing-key", str(key_file)]
+    with simulator:
         summary = _fly(spec, args, speedup=args.speedup, connect_timeout=30.0)
     summary["plots"] = [str(p) for p in write_plots(Path(summary["log_path"]), out)]
     return _finish(summary, spec, args)

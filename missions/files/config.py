@@ -29,6 +29,7 @@ from ecfleet.missions.files.sections import (
     parse_domain,
     parse_estimator,
     parse_flight,
+    parse_link,
     parse_origin,
     parse_sim,
     parse_truth,
@@ -75,6 +76,7 @@ _TOP = {
     "truth",
     "sim",
     "log",
+    "link",
     "source",
     "run",
 }
@@ -184,6 +186,7 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
         truth,
         sim,
         {"estimate_interval": interval},
+        parse_link(root.table("link")),
     )
     check_memory(spec)
     return spec

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import shapely
 
@@ -14,6 +16,7 @@ from ecfleet.missions.files.specs import (
     Bump,
     EstimatorSpec,
     FlightSpec,
+    LinkSpec,
     SimSpec,
     TruthSpec,
     VehiclesSpec,
@@ -232,6 +235,25 @@ def parse_truth(t: Table, extent: float) -> TruthSpec:
             unit="Hz",
         ),
     )
+
+
+def parse_link(t: Table) -> LinkSpec:
+    """The [link] table; a relative ``signing_key`` path is taken from the mission file's folder.
+
+    The key file itself is read when the link opens (:meth:`LinkSpec.load_key`), so a mission
+    logged with a key can be reviewed where the key is not.
+    """
+    t.unknown_keys({"signing_key"})
+    if not t.has("signing_key"):
+        return LinkSpec()
+    value = t.text("signing_key", max_length=4096)
+    if not value.strip():
+        raise t.fail("signing_key", "must be the path of a key file, got an empty string")
+    path = Path(value).expanduser()
+    if not path.is_absolute():
+        folder = Path(t.source).parent if not t.source.startswith("<") else Path.cwd()
+        path = folder / path
+    return LinkSpec(signing_key=str(path.absolute()))
 
 
 def parse_sim(t: Table, vehicles: VehiclesSpec) -> SimSpec:

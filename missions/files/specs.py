@@ -81,6 +81,31 @@ class SimSpec:
 
 
 @dataclass(frozen=True)
+class LinkSpec:
+    """The [link] table: MAVLink 2 signing of the vehicle links.
+
+    Attributes
+    ----------
+    signing_key : str or None
+        Absolute path of the signing key file (64 hex characters, mode 0600); None: unsigned.
+    """
+
+    signing_key: str | None = None
+
+    def load_key(self) -> bytes | None:
+        """The signing key, read and checked now; None without one.
+
+        Raises
+        ------
+        SigningKeyError
+            One line naming the key file and the fix (missing, readable by others, malformed).
+        """
+        from ecfleet.fleet.mavlink.signing import load_signing_key
+
+        return None if self.signing_key is None else load_signing_key(self.signing_key)
+
+
+@dataclass(frozen=True)
 class MissionSpec:
     """A validated mission file.
 
@@ -97,6 +122,8 @@ class MissionSpec:
     sim : SimSpec
     log : dict
         The [log] table (``estimate_interval``).
+    link : LinkSpec
+        The [link] table (signing).
     """
 
     source: str
@@ -109,6 +136,7 @@ class MissionSpec:
     truth: TruthSpec | None
     sim: SimSpec = field(default_factory=SimSpec)
     log: dict[str, Any] = field(default_factory=dict)
+    link: LinkSpec = field(default_factory=LinkSpec)
 
     @property
     def vehicle_ids(self) -> list[int]:
@@ -149,4 +177,6 @@ class MissionSpec:
         }
         if truth is not None:
             out["truth"] = truth
+        if self.link.signing_key is not None:  # the path only: a key never reaches a log
+            out["link"] = {"signing_key": self.link.signing_key}
         return out

@@ -48,12 +48,14 @@ class GeofenceViolation(Exception):
 
 
 def fleet_config(spec: MissionSpec) -> FleetConfig:
-    """The fleet link's configuration for a mission (endpoints, mission origin)."""
+    """The fleet link's configuration for a mission (endpoints, mission origin, signing key)."""
     endpoints = tuple(
         VehicleEndpoint(sid, spec.vehicles.host, port)
         for sid, port in zip(spec.vehicle_ids, spec.ports, strict=True)
     )
-    return FleetConfig(vehicles=endpoints, origin=Geodetic(*spec.origin))
+    return FleetConfig(
+        vehicles=endpoints, origin=Geodetic(*spec.origin), signing_key=spec.link.load_key()
+    )
 
 
 async def _in_thread(fn: Callable[[], T]) -> T:
