@@ -8,20 +8,30 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from pymavlink import mavwp
 
 from ecfleet.fleet.mavlink import px4
+from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
+from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.mission import RETRY_INTERVAL, TRANSFER_TIMEOUT
 from ecfleet.fleet.sim.physics import Limits
+from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.fleet.sim.vehicle import Vehicle
+from ecfleet.missions.run.sim_setup import example_sim_config
 
 M = mavlink
 NAN = math.nan
 HOME = Geodetic(45.4064, 11.8768, 30.0)
 REL = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 GCS = (255, 190)
+WAIT = 30.0  # real seconds, bound of each MAVSDK phase (never reached when things work)
 
 
 class Bench:
@@ -329,19 +339,19 @@ def test_mavproxy_style_wp_file_loads_flies_and_saves(tmp_path: Path) -> None:
         assert want[:6] == got[:6] and got[6:] == pytest.approx(want[6:], abs=4e-6)
 
 
+async def _first(stream, predicate, timeout: float = WAIT):
+    """First value of a MAVSDK stream satisfying ``predicate``."""
+    async with asyncio.timeout(timeout):
+        async for value in stream:
+            if predicate(value):
+                return value
+    raise AssertionError("stream ended")
+
+
 def test_mavsdk_uploads_downloads_and_flies_a_mission_then_returns_to_launch(
     rng: np.random.Generator,
 ) -> None:
-    from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
-    from mavsdk.asyncio.plugins.param import ParamAsync
-    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-
-    from ecfleet.fleet.mavlink.clock import ScaledClock
-    from ecfleet.fleet.sim.simulator import FleetSimulator
-    from ecfleet.missions.run.sim_setup import example_sim_config
-    from tests.test_sim_mavsdk import WAIT, _first, _ground_station, free_port
-
-    port = free_port()
+    port = free_udp_base(1, rng)
     cfg = example_sim_config(n_vehicles=1, base_port=port)
     legs = [(6.0, 0.0), (6.0, 6.0), (0.0, 6.0)]  # local metres from home
 
@@ -349,7 +359,7 @@ def test_mavsdk_uploads_downloads_and_flies_a_mission_then_returns_to_launch(
         # Speedup 2: MAVSDK's timers run on real time, the flight takes half of it.
         async with (
             FleetSimulator(cfg, clock=ScaledClock(2.0), rng=rng) as sim,
-            _ground_station() as gcs,
+            Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as gcs,
         ):
             await sim.wait_ready()
             home = sim.home(1)
@@ -380,8 +390,6 @@ def test_mavsdk_uploads_downloads_and_flies_a_mission_then_returns_to_launch(
                 assert got.relative_altitude_m == pytest.approx(5.0)
             assert await mission.get_return_to_launch_after_mission()
             await _first(telemetry.subscribe_health_all_ok(), bool)
-            from mavsdk.asyncio.plugins.action import ActionAsync
-
             await ActionAsync(system).arm()
             await mission.start_mission()
             progress = await _first(
