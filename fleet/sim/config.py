@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.validation import ConfigError
 from ecfleet.fleet.mavlink.frames import Geodetic
+from ecfleet.fleet.mavlink.transport import Faults
+from ecfleet.fleet.sim.battery import BatteryModel
 from ecfleet.fleet.sim.physics import Limits
 
 __all__ = ["Limits", "SimConfig", "VehicleSpec"]
@@ -34,6 +36,8 @@ class VehicleSpec:
         Spawn point on the ground in the mission frame, m; its home and local NED origin.
     local_port : int
         UDP port the vehicle binds; 0 (default) picks an ephemeral port.
+    charge : float
+        Battery charge at boot, fraction 0..1.
     """
 
     system_id: int
@@ -41,6 +45,7 @@ class VehicleSpec:
     start_north: float
     start_east: float
     local_port: int = 0
+    charge: float = 1.0
 
 
 @dataclass(frozen=True, eq=False)  # eq=False: the field holds arrays, equality would be ambiguous
@@ -67,6 +72,13 @@ class SimConfig:
         Second ground-station link port (PX4 SITL: 14550); 0 disables it.
     source : str
         Where the configuration came from (for messages).
+    battery : BatteryModel
+        Battery and power draw of every vehicle (charges at boot: ``VehicleSpec.charge``).
+    faults : Faults
+        Loss, duplication and latency on every vehicle link, applied to what the simulator
+        sends and, independently, to what it receives (default: none).
+    fault_seed : int or None
+        Seed of the faults; None derives them from the simulator's generator.
     signing_key : bytes or None
         32-byte MAVLink 2 signing key: every vehicle signs all it sends and obeys only
         correctly signed packets with fresh timestamps; None (default): no signing.
@@ -86,6 +98,9 @@ class SimConfig:
     limits: Limits = Limits()
     gcs_port: int = 0
     source: str = "<SimConfig>"
+    battery: BatteryModel = BatteryModel()
+    faults: Faults = Faults()
+    fault_seed: int | None = None
     # Not in the repr: a configuration printed or logged must not show the key.
     signing_key: bytes | None = dataclasses.field(default=None, repr=False)
 
