@@ -6,18 +6,18 @@ NAV_TAKEOFF; NAV_WAYPOINT is reached inside its acceptance radius (param2, else
 NAV_ACC_RAD) and NAV_MC_ALT_RAD, then held for param1 seconds; DO_CHANGE_SPEED sets
 the horizontal speed; other DO_ / CONDITION_ items are skipped; NAV_LAND lands (the
 vehicle then disarms on its own); NAV_RETURN_TO_LAUNCH hands over to RTL; after the
-last item the vehicle holds (AUTO.LOITER). Positions are converted with
-:class:`~ecfleet.fleet.mavlink.frames.MissionFrame` around the vehicle's home.
+last item the vehicle holds (AUTO.LOITER). Positions go through the vehicle's own
+geodetic conversion (its message builder's frame); relative altitudes are above the
+current home.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import TYPE_CHECKING
 
 from ecfleet.fleet.mavlink.codec import Message, mavlink
-from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
+from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.sim.mission import NAV_FLOWN, RELATIVE_FRAMES, MissionItem, MissionServer
 from ecfleet.fleet.sim.physics import KinematicCommand, stopping_point
 
@@ -43,14 +43,10 @@ class MissionMode:
     ----------
     server : MissionServer
         The stored mission and current item.
-    home : Geodetic
-        The vehicle's home, origin of its local NED frame.
     """
 
-    def __init__(self, server: MissionServer, home: Geodetic) -> None:
+    def __init__(self, server: MissionServer) -> None:
         self.server = server
-        self.home = home
-        self._frame = MissionFrame(home)
         self._revision = server.revision
         self._entered: tuple[int, int] | None = None  # (revision, seq) the targets are for
         self._phase = ""  # climb, takeoff, goto, hold, loiter, land
@@ -178,24 +174,20 @@ class MissionMode:
         self._aim(v, item)
 
     def _apply(self, v: Vehicle, item: MissionItem) -> None:
-        """Apply a DO_ item the simulator models (DO_CHANGE_SPEED); skip the others."""
+        """Run DO_CHANGE_SPEED as the vehicle's command (as PX4's navigator does); skip other DO_ items."""
         if item.command != M.MAV_CMD_DO_CHANGE_SPEED:
             return
-        speed = item.param2
-        if speed == -2.0:  # back to the default speed
-            self._speed_set = False
-            v.apply_params()
-        elif math.isfinite(speed) and speed > 0:
+        params = (item.param1, item.param2, item.param3, item.param4, item.x, item.y, item.z)
+        if v.run_command(item.command, tuple(float(p) for p in params)) == M.MAV_RESULT_ACCEPTED:
             self._speed_set = True
-            v.limits = replace(v.limits, max_speed=min(speed, v.params["MPC_XY_VEL_MAX"]))
 
     def _position(self, v: Vehicle, item: MissionItem) -> tuple[float, float, float]:
         """Local NED target of a positional item; latitude and longitude 0 mean "here"."""
-        alt = item.z + (self.home.altitude if item.frame in RELATIVE_FRAMES else 0.0)
+        alt = item.z + (v.build.home_altitude() if item.frame in RELATIVE_FRAMES else 0.0)
         if item.x == 0 and item.y == 0:
             st = v.state
-            return st.north, st.east, self.home.altitude - alt
-        return self._frame.from_geodetic(Geodetic(item.latitude, item.longitude, alt))
+            return st.north, st.east, v.build.home.altitude - alt
+        return v.build.to_local(Geodetic(item.latitude, item.longitude, alt))
 
     def _aim(self, v: Vehicle, item: MissionItem) -> None:
         st = v.state

@@ -19,7 +19,7 @@ from ecfleet.fleet.sim.physics import KinematicCommand
 if TYPE_CHECKING:
     from ecfleet.fleet.sim.vehicle import Vehicle
 
-__all__ = ["BROADCAST", "REPLY", "dispatch"]
+__all__ = ["BROADCAST", "REPLY", "dispatch", "run_command"]
 
 M = mavlink
 REPLY = "reply"  # send to the address the handled message came from
@@ -294,6 +294,12 @@ def _command(
         command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
     )
     return [(ack, REPLY), *extra]
+
+
+def run_command(v: Vehicle, command: int, params: tuple[float, ...], now: float) -> int:
+    """Run one MAV_CMD for the vehicle itself (a mission's DO_ item); its MAV_RESULT."""
+    handler = _COMMANDS.get(command)
+    return handler(v, params, now)[0] if handler else _UNSUPPORTED
 
 
 def _on_command_long(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:

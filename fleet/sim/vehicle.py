@@ -27,7 +27,7 @@ from ecfleet.fleet.sim.messages import (
 from ecfleet.fleet.sim.mission import MissionServer
 from ecfleet.fleet.sim.mission_mode import MissionMode
 from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
-from ecfleet.fleet.sim.protocol import BROADCAST, REPLY, Outgoing, dispatch
+from ecfleet.fleet.sim.protocol import BROADCAST, REPLY, Outgoing, dispatch, run_command
 
 __all__ = ["BROADCAST", "PHYSICS_DT", "REPLY", "Vehicle", "VehicleTruth"]
 
@@ -146,7 +146,7 @@ class Vehicle:
         self.unix_offset = unix_offset
         self.build = VehicleMessageBuilder(system_id, home)
         self.mission = MissionServer()
-        self.mission_mode = MissionMode(self.mission, home)
+        self.mission_mode = MissionMode(self.mission)
         self.params = ParamTable(default_params(system_id, limits) | battery_params(battery))
         self.battery = SimBattery(battery, charge)
         self.boot = now
@@ -208,6 +208,10 @@ class Vehicle:
     def status(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT for every destination."""
         self._events.append(self.build.statustext(severity, text))
+
+    def run_command(self, command: int, params: tuple[float, ...]) -> int:
+        """Run a MAV_CMD (7 params) as a command to this vehicle, now; its MAV_RESULT."""
+        return run_command(self, command, params, self.t)
 
     def emit(self, msg: Message) -> None:
         """Queue an event message (MISSION_CURRENT, MISSION_ITEM_REACHED) for every destination."""
