@@ -404,3 +404,18 @@ def test_mavsdk_uploads_downloads_and_flies_a_mission_then_returns_to_launch(
             assert math.dist((t.north, t.east), (spawn.start_north, spawn.start_east)) < 0.5
 
     asyncio.run(main())
+
+
+def test_relative_altitudes_are_above_the_home_set_by_do_set_home() -> None:
+    b = Bench()
+    b.v.params.set("NAV_ACC_RAD", 1.0, M.MAV_PARAM_TYPE_REAL32)
+    raised = HOME.altitude + 3.0
+    assert (
+        b.command(M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, HOME.latitude, HOME.longitude, raised)
+        == M.MAV_RESULT_ACCEPTED
+    )
+    assert b.upload([item(0, M.MAV_CMD_NAV_WAYPOINT, 10, 0, 5.0)]) == M.MAV_MISSION_ACCEPTED
+    b.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert b.command(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED
+    b.fly_until(lambda: b.v.mode == "HOLD")
+    assert _local(b)[2] == pytest.approx(8.0, abs=0.8)  # 5 m above the raised home
