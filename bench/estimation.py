@@ -1,6 +1,6 @@
 """Per-iteration update cost of the GP estimators against the paper's literal re-solve, side by side.
 
-Usage: ``python bench/estimation.py [--json] [--repeats R] [--exact-20000]``
+Usage: ``python bench/estimation.py [--json] [--repeats R] [--exact-20000] [--survey-only]``
 
 Each EC iteration adds 8 measurements (one per agent) to an estimator that already holds n, on
 the paper's 441-point grid (21 x 21 nodes of step 0.05 on the unit square, ``lam = 1``,
@@ -19,6 +19,13 @@ On a loaded machine numpy's default multi-threaded BLAS makes small products err
 wait for descheduled siblings); ``OPENBLAS_NUM_THREADS=1`` gives stable side-by-side numbers.
 The script also measures the bounded estimator's error against the exact one on the paper
 scenario (see :mod:`ecfleet.estimation.bounded`).
+
+Surveys (``--survey-only`` runs just these): the local estimator's error against the exact one
+on the mid-size survey of :mod:`ecfleet.estimation.local` (200 m x 200 m, 5 m cells,
+``w = 200 m^2``, 32 vehicles, 30 iterations), the per-iteration update + predict time of
+exact, bounded and local there side by side, and the local estimator alone on 1 km x 1 km
+(40,000 cells), 200 vehicles, 60 iterations (12,000 readings): seconds per iteration (first
+and last 10) and the peak resident memory of a fresh process that only builds and feeds it.
 """
 
 from __future__ import annotations
@@ -31,7 +38,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse
 import json
 import os
+import resource
 import statistics
+import subprocess
 import sys
 import time
 
@@ -42,6 +51,8 @@ from ecfleet.estimation.bounded import ERROR_BOUNDS, BoundedGP
 from ecfleet.estimation.direct import posterior_direct
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
+from ecfleet.estimation.local import ERROR_BOUNDS as LOCAL_BOUNDS
+from ecfleet.estimation.local import LocalGP
 
 KERNEL = SquaredExponential(1.0, 0.02)
 NOISE = 1e-2
@@ -139,6 +150,147 @@ def accuracy(seeds: int) -> list[dict[str, float]]:
     return rows
 
 
+SURVEY_KERNEL = SquaredExponential(1.0, 200.0)  # length scale 10 m
+
+
+def survey(
+    rng: np.random.Generator, side: float, vehicles: int, iterations: int, step: float = 5.0
+) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+    """Cell centres of a ``side`` m square and per-iteration readings of a 20-bump field.
+
+    The vehicles walk a reflected random walk, step lengths ~ N(0.075 side, 0.0375 side)
+    (15 m and 7.5 m on the 200 m survey, as the tests).
+    """
+    c = np.arange(step / 2, side, step)
+    north, east = np.meshgrid(c, c, indexing="ij")
+    grid = np.column_stack([north.ravel(), east.ravel()])
+    centres = rng.uniform(0.0, side, (20, 2))
+    amplitude = rng.uniform(2.0, 20.0, 20)
+    x = rng.uniform(0.0, side, (vehicles, 2))
+    batches = []
+    for _ in range(iterations):
+        length = np.abs(rng.normal(0.075 * side, 0.0375 * side, vehicles))
+        theta = rng.uniform(0.0, 2 * np.pi, vehicles)
+        x = side - np.abs(
+            side - np.abs(x + length[:, None] * np.column_stack([np.cos(theta), np.sin(theta)]))
+        )
+        d2 = ((x[:, None, :] - centres[None]) ** 2).sum(axis=-1)
+        batches.append((x.copy(), (amplitude * np.exp(-d2 / (side * side / 50))).sum(axis=1)))
+    return grid, batches
+
+
+def survey_accuracy(seeds: int) -> list[dict[str, float]]:
+    """Worst local-vs-exact grid error on the mid-size survey, per documented noise level."""
+    rows = []
+    for s2, mean_bound, var_bound in LOCAL_BOUNDS:
+        worst_mean = worst_var = 0.0
+        for seed in range(seeds):
+            rng = np.random.default_rng(seed)
+            grid, batches = survey(rng, 200.0, 32, 30)
+            exact, local = ExactGP(SURVEY_KERNEL, s2, grid), LocalGP(SURVEY_KERNEL, s2, grid)
+            for x, y in batches:
+                y = y + rng.normal(0.0, np.sqrt(s2), len(y))
+                exact.update(x, y)
+                local.update(x, y)
+                worst_mean = max(worst_mean, float(np.abs(local.mean_ - exact.mean_).max()))
+                worst_var = max(worst_var, float(np.abs(local.variance_ - exact.variance_).max()))
+        rows.append(
+            {
+                "noise_variance": s2,
+                "max_mean_diff": worst_mean,
+                "mean_bound": mean_bound,
+                "max_var_diff": worst_var,
+                "var_bound": var_bound * SURVEY_KERNEL.variance,
+            }
+        )
+    return rows
+
+
+def survey_times(
+    side: float, vehicles: int, iterations: int, kinds: tuple[str, ...]
+) -> dict[str, list[float]]:
+    """Seconds of update + predict (at the vehicles) per iteration of each estimator kind."""
+    grid, batches = survey(np.random.default_rng(7), side, vehicles, iterations)
+    build = {"exact": ExactGP, "bounded": BoundedGP, "local": LocalGP}
+    out: dict[str, list[float]] = {}
+    for kind in kinds:
+        est = build[kind](SURVEY_KERNEL, 0.25, grid)
+        seconds = []
+        for x, y in batches:
+            t0 = time.perf_counter()
+            est.update(x, y)
+            est.predict(x)
+            seconds.append(time.perf_counter() - t0)
+        out[kind] = seconds
+    return out
+
+
+def survey_1km_child() -> None:
+    """In a fresh process: feed LocalGP the 1 km survey; print per-iteration seconds and peak RSS."""
+    seconds = survey_times(1000.0, 200, 60, ("local",))["local"]
+    peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    json.dump({"seconds": seconds, "peak_rss_bytes": 1024 * peak_kib}, sys.stdout)
+
+
+def survey_1km() -> dict[str, float]:
+    """The 1 km / 200 vehicles / 60 iterations case in a subprocess (its own peak memory)."""
+    out = subprocess.run(
+        [sys.executable, __file__, "--survey-1km-child"], capture_output=True, text=True, check=True
+    )
+    child = json.loads(out.stdout)
+    s = child["seconds"]
+    return {
+        "cells": 40000,
+        "readings": 12000,
+        "first10_s_per_iteration": statistics.mean(s[:10]),
+        "last10_s_per_iteration": statistics.mean(s[-10:]),
+        "max_s_per_iteration": max(s),
+        "peak_rss_bytes": child["peak_rss_bytes"],
+    }
+
+
+def surveys(seeds: int) -> dict[str, object]:
+    """The survey figures: mid-size accuracy and side-by-side times, and the 1 km case."""
+    mid = survey_times(200.0, 32, 30, ("exact", "bounded", "local"))
+    per_iteration = {k: statistics.mean(v) for k, v in mid.items()}
+    last10 = {k: statistics.mean(v[-10:]) for k, v in mid.items()}
+    return {
+        "mid_accuracy": survey_accuracy(seeds),
+        "mid_s_per_iteration": per_iteration,
+        "mid_last10_s_per_iteration": last10,
+        "mid_exact_over_local_last10": last10["exact"] / last10["local"],
+        "mid_bounded_over_local_last10": last10["bounded"] / last10["local"],
+        "km": survey_1km(),
+    }
+
+
+def print_surveys(result: dict[str, object], seeds: int) -> None:
+    """The survey figures as text."""
+    print(f"local vs exact on the 200 m survey (960 readings, {seeds} seeds): worst grid error")
+    for row in result["mid_accuracy"]:  # type: ignore[attr-defined]
+        print(
+            f"  noise {row['noise_variance']:g}: |mean diff| {row['max_mean_diff']:.2e} "
+            f"(bound {row['mean_bound']:g}), |var diff| {row['max_var_diff']:.2e} "
+            f"(bound {row['var_bound']:g})"
+        )
+    mid, last = result["mid_s_per_iteration"], result["mid_last10_s_per_iteration"]
+    print("update + predict per iteration on the 200 m survey (ms, mean / last 10 iterations):")
+    for kind in ("exact", "bounded", "local"):
+        print(f"  {kind:8} {1e3 * mid[kind]:8.1f} / {1e3 * last[kind]:8.1f}")  # type: ignore[index]
+    print(
+        f"  exact / local = {result['mid_exact_over_local_last10']:.2f}, "
+        f"bounded / local = {result['mid_bounded_over_local_last10']:.2f} (last 10)"
+    )
+    km = result["km"]
+    print(
+        "local on 1 km x 1 km (40000 cells), 200 vehicles, 60 iterations: "
+        f"{1e3 * km['first10_s_per_iteration']:.0f} ms per iteration (first 10), "  # type: ignore[index]
+        f"{1e3 * km['last10_s_per_iteration']:.0f} ms (last 10), "  # type: ignore[index]
+        f"max {1e3 * km['max_s_per_iteration']:.0f} ms; peak RSS "  # type: ignore[index]
+        f"{km['peak_rss_bytes'] / 2**20:.0f} MiB"  # type: ignore[index]
+    )
+
+
 # Over 60 lines: a benchmark driver that runs and prints every case side by side in one pass.
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -146,7 +298,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=9, help="samples per method and n")
     parser.add_argument("--exact-20000", action="store_true", help="also run exact at n = 20000")
     parser.add_argument("--seeds", type=int, default=10, help="seeds of the accuracy scenario")
+    parser.add_argument("--survey-only", action="store_true", help="run only the survey cases")
+    parser.add_argument("--survey-1km-child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.survey_1km_child:
+        survey_1km_child()
+        return 0
+    if args.survey_only:
+        result_surveys = surveys(args.seeds)
+        if args.json:
+            json.dump(result_surveys, sys.stdout)
+            print()
+        else:
+            print_surveys(result_surveys, args.seeds)
+        return 0
     rng = np.random.default_rng(12345)
     grid = unit_grid()
     table = []
@@ -168,6 +333,7 @@ def main(argv: list[str] | None = None) -> int:
         "bounded_speedup_3200": t["literal", 3200] / t["bounded", 3200],
         "exact_20000": "measured" if ("exact", 20000) in t else "skipped (run with --exact-20000)",
         "accuracy": accuracy(args.seeds),
+        "surveys": surveys(args.seeds),
     }
     if args.json:
         json.dump(result, sys.stdout)
@@ -201,6 +367,7 @@ def main(argv: list[str] | None = None) -> int:
             f"(bound {row['mean_bound']:g}), |var diff| {row['max_var_diff']:.2e} "
             f"(bound {row['var_bound']:g})"
         )
+    print_surveys(result["surveys"], args.seeds)  # type: ignore[arg-type]
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Construct a field estimator by name ("exact" or "bounded"), e.g. from a mission file."""
+"""Construct a field estimator by name ("exact", "bounded", "local"), and the rule behind "auto"."""
 
 from __future__ import annotations
 
@@ -6,16 +6,57 @@ from typing import Any
 
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.coverage.validation import ParameterError, check_int, check_positive
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.bounded import BoundedGP
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
+from ecfleet.estimation.local import MIN_NOISE_RATIO, LocalGP
 
-ESTIMATORS = ("exact", "bounded")
+# "auto" is resolved by choose_kind before an estimator is built.
+ESTIMATORS = ("auto", "exact", "bounded", "local")
 
 # Keyword options each kind accepts, beyond kernel, noise_variance and grid.
-_OPTIONS = {"exact": ("capacity",), "bounded": ("inducing", "rank_tolerance")}
+_OPTIONS = {
+    "exact": ("capacity",),
+    "bounded": ("inducing", "rank_tolerance"),
+    "local": ("step", "radius"),
+}
+
+# "auto" keeps the exact posterior while readings x cells stays at or below this: its state
+# (the n x G solve, stored at up to twice n) is then <= 0.4 GB and its last update with a
+# fleet's batch of b readings costs ~2 b n G <= 4e7 b flops (~0.05 s at b = 32); past it the
+# local estimator's per-reading cost and per-area memory win.
+AUTO_EXACT_WORK = 20_000_000
+
+
+def choose_kind(cells: int, readings: int, noise_ratio: float) -> str:
+    """The estimator "auto" stands for: ``local`` for large surveys, else ``exact``.
+
+    ``local`` when ``readings * cells > 2e7`` (:data:`AUTO_EXACT_WORK`) and the noise is at
+    least :data:`~ecfleet.estimation.local.MIN_NOISE_RATIO` of the prior variance (below it
+    the local band is not stable); ``exact`` otherwise (the parse-time memory check then
+    says whether it fits).
+
+    Parameters
+    ----------
+    cells : int
+        Grid points (or an upper bound of them), >= 1.
+    readings : int
+        Most readings the estimator will absorb, >= 0.
+    noise_ratio : float
+        ``noise_variance / kernel_variance``, > 0.
+
+    Returns
+    -------
+    str
+        ``"exact"`` or ``"local"``.
+    """
+    cells = check_int(cells, "cells", "choose_kind", minimum=1)
+    readings = check_int(readings, "readings", "choose_kind", minimum=0)
+    ratio = check_positive(noise_ratio, "noise_ratio", "choose_kind")
+    large = readings * cells > AUTO_EXACT_WORK
+    return "local" if large and ratio >= MIN_NOISE_RATIO else "exact"
 
 
 def make_estimator(
@@ -25,10 +66,12 @@ def make_estimator(
 
     Parameters
     ----------
-    kind : {"exact", "bounded"}
+    kind : {"exact", "bounded", "local"}
         ``exact``: :class:`~ecfleet.estimation.exact.ExactGP` (options: ``capacity``).
         ``bounded``: :class:`~ecfleet.estimation.bounded.BoundedGP` (options: ``inducing``,
         ``rank_tolerance``).
+        ``local``: :class:`~ecfleet.estimation.local.LocalGP` (options: ``step``, ``radius``).
+        ``"auto"`` must be resolved first (:func:`choose_kind`).
     kernel : SquaredExponential
     noise_variance : float
         ``sigma^2`` > 0, field units squared.
@@ -43,11 +86,11 @@ def make_estimator(
     Raises
     ------
     ParameterError
-        If ``kind`` is unknown or an option does not belong to it.
+        If ``kind`` is unknown or "auto", or an option does not belong to it.
     """
-    if not isinstance(kind, str) or kind not in ESTIMATORS:
+    if not isinstance(kind, str) or kind not in _OPTIONS:
         raise ParameterError(
-            "kind", "make_estimator", "one of " + ", ".join(repr(k) for k in ESTIMATORS), kind
+            "kind", "make_estimator", "one of " + ", ".join(repr(k) for k in _OPTIONS), kind
         )
     allowed = _OPTIONS[kind]
     for name in options:
@@ -60,4 +103,6 @@ def make_estimator(
             )
     if kind == "exact":
         return ExactGP(kernel, noise_variance, grid, **options)
+    if kind == "local":
+        return LocalGP(kernel, noise_variance, grid, **options)
     return BoundedGP(kernel, noise_variance, grid, **options)

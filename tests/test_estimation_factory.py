@@ -1,4 +1,4 @@
-"""make_estimator: builds each kind, both satisfy the FieldEstimator contract, one-line errors."""
+"""make_estimator: builds each kind, all satisfy the FieldEstimator contract; the "auto" rule."""
 
 from __future__ import annotations
 
@@ -9,17 +9,27 @@ from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.bounded import BoundedGP
 from ecfleet.estimation.exact import ExactGP
-from ecfleet.estimation.factory import ESTIMATORS, make_estimator
+from ecfleet.estimation.factory import AUTO_EXACT_WORK, ESTIMATORS, choose_kind, make_estimator
 from ecfleet.estimation.kernels import SquaredExponential
+from ecfleet.estimation.local import LocalGP
+from ecfleet.missions.examples import example_path
+from ecfleet.missions.files.budget import resolve_kind
+from ecfleet.missions.files.config import check_memory, load_mission, preset_mission
+
+KINDS = {"exact": ExactGP, "bounded": BoundedGP, "local": LocalGP}
 
 GRID = np.column_stack([np.repeat(np.linspace(0, 1, 6), 6), np.tile(np.linspace(0, 1, 6), 6)])
 
 
-@pytest.mark.parametrize("kind", ESTIMATORS)
+def test_every_listed_kind_is_built_or_is_auto() -> None:
+    assert set(ESTIMATORS) == {"auto", *KINDS}
+
+
+@pytest.mark.parametrize("kind", KINDS)
 def test_each_kind_is_a_field_estimator(kind: str, rng: np.random.Generator) -> None:
     est = make_estimator(kind, SquaredExponential(1.0, 0.05), 0.1, GRID)
     assert isinstance(est, FieldEstimator)
-    assert isinstance(est, {"exact": ExactGP, "bounded": BoundedGP}[kind])
+    assert isinstance(est, KINDS[kind])
     x = rng.uniform(0, 1, (5, 2))
     est.update(x, np.sin(x[:, 0]))
     assert est.n_measurements_ == 5
@@ -31,6 +41,44 @@ def test_each_kind_is_a_field_estimator(kind: str, rng: np.random.Generator) -> 
 def test_options_reach_the_estimator() -> None:
     est = make_estimator("bounded", SquaredExponential(), 0.1, GRID, inducing=GRID[::2])
     assert isinstance(est, BoundedGP) and est.inducing.shape == (18, 2)
+    local = make_estimator("local", SquaredExponential(), 0.1, GRID, step=0.1)
+    assert isinstance(local, LocalGP) and local.lattice.step == 0.1
+
+
+@pytest.mark.parametrize(
+    ("cells", "readings", "ratio", "kind"),
+    [
+        (441, 4800, 0.25, "exact"),  # the paper's experiment
+        (1600, 960, 0.25, "exact"),  # 200 m at 5 m, 32 vehicles, 30 iterations
+        (40000, 12000, 0.25, "local"),  # 1 km at 5 m, 200 vehicles, 60 iterations
+        (40000, 12000, 0.01, "exact"),  # too little noise for the local band
+        (441, 10**6, 0.25, "local"),  # continuous sampling on a small grid
+        (AUTO_EXACT_WORK, 1, 0.25, "exact"),
+        (AUTO_EXACT_WORK, 2, 0.25, "local"),
+    ],
+)
+def test_auto_rule(cells: int, readings: int, ratio: float, kind: str) -> None:
+    assert choose_kind(cells, readings, ratio) == kind
+
+
+def test_auto_in_a_mission_file_is_resolved_by_size() -> None:
+    """A file without [estimator] kind gets "auto": exact on the paper grid, local at 1 km."""
+    paper = preset_mission("paper", {"estimator": {"kind": "auto"}})
+    assert resolve_kind(paper) == "exact"
+    assert resolve_kind(paper, "bounded") == "bounded"  # a command-line override wins
+    km = {
+        "domain": {"vertices": [[0.0, 0.0], [1000.0, 0.0], [1000.0, 1000.0], [0.0, 1000.0]]},
+        "vehicles": {"count": 200},
+        "estimator": {"kind": "auto", "kernel_width": 200.0, "grid_step": 5.0},
+        "planner": {"max_iterations": 60, "step_mean": 30.0, "step_std": 15.0},
+        "truth": {"bumps": [{"centre": [300.0, 350.0], "amplitude": 20.0, "width": 8000.0}]},
+    }
+    spec = preset_mission("paper", km)
+    assert resolve_kind(spec) == "local"
+    estimate = check_memory(spec)  # local: its band per node, not bounded's G x G
+    assert estimate.cells == 40000 and estimate.estimator_bytes < 1 << 30
+    hexagon = load_mission(example_path("hexagon.toml"), {"estimator": {"kind": "auto"}})
+    assert resolve_kind(hexagon) == "exact"
 
 
 def test_unknown_kind_message() -> None:
@@ -38,7 +86,7 @@ def test_unknown_kind_message() -> None:
         make_estimator("sparse", SquaredExponential(), 0.1, GRID)
     assert str(info.value) == (
         "The 'kind' parameter of make_estimator must be one of "
-        "'exact', 'bounded'. Got 'sparse' instead."
+        "'exact', 'bounded', 'local'. Got 'sparse' instead."
     )
     assert info.value.exit_code == 2
 

@@ -12,6 +12,7 @@ from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.factory import make_estimator
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.missions.ec.planner import ECPlanner
+from ecfleet.missions.files.budget import resolve_kind
 from ecfleet.missions.files.config import MissionSpec
 
 
@@ -33,13 +34,14 @@ def build_model(spec: MissionSpec, estimator_kind: str | None = None) -> Mission
     ----------
     spec : MissionSpec
     estimator_kind : str, optional
-        Overrides ``spec.estimator.kind`` ("exact" or "bounded").
+        Overrides ``spec.estimator.kind`` (one of the factory's ``ESTIMATORS``; "auto" is
+        resolved by :func:`~ecfleet.missions.files.budget.resolve_kind`).
     """
     domain = Domain.from_vertices(np.asarray(spec.vertices, dtype=np.float64))
     grid = QuadratureGrid.from_domain(domain, spec.estimator.grid_step)
     kernel = SquaredExponential(spec.estimator.kernel_variance, spec.estimator.kernel_width)
     estimator = make_estimator(
-        estimator_kind or spec.estimator.kind, kernel, spec.estimator.noise_variance, grid.points
+        resolve_kind(spec, estimator_kind), kernel, spec.estimator.noise_variance, grid.points
     )
     planner = ECPlanner(spec.planner, domain, grid, estimator)
     return MissionModel(spec, domain, grid, estimator, planner)

@@ -5,8 +5,40 @@ from __future__ import annotations
 import numpy as np
 
 from ecfleet.coverage.validation import ConfigError
+from ecfleet.estimation.factory import choose_kind
+from ecfleet.estimation.local import state_bytes
 from ecfleet.missions.files import limits as lim
 from ecfleet.missions.files.specs import SENSOR_RATE_HZ, MissionSpec
+
+
+def resolve_kind(spec: MissionSpec, kind: str | None = None) -> str:
+    """The estimator that runs: ``kind`` (a command-line override) or the file's.
+
+    ``"auto"`` becomes :func:`~ecfleet.estimation.factory.choose_kind` of the grid's lattice
+    cells, the readings bound (the figures :func:`check_memory` uses) and the noise ratio.
+    """
+    kind = kind or spec.estimator.kind
+    if kind != "auto":
+        return kind
+    _, _, cells, readings = _size(spec)
+    e = spec.estimator
+    return choose_kind(cells, readings, e.noise_variance / e.kernel_variance)
+
+
+def _size(spec: MissionSpec) -> tuple[float, float, int, int]:
+    """Bounding-box height and width, lattice cells and readings bound of ``spec``."""
+    v = np.asarray(spec.vertices)
+    height, width = np.ptp(v, axis=0)
+    cells = lim.lattice_cells(float(height), float(width), spec.estimator.grid_step)
+    rate = spec.truth.sensor_rate_hz if spec.truth is not None else SENSOR_RATE_HZ
+    readings = lim.readings_bound(
+        spec.vehicles.count,
+        spec.planner.max_iterations,
+        spec.flight.sampling == "continuous",
+        rate,
+        spec.flight.step_timeout,
+    )
+    return float(height), float(width), cells, readings
 
 
 def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstimate:
@@ -29,20 +61,11 @@ def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstima
         If the estimate exceeds :func:`~ecfleet.missions.files.limits.memory_limit`; the message
         states the estimate, the limit and the fix.
     """
-    kind = kind or spec.estimator.kind
-    v = np.asarray(spec.vertices)
-    height, width = np.ptp(v, axis=0)
+    kind = resolve_kind(spec, kind)
+    height, width, cells, readings = _size(spec)
     step = spec.estimator.grid_step
-    cells = lim.lattice_cells(float(height), float(width), step)
-    rate = spec.truth.sensor_rate_hz if spec.truth is not None else SENSOR_RATE_HZ
-    readings = lim.readings_bound(
-        spec.vehicles.count,
-        spec.planner.max_iterations,
-        spec.flight.sampling == "continuous",
-        rate,
-        spec.flight.step_timeout,
-    )
-    est = lim.estimate(kind, cells, readings, spec.vehicles.count)
+    local = state_bytes(spec.estimator.kernel_width, height, width, cells)
+    est = lim.estimate(kind, cells, readings, spec.vehicles.count, local)
     limit = lim.memory_limit()
     if est.estimator_bytes <= limit:
         return est
@@ -52,7 +75,7 @@ def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstima
         + (f" and up to {readings} readings" if kind == "exact" else "")
         + f" (limit {lim.describe_bytes(limit)})"
     )
-    coarser = _coarsest_fit(kind, float(height), float(width), step, readings, spec, limit)
+    coarser = _coarsest_fit(kind, height, width, step, readings, spec, limit)
     if coarser is None:
         raise ConfigError(
             spec.source,
@@ -81,7 +104,8 @@ def _coarsest_fit(
     for _ in range(200):
         step *= 1.25
         cells = lim.lattice_cells(height, width, step)
-        if lim.estimate(kind, cells, readings, spec.vehicles.count).estimator_bytes <= limit:
+        local = state_bytes(spec.estimator.kernel_width, height, width, cells)
+        if lim.estimate(kind, cells, readings, spec.vehicles.count, local).estimator_bytes <= limit:
             return step
         if cells == 1:
             return None

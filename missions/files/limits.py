@@ -109,19 +109,25 @@ def readings_bound(
     return count * max_iterations * per_iteration
 
 
-def estimate(kind: str, cells: int, readings: int, count: int) -> MemoryEstimate:
+def estimate(
+    kind: str, cells: int, readings: int, count: int, local_state: int = 0
+) -> MemoryEstimate:
     """Peak memory of the estimator ``kind`` on ``cells`` grid points after ``readings`` readings.
 
     ``exact`` keeps the Cholesky factor (n, n) and the solve against the grid (n, G) in storage
     that doubles when full (capacity below 2n, the old and new arrays both alive while it
     grows): ``1.25 (C^2 + C G)`` doubles with ``C = 2n``. ``bounded`` keeps an r x r covariance
     with r <= G, and for a non-rectangular grid the dense eigendecomposition of the G x G
-    kernel matrix (matrix, eigenvectors, feature map): ``4 G^2`` doubles, whatever n. The
+    kernel matrix (matrix, eigenvectors, feature map): ``4 G^2`` doubles, whatever n.
+    ``local`` keeps ``local_state`` bytes (:func:`ecfleet.estimation.local.state_bytes`: its
+    band per lattice node, set by the kernel width and the box), whatever n. The
     planner's per-cell arrays (distances to every vehicle, gradients) add ``(count + 32) G``.
     """
     if kind == "exact":
         cap = 2 * readings
         state = 5 * (cap * cap + cap * cells) // 4
+    elif kind == "local":
+        state = local_state // BYTES
     else:
         state = 4 * cells * cells
     total = BYTES * (state + (count + 32) * cells)
