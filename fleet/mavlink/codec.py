@@ -65,12 +65,20 @@ class MavlinkCodec:
         self.src_component = src_component
         self.signing = signing
         self.stats = CodecStats()
-        self._mav = self._new_parser(seq=0)
+        self._mav = self._new_parser()
+        # Encoding has its own dialect object: it holds our sequence number and, on a signed
+        # link, pymavlink's signer (the key, our link id, the timestamp we set per frame). The
+        # parser has no key: our signing checks incoming frames (pymavlink 2.4's check lets a
+        # forged frame advance a stream's timestamp before its signature is verified).
+        self._tx = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
+        if signing is not None:
+            self._tx.signing.secret_key = signing.signing.key
+            self._tx.signing.link_id = signing.link_id
+            self._tx.signing.sign_outgoing = True
 
-    def _new_parser(self, seq: int) -> mavlink.MAVLink:
+    def _new_parser(self) -> mavlink.MAVLink:
         mav = mavlink.MAVLink(None, srcSystem=self.src_system, srcComponent=self.src_component)
         mav.robust_parsing = True
-        mav.seq = seq
         return mav
 
     def feed(self, data: bytes) -> list[Message]:
@@ -93,10 +101,9 @@ class MavlinkCodec:
                 else:
                     out.append(msg)
         except Exception:  # pymavlink can raise struct or Unicode errors on fuzzed frames
-            # The parser state is unknown after an unexpected decode error: drop its
-            # buffer and keep our outgoing sequence number.
+            # The parser state is unknown after an unexpected decode error: drop its buffer.
             self.stats.bad_frames += 1
-            self._mav = self._new_parser(seq=self._mav.seq)
+            self._mav = self._new_parser()
         self.stats.messages_in += len(out)
         return out
 
@@ -109,19 +116,19 @@ class MavlinkCodec:
         """
         if self._mav.buf_len() > 0:
             self.stats.bad_frames += 1
-            self._mav = self._new_parser(seq=self._mav.seq)
+            self._mav = self._new_parser()
         return self.feed(data)
 
     def encode(self, msg: Message) -> bytes:
         """Return the MAVLink 2 frame for ``msg`` (signed on a signed link); advance our sequence."""
-        frame = msg.pack(self._mav)
         if self.signing is not None:
-            frame = self.signing.sign(frame, msg.crc_extra)
-        self._mav.seq = (self._mav.seq + 1) % 256
+            self._tx.signing.timestamp = self.signing.next_timestamp()
+        frame = msg.pack(self._tx)
+        self._tx.seq = (self._tx.seq + 1) % 256
         self.stats.messages_out += 1
         return bytes(frame)
 
     @property
     def sequence(self) -> int:
         """The sequence number the next encoded message will carry (0..255)."""
-        return self._mav.seq
+        return self._tx.seq

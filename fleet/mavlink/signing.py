@@ -17,12 +17,9 @@ import hmac
 import os
 import secrets
 import stat
-import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-
-from pymavlink.dialects.v20.common import x25crc
 
 from ecfleet.fleet.mavlink.errors import FleetError, ProtocolViolation
 
@@ -192,6 +189,11 @@ class MessageSigning:
         self.stats = SigningStats()
 
     @property
+    def key(self) -> bytes:
+        """The secret key (for the encoder that signs with it)."""
+        return self._key
+
+    @property
     def timestamp(self) -> int:
         """The local timestamp now (10 us units since 2015), without advancing it."""
         return max(self._timestamp, timestamp_of(self._wall_clock()))
@@ -208,23 +210,6 @@ class MessageSigning:
     def link(self, link_id: int) -> LinkSigning:
         """The signer and verifier of one link of this side, sending with ``link_id`` (0..255)."""
         return LinkSigning(self, link_id)
-
-    def sign(self, frame: bytes, crc_extra: int, link_id: int) -> bytes:
-        """Sign an unsigned MAVLink 2 ``frame`` (CRC_EXTRA ``crc_extra``) as sent on ``link_id``."""
-        if len(frame) < HEADER_V2 + 2 or frame[0] != MAGIC_V2:
-            raise ProtocolViolation("only MAVLink 2 frames can be signed")
-        buf = bytearray(frame)
-        buf[2] |= IFLAG_SIGNED
-        end = HEADER_V2 + buf[1]
-        # The CRC covers the incompat flags, so it changes with the signed flag.
-        crc = x25crc(buf[1:end])
-        crc.accumulate(bytes([crc_extra]))
-        buf[end : end + 2] = struct.pack("<H", crc.crc)
-        del buf[end + 2 :]
-        buf += struct.pack("<BQ", link_id, self.next_timestamp())[:7]
-        buf += signature(self._key, bytes(buf))
-        self.stats.signed += 1
-        return bytes(buf)
 
     def matches(self, frame: bytes) -> bool:
         """True if the last 6 bytes of a signed ``frame`` are its signature under our key."""
@@ -245,9 +230,10 @@ class LinkSigning:
         self.link_id = link_id
         self._streams: dict[tuple[int, int, int], int] = {}
 
-    def sign(self, frame: bytes, crc_extra: int) -> bytes:
-        """Sign an unsigned MAVLink 2 ``frame`` of a message whose CRC_EXTRA is ``crc_extra``."""
-        return self.signing.sign(frame, crc_extra, self.link_id)
+    def next_timestamp(self) -> int:
+        """The timestamp of the next frame sent on this link (counted as signed)."""
+        self.signing.stats.signed += 1
+        return self.signing.next_timestamp()
 
     def check(self, frame: bytes) -> str | None:
         """Verify one received frame: None to accept it, else the reason it is dropped (counted)."""
