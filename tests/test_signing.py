@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
 import math
 import os
 import socket
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -416,6 +418,53 @@ def test_pymavlink_signing_interoperates_with_the_simulator_both_ways(
     assert out["signed"] == (True, 1, zero | {"unsigned": 1, "bad_signature": 1})
     drops = zero | {"unsigned": 1, "bad_signature": 1, "replayed": 1}
     assert out["replayed"] == (False, 2, drops)  # the replay neither armed it nor got an ACK
+
+
+MAVUTIL_PEER = """
+import json, sys
+from pymavlink import mavutil
+port, key = int(sys.argv[1]), bytes.fromhex(sys.argv[2])
+conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+conn.setup_signing(key, sign_outgoing=True)
+beat = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=20)
+conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=20)
+print(json.dumps({"wire": conn.WIRE_PROTOCOL_VERSION, "signed": beat.get_signed(),
+                  "bad": conn.mav.signing.badsig_count, "ack": ack.result}))
+"""
+
+
+def test_a_mavutil_connection_with_setup_signing_arms_the_simulator(
+    rng: np.random.Generator,
+) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    key = rng.bytes(KEY_BYTES)
+    base = sim_setup.example_sim_config(n_vehicles=1, base_port=port)
+    cfg = dataclasses.replace(base, signing_key=key)
+
+    async def scenario() -> tuple[bytes, bool]:
+        # mavutil speaks MAVLink 2 only with MAVLINK20 set before its import: a process of its own.
+        env = {**os.environ, "MAVLINK20": "1"}
+        async with FleetSimulator(cfg, clock=ScaledClock(1.0), rng=rng) as sim:
+            proc = await asyncio.create_subprocess_exec(
+                sys.executable,
+                "-c",
+                MAVUTIL_PEER,
+                str(port),
+                key.hex(),
+                env=env,
+                stdout=asyncio.subprocess.PIPE,
+            )
+            async with asyncio.timeout(60.0):
+                out, _ = await proc.communicate()
+            return out, sim.truth(1).armed
+
+    out, armed = asyncio.run(scenario())
+    result = json.loads(out)
+    assert result == {"wire": "2.0", "signed": True, "bad": 0, "ack": mavlink.MAV_RESULT_ACCEPTED}
+    assert armed
 
 
 # ------------------------------------------------------------------ fleet and mission in memory
