@@ -206,6 +206,9 @@ def test_clear_count_zero_set_current_and_start_without_a_mission() -> None:
     assert (current.seq, current.total) == (3, 5)
     assert current.mission_state == M.MISSION_STATE_NOT_STARTED
     assert b.command(M.MAV_CMD_DO_SET_MISSION_CURRENT, 5) == M.MAV_RESULT_FAILED
+    for first in (5.0, -2.0, NAN):  # the first item must be -1 (keep) or an item
+        assert b.command(M.MAV_CMD_MISSION_START, first, 0) == M.MAV_RESULT_DENIED
+    assert b.v.mode == "HOLD" and not b.v.armed
     b.send(M.MAVLink_mission_set_current_message(1, 1, 2))
     b.advance(0.1)
     assert b.heard_of("MISSION_CURRENT")[-1].seq == 2
@@ -415,7 +418,7 @@ def test_relative_altitudes_are_above_the_home_set_by_do_set_home() -> None:
         == M.MAV_RESULT_ACCEPTED
     )
     assert b.upload([item(0, M.MAV_CMD_NAV_WAYPOINT, 10, 0, 5.0)]) == M.MAV_MISSION_ACCEPTED
-    b.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert b.command(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED
+    assert b.v.armed and b.v.mode == "MISSION"  # PX4 arms on MISSION_START
     b.fly_until(lambda: b.v.mode == "HOLD")
     assert _local(b)[2] == pytest.approx(8.0, abs=0.8)  # 5 m above the raised home

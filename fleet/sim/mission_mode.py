@@ -94,9 +94,13 @@ class MissionMode:
         return KinematicCommand(kind, n, e, d, yaw=self._yaw)
 
     # ------------------------------------------------------------------ transitions
+    def has_mission(self) -> bool:
+        """True if the stored mission has an item the mission mode flies."""
+        return any(item.command in NAV_FLOWN for item in self.server.items)
+
     def start(self, v: Vehicle) -> int:
         """Enter MISSION mode (MISSION_START or DO_SET_MODE); MAV_RESULT, DENIED without a mission."""
-        if not any(item.command in NAV_FLOWN for item in self.server.items):
+        if not self.has_mission():
             v.status(M.MAV_SEVERITY_CRITICAL, "Mission rejected: no valid mission")
             return M.MAV_RESULT_DENIED
         if self.completed:
@@ -271,13 +275,23 @@ def _radius(v: Vehicle, item: MissionItem) -> float:
 
 # --------------------------------------------------------------------------- commands
 def cmd_mission_start(v: Vehicle, p: tuple[float, ...], now: float) -> tuple[int, list[Outgoing]]:
-    """MAV_CMD_MISSION_START: param1 the first item (-1 / NaN keep the current one)."""
-    first = p[0]
-    if math.isfinite(first) and first >= 0:
-        if not v.mission.set_current(round(first)):
-            return M.MAV_RESULT_DENIED, []
-        v.mission_mode.completed = False
-    return v.mission_mode.start(v), []
+    """MAV_CMD_MISSION_START like PX4's commander: switch to MISSION and arm.
+
+    DENIED without a valid mission or when param1 (the first item; -1 keeps the current
+    one) is not in ``[-1, count)``.
+    """
+    first, mode = p[0], v.mission_mode
+    if mode.has_mission() and not (math.isfinite(first) and -1 <= first < v.mission.count):
+        return M.MAV_RESULT_DENIED, []
+    if mode.has_mission() and first >= 0:
+        v.mission.set_current(round(first))
+        mode.completed = False
+    result = mode.start(v)
+    if result == M.MAV_RESULT_ACCEPTED and not v.armed:
+        if not v.state.on_ground:
+            return M.MAV_RESULT_TEMPORARILY_REJECTED, []
+        v.arm(now)
+    return result, []
 
 
 def cmd_set_mission_current(
