@@ -10,13 +10,21 @@ import threading
 import time
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from ecfleet.coverage.validation import ParameterError, check_int, check_positive
-from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.fleet.gcs.records import (
+    Battery,
+    CommandRecord,
+    FleetEvent,
+    Reading,
+    Setpoint,
+    Telemetry,
+)
+from ecfleet.logs import live as lv
 from ecfleet.logs import metadata as md
 from ecfleet.logs import scenes as sc
 from ecfleet.logs import topics as tp
@@ -61,6 +69,10 @@ class MissionLog:
     flush_interval : float
         Wall-clock seconds between ``Writer.flush()`` calls of the writer thread; a SIGKILL
         loses at most the messages of the last interval.
+    fsync : bool
+        Also ``os.fsync`` the file after each flush (``[log] fsync``): a power loss then loses
+        no more than a SIGKILL does, at the cost measured by ``bench/log_throughput.py``.
+        The count is reported as ``fsyncs`` in the ``writer`` metadata.
     queue_size : int
         Messages that may wait for the writer thread; beyond it messages are dropped and
         counted in :attr:`dropped`.
@@ -78,6 +90,7 @@ class MissionLog:
         start_time_ns: int,
         flush_interval: float = 1.0,
         queue_size: int = 100_000,
+        fsync: bool = False,
     ) -> None:
         owner = "MissionLog"
         if not isinstance(config, dict):
@@ -100,6 +113,9 @@ class MissionLog:
         self._sequence: dict[int, int] = {}
         self._boot_map = tp.BootClockMap()
         self._latest_time = 0.0
+        self._fsync, self._fsyncs = bool(fsync), 0
+        self._file: BinaryIO | None = None
+        self._live: lv.LiveView | None = None
 
     # ----------------------------------------------------------------- lifecycle
     @property
@@ -117,11 +133,17 @@ class MissionLog:
         """Messages the writer thread could not encode (reported in the ``writer`` metadata)."""
         return self._failed
 
+    @property
+    def fsyncs(self) -> int:
+        """``os.fsync`` calls made after flushes so far (0 unless ``fsync``)."""
+        return self._fsyncs
+
     def __enter__(self) -> MissionLog:
         if self._thread is not None:
             raise RuntimeError("MissionLog is already open")
         self._part.parent.mkdir(parents=True, exist_ok=True)
-        writer = Writer(str(self._part), chunk_size=512 * 1024, compression=CompressionType.ZSTD)
+        self._file = self._part.open("wb")  # ours, so that it can be fsync'ed
+        writer = Writer(self._file, chunk_size=512 * 1024, compression=CompressionType.ZSTD)
         writer.start(profile="", library=f"ecfleet {md.LOG_FORMAT}/{md.LOG_FORMAT_VERSION}")
         writer.add_metadata(md.LOG, md.log_record(self._start))
         writer.add_metadata(md.CONFIG, md.config_record(self._config_json))
@@ -130,6 +152,7 @@ class MissionLog:
         )
         writer.flush()
         self._writer = writer
+        self._live = lv.active()  # the live Foxglove view this mission feeds, if any
         self._thread = threading.Thread(target=self._run, name=f"mcap-writer {self._path.name}")
         self._thread.start()
         return self
@@ -167,8 +190,15 @@ class MissionLog:
         }
         if self._first_failure:
             stats["first_failure"] = self._first_failure
+        if self._fsync:
+            stats["fsyncs"] = str(self._fsyncs)
+        if self._live is not None:
+            stats["live_dropped"] = str(self._live.dropped)
         writer.add_metadata("writer", stats)
         writer.finish()
+        self._sync()
+        assert self._file is not None
+        self._file.close()
         os.replace(self._part, self._path)
 
     # ----------------------------------------------------------------- producer side
@@ -188,6 +218,10 @@ class MissionLog:
     def telemetry(self, t: Telemetry) -> None:
         """Log a telemetry snapshot (``/vehicle/<id>/telemetry`` and ``/vehicle/<id>/fix``)."""
         self._put(("telemetry", t))
+
+    def battery(self, b: Battery) -> None:
+        """Log a battery record (``/vehicle/<id>/battery``)."""
+        self._put(("battery", b))
 
     def setpoint(self, time: float, setpoint: Setpoint, late: bool) -> None:
         """Log a setpoint sent at controller time ``time`` (``/setpoints``)."""
@@ -261,6 +295,10 @@ class MissionLog:
                 topic, MESSAGE_ENCODING, sid
             )
             self._sequence[cid] = 0
+            if self._live is not None:
+                self._live.add_channel(
+                    topic, name, SCHEMA_ENCODING, MESSAGE_ENCODING, schema_bytes(name)
+                )
         return cid
 
     def _emit(
@@ -269,9 +307,12 @@ class MissionLog:
         cid = self._channel(topic)
         seq = self._sequence[cid] = self._sequence[cid] + 1
         assert self._writer is not None
+        data = _dumps(payload)
         self._writer.add_message(
-            cid, log_ns, _dumps(payload), log_ns if publish_ns is None else publish_ns, seq
+            cid, log_ns, data, log_ns if publish_ns is None else publish_ns, seq
         )
+        if self._live is not None:
+            self._live.publish(topic, data, log_ns)
 
     def _handle(self, item: tuple[Any, ...]) -> None:
         kind = item[0]
@@ -303,14 +344,16 @@ class MissionLog:
             self._handle_other(kind, item)
 
     def _handle_other(self, kind: str, item: tuple[Any, ...]) -> None:
-        if kind in ("command", "event"):
+        if kind in ("command", "event", "battery"):
             rec = item[1]
             ns = self._ns(rec.time)
             self._latest_time = max(self._latest_time, rec.time)
             if kind == "command":
                 self._emit(tp.COMMANDS, tp.command_payload(rec, ns), ns)
-            else:
+            elif kind == "event":
                 self._emit(tp.EVENTS, tp.event_payload(rec, ns), ns)
+            else:
+                self._emit(tp.battery_topic(rec.vehicle), tp.battery_payload(rec, ns), ns)
             return
         t = item[1]
         ns = self._ns(t)
@@ -361,9 +404,16 @@ class MissionLog:
                     reported_drops = self._drop_notice(reported_drops)
                 if dirty:
                     writer.flush()
+                    self._sync()
                     dirty = False
                 # Fixed cadence (not now + interval) so scheduling delays do not accumulate.
                 next_flush = max(next_flush + interval, now + 0.5 * interval)
+
+    def _sync(self) -> None:
+        """With ``fsync``: force the bytes flushed so far onto the disk."""
+        if self._fsync and self._file is not None:
+            os.fsync(self._file.fileno())
+            self._fsyncs += 1
 
     def _drop_notice(self, reported: int) -> int:
         dropped = self._dropped

@@ -44,7 +44,7 @@ from ecfleet.missions.files.specs import (
     TruthSpec,
     VehiclesSpec,
 )
-from ecfleet.missions.files.tables import Table
+from ecfleet.missions.files.tables import Table, short
 
 __all__ = [
     "END_ACTIONS",
@@ -173,8 +173,11 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
     truth = parse_truth(root.table("truth"), extent) if "truth" in data else None
     sim = parse_sim(root.table("sim"), vehicles)
     log = root.table("log")
-    log.unknown_keys({"estimate_interval"})
+    log.unknown_keys({"estimate_interval", "fsync"})
     interval = log.integer("estimate_interval", 1, minimum=1, maximum=lim.MAX_LOG_INTERVAL)
+    fsync = log.data.get("fsync", False)  # os.fsync after each log flush (power-loss durability)
+    if not isinstance(fsync, bool):
+        raise log.fail("fsync", f"must be true or false, got {short(fsync)}")
     spec = MissionSpec(
         source,
         flight,
@@ -185,7 +188,7 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
         planner,
         truth,
         sim,
-        {"estimate_interval": interval},
+        {"estimate_interval": interval, "fsync": fsync},
         parse_link(root.table("link")),
     )
     check_memory(spec)

@@ -7,6 +7,7 @@ from typing import Any
 
 from ecfleet.fleet.sim.physics import Limits
 from ecfleet.missions.ec.planner import PlannerConfig
+from ecfleet.missions.files.battery import BatterySpec
 
 # Readings per second of a vehicle's sensor when the mission has no [truth] table.
 SENSOR_RATE_HZ = 5.0
@@ -35,7 +36,7 @@ class TruthSpec:
 class EstimatorSpec:
     """The [estimator] table: GP kernel, noise and grid."""
 
-    kind: str = "exact"
+    kind: str = "auto"  # resolved by missions.files.budget.resolve_kind
     kernel_variance: float = 1.0
     kernel_width: float = 0.02
     noise_variance: float = 0.25
@@ -53,6 +54,11 @@ class VehiclesSpec:
     system_ids: tuple[int, ...] = ()
     starts: tuple[tuple[float, float], ...] = ()
 
+    @property
+    def ids(self) -> list[int]:
+        """System ids, default ``1 + i``."""
+        return list(self.system_ids) or [1 + i for i in range(self.count)]
+
 
 @dataclass(frozen=True)
 class FlightSpec:
@@ -66,11 +72,12 @@ class FlightSpec:
     step_timeout: float = 30.0
     end_action: str = "land"
     min_vehicles: int = 1
+    battery_reserve: float = 0.0
 
 
 @dataclass(frozen=True)
 class SimSpec:
-    """The [sim] table: the simulator's kinematic limits (defaults: the simulator's) and GCS port."""
+    """The [sim] table: the simulator's kinematic limits (defaults: the simulator's), GCS port, batteries."""
 
     max_speed: float = _LIMITS.max_speed
     max_accel: float = _LIMITS.max_accel
@@ -78,6 +85,7 @@ class SimSpec:
     max_descent: float = _LIMITS.max_descent
     takeoff_altitude: float = _LIMITS.takeoff_altitude
     gcs_port: int = 0
+    battery: BatterySpec = BatterySpec()
 
 
 @dataclass(frozen=True)
@@ -121,7 +129,7 @@ class MissionSpec:
     planner : PlannerConfig
     sim : SimSpec
     log : dict
-        The [log] table (``estimate_interval``).
+        The [log] table (``estimate_interval``, ``fsync``).
     link : LinkSpec
         The [link] table (signing).
     """
@@ -141,7 +149,7 @@ class MissionSpec:
     @property
     def vehicle_ids(self) -> list[int]:
         """System ids, default ``1 + i``."""
-        return list(self.vehicles.system_ids) or [1 + i for i in range(self.vehicles.count)]
+        return self.vehicles.ids
 
     @property
     def ports(self) -> list[int]:
