@@ -10,6 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from ecfleet.estimation.factory import ESTIMATORS
+from ecfleet.logs.live import DEFAULT_PORT as LIVE_PORT
+from ecfleet.missions.cli import resume as resume_cli
 from ecfleet.missions.examples import example_path
 
 
@@ -35,6 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--connect-timeout", type=float, default=30.0, help="pre-flight wait for every vehicle, s"
     )
     run.set_defaults(func=_run)
+    resume_cli.register(msub)
     mission.set_defaults(func=lambda a: _missing_sub(mission))
 
     demo = subparsers.add_parser(
@@ -75,6 +78,14 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
         help="MAVLink 2 signing with the key in FILE (mode 0600, 64 hex characters); overrides "
         "the file's [link] signing_key",
     )
+    p.add_argument(
+        "--live",
+        nargs="?",
+        type=int,
+        const=LIVE_PORT,
+        metavar="PORT",
+        help=f"serve the log's topics live to Foxglove on ws://127.0.0.1:PORT (default {LIVE_PORT})",
+    )
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -89,14 +100,22 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _fly(
-    spec: Any, args: argparse.Namespace, speedup: float, connect_timeout: float
+    spec: Any,
+    args: argparse.Namespace,
+    speedup: float,
+    connect_timeout: float,
+    resume: Any = None,
 ) -> dict[str, Any]:
-    """Fly ``spec``; on any error the summary is still printed with ``--json`` before the error line."""
+    """Fly ``spec``; on any error the summary is still printed with ``--json`` before the error line.
+
+    ``resume``: a :class:`~ecfleet.missions.run.resume.Continuation` to continue instead.
+    """
     import asyncio
 
     import numpy as np
 
     from ecfleet.fleet.mavlink.clock import ScaledClock
+    from ecfleet.logs.live import serving
     from ecfleet.missions.run.progress import Progress
     from ecfleet.missions.run.runner import run_mission
 
@@ -125,10 +144,12 @@ def _fly(
             progress=progress,
             connect_timeout=connect_timeout,
             outcome=outcome,
+            resume=resume,
         )
 
     try:
-        return asyncio.run(fly())
+        with serving(args.live, progress.message):
+            return asyncio.run(fly())
     except BaseException as exc:
         if args.json and "summary" in outcome:
             _print_json(outcome["summary"])

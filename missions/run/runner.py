@@ -31,10 +31,13 @@ from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.config import MissionSpec
 from ecfleet.missions.files.specs import SENSOR_RATE_HZ
+from ecfleet.missions.run.battery import BatteryGuard
 from ecfleet.missions.run.fleetlog import LoggingObserver
 from ecfleet.missions.run.flight import FlightOps
 from ecfleet.missions.run.outcome import MissionAborted, VehicleAccount, abort_reason
 from ecfleet.missions.run.progress import Progress
+from ecfleet.missions.run.reconnect import Restarts
+from ecfleet.missions.run.resume import Continuation
 
 T = TypeVar("T")
 # Runs a blocking computation without stalling the event loop (default: a worker thread).
@@ -75,6 +78,7 @@ async def run_mission(
     offload: Offload[Any] = _in_thread,
     reference: ReferenceFn | None = best_known,
     outcome: dict[str, Any] | None = None,
+    resume: Continuation | None = None,
 ) -> dict[str, Any]:
     """Fly ``spec`` with the EC algorithm and return the final summary (``out_dir`` must exist).
 
@@ -93,18 +97,34 @@ async def run_mission(
         in-process tests pass an inline one so that runs are deterministic.
     reference : callable or None
         Best-known coverage for the cost ratio when the mission has a [truth]; None skips it.
+    resume : Continuation, optional
+        Continue a logged mission (:mod:`ecfleet.missions.run.resume`): its estimator, planner
+        and random stream; the new log starts with the old iterations; vehicles already
+        airborne are not launched again; ``rng`` is not used.
     """
     from ecfleet.logs.writer import MissionLog
 
-    model = build_model(spec, estimator_kind)
-    config = log_config(spec, estimator_kind, {"kind": "mission", "speedup": clock.speedup})
+    if resume is None:
+        model, planner_rng = build_model(spec, estimator_kind), run_streams(rng).planner
+        rng_state, start_ns = planner_rng.bit_generator.state, time.time_ns()
+    else:
+        model, planner_rng = resume.core.model, resume.rng
+        rng_state, start_ns = resume.rng_state, resume.start_time_ns
+    # The planner stream's start state makes the log resumable (see missions/run/resume.py).
+    run_info = {"kind": "mission", "speedup": clock.speedup, "planner_rng": rng_state}
+    config = log_config(spec, estimator_kind, run_info)
     log_path = out_dir / "mission.mcap"
     wall0 = time.perf_counter()
     outcome = {} if outcome is None else outcome
-    with MissionLog(log_path, config, start_time_ns=time.time_ns()) as log:
+    fsync = bool(spec.log.get("fsync", False))
+    with MissionLog(log_path, config, start_time_ns=start_ns, fsync=fsync) as log:
+        if resume is not None:
+            resume.relog(log)
         observer = LoggingObserver(log, progress)
         async with Fleet(fleet_config(spec), clock, observer, bind=bind) as fleet:
-            mission = ECMission(spec, model, fleet, log, clock, rng, progress, offload)
+            mission = ECMission(
+                spec, model, fleet, log, clock, planner_rng, progress, offload, resume
+            )
             error: BaseException | None = None
             try:
                 await mission.fly(connect_timeout)
@@ -137,12 +157,14 @@ class ECMission:
         rng: np.random.Generator,
         progress: Progress,
         offload: Offload[Any],
+        resume: Continuation | None = None,
     ) -> None:
         self.spec, self.model, self.fleet, self.log = spec, model, fleet, log
         self.clock, self.progress, self.offload = clock, progress, offload
-        self.rng = run_streams(rng).planner
-        self.core = ECCore(model)
-        self.logger = IterationLogger(log, model, event=self._milestone)
+        self.rng, self.resume = rng, resume  # rng: the planner's stream
+        self.core = ECCore(model) if resume is None else resume.core
+        self.logger = IterationLogger(log, model) if resume is None else resume.logger
+        self.logger.event = self._milestone
         self.active: list[int] = list(spec.vehicle_ids)
         self.altitude = {
             v: spec.flight.altitude + i * spec.flight.altitude_step
@@ -150,6 +172,10 @@ class ECMission:
         }
         self.ops = FlightOps(fleet, clock, self.altitude, spec.flight.arrival_tolerance, self.event)
         self.account = VehicleAccount(fleet, spec.flight.end_action)
+        self.battery = BatteryGuard(
+            fleet, log, spec.flight.battery_reserve, self.ops, self.account, self.event
+        )
+        self.restarts = Restarts(fleet, self.ops, self.event)
         self.pending: dict[int, list[Reading]] = {v: [] for v in self.active}
         self.arrival: dict[int, float] = {}
 
@@ -205,15 +231,34 @@ class ECMission:
         await self.fleet.wait_connected(connect_timeout)
         self.event("info", "preflight", "all vehicles heartbeating with position, home and origin")
         self.account.launched.update(self.active)
-        failed = await self.ops.launch(self.active)
+        # A resumed mission finds vehicles still flying (or holding after the offboard-loss
+        # failsafe): those only go back into offboard.
+        flying = [v for v in self.active if self.resume is not None and self.in_air(v)]
+        failed = await self.ops.launch([v for v in self.active if v not in flying])
+        failed += await self.ops.reengage(flying)
         self.drop(failed, "could not be launched")
         await self.fly_formation()
         await self.ec_loop()
         await self.end()
 
+    def in_air(self, vehicle: int) -> bool:
+        """Armed and not on the ground, by the latest telemetry."""
+        t = self.fleet.telemetry(vehicle)
+        return t is not None and t.armed and t.landed_state != "ON_GROUND"
+
     async def fly_formation(self) -> None:
-        """Fly every vehicle to its start point: its spawn position, moved into the domain if needed."""
+        """Fly every vehicle to its start point: its spawn position, moved into the domain if needed.
+
+        A resumed mission's start is the last logged targets (where the dead controller sent
+        the vehicles); a vehicle without one starts where it is.
+        """
         start = self.positions()
+        if self.resume is not None:
+            last = self.resume.targets
+            start = np.array(
+                [last.get(v, tuple(p)) for v, p in zip(self.active, start, strict=True)],
+                dtype=np.float64,
+            ).reshape(-1, 2)
         self.send_targets(start)
         self.arrival = await self.ops.wait_arrival(
             self.active, start, self.spec.flight.step_timeout
@@ -223,7 +268,8 @@ class ECMission:
     async def ec_loop(self) -> None:
         """EC iterations (paper, Algorithm EC) until Phase II converges or max_iterations."""
         x = self.positions()
-        for _ in range(self.spec.planner.max_iterations):
+        # A resumed mission continues the count (k iterations already flown).
+        for _ in range(self.spec.planner.max_iterations - self.model.planner.k):
             batch = await self.collect()
             points = np.array([(r.north, r.east) for r in batch], dtype=np.float64).reshape(-1, 2)
             values = np.array([r.value for r in batch], dtype=np.float64)
@@ -240,12 +286,15 @@ class ECMission:
             self.arrival = await self.ops.wait_arrival(
                 self.active, plan.targets, self.spec.flight.step_timeout
             )
+            for v, why in await self.battery.review(self.active):
+                self.drop([v], why)
+            await self.rejoin_restarted()
             self.drop(await self.ops.reengage(self.active), "is out of offboard control")
             self.drop([v for v in self.active if self.fleet.is_lost(v)], "was lost")
             await self.send_home_recovered()
             new_x = self.positions()
-            keep = [i for i, v in enumerate(vehicles) if v in self.active]
-            self.core.travelled(x[keep], new_x)
+            both = [i for i, v in enumerate(self.active) if v in vehicles]  # rejoined: appended
+            self.core.travelled(x[[vehicles.index(self.active[i]) for i in both]], new_x[both])
             x = new_x
         self.event(
             "warning",
@@ -271,6 +320,26 @@ class ECMission:
                 f"only {len(self.active)} vehicles left, below mission.min_vehicles = "
                 f"{self.spec.flight.min_vehicles}"
             )
+
+    async def rejoin_restarted(self) -> None:
+        """A launched vehicle back from a restart is launched again into the partition, or dropped."""
+        rejoined, dropped = await self.restarts.relaunch(
+            self.restarts.back(sorted(self.account.launched))
+        )
+        for v in rejoined:
+            if v not in self.active:
+                self.active.append(v)
+            self.account.dropped.discard(v)
+            self.account.sent_home.discard(v)
+            self.arrival[v] = self.clock.now()
+        for v, why in dropped.items():
+            if self.account.down(v):  # on the ground and disarmed: nothing to send home
+                self.account.sent_home.add(v)
+            if v in self.active:
+                self.drop([v], why)
+            else:
+                self.account.dropped.add(v)
+                self.event("warning", "vehicle_dropped", f"{why}; it stays out", vehicle=v)
 
     async def send_home_recovered(self) -> None:
         """A dropped vehicle whose link came back is sent home (RTL) once; it stays out of the partition."""
@@ -347,6 +416,7 @@ class ECMission:
             healthy=len([v for v in self.active if not self.fleet.is_lost(v)]),
             total=len(self.spec.vehicle_ids),
             readings=record.measurements,
+            battery=self.battery.lowest(self.active),
         )
 
     # -- the end ---------------------------------------------------------------------------
@@ -395,6 +465,7 @@ class ECMission:
             "vehicles": final,
             "vehicles_not_down": self.account.not_down(final),
             "late_setpoint_fraction": late_fraction,
+            "battery": self.battery.final(),
             "log_path": str(log_path),
             "error": None if error is None else abort_reason(error),
         }
