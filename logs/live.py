@@ -1,0 +1,208 @@
+"""Live Foxglove view of a flying mission: the mission log's channels served over the Foxglove WebSocket protocol."""
+
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import logging
+import queue
+import threading
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+from ecfleet.coverage.validation import ParameterError, check_int
+
+if TYPE_CHECKING:  # imported where used, so that `ecfleet --help` does not load the SDK
+    import foxglove
+
+_LOG = logging.getLogger(__name__)
+DEFAULT_PORT = 8765  # the Foxglove app's default for "Foxglove WebSocket" connections
+DEFAULT_HOST = "127.0.0.1"
+#: The shipped Foxglove layout (Map, 3D, Plot, Log panels) for these topics.
+LAYOUT_PATH = Path(__file__).with_name("layouts") / "ecfleet.json"
+_STOP = object()
+_ACTIVE: contextvars.ContextVar[LiveView | None] = contextvars.ContextVar(
+    "ecfleet_live_view", default=None
+)
+
+
+class LivePortInUse(Exception):
+    """The live view's TCP port cannot be bound (taken by another process, or not permitted)."""
+
+    exit_code = 2
+
+    def __init__(self, host: str, port: int, cause: str) -> None:
+        self.host, self.port = host, port
+        super().__init__(
+            f"--live: cannot serve on TCP {host}:{port} ({cause}); stop the other process "
+            "or give another port, e.g. --live 8766"
+        )
+
+
+@contextlib.contextmanager
+def serving(port: int | None, announce: Callable[[str], None]) -> Iterator[LiveView | None]:
+    """Serve a :class:`LiveView` on ``port`` for the block; nothing when ``port`` is None.
+
+    ``announce`` receives one line with the address to open in Foxglove and the layout file.
+    """
+    if port is None:
+        yield None
+        return
+    with LiveView(port) as view:
+        announce(
+            f"live view: {view.url} (Foxglove: Open connection > Foxglove WebSocket; "
+            f"layout {LAYOUT_PATH})"
+        )
+        yield view
+
+
+def active() -> LiveView | None:
+    """The live view a mission log opened now should feed: the innermost open :class:`LiveView`."""
+    return _ACTIVE.get()
+
+
+class LiveView:
+    """A Foxglove WebSocket server fed by every mission log opened inside its ``with`` block.
+
+    The mission log registers each channel here with the schema it writes to the MCAP file
+    and hands over every encoded message (:meth:`publish`), so a Foxglove client sees the
+    same topics, schemas and payloads as the log, live. The server runs in-process on the
+    SDK's own threads; one publisher thread of ours passes messages to it, so the log's
+    writer thread never waits for a client.
+
+    Parameters
+    ----------
+    port : int
+        TCP port, 0 for any free one (then read :attr:`port`).
+    host : str
+        Address to bind; the default serves this machine only.
+    queue_size : int
+        Messages that may wait for the publisher thread; beyond it messages are dropped
+        (never the log's copy) and counted in :attr:`dropped`.
+
+    Notes
+    -----
+    A client that reads slower than the mission logs loses the oldest messages of its own
+    backlog in the server (the SDK's ``message_backlog_size``); other clients and the log
+    are not affected.
+    """
+
+    def __init__(
+        self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST, queue_size: int = 10_000
+    ) -> None:
+        import foxglove
+
+        self._port = check_int(port, "port", "LiveView (--live)", minimum=0)
+        if self._port > 65535:
+            raise ParameterError("port", "LiveView (--live)", "an int in 0..65535", port)
+        self._host = host
+        size = check_int(queue_size, "queue_size", "LiveView")
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=size)
+        self._context = foxglove.Context()
+        self._channels: dict[str, foxglove.Channel] = {}
+        self._server: foxglove.WebSocketServer | None = None
+        self._thread: threading.Thread | None = None
+        self._token: contextvars.Token[LiveView | None] | None = None
+        self._dropped = 0  # written by the log's writer thread only
+        self._failed = 0  # written by the publisher thread only
+        self._published = 0
+
+    @property
+    def port(self) -> int:
+        """The TCP port served (the one chosen by the system when created with port 0)."""
+        return self._server.port if self._server is not None else self._port
+
+    @property
+    def url(self) -> str:
+        """``ws://HOST:PORT``, the address to open in Foxglove."""
+        return f"ws://{self._host}:{self.port}"
+
+    @property
+    def dropped(self) -> int:
+        """Messages not served: the publisher queue was full, or the server refused them."""
+        return self._dropped + self._failed
+
+    @property
+    def published(self) -> int:
+        """Messages handed to the server (delivered to every subscribed client's backlog)."""
+        return self._published
+
+    def __enter__(self) -> LiveView:
+        import foxglove
+
+        if self._server is not None:
+            raise RuntimeError("LiveView is already open")
+        try:
+            self._server = foxglove.start_server(
+                name="ecfleet", host=self._host, port=self._port, context=self._context
+            )
+        except RuntimeError as exc:  # the SDK reports bind failures as FoxgloveError text
+            cause = str(exc).removeprefix("FoxgloveError: ")
+            raise LivePortInUse(self._host, self._port, cause) from None
+        self._thread = threading.Thread(target=self._run, name=f"live-view {self.port}")
+        self._thread.start()
+        self._token = _ACTIVE.set(self)
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self._token is not None:
+            _ACTIVE.reset(self._token)
+            self._token = None
+        if self._thread is not None:
+            self._queue.put(_STOP)  # blocking put: the stop marker must not be dropped
+            self._thread.join()
+            self._thread = None
+        if self._server is not None:
+            self._server.stop()
+            self._server = None
+
+    # ----------------------------------------------------------------- mission-log side
+    def add_channel(
+        self,
+        topic: str,
+        schema_name: str,
+        schema_encoding: str,
+        message_encoding: str,
+        schema: bytes,
+    ) -> None:
+        """Advertise ``topic`` with the schema the log registers for it (idempotent per topic)."""
+        import foxglove
+
+        if topic in self._channels:
+            return
+        self._channels[topic] = foxglove.Channel(
+            topic,
+            schema=foxglove.Schema(name=schema_name, encoding=schema_encoding, data=schema),
+            message_encoding=message_encoding,
+            context=self._context,
+        )
+
+    def publish(self, topic: str, data: bytes, log_time_ns: int) -> None:
+        """Serve one encoded message of ``topic`` (registered by :meth:`add_channel`); never blocks."""
+        try:
+            self._queue.put_nowait((self._channels[topic], data, log_time_ns))
+        except queue.Full:
+            self._dropped += 1
+
+    # ----------------------------------------------------------------- publisher thread
+    def _run(self) -> None:
+        get = self._queue.get
+        while True:
+            item = get()
+            if item is _STOP:
+                return
+            channel, data, log_time_ns = item
+            try:
+                channel.log(data, log_time=log_time_ns)
+            except Exception:  # the view must outlive one bad message: counted and logged
+                self._failed += 1
+                _LOG.exception("live view: cannot serve a message on %s", channel.topic())
+                continue
+            self._published += 1
