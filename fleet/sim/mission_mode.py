@@ -22,6 +22,7 @@ from ecfleet.fleet.sim.mission import NAV_FLOWN, RELATIVE_FRAMES, MissionItem, M
 from ecfleet.fleet.sim.physics import KinematicCommand, stopping_point
 
 if TYPE_CHECKING:
+    from ecfleet.fleet.sim.protocol import Outgoing
     from ecfleet.fleet.sim.vehicle import Vehicle
 
 __all__ = ["MissionMode", "cmd_mission_start", "cmd_set_mission_current"]
@@ -29,7 +30,6 @@ __all__ = ["MissionMode", "cmd_mission_start", "cmd_set_mission_current"]
 M = mavlink
 _SKIPPED_BELOW = M.MAV_CMD_NAV_LAST  # commands above this id are DO_ / CONDITION_ items
 _CLIMB_PHASES = ("climb", "takeoff")
-Outgoing = tuple[Message, str]
 
 
 class MissionMode:
@@ -101,7 +101,7 @@ class MissionMode:
     def start(self, v: Vehicle) -> int:
         """Enter MISSION mode (MISSION_START or DO_SET_MODE); MAV_RESULT, DENIED without a mission."""
         if not self.has_mission():
-            v.status(M.MAV_SEVERITY_CRITICAL, "Mission rejected: no valid mission")
+            v.status(M.MAV_SEVERITY_CRITICAL, "Mission start denied! No valid mission")
             return M.MAV_RESULT_DENIED
         if self.completed:
             self.server.current = 0
