@@ -7,7 +7,9 @@ accepted if its signature matches and its timestamp is newer than the last accep
 (system id, component id, link id) stream; a stream never seen must be at most one minute behind
 the receiver's own timestamp, which never falls behind the newest timestamp accepted.
 
-Sans-I/O apart from reading and writing key files: the wall clock is injected.
+Frames are signed by pymavlink's own packer (the codec gives it the key, the link id and the
+timestamp from here); they are verified here. Sans-I/O apart from reading and writing key files:
+the wall clock is injected.
 """
 
 from __future__ import annotations
