@@ -398,11 +398,6 @@ class FleetSimulator:
         links = self._unit(system_id, "FleetSimulator.gcs_address").links
         return links[1].local_address if len(links) > 1 else None
 
-    @property
-    def signing_stats(self) -> SigningStats | None:
-        """Frames signed, accepted and dropped per reason by all vehicles; None when not keyed."""
-        return self._signing.stats if self._signing is not None else None
-
     def home(self, system_id: int) -> Geodetic:
         """Geodetic home (= local NED origin) of ``system_id``."""
         return self._unit(system_id, "FleetSimulator.home").vehicle.build.home
