@@ -24,8 +24,9 @@ Surveys (``--survey-only`` runs just these): the local estimator's error against
 on the mid-size survey of :mod:`ecfleet.estimation.local` (200 m x 200 m, 5 m cells,
 ``w = 200 m^2``, 32 vehicles, 30 iterations), the per-iteration update + predict time of
 exact, bounded and local there side by side, and the local estimator alone on 1 km x 1 km
-(40,000 cells), 200 vehicles, 60 iterations (12,000 readings): seconds per iteration (first
-and last 10) and the peak resident memory of a fresh process that only builds and feeds it.
+(40,000 cells), 200 vehicles, 60 iterations (12,000 readings): CPU seconds per iteration
+(first and last 10) and the peak resident memory of a fresh process that only builds and
+feeds it.
 """
 
 from __future__ import annotations
@@ -209,7 +210,11 @@ def survey_accuracy(seeds: int) -> list[dict[str, float]]:
 def survey_times(
     side: float, vehicles: int, iterations: int, kinds: tuple[str, ...]
 ) -> dict[str, list[float]]:
-    """Seconds of update + predict (at the vehicles) per iteration of each estimator kind."""
+    """CPU seconds of update + predict (at the vehicles) per iteration of each estimator kind.
+
+    CPU time of this process (single-threaded BLAS), so other work on a shared machine does
+    not count; on an idle machine it is the wall time.
+    """
     grid, batches = survey(np.random.default_rng(7), side, vehicles, iterations)
     build = {"exact": ExactGP, "bounded": BoundedGP, "local": LocalGP}
     out: dict[str, list[float]] = {}
@@ -217,10 +222,10 @@ def survey_times(
         est = build[kind](SURVEY_KERNEL, 0.25, grid)
         seconds = []
         for x, y in batches:
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             est.update(x, y)
             est.predict(x)
-            seconds.append(time.perf_counter() - t0)
+            seconds.append(time.process_time() - t0)
         out[kind] = seconds
     return out
 
@@ -274,7 +279,7 @@ def print_surveys(result: dict[str, object], seeds: int) -> None:
             f"(bound {row['var_bound']:g})"
         )
     mid, last = result["mid_s_per_iteration"], result["mid_last10_s_per_iteration"]
-    print("update + predict per iteration on the 200 m survey (ms, mean / last 10 iterations):")
+    print("update + predict per iteration on the 200 m survey (CPU ms, mean / last 10):")
     for kind in ("exact", "bounded", "local"):
         print(f"  {kind:8} {1e3 * mid[kind]:8.1f} / {1e3 * last[kind]:8.1f}")  # type: ignore[index]
     print(
@@ -284,7 +289,7 @@ def print_surveys(result: dict[str, object], seeds: int) -> None:
     km = result["km"]
     print(
         "local on 1 km x 1 km (40000 cells), 200 vehicles, 60 iterations: "
-        f"{1e3 * km['first10_s_per_iteration']:.0f} ms per iteration (first 10), "  # type: ignore[index]
+        f"{1e3 * km['first10_s_per_iteration']:.0f} CPU ms per iteration (first 10), "  # type: ignore[index]
         f"{1e3 * km['last10_s_per_iteration']:.0f} ms (last 10), "  # type: ignore[index]
         f"max {1e3 * km['max_s_per_iteration']:.0f} ms; peak RSS "  # type: ignore[index]
         f"{km['peak_rss_bytes'] / 2**20:.0f} MiB"  # type: ignore[index]

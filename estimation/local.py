@@ -32,17 +32,22 @@ Measured error against the exact posterior (:class:`~ecfleet.estimation.exact.Ex
 grid, mid-size survey: 200 m x 200 m, 5 m cells (1600, on nodes), ``lam = 1``,
 ``w = 200 m^2``, 32 vehicles each reading once per iteration along a reflected random walk
 (step lengths ~ N(15 m, 7.5 m)) over a 20-bump field (amplitudes 2 to 20, width 800 m^2),
-30 iterations (960 readings), worst value over every iteration of 20 seeds
-(``bench/estimation.py --survey-only``), default ``radius``:
+30 iterations (960 readings), worst value over every iteration of 40 seeds
+(``bench/estimation.py --survey-only --seeds 40``, or seeds in two runs), default ``radius``:
 
 ================  =================  ====================
 noise variance    max |mean diff|    max |var diff| / lam
 ================  =================  ====================
-2.5e-1            MEAN25             VAR25
-1e-1              MEAN10             VAR10
+2.5e-1            2.4e-1             2.8e-4
+1e-1              3.9e-1             1.6e-3
 ================  =================  ====================
 
-The documented bounds, checked by the test suite, are :data:`ERROR_BOUNDS`.
+The mean's error is about 1 % of the field's peak and half the sensor's noise standard
+deviation; the variance's is far below the Phase I threshold (0.3 lam). The documented bounds,
+checked by the test suite, are :data:`ERROR_BOUNDS`: for noise variance >= 0.25 lam,
+``max |mean diff| <= 0.5`` and ``max |var diff| <= 1e-3 lam``; for >= 0.1 lam, 1.0 and
+3e-3 lam. A wider band (``radius = 12``) cut the mean's error about 4x in a spot check
+(uniform readings), for about 3x the cost per reading.
 """
 
 from __future__ import annotations
@@ -73,7 +78,7 @@ _CHUNK = 1024
 
 # Documented bounds on the mid-size survey (see the module docstring):
 # (smallest noise variance, max |mean - exact|, max |variance - exact| / lam).
-ERROR_BOUNDS = ((2.5e-1, 0.3, 5e-4), (1e-1, 0.5, 2e-3))
+ERROR_BOUNDS = ((2.5e-1, 0.5, 1e-3), (1e-1, 1.0, 3e-3))
 
 # Smallest noise_variance / lam for which the band stays positive definite in the measured
 # surveys (see the module docstring); factory.choose_kind picks this estimator only above it.

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import tracemalloc
+
 import numpy as np
 import pytest
 
 from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.estimation.local import ERROR_BOUNDS, LocalGP
+from ecfleet.estimation.local import ERROR_BOUNDS, LocalGP, state_bytes
 
 # The documented survey: 200 m x 200 m, 5 m cells, w = 200 m^2 (length scale 10 m).
 KERNEL = SquaredExponential(1.0, 200.0)
@@ -185,6 +187,22 @@ def test_watched_points_follow_updates(rng: np.random.Generator) -> None:
     est.update(rng.uniform(0.0, 100.0, (10, 2)), rng.normal(0.0, 5.0, 10))
     np.testing.assert_allclose(est.watched_variance_, est.predict(watched)[1], atol=1e-12)
     assert est.watched_variance_.min() < KERNEL.variance
+
+
+def test_state_bytes_bounds_the_peak(rng: np.random.Generator) -> None:
+    """The parse-time memory estimate covers building the estimator and feeding it."""
+    grid = cell_grid(150.0)
+    tracemalloc.start()
+    try:
+        est = LocalGP(KERNEL, 0.25, grid)
+        for x in random_walk(rng, iterations=3, agents=16, side=150.0):
+            est.update(x, rng.normal(0.0, 5.0, len(x)))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    span = float(np.ptp(grid[:, 0]))
+    estimate = state_bytes(KERNEL.width, span, span, grid.shape[0])
+    assert peak <= estimate < 8 * peak  # an estimate, not a blanket refusal
 
 
 def test_readings_off_the_lattice_are_counted_and_ignored() -> None:
