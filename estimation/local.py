@@ -33,7 +33,7 @@ grid, mid-size survey: 200 m x 200 m, 5 m cells (1600, on nodes), ``lam = 1``,
 ``w = 200 m^2``, 32 vehicles each reading once per iteration along a reflected random walk
 (step lengths ~ N(15 m, 7.5 m)) over a 20-bump field (amplitudes 2 to 20, width 800 m^2),
 30 iterations (960 readings), worst value over every iteration of 40 seeds
-(``bench/estimation.py --survey-only --seeds 40``, or seeds in two runs), default ``radius``:
+(``bench/estimation.py --survey-only --seeds 40``), default ``radius``:
 
 ================  =================  ====================
 noise variance    max |mean diff|    max |var diff| / lam
