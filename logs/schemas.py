@@ -167,6 +167,21 @@ TELEMETRY = _obj(
     title="ecfleet.Telemetry",
 )
 
+BATTERY = _obj(
+    {
+        "timestamp": TIME,
+        "vehicle": _INT,
+        "voltage": _NUM_OR_NULL,
+        "current": _NUM_OR_NULL,
+        "remaining": _NUM_OR_NULL,
+        "consumed_mah": _NUM_OR_NULL,
+        "energy_j": _NUM_OR_NULL,
+        "charge_state": _STR,
+        "source": _STR,
+    },
+    title="ecfleet.Battery",
+)
+
 SETPOINT = _obj(
     {"timestamp": TIME, "vehicle": _INT, "north": _NUM, "east": _NUM, "down": _NUM, "late": _BOOL},
     title="ecfleet.Setpoint",
@@ -216,6 +231,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "foxglove.SceneUpdate": SCENE_UPDATE,
     "ecfleet.Reading": READING,
     "ecfleet.Telemetry": TELEMETRY,
+    "ecfleet.Battery": BATTERY,
     "ecfleet.Setpoint": SETPOINT,
     "ecfleet.Command": COMMAND,
     "ecfleet.Measurement": MEASUREMENT,

@@ -17,6 +17,7 @@ topic                       schema                  one message per
 ``/vehicle/<id>/telemetry`` ``ecfleet.Telemetry``   telemetry snapshot of vehicle ``<id>``
                                                     (``publish_time`` mapped like readings)
 ``/vehicle/<id>/fix``       ``foxglove.LocationFix`` the same snapshot as a WGS84 fix (Map panel)
+``/vehicle/<id>/battery``   ``ecfleet.Battery``     BATTERY_STATUS (or SYS_STATUS) of vehicle ``<id>``
 ``/setpoints``              ``ecfleet.Setpoint``    position setpoint sent (``late`` = missed its slot)
 ``/commands``               ``ecfleet.Command``     MAV_CMD sent (``result`` null) or its ACK
 ``/events``                 ``foxglove.Log``        fleet event (``name`` = the event kind)
@@ -44,7 +45,14 @@ from typing import Any
 
 import numpy as np
 
-from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.fleet.gcs.records import (
+    Battery,
+    CommandRecord,
+    FleetEvent,
+    Reading,
+    Setpoint,
+    Telemetry,
+)
 from ecfleet.logs.records import IterationRecord
 
 READINGS = "/readings"
@@ -70,7 +78,12 @@ TOPIC_SCHEMAS = {
 }
 
 LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
-_VEHICLE_TOPIC = re.compile(r"/vehicle/[0-9]+/(telemetry|fix)")
+_VEHICLE_TOPIC = re.compile(r"/vehicle/[0-9]+/(telemetry|fix|battery)")
+_VEHICLE_SCHEMAS = {
+    "telemetry": "ecfleet.Telemetry",
+    "fix": "foxglove.LocationFix",
+    "battery": "ecfleet.Battery",
+}
 
 
 def telemetry_topic(vehicle: int) -> str:
@@ -83,10 +96,15 @@ def fix_topic(vehicle: int) -> str:
     return f"/vehicle/{vehicle}/fix"
 
 
+def battery_topic(vehicle: int) -> str:
+    """Topic of vehicle ``vehicle``'s battery."""
+    return f"/vehicle/{vehicle}/battery"
+
+
 def schema_of(topic: str) -> str:
     """Schema name of ``topic``."""
     if topic.startswith("/vehicle/"):
-        return "foxglove.LocationFix" if topic.endswith("/fix") else "ecfleet.Telemetry"
+        return _VEHICLE_SCHEMAS[topic.rsplit("/", 1)[1]]
     return TOPIC_SCHEMAS[topic]
 
 
@@ -94,7 +112,7 @@ def expected_schema(topic: str) -> str | None:
     """Schema name a mission log uses for ``topic``, or None for a topic it never writes."""
     match = _VEHICLE_TOPIC.fullmatch(topic)
     if match:
-        return "foxglove.LocationFix" if match.group(1) == "fix" else "ecfleet.Telemetry"
+        return _VEHICLE_SCHEMAS[match.group(1)]
     return TOPIC_SCHEMAS.get(topic)
 
 
@@ -168,6 +186,21 @@ def telemetry_payload(t: Telemetry, ns: int) -> dict[str, Any]:
         "armed": t.armed,
         "landed_state": t.landed_state,
         "link_ok": t.link_ok,
+    }
+
+
+def battery_payload(b: Battery, ns: int) -> dict[str, Any]:
+    """Payload of ``/vehicle/<id>/battery`` (unknown values are null)."""
+    return {
+        "timestamp": stamp(ns),
+        "vehicle": b.vehicle,
+        "voltage": _num(b.voltage),
+        "current": _num(b.current),
+        "remaining": _num(b.remaining),
+        "consumed_mah": _num(b.consumed_mah),
+        "energy_j": _num(b.energy_j),
+        "charge_state": b.charge_state,
+        "source": b.source,
     }
 
 

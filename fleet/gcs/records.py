@@ -109,6 +109,44 @@ class Telemetry:
 
 
 @dataclass(frozen=True, slots=True)
+class Battery:
+    """One vehicle's battery as its latest BATTERY_STATUS (or SYS_STATUS) reports it.
+
+    Attributes
+    ----------
+    vehicle : int
+        System id.
+    time : float
+        Controller clock time of the message, seconds.
+    voltage : float
+        Pack voltage, V (NaN: unknown).
+    current : float
+        Current drawn, A (NaN: unknown).
+    remaining : float
+        Remaining charge, fraction 0..1 (NaN: unknown).
+    consumed_mah : float
+        Charge drawn since boot, mAh (NaN: unknown).
+    energy_j : float
+        Energy drawn since boot, J (NaN: unknown).
+    charge_state : str
+        MAV_BATTERY_CHARGE_STATE without the prefix (``"OK"``, ``"LOW"``, ``"CRITICAL"``,
+        ``"EMERGENCY"``, ...), ``"UNDEFINED"`` when not reported.
+    source : str
+        ``"BATTERY_STATUS"`` or ``"SYS_STATUS"``.
+    """
+
+    vehicle: int
+    time: float
+    voltage: float
+    current: float
+    remaining: float
+    consumed_mah: float
+    energy_j: float
+    charge_state: str
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
 class CommandRecord:
     """A command sent (``result is None``) or its acknowledgement (``result`` set).
 

@@ -11,6 +11,7 @@ from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.errors import GeometryError
 from ecfleet.estimation.factory import ESTIMATORS
 from ecfleet.missions.files import limits as lim
+from ecfleet.missions.files.battery import parse_battery
 from ecfleet.missions.files.specs import (
     SENSOR_RATE_HZ,
     Bump,
@@ -100,6 +101,13 @@ def parse_flight(t: Table) -> FlightSpec:
         ),
         end_action=t.text("end_action", d.end_action, choices=END_ACTIONS),
         min_vehicles=t.integer("min_vehicles", d.min_vehicles, minimum=1, maximum=254),
+        battery_reserve=t.number(
+            "battery_reserve",
+            d.battery_reserve,
+            minimum=0.0,
+            maximum=0.9,
+            why="charge fraction at which the controller sends a vehicle home; 0 = never",
+        ),
     )
 
 
@@ -271,6 +279,7 @@ def parse_sim(t: Table, vehicles: VehiclesSpec) -> SimSpec:
         max_descent=rate("max_descent", vertical, "m/s"),
         takeoff_altitude=rate("takeoff_altitude", lim.MAX_TAKEOFF_ALTITUDE, "m"),
         gcs_port=t.integer("gcs_port", d.gcs_port, minimum=0, maximum=lim.PORTS[1]),
+        battery=parse_battery(t.table("battery"), vehicles.ids),
     )
     ports = list(vehicles.ports) or [vehicles.base_port + i for i in range(vehicles.count)]
     if 0 < sim.gcs_port < lim.PORTS[0] or sim.gcs_port in ports:

@@ -34,12 +34,15 @@ class Progress:
         healthy: int,
         total: int,
         readings: int,
+        battery: tuple[int, float] | None = None,
     ) -> None:
-        """Report one EC iteration."""
+        """Report one EC iteration; ``battery`` is ``(vehicle, remaining)`` of the emptiest one."""
         line = (
             f"k={k:4d}  phase {'I ' if phase == 1 else 'II'}  a={a:5.3f}  max var={max_variance:6.4f}  "
             f"est. cost={estimated_cost:9.4g}  vehicles {healthy}/{total}  readings {readings}"
         )
+        if battery is not None:
+            line += f"  battery min {100.0 * battery[1]:3.0f} % (vehicle {battery[0]})"
         self._emit(line, transient=True)
 
     def message(self, text: str) -> None:

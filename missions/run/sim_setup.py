@@ -112,6 +112,7 @@ def sim_config(
             float(north),
             float(east),
             local_base_port + i if local_base_port else 0,
+            spec.sim.battery.charge_of(sid),
         )
         for i, (sid, port, (north, east)) in enumerate(
             zip(spec.vehicle_ids, spec.ports, starts, strict=True)
@@ -130,6 +131,7 @@ def sim_config(
         limits=limits,
         gcs_port=s.gcs_port,
         source=spec.source,
+        battery=s.battery.model,
     )
 
 
