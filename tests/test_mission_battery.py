@@ -21,7 +21,7 @@ from ecfleet.fleet.mavlink.memnet import MemoryNetwork
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.examples import example_path
-from ecfleet.missions.files.config import MissionSpec, load_mission
+from ecfleet.missions.files.config import MissionSpec, load_mission, parse_mission
 from ecfleet.missions.run import sim_setup
 from ecfleet.missions.run.progress import Progress
 from ecfleet.missions.run.runner import run_mission
@@ -195,3 +195,13 @@ def test_bad_battery_fields_give_one_line(table: dict[str, Any], field: str, fix
         load_mission(example_path("paper.toml"), overrides)
     text = str(info.value)
     assert "\n" not in text and field in text and fix in text, text
+
+
+def test_battery_fields_survive_the_expanded_config() -> None:
+    spec = _spec(0.2, {}, {"battery_reserve": 0.25})
+    again = parse_mission(spec.to_dict(), "round-trip")
+    assert again.sim.battery == spec.sim.battery and again.sim.battery.charge_of(LOW) == 0.2
+    assert again.sim.battery.charge_of(1) == 1.0 and again.flight.battery_reserve == 0.25
+    cfg = sim_setup.sim_config(again)
+    assert [v.charge for v in cfg.vehicles] == [1.0, 1.0, 0.2, 1.0]
+    assert cfg.battery == spec.sim.battery.model

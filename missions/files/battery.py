@@ -69,7 +69,7 @@ def parse_battery(t: Table, vehicle_ids: list[int]) -> BatterySpec:
     t.unknown_keys({f for f in BatterySpec.__dataclass_fields__})
     d = BatterySpec()
     raw = t.data.get("per_vehicle", [])
-    if not isinstance(raw, list):
+    if not isinstance(raw, (list, tuple)):  # a tuple: MissionSpec.to_dict() read back
         raise t.fail(
             "per_vehicle", f"must be a list of {{vehicle, charge}} tables, got {short(raw)}"
         )
