@@ -44,7 +44,7 @@ DEFAULT_INTERVALS: dict[int, float] = {
     M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
     M.MAVLINK_MSG_ID_ATTITUDE: 0.1,
     M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0 / 30.0,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.2,  # PX4 GCS link rate; each one is a geodetic conversion
     M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 2.0,
     M.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
@@ -163,7 +163,6 @@ class Vehicle:
         self.last_setpoint = -math.inf
         self.ground_since = now
         self.flown = False
-        self.flight_time = 0.0
         self.next_sample = now
         self.last_gcs = -math.inf  # no GCS heard yet: data-link loss needs a link first
         self.gcs_lost = False
@@ -309,7 +308,6 @@ class Vehicle:
         if not s.on_ground:
             self.ground_since = t
             self.flown = True
-            self.flight_time += PHYSICS_DT
             self._check_gcs_link(t)
             return
         if t - self.ground_since < PHYSICS_DT * 1.5 and self.flown and self.mode in ("LAND", "RTL"):
