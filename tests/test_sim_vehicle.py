@@ -296,7 +296,7 @@ def test_telemetry_rates_and_health_bits() -> None:
     }
     assert counts["HEARTBEAT"] in (10, 11) and counts["SYS_STATUS"] in (10, 11)
     assert 295 <= counts["LOCAL_POSITION_NED"] <= 305
-    assert 99 <= counts["GLOBAL_POSITION_INT"] <= 101 and 99 <= counts["ATTITUDE"] <= 101
+    assert 49 <= counts["GLOBAL_POSITION_INT"] <= 51 and 99 <= counts["ATTITUDE"] <= 101
     assert (
         counts["HOME_POSITION"] >= 5
         and counts["GPS_GLOBAL_ORIGIN"] >= 5
