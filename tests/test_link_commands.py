@@ -127,11 +127,10 @@ def test_link_timeout_after_retries(retries: int) -> None:
         assert info.value.vehicle == 1
 
     vehicle, records = asyncio.run(_with_sender(lambda m: [], body, retries=retries, timeout=0.5))
-    assert len(vehicle.received) == retries + 1  # identical retransmissions
+    assert len(vehicle.received) == retries + 1  # the same command, counted by confirmation
     assert [r.attempt for r in records] == list(range(1, retries + 2))
-    assert all(
-        m.confirmation == 0 and m.command == mavlink.MAV_CMD_NAV_TAKEOFF for m in vehicle.received
-    )
+    assert [m.confirmation for m in vehicle.received] == list(range(retries + 1))
+    assert all(m.command == mavlink.MAV_CMD_NAV_TAKEOFF for m in vehicle.received)
 
 
 def test_denied_raises_command_rejected() -> None:

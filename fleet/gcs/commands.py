@@ -1,4 +1,4 @@
-"""MAVLink command protocol: COMMAND_LONG with bounded retries, ACKs matched on (vehicle, command)."""
+"""MAVLink command protocol: COMMAND_LONG retried with its confirmation counter, ACKs matched on (vehicle, command)."""
 
 from __future__ import annotations
 
@@ -21,6 +21,8 @@ SendFn = Callable[[int, Message], bool]
 # Replies travel in real time (scheduling, network), not in clock time: however fast the clock
 # runs, an attempt waits at least this many real seconds.
 MIN_REPLY_REAL = 0.1
+# COMMAND_LONG.confirmation is a uint8: later retransmissions all carry 255.
+MAX_CONFIRMATION = 255
 
 
 def command_name(command: int) -> str:
@@ -54,9 +56,13 @@ class CommandSender:
 
     The waiter is registered before the command is sent; each attempt waits
     ``timeout`` clock seconds; an IN_PROGRESS ack re-arms that timeout without a
-    retransmission; up to ``retries`` retransmissions (identical, confirmation 0)
-    follow a silent attempt. An ACK counts only if it comes from the vehicle's
-    autopilot component and is addressed to us (or to 0).
+    retransmission; up to ``retries`` retransmissions follow a silent attempt, each
+    with the next value of COMMAND_LONG's ``confirmation`` counter (0 for the first
+    transmission, as the MAVLink command protocol has it), so a retry after a lost
+    ACK is the same command again: every verb we send is idempotent on the vehicle
+    (arming an armed vehicle, entering the mode it is in, are accepted). An ACK counts
+    only if it comes from the vehicle's autopilot component and is addressed to us
+    (or to 0).
 
     Parameters
     ----------
@@ -192,6 +198,7 @@ class CommandSender:
         name = command_name(command)
         for attempt in range(1, retries + 2):
             pending.attempt = attempt
+            msg.confirmation = min(attempt - 1, MAX_CONFIRMATION)
             self._on_record(
                 CommandRecord(vehicle, self.clock.now(), command, name, record_params, attempt)
             )

@@ -68,17 +68,23 @@ class FleetConfig:
     origin : Geodetic
         Mission frame origin.
     heartbeat_timeout : float
-        Clock seconds without a HEARTBEAT before a vehicle counts as lost, and the bound on
-        waiting for a heartbeat to confirm a command. Either also lasts at least
-        :data:`MIN_LOSS_REAL` real seconds (``MIN_LOSS_REAL * speedup`` clock seconds): at
-        speed-up 20 the default 3 s is 150 ms of real time, which a loaded machine can stall
-        for without any vehicle going silent. See :meth:`loss_timeout`.
+        Clock seconds without a message from a vehicle (heartbeats, at 1 Hz, and its telemetry
+        streams, at up to 50 Hz, all from the address it was discovered at) before it counts
+        as lost. It also lasts at least :data:`MIN_LOSS_REAL` real seconds
+        (``MIN_LOSS_REAL * speedup`` clock seconds): at speed-up 20 the default 3 s is 150 ms
+        of real time, which a loaded machine can stall for without any vehicle going silent.
+        See :meth:`loss_timeout`. Judged on heartbeats alone, a healthy vehicle behind a
+        link losing 40 % of its packets would miss three in a row every 16th window.
     setpoint_rate_hz : float
         Offboard setpoint stream rate (>= 10 Hz clock time).
     command_timeout : float
         Clock seconds per command attempt.
     command_retries : int
-        Retransmissions after the first attempt.
+        Retransmissions after the first attempt: a command is given up after
+        ``command_timeout * (command_retries + 1)`` clock seconds without an ACK (10 s by
+        default; at 40 % loss each way an attempt fails with probability 0.64, all twenty
+        with 1.3e-4). The same bound, or the loss timeout if longer, applies to the
+        heartbeat that confirms a command's effect. See :meth:`command_deadline`.
     system_id, component_id : int
         Our ground-station ids (MAVSDK's 245/190 by default).
     signing_key : bytes or None
@@ -92,7 +98,7 @@ class FleetConfig:
     heartbeat_timeout: float = 3.0
     setpoint_rate_hz: float = 20.0
     command_timeout: float = 0.5
-    command_retries: int = 3
+    command_retries: int = 19
     system_id: int = 245
     component_id: int = 190
     signing_key: bytes | None = field(default=None, repr=False)
@@ -100,6 +106,10 @@ class FleetConfig:
     def loss_timeout(self, speedup: float) -> float:
         """Clock seconds of silence before a vehicle counts as lost, on a clock at ``speedup``."""
         return max(self.heartbeat_timeout, MIN_LOSS_REAL * speedup)
+
+    def command_deadline(self, speedup: float) -> float:
+        """Clock seconds a command, and then the heartbeat confirming it, are waited for."""
+        return max(self.command_timeout * (self.command_retries + 1), self.loss_timeout(speedup))
 
     def __post_init__(self) -> None:
         owner = "FleetConfig"

@@ -66,7 +66,8 @@ class FleetCommands:
                 and predicate(state)
             )
 
-        timeout = self.config.loss_timeout(self.clock.speedup)
+        # Under heavy loss several heartbeats in a row can be missing: wait as long as for the ACK.
+        timeout = self.config.command_deadline(self.clock.speedup)
         if not await self.wait_until(ok, timeout):
             raise LinkTimeout(
                 f"{what} (heartbeat shows mode {state.mode}, armed={state.armed})", timeout, vehicle

@@ -33,8 +33,9 @@ def plausible(values: tuple[float, ...], bound: float) -> bool:
     return all(math.isfinite(v) and abs(v) <= bound for v in values)
 
 
-# A time_boot_ms this far behind the newest sample means the vehicle rebooted.
-REBOOT_JUMP_MS = 10_000
+# A time_boot_ms this far behind the newest sample means the vehicle rebooted (datagrams are
+# never reordered by more than a fraction of this; a restart takes longer than this to boot).
+REBOOT_JUMP_MS = 2_000
 
 
 class PositionHistory:
@@ -147,6 +148,9 @@ class VehicleState:
         self.frame = frame
         self.history = PositionHistory(history)
         self.last_heartbeat: float | None = None
+        self.last_heard: float | None = None
+        self.boots = 0
+        self.rebooted_at: float | None = None
         self.custom_mode: int | None = None
         self.mode = "UNKNOWN"
         self.armed = False
@@ -212,8 +216,19 @@ class VehicleState:
         self.messages_in += 1
         if self.first_message is None:
             self.first_message = now
+        events: list[FleetEvent] = []
+        # Only the autopilot proves the vehicle alive (not a camera or companion on its address).
+        if msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
+            self.last_heard = now
+            if self.lost:
+                self.lost = False
+                events.append(
+                    FleetEvent(now, "info", "vehicle_recovered", "link back", self.system_id)
+                )
         handler = _HANDLERS.get(msg.get_type())
-        return handler(self, msg, now) if handler is not None else []
+        if handler is not None:
+            events += handler(self, msg, now)
+        return events
 
     def _on_heartbeat(self, msg: Message, now: float) -> list[FleetEvent]:
         if (
@@ -223,17 +238,6 @@ class VehicleState:
             return []
         events: list[FleetEvent] = []
         self.last_heartbeat = now
-        if self.lost:
-            self.lost = False
-            events.append(
-                FleetEvent(
-                    now,
-                    "info",
-                    "vehicle_recovered",
-                    "heartbeat back",
-                    self.system_id,
-                )
-            )
         self.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         if msg.custom_mode != self.custom_mode:
             old = self.mode
@@ -253,15 +257,17 @@ class VehicleState:
     def check_link(
         self, now: float, timeout: float, listening_since: float = -math.inf
     ) -> FleetEvent | None:
-        """Mark the vehicle lost once no heartbeat arrived for ``timeout`` seconds.
+        """Mark the vehicle lost once nothing arrived from it for ``timeout`` seconds.
 
-        Silence is counted from the later of the last heartbeat and ``listening_since``
-        (when the controller resumed after a stall of its own, during which datagrams
-        queued up unread).
+        Any message counts (the endpoint admits only the vehicle's own address): under
+        heavy loss a run of heartbeats can be missing while the 30 Hz telemetry still
+        proves the link. Silence is counted from the later of the last message and
+        ``listening_since`` (when the controller resumed after a stall of its own, during
+        which datagrams queued up unread). Only a vehicle that heartbeated once can be lost.
         """
-        if self.lost or self.last_heartbeat is None:
+        if self.lost or self.last_heartbeat is None or self.last_heard is None:
             return None
-        silent = now - max(self.last_heartbeat, listening_since)
+        silent = now - max(self.last_heard, listening_since)
         if silent <= timeout:
             return None
         self.lost = True
@@ -269,18 +275,34 @@ class VehicleState:
             now,
             "warning",
             "vehicle_lost",
-            f"no heartbeat for {now - self.last_heartbeat:.1f} s",
+            f"nothing heard for {now - self.last_heard:.1f} s",
             self.system_id,
         )
 
     def _on_local_position(self, msg: Message, now: float) -> list[FleetEvent]:
+        """Add a plausible sample; a time far behind the newest is a new boot (``boots``)."""
         position, velocity = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
         if not plausible(position, MAX_LOCAL_DISTANCE) or not plausible(velocity, MAX_SPEED):
             self.implausible += 1  # a broken estimator or sensor: never let it reach the mission
             return []
+        events = []
+        latest = self.history.latest
+        if latest is not None and msg.time_boot_ms < latest[0] - REBOOT_JUMP_MS:
+            self.boots += 1  # the history clears itself; the mission decides what to do
+            self.rebooted_at = now
+            events.append(
+                FleetEvent(
+                    now,
+                    "warning",
+                    "vehicle_rebooted",
+                    f"time_boot_ms went back from {latest[0] / 1000:.1f} s to "
+                    f"{msg.time_boot_ms / 1000:.1f} s: the autopilot restarted",
+                    self.system_id,
+                )
+            )
         if self.history.add(msg.time_boot_ms, position, velocity):
             self.position_time = now
-        return []
+        return events
 
     def _on_home(self, msg: Message, now: float) -> list[FleetEvent]:
         home = Home(

@@ -12,7 +12,8 @@ from ecfleet.fleet.mavlink.transport import (
     Address,
     CorruptingLink,
     DatagramLink,
-    LossyLink,
+    Faults,
+    FaultyLink,
     QueuedLink,
 )
 
@@ -47,19 +48,20 @@ class LinkFaults:
 
     Attributes
     ----------
-    lossy : LossyLink
-        Drops each datagram with its ``loss`` probability (``dropped`` counts them).
+    faulty : FaultyLink
+        Drops, duplicates and delays datagrams (its ``sent`` counters).
     corrupting : CorruptingLink
-        Flips one byte of each surviving datagram with its ``rate`` (``corrupted`` counts them).
+        Flips one byte of each datagram with its ``rate`` (``corrupted`` counts them), before
+        the loss draw.
     """
 
-    lossy: LossyLink
+    faulty: FaultyLink
     corrupting: CorruptingLink
 
     @property
     def dropped(self) -> int:
-        """Datagrams the loss wrapper dropped."""
-        return self.lossy.dropped
+        """Datagrams the fault link dropped."""
+        return self.faulty.sent.dropped
 
     @property
     def corrupted(self) -> int:
@@ -156,9 +158,15 @@ class MemoryNetwork:
         return link
 
     def faults(
-        self, address: Address, rng: np.random.Generator, loss: float = 0.0, corruption: float = 0.0
+        self,
+        address: Address,
+        rng: np.random.Generator,
+        loss: float = 0.0,
+        corruption: float = 0.0,
+        duplicate: float = 0.0,
+        latency: float = 0.0,
     ) -> LinkFaults:
-        """Make what the link bound at ``address`` sends lossy and/or corrupted (replacing earlier faults).
+        """Make what the link bound at ``address`` sends faulty (replacing earlier faults).
 
         Parameters
         ----------
@@ -166,8 +174,8 @@ class MemoryNetwork:
             The sending link's address.
         rng : numpy.random.Generator
             Source of the faults (seeded by the caller).
-        loss : float
-            Probability in [0, 1] that a datagram is dropped.
+        loss, duplicate, latency : float
+            As in :class:`~ecfleet.fleet.mavlink.transport.Faults` (latency in seconds).
         corruption : float
             Probability in [0, 1] that a datagram has one byte flipped (before the loss draw).
 
@@ -182,8 +190,8 @@ class MemoryNetwork:
             If no link is bound at ``address``.
         """
         link = self._links[address]
-        lossy = LossyLink(_Wire(self, link), loss, rng)
-        faults = LinkFaults(lossy, CorruptingLink(lossy, corruption, rng))
+        faulty = FaultyLink(_Wire(self, link), rng, send=Faults(loss, duplicate, latency))
+        faults = LinkFaults(faulty, CorruptingLink(faulty, corruption, rng))
         link.outbound = faults.corrupting
         return faults
 

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import asyncio
 import errno
+import math
 import socket
+from collections import deque
 from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
+from ecfleet.coverage.validation import ParameterError
 from ecfleet.fleet.mavlink.errors import HostUnavailable, PortInUse
 
 Address = tuple[str, int]
@@ -206,30 +209,210 @@ class _OutboundFilter:
         return self.inner.local_address
 
 
-class LossyLink(_OutboundFilter):
-    """Wrap a link and drop each outgoing datagram with probability ``loss``.
+@dataclass(frozen=True)
+class Faults:
+    """What a :class:`FaultyLink` does to every datagram of one direction.
+
+    Attributes
+    ----------
+    loss : float
+        Probability in [0, 1] that a datagram is dropped.
+    duplicate : float
+        Probability in [0, 1] that a datagram that got through is delivered twice.
+    latency : float
+        Seconds (event-loop time) every datagram is held; order is kept.
+    """
+
+    loss: float = 0.0
+    duplicate: float = 0.0
+    latency: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("loss", "duplicate"):
+            value = getattr(self, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not 0 <= value <= 1
+            ):
+                raise ParameterError(name, "Faults", "a float in [0, 1]", value)
+        latency = self.latency
+        if (
+            isinstance(latency, bool)
+            or not isinstance(latency, (int, float))
+            or not 0 <= latency < math.inf
+        ):
+            raise ParameterError("latency", "Faults", "a finite float >= 0 (seconds)", latency)
+
+    @property
+    def active(self) -> bool:
+        """True if this direction changes anything."""
+        return bool(self.loss or self.duplicate or self.latency)
+
+
+#: No faults at all (the default of each direction).
+NO_FAULTS = Faults()
+
+
+@dataclass
+class FaultStats:
+    """Counters of one direction of a :class:`FaultyLink`: datagrams seen, dropped, duplicated."""
+
+    seen: int = 0
+    dropped: int = 0
+    duplicated: int = 0
+
+
+class _FaultLine:
+    """One direction of a fault link: loss and duplication drawn per datagram, then a delay line."""
+
+    def __init__(
+        self, faults: Faults, rng: np.random.Generator, sink: Callable[[bytes, Address], None]
+    ) -> None:
+        self.faults = faults
+        self.rng = rng
+        self.sink = sink
+        self.stats = FaultStats()
+        self._held: deque[tuple[float, bytes, Address]] = deque()
+        self._timer: asyncio.TimerHandle | None = None
+
+    @property
+    def holding(self) -> bool:
+        """True while delayed datagrams wait for their time."""
+        return bool(self._held)
+
+    def push(self, data: bytes, address: Address) -> None:
+        """Pass one datagram through the faults to the sink (now, or after the latency)."""
+        self.stats.seen += 1
+        # Two draws per datagram whatever happens, so the stream of faults depends only on the count.
+        u_loss, u_dup = self.rng.random(2)
+        if u_loss < self.faults.loss:
+            self.stats.dropped += 1
+            return
+        copies = 1
+        if u_dup < self.faults.duplicate:
+            self.stats.duplicated += 1
+            copies = 2
+        if not self.faults.latency:
+            for _ in range(copies):
+                self.sink(data, address)
+            return
+        loop = asyncio.get_running_loop()
+        due = loop.time() + self.faults.latency
+        self._held.extend([(due, data, address)] * copies)
+        if self._timer is None:
+            self._timer = loop.call_at(due, self._release)
+
+    def _release(self) -> None:
+        loop = asyncio.get_running_loop()
+        now = loop.time()
+        while self._held and self._held[0][0] <= now:
+            _, data, address = self._held.popleft()
+            self.sink(data, address)
+        self._timer = loop.call_at(self._held[0][0], self._release) if self._held else None
+
+    def close(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        self._held.clear()
+
+
+def _retrieve(future: asyncio.Future[Any]) -> None:
+    if not future.cancelled():
+        future.exception()
+
+
+class FaultyLink:
+    """Wrap a link with loss, duplication and latency on what it sends and on what it receives.
+
+    The one fault injector of the project: the simulator wraps its UDP or in-memory links
+    in it (``ecfleet sim --loss``), and :meth:`MemoryNetwork.faults
+    <ecfleet.fleet.mavlink.memnet.MemoryNetwork.faults>` puts it on what one address sends.
+    Every datagram costs two draws of ``rng`` in its direction; delayed datagrams keep
+    their order.
 
     Parameters
     ----------
     inner : DatagramLink
         The link to wrap.
-    loss : float
-        Drop probability in [0, 1].
     rng : numpy.random.Generator
-        Source of randomness (seeded by the caller).
+        Source of the faults (seeded by the caller); each direction gets its own child.
+    send, receive : Faults
+        What happens to outgoing and to incoming datagrams.
+
+    Attributes
+    ----------
+    sent, received : FaultStats
+        Counters of each direction.
     """
 
-    def __init__(self, inner: DatagramLink, loss: float, rng: np.random.Generator) -> None:
-        super().__init__(inner)
-        self.loss = float(loss)
-        self.rng = rng
-        self.dropped = 0
+    def __init__(
+        self,
+        inner: DatagramLink,
+        rng: np.random.Generator,
+        send: Faults = NO_FAULTS,
+        receive: Faults = NO_FAULTS,
+    ) -> None:
+        self.inner = inner
+        out_rng, in_rng = rng.spawn(2)
+        self._out = _FaultLine(send, out_rng, inner.send)
+        self._in = _FaultLine(receive, in_rng, self._arrive)
+        self._arrived: deque[tuple[bytes, Address]] = deque()
+        self._wake = asyncio.Event()
+        self._reading: asyncio.Future[tuple[bytes, Address]] | None = None
+
+    @property
+    def sent(self) -> FaultStats:
+        return self._out.stats
+
+    @property
+    def received(self) -> FaultStats:
+        return self._in.stats
+
+    def _arrive(self, data: bytes, address: Address) -> None:
+        self._arrived.append((data, address))
+        self._wake.set()
+
+    async def recv(self) -> tuple[bytes, Address]:
+        if not self._in.faults.active:
+            return await self.inner.recv()
+        while not self._arrived:
+            if self._reading is None and not self._in.holding:  # nothing else to wait for
+                self._in.push(*await self.inner.recv())
+                continue
+            if self._reading is None:
+                self._reading = asyncio.ensure_future(self.inner.recv())
+            waited: set[asyncio.Future[Any]] = {self._reading}
+            wake: asyncio.Future[Any] | None = None
+            if self._in.holding:  # a delayed datagram may come due before the next arrives
+                self._wake.clear()
+                wake = asyncio.ensure_future(self._wake.wait())
+                waited.add(wake)
+            try:
+                # asyncio.wait, not await: cancelling recv must not cancel the read in flight.
+                await asyncio.wait(waited, return_when=asyncio.FIRST_COMPLETED)
+            finally:
+                if wake is not None:
+                    wake.cancel()
+            if self._reading.done():
+                reading, self._reading = self._reading, None
+                self._in.push(*reading.result())  # ConnectionError once the inner link closed
+        return self._arrived.popleft()
 
     def send(self, data: bytes, address: Address) -> None:
-        if self.rng.random() < self.loss:
-            self.dropped += 1
-            return
-        self.inner.send(data, address)
+        self._out.push(data, address)
+
+    def close(self) -> None:
+        self._out.close()
+        self._in.close()
+        self.inner.close()
+        if self._reading is not None:  # it ends with ConnectionError: retrieved, whoever awaits it
+            self._reading.add_done_callback(_retrieve)
+
+    @property
+    def local_address(self) -> Address:
+        return self.inner.local_address
 
 
 class CorruptingLink(_OutboundFilter):

@@ -157,6 +157,10 @@ class FlightOps:
         async def one(v: int) -> None:
             t = self.fleet.telemetry(v)
             assert t is not None
+            if not t.armed:  # disarmed (e.g. restarted): offboard would leave it on the ground
+                self.event("error", "offboard_reengage", f"is disarmed in {t.mode}", v)
+                failed.append(v)
+                return
             self.event(
                 "warning",
                 "offboard_reengage",
