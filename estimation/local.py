@@ -159,6 +159,8 @@ class LocalGP(GridPosterior):
         self._k_win = self.lattice.axis_kernel(self._win)  # (q + 2R, q)
         # Buffers of the band update (see _kalman_step), (2R + 2) nodes across.
         self._padded = np.zeros((4 * rho + 2, 4 * rho + 2))
+        # shifted[k, a, b] = u at node k + (a - R, b - R): a view, made once, of the buffer.
+        self._shifted = sliding_window_view(self._padded, (w1, w1))
         self._product = np.empty((2 * rho + 2, 2 * rho + 2, w1, w1))
         self._n = 0
         self._grid_q = self._query(self._grid)
@@ -261,7 +263,7 @@ class LocalGP(GridPosterior):
         y: float,
     ) -> None:
         """One reading ``y`` at ``x`` (2,): kriging weights ``h_flat`` (q^2,) = ``h1[0] (x) h1[1]``."""
-        rho, w1 = self._rho, 2 * self._rho + 1
+        rho = self._rho
         ci, cj = int(corner[0]), int(corner[1])
         side = _Q + 2 * rho  # nodes within the band of some block node
         block = self._S[ci : ci + _Q, cj : cj + _Q]  # (q, q, w1, w1)
@@ -275,7 +277,7 @@ class LocalGP(GridPosterior):
         )
         kriged = h1 @ self._k_win.T  # (2, q + 2R)
         u = self._kernel.variance * (
-            np.outer(direct[0], direct[1]) - np.outer(kriged[0], kriged[1])
+            direct[0][:, None] * direct[1] - kriged[0][:, None] * kriged[1]
         )
         h = h_flat.reshape(_Q, _Q)
         # (S h)_k = sum_n h_n S[n, k - n + R]: every (n, offset) pair adds to one window node.
@@ -295,11 +297,11 @@ class LocalGP(GridPosterior):
         i0, j0 = ci - rho, cj - rho
         self._m[i0 : i0 + side, j0 : j0 + side] += u * (innovation / s)
         # The band update S -= u u^T / s on the nodes within R of the reading's cell (beyond,
-        # u is below the band's truncation): shifted[k, a, b] = u at node k + (a - R, b - R).
+        # u is below the band's truncation).
         crop = u[_Q // 2 - 1 : _Q // 2 + 1 + 2 * rho, _Q // 2 - 1 : _Q // 2 + 1 + 2 * rho]
         n = crop.shape[0]
         self._padded[rho : rho + n, rho : rho + n] = crop
-        self._product[...] = sliding_window_view(self._padded, (w1, w1))
+        self._product[...] = self._shifted
         self._product *= (crop / s)[:, :, None, None]
         k0, l0 = ci + _Q // 2 - 1 - rho, cj + _Q // 2 - 1 - rho
         self._S[k0 : k0 + n, l0 : l0 + n] -= self._product
