@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from ecfleet.coverage.validation import ConfigError
@@ -200,6 +201,28 @@ def spread_starts(spec: MissionSpec, rng: np.random.Generator) -> MissionSpec:
     return dataclasses.replace(spec, vehicles=dataclasses.replace(spec.vehicles, starts=starts))
 
 
+def without_last_iteration(src: Path, dst: Path) -> Path:
+    """A copy of the log ``src`` whose last ``/ec/iteration`` never made it to disk."""
+    with src.open("rb") as f, dst.open("wb") as out:
+        reader = make_reader(f)
+        writer = Writer(out)
+        writer.start()
+        for m in reader.iter_metadata():
+            writer.add_metadata(m.name, dict(m.metadata))
+        channels: dict[int, int] = {}
+        last = max(
+            msg.log_time for _, ch, msg in reader.iter_messages() if ch.topic == "/ec/iteration"
+        )
+        for schema, ch, msg in reader.iter_messages():
+            if ch.id not in channels:
+                sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+                channels[ch.id] = writer.register_channel(ch.topic, ch.message_encoding, sid)
+            if not (ch.topic == "/ec/iteration" and msg.log_time == last):
+                writer.add_message(channels[ch.id], msg.log_time, msg.data, msg.publish_time)
+        writer.finish()
+    return dst
+
+
 def test_interrupted_mission_resumes_and_the_new_log_continues_the_old(
     tmp_path: Path, seed: int, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -263,6 +286,11 @@ def test_interrupted_mission_resumes_and_the_new_log_continues_the_old(
     old_iterations = iterations(old_log)
     k = resumed_at["k"]
     assert k == len(old_iterations) == 3 and not cont.complete
+    # Measurements of an iteration whose record was lost enter the estimator all the same.
+    cut = load_continuation(without_last_iteration(old_log, tmp_path / "cut.mcap"), 1.0)
+    last_batch = sum(1 for m in measurements(old_log) if m[1] == 3)
+    assert cut.k == 2 and cut.orphans == last_batch > 0
+    assert cut.measurements == len(measurements(old_log))
     # The vehicles were on the ground: the resumed mission armed and launched them again.
     assert event_kinds(new_log).count("takeoff") >= 1 and "resume" in event_kinds(new_log)
     assert summary["completed"] and summary["vehicles_not_down"] == []
