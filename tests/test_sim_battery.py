@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+import asyncio
+import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic
+from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.battery import (
+    AVIONICS_W,
     CRITICAL,
     EMERGENCY,
     LOW,
@@ -23,7 +31,9 @@ from ecfleet.fleet.sim.battery import (
     warning_level,
 )
 from ecfleet.fleet.sim.physics import Limits
+from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.fleet.sim.vehicle import PHYSICS_DT, Vehicle
+from ecfleet.missions.run.sim_setup import example_sim_config
 
 HOME = Geodetic(45.4064, 11.8768, 30.0)
 MODEL = BatteryModel()
@@ -183,3 +193,33 @@ def test_a_level_reached_before_arming_does_not_trigger() -> None:
     b.command(mavlink.MAV_CMD_NAV_TAKEOFF)
     b.advance(2.0)
     assert b.v.battery.level == LOW and not any(t.startswith("Low") for t in b.texts())
+
+
+def test_mavsdk_reads_the_battery_status(rng: np.random.Generator) -> None:
+    port = free_udp_base(1, rng)
+    cfg = example_sim_config(n_vehicles=1, base_port=port, gcs_port=0)
+    cfg = dataclasses.replace(cfg, vehicles=(dataclasses.replace(cfg.vehicles[0], charge=0.42),))
+    model = cfg.battery
+
+    async def main() -> Any:
+        ground = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with (
+            FleetSimulator(cfg, clock=ScaledClock(1.0), rng=rng) as sim,
+            Mavsdk(ground) as gcs,
+        ):
+            await sim.wait_ready()
+            await gcs.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await gcs.first_autopilot(timeout_s=20.0)
+            assert system is not None
+            async with asyncio.timeout(20.0):
+                async for b in TelemetryAsync(system).subscribe_battery():
+                    if b.battery_function == mavlink.MAV_BATTERY_FUNCTION_ALL:  # BATTERY_STATUS
+                        return b
+        raise AssertionError("no BATTERY_STATUS")
+
+    battery = asyncio.run(main())
+    assert battery.remaining_percent == 42.0
+    assert battery.voltage_v == pytest.approx(open_circuit_voltage(model, 0.42), abs=0.05)
+    # Disarmed: the avionics' draw, and hours to empty at that draw.
+    assert battery.current_battery_a == pytest.approx(AVIONICS_W / battery.voltage_v, abs=0.02)
+    assert battery.time_remaining_s > 3600.0
