@@ -90,8 +90,8 @@ def _nearest_tree(
     where they tie are settled by the blocks, so labels, distances and the tie rule (lowest
     index) are those of :func:`nearest` on every input.
     """
-    _, idx = cKDTree(sites).query(points, k=2)
-    first, second = idx[:, 0].astype(np.intp), idx[:, 1].astype(np.intp)
+    idx = np.asarray(cKDTree(sites).query(points, k=2)[1], dtype=np.intp)
+    first, second = idx[:, 0], idx[:, 1]
     d_first, d_second = _squared(points, sites[first]), _squared(points, sites[second])
     labels = np.where(d_second < d_first, second, first)
     d2 = np.minimum(d_first, d_second)

@@ -31,15 +31,17 @@ def test_a_grid_too_fine_for_memory_is_refused_at_parse_time_with_the_fix() -> N
     assert check_memory(spec).estimator_bytes <= memory_limit()
 
 
-def test_readings_that_outgrow_the_exact_estimator_point_to_bounded() -> None:
+def test_readings_that_outgrow_the_exact_estimator_point_to_local_and_bounded() -> None:
     path = example_path("paper.toml")
     overrides = {"mission": {"sampling": "continuous"}}
     with pytest.raises(
-        ConfigError, match=r"estimator.kind is too large: .* use kind = \"bounded\""
+        ConfigError, match=r"estimator.kind is too large: .* use kind = \"local\" or \"bounded\""
     ):
         load_mission(path, overrides)
     bounded = load_mission(path, overrides | {"estimator": {"kind": "bounded"}})
     assert check_memory(bounded).estimator_bytes <= memory_limit()
+    local = load_mission(path, overrides | {"estimator": {"kind": "local"}})
+    assert check_memory(local).estimator_bytes <= memory_limit()
     with pytest.raises(ConfigError, match="estimator.kind is too large"):
         check_memory(bounded, "exact")  # a command-line --estimator exact is checked too
 

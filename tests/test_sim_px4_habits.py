@@ -381,6 +381,8 @@ def test_land_start_without_a_mission_landing_is_cancelled_like_px4() -> None:
 def test_reboot_is_denied_in_the_air_and_restarts_the_boot_on_the_ground(seed: int) -> None:
     cfg = example_sim_config(n_vehicles=1, gcs_port=0)
 
+    kept: dict[str, float] = {}
+
     async def scenario() -> tuple[list[int], list[int]]:
         net = MemoryNetwork()
         gcs_link = await net.bind(cfg.host, cfg.vehicles[0].port)
@@ -409,6 +411,7 @@ def test_reboot_is_denied_in_the_air_and_restarts_the_boot_on_the_ground(seed: i
             task = asyncio.create_task(listen())
             await clock.sleep(2.0)
             command(400, 1)
+            command(178, 1, 2.0)  # a speed limit for this boot only
             command(22)
             await sim.wait_until(lambda: sim.truth(1).up > 1.0)
             command(246, 1)  # in the air: denied
@@ -416,8 +419,11 @@ def test_reboot_is_denied_in_the_air_and_restarts_the_boot_on_the_ground(seed: i
             command(21)
             await sim.wait_until(lambda: not sim.truth(1).armed, timeout=60.0)
             before = len(boot_ms)
+            kept["charge"] = sim.vehicle(1).battery.state.remaining
             command(246, 1)
             await clock.sleep(3.0)
+            kept["after"] = sim.vehicle(1).battery.state.remaining
+            kept["speed"] = sim.vehicle(1).limits.max_speed
             task.cancel()
             return results[246], boot_ms[before - 5 :]
 
@@ -425,3 +431,6 @@ def test_reboot_is_denied_in_the_air_and_restarts_the_boot_on_the_ground(seed: i
     assert rebooted == [mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_ACCEPTED]
     drop = [i for i in range(1, len(boot_ms)) if boot_ms[i] < boot_ms[i - 1]]
     assert len(drop) == 1 and boot_ms[drop[0]] < 3000 < boot_ms[drop[0] - 1]
+    # The same battery comes back (a reboot does not recharge it), the boot's speed limit does not.
+    assert kept["charge"] < 1.0 and kept["after"] == pytest.approx(kept["charge"], abs=1e-3)
+    assert kept["speed"] == cfg.limits.max_speed

@@ -348,8 +348,9 @@ class FleetSimulator:
         """Reboot ``system_id`` now: a new boot on the ground at its spawn point, disarmed, no peers.
 
         Like an autopilot restart: ``time_boot_ms`` starts from 0, sequence numbers restart,
-        every stream and parameter is back to its default, and it sends from the same
-        socket (PX4 SITL binds fixed ports). A killed vehicle comes back too.
+        every stream, parameter and speed limit is back to its default, the battery keeps the
+        charge it had, and it sends from the same socket (PX4 SITL binds fixed ports). A
+        killed vehicle comes back too.
         """
         unit = self._unit(system_id, "FleetSimulator.restart")
         old = unit.vehicle
@@ -357,13 +358,15 @@ class FleetSimulator:
             old.system_id,
             old.start,
             old.build.home,
-            old.limits,
+            self.config.limits,  # a speed set by DO_CHANGE_SPEED does not survive a reboot
             self.clock.now(),
             field=old.field,
             noise_std=old.noise_std,
             sensor_rate_hz=1.0 / old.sensor_interval,
             rng=old.rng,
             unix_offset=old.unix_offset,
+            battery=old.battery.model,  # the same pack, with the charge it had left
+            charge=old.battery.state.remaining,
         )
         unit.peers.clear()
         unit.parsers.clear()

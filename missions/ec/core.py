@@ -25,6 +25,7 @@ from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.model import MissionModel
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import Reference, best_known
+from ecfleet.missions.files.budget import resolve_kind
 from ecfleet.missions.files.config import MissionSpec, TruthSpec, truth_field
 
 # ``reference(domain, field, n_agents)``: the best-known coverage of ``field`` with n agents.
@@ -322,6 +323,6 @@ def log_config(
 ) -> dict[str, Any]:
     """The mission config stored in a log: the expanded spec, the estimator used, how it was run."""
     config = spec.to_dict()
-    config["estimator"]["kind"] = estimator_kind or spec.estimator.kind
+    config["estimator"]["kind"] = resolve_kind(spec, estimator_kind)  # "auto" as decided
     config["run"] = dict(run)
     return config

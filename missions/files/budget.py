@@ -80,14 +80,14 @@ def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstima
         raise ConfigError(
             spec.source,
             "estimator.kind",
-            f'is too large: {what}; use kind = "bounded" (its memory does not grow with '
-            "readings), fewer planner.max_iterations or arrival sampling",
+            f'is too large: {what}; use kind = "local" or "bounded" (their memory does not '
+            "grow with readings), fewer planner.max_iterations or arrival sampling",
         )
     raise ConfigError(
         spec.source,
         "estimator.grid_step",
         f"is too fine: {what}; use grid_step >= {coarser:.3g}, a smaller domain"
-        + (" or the bounded estimator" if kind == "exact" else ""),
+        + (' or kind = "local" (memory in proportion to the area)' if kind != "local" else ""),
     )
 
 

@@ -58,6 +58,9 @@ class SimulatorProcess:
             str(speedup),
             "--seed",
             str(seed),
+            # Self-contained: the demo's vehicles do not appear in a ground station on 14550.
+            "--gcs-port",
+            "0",
         ]
         self.log_dir = log_dir
         self.proc: subprocess.Popen[bytes] | None = None
