@@ -317,6 +317,12 @@ def test_interrupted_mission_resumes_and_the_new_log_continues_the_old(
     err = capsys.readouterr().err
     assert "already completed" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "third" / "mission.mcap").exists()
+    # A signing key that is not there stops the resume before anything is contacted or written.
+    key = tmp_path / "gone.key"
+    argv = ["mission", "resume", str(old_log), "--out", str(tmp_path / "fourth")]
+    assert main([*argv, "--signing-key", str(key)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert str(key) in err[-1] and not (tmp_path / "fourth" / "mission.mcap").exists()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
+
+from ecfleet.logs.live import DEFAULT_PORT as LIVE_PORT
+from ecfleet.missions.files.specs import LinkSpec
 
 
 def register(msub: argparse._SubParsersAction) -> None:
@@ -38,9 +42,24 @@ def register(msub: argparse._SubParsersAction) -> None:
         "--json", action="store_true", help="print the final summary as one JSON object"
     )
     resume.add_argument("--quiet", action="store_true", help="no live progress lines")
+    resume.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing with the key in FILE (mode 0600, 64 hex characters); overrides "
+        "the logged [link] signing_key (a demo's temporary key is gone after the demo)",
+    )
+    resume.add_argument(
+        "--live",
+        nargs="?",
+        type=int,
+        const=LIVE_PORT,
+        metavar="PORT",
+        help=f"serve the log's topics live to Foxglove on ws://127.0.0.1:PORT (default {LIVE_PORT})",
+    )
     # The planner stream and the estimator are the logged ones; `mission run`'s
     # other options do not apply.
-    resume.set_defaults(func=_resume, seed=None, estimator=None, live=None)
+    resume.set_defaults(func=_resume, seed=None, estimator=None)
 
 
 def _resume(args: argparse.Namespace) -> int:
@@ -57,6 +76,10 @@ def _resume(args: argparse.Namespace) -> int:
             f"--out {out}: the new log would overwrite {source}; choose another --out"
         )
     cont = load_continuation(source, args.speedup)
+    spec = cont.spec
+    if args.signing_key is not None:
+        spec = replace(spec, link=LinkSpec(str(Path(args.signing_key).absolute())))
+    spec.link.load_key()  # a missing or bad key file fails before anything is written
     if cont.complete:
         print(
             f"{source}: the mission already completed at iteration {cont.k} "
@@ -72,6 +95,6 @@ def _resume(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     summary = _fly(
-        cont.spec, args, speedup=args.speedup, connect_timeout=args.connect_timeout, resume=cont
+        spec, args, speedup=args.speedup, connect_timeout=args.connect_timeout, resume=cont
     )
-    return _finish(summary, cont.spec, args)
+    return _finish(summary, spec, args)
