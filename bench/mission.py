@@ -1,12 +1,25 @@
-"""The demo scenario over MAVLink at several speed-ups: achieved sim/wall ratio, controller CPU, late setpoints.
+"""Missions over real UDP, side by side: the demo at several speed-ups and a 200-vehicle survey.
 
-For each speed-up, `ecfleet sim` (8 vehicles, the paper example) runs in one process and
-`ecfleet mission run` in another, for the first ITERATIONS EC iterations (then land), side by
-side in one run. Reported per speed-up: the mission's sim-time / wall-time ratio (log
-duration over wall time), controller CPU seconds per EC iteration and per wall second, the
-simulator's CPU per wall second, and the fraction of late setpoints.
+Rows (each a fresh `ecfleet sim` process and an `ecfleet mission run` process):
 
-    python bench/mission.py [--speedups 1 10 20 50] [--iterations 12] [--vehicles 8] [--json]
+- ``demo``: the paper example (8 vehicles, 100 m) at each ``--speedups``, the first
+  ``--iterations`` EC iterations, then land;
+- ``survey``: ``--survey-vehicles`` vehicles (200) at speed-up 1 on a 1 km x 1 km domain
+  (5 m grid, kernel width 200 m^2, the paper field scaled by 10, no estimator kind: the
+  ``auto`` rule picks it), ``--survey-iterations`` EC iterations, then land.
+
+Ports: every row draws a base port whose whole range is free, below the kernel's ephemeral
+range (the simulator's sockets bind ephemeral ports) and away from 14550, where the
+simulator's PX4-like GCS link sends.
+
+Reported per row: the mission's sim-time / wall-time ratio (log duration over wall time),
+controller CPU per EC iteration and per wall second (and the share of its log-writer
+thread), the simulator's CPU per wall second, late setpoints (and their ratio to the 1 %
+target) and vehicles lost. ``--compare OLD.json`` (an earlier ``--json`` output) adds the
+ratios new / old of late setpoints and controller CPU per row.
+
+    python bench/mission.py [--speedups 5 10 20] [--iterations 12] [--survey-vehicles 200]
+        [--survey-iterations 4] [--only demo|survey] [--compare OLD.json] [--json]
 """
 
 from __future__ import annotations
@@ -14,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import signal
 import subprocess
 import sys
@@ -27,118 +39,264 @@ import numpy as np
 from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.examples import example_path
+from ecfleet.missions.run.sim_setup import default_starts
+
+# Run by path, Python puts bench/ first on sys.path: keep the folder off it.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 CLI = [sys.executable, "-m", "ecfleet.missions.cli"]
+TARGET_LATE = 0.01
+PORT_LOW = 20000  # the whole range below the ephemeral ports, so no simulator socket takes one
 
 
-def _cpu_of(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+def _ticks(path: str) -> float:
+    with open(path) as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-# Over 60 lines: start both processes, fly, measure CPU of each and read the log, in one place.
-def run_one(speedup: float, iterations: int, vehicles: int, workdir: Path) -> dict:
-    base = free_udp_base(vehicles, np.random.default_rng())
-    text = example_path("paper.toml").read_text()
-    text = text.replace("count = 8", f"count = {vehicles}").replace(
-        "base_port = 14540", f"base_port = {base}"
-    )
-    text = text.replace("max_iterations = 600", f"max_iterations = {iterations}")
-    mission = workdir / f"mission-{speedup:g}.toml"
-    mission.write_text(text)
-    with open(workdir / f"sim-{speedup:g}.log", "wb") as sim_log:
-        sim = subprocess.Popen(
-            CLI + ["sim", "--config", str(mission), "--speedup", str(speedup), "--seed", "1"],
-            stdout=sim_log,
-            stderr=subprocess.STDOUT,
-        )
+def _threads(pid: int) -> dict[str, float]:
+    """CPU seconds of each thread of ``pid`` by thread name (threads of one name summed)."""
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
         try:
-            deadline = time.monotonic() + 30
-            while "ready" not in (workdir / f"sim-{speedup:g}.log").read_text():
-                if time.monotonic() > deadline or sim.poll() is not None:
-                    raise RuntimeError("simulator did not start")
-                time.sleep(0.05)
-            sim_cpu0 = _cpu_of(sim.pid)
-            before = resource.getrusage(resource.RUSAGE_CHILDREN)
-            t0 = time.perf_counter()
-            proc = subprocess.run(
-                CLI
-                + [
-                    "mission",
-                    "run",
-                    str(mission),
-                    "--speedup",
-                    str(speedup),
-                    "--out",
-                    str(workdir / f"out-{speedup:g}"),
-                    "--json",
-                    "--quiet",
-                ],
-                capture_output=True,
-                text=True,
-                check=False,
+            name = (task / "comm").read_text().strip()
+            out[name] = out.get(name, 0.0) + _ticks(str(task / "stat"))
+        except (OSError, ValueError, IndexError):
+            continue  # the thread ended meanwhile
+    return out
+
+
+def demo_text(vehicles: int, iterations: int, base: int) -> str:
+    """The paper example with ``vehicles`` vehicles from ``base``, stopped after ``iterations``."""
+    text = example_path("paper.toml").read_text()
+    text = text.replace("count = 8", f"count = {vehicles}")
+    text = text.replace("base_port = 14540", f"base_port = {base}")
+    return text.replace("max_iterations = 600", f"max_iterations = {iterations}")
+
+
+def survey_text(vehicles: int, iterations: int, base: int) -> str:
+    """The paper example scaled to 1 km x 1 km (grid and kernel kept), no estimator kind."""
+    text = demo_text(vehicles, iterations, base)
+    text = text.replace(
+        "[100.0, 0.0], [100.0, 100.0], [0.0, 100.0]",
+        "[1000.0, 0.0], [1000.0, 1000.0], [0.0, 1000.0]",
+    )
+    text = text.replace('kind = "exact"\n', "")
+    text = text.replace("altitude_step = 2.0", "altitude_step = 0.2")
+    for n, e in ((20, 20), (80, 80), (80, 20), (20, 80)):
+        text = text.replace(f"centre = [{n}.0, {e}.0]", f"centre = [{10 * n}.0, {10 * e}.0]")
+    return text.replace("width = 400.0", "width = 40000.0")
+
+
+def split_texts(text: str, vehicles: int, base: int, parts: int) -> list[str]:
+    """``text`` cut into ``parts`` simulator files: consecutive system ids, their ports and spawns.
+
+    Every part keeps the spawn point the whole fleet gives its vehicles (the default line).
+    """
+    if parts <= 1:
+        return [text]
+    starts = default_starts([(0.0, 0.0), (1000.0, 0.0), (1000.0, 1000.0), (0.0, 1000.0)], vehicles)
+    out = []
+    for ids in np.array_split(np.arange(vehicles), parts):
+        lines = (
+            f"count = {len(ids)}\n"
+            f"system_ids = {[int(i) + 1 for i in ids]}\n"
+            f"ports = {[base + int(i) for i in ids]}\n"
+            f"starts = {[[float(starts[i, 0]), float(starts[i, 1])] for i in ids]}\n"
+        )
+        out.append(text.replace(f"count = {vehicles}\n", lines))
+    return out
+
+
+def _start_sims(
+    texts: list[str], speedup: float, tag: str, workdir: Path
+) -> list[subprocess.Popen]:
+    sims = []
+    for j, text in enumerate(texts):
+        path = workdir / f"{tag}-sim{j}.toml"
+        path.write_text(text)
+        with open(workdir / f"{tag}-sim{j}.log", "wb") as log:
+            sims.append(
+                subprocess.Popen(
+                    CLI
+                    + [
+                        "sim",
+                        "--config",
+                        str(path),
+                        "--speedup",
+                        str(speedup),
+                        "--seed",
+                        str(j + 1),
+                    ],
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                )
             )
-            wall = time.perf_counter() - t0
-            after = resource.getrusage(resource.RUSAGE_CHILDREN)
-            sim_cpu = _cpu_of(sim.pid) - sim_cpu0
-        finally:
-            sim.send_signal(signal.SIGINT)
-            sim.wait(10)
-    if not proc.stdout.strip():
-        return {
-            "speedup": speedup,
-            "failed": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "no output",
-            "wall_s": wall,
-        }
-    summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    ctl_cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    deadline = time.monotonic() + 120
+    for j, sim in enumerate(sims):
+        while "ready" not in (workdir / f"{tag}-sim{j}.log").read_text():
+            if time.monotonic() > deadline or sim.poll() is not None:
+                raise RuntimeError(f"simulator {j} did not start")
+            time.sleep(0.05)
+    return sims
+
+
+def _stop(sims: list[subprocess.Popen]) -> None:
+    for sim in sims:
+        sim.send_signal(signal.SIGINT)
+    for sim in sims:
+        try:
+            sim.wait(30)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.wait()
+
+
+# Over 60 lines: start the processes, fly, sample the controller's threads, read the log, in one place.
+def run_one(
+    name: str, text: str, sim_texts: list[str], speedup: float, vehicles: int, workdir: Path
+) -> dict:
+    tag = f"{name}-{speedup:g}"
+    mission = workdir / f"{tag}.toml"
+    mission.write_text(text)
+    row: dict = {"scenario": name, "vehicles": vehicles, "speedup": speedup}
+    row["sim_processes"] = len(sim_texts)
+    sims = _start_sims(sim_texts, speedup, tag, workdir)
+    try:
+        sim_cpu0 = sum(_ticks(f"/proc/{sim.pid}/stat") for sim in sims)
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(
+            CLI
+            + ["mission", "run", str(mission), "--speedup", str(speedup)]
+            + ["--out", str(workdir / f"out-{tag}"), "--json", "--quiet"]
+            + ["--connect-timeout", str(60.0 * speedup)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        threads: dict[str, float] = {}
+        while proc.poll() is None:  # the last sample before exit: threads end with it
+            try:
+                threads = _threads(proc.pid)
+            except OSError:
+                break
+            time.sleep(0.2)
+        stdout, stderr = proc.communicate()
+        wall = time.perf_counter() - t0
+        sim_cpu = sum(_ticks(f"/proc/{sim.pid}/stat") for sim in sims) - sim_cpu0
+    finally:
+        _stop(sims)
+    row["wall_s"] = wall
+    if not stdout.strip():
+        row["failed"] = stderr.strip().splitlines()[-1] if stderr.strip() else "no output"
+        return row
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    ctl_cpu = sum(threads.values())
+    writer_cpu = sum(v for k, v in threads.items() if k.startswith("mcap-writer"))
     with MissionLogReader(summary["log_path"]) as reader:
         st = reader.summary.statistics
         sim_seconds = (st.message_end_time - st.message_start_time) / 1e9
     its = max(1, summary["iterations_total"])
-    return {
-        "speedup": speedup,
+    return row | {
         "iterations": summary["iterations_total"],
-        "wall_s": wall,
         "achieved_ratio": sim_seconds / wall,
         "controller_cpu_per_iteration_s": ctl_cpu / its,
         "controller_cpu_fraction": ctl_cpu / wall,
+        "writer_cpu_fraction": writer_cpu / wall,
+        "controller_threads_cpu_s": threads,
         "sim_cpu_fraction": sim_cpu / wall,
         "late_setpoint_fraction": summary["late_setpoint_fraction"],
         "vehicles_lost": summary["vehicles_lost"],
+        "error": summary.get("error"),
     }
+
+
+def _key(row: dict) -> tuple[str, float]:
+    return row["scenario"], row["speedup"]
+
+
+def print_rows(rows: list[dict], old: dict[tuple[str, float], dict]) -> None:
+    print(
+        f"{'scenario':>8s} {'N':>4s} {'speed-up':>8s} {'achieved':>8s} {'wall s':>7s} "
+        f"{'ctl CPU/it s':>12s} {'ctl CPU':>7s} {'writer':>6s} {'sim CPU':>7s} {'late sp':>8s} "
+        f"{'late/1%':>7s} {'lost':>4s}"
+        + (f" {'late new/old':>12s} {'CPU new/old':>11s}" if old else "")
+    )
+    for r in rows:
+        head = f"{r['scenario']:>8s} {r['vehicles']:4d} {r['speedup']:8g}"
+        if "failed" in r:
+            print(f"{head}  mission failed after {r['wall_s']:.1f} s: {r['failed']}")
+            continue
+        late = r["late_setpoint_fraction"]
+        line = (
+            f"{head} {r['achieved_ratio']:8.2f} {r['wall_s']:7.1f} "
+            f"{r['controller_cpu_per_iteration_s']:12.3f} "
+            f"{100 * r['controller_cpu_fraction']:6.0f}% {100 * r['writer_cpu_fraction']:5.0f}% "
+            f"{100 * r['sim_cpu_fraction']:6.0f}% {100 * late:7.2f}% {late / TARGET_LATE:7.2f} "
+            f"{len(r['vehicles_lost']):4d}"
+        )
+        before = old.get(_key(r))
+        if before is not None and "failed" not in before:
+            was = before["late_setpoint_fraction"]
+            ratio = f"{late / was:12.3f}" if was > 0 else f"{'-':>12s}"
+            cpu = r["controller_cpu_fraction"] / before["controller_cpu_fraction"]
+            line += f" {ratio} {cpu:11.2f}"
+        print(line)
+        if r.get("error"):
+            print(f"{'':>8s} mission error: {r['error']}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--speedups", type=float, nargs="+", default=[1.0, 10.0, 20.0, 50.0])
+    parser.add_argument("--speedups", type=float, nargs="+", default=[5.0, 10.0, 20.0])
     parser.add_argument("--iterations", type=int, default=12)
-    parser.add_argument("--vehicles", type=int, default=8)
+    parser.add_argument("--vehicles", type=int, default=8, help="vehicles of the demo rows")
+    parser.add_argument("--survey-vehicles", type=int, default=200)
+    parser.add_argument("--survey-iterations", type=int, default=4)
+    parser.add_argument(
+        "--survey-sims",
+        type=int,
+        default=2,
+        help="`ecfleet sim` processes sharing the survey's vehicles (one cannot step 200 in real time)",
+    )
+    parser.add_argument("--only", choices=("demo", "survey"), default=None)
+    parser.add_argument("--compare", type=Path, default=None, metavar="OLD.json")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    rng = np.random.default_rng()
+    high = min(_ephemeral_low(), 60000)
+    rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        rows = [run_one(s, args.iterations, args.vehicles, Path(tmp)) for s in args.speedups]
+        if args.only != "survey":
+            for s in args.speedups:
+                base = free_udp_base(args.vehicles, rng, low=PORT_LOW, high=high)
+                text = demo_text(args.vehicles, args.iterations, base)
+                rows.append(run_one("demo", text, [text], s, args.vehicles, Path(tmp)))
+        if args.only != "demo":
+            n = args.survey_vehicles
+            base = free_udp_base(n, rng, low=PORT_LOW, high=high)
+            text = survey_text(n, args.survey_iterations, base)
+            sims = split_texts(text, n, base, args.survey_sims)
+            rows.append(run_one("survey", text, sims, 1.0, n, Path(tmp)))
     if args.json:
-        print(json.dumps({"vehicles": args.vehicles, "rows": rows}))
+        print(json.dumps({"rows": rows}))
         return
+    old = {}
+    if args.compare is not None:
+        old = {_key(r): r for r in json.loads(args.compare.read_text())["rows"]}
     print(
-        f"{args.vehicles} vehicles, paper example, first {args.iterations} EC iterations then land"
+        f"demo: paper example, first {args.iterations} EC iterations then land; survey: "
+        f"1 km x 1 km, {args.survey_iterations} EC iterations then land (late target 1 %)"
     )
-    print(
-        f"{'speed-up':>8s} {'achieved':>8s} {'wall s':>7s} {'ctl CPU/it s':>12s} "
-        f"{'ctl CPU':>7s} {'sim CPU':>7s} {'late sp':>8s} {'lost':>5s}"
-    )
-    for r in rows:
-        if "failed" in r:
-            print(f"{r['speedup']:8g}  mission failed after {r['wall_s']:.1f} s: {r['failed']}")
-            continue
-        print(
-            f"{r['speedup']:8g} {r['achieved_ratio']:8.2f} {r['wall_s']:7.1f} "
-            f"{r['controller_cpu_per_iteration_s']:12.3f} "
-            f"{100 * r['controller_cpu_fraction']:6.0f}% {100 * r['sim_cpu_fraction']:6.0f}% "
-            f"{100 * r['late_setpoint_fraction']:7.2f}% {len(r['vehicles_lost']):5d}"
-        )
+    print_rows(rows, old)
 
 
 if __name__ == "__main__":

@@ -28,8 +28,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from ecfleet.fleet.gcs.records import Reading
 from ecfleet.fleet.gcs.state import VehicleState, plausible
 from ecfleet.fleet.mavlink.codec import Message
@@ -125,23 +123,31 @@ class ReadingTagger:
         return self._tag(ready, transform)
 
     def _tag(self, ready: list[_Pending], transform: LocalTransform) -> list[Reading]:
-        history = self.state.history
-        t = np.array([p.time_boot_ms for p in ready], dtype=np.float64)
-        local = history.interpolate(t)
-        latest = history.samples[-1]
-        ahead = t > latest[0]
-        if ahead.any():
-            # Stalled position stream: extrapolate with the newest velocity.
-            dt = (t[ahead] - latest[0]) * 1e-3
-            local[ahead] = latest[1:4] + dt[:, None] * latest[4:7]
-            self.stats.extrapolated += int(ahead.sum())
-        self.stats.stale += int((t < history.samples[0, 0]).sum())
-        ned = transform.to_mission(local)
-        self.stats.tagged += len(ready)
+        # A few readings per position sample: scalar arithmetic on the two bracketing rows
+        # costs a fraction of the array calls (this runs in the reader, per reading).
+        samples = self.state.history.samples
+        n = len(samples)
+        first, latest = samples[0].tolist(), samples[-1].tolist()
+        after = samples[:, 0].searchsorted([p.time_boot_ms for p in ready], side="right").tolist()
+        (r0, r1, r2), offset = transform.rotation.tolist(), transform.offset.tolist()
         vehicle = self.state.system_id
-        return [
-            Reading(
-                vehicle, p.value, p.time_boot_ms, p.received, float(n), float(e), float(d), p.name
-            )
-            for p, (n, e, d) in zip(ready, ned.tolist(), strict=True)
-        ]
+        out = []
+        for p, i in zip(ready, after, strict=True):
+            t = p.time_boot_ms
+            if t > latest[0]:  # stalled position stream: extrapolate with the newest velocity
+                dt = (t - latest[0]) * 1e-3
+                x, y, z = (latest[k] + dt * latest[k + 3] for k in (1, 2, 3))
+                self.stats.extrapolated += 1
+            elif i == 0 or n == 1:  # older than the history (or one sample): its oldest sample
+                x, y, z = first[1:4]
+                self.stats.stale += t < first[0]
+            else:  # linear interpolation between the samples at i - 1 and i
+                a, b = samples[i - 1].tolist(), samples[min(i, n - 1)].tolist()
+                w = (t - a[0]) / (b[0] - a[0]) if b[0] > a[0] else 1.0
+                x, y, z = (a[k] + w * (b[k] - a[k]) for k in (1, 2, 3))
+            north = r0[0] * x + r0[1] * y + r0[2] * z + offset[0]
+            east = r1[0] * x + r1[1] * y + r1[2] * z + offset[1]
+            down = r2[0] * x + r2[1] * y + r2[2] * z + offset[2]
+            out.append(Reading(vehicle, p.value, t, p.received, north, east, down, p.name))
+        self.stats.tagged += len(ready)
+        return out

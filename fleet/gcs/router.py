@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from ecfleet.fleet.gcs.peers import PeerTable
 from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.fleet.mavlink.clock import Clock
-from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message
+from ecfleet.fleet.mavlink.codec import CodecStats, MavlinkCodec, Message, mavlink
 from ecfleet.fleet.mavlink.signing import LinkSigning
 from ecfleet.fleet.mavlink.transport import Address, DatagramLink
 
@@ -19,6 +19,8 @@ log = logging.getLogger(__name__)
 
 # Called with each routed message and the time it arrived; whatever it returns is ignored.
 Handler = Callable[[Message, float], object]
+
+_MESSAGE_IDS = {cls.msgname: msg_id for msg_id, cls in mavlink.mavlink_map.items()}
 
 
 @dataclass
@@ -35,24 +37,50 @@ class Router:
     """Delivers each decoded message to the handlers subscribed to its (system id, message type).
 
     A handler subscribed with ``msg_type=None`` receives every message of that system.
-    Handlers run synchronously in the reader task and must not block.
+    Handlers run synchronously in the reader task and must not block. :meth:`wants` tells
+    the endpoints which frames to decode at all: those with a handler, and every HEARTBEAT
+    (discovery and the trust boundary read them).
     """
 
     def __init__(self) -> None:
         self._handlers: dict[tuple[int, str | None], list[Handler]] = {}
+        # (system id, message type) -> its handlers then the system's catch-all ones.
+        self._routes: dict[tuple[int, str], list[Handler]] = {}
+        self._wanted: set[tuple[int, int]] = set()
+        self._wants_all: set[int] = set()
         self.stats = RouterStats()
 
     def subscribe(self, system_id: int, msg_type: str | None, handler: Handler) -> None:
         """Call ``handler(msg, now)`` for every message of ``msg_type`` from ``system_id``."""
         self._handlers.setdefault((system_id, msg_type), []).append(handler)
+        self._routes.clear()
+        if msg_type is None:
+            self._wants_all.add(system_id)
+        elif msg_type in _MESSAGE_IDS:
+            self._wanted.add((system_id, _MESSAGE_IDS[msg_type]))
+
+    def wants(self, system_id: int, msg_id: int) -> bool:
+        """True if a message ``msg_id`` from ``system_id`` has a handler, or is a HEARTBEAT."""
+        return (
+            msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT
+            or (system_id, msg_id) in self._wanted
+            or system_id in self._wants_all
+        )
+
+    def _route(self, key: tuple[int, str]) -> list[Handler]:
+        route = self._routes.get(key)
+        if route is None:
+            route = self._routes[key] = self._handlers.get(key, []) + self._handlers.get(
+                (key[0], None), []
+            )
+        return route
 
     def dispatch(self, msg: Message, now: float) -> None:
         """Route one message; a failing handler is logged with its traceback and counted."""
         sysid = msg.get_srcSystem()
-        self.stats.by_system[sysid] = self.stats.by_system.get(sysid, 0) + 1
-        handlers = self._handlers.get((sysid, msg.get_type()), []) + self._handlers.get(
-            (sysid, None), []
-        )
+        by_system = self.stats.by_system
+        by_system[sysid] = by_system.get(sysid, 0) + 1
+        handlers = self._route((sysid, msg.get_type()))
         if not handlers:
             self.stats.unrouted += 1
             return
@@ -70,8 +98,9 @@ class Endpoint:
 
     Datagrams from addresses no vehicle was discovered at share one decoder (a
     datagram holds whole frames, so no parser state is kept per stranger); each
-    discovered address gets its own codec (its outgoing sequence numbers). Every
-    decoded message passes the endpoint's :class:`~ecfleet.fleet.gcs.peers.PeerTable`
+    discovered address gets its own codec (its outgoing sequence numbers). Frames the
+    router does not want (:meth:`Router.wants`) are skipped before decoding (counted
+    in :attr:`ignored`). Every decoded message passes the endpoint's :class:`~ecfleet.fleet.gcs.peers.PeerTable`
     before routing, and nothing is ever sent to an address that is not a
     discovered vehicle's.
 
@@ -112,27 +141,31 @@ class Endpoint:
         self.peers = PeerTable(vehicles)
         self._on_event = on_event or (lambda event: None)
         self.signing = signing
-        self._stranger = MavlinkCodec(system_id, component_id, signing)
+        # One set of counters for all the codecs of this endpoint (read every streaming tick).
+        self.stats = CodecStats()
+        self._stranger = MavlinkCodec(system_id, component_id, signing, self.stats)
         self._codecs: dict[Address, MavlinkCodec] = {}
         self.unsent = 0
-
-    def _all_codecs(self) -> list[MavlinkCodec]:
-        return [self._stranger, *self._codecs.values()]
 
     @property
     def messages_in(self) -> int:
         """Messages decoded on this endpoint (admitted or not)."""
-        return sum(c.stats.messages_in for c in self._all_codecs())
+        return self.stats.messages_in
 
     @property
     def messages_out(self) -> int:
         """Messages encoded on this endpoint."""
-        return sum(c.stats.messages_out for c in self._all_codecs())
+        return self.stats.messages_out
 
     @property
     def bad_frames(self) -> int:
         """Frames that failed to decode on this endpoint."""
-        return sum(c.stats.bad_frames for c in self._all_codecs())
+        return self.stats.bad_frames
+
+    @property
+    def ignored(self) -> int:
+        """Frames skipped undecoded on this endpoint (no handler wants them)."""
+        return self.stats.ignored
 
     def knows(self, system_id: int) -> bool:
         """True once ``system_id`` was discovered here (so we can reply to it)."""
@@ -141,14 +174,15 @@ class Endpoint:
     def feed(self, data: bytes, address: Address) -> None:
         """Decode one datagram from ``address``, admit its messages and route them."""
         now = self.clock.now()
-        for msg in self._codecs.get(address, self._stranger).feed_datagram(data):
+        codec = self._codecs.get(address, self._stranger)
+        for msg in codec.feed_datagram(data, self.router.wants):
             verdict = self.peers.admit(msg, address, now)
             for event in verdict.events:
                 self._on_event(event)
             if verdict.reason is None:
                 if address not in self._codecs:  # just discovered
                     self._codecs[address] = MavlinkCodec(
-                        self.system_id, self.component_id, self.signing
+                        self.system_id, self.component_id, self.signing, self.stats
                     )
                 self.router.dispatch(msg, now)
 

@@ -49,34 +49,34 @@ class TelemetryBuilder:
         )
 
     def _build(self, states: list[VehicleState], now: float) -> list[Telemetry]:
-        pairs = [(s, s.transform) for s in states if s.history.n > 0]
-        known = [(s, tf) for s, tf in pairs if tf is not None]
+        known = [(s, tf) for s in states if s.history.n > 0 and (tf := s.transform) is not None]
         if not known:
             return []
         ready = [s for s, _ in known]
-        latest = np.array([s.history.samples[-1] for s in ready])
-        pos = np.array(
-            [tf.to_mission(row[1:4]) for (_, tf), row in zip(known, latest, strict=True)]
-        )
-        vel = np.array(
-            [tf.velocity_to_mission(row[4:7]) for (_, tf), row in zip(known, latest, strict=True)]
-        )
+        latest = np.array([s.history.samples[-1] for s in ready])  # (k, 7)
+        # Each vehicle's local-to-mission map, stacked: one product for the whole batch.
+        rotation = np.array([tf.rotation for _, tf in known])  # (k, 3, 3)
+        offset = np.array([tf.offset for _, tf in known])  # (k, 3)
+        pos = np.einsum("kij,kj->ki", rotation, latest[:, 1:4]) + offset
+        vel = np.einsum("kij,kj->ki", rotation, latest[:, 4:7])
         lat, lon, alt = self.frame.to_geodetic_many(pos)
+        rows = np.column_stack([pos, vel, lat, lon, alt]).tolist()
+        stamps = latest[:, 0].astype(np.int64).tolist()
         out = []
-        for i, s in enumerate(ready):
+        for s, ms, (n, e, d, vn, ve, vd, lat_, lon_, alt_) in zip(ready, stamps, rows, strict=True):
             t = Telemetry(
                 s.system_id,
                 now,
-                int(latest[i, 0]),
-                float(pos[i, 0]),
-                float(pos[i, 1]),
-                float(pos[i, 2]),
-                float(vel[i, 0]),
-                float(vel[i, 1]),
-                float(vel[i, 2]),
-                float(lat[i]),
-                float(lon[i]),
-                float(alt[i]),
+                ms,
+                n,
+                e,
+                d,
+                vn,
+                ve,
+                vd,
+                lat_,
+                lon_,
+                alt_,
                 s.mode,
                 s.armed,
                 s.landed_state,
