@@ -183,9 +183,10 @@ def run_one(
             text=True,
         )
         threads: dict[str, float] = {}
-        while proc.poll() is None:  # the last sample before exit: threads end with it
+        while proc.poll() is None:  # CPU times only grow: the largest sample of each thread
             try:
-                threads = _threads(proc.pid)
+                for k, v in _threads(proc.pid).items():
+                    threads[k] = max(v, threads.get(k, 0.0))
             except OSError:
                 break
             time.sleep(0.2)

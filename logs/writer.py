@@ -33,6 +33,7 @@ from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
 
 PART_SUFFIX = ".part"
 _STOP = object()
+BATCH_WAIT = 0.02  # s the writer thread sleeps when the queue is empty
 
 
 def _sanitise(value: Any) -> Any:
@@ -376,15 +377,18 @@ class MissionLog:
     def _run(self) -> None:
         writer = self._writer
         assert writer is not None
-        get = self._queue.get
+        get = self._queue.get_nowait
         interval = self._flush_interval
         next_flush = time.monotonic() + interval
         dirty = False
         reported_drops = 0
         while True:
             try:
-                item = get(timeout=max(0.0, next_flush - time.monotonic()))
+                item = get()
             except queue.Empty:
+                # Sleep instead of waiting on the queue: a producer's put then wakes no thread
+                # (no GIL hand-over per record on the event loop); a record waits <= BATCH_WAIT.
+                time.sleep(min(BATCH_WAIT, max(0.0, next_flush - time.monotonic())))
                 item = None
             if item is _STOP:
                 return

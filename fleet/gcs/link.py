@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import sys
 import time
 from collections.abc import Callable
 from types import TracebackType
@@ -43,6 +44,11 @@ STALL_GAP = 0.5
 STALL_EVENT_INTERVAL = 5.0
 # Packets dropped by the signature checks are reported at most this often (clock s).
 SIGNING_EVENT_INTERVAL = 10.0
+# Whenever the loop blocks in a socket call, another thread (the EC iteration, the log writer)
+# may take the GIL and keep it for the interpreter's switch interval (5 ms by default, longer
+# than a setpoint period at speed-up 20): while the fleet runs, the interval is a tenth of a
+# setpoint period in real seconds, at most 1 ms.
+MAX_SWITCH_INTERVAL = 1e-3
 
 
 class Fleet(FleetCommands):
@@ -117,6 +123,7 @@ class Fleet(FleetCommands):
         self._signing_reported = 0
         self._last_signing_event = -math.inf
         self._listening_since = -math.inf
+        self._switch_interval = sys.getswitchinterval()
         self._subscribe()
 
     # ------------------------------------------------------------- lifecycle
@@ -153,6 +160,9 @@ class Fleet(FleetCommands):
             self._close_links()
             raise
         self._t0 = self.clock.now()
+        self._switch_interval = sys.getswitchinterval()
+        period = self.clock.real_seconds(1.0 / self.config.setpoint_rate_hz)
+        sys.setswitchinterval(min(self._switch_interval, MAX_SWITCH_INTERVAL, period / 10))
         self._tasks = asyncio.TaskGroup()
         await self._tasks.__aenter__()
         for endpoint in self._endpoints:
@@ -174,7 +184,10 @@ class Fleet(FleetCommands):
                 fut.cancel()
         if self._tasks is not None:
             tasks, self._tasks = self._tasks, None
-            await tasks.__aexit__(exc_type, exc, tb)
+            try:
+                await tasks.__aexit__(exc_type, exc, tb)
+            finally:
+                sys.setswitchinterval(self._switch_interval)
 
     def _close_links(self) -> None:
         for endpoint in self._endpoints:

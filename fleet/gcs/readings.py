@@ -103,23 +103,20 @@ class ReadingTagger:
             return []
         history = self.state.history
         transform = self.state.transform
-        expired = [p.received + self.hold_timeout < now for p in self._pending]
+        hold = self.hold_timeout
         if transform is None or history.n == 0:
-            keep = [p for p, e in zip(self._pending, expired, strict=True) if not e]
+            keep = [p for p in self._pending if not p.received + hold < now]
             self.stats.dropped += len(self._pending) - len(keep)
             self._pending = keep
             return []
-        newest = history.samples[-1, 0]
-        ready = [
-            p for p, e in zip(self._pending, expired, strict=True) if e or p.time_boot_ms <= newest
-        ]
+        newest = float(history.samples[-1, 0])
+        ready: list[_Pending] = []
+        waiting: list[_Pending] = []
+        for p in self._pending:  # tagged once a newer position is in, or once it waited too long
+            (ready if p.received + hold < now or p.time_boot_ms <= newest else waiting).append(p)
         if not ready:
             return []
-        self._pending = [
-            p
-            for p, e in zip(self._pending, expired, strict=True)
-            if not (e or p.time_boot_ms <= newest)
-        ]
+        self._pending = waiting
         return self._tag(ready, transform)
 
     def _tag(self, ready: list[_Pending], transform: LocalTransform) -> list[Reading]:
