@@ -15,6 +15,7 @@ from ecfleet.coverage.validation import ConfigError
 from ecfleet.estimation.factory import make_estimator
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.missions.examples import example_path
+from ecfleet.missions.files.budget import resolve_kind
 from ecfleet.missions.files.config import MissionSpec, check_memory, load_mission
 from ecfleet.missions.files.limits import MEMORY_CAP, memory_limit
 
@@ -84,3 +85,9 @@ def test_the_estimate_bounds_the_estimators_peak(
     peak = _peak_bytes(spec, kind, rng)
     assert peak <= estimate.estimator_bytes
     assert estimate.estimator_bytes < 50 * peak  # an estimate, not a blanket refusal
+
+
+def test_the_square_kilometre_survey_flies_the_local_estimator_within_budget() -> None:
+    spec = load_mission(example_path("survey-1km.toml"))
+    assert spec.vehicles.count == 200 and resolve_kind(spec) == "local"
+    assert check_memory(spec).estimator_bytes <= 1 << 30  # its band: a few hundred MB
