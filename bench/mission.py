@@ -13,10 +13,10 @@ range (the simulator's sockets bind ephemeral ports) and away from 14550, where 
 simulator's PX4-like GCS link sends.
 
 Reported per row: the mission's sim-time / wall-time ratio (log duration over wall time),
-controller CPU per EC iteration and per wall second (and the share of its log-writer
-thread), the simulator's CPU per wall second, late setpoints (and their ratio to the 1 %
-target) and vehicles lost. ``--compare OLD.json`` (an earlier ``--json`` output) adds the
-ratios new / old of late setpoints and controller CPU per row.
+controller CPU per EC iteration and per wall second (all its threads), the simulators' CPU
+per wall second, late setpoints (and their ratio to the 1 % target) and vehicles lost.
+``--compare OLD.json`` (an earlier ``--json`` output) adds the ratios new / old of late
+setpoints and controller CPU per row.
 
     python bench/mission.py [--speedups 5 10 20] [--iterations 12] [--survey-vehicles 200]
         [--survey-iterations 4] [--only demo|survey] [--compare OLD.json] [--json]
@@ -63,12 +63,11 @@ def _ticks(path: str) -> float:
 
 
 def _threads(pid: int) -> dict[str, float]:
-    """CPU seconds of each thread of ``pid`` by thread name (threads of one name summed)."""
+    """CPU seconds of each thread of ``pid`` by thread id (ended threads are missing)."""
     out: dict[str, float] = {}
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
-            name = (task / "comm").read_text().strip()
-            out[name] = out.get(name, 0.0) + _ticks(str(task / "stat"))
+            out[task.name] = _ticks(str(task / "stat"))
         except (OSError, ValueError, IndexError):
             continue  # the thread ended meanwhile
     return out
@@ -201,7 +200,6 @@ def run_one(
         return row
     summary = json.loads(stdout.strip().splitlines()[-1])
     ctl_cpu = sum(threads.values())
-    writer_cpu = sum(v for k, v in threads.items() if k.startswith("mcap-writer"))
     with MissionLogReader(summary["log_path"]) as reader:
         st = reader.summary.statistics
         sim_seconds = (st.message_end_time - st.message_start_time) / 1e9
@@ -211,8 +209,6 @@ def run_one(
         "achieved_ratio": sim_seconds / wall,
         "controller_cpu_per_iteration_s": ctl_cpu / its,
         "controller_cpu_fraction": ctl_cpu / wall,
-        "writer_cpu_fraction": writer_cpu / wall,
-        "controller_threads_cpu_s": threads,
         "sim_cpu_fraction": sim_cpu / wall,
         "late_setpoint_fraction": summary["late_setpoint_fraction"],
         "vehicles_lost": summary["vehicles_lost"],
@@ -227,7 +223,7 @@ def _key(row: dict) -> tuple[str, float]:
 def print_rows(rows: list[dict], old: dict[tuple[str, float], dict]) -> None:
     print(
         f"{'scenario':>8s} {'N':>4s} {'speed-up':>8s} {'achieved':>8s} {'wall s':>7s} "
-        f"{'ctl CPU/it s':>12s} {'ctl CPU':>7s} {'writer':>6s} {'sim CPU':>7s} {'late sp':>8s} "
+        f"{'ctl CPU/it s':>12s} {'ctl CPU':>7s} {'sim CPU':>7s} {'late sp':>8s} "
         f"{'late/1%':>7s} {'lost':>4s}"
         + (f" {'late new/old':>12s} {'CPU new/old':>11s}" if old else "")
     )
@@ -240,7 +236,7 @@ def print_rows(rows: list[dict], old: dict[tuple[str, float], dict]) -> None:
         line = (
             f"{head} {r['achieved_ratio']:8.2f} {r['wall_s']:7.1f} "
             f"{r['controller_cpu_per_iteration_s']:12.3f} "
-            f"{100 * r['controller_cpu_fraction']:6.0f}% {100 * r['writer_cpu_fraction']:5.0f}% "
+            f"{100 * r['controller_cpu_fraction']:6.0f}% "
             f"{100 * r['sim_cpu_fraction']:6.0f}% {100 * late:7.2f}% {late / TARGET_LATE:7.2f} "
             f"{len(r['vehicles_lost']):4d}"
         )
