@@ -7,7 +7,6 @@ it home, the others re-cover its cell and finish, and the log shows why.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -15,16 +14,12 @@ import numpy as np
 import pytest
 
 from ecfleet.coverage.validation import ConfigError
-from ecfleet.fleet.mavlink import virtual_time
-from ecfleet.fleet.mavlink.clock import ScaledClock
-from ecfleet.fleet.mavlink.memnet import MemoryNetwork
-from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.logs.reader import MissionLogReader
+from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import MissionSpec, load_mission, parse_mission
 from ecfleet.missions.run import sim_setup
-from ecfleet.missions.run.progress import Progress
-from ecfleet.missions.run.runner import run_mission
+from ecfleet.missions.run.inmemory import fly_in_memory
 
 LOW = 3  # the vehicle that boots with little charge
 
@@ -56,10 +51,6 @@ def _starts(rng: np.random.Generator) -> list[tuple[float, float]]:
     return [(float(n), float(e)) for n, e in pts]
 
 
-async def _inline(fn: Callable[[], Any]) -> Any:
-    return fn()
-
-
 def _fly_low(
     tmp_path: Path,
     seed: int,
@@ -75,37 +66,8 @@ def _fly_low(
             spec.vehicles, starts=tuple(_starts(np.random.default_rng(seed)))
         ),
     )
-    cfg = sim_setup.sim_config(spec)
-    net = MemoryNetwork()
-    out = tmp_path / "out"
-    out.mkdir()
-
-    async def main() -> Any:
-        clock = ScaledClock(1.0)
-        outcome: dict[str, Any] = {}
-        error: BaseException | None = None
-        sim = FleetSimulator(
-            cfg, clock=clock, rng=np.random.default_rng(seed + 1), tick_interval=0.1, bind=net.bind
-        )
-        async with sim:
-            await sim.wait_ready()
-            try:
-                await run_mission(
-                    spec,
-                    out_dir=out,
-                    clock=clock,
-                    rng=np.random.default_rng(seed),
-                    progress=Progress(quiet=True),
-                    bind=net.bind,
-                    offload=_inline,
-                    outcome=outcome,
-                )
-            except Exception as exc:  # the test inspects it
-                error = exc
-            truth = {v: sim.truth(v) for v in sim.vehicle_ids}
-        return outcome["summary"], error, truth
-
-    return virtual_time.run(main())
+    flight = fly_in_memory(spec, tmp_path / "out", seed, reference=best_known)
+    return flight.summary, flight.error, flight.truth
 
 
 def _assert_left_and_recovered(
