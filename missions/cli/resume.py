@@ -7,7 +7,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from ecfleet.logs.live import DEFAULT_PORT as LIVE_PORT
+from ecfleet.missions.cli.options import add_link_options, add_speedup_option
 from ecfleet.missions.files.specs import LinkSpec
 
 
@@ -29,12 +29,7 @@ def register(msub: argparse._SubParsersAction) -> None:
         default="ecfleet-resume",
         help="output folder (default ./ecfleet-resume/); must not hold LOG",
     )
-    resume.add_argument(
-        "--speedup",
-        type=float,
-        default=1.0,
-        help="clock rate of the vehicles: 1 for real vehicles, the simulator's --speedup for `ecfleet sim`",
-    )
+    add_speedup_option(resume)
     resume.add_argument(
         "--connect-timeout", type=float, default=30.0, help="wait for every vehicle, s"
     )
@@ -42,21 +37,7 @@ def register(msub: argparse._SubParsersAction) -> None:
         "--json", action="store_true", help="print the final summary as one JSON object"
     )
     resume.add_argument("--quiet", action="store_true", help="no live progress lines")
-    resume.add_argument(
-        "--signing-key",
-        default=None,
-        metavar="FILE",
-        help="MAVLink 2 signing with the key in FILE (mode 0600, 64 hex characters); overrides "
-        "the logged [link] signing_key (a demo's temporary key is gone after the demo)",
-    )
-    resume.add_argument(
-        "--live",
-        nargs="?",
-        type=int,
-        const=LIVE_PORT,
-        metavar="PORT",
-        help=f"serve the log's topics live to Foxglove on ws://127.0.0.1:PORT (default {LIVE_PORT})",
-    )
+    add_link_options(resume, "the logged", " (a demo's temporary key is gone after the demo)")
     # The planner stream and the estimator are the logged ones; `mission run`'s
     # other options do not apply.
     resume.set_defaults(func=_resume, seed=None, estimator=None)

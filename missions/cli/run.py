@@ -10,8 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from ecfleet.estimation.factory import ESTIMATORS
-from ecfleet.logs.live import DEFAULT_PORT as LIVE_PORT
 from ecfleet.missions.cli import resume as resume_cli
+from ecfleet.missions.cli.options import add_link_options, add_speedup_option
 from ecfleet.missions.examples import example_path
 
 
@@ -27,12 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     run.add_argument("file", metavar="FILE", help="mission TOML (see missions/examples/paper.toml)")
     _common(run, default_out="ecfleet-mission")
-    run.add_argument(
-        "--speedup",
-        type=float,
-        default=1.0,
-        help="clock rate of the vehicles: 1 for real vehicles, the simulator's --speedup for `ecfleet sim`",
-    )
+    add_speedup_option(run)
     run.add_argument(
         "--connect-timeout", type=float, default=30.0, help="pre-flight wait for every vehicle, s"
     )
@@ -71,21 +66,7 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
     p.add_argument("--estimator", choices=ESTIMATORS, help="override the file's estimator")
     p.add_argument("--json", action="store_true", help="print the final summary as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no live progress lines")
-    p.add_argument(
-        "--signing-key",
-        default=None,
-        metavar="FILE",
-        help="MAVLink 2 signing with the key in FILE (mode 0600, 64 hex characters); overrides "
-        "the file's [link] signing_key",
-    )
-    p.add_argument(
-        "--live",
-        nargs="?",
-        type=int,
-        const=LIVE_PORT,
-        metavar="PORT",
-        help=f"serve the log's topics live to Foxglove on ws://127.0.0.1:PORT (default {LIVE_PORT})",
-    )
+    add_link_options(p, "the file's")
 
 
 def _run(args: argparse.Namespace) -> int:
