@@ -10,7 +10,6 @@ import threading
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 from mcap.reader import make_reader
 from websockets.exceptions import ConnectionClosed
@@ -18,20 +17,15 @@ from websockets.sync.client import connect
 
 from ecfleet.coverage.validation import ParameterError
 from ecfleet.fleet.gcs.records import Reading
-from ecfleet.fleet.mavlink import virtual_time
-from ecfleet.fleet.mavlink.clock import ScaledClock
-from ecfleet.fleet.mavlink.memnet import MemoryNetwork
-from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.logs.live import DEFAULT_PORT, LAYOUT_PATH, LivePortInUse, LiveView
 from ecfleet.logs.schemas import SCHEMAS
 from ecfleet.logs.topics import ESTIMATE, ITERATION, expected_schema
 from ecfleet.logs.writer import MissionLog
 from ecfleet.missions.cli import build_parser, main
+from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
-from ecfleet.missions.run import sim_setup
-from ecfleet.missions.run.progress import Progress
-from ecfleet.missions.run.runner import run_mission
+from ecfleet.missions.run import inmemory
 
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 START = 1_700_000_000_000_000_000
@@ -131,35 +125,7 @@ def fly_in_memory(out: Path, seed: int) -> dict[str, Any]:
         example_path("paper.toml"),
         {"vehicles": {"count": 2}, "planner": {"name": "maxvar", "max_iterations": 5}},
     )
-    out.mkdir(parents=True, exist_ok=True)
-    net = MemoryNetwork()
-
-    async def inline(fn: Any) -> Any:
-        return fn()
-
-    async def run() -> dict[str, Any]:
-        clock = ScaledClock(1.0)
-        clock.now()
-        sim = FleetSimulator(
-            sim_setup.sim_config(spec),
-            clock=clock,
-            rng=np.random.default_rng(seed + 1),
-            tick_interval=0.1,
-            bind=net.bind,
-        )
-        async with sim:
-            await sim.wait_ready()
-            return await run_mission(
-                spec,
-                out_dir=out,
-                clock=clock,
-                rng=np.random.default_rng(seed),
-                progress=Progress(quiet=True),
-                bind=net.bind,
-                offload=inline,
-            )
-
-    return virtual_time.run(run())
+    return inmemory.fly_in_memory(spec, out, seed, reference=best_known).summary
 
 
 def test_a_client_sees_the_logs_topics_and_schemas_and_receives_them_during_the_mission(
