@@ -22,7 +22,6 @@ import numpy as np
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.validation import ConfigError
-from ecfleet.missions.ec.model import build_model
 from ecfleet.missions.ec.reference import Reference, best_known
 from ecfleet.missions.files.config import MissionSpec, truth_field
 from ecfleet.missions.run.simulate import run_simulation
@@ -105,7 +104,7 @@ def reference_for(job: SweepJob) -> Reference | None:
     spec = job.spec
     if spec.truth is None:
         return None
-    domain = build_model(spec).domain
+    domain = Domain.from_vertices(np.asarray(spec.vertices, dtype=np.float64))  # no estimator
     return best_known(domain, truth_field(spec.truth), spec.vehicles.count)
 
 
