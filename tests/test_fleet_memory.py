@@ -206,3 +206,35 @@ def test_virtual_time_jumps_to_the_next_timer() -> None:
 
     elapsed, loop_time = virtual_time.run(scenario())
     assert elapsed == pytest.approx(3600.0) and loop_time == pytest.approx(360.0)
+
+
+def test_configured_telemetry_carries_only_what_the_link_reads(seed: int) -> None:
+    """After configure_telemetry the unread streams stop and the position comes at the asked rate."""
+    seen: dict[str, dict[int, int]] = {}
+
+    async def body(f: Flight) -> None:
+        fleet, ids = f.fleet, f.fleet.vehicle_ids
+
+        def count(msg: object, now: float) -> None:
+            kind = seen.setdefault(msg.get_type(), {})  # type: ignore[attr-defined]
+            sysid = msg.get_srcSystem()  # type: ignore[attr-defined]
+            kind[sysid] = kind.get(sysid, 0) + 1
+
+        for v in ids:
+            fleet.subscribe(v, None, count)
+        await fleet.clock.sleep(5.0)
+        assert all(seen["ATTITUDE"].get(v, 0) > 20 for v in ids)  # PX4's default streams
+        problems = await asyncio.gather(*(fleet.configure_telemetry(v) for v in ids))
+        assert problems == [[] for _ in ids]
+        await fleet.clock.sleep(1.0)  # what was in flight has arrived
+        seen.clear()
+        await fleet.clock.sleep(20.0)
+
+    f = fly(seed, 3, body, position_rate_hz=4.0)
+    for name in ("ATTITUDE", "VFR_HUD", "ALTITUDE", "SYSTEM_TIME", "GPS_RAW_INT"):
+        assert name not in seen, (name, seen.get(name))
+    assert "GLOBAL_POSITION_INT" not in seen and "MISSION_CURRENT" not in seen
+    for v in f.fleet.vehicle_ids:
+        assert 78 <= seen["LOCAL_POSITION_NED"][v] <= 82  # 4 Hz over 20 s
+        assert seen["HEARTBEAT"][v] >= 19 and seen["EXTENDED_SYS_STATE"][v] > 20
+        assert seen["BATTERY_STATUS"][v] >= 19 and seen["NAMED_VALUE_FLOAT"][v] > 20

@@ -73,6 +73,7 @@ BAD = [
         "vehicles.ports entries must be distinct, 14540 appears twice",
     ),
     ("this is not toml = = \n", "file is not valid TOML"),
+    ("[link]\nposition_rate_hz = 100\n", "link.position_rate_hz must be a number in [1, 50] Hz"),
 ]
 
 
@@ -93,3 +94,12 @@ def test_bad_mission_files_give_one_line(tmp_path: Path, body: str, message: str
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="does not exist"):
         load_mission(tmp_path / "nope.toml")
+
+
+def test_link_position_rate_reaches_the_fleet_link(tmp_path: Path) -> None:
+    from ecfleet.missions.run.runner import fleet_config
+
+    path = tmp_path / "m.toml"
+    path.write_text(example_path("paper.toml").read_text() + "\n[link]\nposition_rate_hz = 5\n")
+    assert fleet_config(load_mission(path)).position_rate_hz == 5.0
+    assert fleet_config(load_mission(example_path("paper.toml"))).position_rate_hz == 10.0

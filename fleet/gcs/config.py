@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from ecfleet.coverage.validation import ParameterError, check_int, check_positive
+from ecfleet.fleet.gcs.rates import DEFAULT_POSITION_RATE_HZ
 from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 from ecfleet.fleet.mavlink.frames import Geodetic
 
@@ -87,6 +88,9 @@ class FleetConfig:
         heartbeat that confirms a command's effect. See :meth:`command_deadline`.
     system_id, component_id : int
         Our ground-station ids (MAVSDK's 245/190 by default).
+    position_rate_hz : float
+        LOCAL_POSITION_NED rate asked of every vehicle before launch (vehicle Hz, 1..50; see
+        :mod:`ecfleet.fleet.gcs.rates`).
     signing_key : bytes or None
         32-byte MAVLink 2 signing key (see :func:`~ecfleet.fleet.mavlink.signing.load_signing_key`):
         everything sent is signed, and unsigned or wrongly signed packets are dropped and counted
@@ -101,6 +105,7 @@ class FleetConfig:
     command_retries: int = 19
     system_id: int = 245
     component_id: int = 190
+    position_rate_hz: float = DEFAULT_POSITION_RATE_HZ
     signing_key: bytes | None = field(default=None, repr=False)
 
     def loss_timeout(self, speedup: float) -> float:
@@ -130,6 +135,11 @@ class FleetConfig:
         if rate < 10.0:
             raise ParameterError("setpoint_rate_hz", owner, "a float >= 10", self.setpoint_rate_hz)
         check_int(self.command_retries, "command_retries", owner, minimum=0)
+        position = check_positive(self.position_rate_hz, "position_rate_hz", owner)
+        if not 1.0 <= position <= 50.0:
+            raise ParameterError(
+                "position_rate_hz", owner, "a float in [1, 50] Hz", self.position_rate_hz
+            )
         for name in ("system_id", "component_id"):
             value = check_int(getattr(self, name), name, owner, minimum=1)
             if value > 255:

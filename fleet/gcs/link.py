@@ -112,6 +112,9 @@ class Fleet(FleetCommands):
         self._readings: list[Reading] = []
         # Insertion-ordered (a dict, not a set), so waiters wake in the same order on every run.
         self._waiters: dict[asyncio.Future[None], None] = {}
+        # Vehicle state changed since the waiters last woke: they wake once per streaming tick,
+        # not per message (200 vehicles' telemetry times 200 waiting vehicles is 10^6 wake-ups/s).
+        self._state_changed = False
         self._tasks: asyncio.TaskGroup | None = None
         self._loop_task: asyncio.Task[None] | None = None
         self._t0 = 0.0
@@ -203,8 +206,7 @@ class Fleet(FleetCommands):
             if msg.get_type() == "LOCAL_POSITION_NED":
                 self._telemetry.mark(state.system_id)
                 self._deliver(tagger.release(now))
-            if self._waiters:
-                self._notify()
+            self._state_changed = True
 
         return handle
 
@@ -254,6 +256,9 @@ class Fleet(FleetCommands):
                 self._send_heartbeats()
                 next_heartbeat = now + 1.0
             self._housekeeping(now)
+            if self._state_changed:
+                self._state_changed = False
+                self._notify()
             # Never burst to catch up after a stall: the next tick is one period from the later of both.
             next_tick = max(next_tick + period, self.clock.now())
             await self.clock.sleep_until(next_tick)
@@ -388,8 +393,9 @@ class Fleet(FleetCommands):
     async def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
         """Wait until ``predicate()`` holds; False if ``timeout`` clock seconds pass first.
 
-        The predicate is re-checked after every message that updates vehicle state
-        (and at least every 0.25 s), so it can read :meth:`telemetry` or :meth:`state`.
+        The predicate is re-checked at the streaming tick after any message updated vehicle
+        state (one setpoint period, 50 ms at 20 Hz) and at least every 0.25 s, so it can read
+        :meth:`telemetry` or :meth:`state`.
         """
         deadline = self.clock.now() + timeout
         loop = asyncio.get_running_loop()

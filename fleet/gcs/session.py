@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 from ecfleet.fleet.gcs.commands import CommandSender, command_long
 from ecfleet.fleet.gcs.config import FleetConfig
+from ecfleet.fleet.gcs.rates import stream_requests
 from ecfleet.fleet.gcs.records import Setpoint
 from ecfleet.fleet.gcs.router import Endpoint
 from ecfleet.fleet.gcs.state import VehicleState
@@ -17,6 +18,7 @@ from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.errors import (
     CommandRejected,
     DuplicateSystemId,
+    FleetError,
     LinkTimeout,
     ProtocolViolation,
 )
@@ -125,6 +127,32 @@ class FleetCommands:
                 if item in wanted and self._endpoint_of[v].knows(v):
                     # Fire-and-forget on purpose: the answer is the message itself, not the ACK.
                     self._send(v, command_long(v, mavlink.MAV_CMD_REQUEST_MESSAGE, [wanted[item]]))
+
+    async def configure_telemetry(self, vehicle: int) -> list[str]:
+        """Ask ``vehicle`` for the telemetry the link reads (:mod:`ecfleet.fleet.gcs.rates`).
+
+        Sends MAV_CMD_SET_MESSAGE_INTERVAL for each stream in turn, on this link only.
+        A refusal is not an error (the vehicle then keeps streaming what it streamed).
+
+        Returns
+        -------
+        list of str
+            ``"<MESSAGE>: <why>"`` for each stream the vehicle did not accept (empty if all).
+        """
+        problems = []
+        for msg_id, interval in stream_requests(self.config.position_rate_hz):
+            name = mavlink.mavlink_map[msg_id].msgname
+            try:
+                result = await self._commands.request(
+                    vehicle, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [float(msg_id), interval]
+                )
+            except FleetError as exc:
+                problems.append(f"{name}: {exc}")
+                continue
+            if result != mavlink.MAV_RESULT_ACCEPTED:
+                entry = mavlink.enums["MAV_RESULT"].get(result)
+                problems.append(f"{name}: {entry.name if entry is not None else result}")
+        return problems
 
     async def arm(self, vehicle: int) -> None:
         """Arm ``vehicle``; returns once its heartbeat shows it armed."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from ecfleet.fleet.gcs.rates import DEFAULT_POSITION_RATE_HZ
 from ecfleet.fleet.sim.physics import Limits
 from ecfleet.missions.ec.planner import PlannerConfig
 from ecfleet.missions.files.battery import BatterySpec
@@ -90,15 +91,19 @@ class SimSpec:
 
 @dataclass(frozen=True)
 class LinkSpec:
-    """The [link] table: MAVLink 2 signing of the vehicle links.
+    """The [link] table: MAVLink 2 signing of the vehicle links and the position rate asked for.
 
     Attributes
     ----------
     signing_key : str or None
         Absolute path of the signing key file (64 hex characters, mode 0600); None: unsigned.
+    position_rate_hz : float
+        LOCAL_POSITION_NED rate asked of every vehicle before launch, Hz (see
+        :mod:`ecfleet.fleet.gcs.rates`).
     """
 
     signing_key: str | None = None
+    position_rate_hz: float = DEFAULT_POSITION_RATE_HZ
 
     def load_key(self) -> bytes | None:
         """The signing key, read and checked now; None without one.

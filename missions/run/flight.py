@@ -45,6 +45,25 @@ class FlightOps:
         # Poll often in sim time but never more than ~100 times per real second.
         self.poll_interval = max(0.05, 0.01 * clock.speedup)
 
+    async def configure(self, vehicles: list[int]) -> None:
+        """Ask every vehicle for the telemetry the link reads, all at once (see ``fleet/gcs/rates.py``).
+
+        A stream a vehicle refuses is a warning, not a failure: it keeps streaming at its own rate.
+        """
+        refused = await asyncio.gather(*(self.fleet.configure_telemetry(v) for v in vehicles))
+        for v, problems in zip(vehicles, refused, strict=True):
+            if problems:
+                self.event(
+                    "warning", "telemetry_rates", f"stream rates refused: {'; '.join(problems)}", v
+                )
+        rate = self.fleet.config.position_rate_hz
+        ok = sum(not p for p in refused)
+        self.event(
+            "info",
+            "telemetry_rates",
+            f"{ok} of {len(vehicles)} vehicles stream position at {rate:g} Hz, unread streams off",
+        )
+
     async def launch(self, vehicles: list[int]) -> list[int]:
         """Arm, take off to each vehicle's altitude and start offboard, all vehicles at once.
 

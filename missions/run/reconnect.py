@@ -74,6 +74,8 @@ class Restarts:
                     "back from a restart (new boot, disarmed on the ground); launching it again",
                     v,
                 )
+        if ready:  # a new boot streams the autopilot's defaults again
+            await self.ops.configure(ready)
         failed = await self.ops.launch(ready) if ready else []
         for v in failed:
             dropped[v] = "restarted and could not be launched again"

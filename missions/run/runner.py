@@ -57,7 +57,10 @@ def fleet_config(spec: MissionSpec) -> FleetConfig:
         for sid, port in zip(spec.vehicle_ids, spec.ports, strict=True)
     )
     return FleetConfig(
-        vehicles=endpoints, origin=Geodetic(*spec.origin), signing_key=spec.link.load_key()
+        vehicles=endpoints,
+        origin=Geodetic(*spec.origin),
+        position_rate_hz=spec.link.position_rate_hz,
+        signing_key=spec.link.load_key(),
     )
 
 
@@ -230,6 +233,7 @@ class ECMission:
         """Pre-flight, launch, start formation, EC iterations, end action."""
         await self.fleet.wait_connected(connect_timeout)
         self.event("info", "preflight", "all vehicles heartbeating with position, home and origin")
+        await self.ops.configure(self.active)
         self.account.launched.update(self.active)
         # A resumed mission finds vehicles still flying (or holding after the offboard-loss
         # failsafe): those only go back into offboard.
@@ -342,10 +346,16 @@ class ECMission:
                 self.event("warning", "vehicle_dropped", f"{why}; it stays out", vehicle=v)
 
     async def send_home_recovered(self) -> None:
-        """A dropped vehicle whose link came back is sent home (RTL) once; it stays out of the partition."""
-        for v in sorted(self.account.dropped - self.account.sent_home):
-            if self.fleet.is_lost(v):
-                continue
+        """A dropped vehicle whose link came back is sent home (RTL) once; it stays out of the partition.
+
+        All of them at once: each RTL waits up to the command deadline for its confirmation.
+        """
+        back = [
+            v
+            for v in sorted(self.account.dropped - self.account.sent_home)
+            if not self.fleet.is_lost(v)
+        ]
+        for v in back:
             self.account.sent_home.add(v)
             self.event(
                 "warning",
@@ -353,7 +363,7 @@ class ECMission:
                 "link is back after the vehicle was dropped; sending it home (RTL)",
                 vehicle=v,
             )
-            await self.ops.command_home(v)
+        await asyncio.gather(*(self.ops.command_home(v) for v in back))
 
     async def collect(self) -> list[Reading]:
         """This iteration's readings, each tagged with the telemetry position it was taken at.
