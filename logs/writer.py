@@ -13,6 +13,7 @@ from types import TracebackType
 from typing import Any, BinaryIO
 
 import numpy as np
+import orjson
 from mcap.writer import CompressionType, Writer
 
 from ecfleet.coverage.validation import ParameterError, check_int, check_positive
@@ -47,11 +48,14 @@ def _sanitise(value: Any) -> Any:
     return value
 
 
+# orjson writes non-finite floats as null (as _sanitise does for the metadata) and is ~5x faster
+# than json: at 200 vehicles the log takes ~10,000 messages a second.
+_JSON_OPTIONS = orjson.OPT_NON_STR_KEYS | orjson.OPT_SERIALIZE_NUMPY
+
+
 def _dumps(payload: Any) -> bytes:
-    try:
-        return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
-    except ValueError:
-        return json.dumps(_sanitise(payload), separators=(",", ":"), allow_nan=False).encode()
+    """Compact JSON of one message payload (non-finite floats as null)."""
+    return orjson.dumps(payload, option=_JSON_OPTIONS)
 
 
 class MissionLog:
