@@ -134,6 +134,8 @@ def _start_sims(
                         str(speedup),
                         "--seed",
                         str(j + 1),
+                        "--gcs-port",  # as the demo: no second (QGroundControl) link per vehicle
+                        "0",
                     ],
                     stdout=log,
                     stderr=subprocess.STDOUT,
