@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,6 +28,9 @@ class GaussianBumps:
     centres: NDArray[np.float64]
     amplitudes: NDArray[np.float64]
     widths: NDArray[np.float64]
+    _terms: tuple[tuple[float, float, float, float], ...] = field(
+        init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         centres = check_points(self.centres, "centres", "GaussianBumps")
@@ -42,6 +46,9 @@ class GaussianBumps:
         object.__setattr__(self, "centres", centres)
         object.__setattr__(self, "amplitudes", amplitudes)
         object.__setattr__(self, "widths", widths)
+        # (c_x, c_y, a, w) per bump as floats, for the one-point evaluation :meth:`at`.
+        terms = zip(centres[:, 0], centres[:, 1], amplitudes, widths, strict=True)
+        object.__setattr__(self, "_terms", tuple(tuple(map(float, t)) for t in terms))
 
     def __call__(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
         """Evaluate the field.
@@ -57,6 +64,17 @@ class GaussianBumps:
         p = check_points(points, "points", "GaussianBumps")
         d2 = ((p[:, None, :] - self.centres[None, :, :]) ** 2).sum(axis=-1)
         return np.exp(-d2 / self.widths[None, :]) @ self.amplitudes
+
+    def at(self, x: float, y: float) -> float:
+        """The field at one point ``(x, y)`` (same units as the centres), in plain floats.
+
+        Equal to ``self([[x, y]])[0]`` up to rounding, without the array set-up and checks
+        that dominate the cost of one point (the simulated sensor samples one point at a time).
+        """
+        total = 0.0
+        for cx, cy, a, w in self._terms:
+            total += a * math.exp(-((x - cx) ** 2 + (y - cy) ** 2) / w)
+        return total
 
     def scaled(self, length: float, origin: tuple[float, float] = (0.0, 0.0)) -> GaussianBumps:
         """The same field on a domain scaled by ``length`` and shifted to ``origin``.

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pymap3d
@@ -34,7 +37,7 @@ class Geodetic:
             raise ParameterError("latitude", "Geodetic", "a float in [-90, 90]", self.latitude)
         if not -180.0 <= self.longitude <= 180.0:
             raise ParameterError("longitude", "Geodetic", "a float in [-180, 180]", self.longitude)
-        if not np.isfinite(self.altitude):
+        if not math.isfinite(self.altitude):
             raise ParameterError("altitude", "Geodetic", "a finite float", self.altitude)
 
 
@@ -114,31 +117,56 @@ _E2 = _F * (2.0 - _F)
 _EP2 = (_A**2 - _B**2) / _B**2
 
 
+# The elementary functions Heikkinen's formulas need, for scalars (math) and for arrays (numpy).
+_Ops = tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]
+_MATH_OPS: _Ops = (math.sqrt, math.cbrt, math.atan2)
+_NUMPY_OPS: _Ops = (np.sqrt, np.cbrt, np.arctan2)
+
+
+def _heikkinen(x: Any, y: Any, z: Any, ops: _Ops) -> tuple[Any, Any, Any]:
+    """WGS84 ECEF (m) to latitude, longitude (radians) and ellipsoid height (m).
+
+    Heikkinen's closed form (Zhu 1993): exact up to rounding away from the Earth's centre.
+    ``x, y, z`` are floats with ``ops = _MATH_OPS`` or arrays of shape (n,) with ``_NUMPY_OPS``
+    (one set of formulas for both).
+    """
+    sqrt, cbrt, atan2 = ops
+    # Squares as products and hypot written out: numpy's array power and hypot round
+    # differently from the scalar ones, products and sqrt round alike everywhere.
+    x2, y2, z2 = x * x, y * y, z * z
+    r2 = x2 + y2
+    r = sqrt(r2)
+    e2_big = _A**2 - _B**2
+    f = 54.0 * _B**2 * z2
+    g = r2 + (1.0 - _E2) * z2 - _E2 * e2_big
+    c = _E2**2 * f * r2 / (g * g * g)
+    s = cbrt(1.0 + c + sqrt(c * c + 2.0 * c))
+    k = s + 1.0 / s + 1.0
+    p = f / (3.0 * k * k * g * g)
+    q = sqrt(1.0 + 2.0 * _E2**2 * p)
+    r0 = -(p * _E2 * r) / (1.0 + q) + sqrt(
+        0.5 * _A**2 * (1.0 + 1.0 / q) - p * (1.0 - _E2) * z2 / (q * (1.0 + q)) - 0.5 * p * r2
+    )
+    w = r - _E2 * r0
+    u = sqrt(w * w + z2)
+    v = sqrt(w * w + (1.0 - _E2) * z2)
+    z0 = _B**2 * z / (_A * v)
+    height = u * (1.0 - _B**2 / (_A * v))
+    return atan2(z + _EP2 * z0, r), atan2(y, x), height
+
+
 def _ecef_to_geodetic(
     x: NDArray[np.float64], y: NDArray[np.float64], z: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """WGS84 ECEF (m) to latitude, longitude (degrees) and ellipsoid height (m), shapes (n,).
+    """WGS84 ECEF (m) to latitude, longitude (degrees) and ellipsoid height (m), shapes (n,)."""
+    lat, lon, height = _heikkinen(x, y, z, _NUMPY_OPS)
+    return np.degrees(lat), np.degrees(lon), height
 
-    Heikkinen's closed form (Zhu 1993): exact up to rounding away from the Earth's centre.
-    """
-    r = np.hypot(x, y)
-    e2_big = _A**2 - _B**2
-    f = 54.0 * _B**2 * z**2
-    g = r**2 + (1.0 - _E2) * z**2 - _E2 * e2_big
-    c = _E2**2 * f * r**2 / g**3
-    s = np.cbrt(1.0 + c + np.sqrt(c**2 + 2.0 * c))
-    p = f / (3.0 * (s + 1.0 / s + 1.0) ** 2 * g**2)
-    q = np.sqrt(1.0 + 2.0 * _E2**2 * p)
-    r0 = -(p * _E2 * r) / (1.0 + q) + np.sqrt(
-        0.5 * _A**2 * (1.0 + 1.0 / q) - p * (1.0 - _E2) * z**2 / (q * (1.0 + q)) - 0.5 * p * r**2
-    )
-    u = np.hypot(r - _E2 * r0, z)
-    v = np.sqrt((r - _E2 * r0) ** 2 + (1.0 - _E2) * z**2)
-    z0 = _B**2 * z / (_A * v)
-    height = u * (1.0 - _B**2 / (_A * v))
-    lat = np.degrees(np.arctan2(z + _EP2 * z0, r))
-    lon = np.degrees(np.arctan2(y, x))
-    return lat, lon, height
+
+def _ecef_to_geodetic_scalar(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`_ecef_to_geodetic` of one point, in plain floats (no array set-up per call)."""
+    lat, lon, height = _heikkinen(x, y, z, _MATH_OPS)
+    return math.degrees(lat), math.degrees(lon), height
 
 
 class MissionFrame:
@@ -157,11 +185,33 @@ class MissionFrame:
         self._transforms: dict[Geodetic, LocalTransform] = {}
         self._ecef_origin: NDArray[np.float64] | None = None
         self._ned_to_ecef: NDArray[np.float64] | None = None
+        self._scalar_ecef: tuple[tuple[float, ...], ...] | None = None  # origin, then matrix rows
+
+    def _ecef(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """ECEF of the origin (3,) and the columns of north, east, down in ECEF (3, 3); cached."""
+        if self._ecef_origin is None or self._ned_to_ecef is None:
+            self._ecef_origin = np.array(
+                pymap3d.geodetic2ecef(*_llh(self.origin)), dtype=np.float64
+            )
+            self._ned_to_ecef = _ned_axes(self.origin)
+        return self._ecef_origin, self._ned_to_ecef
 
     def to_geodetic(self, north: float, east: float, down: float) -> Geodetic:
-        """Geodetic position of a mission-frame point (metres)."""
-        lat, lon, alt = self.to_geodetic_many(np.array([[north, east, down]], dtype=np.float64))
-        return Geodetic(float(lat[0]), float(lon[0]), float(alt[0]))
+        """Geodetic position of a mission-frame point (metres), in plain floats.
+
+        The same conversion as :meth:`to_geodetic_many` (NED -> ECEF, then the closed form),
+        without the array set-up that dominates the cost of one point.
+        """
+        if self._scalar_ecef is None:
+            origin, axes = self._ecef()
+            self._scalar_ecef = (tuple(map(float, origin)), *(tuple(map(float, r)) for r in axes))
+        (ox, oy, oz), (a, b, c), (d, e, f), (g, h, i) = self._scalar_ecef
+        lat, lon, alt = _ecef_to_geodetic_scalar(
+            ox + (a * north + b * east + c * down),  # the matrix product's order of sums
+            oy + (d * north + e * east + f * down),
+            oz + (g * north + h * east + i * down),
+        )
+        return Geodetic(lat, lon, alt)
 
     def to_geodetic_many(
         self, ned: ArrayLike
@@ -179,15 +229,10 @@ class MissionFrame:
             Degrees, degrees, metres AMSL.
         """
         p = np.asarray(ned, dtype=np.float64).reshape(-1, 3)
-        if self._ecef_origin is None:
-            self._ecef_origin = np.array(
-                pymap3d.geodetic2ecef(*_llh(self.origin)), dtype=np.float64
-            )
-            self._ned_to_ecef = _ned_axes(self.origin)
-        assert self._ned_to_ecef is not None
+        origin, axes = self._ecef()
         # NED -> ECEF is a rotation and a shift; ECEF -> geodetic in closed form (the telemetry
         # stream converts every vehicle at every tick: pymap3d's general path costs ~1 ms a call).
-        x, y, z = (self._ecef_origin + p @ self._ned_to_ecef.T).T
+        x, y, z = (origin + p @ axes.T).T
         return _ecef_to_geodetic(x, y, z)
 
     def from_geodetic(self, g: Geodetic) -> tuple[float, float, float]:
