@@ -130,19 +130,30 @@ def fresh(model: BatteryModel, remaining: float) -> BatteryState:
     return BatteryState(remaining, open_circuit_voltage(model, remaining))
 
 
-def drain(state: BatteryState, model: BatteryModel, power_w: float, dt: float) -> BatteryState:
-    """The pack after drawing ``power_w`` watts for ``dt`` seconds (never below empty)."""
-    ocv = open_circuit_voltage(model, state.remaining)
+# The fields of a BatteryState as a plain tuple: remaining, voltage, current, consumed_mah, consumed_j.
+_Pack = tuple[float, float, float, float, float]
+
+
+def _drained(pack: _Pack, model: BatteryModel, power_w: float, dt: float) -> _Pack:
+    """:func:`drain` on the fields of a state (the simulator steps its pack 50 times a second)."""
+    remaining, _, _, consumed_mah, consumed_j = pack
+    ocv = open_circuit_voltage(model, remaining)
     current = power_w / ocv
     energy = power_w * dt
-    remaining = max(0.0, state.remaining - energy / (model.capacity_wh * 3600.0))
-    return BatteryState(
-        remaining,
+    return (
+        max(0.0, remaining - energy / (model.capacity_wh * 3600.0)),
         ocv - current * R_CELL * model.cells,
         current,
-        state.consumed_mah + current * dt / 3.6,
-        state.consumed_j + energy,
+        consumed_mah + current * dt / 3.6,
+        consumed_j + energy,
     )
+
+
+def drain(state: BatteryState, model: BatteryModel, power_w: float, dt: float) -> BatteryState:
+    """The pack after drawing ``power_w`` watts for ``dt`` seconds (never below empty)."""
+    s = state
+    pack = (s.remaining, s.voltage, s.current, s.consumed_mah, s.consumed_j)
+    return BatteryState(*_drained(pack, model, power_w, dt))
 
 
 def warning_level(remaining: float, low: float, critical: float, emergency: float) -> int:
@@ -209,7 +220,8 @@ class SimBattery:
 
     def __init__(self, model: BatteryModel, remaining: float = 1.0) -> None:
         self.model = model
-        self.state = fresh(model, remaining)
+        s = fresh(model, remaining)
+        self._pack: _Pack = (s.remaining, s.voltage, s.current, s.consumed_mah, s.consumed_j)
         self.level = OK
         self.level_at_arming = OK
         self.action: str | None = None  # failsafe mode in force while armed
@@ -223,10 +235,8 @@ class SimBattery:
         The thresholds and the action are read from ``params`` (PARAM_SET changes them).
         """
         p = params
-        self.state = drain(self.state, self.model, power_w, dt)
-        level = warning_level(
-            self.state.remaining, p["BAT_LOW_THR"], p["BAT_CRIT_THR"], p["BAT_EMERGEN_THR"]
-        )
+        self._pack = pack = _drained(self._pack, self.model, power_w, dt)
+        level = warning_level(pack[0], p["BAT_LOW_THR"], p["BAT_CRIT_THR"], p["BAT_EMERGEN_THR"])
         if armed and not self._armed:
             self.level_at_arming = level
         if not armed:
@@ -244,6 +254,11 @@ class SimBattery:
         then = {"RTL": " Returning", "LAND": " Landing"}.get(mode or "", "")
         return BatteryAlert(level, severity, _TEXT[level] + then, mode)
 
+    @property
+    def state(self) -> BatteryState:
+        """The pack's charge and electrical state now."""
+        return BatteryState(*self._pack)
+
     def required_mode(self, mode: str) -> str | None:
         """The failsafe mode to (re-)enter from ``mode``, or None (no failsafe, or already in it).
 
@@ -257,7 +272,7 @@ class SimBattery:
 
     def percent(self) -> int:
         """Remaining charge, whole percent (BATTERY_STATUS / SYS_STATUS battery_remaining)."""
-        return int(round(100.0 * self.state.remaining))
+        return int(round(100.0 * self._pack[0]))
 
     def time_remaining(self) -> int:
         """Seconds until empty at the present draw (0 when drawing nothing)."""

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Mapping
+from types import MappingProxyType
 
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.codec import Message, mavlink
@@ -146,6 +148,8 @@ class VehicleMessageBuilder:
         self.frame = MissionFrame(home)
         self.home_local = (0.0, 0.0, 0.0)
         self._last: tuple[tuple[float, float, float], Geodetic] | None = None
+        self._home_message: tuple[tuple[float, float, float], Message] | None = None
+        self._origin_message: Message | None = None
 
     def to_geodetic(self, north: float, east: float, down: float) -> Geodetic:
         """Geodetic position of a local NED point (metres from the origin).
@@ -302,10 +306,16 @@ class VehicleMessageBuilder:
         return ProtocolVersionMessage()
 
     def home_position(self, time_usec: int) -> Message:
-        """HOME_POSITION: the current home, geodetic and in the local frame."""
+        """HOME_POSITION: the current home, geodetic and in the local frame.
+
+        Built again only when the home moves: ``time_usec`` is when it was set (as PX4's
+        home timestamp), later calls return the same message.
+        """
+        if self._home_message is not None and self._home_message[0] == self.home_local:
+            return self._home_message[1]
         n, e, d = self.home_local
         h = self.to_geodetic(n, e, d)
-        return mavlink.MAVLink_home_position_message(
+        msg = mavlink.MAVLink_home_position_message(
             _e7(h.latitude),
             _e7(h.longitude),
             round(h.altitude * 1000),
@@ -318,13 +328,21 @@ class VehicleMessageBuilder:
             0.0,
             time_usec,
         )
+        self._home_message = (self.home_local, msg)
+        return msg
 
     def gps_global_origin(self, time_usec: int) -> Message:
-        """GPS_GLOBAL_ORIGIN: the local NED origin (= home)."""
-        h = self.home
-        return mavlink.MAVLink_gps_global_origin_message(
-            _e7(h.latitude), _e7(h.longitude), round(h.altitude * 1000), time_usec
-        )
+        """GPS_GLOBAL_ORIGIN: the local NED origin (= home at boot), set at ``time_usec`` of the first call.
+
+        The origin never moves during a boot, so the message is built once (PX4 stamps it
+        with the time the origin was set).
+        """
+        if self._origin_message is None:
+            h = self.home
+            self._origin_message = mavlink.MAVLink_gps_global_origin_message(
+                _e7(h.latitude), _e7(h.longitude), round(h.altitude * 1000), time_usec
+            )
+        return self._origin_message
 
     def autopilot_version(self) -> Message:
         """AUTOPILOT_VERSION with the capabilities MAVSDK and MAVProxy look for."""
@@ -376,12 +394,19 @@ class ParamTable:
     ----------
     values : dict
         ``name -> (value, MAV_PARAM_TYPE)``, in index order; only INT32 and REAL32 are used.
+
+    Attributes
+    ----------
+    values : Mapping
+        Read-only ``name -> value`` view, always current (plain mapping lookups for the
+        50 Hz physics step).
     """
 
     def __init__(self, values: dict[str, tuple[float, int]]) -> None:
         self._names = list(values)
         self._values = {k: float(v) for k, (v, _) in values.items()}
         self._types = {k: t for k, (_, t) in values.items()}
+        self.values: Mapping[str, float] = MappingProxyType(self._values)
 
     def __getitem__(self, name: str) -> float:
         return self._values[name]

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import NamedTuple
 
 __all__ = [
     "GRAVITY",
@@ -23,6 +24,7 @@ _LAND_SLOW_HEIGHT = 2.0  # m, below this height the landing descent slows down
 _LAND_SLOW_SPEED = 0.7  # m/s, PX4 MPC_LAND_SPEED
 _YAW_RATE = math.radians(90.0)  # rad/s
 _EPS = 1e-9
+_PASS_BAND = 0.05  # m, distance from a position target where _no_pass may clamp the step
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,9 +52,11 @@ class Limits:
     takeoff_altitude: float = 2.5
 
 
-@dataclass(frozen=True, slots=True)
-class KinematicState:
-    """Position and velocity of one vehicle in its local NED frame.
+class KinematicState(NamedTuple):
+    """Position and velocity of one vehicle in its local NED frame (an immutable value).
+
+    A named tuple rather than a frozen dataclass: the simulator makes one per vehicle per
+    physics step (50 Hz), and a tuple is several times cheaper to build.
 
     Attributes
     ----------
@@ -76,9 +80,8 @@ class KinematicState:
     on_ground: bool = True
 
 
-@dataclass(frozen=True, slots=True)
-class KinematicCommand:
-    """What the flight controller asks of the vehicle for the next step.
+class KinematicCommand(NamedTuple):
+    """What the flight controller asks of the vehicle for the next step (an immutable value).
 
     Attributes
     ----------
@@ -115,16 +118,14 @@ def _approach_speed(distance: float, v_max: float, accel: float) -> float:
     return min(v_max, _POSITION_GAIN * distance, math.sqrt(2.0 * brake * distance))
 
 
-def _toward(
-    current: tuple[float, float], target: tuple[float, float], dv_max: float
-) -> tuple[float, float]:
-    """Move the 2-vector ``current`` toward ``target`` by at most ``dv_max`` (Euclidean)."""
-    dn, de = target[0] - current[0], target[1] - current[1]
+def _toward(n: float, e: float, n_t: float, e_t: float, dv_max: float) -> tuple[float, float]:
+    """Move the 2-vector ``(n, e)`` toward ``(n_t, e_t)`` by at most ``dv_max`` (Euclidean)."""
+    dn, de = n_t - n, e_t - e
     norm = math.hypot(dn, de)
     if norm <= dv_max:
-        return target
+        return n_t, e_t
     s = dv_max / norm
-    return current[0] + s * dn, current[1] + s * de
+    return n + s * dn, e + s * de
 
 
 def _horizontal_velocity_target(
@@ -225,12 +226,14 @@ def step(
     )
     if state.on_ground and not climbing:
         # Resting on the ground: a quadrotor does not slide.
-        if state.v_north or state.v_east or state.v_down:
-            state = replace(state, v_north=0.0, v_east=0.0, v_down=0.0)
-        return replace(state, yaw=_step_yaw(state.yaw, command.yaw, dt))
+        yaw = _step_yaw(state.yaw, command.yaw, dt)
+        if state.v_north or state.v_east or state.v_down or yaw != state.yaw:
+            n, e, d = state.north, state.east, state.down
+            return KinematicState(n, e, d, 0.0, 0.0, 0.0, yaw, state.on_ground)
+        return state
     dv = limits.max_accel * dt
     vn_t, ve_t = _horizontal_velocity_target(state, command, limits)
-    vn, ve = _toward((state.v_north, state.v_east), (vn_t, ve_t), dv)
+    vn, ve = _toward(state.v_north, state.v_east, vn_t, ve_t, dv)
     vd_t = _vertical_velocity_target(state, command, limits)
     vd = state.v_down + max(-dv, min(dv, vd_t - state.v_down))
     vd = min(max(vd, -limits.max_climb), limits.max_descent)
@@ -238,10 +241,14 @@ def step(
     east = state.east + 0.5 * (state.v_east + ve) * dt
     down = state.down + 0.5 * (state.v_down + vd) * dt
     if command.kind == "position":
-        # Never step past a target the velocity already points at (discretisation guard).
-        north, vn = _no_pass(state.north, north, command.north, vn)
-        east, ve = _no_pass(state.east, east, command.east, ve)
-        down, vd = _no_pass(state.down, down, command.down, vd)
+        # Never step past a target the velocity already points at (discretisation guard;
+        # it only acts within _PASS_BAND of the target, where most steps never are).
+        if abs(north - command.north) < _PASS_BAND:
+            north, vn = _no_pass(state.north, north, command.north, vn)
+        if abs(east - command.east) < _PASS_BAND:
+            east, ve = _no_pass(state.east, east, command.east, ve)
+        if abs(down - command.down) < _PASS_BAND:
+            down, vd = _no_pass(state.down, down, command.down, vd)
     on_ground = False
     if down >= 0.0:
         down, vd, on_ground = 0.0, 0.0, True
@@ -254,7 +261,7 @@ def step(
 def _no_pass(before: float, after: float, target: float, v: float) -> tuple[float, float]:
     """Clamp one axis on the target if the step crossed it while the velocity is small."""
     crossed = (before - target) * (after - target) < 0.0
-    if crossed and abs(after - target) < 0.05:
+    if crossed and abs(after - target) < _PASS_BAND:
         return target, 0.0 if abs(v) < 0.5 else v
     if abs(after - target) < 1e-4 and abs(v) < 1e-3:
         return target, 0.0
@@ -264,7 +271,7 @@ def _no_pass(before: float, after: float, target: float, v: float) -> tuple[floa
 def _fall(state: KinematicState, dt: float) -> KinematicState:
     """Motors off: rest on the ground, or fall under gravity keeping horizontal speed."""
     if state.on_ground:
-        return replace(state, v_north=0.0, v_east=0.0, v_down=0.0)
+        return state._replace(v_north=0.0, v_east=0.0, v_down=0.0)
     vd = state.v_down + GRAVITY * dt
     down = state.down + 0.5 * (state.v_down + vd) * dt
     north = state.north + state.v_north * dt

@@ -132,16 +132,24 @@ def _cmd_set_mode(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResult
 
 
 def _cmd_message_interval(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResult:
+    """SET_MESSAGE_INTERVAL p1 message id, p2 us (0 default, -1 off) on the link it came in on.
+
+    PX4 keeps stream rates per MAVLink instance; a mission's own command sets every link.
+    """
     msg_id = _i(p[0], -1)
-    if msg_id not in v.intervals:
-        return _UNSUPPORTED, []
     micros = p[1] if math.isfinite(p[1]) else 0.0
-    if micros < 0:
-        v.intervals[msg_id] = None
-    else:
-        v.intervals[msg_id] = v.default_interval(msg_id) if micros == 0 else micros / 1e6
-        v.due[msg_id] = now
+    links = v.streams if v.inbound_link is None else [v.streams[v.inbound_link]]
+    if not all([s.set_interval(msg_id, micros, now) for s in links]):
+        return _UNSUPPORTED, []
     return _ACCEPTED, []
+
+
+def _cmd_get_message_interval(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResult:
+    """GET_MESSAGE_INTERVAL p1 message id: MESSAGE_INTERVAL of the link it came in on (PX4)."""
+    msg_id = _i(p[0], -1)
+    link = v.inbound_link if v.inbound_link is not None else 0
+    reply = M.MAVLink_message_interval_message(msg_id, v.streams[link].interval_us(msg_id))
+    return _ACCEPTED, [(reply, REPLY)]
 
 
 def _send_once(v: Vehicle, msg_id: int) -> CommandResult:
@@ -269,6 +277,7 @@ _COMMANDS: dict[int, Callable[[Vehicle, tuple[float, ...], float], CommandResult
     M.MAV_CMD_NAV_RETURN_TO_LAUNCH: _cmd_rtl,
     M.MAV_CMD_DO_SET_MODE: _cmd_set_mode,
     M.MAV_CMD_SET_MESSAGE_INTERVAL: _cmd_message_interval,
+    M.MAV_CMD_GET_MESSAGE_INTERVAL: _cmd_get_message_interval,
     M.MAV_CMD_REQUEST_MESSAGE: _cmd_request_message,
     M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _cmd_capabilities,
     M.MAV_CMD_GET_HOME_POSITION: _cmd_get_home,

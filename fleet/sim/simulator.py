@@ -93,6 +93,19 @@ class _Unit:
             for msg in msgs:
                 self.send(msg, key)
 
+    def tick(self, now: float) -> None:
+        """Step the vehicle to ``now``; send each link's due streams and the common traffic."""
+        v = self.vehicle
+        common = v.step_to(now)
+        streams = [v.due_streams(i, now) for i in range(len(self.links))]
+        if self.silent or not (common or any(streams)):
+            return
+        for key in self.destinations(now):
+            for msg in streams[key[0]]:
+                self.send(msg, key)
+            for msg in common:
+                self.send(msg, key)
+
 
 class FleetSimulator:
     """Run the vehicles of a :class:`SimConfig` on UDP until the ``async with`` block ends.
@@ -226,6 +239,7 @@ class FleetSimulator:
                     unix_offset=unix_offset,
                     battery=cfg.battery,
                     charge=spec.charge,
+                    links=len(links),
                 )
                 signing = None
                 if self._signing is not None:  # link id = link index: 0 main, 1 GCS link
@@ -272,9 +286,7 @@ class FleetSimulator:
                 if unit.dead:
                     continue
                 try:
-                    out = unit.vehicle.tick(now)
-                    if not unit.silent:
-                        unit.broadcast(out, now)
+                    unit.tick(now)
                 except Exception:  # one vehicle's bug must not stop the fleet
                     self.errors += 1
                     log.exception("vehicle %d: tick failed", unit.vehicle.system_id)
@@ -305,7 +317,7 @@ class FleetSimulator:
 
     def _dispatch(self, unit: _Unit, msg: Message, key: tuple[int, Address], now: float) -> None:
         try:
-            out = unit.vehicle.handle(msg, now)
+            out = unit.vehicle.handle(msg, now, key[0])
         except Exception:  # a message we mishandle must not stop the vehicle
             self.errors += 1
             log.exception("vehicle %d: handling %s failed", unit.vehicle.system_id, msg.get_type())
@@ -367,6 +379,7 @@ class FleetSimulator:
             unix_offset=old.unix_offset,
             battery=old.battery.model,  # the same pack, with the charge it had left
             charge=old.battery.state.remaining,
+            links=len(unit.links),
         )
         unit.peers.clear()
         unit.parsers.clear()

@@ -28,15 +28,17 @@ from ecfleet.fleet.sim.mission import MissionServer
 from ecfleet.fleet.sim.mission_mode import MissionMode
 from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
 from ecfleet.fleet.sim.protocol import BROADCAST, REPLY, Outgoing, dispatch, run_command
+from ecfleet.fleet.sim.streams import StreamSchedule
 
 __all__ = ["BROADCAST", "PHYSICS_DT", "REPLY", "Vehicle", "VehicleTruth"]
 
 
 PHYSICS_DT = 0.02  # s, 50 Hz physics
 _HOLD_LIKE = {"HOLD", "POSCTL", "READY"}
+_IDLE = KinematicCommand("idle")
 
 M = mavlink
-# Default stream intervals (sim seconds) by message id; SET_MESSAGE_INTERVAL changes them.
+# Default stream intervals (sim seconds) by message id; SET_MESSAGE_INTERVAL changes them per link.
 DEFAULT_INTERVALS: dict[int, float] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
@@ -87,8 +89,15 @@ class VehicleTruth:
 class Vehicle:
     """One PX4-like quadrotor: the protocol state machine around :func:`ecfleet.fleet.sim.physics.step`.
 
-    Feed received messages to :meth:`handle` and call :meth:`tick` regularly; both
-    return the messages to send. Times are sim-clock seconds.
+    Feed received messages to :meth:`handle` (with the link they came in on) and call
+    :meth:`step_to` regularly, then :meth:`due_streams` for each link; all return the
+    messages to send. :meth:`tick` is both for a vehicle with one link. Times are
+    sim-clock seconds.
+
+    Like PX4, which keeps stream rates per MAVLink instance, each link has its own stream
+    schedule (:attr:`streams`): a SET_MESSAGE_INTERVAL changes the streams of the link it
+    came in on only. Events (STATUSTEXT, mode changes), readings and mission traffic go
+    to every link.
 
     Parameters
     ----------
@@ -116,6 +125,16 @@ class Vehicle:
         The pack and power draw (:mod:`ecfleet.fleet.sim.battery`).
     charge : float
         Battery charge at boot, fraction 0..1.
+    links : int
+        Number of MAVLink links (1: the main link; 2: also the GCS link).
+
+    Attributes
+    ----------
+    streams : list of StreamSchedule
+        The stream schedule of each link, by link index.
+    inbound_link : int or None
+        The link of the message being handled; None outside :meth:`handle` (a mission's own
+        command then applies to every link).
     """
 
     def __init__(
@@ -133,6 +152,7 @@ class Vehicle:
         unix_offset: float = 0.0,
         battery: BatteryModel = DEFAULT_BATTERY,
         charge: float = 1.0,
+        links: int = 1,
     ) -> None:
         if noise_std > 0 and rng is None:
             raise ParameterError("rng", "Vehicle", "a numpy Generator when noise_std > 0", rng)
@@ -166,8 +186,9 @@ class Vehicle:
         self.next_sample = now
         self.last_gcs = -math.inf  # no GCS heard yet: data-link loss needs a link first
         self.gcs_lost = False
-        self.intervals: dict[int, float | None] = dict(DEFAULT_INTERVALS)
-        self.due = dict.fromkeys(self.intervals, now)
+        self.streams = [StreamSchedule(DEFAULT_INTERVALS, now) for _ in range(links)]
+        self.inbound_link: int | None = None
+        self._built: dict[int, Message] = {}  # stream messages built for the current state
         self._events: list[Message] = []
         self.reboot_requested = False  # PREFLIGHT_REBOOT_SHUTDOWN accepted: the simulator reboots
 
@@ -256,15 +277,11 @@ class Vehicle:
             self.enter_mode("HOLD")
         self._events.append(self._heartbeat())
 
-    @staticmethod
-    def default_interval(msg_id: int) -> float | None:
-        """Default stream interval of a message id, s (None if it is not streamed)."""
-        return DEFAULT_INTERVALS.get(msg_id)
-
     def has_offboard_signal(self, now: float) -> bool:
         """True if a valid setpoint arrived within COM_OF_LOSS_T."""
         return (
-            self.offboard is not None and now - self.last_setpoint <= self.params["COM_OF_LOSS_T"]
+            self.offboard is not None
+            and now - self.last_setpoint <= self.params.values["COM_OF_LOSS_T"]
         )
 
     def apply_params(self) -> None:
@@ -282,7 +299,7 @@ class Vehicle:
     # ------------------------------------------------------------------ physics
     def _command(self) -> KinematicCommand:
         if not self.armed:
-            return KinematicCommand("idle")
+            return _IDLE
         n, e, d = self.target
         if self.mode == "OFFBOARD" and self.offboard is not None:
             return self.offboard
@@ -312,7 +329,7 @@ class Vehicle:
             return
         if t - self.ground_since < PHYSICS_DT * 1.5 and self.flown and self.mode in ("LAND", "RTL"):
             self.status(mavlink.MAV_SEVERITY_INFO, "Landing detected")
-        limit = self.params["COM_DISARM_LAND" if self.flown else "COM_DISARM_PRFLT"]
+        limit = self.params.values["COM_DISARM_LAND" if self.flown else "COM_DISARM_PRFLT"]
         if limit > 0 and t - self.ground_since >= limit:
             what = "landing" if self.flown else "preflight"
             self.disarm(f"Disarmed by auto {what} disarming")
@@ -335,15 +352,15 @@ class Vehicle:
 
     def _check_gcs_link(self, t: float) -> None:
         """PX4 data-link loss: no GCS HEARTBEAT for COM_DL_LOSS_T -> NAV_DLL_ACT (0 = disabled)."""
-        action = int(self.params["NAV_DLL_ACT"])
-        heard = math.isfinite(self.last_gcs)
+        p = self.params.values
         if (
-            action == 0
+            p["NAV_DLL_ACT"] == 0
             or self.gcs_lost
-            or not heard
-            or t - self.last_gcs <= self.params["COM_DL_LOSS_T"]
+            or not math.isfinite(self.last_gcs)
+            or t - self.last_gcs <= p["COM_DL_LOSS_T"]
         ):
             return
+        action = int(p["NAV_DLL_ACT"])
         self.gcs_lost = True
         if action in (5, 6):  # terminate / disarm
             self.status(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: data link lost, disarming")
@@ -367,11 +384,11 @@ class Vehicle:
 
     def _battery_step(self) -> None:
         """Drain the battery over one physics step; PX4's low-battery warnings and failsafe."""
-        s = self.state
-        speed = math.sqrt(s.v_north**2 + s.v_east**2 + s.v_down**2)
-        power = power_draw(self.battery.model, self.armed, s.on_ground, speed)
-        flying = self.armed and not s.on_ground
-        alert = self.battery.step(power, PHYSICS_DT, self.params, self.armed, flying)
+        s, armed = self.state, self.armed
+        flying = armed and not s.on_ground
+        speed = math.sqrt(s.v_north**2 + s.v_east**2 + s.v_down**2) if flying else 0.0
+        power = power_draw(self.battery.model, armed, s.on_ground, speed)
+        alert = self.battery.step(power, PHYSICS_DT, self.params.values, armed, flying)
         if alert is not None:
             self.status(alert.severity, alert.text)
         mode = self.battery.required_mode(self.mode) if flying else None
@@ -381,17 +398,24 @@ class Vehicle:
             self._events.append(self._heartbeat())
 
     def _sample(self) -> Message:
-        s = self.state
-        point = np.array([[self.start[0] + s.north, self.start[1] + s.east]])
-        value = float(self.field(point)[0])  # type: ignore[misc]
+        s, field = self.state, self.field
+        assert field is not None  # sampled only with a field
+        value = field.at(self.start[0] + s.north, self.start[1] + s.east)
         if self.noise_std > 0:
             value += self.noise_std * float(self.rng.standard_normal())  # type: ignore[union-attr]
         return self.build.named_value_float(self.time_boot_ms(), "FIELD", value)
 
     # ------------------------------------------------------------------ public API
     def tick(self, now: float) -> list[Message]:
-        """Step the physics up to ``now`` and return the telemetry, readings and events now due."""
+        """:meth:`step_to` ``now``, then the streams of link 0 now due (a vehicle with one link)."""
+        out = self.step_to(now)
+        out.extend(self.due_streams(0, now))
+        return out
+
+    def step_to(self, now: float) -> list[Message]:
+        """Step the physics up to ``now``; the readings, mission traffic and events for every link."""
         out: list[Message] = []
+        self._built.clear()
         while self.t + PHYSICS_DT <= now + 1e-9:
             self.state = step(self.state, self._command(), PHYSICS_DT, self.limits)
             self.t += PHYSICS_DT
@@ -403,7 +427,6 @@ class Vehicle:
                 self.next_sample = max(
                     self.next_sample + self.sensor_interval, self.t - self.sensor_interval
                 )
-        out.extend(self._due_streams(now))
         out.extend(self.mission.tick(now))
         out.extend(self.drain_events())
         return out
@@ -413,16 +436,20 @@ class Vehicle:
         events, self._events = self._events, []
         return events
 
-    def _due_streams(self, now: float) -> list[Message]:
+    def due_streams(self, link: int, now: float) -> list[Message]:
+        """The stream messages of link ``link`` due at ``now``, built from the current state.
+
+        A message due on several links in one tick is built once (the same object).
+        """
+        built = self._built
         out = []
-        for msg_id, interval in self.intervals.items():
-            if interval is None or self.due[msg_id] > now:
-                continue
-            msg = self.message(msg_id)
-            if msg is not None:
-                out.append(msg)
-            nxt = self.due[msg_id] + interval
-            self.due[msg_id] = nxt if nxt > now - interval else now + interval
+        for msg_id in self.streams[link].pop_due(now):
+            msg = built.get(msg_id)
+            if msg is None:
+                new = self.message(msg_id)
+                assert new is not None  # every streamed id has a builder
+                msg = built[msg_id] = new
+            out.append(msg)
         return out
 
     def message(self, msg_id: int) -> Message | None:
@@ -463,8 +490,16 @@ class Vehicle:
             return b.autopilot_version()
         return None
 
-    def handle(self, msg: Message, now: float) -> list[Outgoing]:
-        """React to one received message; return ``(message, REPLY | BROADCAST)`` pairs to send."""
-        out = dispatch(self, msg, now)
+    def handle(self, msg: Message, now: float, link: int = 0) -> list[Outgoing]:
+        """React to one message received on link ``link``; return ``(message, REPLY | BROADCAST)`` pairs.
+
+        ``REPLY`` goes to the sender only, ``BROADCAST`` to every destination of every link.
+        """
+        self._built.clear()
+        self.inbound_link = link
+        try:
+            out = dispatch(self, msg, now)
+        finally:
+            self.inbound_link = None
         out.extend((m, BROADCAST) for m in self.drain_events())
         return out
