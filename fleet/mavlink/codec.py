@@ -1,11 +1,19 @@
-"""Sans-I/O MAVLink 2 codec: bytes in, messages out, and messages to bytes with our own sequence."""
+"""Sans-I/O MAVLink 2 codec: bytes in, messages out, and messages to bytes with our own sequence.
+
+The MAVLink 2 frames of our dialect are decoded and (unsigned) encoded here, with the message
+classes' own struct layouts, exactly as pymavlink's ``MAVLink.decode`` and ``msg.pack`` would:
+same messages, same bytes, same state left on the message. Everything else (MAVLink 1, unknown
+message ids, stray bytes, signed encoding) goes through pymavlink.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from operator import attrgetter, itemgetter
 from typing import Any, TypeAlias
 
+from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink
 
 from ecfleet.fleet.mavlink.signing import LinkSigning
@@ -24,6 +32,142 @@ HEADER_V2 = 10  # magic, length, incompat and compat flags, sequence, system, co
 CRC_LEN = 2
 SIGNATURE_LEN = 13
 IFLAG_SIGNED = 0x01
+
+
+def _tuple_getter(get: Callable[..., Any], keys: list[Any]) -> Callable[[Any], tuple[Any, ...]]:
+    """``get(*keys)`` (an ``attrgetter`` or ``itemgetter``), always returning a tuple."""
+    if len(keys) == 1:
+        one = get(keys[0])
+        return lambda obj: (one(obj),)
+    return get(*keys)
+
+
+class _Layout:
+    """The wire layout of one message class of the dialect, for decoding and encoding its frames.
+
+    Mirrors pymavlink 2.4's generated code: the payload is the class's ``unpacker`` struct over
+    the fields in wire order (``ordered_fieldnames``, arrays element by element, ``char`` arrays
+    as one ``bytes`` item); the constructor takes them in declaration order (``fieldnames``).
+
+    Parameters
+    ----------
+    cls : type
+        A message class of ``mavlink.mavlink_map``.
+    """
+
+    def __init__(self, cls: type[Message]) -> None:
+        self.cls = cls
+        self.crc_extra = bytes((cls.crc_extra,))
+        self.id_bytes = cls.id.to_bytes(3, "little")
+        self.size: int = cls.unpacker.size
+        self.unpack = cls.unpacker.unpack
+        self.pack = cls.unpacker.pack
+        lengths, orders = cls.lengths, cls.orders
+        # Decoding: the constructor's arguments from the unpacked tuple, as MAVLink.decode
+        # builds them: field i is item ``tip`` (or the list of items tip..tip+L for an array)
+        # for its wire position orders[i]; bytes (char arrays) lose their trailing NULs.
+        texts = [isinstance(v, bytes) for v in self.unpack(bytes(self.size))]
+        self.plan: list[tuple[int, int | None, bool]] = []
+        for order in orders:
+            tip, n = sum(lengths[:order]), lengths[order]
+            self.plan.append((tip, None if n == 1 or texts[tip] else tip + n, texts[tip]))
+        simple = all(stop is None and not text for _, stop, text in self.plan)
+        self.simple_args = itemgetter(*orders) if simple and len(orders) > 1 else None
+        # Encoding: what the class's ``pack`` passes its struct, in wire order (``char``
+        # fields from their raw bytes ``_name_raw``, arrays indexed element by element).
+        types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        names = [f"_{f}_raw" if types[f] == "char" else f for f in cls.ordered_fieldnames]
+        self.values = _tuple_getter(attrgetter, names)
+        self.arrays = [
+            _tuple_getter(itemgetter, list(range(n))) if n and types[f] != "char" else None
+            for f, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)
+        ]
+        if not any(self.arrays):
+            self.arrays = []
+
+    def decode(self, data: bytes, pos: int, end: int, signed: bool) -> Message:
+        """The message of the frame ``data[pos:end]``, as ``MAVLink.decode`` of a keyless parser.
+
+        Parameters
+        ----------
+        data : bytes
+            A datagram; ``data[pos:end]`` is one whole frame, cut by its header (its length
+            byte matches), whose message id is this class's.
+        pos, end : int
+            Where the frame starts and ends in ``data``.
+        signed : bool
+            Whether the frame carries a signature block (checked by the codec, not here).
+
+        Raises
+        ------
+        MAVError
+            If the CRC does not match (unless pymavlink's ``MAV_IGNORE_CRC`` is set).
+        """
+        crc_at = end - CRC_LEN - (SIGNATURE_LEN if signed else 0)
+        crc = data[crc_at] | data[crc_at + 1] << 8
+        good = mcrf4xx(self.crc_extra, mcrf4xx(data[pos + 1 : crc_at])) == crc
+        if not good and not mavlink.MAVLINK_IGNORE_CRC:
+            raise mavlink.MAVError(f"invalid MAVLink CRC in msgID {self.cls.id}")
+        payload = data[pos + HEADER_V2 : crc_at]
+        if len(payload) < self.size:  # MAVLink 2 trims trailing zeros
+            payload += bytes(self.size - len(payload))
+        t = self.unpack(payload[: self.size])
+        if self.simple_args is not None:
+            msg = self.cls(*self.simple_args(t))
+        else:
+            args = []
+            for tip, stop, text in self.plan:
+                value: Any = t[tip] if stop is None else list(t[tip:stop])
+                args.append(value.rstrip(b"\x00") if text else value)
+            msg = self.cls(*args)
+        msgbuf = bytearray(data[pos:end])
+        msg._msgbuf = msgbuf
+        msg._payload = msgbuf[6 : crc_at - pos]  # pymavlink's slice: from byte 6 of the header
+        msg._crc = crc
+        msg._header = mavlink.MAVLink_header(
+            self.cls.id, data[pos + 2], data[pos + 3], data[pos + 1], *data[pos + 4 : pos + 7]
+        )
+        return msg
+
+    def encode(self, msg: Message, seq: int, system: int, component: int) -> bytes:
+        """The unsigned frame of ``msg``, as ``msg.pack`` gives it; ``msg`` is left as pack leaves it.
+
+        Parameters
+        ----------
+        msg : Message
+            An instance of this class.
+        seq, system, component : int
+            The sequence number, system id and component id of the frame (0..255 each).
+        """
+        values = self.values(msg)
+        if self.arrays:
+            wire: list[Any] = []
+            for value, elements in zip(values, self.arrays, strict=True):
+                if elements is None:
+                    wire.append(value)
+                else:
+                    wire += elements(value)
+            values = tuple(wire)
+        full = self.pack(*values)
+        payload = full.rstrip(b"\x00") or full[:1]  # MAVLink 2 trims trailing zeros, keeps 1 byte
+        frame = bytes((MAGIC_V2, len(payload), 0, 0, seq, system, component)) + self.id_bytes
+        frame += payload
+        crc = mcrf4xx(self.crc_extra, mcrf4xx(frame[1:]))
+        frame += crc.to_bytes(2, "little")
+        msg._payload = payload
+        msg._header = mavlink.MAVLink_header(
+            self.cls.id, 0, 0, len(payload), seq, system, component
+        )
+        msg._msgbuf = bytearray(frame)
+        msg._crc = crc
+        return frame
+
+
+# Keyed by class for encoding (a message of another class or dialect goes through its own pack).
+_LAYOUTS: dict[type, _Layout] = {cls: _Layout(cls) for cls in mavlink.mavlink_map.values()}
+_LAYOUT_OF_ID: dict[int, _Layout] = {
+    msg_id: _LAYOUTS[cls] for msg_id, cls in mavlink.mavlink_map.items()
+}
 
 
 @dataclass
@@ -171,8 +315,12 @@ class MavlinkCodec:
             elif data[pos + 2] & ~IFLAG_SIGNED:  # an incompat flag we do not know: not ours to read
                 self.stats.bad_frames += 1
             else:
+                layout = _LAYOUT_OF_ID.get(msgid)
                 try:
-                    msg = self._mav.decode(bytearray(data[pos:end]))
+                    if layout is None:  # pymavlink makes it a MAVLink_unknown: a bad frame
+                        msg = self._mav.decode(bytearray(data[pos:end]))
+                    else:
+                        msg = layout.decode(data, pos, end, bool(data[pos + 2]))
                 except Exception:  # MAVError (CRC, length) or a struct error on a fuzzed payload
                     self.stats.bad_frames += 1
                 else:
@@ -181,11 +329,21 @@ class MavlinkCodec:
         return out
 
     def encode(self, msg: Message) -> bytes:
-        """Return the MAVLink 2 frame for ``msg`` (signed on a signed link); advance our sequence."""
-        if self.signing is not None:
-            self._tx.signing.timestamp = self.signing.next_timestamp()
-        frame = msg.pack(self._tx)
-        self._tx.seq = (self._tx.seq + 1) % 256
+        """Return the MAVLink 2 frame for ``msg`` (signed on a signed link); advance our sequence.
+
+        The bytes, and the state left on ``msg`` (``get_msgbuf()``, header, payload, CRC), are
+        those of ``msg.pack``; unsigned frames of our dialect are packed here, the others by
+        pymavlink.
+        """
+        tx = self._tx
+        layout = _LAYOUTS.get(type(msg))
+        if self.signing is not None or layout is None:
+            if self.signing is not None:
+                tx.signing.timestamp = self.signing.next_timestamp()
+            frame = msg.pack(tx)
+        else:
+            frame = layout.encode(msg, tx.seq, tx.srcSystem, tx.srcComponent)
+        tx.seq = (tx.seq + 1) % 256
         self.stats.messages_out += 1
         return bytes(frame)
 
