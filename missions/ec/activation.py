@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -37,23 +38,23 @@ def make_activation(
     """
     lam = check_positive(prior_variance, "prior_variance", "make_activation")
     p = check_positive(power, "power", "make_activation")
-    if name == "linear":
-
-        def shape(s: float) -> float:
-            return s
-    elif name == "power":
-
-        def shape(s: float) -> float:
-            return s**p
-    elif name == "smoothstep":
-
-        def shape(s: float) -> float:
-            return s * s * (3.0 - 2.0 * s)
-    else:
+    if name not in ACTIVATIONS:
         raise ParameterError("activation", "make_activation", f"one of {ACTIVATIONS}", name)
+    return Activation(name, lam, p)
 
-    def a_of_t(max_variance: float) -> float:
-        s = float(np.clip(max_variance / lam, 0.0, 1.0))
-        return float(shape(s))
 
-    return a_of_t
+@dataclass(frozen=True)
+class Activation:
+    """``a(max_variance)`` of one shape (see :func:`make_activation`); a plain object, so it pickles."""
+
+    name: str
+    prior_variance: float
+    power: float
+
+    def __call__(self, max_variance: float) -> float:
+        s = float(np.clip(max_variance / self.prior_variance, 0.0, 1.0))
+        if self.name == "linear":
+            return s
+        if self.name == "power":
+            return float(s**self.power)
+        return s * s * (3.0 - 2.0 * s)  # smoothstep

@@ -279,12 +279,15 @@ class IterationLogger:
         *,
         reassigned: bool = False,
         cells: list[Any] | None = None,
+        posterior: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
     ) -> None:
         """Log ``record`` at controller time ``time`` (s) with its ``(vehicle, point, value)`` measurements.
 
         ``reassigned``: this iteration is the global Phase II start (one event says so).
         ``cells``: the Voronoi cells of ``record.positions`` if the caller computed them off
         its event loop (:func:`partition_of`); computed here otherwise.
+        ``posterior``: the (mean, variance) on the grid after this iteration, each of shape
+        (G,), when the estimator lives elsewhere (a worker process); read from the model otherwise.
         """
         log, model, k = self.log, self.model, record.k
         for vehicle, point, value in measurements:
@@ -305,7 +308,8 @@ class IterationLogger:
         log.iteration(time, record)
         if k == 1 or k % self.interval == 0 or record.complete:
             est = model.estimator
-            log.estimate(time, k, model.grid, est.mean_, est.variance_)
+            mean, variance = posterior if posterior is not None else (est.mean_, est.variance_)
+            log.estimate(time, k, model.grid, mean, variance)
         if cells is None:
             cells = partition_of(model, record)
         log.partition(time, k, list(record.vehicles), cells)

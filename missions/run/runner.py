@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from functools import partial
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,7 +24,6 @@ from ecfleet.missions.ec.core import (
     IterationLogger,
     ReferenceFn,
     log_config,
-    partition_of,
     run_streams,
 )
 from ecfleet.missions.ec.model import MissionModel, build_model
@@ -32,12 +32,16 @@ from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.config import MissionSpec
 from ecfleet.missions.files.specs import SENSOR_RATE_HZ
 from ecfleet.missions.run.battery import BatteryGuard
+from ecfleet.missions.run.ecworker import ECWorker, Thought, WorkerFailed, think
 from ecfleet.missions.run.fleetlog import LoggingObserver
 from ecfleet.missions.run.flight import FlightOps
 from ecfleet.missions.run.outcome import MissionAborted, VehicleAccount, abort_reason
 from ecfleet.missions.run.progress import Progress
 from ecfleet.missions.run.reconnect import Restarts
 from ecfleet.missions.run.resume import Continuation
+
+if TYPE_CHECKING:
+    from ecfleet.logs.writer import MissionLog
 
 T = TypeVar("T")
 # Runs a blocking computation without stalling the event loop (default: a worker thread).
@@ -64,8 +68,32 @@ def fleet_config(spec: MissionSpec) -> FleetConfig:
     )
 
 
-async def _in_thread(fn: Callable[[], T]) -> T:
-    return await asyncio.to_thread(fn)
+# Real seconds the log may encode per turn, at most; and the turns per setpoint period.
+PUMP_BUDGET = 2e-3
+PUMP_TURNS_PER_PERIOD = 2
+
+
+async def pump_log(log: MissionLog, clock: ScaledClock, setpoint_rate_hz: float) -> None:
+    """Encode the log's queue on this event loop in short turns, forever (cancel to stop).
+
+    Each turn takes at most a quarter of a setpoint period (and :data:`PUMP_BUDGET`), so
+    the streaming loop is never held up by more than that; a writer thread instead would
+    take the interpreter at each of the loop's socket calls (the convoy effect).
+    """
+    period = clock.real_seconds(1.0 / setpoint_rate_hz)
+    budget = min(PUMP_BUDGET, period / 4)
+    while True:
+        log.pump(budget)
+        await asyncio.sleep(period / PUMP_TURNS_PER_PERIOD)
+
+
+@contextlib.contextmanager
+def _pumping(log: MissionLog, clock: ScaledClock, setpoint_rate_hz: float) -> Iterator[None]:
+    task = asyncio.get_running_loop().create_task(pump_log(log, clock, setpoint_rate_hz))
+    try:
+        yield
+    finally:
+        task.cancel()  # the log's close() writes whatever is still queued
 
 
 async def run_mission(
@@ -78,7 +106,7 @@ async def run_mission(
     estimator_kind: str | None = None,
     connect_timeout: float = 30.0,
     bind: LinkFactory | None = None,
-    offload: Offload[Any] = _in_thread,
+    offload: Offload[Any] | None = None,
     reference: ReferenceFn | None = best_known,
     outcome: dict[str, Any] | None = None,
     resume: Continuation | None = None,
@@ -95,9 +123,10 @@ async def run_mission(
     ----------
     bind : LinkFactory, optional
         Opens the fleet link's datagram sockets (default: UDP).
-    offload : callable
-        Runs estimation and planning off the event loop (default: a worker thread);
-        in-process tests pass an inline one so that runs are deterministic.
+    offload : callable, optional
+        Runs estimation and planning in this process (e.g. inline, for deterministic
+        in-memory runs, or in a thread). Default None: in a child process
+        (:mod:`ecfleet.missions.run.ecworker`), off the fleet link's interpreter.
     reference : callable or None
         Best-known coverage for the cost ratio when the mission has a [truth]; None skips it.
     resume : Continuation, optional
@@ -120,17 +149,23 @@ async def run_mission(
     wall0 = time.perf_counter()
     outcome = {} if outcome is None else outcome
     fsync = bool(spec.log.get("fsync", False))
-    with MissionLog(log_path, config, start_time_ns=start_ns, fsync=fsync) as log:
+    # The log is encoded on this event loop between the link's work (pump_log), not in a thread.
+    link = fleet_config(spec)
+    with (
+        MissionLog(log_path, config, start_time_ns=start_ns, fsync=fsync, threaded=False) as log,
+        _pumping(log, clock, link.setpoint_rate_hz),
+    ):
         if resume is not None:
             resume.relog(log)
         observer = LoggingObserver(log, progress)
-        async with Fleet(fleet_config(spec), clock, observer, bind=bind) as fleet:
+        async with Fleet(link, clock, observer, bind=bind) as fleet:
             mission = ECMission(
                 spec, model, fleet, log, clock, planner_rng, progress, offload, resume
             )
             error: BaseException | None = None
             try:
-                await mission.fly(connect_timeout)
+                async with mission.thinking():
+                    await mission.fly(connect_timeout)
             except BaseException as exc:
                 error = exc
                 task = asyncio.current_task()
@@ -159,7 +194,7 @@ class ECMission:
         clock: ScaledClock,
         rng: np.random.Generator,
         progress: Progress,
-        offload: Offload[Any],
+        offload: Offload[Any] | None,
         resume: Continuation | None = None,
     ) -> None:
         self.spec, self.model, self.fleet, self.log = spec, model, fleet, log
@@ -181,6 +216,7 @@ class ECMission:
         self.restarts = Restarts(fleet, self.ops, self.event)
         self.pending: dict[int, list[Reading]] = {v: [] for v in self.active}
         self.arrival: dict[int, float] = {}
+        self.worker: ECWorker | None = None  # while thinking() runs without an offload
 
     # -- helpers -------------------------------------------------------------------------
     def event(
@@ -280,10 +316,8 @@ class ECMission:
             vehicles = list(self.active)
             # Estimation, planning and the partition to log run off the event loop so setpoints
             # and heartbeats keep flowing.
-            plan, record, cells = await self.offload(
-                partial(self.think, x, vehicles, points, values)
-            )
-            self.record(plan, record, batch, cells)
+            plan, record, cells, posterior = await self.think(x, vehicles, points, values)
+            self.record(plan, record, batch, cells, posterior)
             if plan.complete:
                 return
             self.send_targets(plan.targets)
@@ -398,24 +432,61 @@ class ECMission:
             self.pending[v] = []
         return batch
 
-    def think(
+    @contextlib.asynccontextmanager
+    async def thinking(self) -> AsyncIterator[None]:
+        """Start the EC worker process (without an ``offload``); on the way out take its core back.
+
+        The summary then reads the estimator and planner as the last iteration left them.
+        If the worker cannot hand them back, the failure is logged and the summary is that
+        of the state the mission started from.
+        """
+        if self.offload is not None:
+            yield
+            return
+        async with ECWorker(self.core, self.rng) as worker:
+            self.worker = worker
+            try:
+                yield
+            finally:
+                self.worker = None
+                try:
+                    self.core, self.rng = await worker.fetch()
+                except WorkerFailed as exc:
+                    self.event("error", "ec_worker", str(exc))
+
+    async def think(
         self,
         x: NDArray[np.float64],
         vehicles: list[int],
         points: NDArray[np.float64],
         values: NDArray[np.float64],
-    ) -> tuple[Plan, IterationRecord, list[Any]]:
-        """One EC iteration (see :meth:`ECCore.iterate`) and the Voronoi cells to log with it."""
-        plan, record = self.core.iterate(x, vehicles, points, values, self.rng)
-        return plan, record, partition_of(self.model, record)
+    ) -> Thought:
+        """One EC iteration (see :func:`ecworker.think`) off the event loop: in the worker or offloaded."""
+        if self.worker is not None:
+            return await self.worker.iterate(x, vehicles, points, values)
+        assert self.offload is not None
+        thought: Thought = await self.offload(
+            partial(think, self.core, self.rng, x, vehicles, points, values)
+        )
+        return thought
 
     def record(
-        self, plan: Plan, record: IterationRecord, batch: list[Reading], cells: list[Any]
+        self,
+        plan: Plan,
+        record: IterationRecord,
+        batch: list[Reading],
+        cells: list[Any],
+        posterior: tuple[NDArray[np.float64], NDArray[np.float64]],
     ) -> None:
         """Log and print one iteration."""
         measurements = [(r.vehicle, np.array((r.north, r.east)), r.value) for r in batch]
         self.logger.record(
-            self.clock.now(), record, measurements, reassigned=plan.reassigned, cells=cells
+            self.clock.now(),
+            record,
+            measurements,
+            reassigned=plan.reassigned,
+            cells=cells,
+            posterior=posterior,
         )
         self.progress.iteration(
             k=plan.k,

@@ -1,0 +1,155 @@
+"""The EC iteration in a child process, so estimation and planning never share the fleet link's interpreter.
+
+In a worker thread the iteration would compete for the GIL with the event loop that streams
+setpoints: every socket call of the loop hands the interpreter to the busy thread and waits
+up to the switch interval to get it back, hundreds of times per tick at 200 vehicles. In a
+child process it runs on its own, on the same :class:`~ecfleet.missions.ec.core.ECCore` code
+with the same random stream, so a mission's iterations are the same either way.
+
+The child owns the core (estimator, planner, random stream) for the whole mission: each
+iteration sends the positions and this iteration's measurements and gets back the plan, the
+record to log, the Voronoi cells and the posterior on the grid; :meth:`ECWorker.fetch`
+brings the final core back for the summary.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import multiprocessing
+import multiprocessing.connection
+import threading
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ecfleet.logs.records import IterationRecord
+from ecfleet.missions.ec.core import ECCore, partition_of
+from ecfleet.missions.ec.planner import Plan
+
+__all__ = ["ECWorker", "Thought", "WorkerFailed", "think"]
+
+# One iteration's results: plan, record, Voronoi cells, posterior (mean, variance) on the grid.
+Thought = tuple[Plan, IterationRecord, list[Any], tuple[NDArray[np.float64], NDArray[np.float64]]]
+
+
+class WorkerFailed(RuntimeError):
+    """The EC worker process died or raised; the message names what it was doing."""
+
+    exit_code = 3
+
+
+def think(
+    core: ECCore,
+    rng: np.random.Generator,
+    x: NDArray[np.float64],
+    vehicles: list[int],
+    points: NDArray[np.float64],
+    values: NDArray[np.float64],
+) -> Thought:
+    """One EC iteration (:meth:`ECCore.iterate`), its Voronoi cells and the posterior on the grid."""
+    plan, record = core.iterate(x, vehicles, points, values, rng)
+    est = core.model.estimator
+    posterior = (np.array(est.mean_, dtype=np.float64), np.array(est.variance_, dtype=np.float64))
+    return plan, record, partition_of(core.model, record), posterior
+
+
+def _serve(conn: multiprocessing.connection.Connection) -> None:
+    """The child: receive the core, then answer ``iterate`` and ``fetch`` requests until ``stop``."""
+    core, rng = conn.recv()
+    while True:
+        request = conn.recv()
+        try:
+            if request[0] == "iterate":
+                reply: Any = ("ok", think(core, rng, *request[1:]))
+            elif request[0] == "fetch":
+                reply = ("ok", (core, rng))
+            else:  # "stop"
+                return
+        except Exception as exc:  # sent back and raised in the mission, with its type and text
+            reply = ("error", f"{type(exc).__name__}: {exc}")
+        conn.send(reply)
+
+
+class ECWorker:
+    """An :class:`ECCore` and its random stream in a child process (``async with``).
+
+    Parameters
+    ----------
+    core : ECCore
+        The state to start from (a fresh one, or a resumed mission's); copied to the child.
+    rng : numpy.random.Generator
+        The planner's stream, copied to the child.
+    """
+
+    def __init__(self, core: ECCore, rng: np.random.Generator) -> None:
+        self._start = (core, rng)
+        # spawn, not fork: the controller runs threads (the live view, asyncio's executor).
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._process = ctx.Process(target=_serve, args=(child,), name="ec-worker", daemon=True)
+        self._child = child
+        self._lock = threading.Lock()
+
+    async def __aenter__(self) -> ECWorker:
+        self._process.start()
+        self._child.close()
+        # Pickling the start state (the estimator is large on a 1 km grid) happens off the loop.
+        await asyncio.to_thread(self._conn.send, self._start)
+        self._start = None  # type: ignore[assignment]
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await asyncio.to_thread(self._stop)
+
+    def _stop(self) -> None:
+        try:
+            if self._process.is_alive():
+                with self._lock:
+                    self._conn.send(("stop",))
+        except OSError:
+            pass
+        self._process.join(timeout=10)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join()
+        self._conn.close()
+
+    def _call(self, request: tuple[Any, ...], what: str) -> Any:
+        with self._lock:
+            try:
+                self._conn.send(request)
+                status, value = self._conn.recv()
+            except (EOFError, OSError) as exc:
+                code = self._process.exitcode
+                raise WorkerFailed(
+                    f"the EC worker process ended while {what} (exit code {code}: {exc!r})"
+                ) from None
+        if status != "ok":
+            raise WorkerFailed(f"the EC worker failed while {what}: {value}")
+        return value
+
+    async def iterate(
+        self,
+        x: NDArray[np.float64],
+        vehicles: list[int],
+        points: NDArray[np.float64],
+        values: NDArray[np.float64],
+    ) -> Thought:
+        """One iteration in the child (see :func:`think`); the loop keeps running meanwhile."""
+        request = ("iterate", x, list(vehicles), points, values)
+        thought: Thought = await asyncio.to_thread(self._call, request, "iterating")
+        return thought
+
+    async def fetch(self) -> tuple[ECCore, np.random.Generator]:
+        """The child's core and random stream as they are now (for the summary)."""
+        state: tuple[ECCore, np.random.Generator] = await asyncio.to_thread(
+            self._call, ("fetch",), "handing its state back"
+        )
+        return state

@@ -1,0 +1,86 @@
+"""The EC worker process runs the same iterations as the in-process core, and fails in one line."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from ecfleet.missions.ec.core import ECCore, partition_of, run_streams
+from ecfleet.missions.ec.model import build_model
+from ecfleet.missions.files.config import load_mission
+from ecfleet.missions.examples import example_path
+from ecfleet.missions.run.ecworker import ECWorker, WorkerFailed, think
+
+ITERATIONS = 6
+
+
+def _starts(core: ECCore, seed: int, n: int) -> np.ndarray:
+    """``n`` start positions drawn in the 100 m example domain (the same for the same seed)."""
+    return core.model.domain.nearest(np.random.default_rng([seed, 2]).uniform(0, 100, (n, 2)))
+
+
+def _measure(rng: np.random.Generator, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One reading per vehicle where it stands, with values from the test's stream."""
+    return x.copy(), rng.normal(10.0, 3.0, size=len(x))
+
+
+def test_worker_iterations_equal_the_in_process_core(seed: int) -> None:
+    spec = load_mission(example_path("paper.toml"))
+    vehicles = list(spec.vehicle_ids)
+    here = ECCore(build_model(spec, "exact"))
+    here_rng = run_streams(np.random.default_rng(seed)).planner
+    start = ECCore(build_model(spec, "exact"))
+    start_rng = run_streams(np.random.default_rng(seed)).planner
+
+    async def fly() -> tuple[list, ECCore, np.random.Generator]:
+        thoughts = []
+        readings = np.random.default_rng([seed, 1])
+        x = _starts(start, seed, len(vehicles))
+        async with ECWorker(start, start_rng) as worker:
+            for _ in range(ITERATIONS):
+                points, values = _measure(readings, x)
+                thoughts.append(await worker.iterate(x, vehicles, points, values))
+                x = thoughts[-1][0].targets
+            core, rng = await worker.fetch()
+        return thoughts, core, rng
+
+    remote, core, rng = asyncio.run(fly())
+    readings = np.random.default_rng([seed, 1])
+    x = _starts(here, seed, len(vehicles))
+    for plan, record, cells, (mean, variance) in remote:
+        points, values = _measure(readings, x)
+        mine, mine_record, mine_cells, (mine_mean, mine_var) = think(
+            here, here_rng, x, vehicles, points, values
+        )
+        assert plan.k == mine.k and plan.phase == mine.phase
+        np.testing.assert_array_equal(plan.targets, mine.targets)
+        np.testing.assert_array_equal(record.positions, mine_record.positions)
+        np.testing.assert_array_equal(mean, mine_mean)
+        np.testing.assert_array_equal(variance, mine_var)
+        assert [c.equals(d) for c, d in zip(cells, mine_cells, strict=True)] == [True] * len(cells)
+        x = plan.targets
+    # The fetched core is the worker's final state: it continues exactly like ours.
+    assert core.model.planner.k == here.model.planner.k == ITERATIONS
+    assert core.model.estimator.n_measurements_ == here.model.estimator.n_measurements_
+    assert rng.bit_generator.state == here_rng.bit_generator.state
+    assert len(partition_of(core.model, remote[-1][1])) == len(vehicles)
+
+
+def test_a_failing_iteration_is_one_line_and_the_worker_stays_usable(seed: int) -> None:
+    spec = load_mission(example_path("paper.toml"))
+    core = ECCore(build_model(spec, "exact"))
+    rng = run_streams(np.random.default_rng(seed)).planner
+
+    async def fly() -> tuple[str, int]:
+        x = _starts(core, seed, len(spec.vehicle_ids))
+        async with ECWorker(core, rng) as worker:
+            with pytest.raises(WorkerFailed) as info:  # readings at 3-D points
+                await worker.iterate(x, list(spec.vehicle_ids), np.ones((len(x), 3)), x[:, 0])
+            fetched, _ = await worker.fetch()
+            return str(info.value), fetched.model.planner.k
+
+    message, k = asyncio.run(fly())
+    assert message.startswith("the EC worker failed while iterating: ") and "\n" not in message
+    assert k == 0
