@@ -81,6 +81,10 @@ class MissionLog:
     queue_size : int
         Messages that may wait for the writer thread; beyond it messages are dropped and
         counted in :attr:`dropped`.
+    threaded : bool
+        True (default): a writer thread encodes and writes. False: the owner calls
+        :meth:`pump` from its own loop (the mission runner does, so the fleet link's event
+        loop shares the interpreter with no busy thread); :meth:`close` writes the rest.
 
     Notes
     -----
@@ -96,6 +100,7 @@ class MissionLog:
         flush_interval: float = 1.0,
         queue_size: int = 100_000,
         fsync: bool = False,
+        threaded: bool = True,
     ) -> None:
         owner = "MissionLog"
         if not isinstance(config, dict):
@@ -111,7 +116,12 @@ class MissionLog:
         self._drop_lock = threading.Lock()
         self._failed = 0
         self._first_failure = ""
+        self._threaded = bool(threaded)
         self._thread: threading.Thread | None = None
+        self._open = False
+        self._dirty = False
+        self._next_flush = 0.0
+        self._reported_drops = 0
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
@@ -144,7 +154,7 @@ class MissionLog:
         return self._fsyncs
 
     def __enter__(self) -> MissionLog:
-        if self._thread is not None:
+        if self._open:
             raise RuntimeError("MissionLog is already open")
         self._part.parent.mkdir(parents=True, exist_ok=True)
         self._file = self._part.open("wb")  # ours, so that it can be fsync'ed
@@ -158,8 +168,11 @@ class MissionLog:
         writer.flush()
         self._writer = writer
         self._live = lv.active()  # the live Foxglove view this mission feeds, if any
-        self._thread = threading.Thread(target=self._run, name=f"mcap-writer {self._path.name}")
-        self._thread.start()
+        self._next_flush = time.monotonic() + self._flush_interval
+        self._open = True
+        if self._threaded:
+            self._thread = threading.Thread(target=self._run, name=f"mcap-writer {self._path.name}")
+            self._thread.start()
         return self
 
     def __exit__(
@@ -178,14 +191,18 @@ class MissionLog:
         clean : bool
             False records the event ``log closed after error`` (with ``reason``) first.
         """
-        if self._thread is None:
+        if not self._open:
             return
         if not clean:
             text = "log closed after error" + (f": {reason}" if reason else "")
             self._queue.put(("closing", text))
         self._queue.put(_STOP)
-        self._thread.join()
-        self._thread = None
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        else:
+            self._drain(math.inf)
+        self._open = False
         writer, self._writer = self._writer, None
         assert writer is not None
         stats = {
@@ -208,7 +225,7 @@ class MissionLog:
 
     # ----------------------------------------------------------------- producer side
     def _put(self, item: tuple[Any, ...]) -> None:
-        if self._thread is None:
+        if not self._open:
             raise RuntimeError("MissionLog is not open; use it as a context manager")
         if self._queue.qsize() >= self._queue_size:
             with self._drop_lock:
@@ -378,24 +395,19 @@ class MissionLog:
         else:  # pragma: no cover - the producer methods above are the only sources
             raise ValueError(f"unknown log item {kind!r}")
 
-    def _run(self) -> None:
-        writer = self._writer
-        assert writer is not None
+    def _drain(self, until: float) -> bool:
+        """Encode queued items until the queue is empty or ``until`` (monotonic s); flush on cadence.
+
+        Returns True once the stop item was taken (nothing follows it).
+        """
         get = self._queue.get_nowait
-        interval = self._flush_interval
-        next_flush = time.monotonic() + interval
-        dirty = False
-        reported_drops = 0
         while True:
             try:
                 item = get()
             except queue.Empty:
-                # Sleep instead of waiting on the queue: a producer's put then wakes no thread
-                # (no GIL hand-over per record on the event loop); a record waits <= BATCH_WAIT.
-                time.sleep(min(BATCH_WAIT, max(0.0, next_flush - time.monotonic())))
                 item = None
             if item is _STOP:
-                return
+                return True
             if item is not None:
                 try:
                     self._handle(item)
@@ -405,17 +417,48 @@ class MissionLog:
                     self._failed += 1
                     if not self._first_failure:
                         self._first_failure = f"{item[0]}: {type(exc).__name__}: {exc}"
-                dirty = True
+                self._dirty = True
             now = time.monotonic()
-            if now >= next_flush:
-                if self._dropped != reported_drops:
-                    reported_drops = self._drop_notice(reported_drops)
-                if dirty:
-                    writer.flush()
-                    self._sync()
-                    dirty = False
-                # Fixed cadence (not now + interval) so scheduling delays do not accumulate.
-                next_flush = max(next_flush + interval, now + 0.5 * interval)
+            if now >= self._next_flush:
+                self._flush(now)
+            if item is None or now >= until:
+                return False
+
+    def _flush(self, now: float) -> None:
+        assert self._writer is not None
+        if self._dropped != self._reported_drops:
+            self._reported_drops = self._drop_notice(self._reported_drops)
+        if self._dirty:
+            self._writer.flush()
+            self._sync()
+            self._dirty = False
+        # Fixed cadence (not now + interval) so scheduling delays do not accumulate.
+        interval = self._flush_interval
+        self._next_flush = max(self._next_flush + interval, now + 0.5 * interval)
+
+    def _run(self) -> None:
+        while not self._drain(math.inf):
+            # Sleep instead of waiting on the queue: a producer's put then wakes no thread
+            # (no GIL hand-over per record on the event loop); a record waits <= BATCH_WAIT.
+            time.sleep(min(BATCH_WAIT, max(0.0, self._next_flush - time.monotonic())))
+
+    def pump(self, budget: float) -> bool:
+        """Encode queued items in the calling thread for at most ``budget`` seconds (``threaded=False``).
+
+        The caller's event loop calls it between its own work, so that no second thread
+        competes for the interpreter (every socket call of the loop would hand it the GIL
+        and wait up to the switch interval to get it back). Flushes on the same cadence
+        as the writer thread.
+
+        Returns
+        -------
+        bool
+            True if the queue was emptied.
+        """
+        if self._writer is None or self._threaded:
+            raise RuntimeError("MissionLog.pump needs an open log made with threaded=False")
+        self._drain(time.monotonic() + budget)
+        return self._queue.empty()
 
     def _sync(self) -> None:
         """With ``fsync``: force the bytes flushed so far onto the disk."""
