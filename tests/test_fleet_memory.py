@@ -135,8 +135,11 @@ def test_fleet_flies_the_simulator_over_the_memory_network(seed: int) -> None:
     assert f.net.stats.undeliverable == 0 and f.sim.errors == 0
     kinds = {e.kind for e in f.observer.events}
     assert "mode" in kinds and "vehicle_lost" not in kinds and "link_stall" not in kinds
-    # Every command went through on its first attempt: nothing is lost on this network.
-    assert {r.attempt for r in f.observer.commands} == {1}
+    # Every command went through on its first attempt: nothing is lost on this network. (The
+    # pre-flight's fire-and-forget REQUEST_MESSAGE for a home or origin not yet heard is acked
+    # with attempt 0: nothing waits for that ACK.)
+    retried = {r.attempt for r in f.observer.commands if r.name != "REQUEST_MESSAGE"}
+    assert retried == {1}
 
 
 def test_same_seed_gives_identical_telemetry(seed: int) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import logging
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -16,6 +17,10 @@ from ecfleet.fleet.mavlink.transport import Address, DatagramLink
 __all__ = ["Endpoint", "Handler", "Router", "RouterStats"]
 
 log = logging.getLogger(__name__)
+
+# Datagrams an endpoint decodes and routes before it lets the event loop run something else
+# (~0.5 ms of work: the setpoint stream at speed-up 20 has 2.5 ms per period).
+YIELD_EVERY = 8
 
 # Called with each routed message and the time it arrived; whatever it returns is ignored.
 Handler = Callable[[Message, float], object]
@@ -187,13 +192,21 @@ class Endpoint:
                 self.router.dispatch(msg, now)
 
     async def run(self) -> None:
-        """Read datagrams until the link closes."""
+        """Read datagrams until the link closes, giving the event loop a turn every few of them.
+
+        A queue filled by a burst (200 vehicles' telemetry) is otherwise drained in one go,
+        and the setpoint stream waits for the whole of it.
+        """
+        handled = 0
         while True:
             try:
                 data, address = await self.link.recv()
             except ConnectionError:
                 return
             self.feed(data, address)
+            handled += 1
+            if handled % YIELD_EVERY == 0:
+                await asyncio.sleep(0)
 
     def send(self, system_id: int, msg: Message) -> bool:
         """Encode ``msg`` for the address ``system_id`` was discovered at; False if it was not yet."""
