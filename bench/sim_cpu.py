@@ -4,10 +4,12 @@ The simulator runs with ``--gcs-port 0`` (the main link only) and one listener s
 ``--ground-station-rates`` makes each listener send, before the measurement, the
 SET_MESSAGE_INTERVAL commands the ground station sends on connecting (ATTITUDE, VFR_HUD, ALTITUDE,
 SYSTEM_TIME, GPS_RAW_INT, MISSION_CURRENT and GLOBAL_POSITION_INT off, LOCAL_POSITION_NED at
-10 Hz). ``--compare OLD.json`` (an earlier ``--json`` output) adds the ratios old / new.
+10 Hz). Each sans-I/O tick cost is the least of ``--repeat`` runs (the machine is shared: the
+least disturbed run is the closest to the cost itself). ``--compare OLD.json`` (an earlier
+``--json`` output) adds the ratios old / new.
 
 Usage: .venv/bin/python bench/sim_cpu.py [--vehicles 8 64] [--seconds 10] [--speedup 1]
-    [--ground-station-rates] [--compare OLD.json] [--json]
+    [--ground-station-rates] [--repeat 3] [--compare OLD.json] [--json]
 """
 
 from __future__ import annotations
@@ -273,6 +275,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--speedup", type=float, default=1.0)
     parser.add_argument("--ground-station-rates", action="store_true")
+    parser.add_argument("--repeat", type=int, default=3, metavar="N")
     parser.add_argument("--compare", type=Path, default=None, metavar="OLD.json")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
@@ -281,7 +284,10 @@ def main() -> None:
         mission = _mission_file(Path(folder))
         results = [measure(mission, n, args.seconds, args.speedup, gs) for n in args.vehicles]
         costs = [
-            tick_cost(mission, n, args.seconds, flying)
+            min(
+                (tick_cost(mission, n, args.seconds, flying) for _ in range(args.repeat)),
+                key=lambda c: c["cpu_s_per_sim_s"],
+            )
             for n in args.vehicles
             for flying in (False, True)
         ]

@@ -435,3 +435,19 @@ def test_data_link_loss_action_when_enabled() -> None:
     assert b.v.failsafe and any("data link lost" in t for t in b.texts())
     b.send(gcs_heartbeat)
     assert any("regained" in t for t in b.texts())
+
+
+def test_home_position_is_built_again_only_when_the_home_moves() -> None:
+    b = Bench()
+    b.advance(5.0)
+    homes = b.of_type("HOME_POSITION")
+    assert len(homes) >= 2 and all(h is homes[0] for h in homes)  # one message while home stays
+    assert homes[0].time_usec <= 20_000  # stamped when first built, at boot (PX4: when set)
+    origins = b.of_type("GPS_GLOBAL_ORIGIN")
+    assert len(origins) >= 2 and all(o is origins[0] for o in origins)
+    assert b.command(179, 1).result == mavlink.MAV_RESULT_ACCEPTED  # DO_SET_HOME: here
+    b.advance(0.5)
+    b.v.state = b.v.state._replace(north=7.0)
+    assert b.command(179, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    moved = b.of_type("HOME_POSITION")[-1]
+    assert moved is not homes[0] and moved.x == 7.0 and moved.time_usec == b.v.time_usec()

@@ -346,9 +346,11 @@ Axes = list[float | None]
 
 def _axes(values: tuple[float, float, float], bits: tuple[int, ...], mask: int) -> Axes:
     """The three values with ignored (type_mask) or non-finite ones as None."""
+    (x, y, z), (bx, by, bz), finite = values, bits, math.isfinite
     return [
-        x if not mask & bit and math.isfinite(x) else None
-        for x, bit in zip(values, bits, strict=True)
+        x if not mask & bx and finite(x) else None,
+        y if not mask & by and finite(y) else None,
+        z if not mask & bz and finite(z) else None,
     ]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -454,41 +455,12 @@ class Vehicle:
 
     def message(self, msg_id: int) -> Message | None:
         """Build one message by id from the current state (streams and REQUEST_MESSAGE)."""
-        b, s, tb = self.build, self.state, self.time_boot_ms()
-        usec = int(round((self.t - self.boot) * 1e6))
-        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return self._heartbeat()
-        if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
-            return self.battery.fill_sys_status(b.sys_status(self.battery.percent()))
-        if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
-            return b.system_time(int((self.t + self.unix_offset) * 1e6), tb)
-        if msg_id == M.MAVLINK_MSG_ID_GPS_RAW_INT:
-            return b.gps_raw(usec, s)
-        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
-            return b.attitude(tb, s)
-        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return b.local_position(tb, s)
-        if msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            return b.global_position(tb, s)
-        if msg_id == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
-            return b.gps_global_origin(usec)
-        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
-            return b.home_position(usec)
-        if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return b.extended_sys_state(self.landed_state())
-        if msg_id == M.MAVLINK_MSG_ID_MISSION_CURRENT:
-            return self.mission_mode.current_message(self)
-        if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
-            return self.battery.status_message()
-        if msg_id == M.MAVLINK_MSG_ID_ALTITUDE:
-            return b.altitude(usec, s)
-        if msg_id == M.MAVLINK_MSG_ID_VFR_HUD:
-            return b.vfr_hud(s, self.armed and not s.on_ground)
-        if msg_id == ProtocolVersionMessage.id:
-            return b.protocol_version()
-        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return b.autopilot_version()
-        return None
+        build = _BUILDERS.get(msg_id)
+        return build(self) if build is not None else None
+
+    def time_usec(self) -> int:
+        """Microseconds since boot of the current state (GPS_RAW_INT, ALTITUDE, HOME_POSITION)."""
+        return int(round((self.t - self.boot) * 1e6))
 
     def handle(self, msg: Message, now: float, link: int = 0) -> list[Outgoing]:
         """React to one message received on link ``link``; return ``(message, REPLY | BROADCAST)`` pairs.
@@ -503,3 +475,32 @@ class Vehicle:
             self.inbound_link = None
         out.extend((m, BROADCAST) for m in self.drain_events())
         return out
+
+
+# How each message :meth:`Vehicle.message` builds is made from the vehicle (one lookup per message).
+_BUILDERS: dict[int, Callable[[Vehicle], Message]] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: lambda v: v._heartbeat(),
+    M.MAVLINK_MSG_ID_SYS_STATUS: lambda v: v.battery.fill_sys_status(
+        v.build.sys_status(v.battery.percent())
+    ),
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: lambda v: v.build.system_time(
+        int((v.t + v.unix_offset) * 1e6), v.time_boot_ms()
+    ),
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: lambda v: v.build.gps_raw(v.time_usec(), v.state),
+    M.MAVLINK_MSG_ID_ATTITUDE: lambda v: v.build.attitude(v.time_boot_ms(), v.state),
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: lambda v: v.build.local_position(
+        v.time_boot_ms(), v.state
+    ),
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: lambda v: v.build.global_position(
+        v.time_boot_ms(), v.state
+    ),
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: lambda v: v.build.gps_global_origin(v.time_usec()),
+    M.MAVLINK_MSG_ID_HOME_POSITION: lambda v: v.build.home_position(v.time_usec()),
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: lambda v: v.build.extended_sys_state(v.landed_state()),
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: lambda v: v.mission_mode.current_message(v),
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: lambda v: v.battery.status_message(),
+    M.MAVLINK_MSG_ID_ALTITUDE: lambda v: v.build.altitude(v.time_usec(), v.state),
+    M.MAVLINK_MSG_ID_VFR_HUD: lambda v: v.build.vfr_hud(v.state, v.armed and not v.state.on_ground),
+    ProtocolVersionMessage.id: lambda v: v.build.protocol_version(),
+    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: lambda v: v.build.autopilot_version(),
+}
