@@ -226,6 +226,6 @@ def test_peer_table_state_for_strangers_is_bounded_and_expires() -> None:
     assert all(len(e) == 1 for e in events)  # each address reported once...
     assert table.offenders == MAX_OFFENDERS  # ...but only the latest ones are remembered
     assert table.drops["foreign_source"] == 1000 and table.address_of == {1: own}
-    assert table.admit(heartbeat, ("10.9.9.9", 1000), 2.0).events == []  # rate-limited
+    assert table.admit(heartbeat, ("10.9.9.9", 1000), 2.0).events == ()  # rate-limited
     table.admit(heartbeat, ("10.9.9.9", 1), 2.0 + OFFENDER_TTL + 1.0)
     assert table.offenders == 1  # the others expired

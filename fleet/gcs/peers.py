@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.fleet.mavlink.codec import Message, mavlink
@@ -24,12 +24,16 @@ REPORT_INTERVAL = 10.0
 OFFENDER_TTL = 60.0
 
 
-@dataclass
+@dataclass(frozen=True)
 class Admission:
     """The verdict on one decoded message: ``reason`` is None when it may be routed."""
 
     reason: str | None
-    events: list[FleetEvent] = field(default_factory=list)
+    events: tuple[FleetEvent, ...] = ()
+
+
+# The verdict on nearly every message (one object, not one per message).
+ADMITTED = Admission(None)
 
 
 def _is_vehicle_heartbeat(msg: Message) -> bool:
@@ -79,13 +83,13 @@ class PeerTable:
                 self.drops["undiscovered"] += 1
                 return Admission("undiscovered")
             self.address_of[sysid] = address
-            return Admission(None)
+            return ADMITTED
         if known == address:
-            return Admission(None)
+            return ADMITTED
         self.drops["foreign_source"] += 1
         if _is_vehicle_heartbeat(msg):
-            return Admission("foreign_source", self._duplicate(sysid, known, address, now))
-        return Admission("foreign_source", self._foreign(sysid, known, address, now))
+            return Admission("foreign_source", tuple(self._duplicate(sysid, known, address, now)))
+        return Admission("foreign_source", tuple(self._foreign(sysid, known, address, now)))
 
     def settle(self, vehicles: Iterable[int]) -> None:
         """End discovery for ``vehicles``: a second vehicle with one of their ids is now an event."""

@@ -30,7 +30,11 @@ MAX_SPEED = 1.0e3
 
 def plausible(values: tuple[float, ...], bound: float) -> bool:
     """True if every value is finite and at most ``bound`` in magnitude."""
-    return all(math.isfinite(v) and abs(v) <= bound for v in values)
+    # A loop, not all(genexpr): this runs for every position and reading (3x cheaper).
+    for v in values:  # noqa: SIM110
+        if not -bound <= v <= bound:  # NaN fails every comparison; inf fails the bound
+            return False
+    return True
 
 
 # A time_boot_ms this far behind the newest sample means the vehicle rebooted (datagrams are
