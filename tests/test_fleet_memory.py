@@ -234,6 +234,7 @@ def test_configured_telemetry_carries_only_what_the_link_reads(seed: int) -> Non
         await fleet.clock.sleep(20.0)
 
     f = fly(seed, 3, body, position_rate_hz=4.0)
+    assert f.fleet.stats.ignored > 0  # ATTITUDE and the like, before they were turned off
     for name in ("ATTITUDE", "VFR_HUD", "ALTITUDE", "SYSTEM_TIME", "GPS_RAW_INT"):
         assert name not in seen, (name, seen.get(name))
     assert "GLOBAL_POSITION_INT" not in seen and "MISSION_CURRENT" not in seen

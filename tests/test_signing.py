@@ -12,6 +12,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 import socket
 import sys
 import time
@@ -489,8 +490,9 @@ def test_a_fleet_with_another_key_or_none_is_not_obeyed_and_counts_why(seed: int
                 try:
                     await action()
                     out[step] = True
-                except LinkTimeout:
+                except LinkTimeout as exc:
                     out[step] = False
+                    out["error"] = str(exc)
                     break
             assert sim.signing_stats is not None
             out |= {"fleet": dict(fleet.stats.dropped), "sim": dict(sim.signing_stats.drops)}
@@ -502,6 +504,11 @@ def test_a_fleet_with_another_key_or_none_is_not_obeyed_and_counts_why(seed: int
     fleet_drops = wrong["fleet"]
     assert isinstance(fleet_drops, dict) and fleet_drops["bad_signature"] > 0
     assert fleet_drops["undiscovered"] == 0  # dropped before the trust boundary saw them
+    # The pre-flight error says why nothing was heard.
+    assert str(wrong["error"]).endswith("check that the vehicles use the same signing key")
+    assert re.search(
+        r"; [1-9]\d* packets failed the signature check and 0 were", str(wrong["error"])
+    )
     # Without a key the fleet reads the signed telemetry (MAVLink lets it), but is not obeyed.
     unkeyed = virtual_time.run(scenario(None))
     assert unkeyed["connect"] is True and unkeyed["arm"] is False and not unkeyed["armed"]
@@ -567,4 +574,5 @@ def test_signed_mission_against_a_signed_simulator_completes(tmp_path: Path, see
     with MissionLogReader(Path(str(summary["log_path"]))) as reader:
         events = [m.data for m in reader.messages("/events") if m.data["name"] == "signing_drops"]
     assert events and "unsigned" in events[0]["message"]
+    assert summary["packets_dropped"]["unsigned"] > 0  # the intruder's packets, in the summary
     os.remove(key_path)

@@ -195,6 +195,9 @@ class FleetStats:
         GCS heartbeats sent (one per discovered vehicle address).
     messages_in, messages_out, bad_frames : int
         Totals over all endpoints.
+    ignored : int
+        Frames skipped undecoded: types nothing here reads (see :meth:`Router.wants
+        <ecfleet.fleet.gcs.router.Router.wants>`).
     elapsed : float
         Clock seconds since the link started (updated every streaming tick).
     messages_in_by_vehicle : dict[int, int]
@@ -222,6 +225,7 @@ class FleetStats:
     messages_in: int = 0
     messages_out: int = 0
     bad_frames: int = 0
+    ignored: int = 0
     elapsed: float = 0.0
     messages_in_by_vehicle: dict[int, int] = field(default_factory=dict)
     max_send_gap: float = 0.0

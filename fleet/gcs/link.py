@@ -319,6 +319,7 @@ class Fleet(FleetCommands):
         s.messages_in = sum(e.messages_in for e in self._endpoints)
         s.messages_out = sum(e.messages_out for e in self._endpoints)
         s.bad_frames = sum(e.bad_frames for e in self._endpoints)
+        s.ignored = sum(e.ignored for e in self._endpoints)
         s.dropped = {
             reason: sum(e.peers.drops[reason] for e in self._endpoints) for reason in DROP_REASONS
         }

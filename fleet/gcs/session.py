@@ -23,6 +23,7 @@ from ecfleet.fleet.mavlink.errors import (
     ProtocolViolation,
 )
 from ecfleet.fleet.mavlink.px4 import MODES
+from ecfleet.fleet.mavlink.signing import MessageSigning
 
 __all__ = ["FleetCommands"]
 
@@ -46,6 +47,7 @@ class FleetCommands:
     _commands: CommandSender
     _streams: SetpointStreams
     _endpoint_of: dict[int, Endpoint]
+    _signing: MessageSigning | None
     vehicle_ids: list[int]
 
     if TYPE_CHECKING:  # provided by Fleet
@@ -104,11 +106,22 @@ class FleetCommands:
             remaining = deadline - self.clock.now()
             if remaining <= 0:
                 detail = "; ".join(f"vehicle {v} lacks {', '.join(m)}" for v, m in missing.items())
-                raise LinkTimeout(f"pre-flight state ({detail})", timeout)
+                raise LinkTimeout(f"pre-flight state ({detail}){self._signing_hint()}", timeout)
             self._request_missing(missing)
             await self.wait_until(
                 lambda: not any(s.missing() for s in states), min(REQUEST_INTERVAL, remaining)
             )
+
+    def _signing_hint(self) -> str:
+        """Why a signed link may hear nothing: packets that failed the signature checks, if any."""
+        stats = self._signing.stats if self._signing is not None else None
+        if stats is None or not (stats.drops["bad_signature"] or stats.drops["unsigned"]):
+            return ""
+        return (
+            f"; {stats.drops['bad_signature']} packets failed the signature check and "
+            f"{stats.drops['unsigned']} were unsigned: check that the vehicles use the same "
+            "signing key"
+        )
 
     def _check_duplicates(self, ids: list[int]) -> None:
         for v in ids:

@@ -546,6 +546,8 @@ class ECMission:
             "vehicles": final,
             "vehicles_not_down": self.account.not_down(final),
             "late_setpoint_fraction": late_fraction,
+            # Packets refused by the trust boundary or the signature checks, per reason.
+            "packets_dropped": {k: n for k, n in self.fleet.stats.dropped.items() if n},
             "battery": self.battery.final(),
             "log_path": str(log_path),
             "error": None if error is None else abort_reason(error),
