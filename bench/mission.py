@@ -13,7 +13,8 @@ range (the simulator's sockets bind ephemeral ports) and away from 14550, where 
 simulator's PX4-like GCS link sends.
 
 Reported per row: the mission's sim-time / wall-time ratio (log duration over wall time),
-controller CPU per EC iteration and per wall second (all its threads), the simulators' CPU
+controller CPU per EC iteration and per wall second (all its threads and its EC worker
+process), the simulators' CPU
 per wall second, late setpoints (and their ratio to the 1 % target) and vehicles lost.
 ``--compare OLD.json`` (an earlier ``--json`` output) adds the ratios new / old of late
 setpoints and controller CPU per row.
@@ -63,13 +64,22 @@ def _ticks(path: str) -> float:
 
 
 def _threads(pid: int) -> dict[str, float]:
-    """CPU seconds of each thread of ``pid`` by thread id (ended threads are missing)."""
+    """CPU seconds of each thread of ``pid`` and of its child processes (the EC worker), by thread id.
+
+    Ended threads are missing: the caller keeps the largest sample of each.
+    """
     out: dict[str, float] = {}
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
             out[task.name] = _ticks(str(task / "stat"))
+            children = (task / "children").read_text().split()
         except (OSError, ValueError, IndexError):
             continue  # the thread ended meanwhile
+        for child in children:
+            try:
+                out.update(_threads(int(child)))
+            except OSError:
+                continue
     return out
 
 
