@@ -218,44 +218,40 @@ def step(
     """
     if dt <= 0 or _is_at_rest(state, command):
         return state
-    if command.kind == "idle":
+    kind = command.kind
+    if kind == "idle":
         return _fall(state, dt)
-    climbing = command.kind != "land" and (
-        (command.kind == "velocity" and command.v_down < 0)
-        or (command.kind == "position" and command.down < -0.01)
+    north, east, down, v_north, v_east, v_down, yaw, on_ground = state
+    climbing = kind != "land" and (
+        (kind == "velocity" and command.v_down < 0) or (kind == "position" and command.down < -0.01)
     )
-    if state.on_ground and not climbing:
+    if on_ground and not climbing:
         # Resting on the ground: a quadrotor does not slide.
-        yaw = _step_yaw(state.yaw, command.yaw, dt)
-        if state.v_north or state.v_east or state.v_down or yaw != state.yaw:
-            n, e, d = state.north, state.east, state.down
-            return KinematicState(n, e, d, 0.0, 0.0, 0.0, yaw, state.on_ground)
+        new_yaw = _step_yaw(yaw, command.yaw, dt)
+        if v_north or v_east or v_down or new_yaw != yaw:
+            return KinematicState(north, east, down, 0.0, 0.0, 0.0, new_yaw, on_ground)
         return state
     dv = limits.max_accel * dt
     vn_t, ve_t = _horizontal_velocity_target(state, command, limits)
-    vn, ve = _toward(state.v_north, state.v_east, vn_t, ve_t, dv)
+    vn, ve = _toward(v_north, v_east, vn_t, ve_t, dv)
     vd_t = _vertical_velocity_target(state, command, limits)
-    vd = state.v_down + max(-dv, min(dv, vd_t - state.v_down))
+    vd = v_down + max(-dv, min(dv, vd_t - v_down))
     vd = min(max(vd, -limits.max_climb), limits.max_descent)
-    north = state.north + 0.5 * (state.v_north + vn) * dt
-    east = state.east + 0.5 * (state.v_east + ve) * dt
-    down = state.down + 0.5 * (state.v_down + vd) * dt
-    if command.kind == "position":
+    n = north + 0.5 * (v_north + vn) * dt
+    e = east + 0.5 * (v_east + ve) * dt
+    d = down + 0.5 * (v_down + vd) * dt
+    if kind == "position":
         # Never step past a target the velocity already points at (discretisation guard;
         # it only acts within _PASS_BAND of the target, where most steps never are).
-        if abs(north - command.north) < _PASS_BAND:
-            north, vn = _no_pass(state.north, north, command.north, vn)
-        if abs(east - command.east) < _PASS_BAND:
-            east, ve = _no_pass(state.east, east, command.east, ve)
-        if abs(down - command.down) < _PASS_BAND:
-            down, vd = _no_pass(state.down, down, command.down, vd)
-    on_ground = False
-    if down >= 0.0:
-        down, vd, on_ground = 0.0, 0.0, True
-        vn, ve = 0.0, 0.0
-    return KinematicState(
-        north, east, down, vn, ve, vd, _step_yaw(state.yaw, command.yaw, dt), on_ground
-    )
+        if abs(n - command.north) < _PASS_BAND:
+            n, vn = _no_pass(north, n, command.north, vn)
+        if abs(e - command.east) < _PASS_BAND:
+            e, ve = _no_pass(east, e, command.east, ve)
+        if abs(d - command.down) < _PASS_BAND:
+            d, vd = _no_pass(down, d, command.down, vd)
+    if d >= 0.0:
+        return KinematicState(n, e, 0.0, 0.0, 0.0, 0.0, _step_yaw(yaw, command.yaw, dt), True)
+    return KinematicState(n, e, d, vn, ve, vd, _step_yaw(yaw, command.yaw, dt), False)
 
 
 def _no_pass(before: float, after: float, target: float, v: float) -> tuple[float, float]:

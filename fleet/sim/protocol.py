@@ -366,13 +366,20 @@ def _from_body(axes: Axes, yaw: float) -> Axes:
 def _kinematic(v: Vehicle, pos: Axes, vel: Axes, yaw: float) -> KinematicCommand | None:
     """Position (unset axes keep the current position) wins over velocity (unset axes 0)."""
     s = v.state
-    if any(x is not None for x in pos):
-        current = (s.north, s.east, s.down)
-        n, e, d = (x if x is not None else c for x, c in zip(pos, current, strict=True))
-        return KinematicCommand("position", n, e, d, yaw=yaw)
-    if any(x is not None for x in vel):
-        vn, ve, vd = (x or 0.0 for x in vel)
-        return KinematicCommand("velocity", v_north=vn, v_east=ve, v_down=vd, yaw=yaw)
+    n, e, d = pos
+    if n is not None or e is not None or d is not None:
+        return KinematicCommand(
+            "position",
+            s.north if n is None else n,
+            s.east if e is None else e,
+            s.down if d is None else d,
+            yaw=yaw,
+        )
+    vn, ve, vd = vel
+    if vn is not None or ve is not None or vd is not None:
+        return KinematicCommand(
+            "velocity", v_north=vn or 0.0, v_east=ve or 0.0, v_down=vd or 0.0, yaw=yaw
+        )
     return None
 
 
