@@ -312,8 +312,7 @@ class Fleet(FleetCommands):
                 self._emit(self.observer.on_event, event)
                 self._notify()
             self._deliver(self._taggers[v].release(now))
-        for snapshot in self._telemetry.flush(self._states, now):
-            self._emit(self.observer.on_telemetry, snapshot)
+        self._flush_telemetry(now)
         s = self.stats
         s.elapsed = now - self._t0
         s.messages_in = sum(e.messages_in for e in self._endpoints)
@@ -355,9 +354,23 @@ class Fleet(FleetCommands):
                 "vehicle", "Fleet", f"one of {self.vehicle_ids}", vehicle
             ) from None
 
+    def _flush_telemetry(self, now: float) -> None:
+        """Build (in one vectorised call) and emit the snapshots of every vehicle with a new position."""
+        for snapshot in self._telemetry.flush(self._states, now):
+            self._emit(self.observer.on_telemetry, snapshot)
+
     def telemetry(self, vehicle: int) -> Telemetry | None:
-        """Latest snapshot of ``vehicle`` in the mission frame, or None before position and origin are known."""
-        return self._telemetry.snapshot(self._state(vehicle), self.clock.now())
+        """Latest snapshot of ``vehicle`` in the mission frame, or None before position and origin are known.
+
+        A vehicle with a position newer than its snapshot is built together with every other
+        such vehicle (and those snapshots are emitted, as at a streaming tick): a mission polling
+        200 vehicles then pays for one batch, not 200 single conversions.
+        """
+        state = self._state(vehicle)
+        now = self.clock.now()
+        if self._telemetry.marked(vehicle):
+            self._flush_telemetry(now)
+        return self._telemetry.snapshot(state, now)
 
     def is_lost(self, vehicle: int) -> bool:
         """True while ``vehicle`` has sent no heartbeat for :meth:`FleetConfig.loss_timeout`."""

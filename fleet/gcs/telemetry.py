@@ -35,6 +35,10 @@ class TelemetryBuilder:
         """Note that ``vehicle`` has a new position."""
         self._dirty.add(vehicle)
 
+    def marked(self, vehicle: int) -> bool:
+        """True if ``vehicle`` has a position newer than its last flush."""
+        return vehicle in self._dirty
+
     def _fresh(self, state: VehicleState) -> bool:
         cached = self._cache.get(state.system_id)
         latest = state.history.latest
