@@ -209,6 +209,27 @@ def test_a_datagram_of_good_and_bad_frames_counts_like_pymavlink(
     assert dec.stats.bad_frames == sum(e is None for e in expected)
 
 
+def test_signed_encoding_is_pymavlink_signing(rng: np.random.Generator) -> None:
+    key = rng.bytes(KEY_BYTES)
+    signing = MessageSigning(key, lambda: 1.8e9)  # a stopped clock: timestamps step by one
+    codec = MavlinkCodec(5, 1, signing.link(7))
+    mav = mavlink.MAVLink(None, srcSystem=5, srcComponent=1)
+    mav.signing.secret_key, mav.signing.link_id, mav.signing.sign_outgoing = key, 7, True
+    stamps = []
+    for _ in range(300):  # past the sequence wrap
+        cls = CLASSES[int(rng.integers(len(CLASSES)))]
+        seed = int(rng.integers(2**63))
+        ours, theirs = (random_message(cls, np.random.default_rng(seed)) for _ in range(2))
+        frame = codec.encode(ours)
+        stamps.append(int.from_bytes(frame[-12:-6], "little"))
+        mav.signing.timestamp = stamps[-1]
+        assert frame == theirs.pack(mav)
+        assert state(ours) == state(theirs)
+        mav.seq = (mav.seq + 1) % 256
+    assert stamps == list(range(stamps[0], stamps[0] + 300)) and stamps[-1] == signing.timestamp
+    assert signing.stats.signed == 300
+
+
 def test_signed_frames_decode_as_pymavlink_and_are_verified(rng: np.random.Generator) -> None:
     signing = MessageSigning(rng.bytes(KEY_BYTES), time.time)
     tx, rx = MavlinkCodec(4, 1, signing.link(3)), MavlinkCodec(255, 190, signing.link(0))

@@ -1,9 +1,9 @@
 """Sans-I/O MAVLink 2 codec: bytes in, messages out, and messages to bytes with our own sequence.
 
-The MAVLink 2 frames of our dialect are decoded and (unsigned) encoded here, with the message
-classes' own struct layouts, exactly as pymavlink's ``MAVLink.decode`` and ``msg.pack`` would:
-same messages, same bytes, same state left on the message. Everything else (MAVLink 1, unknown
-message ids, stray bytes, signed encoding) goes through pymavlink.
+The MAVLink 2 frames of our dialect are decoded and encoded here, with the message classes' own
+struct layouts, exactly as pymavlink's ``MAVLink.decode`` and ``msg.pack`` would: same messages,
+same bytes (signed ones too), same state left on the message. Everything else (MAVLink 1,
+unknown message ids, stray bytes) goes through pymavlink.
 """
 
 from __future__ import annotations
@@ -11,12 +11,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from operator import attrgetter, itemgetter
+from struct import Struct
 from typing import Any, TypeAlias
 
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink
 
-from ecfleet.fleet.mavlink.signing import LinkSigning
+from ecfleet.fleet.mavlink.signing import LinkSigning, signature
 
 __all__ = ["CodecStats", "MavlinkCodec", "Message", "Wanted", "mavlink"]
 
@@ -32,6 +33,7 @@ HEADER_V2 = 10  # magic, length, incompat and compat flags, sequence, system, co
 CRC_LEN = 2
 SIGNATURE_LEN = 13
 IFLAG_SIGNED = 0x01
+_LINK_AND_TIMESTAMP = Struct("<BQ")  # as pymavlink's sign_packet packs them, then keeps 7 bytes
 
 
 def _tuple_getter(get: Callable[..., Any], keys: list[Any]) -> Callable[[Any], tuple[Any, ...]]:
@@ -79,11 +81,10 @@ class _Layout:
         names = [f"_{f}_raw" if types[f] == "char" else f for f in cls.ordered_fieldnames]
         self.values = _tuple_getter(attrgetter, names)
         self.arrays = [
-            _tuple_getter(itemgetter, list(range(n))) if n and types[f] != "char" else None
-            for f, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)
+            (i, _tuple_getter(itemgetter, list(range(n))))
+            for i, (f, n) in enumerate(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+            if n and types[f] != "char"
         ]
-        if not any(self.arrays):
-            self.arrays = []
 
     def decode(self, data: bytes, pos: int, end: int, signed: bool) -> Message:
         """The message of the frame ``data[pos:end]``, as ``MAVLink.decode`` of a keyless parser.
@@ -124,39 +125,52 @@ class _Layout:
         msg._msgbuf = msgbuf
         msg._payload = msgbuf[6 : crc_at - pos]  # pymavlink's slice: from byte 6 of the header
         msg._crc = crc
-        msg._header = mavlink.MAVLink_header(
-            self.cls.id, data[pos + 2], data[pos + 3], data[pos + 1], *data[pos + 4 : pos + 7]
-        )
+        header = msg._header  # the constructor's own MAVLink_header(id): fill in the rest
+        header.mlen = data[pos + 1]
+        header.seq = data[pos + 4]
+        header.srcSystem = data[pos + 5]
+        header.srcComponent = data[pos + 6]
+        header.incompat_flags = data[pos + 2]
+        header.compat_flags = data[pos + 3]
         return msg
 
-    def encode(self, msg: Message, seq: int, system: int, component: int) -> bytes:
-        """The unsigned frame of ``msg``, as ``msg.pack`` gives it; ``msg`` is left as pack leaves it.
+    def encode(self, msg: Message, mav: mavlink.MAVLink) -> bytes:
+        """The frame of ``msg`` that ``msg.pack(mav)`` gives, leaving ``msg`` as it does.
 
         Parameters
         ----------
         msg : Message
             An instance of this class.
-        seq, system, component : int
-            The sequence number, system id and component id of the frame (0..255 each).
+        mav : MAVLink
+            The sender: sequence number, system and component ids, and signing (key, link id
+            and the timestamp of this frame; unlike pack, the timestamp is not advanced: the
+            codec sets it for every frame).
         """
         values = self.values(msg)
-        if self.arrays:
+        if self.arrays:  # the scalars between arrays as they are, each array element by element
             wire: list[Any] = []
-            for value, elements in zip(values, self.arrays, strict=True):
-                if elements is None:
-                    wire.append(value)
-                else:
-                    wire += elements(value)
+            start = 0
+            for at, elements in self.arrays:
+                wire += values[start:at]
+                wire += elements(values[at])
+                start = at + 1
+            wire += values[start:]
             values = tuple(wire)
         full = self.pack(*values)
         payload = full.rstrip(b"\x00") or full[:1]  # MAVLink 2 trims trailing zeros, keeps 1 byte
-        frame = bytes((MAGIC_V2, len(payload), 0, 0, seq, system, component)) + self.id_bytes
+        sign = mav.signing.sign_outgoing
+        flags = IFLAG_SIGNED if sign else 0
+        seq, system, component = mav.seq, mav.srcSystem, mav.srcComponent
+        frame = bytes((MAGIC_V2, len(payload), flags, 0, seq, system, component)) + self.id_bytes
         frame += payload
         crc = mcrf4xx(self.crc_extra, mcrf4xx(frame[1:]))
         frame += crc.to_bytes(2, "little")
+        if sign:  # link id, 48-bit timestamp (pymavlink drops higher bits), signature
+            frame += _LINK_AND_TIMESTAMP.pack(mav.signing.link_id, mav.signing.timestamp)[:7]
+            frame += signature(mav.signing.secret_key, frame)
         msg._payload = payload
         msg._header = mavlink.MAVLink_header(
-            self.cls.id, 0, 0, len(payload), seq, system, component
+            self.cls.id, flags, 0, len(payload), seq, system, component
         )
         msg._msgbuf = bytearray(frame)
         msg._crc = crc
@@ -332,17 +346,13 @@ class MavlinkCodec:
         """Return the MAVLink 2 frame for ``msg`` (signed on a signed link); advance our sequence.
 
         The bytes, and the state left on ``msg`` (``get_msgbuf()``, header, payload, CRC), are
-        those of ``msg.pack``; unsigned frames of our dialect are packed here, the others by
-        pymavlink.
+        those of ``msg.pack``; messages of our dialect are packed here, others by pymavlink.
         """
         tx = self._tx
+        if self.signing is not None:
+            tx.signing.timestamp = self.signing.next_timestamp()
         layout = _LAYOUTS.get(type(msg))
-        if self.signing is not None or layout is None:
-            if self.signing is not None:
-                tx.signing.timestamp = self.signing.next_timestamp()
-            frame = msg.pack(tx)
-        else:
-            frame = layout.encode(msg, tx.seq, tx.srcSystem, tx.srcComponent)
+        frame = msg.pack(tx) if layout is None else layout.encode(msg, tx)
         tx.seq = (tx.seq + 1) % 256
         self.stats.messages_out += 1
         return bytes(frame)
