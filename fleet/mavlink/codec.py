@@ -73,8 +73,13 @@ class _Layout:
         for order in orders:
             tip, n = sum(lengths[:order]), lengths[order]
             self.plan.append((tip, None if n == 1 or texts[tip] else tip + n, texts[tip]))
-        simple = all(stop is None and not text for _, stop, text in self.plan)
-        self.simple_args = itemgetter(*orders) if simple and len(orders) > 1 else None
+        # Without arrays, the arguments are items of the tuple (some of them text to terminate).
+        self.scalar_args = (
+            _tuple_getter(itemgetter, list(orders))
+            if all(stop is None for _, stop, _ in self.plan)
+            else None
+        )
+        self.text_args = [i for i, (_, _, text) in enumerate(self.plan) if text]
         # Encoding: what the class's ``pack`` passes its struct, in wire order (``char``
         # fields from their raw bytes ``_name_raw``, arrays indexed element by element).
         types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
@@ -113,14 +118,18 @@ class _Layout:
         if len(payload) < self.size:  # MAVLink 2 trims trailing zeros
             payload += bytes(self.size - len(payload))
         t = self.unpack(payload[: self.size])
-        if self.simple_args is not None:
-            msg = self.cls(*self.simple_args(t))
-        else:
-            args = []
+        if self.scalar_args is None:
+            args: Any = []
             for tip, stop, text in self.plan:
                 value: Any = t[tip] if stop is None else list(t[tip:stop])
                 args.append(value.rstrip(b"\x00") if text else value)
-            msg = self.cls(*args)
+        elif self.text_args:
+            args = list(self.scalar_args(t))
+            for i in self.text_args:
+                args[i] = args[i].rstrip(b"\x00")
+        else:
+            args = self.scalar_args(t)
+        msg = self.cls(*args)
         msgbuf = bytearray(data[pos:end])
         msg._msgbuf = msgbuf
         msg._payload = msgbuf[6 : crc_at - pos]  # pymavlink's slice: from byte 6 of the header
