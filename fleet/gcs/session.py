@@ -144,7 +144,8 @@ class FleetCommands:
     async def configure_telemetry(self, vehicle: int) -> list[str]:
         """Ask ``vehicle`` for the telemetry the link reads (:mod:`ecfleet.fleet.gcs.rates`).
 
-        Sends MAV_CMD_SET_MESSAGE_INTERVAL for each stream in turn, on this link only.
+        Waits for the vehicle's first heartbeat (so it can run beside :meth:`wait_connected`),
+        then sends MAV_CMD_SET_MESSAGE_INTERVAL for each stream in turn, on this link only.
         A refusal is not an error (the vehicle then keeps streaming what it streamed).
 
         Returns
@@ -152,6 +153,10 @@ class FleetCommands:
         list of str
             ``"<MESSAGE>: <why>"`` for each stream the vehicle did not accept (empty if all).
         """
+        endpoint = self._endpoint_of[vehicle]
+        deadline = self.config.command_deadline(self.clock.speedup)
+        if not await self.wait_until(lambda: endpoint.knows(vehicle), deadline):
+            return [f"no heartbeat within {deadline:g} s"]
         problems = []
         for msg_id, interval in stream_requests(self.config.position_rate_hz):
             name = mavlink.mavlink_map[msg_id].msgname

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -68,22 +68,22 @@ def fleet_config(spec: MissionSpec) -> FleetConfig:
     )
 
 
-# Real seconds the log may encode per turn, at most; and the turns per setpoint period.
-PUMP_BUDGET = 2e-3
+# Turns the log gets per setpoint period, each at most a quarter of the period.
 PUMP_TURNS_PER_PERIOD = 2
 
 
 async def pump_log(log: MissionLog, clock: ScaledClock, setpoint_rate_hz: float) -> None:
     """Encode the log's queue on this event loop in short turns, forever (cancel to stop).
 
-    Each turn takes at most a quarter of a setpoint period (and :data:`PUMP_BUDGET`), so
-    the streaming loop is never held up by more than that; a writer thread instead would
-    take the interpreter at each of the loop's socket calls (the convoy effect).
+    A turn ends when the queue is empty or after a quarter of a setpoint period (12.5 ms at
+    speed-up 1, 0.6 ms at 20), so the streaming loop is never held up by more than that,
+    and the log may take up to half of the loop's time when it has a backlog. A writer
+    thread instead would take the interpreter at each of the loop's socket calls (the
+    convoy effect).
     """
     period = clock.real_seconds(1.0 / setpoint_rate_hz)
-    budget = min(PUMP_BUDGET, period / 4)
     while True:
-        log.pump(budget)
+        log.pump(period / 4)
         await asyncio.sleep(period / PUMP_TURNS_PER_PERIOD)
 
 
@@ -158,14 +158,19 @@ async def run_mission(
         if resume is not None:
             resume.relog(log)
         observer = LoggingObserver(log, progress)
-        async with Fleet(link, clock, observer, bind=bind) as fleet:
+        core = ECCore(model) if resume is None else resume.core
+        async with contextlib.AsyncExitStack() as stack:
+            # The worker gets its (large) start state before the link opens: no stall in flight.
+            worker = None
+            if offload is None:
+                worker = await stack.enter_async_context(ECWorker(core, planner_rng))
+            fleet = await stack.enter_async_context(Fleet(link, clock, observer, bind=bind))
             mission = ECMission(
-                spec, model, fleet, log, clock, planner_rng, progress, offload, resume
+                spec, model, core, fleet, log, clock, planner_rng, progress, offload, worker, resume
             )
             error: BaseException | None = None
             try:
-                async with mission.thinking():
-                    await mission.fly(connect_timeout)
+                await mission.fly(connect_timeout)
             except BaseException as exc:
                 error = exc
                 task = asyncio.current_task()
@@ -174,6 +179,7 @@ async def run_mission(
                 await mission.safe_stop(abort_reason(exc))
             finally:
                 progress.close()
+            await mission.bring_back()  # every vehicle is down, or holding, by now
             summary = mission.summary(wall0, log_path, fleet.stats.late_fraction, reference, error)
         log.summary(summary)
     outcome["summary"] = summary
@@ -189,18 +195,20 @@ class ECMission:
         self,
         spec: MissionSpec,
         model: MissionModel,
+        core: ECCore,
         fleet: Fleet,
         log: Any,
         clock: ScaledClock,
         rng: np.random.Generator,
         progress: Progress,
         offload: Offload[Any] | None,
+        worker: ECWorker | None,
         resume: Continuation | None = None,
     ) -> None:
         self.spec, self.model, self.fleet, self.log = spec, model, fleet, log
         self.clock, self.progress, self.offload = clock, progress, offload
         self.rng, self.resume = rng, resume  # rng: the planner's stream
-        self.core = ECCore(model) if resume is None else resume.core
+        self.core, self.worker = core, worker  # the core is in the worker while there is one
         self.logger = IterationLogger(log, model) if resume is None else resume.logger
         self.logger.event = self._milestone
         self.active: list[int] = list(spec.vehicle_ids)
@@ -216,7 +224,6 @@ class ECMission:
         self.restarts = Restarts(fleet, self.ops, self.event)
         self.pending: dict[int, list[Reading]] = {v: [] for v in self.active}
         self.arrival: dict[int, float] = {}
-        self.worker: ECWorker | None = None  # while thinking() runs without an offload
 
     # -- helpers -------------------------------------------------------------------------
     def event(
@@ -267,9 +274,16 @@ class ECMission:
     # -- phases ----------------------------------------------------------------------------
     async def fly(self, connect_timeout: float) -> None:
         """Pre-flight, launch, start formation, EC iterations, end action."""
-        await self.fleet.wait_connected(connect_timeout)
+        # Each vehicle is asked for the link's telemetry as soon as it is heard: at 200 vehicles
+        # PX4's default streams are most of what the pre-flight would otherwise decode.
+        configuring = asyncio.ensure_future(self.ops.configure(self.active))
+        try:
+            await self.fleet.wait_connected(connect_timeout)
+        except BaseException:
+            configuring.cancel()
+            raise
         self.event("info", "preflight", "all vehicles heartbeating with position, home and origin")
-        await self.ops.configure(self.active)
+        await configuring
         self.account.launched.update(self.active)
         # A resumed mission finds vehicles still flying (or holding after the offboard-loss
         # failsafe): those only go back into offboard.
@@ -432,27 +446,19 @@ class ECMission:
             self.pending[v] = []
         return batch
 
-    @contextlib.asynccontextmanager
-    async def thinking(self) -> AsyncIterator[None]:
-        """Start the EC worker process (without an ``offload``); on the way out take its core back.
+    async def bring_back(self) -> None:
+        """Take the core back from the worker (if any), for the summary.
 
-        The summary then reads the estimator and planner as the last iteration left them.
-        If the worker cannot hand them back, the failure is logged and the summary is that
-        of the state the mission started from.
+        If the worker cannot hand it back, the failure is logged and the summary is that of
+        the state the mission started from.
         """
-        if self.offload is not None:
-            yield
+        worker, self.worker = self.worker, None
+        if worker is None:
             return
-        async with ECWorker(self.core, self.rng) as worker:
-            self.worker = worker
-            try:
-                yield
-            finally:
-                self.worker = None
-                try:
-                    self.core, self.rng = await worker.fetch()
-                except WorkerFailed as exc:
-                    self.event("error", "ec_worker", str(exc))
+        try:
+            self.core, self.rng = await worker.fetch()
+        except WorkerFailed as exc:
+            self.event("error", "ec_worker", str(exc))
 
     async def think(
         self,
