@@ -254,3 +254,16 @@ def test_a_value_out_of_range_raises_as_pymavlink_and_leaves_everything_as_it_wa
     with pytest.raises(struct.error):
         codec.encode(msg)
     assert state(msg) == before and codec.sequence == 0 and codec.stats.messages_out == 0
+
+
+def test_a_message_class_outside_the_dialect_is_packed_by_its_own_pack() -> None:
+    class Heartbeat2(mavlink.MAVLink_heartbeat_message):  # same fields, another CRC_EXTRA
+        crc_extra = 1
+
+    codec = MavlinkCodec(1, 1)
+    frame = codec.encode(Heartbeat2(2, 12, 0, 0, 3, 3))
+    assert frame == Heartbeat2(2, 12, 0, 0, 3, 3).pack(mavlink.MAVLink(None, 1, 1))
+    assert frame != mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(
+        mavlink.MAVLink(None, 1, 1)
+    )
+    assert codec.sequence == 1
