@@ -7,8 +7,8 @@ accepted if its signature matches and its timestamp is newer than the last accep
 (system id, component id, link id) stream; a stream never seen must be at most one minute behind
 the receiver's own timestamp, which never falls behind the newest timestamp accepted.
 
-Frames are signed by pymavlink's own packer (the codec gives it the key, the link id and the
-timestamp from here); they are verified here. Sans-I/O apart from reading and writing key files:
+Frames are signed by the codec (byte for byte as pymavlink's packer signs them, tested) with the
+key, the link id and the timestamp from here; they are verified here. Sans-I/O apart from reading and writing key files:
 the wall clock is injected.
 """
 
