@@ -121,7 +121,8 @@ def power_draw(model: BatteryModel, armed: bool, on_ground: bool, speed: float) 
 
 def open_circuit_voltage(model: BatteryModel, remaining: float) -> float:
     """Pack voltage with no load, V: linear per cell from V_EMPTY (0) to V_CHARGED (1)."""
-    fraction = min(1.0, max(0.0, remaining))
+    # min(1.0, max(0.0, remaining)) without two calls (it runs at every physics step).
+    fraction = remaining if 0.0 < remaining < 1.0 else (1.0 if remaining >= 1.0 else 0.0)
     return model.cells * (V_EMPTY + fraction * (V_CHARGED - V_EMPTY))
 
 

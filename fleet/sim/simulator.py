@@ -94,11 +94,13 @@ class _Unit:
                 self.send(msg, key)
 
     def tick(self, now: float) -> None:
-        """Step the vehicle to ``now``; send each link's due streams and the common traffic."""
+        """Step the vehicle to ``now``; send each link's due streams (main, GCS) and the common traffic."""
         v = self.vehicle
         common = v.step_to(now)
-        streams = [v.due_streams(i, now) for i in range(len(self.links))]
-        if self.silent or not (common or any(streams)):
+        streams = [v.due_streams(0, now)]
+        if len(self.links) > 1:
+            streams.append(v.due_streams(1, now))
+        if self.silent or not (common or streams[0] or streams[-1]):
             return
         for key in self.destinations(now):
             for msg in streams[key[0]]:

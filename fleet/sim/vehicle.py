@@ -417,19 +417,22 @@ class Vehicle:
         """Step the physics up to ``now``; the readings, mission traffic and events for every link."""
         out: list[Message] = []
         self._built.clear()
-        while self.t + PHYSICS_DT <= now + 1e-9:
+        end = now + 1e-9
+        sampling = self.field is not None
+        while self.t + PHYSICS_DT <= end:
             self.state = step(self.state, self._command(), PHYSICS_DT, self.limits)
             self.t += PHYSICS_DT
             self._after_step()
             self.mission_mode.step(self)
             self._battery_step()
-            if self.field is not None and self.t >= self.next_sample:
+            if sampling and self.t >= self.next_sample:
                 out.append(self._sample())
                 self.next_sample = max(
                     self.next_sample + self.sensor_interval, self.t - self.sensor_interval
                 )
-        out.extend(self.mission.tick(now))
-        out.extend(self.drain_events())
+        out += self.mission.tick(now)
+        if self._events:
+            out += self.drain_events()
         return out
 
     def drain_events(self) -> list[Message]:
