@@ -240,5 +240,5 @@ def test_configured_telemetry_carries_only_what_the_link_reads(seed: int) -> Non
     assert "GLOBAL_POSITION_INT" not in seen and "MISSION_CURRENT" not in seen
     for v in f.fleet.vehicle_ids:
         assert 78 <= seen["LOCAL_POSITION_NED"][v] <= 82  # 4 Hz over 20 s
-        assert seen["HEARTBEAT"][v] >= 19 and seen["EXTENDED_SYS_STATE"][v] > 20
+        assert seen["HEARTBEAT"][v] >= 19 and 19 <= seen["EXTENDED_SYS_STATE"][v] <= 21
         assert seen["BATTERY_STATUS"][v] >= 19 and seen["NAMED_VALUE_FLOAT"][v] > 20

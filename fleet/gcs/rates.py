@@ -5,11 +5,12 @@ PX4 streams a fixed set of messages on every link (on its onboard link LOCAL_POS
 is most of the traffic both ends pay for. Before launch the ground station therefore sends
 MAV_CMD_SET_MESSAGE_INTERVAL on its own link (PX4 keeps the intervals per MAVLink instance, so a
 QGroundControl link to the same vehicle keeps its streams): LOCAL_POSITION_NED at the
-position rate, and the streams nothing here reads turned off (interval -1).
+position rate, EXTENDED_SYS_STATE (the landed state) at 1 Hz, and the streams nothing here
+reads turned off (interval -1).
 
 The streams kept at their defaults: HEARTBEAT, SYS_STATUS and BATTERY_STATUS (battery),
-EXTENDED_SYS_STATE (landed state), HOME_POSITION and GPS_GLOBAL_ORIGIN (the local frame),
-and everything event-like (STATUSTEXT, COMMAND_ACK, readings).
+HOME_POSITION and GPS_GLOBAL_ORIGIN (the local frame), and everything event-like
+(STATUSTEXT, COMMAND_ACK, readings).
 """
 
 from __future__ import annotations
@@ -35,6 +36,11 @@ UNREAD_STREAMS = (
 )
 
 
+# EXTENDED_SYS_STATE (the landed state) at 1 Hz, the rate PX4's mavlink module configures on
+# its normal link (the built-in simulator sends it at 5 Hz).
+LANDED_STATE_INTERVAL_US = 1e6
+
+
 def stream_requests(position_rate_hz: float) -> list[tuple[int, float]]:
     """``(message id, interval)`` pairs for MAV_CMD_SET_MESSAGE_INTERVAL, in the order sent.
 
@@ -49,4 +55,5 @@ def stream_requests(position_rate_hz: float) -> list[tuple[int, float]]:
         Message id and interval in microseconds (param2 of the command; -1 turns it off).
     """
     position = (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e6 / position_rate_hz)
-    return [position] + [(msg_id, -1.0) for msg_id in UNREAD_STREAMS]
+    landed = (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, LANDED_STATE_INTERVAL_US)
+    return [position, landed] + [(msg_id, -1.0) for msg_id in UNREAD_STREAMS]

@@ -66,38 +66,62 @@ _CLOSED = object()
 
 
 class QueuedLink:
-    """Base of the UDP and in-memory links: a bounded receive queue and the link's counters."""
+    """Base of the UDP and in-memory links: a bounded receive queue and the link's counters.
+
+    The queue is a deque with a waiting reader's future rather than an ``asyncio.Queue``
+    (a third of the cost per datagram, which the fleet link pays ~5,000 times a second).
+    """
 
     def __init__(self, maxsize: int) -> None:
-        self._queue: asyncio.Queue[object] = asyncio.Queue(maxsize=maxsize + 1)
+        self._items: deque[object] = deque()
+        self._waiters: deque[asyncio.Future[None]] = deque()
         self._maxsize = maxsize
         self.stats = LinkStats()
         self.closed = False
+
+    def _wake(self) -> None:
+        while self._waiters:
+            waiter = self._waiters.popleft()
+            if not waiter.done():
+                waiter.set_result(None)
+                return
 
     def deliver(self, data: bytes, address: Address) -> None:
         """Queue one datagram received from ``address`` (dropped and counted when the queue is full)."""
         if self.closed:
             return
-        if self._queue.qsize() >= self._maxsize:
+        if len(self._items) >= self._maxsize:
             self.stats.dropped_in += 1
             return
         self.stats.datagrams_in += 1
         self.stats.bytes_in += len(data)
-        self._queue.put_nowait((data, address))
+        self._items.append((data, address))
+        if self._waiters:
+            self._wake()
 
     async def recv(self) -> tuple[bytes, Address]:
-        if self.closed and self._queue.empty():
-            raise ConnectionError("link closed")
-        item = await self._queue.get()
+        while not self._items:
+            if self.closed:
+                raise ConnectionError("link closed")
+            waiter = asyncio.get_running_loop().create_future()
+            self._waiters.append(waiter)
+            try:
+                await waiter
+            except asyncio.CancelledError:
+                if waiter.done() and not waiter.cancelled():
+                    self._wake()  # it was woken for an item: pass the turn on
+                raise
+        item = self._items.popleft()
         if item is _CLOSED:
-            self._queue.put_nowait(_CLOSED)
+            self._items.appendleft(_CLOSED)  # every later recv raises too
             raise ConnectionError("link closed")
         return item  # type: ignore[return-value]
 
     def _mark_closed(self) -> None:
         if not self.closed:
             self.closed = True
-            self._queue.put_nowait(_CLOSED)
+            self._items.append(_CLOSED)
+            self._wake()
 
 
 class UdpLink(QueuedLink):
