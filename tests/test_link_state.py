@@ -224,3 +224,31 @@ def test_state_missing_items_and_origin_from_home(rng: np.random.Generator) -> N
     assert (n, e, d) == pytest.approx(
         (20.0 - home_local[0], 30.0 - home_local[1], -home_local[2]), abs=0.02
     )
+
+
+def test_telemetry_of_a_few_vehicles_equals_the_batched_build(rng: np.random.Generator) -> None:
+    """Up to SCALAR_BATCH vehicles are built in plain floats; they agree with the array build."""
+    from ecfleet.fleet.gcs import telemetry as tm
+
+    frame = MissionFrame(ORIGIN)
+    states = []
+    for v in range(1, tm.SCALAR_BATCH + 6):
+        s = VehicleState(v, frame)
+        shifted = Geodetic(ORIGIN.latitude + rng.uniform(-0.01, 0.01), ORIGIN.longitude, 30.0)
+        s.feed(heartbeat("OFFBOARD", True), 0.0)
+        s.feed(origin_msg(shifted), 0.0)
+        s.feed(local_position(100, rng.uniform(-500, 500, 3), rng.uniform(-10, 10, 3)), 0.1)
+        states.append(s)
+    few = tm.TelemetryBuilder(frame)._build(states[:3], 1.0)
+    many = tm.TelemetryBuilder(frame)._build(states, 1.0)
+    assert len(few) == 3 and len(many) == len(states) > tm.SCALAR_BATCH
+    for a, b in zip(few, many[:3], strict=True):
+        for name in ("north", "east", "down", "v_north", "v_east", "v_down", "altitude"):
+            assert abs(getattr(a, name) - getattr(b, name)) < 1e-6, name
+        assert abs(a.latitude - b.latitude) < 1e-12 and abs(a.longitude - b.longitude) < 1e-12
+        assert (a.vehicle, a.time_boot_ms, a.mode, a.armed) == (
+            b.vehicle,
+            b.time_boot_ms,
+            b.mode,
+            b.armed,
+        )

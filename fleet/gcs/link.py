@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import math
 import sys
@@ -166,6 +167,10 @@ class Fleet(FleetCommands):
         self._switch_interval = sys.getswitchinterval()
         period = self.clock.real_seconds(1.0 / self.config.setpoint_rate_hz)
         sys.setswitchinterval(min(self._switch_interval, MAX_SWITCH_INTERVAL, period / 10))
+        # Everything allocated so far (modules, the mission model) is never garbage: keep the
+        # cyclic collector off it, so its full passes do not stall the streaming loop.
+        gc.collect()
+        gc.freeze()
         self._tasks = asyncio.TaskGroup()
         await self._tasks.__aenter__()
         for endpoint in self._endpoints:

@@ -28,6 +28,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+from numpy.typing import NDArray
+
 from ecfleet.fleet.gcs.records import Reading
 from ecfleet.fleet.gcs.state import VehicleState, plausible
 from ecfleet.fleet.mavlink.codec import Message
@@ -94,6 +97,18 @@ class ReadingTagger:
             self.stats.held += 1
         return out
 
+    def _older(self, samples: NDArray[np.float64], t: int) -> tuple[float, float, float]:
+        """Local position at ``t`` (ms) before the two newest samples: interpolated, or the oldest."""
+        n = len(samples)
+        i = int(samples[:, 0].searchsorted(t, side="right"))
+        if i == 0 or n == 1:  # older than the history (or one sample): its oldest sample
+            x, y, z = samples[0, 1:4].tolist()
+            self.stats.stale += t < samples[0, 0]
+            return x, y, z
+        a, b = samples[i - 1].tolist(), samples[min(i, n - 1)].tolist()
+        w = (t - a[0]) / (b[0] - a[0]) if b[0] > a[0] else 1.0
+        return a[1] + w * (b[1] - a[1]), a[2] + w * (b[2] - a[2]), a[3] + w * (b[3] - a[3])
+
     def release(self, now: float) -> list[Reading]:
         """Tag every pending reading that has a bracketing position or has waited too long.
 
@@ -121,27 +136,27 @@ class ReadingTagger:
 
     def _tag(self, ready: list[_Pending], transform: LocalTransform) -> list[Reading]:
         # A few readings per position sample: scalar arithmetic on the two bracketing rows
-        # costs a fraction of the array calls (this runs in the reader, per reading).
+        # costs a fraction of the array calls (this runs in the reader, per reading). The
+        # usual reading lies between the two newest samples: those are read once.
         samples = self.state.history.samples
         n = len(samples)
-        first, latest = samples[0].tolist(), samples[-1].tolist()
-        after = samples[:, 0].searchsorted([p.time_boot_ms for p in ready], side="right").tolist()
-        (r0, r1, r2), offset = transform.rotation.tolist(), transform.offset.tolist()
+        last2 = samples[-2:].tolist()
+        latest = last2[-1]
+        (r0, r1, r2), offset = transform.rows, transform.offset_tuple
         vehicle = self.state.system_id
         out = []
-        for p, i in zip(ready, after, strict=True):
+        for p in ready:
             t = p.time_boot_ms
             if t > latest[0]:  # stalled position stream: extrapolate with the newest velocity
                 dt = (t - latest[0]) * 1e-3
                 x, y, z = (latest[k] + dt * latest[k + 3] for k in (1, 2, 3))
                 self.stats.extrapolated += 1
-            elif i == 0 or n == 1:  # older than the history (or one sample): its oldest sample
-                x, y, z = first[1:4]
-                self.stats.stale += t < first[0]
-            else:  # linear interpolation between the samples at i - 1 and i
-                a, b = samples[i - 1].tolist(), samples[min(i, n - 1)].tolist()
+            elif n >= 2 and last2[0][0] <= t:  # between the two newest samples
+                a, b = last2
                 w = (t - a[0]) / (b[0] - a[0]) if b[0] > a[0] else 1.0
                 x, y, z = (a[k] + w * (b[k] - a[k]) for k in (1, 2, 3))
+            else:
+                x, y, z = self._older(samples, t)
             north = r0[0] * x + r0[1] * y + r0[2] * z + offset[0]
             east = r1[0] * x + r1[1] * y + r1[2] * z + offset[1]
             down = r2[0] * x + r2[1] * y + r2[2] * z + offset[2]

@@ -8,17 +8,21 @@ import numpy as np
 
 from ecfleet.fleet.gcs.records import Telemetry
 from ecfleet.fleet.gcs.state import VehicleState
-from ecfleet.fleet.mavlink.frames import MissionFrame
+from ecfleet.fleet.mavlink.frames import LocalTransform, MissionFrame
 
 __all__ = ["TelemetryBuilder"]
+
+# Vehicles built one by one in plain floats up to this many; beyond, in one array product.
+SCALAR_BATCH = 16
 
 
 class TelemetryBuilder:
     """Caches one :class:`Telemetry` per vehicle and rebuilds it when a newer position arrived.
 
-    The geodetic conversion (pymap3d) costs ~0.1 ms per call, so snapshots for
-    all vehicles updated since the previous tick are built in one vectorised call
-    by :meth:`flush`; :meth:`snapshot` builds a single one on demand.
+    Snapshots for all vehicles updated since the previous tick are built together by
+    :meth:`flush`: one vectorised call for a large fleet, plain floats for up to
+    :data:`SCALAR_BATCH` vehicles (where numpy's per-call cost dominates);
+    :meth:`snapshot` builds a single one on demand.
 
     Parameters
     ----------
@@ -52,12 +56,38 @@ class TelemetryBuilder:
             and cached.link_ok == (not state.lost)
         )
 
-    def _build(self, states: list[VehicleState], now: float) -> list[Telemetry]:
-        known = [(s, tf) for s in states if s.history.n > 0 and (tf := s.transform) is not None]
-        if not known:
-            return []
-        ready = [s for s, _ in known]
-        latest = np.array([s.history.samples[-1] for s in ready])  # (k, 7)
+    def _rows(
+        self, known: list[tuple[VehicleState, LocalTransform]]
+    ) -> tuple[list[list[float]], list[int]]:
+        """Mission-frame position, velocity and geodetic fix of each vehicle's newest sample."""
+        if len(known) <= SCALAR_BATCH:  # below this the array set-up costs more than it saves
+            rows, stamps = [], []
+            for s, tf in known:
+                t, x, y, z, vx, vy, vz = s.history.samples[-1].tolist()
+                (a, b, c), (d, e, f), (g, h, i) = tf.rotation.tolist()
+                o = tf.offset.tolist()
+                n, ea, dn = (
+                    a * x + b * y + c * z + o[0],
+                    d * x + e * y + f * z + o[1],
+                    g * x + h * y + i * z + o[2],
+                )
+                fix = self.frame.to_geodetic(n, ea, dn)
+                rows.append(
+                    [
+                        n,
+                        ea,
+                        dn,
+                        a * vx + b * vy + c * vz,
+                        d * vx + e * vy + f * vz,
+                        g * vx + h * vy + i * vz,
+                        fix.latitude,
+                        fix.longitude,
+                        fix.altitude,
+                    ]
+                )
+                stamps.append(int(t))
+            return rows, stamps
+        latest = np.array([s.history.samples[-1] for s, _ in known])  # (k, 7)
         # Each vehicle's local-to-mission map, stacked: one product for the whole batch.
         rotation = np.array([tf.rotation for _, tf in known])  # (k, 3, 3)
         offset = np.array([tf.offset for _, tf in known])  # (k, 3)
@@ -65,7 +95,14 @@ class TelemetryBuilder:
         vel = np.einsum("kij,kj->ki", rotation, latest[:, 4:7])
         lat, lon, alt = self.frame.to_geodetic_many(pos)
         rows = np.column_stack([pos, vel, lat, lon, alt]).tolist()
-        stamps = latest[:, 0].astype(np.int64).tolist()
+        return rows, latest[:, 0].astype(np.int64).tolist()
+
+    def _build(self, states: list[VehicleState], now: float) -> list[Telemetry]:
+        known = [(s, tf) for s in states if s.history.n > 0 and (tf := s.transform) is not None]
+        if not known:
+            return []
+        ready = [s for s, _ in known]
+        rows, stamps = self._rows(known)
         out = []
         for s, ms, (n, e, d, vn, ve, vd, lat_, lon_, alt_) in zip(ready, stamps, rows, strict=True):
             t = Telemetry(

@@ -82,6 +82,9 @@ class LocalTransform:
         # mission = R_m^T (R_v local + o_v - o_m)
         self.rotation: NDArray[np.float64] = r_m.T @ r_v
         self.offset: NDArray[np.float64] = r_m.T @ (o_v - o_m)
+        #: ``rotation`` rows and ``offset`` as plain floats, for per-message scalar arithmetic.
+        self.rows: tuple[tuple[float, ...], ...] = tuple(tuple(r) for r in self.rotation.tolist())
+        self.offset_tuple: tuple[float, ...] = tuple(self.offset.tolist())
 
     def to_mission(self, local: ArrayLike) -> NDArray[np.float64]:
         """Map local NED points to the mission frame.
