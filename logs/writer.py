@@ -58,6 +58,10 @@ def _dumps(payload: Any) -> bytes:
     return orjson.dumps(payload, option=_JSON_OPTIONS)
 
 
+# Record kinds that may be dropped when the queue is full: they repeat many times a second.
+_SHEDDABLE = frozenset({"telemetry", "setpoint", "battery"})
+
+
 class MissionLog:
     """Write one mission to ``NAME.mcap`` without ever blocking the caller.
 
@@ -79,8 +83,8 @@ class MissionLog:
         no more than a SIGKILL does, at the cost measured by ``bench/log_throughput.py``.
         The count is reported as ``fsyncs`` in the ``writer`` metadata.
     queue_size : int
-        Messages that may wait for the writer thread; beyond it messages are dropped and
-        counted in :attr:`dropped`.
+        Messages that may wait for the writer; beyond it telemetry, setpoint and battery
+        records are dropped and counted in :attr:`dropped` (everything else is always kept).
     threaded : bool
         True (default): a writer thread encodes and writes. False: the owner calls
         :meth:`pump` from its own loop (the mission runner does, so the fleet link's event
@@ -227,7 +231,9 @@ class MissionLog:
     def _put(self, item: tuple[Any, ...]) -> None:
         if not self._open:
             raise RuntimeError("MissionLog is not open; use it as a context manager")
-        if self._queue.qsize() >= self._queue_size:
+        # Full: only the high-rate streams are dropped (and counted); the EC records, events,
+        # commands, readings and measurements always go in.
+        if item[0] in _SHEDDABLE and self._queue.qsize() >= self._queue_size:
             with self._drop_lock:
                 self._dropped += 1
             return

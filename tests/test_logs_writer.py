@@ -198,18 +198,22 @@ def _check_partition(p: dict, cells: list) -> None:
 
 
 def test_full_queue_drops_are_counted_never_blocking(tmp_path: Path) -> None:
+    """A full queue sheds setpoints (the high-rate stream), never readings or events."""
     path = tmp_path / "d.mcap"
     n = 20_000
     with MissionLog(path, {}, START, queue_size=5) as log:
         for i in range(n):
+            log.setpoint(i * 1e-3, Setpoint(1, 10.0, 20.0, -5.0), False)
             log.reading(Reading(1, 1.0, i, i * 1e-3, 0.0, 0.0, -1.0))
+        log.event(FleetEvent(n * 1e-3, "info", "end", "done"))
         dropped = log.dropped
     assert dropped > 0
     with path.open("rb") as f:
         reader = make_reader(f)
         topics = [c.topic for _, c, _ in reader.iter_messages()]
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
-    assert topics.count("/readings") == n - log.dropped
+    assert topics.count("/setpoints") == n - log.dropped
+    assert topics.count("/readings") == n and topics.count("/events") >= 1
     assert int(meta["writer"]["dropped"]) == log.dropped
 
 

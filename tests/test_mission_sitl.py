@@ -122,6 +122,10 @@ def _check_log(summary: dict, vehicles: list[int]) -> None:
     with MissionLogReader(log) as reader:
         measurements = list(reader.messages("/ec/measurements"))
         assert len(measurements) == summary["measurements"] > 0
+        # Every iteration is in the log, and the summary's core is the last iteration's.
+        iterations = [m.data["k"] for m in reader.messages("/ec/iteration")]
+        assert iterations == list(range(1, summary["iterations_total"] + 1))
+        assert summary["distance_travelled"] > 0
         domain = shapely.Polygon([[0, 0], [100, 0], [100, 100], [0, 100]]).buffer(1e-6)
         setpoints = list(reader.messages("/setpoints"))
         assert setpoints

@@ -120,6 +120,9 @@ class Fleet(FleetCommands):
         self._loop_task: asyncio.Task[None] | None = None
         self._t0 = 0.0
         self._last_stall_event = -math.inf
+        self._period = 1.0 / config.setpoint_rate_hz
+        self._next_tick = math.inf  # the streaming loop starts the ticks
+        self._last_tick = self._next_heartbeat = 0.0
         # Signing timestamps are UTC wall-clock time, whatever the clock's speed-up.
         self._signing = (
             MessageSigning(config.signing_key, time.time) if config.signing_key else None
@@ -157,6 +160,7 @@ class Fleet(FleetCommands):
                     ids,
                     on_event=lambda event: self._emit(self.observer.on_event, event),
                     signing=self._signing.link(index % 256) if self._signing else None,
+                    on_turn=self._tick_if_due,
                 )
                 self._endpoints.append(endpoint)
                 self._endpoint_of.update(dict.fromkeys(ids, endpoint))
@@ -248,25 +252,35 @@ class Fleet(FleetCommands):
         return int((self.clock.now() - self._t0) * 1000.0)
 
     async def _stream_loop(self) -> None:
-        period = 1.0 / self.config.setpoint_rate_hz
-        next_tick = last_tick = self.clock.now()
-        next_heartbeat = next_tick
+        """Tick at the setpoint rate; the endpoints also tick it between datagrams (:meth:`_tick_if_due`).
+
+        Under load the event loop's queue holds a turn of every endpoint (200 at 200 vehicles)
+        ahead of this task's wake-up; a tick taken by whichever code runs when it is due keeps
+        the stream on time whatever that queue holds.
+        """
+        self._next_tick = self._last_tick = self._next_heartbeat = self.clock.now()
         while True:
-            now = self.clock.now()
-            if self._check_stall(now - last_tick, now):
-                self._listening_since = now
-            last_tick = now
-            self._send_setpoints(now)
-            if now >= next_heartbeat:
-                self._send_heartbeats()
-                next_heartbeat = now + 1.0
-            self._housekeeping(now)
-            if self._state_changed:
-                self._state_changed = False
-                self._notify()
-            # Never burst to catch up after a stall: the next tick is one period from the later of both.
-            next_tick = max(next_tick + period, self.clock.now())
-            await self.clock.sleep_until(next_tick)
+            self._tick_if_due()
+            await self.clock.sleep_until(self._next_tick)
+
+    def _tick_if_due(self) -> None:
+        """One streaming tick if its time has come: setpoints, heartbeats, link checks, waiters."""
+        now = self.clock.now()
+        if now < self._next_tick:
+            return
+        if self._check_stall(now - self._last_tick, now):
+            self._listening_since = now
+        self._last_tick = now
+        self._send_setpoints(now)
+        if now >= self._next_heartbeat:
+            self._send_heartbeats()
+            self._next_heartbeat = now + 1.0
+        self._housekeeping(now)
+        if self._state_changed:
+            self._state_changed = False
+            self._notify()
+        # Never burst to catch up after a stall: the next tick is one period from the later of both.
+        self._next_tick = max(self._next_tick + self._period, self.clock.now())
 
     def _check_stall(self, gap: float, now: float) -> bool:
         """Count a tick that came ``gap`` s after the previous one; True if the loop was stalled.

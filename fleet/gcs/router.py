@@ -125,6 +125,9 @@ class Endpoint:
         Receives the trust boundary's events (foreign sources, duplicate system ids).
     signing : LinkSigning, optional
         Signs everything sent and drops what is not correctly signed, before the trust boundary.
+    on_turn : callable, optional
+        Called after each datagram (the fleet link takes a due streaming tick there, so the
+        setpoint stream does not wait behind every other reader's turn).
     """
 
     def __init__(
@@ -137,8 +140,10 @@ class Endpoint:
         vehicles: Iterable[int],
         on_event: Callable[[FleetEvent], None] | None = None,
         signing: LinkSigning | None = None,
+        on_turn: Callable[[], None] | None = None,
     ) -> None:
         self.link = link
+        self._on_turn = on_turn
         self.router = router
         self.clock = clock
         self.system_id = system_id
@@ -204,6 +209,8 @@ class Endpoint:
             except ConnectionError:
                 return
             self.feed(data, address)
+            if self._on_turn is not None:
+                self._on_turn()
             handled += 1
             if handled % YIELD_EVERY == 0:
                 await asyncio.sleep(0)

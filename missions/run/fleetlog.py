@@ -11,21 +11,33 @@ if TYPE_CHECKING:
     from ecfleet.missions.run.progress import Progress
 
 
-class LoggingObserver:
-    """A fleet observer that forwards every record to a :class:`MissionLog`.
+# A stream re-sending the same target is logged at least this often (clock seconds).
+SETPOINT_KEEPALIVE = 1.0
 
-    Warnings and errors are also printed as permanent progress lines.
+
+class LoggingObserver:
+    """A fleet observer that forwards the fleet's records to a :class:`MissionLog`.
+
+    Every record goes in except repeated setpoints: the link re-sends each vehicle's target
+    20 times a second (4,000 a second at 200 vehicles), so ``/setpoints`` holds each new
+    target when first sent, every late send, and the current target once per
+    :data:`SETPOINT_KEEPALIVE` (the stream's timing is in the summary and ``link_stall``
+    events). Warnings and errors are also printed as permanent progress lines.
     """
 
     def __init__(self, log: MissionLog, progress: Progress | None = None) -> None:
         self.log = log
         self.progress = progress
+        self._logged: dict[int, tuple[float, Setpoint]] = {}  # vehicle -> (time, setpoint)
 
     def on_telemetry(self, t: Telemetry) -> None:
         self.log.telemetry(t)
 
     def on_setpoint(self, time: float, setpoint: Setpoint, late: bool) -> None:
-        self.log.setpoint(time, setpoint, late)
+        last = self._logged.get(setpoint.vehicle)
+        if last is None or late or last[1] != setpoint or time - last[0] >= SETPOINT_KEEPALIVE:
+            self._logged[setpoint.vehicle] = (time, setpoint)
+            self.log.setpoint(time, setpoint, late)
 
     def on_command(self, record: CommandRecord) -> None:
         self.log.command(record)

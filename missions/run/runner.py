@@ -456,9 +456,12 @@ class ECMission:
         if worker is None:
             return
         try:
-            self.core, self.rng = await worker.fetch()
+            core, self.rng = await worker.fetch()
         except WorkerFailed as exc:
             self.event("error", "ec_worker", str(exc))
+            return
+        core.distance = self.core.distance  # flown distance is added up here, from telemetry
+        self.core = core
 
     async def think(
         self,
