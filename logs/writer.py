@@ -58,6 +58,8 @@ def _dumps(payload: Any) -> bytes:
     return orjson.dumps(payload, option=_JSON_OPTIONS)
 
 
+# Record kinds that take a pump turn of their own (see MissionLog._drain).
+_LARGE = frozenset({"estimate", "partition"})
 # Record kinds that may be dropped when the queue is full: they repeat many times a second.
 _SHEDDABLE = frozenset({"telemetry", "setpoint", "battery"})
 
@@ -126,6 +128,7 @@ class MissionLog:
         self._dirty = False
         self._next_flush = 0.0
         self._reported_drops = 0
+        self._held: tuple[Any, ...] | None = None  # a large record kept for the next pump turn
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
@@ -404,14 +407,25 @@ class MissionLog:
     def _drain(self, until: float) -> bool:
         """Encode queued items until the queue is empty or ``until`` (monotonic s); flush on cadence.
 
-        Returns True once the stop item was taken (nothing follows it).
+        Returns True once the stop item was taken (nothing follows it). With a finite
+        ``until`` (a pump turn) a large record (the posterior grid, the partition: tens of ms
+        at 1 km / 200 vehicles) met after other records waits for the next turn, so one turn
+        never takes its budget plus such a record.
         """
         get = self._queue.get_nowait
+        handled = 0
         while True:
-            try:
-                item = get()
-            except queue.Empty:
-                item = None
+            item, self._held = self._held, None
+            if item is None:
+                try:
+                    item = get()
+                except queue.Empty:
+                    item = None
+            large = item is not _STOP and item is not None and item[0] in _LARGE
+            if large and handled and until < math.inf:
+                self._held = item
+                return False
+            handled += 1
             if item is _STOP:
                 return True
             if item is not None:
@@ -464,7 +478,7 @@ class MissionLog:
         if self._writer is None or self._threaded:
             raise RuntimeError("MissionLog.pump needs an open log made with threaded=False")
         self._drain(time.monotonic() + budget)
-        return self._queue.empty()
+        return self._held is None and self._queue.empty()
 
     def _sync(self) -> None:
         """With ``fsync``: force the bytes flushed so far onto the disk."""

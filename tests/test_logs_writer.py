@@ -250,3 +250,21 @@ def test_boot_clock_map_tracks_least_delay_and_reboots() -> None:
     assert m.to_controller(1, 2000, 11.02) == pytest.approx(11.02)  # less delay: new offset
     assert m.to_controller(1, 3000, 12.5) == pytest.approx(12.02)  # more delay: mapped earlier
     assert m.to_controller(1, 100, 20.0) == pytest.approx(20.0)  # reboot: offset restarts
+
+
+def test_pumped_log_gives_a_large_record_a_turn_of_its_own(
+    tmp_path: Path, grid: QuadratureGrid
+) -> None:
+    """threaded=False: the owner's pump turns encode; a posterior grid met mid-turn waits."""
+    path = tmp_path / "p.mcap"
+    g = grid.points.shape[0]
+    with MissionLog(path, {}, START, threaded=False) as log:
+        for i in range(3):
+            log.reading(Reading(1, 1.0, i, i * 1e-3, 0.0, 0.0, -1.0))
+        log.estimate(0.01, 1, grid, np.zeros(g), np.ones(g))
+        log.reading(Reading(1, 2.0, 9, 0.02, 0.0, 0.0, -1.0))
+        assert not log.pump(10.0)  # three readings, then the grid is held for the next turn
+        assert log.pump(10.0)  # the grid first, then the last reading: empty
+    with path.open("rb") as f:
+        topics = [c.topic for _, c, _ in make_reader(f).iter_messages(log_time_order=False)]
+    assert topics == ["/readings"] * 3 + ["/ec/estimate", "/readings"]
