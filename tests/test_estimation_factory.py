@@ -34,7 +34,10 @@ def test_each_kind_is_a_field_estimator(kind: str, rng: np.random.Generator) -> 
     est.update(x, np.sin(x[:, 0]))
     assert est.n_measurements_ == 5
     assert est.mean_.shape == est.variance_.shape == (36,)
-    assert est.max_variance_ == est.variance_.max() < 1.0
+    # Never above the prior (1.0) beyond rounding; lowered where the readings are. (A cell far
+    # from all five readings keeps the prior: "max < 1" is not a property of the posterior.)
+    assert est.max_variance_ == est.variance_.max() <= 1.0 + 1e-9
+    assert est.variance_.min() < 0.9
     assert est.variance_gradient(x).shape == (5, 2)
 
 
