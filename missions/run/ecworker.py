@@ -17,7 +17,6 @@ from __future__ import annotations
 import asyncio
 import multiprocessing
 import multiprocessing.connection
-import os
 import threading
 from types import TracebackType
 from typing import Any
@@ -33,10 +32,6 @@ __all__ = ["ECWorker", "Thought", "WorkerFailed", "think"]
 
 # One iteration's results: plan, record, Voronoi cells, posterior (mean, variance) on the grid.
 Thought = tuple[Plan, IterationRecord, list[Any], tuple[NDArray[np.float64], NDArray[np.float64]]]
-
-
-# Scheduling niceness added to the worker process (an unprivileged process may raise its own).
-WORKER_NICENESS = 10
 
 
 class WorkerFailed(RuntimeError):
@@ -62,9 +57,6 @@ def think(
 
 def _serve(conn: multiprocessing.connection.Connection) -> None:
     """The child: receive the core, then answer ``iterate`` and ``fetch`` requests until ``stop``."""
-    # Throughput work beside a time-critical stream: on a busy machine the scheduler should
-    # give the core to the fleet link (and the vehicles) first; the iteration takes the rest.
-    os.nice(WORKER_NICENESS)
     core, rng = conn.recv()
     while True:
         request = conn.recv()
