@@ -45,10 +45,11 @@ STALL_GAP = 0.5
 STALL_EVENT_INTERVAL = 5.0
 # Packets dropped by the signature checks are reported at most this often (clock s).
 SIGNING_EVENT_INTERVAL = 10.0
-# Whenever the loop blocks in a socket call, another thread (the EC iteration, the log writer)
-# may take the GIL and keep it for the interpreter's switch interval (5 ms by default, longer
-# than a setpoint period at speed-up 20): while the fleet runs, the interval is a tenth of a
-# setpoint period in real seconds, at most 1 ms.
+# Whenever the loop blocks in a socket call, another thread of the process (the live view's
+# publisher, an executor thread waiting on the EC worker, a caller's own) may take the GIL and
+# keep it for the interpreter's switch interval (5 ms by default, longer than a setpoint period
+# at speed-up 20): while the fleet runs, the interval is a tenth of a setpoint period in real
+# seconds, at most 1 ms.
 MAX_SWITCH_INTERVAL = 1e-3
 
 

@@ -62,6 +62,12 @@ class _Pending:
     received: float
 
 
+def _between(a: list[float], b: list[float], t: float) -> tuple[float, float, float]:
+    """Position at ``t`` (ms) on the line between history rows ``a`` and ``b`` (``[t, x, y, z, ...]``)."""
+    w = (t - a[0]) / (b[0] - a[0]) if b[0] > a[0] else 1.0
+    return a[1] + w * (b[1] - a[1]), a[2] + w * (b[2] - a[2]), a[3] + w * (b[3] - a[3])
+
+
 class ReadingTagger:
     """Turns one vehicle's NAMED_VALUE_FLOAT messages into mission-frame :class:`Reading` records.
 
@@ -105,9 +111,7 @@ class ReadingTagger:
             x, y, z = samples[0, 1:4].tolist()
             self.stats.stale += t < samples[0, 0]
             return x, y, z
-        a, b = samples[i - 1].tolist(), samples[min(i, n - 1)].tolist()
-        w = (t - a[0]) / (b[0] - a[0]) if b[0] > a[0] else 1.0
-        return a[1] + w * (b[1] - a[1]), a[2] + w * (b[2] - a[2]), a[3] + w * (b[3] - a[3])
+        return _between(samples[i - 1].tolist(), samples[min(i, n - 1)].tolist(), t)
 
     def release(self, now: float) -> list[Reading]:
         """Tag every pending reading that has a bracketing position or has waited too long.
@@ -142,7 +146,6 @@ class ReadingTagger:
         n = len(samples)
         last2 = samples[-2:].tolist()
         latest = last2[-1]
-        (r0, r1, r2), offset = transform.rows, transform.offset_tuple
         vehicle = self.state.system_id
         out = []
         for p in ready:
@@ -152,14 +155,10 @@ class ReadingTagger:
                 x, y, z = (latest[k] + dt * latest[k + 3] for k in (1, 2, 3))
                 self.stats.extrapolated += 1
             elif n >= 2 and last2[0][0] <= t:  # between the two newest samples
-                a, b = last2
-                w = (t - a[0]) / (b[0] - a[0]) if b[0] > a[0] else 1.0
-                x, y, z = (a[k] + w * (b[k] - a[k]) for k in (1, 2, 3))
+                x, y, z = _between(last2[0], last2[1], t)
             else:
                 x, y, z = self._older(samples, t)
-            north = r0[0] * x + r0[1] * y + r0[2] * z + offset[0]
-            east = r1[0] * x + r1[1] * y + r1[2] * z + offset[1]
-            down = r2[0] * x + r2[1] * y + r2[2] * z + offset[2]
+            north, east, down = transform.point_to_mission(x, y, z)
             out.append(Reading(vehicle, p.value, t, p.received, north, east, down, p.name))
         self.stats.tagged += len(ready)
         return out

@@ -64,27 +64,10 @@ class TelemetryBuilder:
             rows, stamps = [], []
             for s, tf in known:
                 t, x, y, z, vx, vy, vz = s.history.samples[-1].tolist()
-                (a, b, c), (d, e, f), (g, h, i) = tf.rotation.tolist()
-                o = tf.offset.tolist()
-                n, ea, dn = (
-                    a * x + b * y + c * z + o[0],
-                    d * x + e * y + f * z + o[1],
-                    g * x + h * y + i * z + o[2],
-                )
-                fix = self.frame.to_geodetic(n, ea, dn)
-                rows.append(
-                    [
-                        n,
-                        ea,
-                        dn,
-                        a * vx + b * vy + c * vz,
-                        d * vx + e * vy + f * vz,
-                        g * vx + h * vy + i * vz,
-                        fix.latitude,
-                        fix.longitude,
-                        fix.altitude,
-                    ]
-                )
+                position = tf.point_to_mission(x, y, z)
+                fix = self.frame.to_geodetic(*position)
+                velocity = tf.vector_to_mission(vx, vy, vz)
+                rows.append([*position, *velocity, fix.latitude, fix.longitude, fix.altitude])
                 stamps.append(int(t))
             return rows, stamps
         latest = np.array([s.history.samples[-1] for s, _ in known])  # (k, 7)

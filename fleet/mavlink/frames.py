@@ -82,9 +82,20 @@ class LocalTransform:
         # mission = R_m^T (R_v local + o_v - o_m)
         self.rotation: NDArray[np.float64] = r_m.T @ r_v
         self.offset: NDArray[np.float64] = r_m.T @ (o_v - o_m)
-        #: ``rotation`` rows and ``offset`` as plain floats, for per-message scalar arithmetic.
-        self.rows: tuple[tuple[float, ...], ...] = tuple(tuple(r) for r in self.rotation.tolist())
-        self.offset_tuple: tuple[float, ...] = tuple(self.offset.tolist())
+        # The same map in plain floats, for one point at a time (per message).
+        self._rows: tuple[tuple[float, ...], ...] = tuple(map(tuple, self.rotation.tolist()))
+        self._offset: tuple[float, ...] = tuple(self.offset.tolist())
+
+    def point_to_mission(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        """:meth:`to_mission` of one local point (metres) in plain floats, without numpy calls."""
+        n, e, d = self.vector_to_mission(x, y, z)
+        o = self._offset
+        return n + o[0], e + o[1], d + o[2]
+
+    def vector_to_mission(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        """:meth:`velocity_to_mission` of one local vector (e.g. m/s) in plain floats."""
+        (a, b, c), (d, e, f), (g, h, i) = self._rows
+        return a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z
 
     def to_mission(self, local: ArrayLike) -> NDArray[np.float64]:
         """Map local NED points to the mission frame.

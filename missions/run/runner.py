@@ -44,7 +44,8 @@ if TYPE_CHECKING:
     from ecfleet.logs.writer import MissionLog
 
 T = TypeVar("T")
-# Runs a blocking computation without stalling the event loop (default: a worker thread).
+# Runs a blocking computation in this process without stalling the event loop (inline in
+# deterministic in-memory runs, or in a thread); without one a mission uses the EC worker process.
 Offload = Callable[[Callable[[], T]], Awaitable[T]]
 
 
