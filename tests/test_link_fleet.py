@@ -42,6 +42,10 @@ class Recorder(NullObserver):
     def __init__(self) -> None:
         self.events: list[FleetEvent] = []
         self.readings: list[Reading] = []
+        self.setpoint_times: list[float] = []
+
+    def on_setpoint(self, time: float, setpoint: Setpoint, late: bool) -> None:
+        self.setpoint_times.append(time)
 
     def on_event(self, event: FleetEvent) -> None:
         self.events.append(event)
@@ -142,7 +146,7 @@ async def _fly_eight(seed: int) -> dict:
             )
             result["arrived"] = {v: (sim.truth(v), targets[v]) for v in ids}
             await _all([fleet.land(v) for v in ids])
-            sent_at_land = fleet.stats.setpoints_sent
+            landed_at = clock.now()
 
             def down_and_disarmed() -> bool:
                 return all(
@@ -151,7 +155,9 @@ async def _fly_eight(seed: int) -> dict:
                 )
 
             assert await fleet.wait_until(down_and_disarmed, 40.0)
-            result["streamed_after_land"] = fleet.stats.setpoints_sent - sent_at_land
+            # Sends are counted by their time: the stream process reports them in batches.
+            result["streamed_after_land"] = sum(t > landed_at for t in observer.setpoint_times)
+            result["stream_events"] = [e for e in observer.events if e.kind == "stream_process"]
             result["final"] = {
                 v: (fleet.state(v).armed, fleet.state(v).landed_state, sim.truth(v)) for v in ids
             }
@@ -195,6 +201,8 @@ def test_eight_vehicles_reach_distinct_targets_and_land(flight: dict) -> None:
     for v, (armed, landed_state, truth) in flight["final"].items():
         assert not armed and landed_state == "ON_GROUND" and truth.landed and not truth.armed, v
     assert flight["streamed_after_land"] == 0  # land stops the offboard stream
+    # Over UDP the stream is sent by its own process.
+    assert [e.level for e in flight["stream_events"]] == ["info"]
     stats = flight["stats"]
     assert stats.setpoints_sent > 0 and stats.bad_frames == 0 and stats.observer_errors == 0
     assert flight["kernel_drops"] == 0  # every socket drains its kernel queue on each wake-up

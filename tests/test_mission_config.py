@@ -74,6 +74,7 @@ BAD = [
     ),
     ("this is not toml = = \n", "file is not valid TOML"),
     ("[link]\nposition_rate_hz = 100\n", "link.position_rate_hz must be a number in [1, 50] Hz"),
+    ("[link]\nrealtime_stream = 1\n", "link.realtime_stream must be true or false, got 1"),
 ]
 
 
@@ -103,3 +104,12 @@ def test_link_position_rate_reaches_the_fleet_link(tmp_path: Path) -> None:
     path.write_text(example_path("paper.toml").read_text() + "\n[link]\nposition_rate_hz = 5\n")
     assert fleet_config(load_mission(path)).position_rate_hz == 5.0
     assert fleet_config(load_mission(example_path("paper.toml"))).position_rate_hz == 10.0
+
+
+def test_link_realtime_stream_reaches_the_fleet_link(tmp_path: Path) -> None:
+    from ecfleet.missions.run.runner import fleet_config
+
+    path = tmp_path / "m.toml"
+    path.write_text(example_path("paper.toml").read_text() + "\n[link]\nrealtime_stream = false\n")
+    assert fleet_config(load_mission(path)).realtime_stream is False
+    assert fleet_config(load_mission(example_path("paper.toml"))).realtime_stream is True

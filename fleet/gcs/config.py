@@ -91,6 +91,11 @@ class FleetConfig:
     position_rate_hz : float
         LOCAL_POSITION_NED rate asked of every vehicle before launch (vehicle Hz, 1..50; see
         :mod:`ecfleet.fleet.gcs.rates`).
+    realtime_stream : bool
+        Let the setpoint stream's child process (:mod:`~ecfleet.fleet.gcs.stream_process`) ask
+        for real-time priority, which the system grants to root, ``CAP_SYS_NICE`` or within
+        ``ulimit -r`` (:mod:`~ecfleet.fleet.gcs.scheduling`); else, or when not granted, it asks
+        for a short fair-scheduler slice.
     signing_key : bytes or None
         32-byte MAVLink 2 signing key (see :func:`~ecfleet.fleet.mavlink.signing.load_signing_key`):
         everything sent is signed, and unsigned or wrongly signed packets are dropped and counted
@@ -106,6 +111,7 @@ class FleetConfig:
     system_id: int = 245
     component_id: int = 190
     position_rate_hz: float = DEFAULT_POSITION_RATE_HZ
+    realtime_stream: bool = True
     signing_key: bytes | None = field(default=None, repr=False)
 
     def loss_timeout(self, speedup: float) -> float:
@@ -144,6 +150,8 @@ class FleetConfig:
             value = check_int(getattr(self, name), name, owner, minimum=1)
             if value > 255:
                 raise ParameterError(name, owner, "an int in [1, 255]", value)
+        if not isinstance(self.realtime_stream, bool):
+            raise ParameterError("realtime_stream", owner, "a bool", self.realtime_stream)
         key = self.signing_key
         if key is not None and (not isinstance(key, bytes) or len(key) != 32):
             raise ParameterError("signing_key", owner, "None or 32 bytes", type(key).__name__)

@@ -24,8 +24,10 @@ from ecfleet.fleet.gcs.peers import DROP_REASONS
 from ecfleet.fleet.gcs.readings import ReadingTagger
 from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint, Telemetry
 from ecfleet.fleet.gcs.router import Endpoint, Router
+from ecfleet.fleet.gcs.scheduling import SCHEDULING_NAMES
 from ecfleet.fleet.gcs.session import FleetCommands
 from ecfleet.fleet.gcs.state import STATE_MESSAGES, VehicleState
+from ecfleet.fleet.gcs.stream_process import START_TIMEOUT, SetpointProcess, StreamSetup
 from ecfleet.fleet.gcs.streaming import SetpointStreams, setpoint_message
 from ecfleet.fleet.gcs.telemetry import TelemetryBuilder
 from ecfleet.fleet.mavlink.clock import ScaledClock
@@ -34,6 +36,7 @@ from ecfleet.fleet.mavlink.errors import HostUnavailable, ProtocolViolation
 from ecfleet.fleet.mavlink.frames import MissionFrame
 from ecfleet.fleet.mavlink.signing import SIGNING_DROP_REASONS, MessageSigning
 from ecfleet.fleet.mavlink.transport import LinkFactory, UdpLink
+from ecfleet.fleet.mavlink.virtual_time import VirtualTimeLoop
 
 __all__ = ["Fleet", "FleetConfig", "FleetObserver", "FleetStats", "NullObserver", "VehicleEndpoint"]
 
@@ -75,6 +78,12 @@ class Fleet(FleetCommands):
     bind : LinkFactory, optional
         Opens every link the fleet listens on (default :meth:`UdpLink.bind`; e.g.
         :meth:`~ecfleet.fleet.mavlink.memnet.MemoryNetwork.bind` in tests).
+    stream_process : bool, optional
+        Send the setpoint stream from a child process
+        (:mod:`~ecfleet.fleet.gcs.stream_process`) through the links' own sockets. None
+        (default): whenever it can, that is on UDP links under a real-time event loop; False:
+        always from this process. Until the child is running, and if it ever ends, the stream
+        is sent from this process.
     """
 
     def __init__(
@@ -84,6 +93,7 @@ class Fleet(FleetCommands):
         observer: FleetObserver | None = None,
         *,
         bind: LinkFactory | None = None,
+        stream_process: bool | None = None,
     ) -> None:
         if not isinstance(config, FleetConfig):
             raise ParameterError("config", "Fleet", "a FleetConfig", config)
@@ -102,6 +112,7 @@ class Fleet(FleetCommands):
         self._router = Router()
         self._endpoints: list[Endpoint] = []
         self._endpoint_of: dict[int, Endpoint] = {}
+        self._endpoint_index: dict[int, int] = {}
         self._commands = CommandSender(
             clock,
             self._send,
@@ -132,6 +143,11 @@ class Fleet(FleetCommands):
         self._last_signing_event = -math.inf
         self._listening_since = -math.inf
         self._switch_interval = sys.getswitchinterval()
+        self._want_process = stream_process
+        self._process: SetpointProcess | None = None
+        # Per vehicle, the targets the child may still report sends of, by generation.
+        self._generations: dict[int, dict[int, Setpoint]] = {}
+        self._process_sent = 0
         self._subscribe()
 
     # ------------------------------------------------------------- lifecycle
@@ -165,6 +181,7 @@ class Fleet(FleetCommands):
                 )
                 self._endpoints.append(endpoint)
                 self._endpoint_of.update(dict.fromkeys(ids, endpoint))
+                self._endpoint_index.update(dict.fromkeys(ids, index))
         except BaseException:
             self._close_links()
             raise
@@ -176,6 +193,7 @@ class Fleet(FleetCommands):
         # cyclic collector off it, so its full passes do not stall the streaming loop.
         gc.collect()
         gc.freeze()
+        self._start_stream_process()
         self._tasks = asyncio.TaskGroup()
         await self._tasks.__aenter__()
         for endpoint in self._endpoints:
@@ -191,6 +209,7 @@ class Fleet(FleetCommands):
     ) -> None:
         if self._loop_task is not None:
             self._loop_task.cancel()
+        await self._end_stream_process()
         self._close_links()  # readers return on ConnectionError
         for fut in self._waiters:
             if not fut.done():
@@ -205,6 +224,99 @@ class Fleet(FleetCommands):
     def _close_links(self) -> None:
         for endpoint in self._endpoints:
             endpoint.link.close()
+
+    def _start_stream_process(self) -> None:
+        """Start the setpoint stream's child process if asked and possible (see ``stream_process``)."""
+        links = [e.link for e in self._endpoints]
+        possible = (
+            isinstance(self.clock, ScaledClock)
+            and not isinstance(asyncio.get_running_loop(), VirtualTimeLoop)
+            and all(isinstance(link, UdpLink) for link in links)
+        )
+        if self._want_process is False or not possible:
+            return
+        assert isinstance(self.clock, ScaledClock)
+        setup = StreamSetup(
+            rate_hz=self.config.setpoint_rate_hz,
+            speedup=self.clock.speedup,
+            origin=self.clock.loop_time_at(0.0),
+            boot=self._t0,
+            system_id=self.config.system_id,
+            component_id=self.config.component_id,
+            signing_key=self.config.signing_key,
+            realtime=self.config.realtime_stream,
+        )
+        sockets = [link.udp_socket for link in links if isinstance(link, UdpLink)]
+        self._process = SetpointProcess(setup, sockets)
+        asyncio.get_running_loop().add_reader(self._process.fileno(), self._on_stream_reports)
+
+    async def _end_stream_process(self) -> None:
+        process, self._process = self._process, None
+        if process is not None:
+            asyncio.get_running_loop().remove_reader(process.fileno())
+            await asyncio.to_thread(process.close)
+
+    def _on_stream_reports(self) -> None:
+        """Count and hand to the observer the setpoints the child reports sent."""
+        process = self._process
+        if process is None:
+            return
+        was_ready, was_scheduled = process.ready, process.scheduling
+        try:
+            sends = process.receive()
+        except (EOFError, OSError):
+            self._stream_process_ended(process)
+            return
+        if process.ready and not was_ready:
+            text = (
+                f"setpoints are sent by the stream process (pid {process.pid}, "
+                f"{SCHEDULING_NAMES[process.scheduling]})"
+            )
+            self._emit(
+                self.observer.on_event,
+                FleetEvent(self.clock.now(), "info", "stream_process", text),
+            )
+        elif process.scheduling != was_scheduled:
+            text = (
+                "the stream process left real-time priority (its ticks took more than half the "
+                f"setpoint period): {SCHEDULING_NAMES[process.scheduling]} from now on"
+            )
+            self._emit(
+                self.observer.on_event,
+                FleetEvent(self.clock.now(), "warning", "stream_process", text),
+            )
+        s = self.stats
+        for vehicle, generation, now, gap, late in sends:
+            s.setpoints_sent += 1
+            self._process_sent += 1
+            if late:
+                s.late_setpoints += 1
+            if gap == gap:  # not NaN: the stream's first send has no gap
+                s.max_send_gap = max(s.max_send_gap, gap)
+            self._emit(self.observer.on_setpoint, now, self._reported(vehicle, generation), late)
+
+    def _reported(self, vehicle: int, generation: int) -> Setpoint:
+        """The target of ``generation``; older targets of ``vehicle`` are forgotten (sent no more)."""
+        targets = self._generations[vehicle]
+        if len(targets) > 1:
+            for old in [g for g in targets if g < generation]:
+                del targets[old]
+        return targets[generation]
+
+    def _stream_process_ended(self, process: SetpointProcess) -> None:
+        """The child ended on its own: the stream goes on from this process, with a warning."""
+        asyncio.get_running_loop().remove_reader(process.fileno())
+        self._process = None
+        self._emit(
+            self.observer.on_event,
+            FleetEvent(
+                self.clock.now(),
+                "warning",
+                "stream_process_ended",
+                f"the setpoint stream process ended (exit code {process.exitcode}); setpoints "
+                "are sent from the mission's process from now on",
+            ),
+        )
 
     # ------------------------------------------------------------- inbound
     def _state_handler(self, state: VehicleState) -> Callable[[Message, float], None]:
@@ -308,6 +420,8 @@ class Fleet(FleetCommands):
         return True
 
     def _send_setpoints(self, now: float) -> None:
+        if self._process is not None and self._process.ready:
+            return  # the child streams
         ms = self._time_boot_ms()
         for due in self._streams.due(now):
             self._send(due.setpoint.vehicle, setpoint_message(ms, due.setpoint.vehicle, due.local))
@@ -336,7 +450,7 @@ class Fleet(FleetCommands):
         s = self.stats
         s.elapsed = now - self._t0
         s.messages_in = sum(e.messages_in for e in self._endpoints)
-        s.messages_out = sum(e.messages_out for e in self._endpoints)
+        s.messages_out = self._process_sent + sum(e.messages_out for e in self._endpoints)
         s.bad_frames = sum(e.bad_frames for e in self._endpoints)
         s.ignored = sum(e.ignored for e in self._endpoints)
         s.dropped = {
@@ -463,4 +577,40 @@ class Fleet(FleetCommands):
             raise ProtocolViolation(
                 f"vehicle {setpoint.vehicle}: local origin unknown; call wait_connected first"
             )
-        self._streams.set(setpoint, transform, self.clock.now())
+        local = self._streams.set(setpoint, transform, self.clock.now())
+        process = self._process
+        if process is not None:
+            endpoint = self._endpoint_of[setpoint.vehicle]
+            address = endpoint.peers.address_of.get(setpoint.vehicle)
+            if address is not None:  # known: the origin came from it
+                index = self._endpoint_index[setpoint.vehicle]
+                generation = process.set(setpoint, local, index, address)
+                self._generations.setdefault(setpoint.vehicle, {})[generation] = setpoint
+
+    async def _stream_ready(self) -> None:
+        """Wait until the stream's child process sends (or it is not used, or it failed to start).
+
+        A child that has not started within :data:`START_TIMEOUT` real seconds is ended and
+        the stream stays in this process, with a warning.
+        """
+        process = self._process
+        if process is None or process.ready:
+            return
+        if not await self.wait_until(
+            lambda: self._process is None or self._process.ready,
+            START_TIMEOUT * self.clock.speedup,
+        ):
+            asyncio.get_running_loop().remove_reader(process.fileno())
+            self._process = None
+            await asyncio.to_thread(process.close, 0.0)
+            text = f"the setpoint stream process did not start within {START_TIMEOUT:g} s"
+            self._emit(
+                self.observer.on_event,
+                FleetEvent(self.clock.now(), "warning", "stream_process_ended", text),
+            )
+
+    def _stop_stream(self, vehicle: int) -> None:
+        """Stop streaming setpoints to ``vehicle`` (here and in the child)."""
+        self._streams.stop(vehicle)
+        if self._process is not None:
+            self._process.stop(vehicle)

@@ -55,6 +55,8 @@ class FleetCommands:
         def _state(self, vehicle: int) -> VehicleState: ...
         def _send(self, vehicle: int, msg: Message) -> bool: ...
         def set_target(self, setpoint: Setpoint) -> None: ...
+        def _stop_stream(self, vehicle: int) -> None: ...
+        async def _stream_ready(self) -> None: ...
         async def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool: ...
 
     async def _confirm(
@@ -220,6 +222,7 @@ class FleetCommands:
         TEMPORARILY_REJECTED; returns once the heartbeat shows OFFBOARD.
         """
         vehicle = setpoint.vehicle
+        await self._stream_ready()
         self.set_target(setpoint)
         started = self._streams.started(vehicle)
         assert started is not None
@@ -254,5 +257,5 @@ class FleetCommands:
                 raise CommandRejected(vehicle, mavlink.MAV_CMD_DO_SET_MODE, result, "DO_SET_MODE")
         else:
             await self._commands.send(vehicle, command, [])
-        self._streams.stop(vehicle)
+        self._stop_stream(vehicle)
         await self._confirm(vehicle, lambda s: s.mode == mode, f"{mode} mode", since)

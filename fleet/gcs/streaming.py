@@ -86,14 +86,27 @@ class SetpointStreams:
         self.period = 1.0 / rate_hz
         self._streams: dict[int, _Stream] = {}
 
-    def set(self, setpoint: Setpoint, transform: LocalTransform, now: float) -> None:
-        """Start or retarget ``setpoint.vehicle``'s stream (the conversion happens once, here)."""
+    def set(
+        self, setpoint: Setpoint, transform: LocalTransform, now: float
+    ) -> tuple[float, float, float]:
+        """Start or retarget ``setpoint.vehicle``'s stream (the conversion happens once, here).
+
+        Returns
+        -------
+        tuple of float
+            The target in the vehicle's local NED frame, metres.
+        """
         x, y, z = transform.to_local((setpoint.north, setpoint.east, setpoint.down)).tolist()
+        self.set_local(setpoint, (x, y, z), now)
+        return x, y, z
+
+    def set_local(self, setpoint: Setpoint, local: tuple[float, float, float], now: float) -> None:
+        """Start or retarget a stream whose target is already in the vehicle's local NED (m)."""
         old = self._streams.get(setpoint.vehicle)
         if old is None:
-            self._streams[setpoint.vehicle] = _Stream(setpoint, (x, y, z), now)
+            self._streams[setpoint.vehicle] = _Stream(setpoint, local, now)
         else:
-            old.setpoint, old.local = setpoint, (x, y, z)
+            old.setpoint, old.local = setpoint, local
 
     def stop(self, vehicle: int) -> None:
         """Stop streaming to ``vehicle``."""

@@ -82,3 +82,9 @@ class ScaledClock:
     def real_seconds(self, seconds: float) -> float:
         """Convert a duration of this clock into real seconds (event-loop seconds)."""
         return seconds / self._speedup
+
+    def loop_time_at(self, clock_time: float) -> float:
+        """The event-loop time at which this clock reads ``clock_time`` (it starts if not yet)."""
+        self.now()
+        assert self._t0 is not None
+        return self._t0 + clock_time / self._speedup

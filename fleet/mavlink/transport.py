@@ -183,6 +183,11 @@ class UdpLink(QueuedLink):
     def local_address(self) -> Address:
         return self._address
 
+    @property
+    def udp_socket(self) -> socket.socket:
+        """The bound socket (for a process that sends from this link's address)."""
+        return self._sock
+
     def _read_ready(self) -> None:
         for _ in range(READ_BATCH):
             try:

@@ -251,11 +251,12 @@ def parse_link(t: Table) -> LinkSpec:
     The key file itself is read when the link opens (:meth:`LinkSpec.load_key`), so a mission
     logged with a key can be reviewed where the key is not.
     """
-    t.unknown_keys({"signing_key", "position_rate_hz"})
+    t.unknown_keys({"signing_key", "position_rate_hz", "realtime_stream"})
     d = LinkSpec()
     rate = t.number("position_rate_hz", d.position_rate_hz, minimum=1.0, maximum=50.0, unit="Hz")
+    realtime = t.boolean("realtime_stream", d.realtime_stream)
     if not t.has("signing_key"):
-        return LinkSpec(position_rate_hz=rate)
+        return LinkSpec(position_rate_hz=rate, realtime_stream=realtime)
     value = t.text("signing_key", max_length=4096)
     if not value.strip():
         raise t.fail("signing_key", "must be the path of a key file, got an empty string")
@@ -263,7 +264,9 @@ def parse_link(t: Table) -> LinkSpec:
     if not path.is_absolute():
         folder = Path(t.source).parent if not t.source.startswith("<") else Path.cwd()
         path = folder / path
-    return LinkSpec(signing_key=str(path.absolute()), position_rate_hz=rate)
+    return LinkSpec(
+        signing_key=str(path.absolute()), position_rate_hz=rate, realtime_stream=realtime
+    )
 
 
 def parse_sim(t: Table, vehicles: VehiclesSpec) -> SimSpec:

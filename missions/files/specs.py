@@ -100,10 +100,14 @@ class LinkSpec:
     position_rate_hz : float
         LOCAL_POSITION_NED rate asked of every vehicle before launch, Hz (see
         :mod:`ecfleet.fleet.gcs.rates`).
+    realtime_stream : bool
+        Let the setpoint stream's process ask for real-time priority (see
+        :mod:`ecfleet.fleet.gcs.scheduling`); it is granted only where the system allows it.
     """
 
     signing_key: str | None = None
     position_rate_hz: float = DEFAULT_POSITION_RATE_HZ
+    realtime_stream: bool = True
 
     def load_key(self) -> bytes | None:
         """The signing key, read and checked now; None without one.

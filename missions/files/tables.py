@@ -108,6 +108,14 @@ class Table:
             raise self.fail(key, f"must be <= {maximum}, got {short(value)}")
         return value
 
+    def boolean(self, key: str, default: bool) -> bool:
+        if key not in self.data:
+            return default
+        value = self.data[key]
+        if not isinstance(value, bool):
+            raise self.fail(key, f"must be true or false, got {short(value)}")
+        return value
+
     def text(
         self,
         key: str,

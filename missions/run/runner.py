@@ -65,6 +65,7 @@ def fleet_config(spec: MissionSpec) -> FleetConfig:
         vehicles=endpoints,
         origin=Geodetic(*spec.origin),
         position_rate_hz=spec.link.position_rate_hz,
+        realtime_stream=spec.link.realtime_stream,
         signing_key=spec.link.load_key(),
     )
 
