@@ -9,6 +9,8 @@ import os
 import signal
 import subprocess
 import sys
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -18,6 +20,7 @@ from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndp
 from ecfleet.fleet.gcs.records import FleetEvent, Setpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.transport import free_udp_base
+from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
 
@@ -37,21 +40,21 @@ def _sends(rng: np.random.Generator, n: int) -> list[stream_process.SendReport]:
 def test_reports_round_trip_in_datagrams_of_bounded_size(rng: np.random.Generator) -> None:
     n = 2 * stream_process.REPORT_MAX + int(rng.integers(1, stream_process.REPORT_MAX))
     sends = _sends(rng, n)
-    datagrams = stream_process._pack(sends, 7, scheduling.SHORT_SLICE)
+    datagrams = stream_process._pack(sends, 7, scheduling.SHORT_SLICE, 3)
     assert len(datagrams) == 3
     assert max(map(len, datagrams)) <= stream_process._MAX_REPORT_BYTES
     back = []
     for d in datagrams:
-        errors, sched, batch = stream_process.unpack_report(d)
-        assert (errors, sched) == (7, scheduling.SHORT_SLICE)
+        errors, sched, pauses, batch = stream_process.unpack_report(d)
+        assert (errors, sched, pauses) == (7, scheduling.SHORT_SLICE, 3)
         back += batch
     assert len(back) == n
     for (v, g, t, gap, late), (v2, g2, t2, gap2, late2) in zip(sends, back, strict=True):
         assert (v, g, t, late) == (v2, g2, t2, late2)
         assert gap == gap2 or (math.isnan(gap) and math.isnan(gap2))
     # The first report is empty but still a message (an empty one would read as the child's end).
-    (empty,) = stream_process._pack([], 0, scheduling.DEFAULT)
-    assert empty and stream_process.unpack_report(empty) == (0, scheduling.DEFAULT, [])
+    (empty,) = stream_process._pack([], 0, scheduling.DEFAULT, 0)
+    assert empty and stream_process.unpack_report(empty) == (0, scheduling.DEFAULT, 0, [])
 
 
 def test_guard_leaves_realtime_only_after_a_run_of_long_ticks(
@@ -189,3 +192,75 @@ def test_a_signed_flight_goes_on_when_the_stream_process_dies(seed: int) -> None
     assert [e.level for e in out["ended"]] == ["warning"]
     assert out["reached_second"] and out["sent_after_kill"] > 0
     assert set(out["modes"].values()) == {"OFFBOARD"}
+
+
+def _simulate_in_a_thread(cfg: SimConfig, seed: int, box: dict, stop: threading.Event) -> None:
+    """The simulator on its own event loop, so that blocking the mission's loop leaves it running."""
+
+    async def main() -> None:
+        rng = np.random.default_rng(seed)
+        async with FleetSimulator(cfg, clock=ScaledClock(BLOCK_SPEEDUP), rng=rng) as sim:
+            await sim.wait_ready()
+            box["sim"] = sim
+            await asyncio.to_thread(stop.wait)
+
+    asyncio.run(main())
+
+
+async def _block_the_mission(seed: int) -> dict:
+    """One vehicle in OFFBOARD; the mission's event loop blocked briefly, then for longer."""
+    rng = np.random.default_rng(seed)
+    cfg = dataclasses.replace(
+        example_sim_config(n_vehicles=1, base_port=free_udp_base(1, rng)), noise_std=0.0
+    )
+    endpoints = tuple(VehicleEndpoint(v.system_id, cfg.host, v.port) for v in cfg.vehicles)
+    config = FleetConfig(endpoints, cfg.origin, heartbeat_timeout=10.0, command_timeout=1.5)
+    clock = ScaledClock(BLOCK_SPEEDUP)
+    observer = _Events()
+    out: dict = {}
+    box: dict = {}
+    stop = threading.Event()
+    thread = threading.Thread(target=_simulate_in_a_thread, args=(cfg, seed, box, stop))
+    thread.start()
+    try:
+        async with Fleet(config, clock, observer) as fleet:
+            await fleet.wait_connected(timeout=WAIT)
+            (v,) = fleet.vehicle_ids
+            await fleet.arm(v)
+            await fleet.takeoff(v, 2.5)
+            await fleet.start_offboard(Setpoint(v, 5.0, 5.0, -6.0))
+            process = fleet._process
+            assert process is not None
+            out["silence"] = process.silence
+            # Blocking the loop is the point: longer than the vehicle's offboard-loss timeout,
+            # shorter than the child's patience.
+            time.sleep(SHORT_BLOCK)  # noqa: ASYNC251
+            await clock.sleep(1.0)
+            out["mode_after_short"] = box["sim"].vehicle(v).mode
+            out["paused_after_short"] = [e for e in observer.events if e.kind == "stream_paused"]
+            # A hung mission: the child pauses and the vehicle's failsafe acts.
+            time.sleep(LONG_BLOCK)  # noqa: ASYNC251
+            out["left_offboard"] = await fleet.wait_until(
+                lambda: fleet.state(v).mode != "OFFBOARD", WAIT
+            )
+            await clock.sleep(1.0)  # the child's next report
+            out["mode_after_long"] = box["sim"].vehicle(v).mode
+            out["paused_after_long"] = [e for e in observer.events if e.kind == "stream_paused"]
+            await fleet.land(v)
+    finally:
+        stop.set()
+        await asyncio.to_thread(thread.join)
+    return out
+
+
+BLOCK_SPEEDUP = 2.0  # offboard-loss failsafe after 0.5 s real, the child pauses after 1 s real
+SHORT_BLOCK = 0.6
+LONG_BLOCK = 2.5
+
+
+def test_the_stream_outlives_short_stalls_but_not_a_hung_mission(seed: int) -> None:
+    out = asyncio.run(_block_the_mission(seed))
+    assert out["silence"] == pytest.approx(1.0)
+    assert out["mode_after_short"] == "OFFBOARD" and out["paused_after_short"] == []
+    assert out["left_offboard"] and out["mode_after_long"] != "OFFBOARD"
+    assert [e.level for e in out["paused_after_long"]] == ["warning"]

@@ -27,10 +27,15 @@ from ecfleet.fleet.gcs.router import Endpoint, Router
 from ecfleet.fleet.gcs.scheduling import SCHEDULING_NAMES
 from ecfleet.fleet.gcs.session import FleetCommands
 from ecfleet.fleet.gcs.state import STATE_MESSAGES, VehicleState
-from ecfleet.fleet.gcs.stream_process import START_TIMEOUT, SetpointProcess, StreamSetup
+from ecfleet.fleet.gcs.stream_process import (
+    KEEPALIVE_INTERVAL,
+    START_TIMEOUT,
+    SetpointProcess,
+    StreamSetup,
+)
 from ecfleet.fleet.gcs.streaming import SetpointStreams, setpoint_message
 from ecfleet.fleet.gcs.telemetry import TelemetryBuilder
-from ecfleet.fleet.mavlink.clock import ScaledClock
+from ecfleet.fleet.mavlink.clock import ScaledClock, loop_time
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.errors import HostUnavailable, ProtocolViolation
 from ecfleet.fleet.mavlink.frames import MissionFrame
@@ -148,6 +153,7 @@ class Fleet(FleetCommands):
         # Per vehicle, the targets the child may still report sends of, by generation.
         self._generations: dict[int, dict[int, Setpoint]] = {}
         self._process_sent = 0
+        self._next_keepalive = -math.inf
         self._subscribe()
 
     # ------------------------------------------------------------- lifecycle
@@ -261,7 +267,7 @@ class Fleet(FleetCommands):
         process = self._process
         if process is None:
             return
-        was_ready, was_scheduled = process.ready, process.scheduling
+        was_ready, was_scheduled, was_paused = process.ready, process.scheduling, process.pauses
         try:
             sends = process.receive()
         except (EOFError, OSError):
@@ -276,7 +282,17 @@ class Fleet(FleetCommands):
                 self.observer.on_event,
                 FleetEvent(self.clock.now(), "info", "stream_process", text),
             )
-        elif process.scheduling != was_scheduled:
+        if process.pauses != was_paused:
+            text = (
+                f"the stream process paused: this process was silent for more than "
+                f"{process.silence:g} s (its event loop was blocked), so the vehicles' own "
+                "offboard-loss failsafe could act"
+            )
+            self._emit(
+                self.observer.on_event,
+                FleetEvent(self.clock.now(), "warning", "stream_paused", text),
+            )
+        if process.ready and was_ready and process.scheduling != was_scheduled:
             text = (
                 "the stream process left real-time priority (its ticks took more than half the "
                 f"setpoint period): {SCHEDULING_NAMES[process.scheduling]} from now on"
@@ -389,6 +405,12 @@ class Fleet(FleetCommands):
             self._send_heartbeats()
             self._next_heartbeat = now + 1.0
         self._housekeeping(now)
+        process = self._process
+        if process is not None:
+            real = loop_time()
+            if real >= self._next_keepalive:
+                process.keepalive()
+                self._next_keepalive = real + KEEPALIVE_INTERVAL
         if self._state_changed:
             self._state_changed = False
             self._notify()

@@ -25,7 +25,10 @@ so far, its scheduling and one ``(vehicle, generation, time, gap, late)`` per se
 The child never blocks on a report: while the parent's socket is full (its interpreter busy),
 the sends wait for the next report.
 The child ends when its pipe closes (the mission ended, or died); the parent sees the child's end
-as the end of the socket pair.
+as the end of the socket pair. The parent sends a keep-alive every :data:`KEEPALIVE_INTERVAL`;
+while it has been silent for longer than :data:`PARENT_SILENCE` (its event loop blocked, or hung)
+the child sends nothing, so a hung mission loses its vehicles' OFFBOARD as it would in one
+process, and the pauses are counted in the reports.
 """
 
 from __future__ import annotations
@@ -66,13 +69,25 @@ REPORT_MAX = 2000
 # Consecutive ticks longer than half a period after which the child leaves real-time priority
 # (a stream too large for its period must not hold a CPU ahead of everything else).
 OVERRUN_TICKS = 20
-_HEAD = struct.Struct("<IB")  # failed sends so far, scheduling (see scheduling.SCHEDULING_NAMES)
+# Real seconds between two keep-alives of the parent, and how long the child streams on without
+# hearing from it (at least PARENT_SILENCE_CLOCK clock seconds): a mission whose process hangs
+# must not keep its vehicles in OFFBOARD, so the stream then pauses and the vehicles' own
+# offboard-loss failsafe (PX4: COM_OF_LOSS_T, 1 s) takes over, as with one process.
+KEEPALIVE_INTERVAL = 0.1
+PARENT_SILENCE = 0.25
+PARENT_SILENCE_CLOCK = 2.0
+_HEAD = struct.Struct("<IBI")  # failed sends so far, scheduling, pauses so far
 _RECORD = struct.Struct("<BIddB")  # vehicle, generation, clock time, gap, late
 _MAX_REPORT_BYTES = _HEAD.size + REPORT_MAX * _RECORD.size
 
 # One setpoint sent by the child: vehicle, generation of its target, clock time, gap to the
 # previous send to that vehicle (NaN for a stream's first), late.
 SendReport = tuple[int, int, float, float, bool]
+
+
+def silence_of(setup: StreamSetup) -> float:
+    """Real seconds of the parent's silence after which the child pauses the stream."""
+    return max(PARENT_SILENCE, PARENT_SILENCE_CLOCK / setup.speedup)
 
 
 def stream_link_id(endpoint_index: int) -> int:
@@ -134,13 +149,28 @@ class _Child:
         self.send_errors = 0
         self.scheduling = scheduling.request_timely(setup.realtime)
         self._overruns = 0
+        self.heard = time.monotonic()  # the parent's last request, real seconds
+        self.silence = silence_of(setup)
+        self.paused = False
+        self.pauses = 0
+
+    def parent_silent(self, now: float) -> bool:
+        """True (and counted once per silence) while the parent has not been heard for too long."""
+        silent = now - self.heard > self.silence
+        if silent and not self.paused:
+            self.pauses += 1
+        self.paused = silent
+        return silent
 
     def now(self) -> float:
         return (time.monotonic() - self.setup.origin) * self.setup.speedup
 
     def handle(self, request: tuple[Any, ...]) -> bool:
         """Apply one request of the parent; False on ``close``."""
-        if request[0] == "set":
+        self.heard = time.monotonic()
+        if request[0] == "alive":
+            pass
+        elif request[0] == "set":
             _, generation, setpoint, local, endpoint, address = request
             self.route[setpoint.vehicle] = (generation, endpoint, address)
             self.streams.set_local(setpoint, local, self.now())
@@ -173,7 +203,8 @@ class _Child:
 
     def report(self, reports: socket.socket) -> None:
         """Send the sends noted so far to the parent; keep them if its socket is full."""
-        for i, datagram in enumerate(_pack(self.sends, self.send_errors, self.scheduling)):
+        packed = _pack(self.sends, self.send_errors, self.scheduling, self.pauses)
+        for i, datagram in enumerate(packed):
             try:
                 reports.send(datagram)
             except BlockingIOError:  # the parent is busy: what is left goes with the next report
@@ -197,22 +228,23 @@ class _Child:
             self.sends.append((vehicle, generation, now, due.gap, due.late))
 
 
-def _pack(sends: list[SendReport], send_errors: int, sched: int) -> list[bytes]:
-    """Report datagrams: failed sends, scheduling, then at most :data:`REPORT_MAX` sends each."""
-    head = _HEAD.pack(send_errors, sched)
+def _pack(sends: list[SendReport], send_errors: int, sched: int, pauses: int) -> list[bytes]:
+    """Report datagrams: failed sends, scheduling, pauses, then at most :data:`REPORT_MAX` sends."""
+    head = _HEAD.pack(send_errors, sched, pauses)
     return [
         head + b"".join(_RECORD.pack(*r) for r in sends[i : i + REPORT_MAX])
         for i in range(0, max(len(sends), 1), REPORT_MAX)
     ]
 
 
-def unpack_report(datagram: bytes) -> tuple[int, int, list[SendReport]]:
-    """The failed sends so far, the scheduling and the sends of one report of the child."""
-    send_errors, sched = _HEAD.unpack_from(datagram)
+def unpack_report(datagram: bytes) -> tuple[int, int, int, list[SendReport]]:
+    """The failed sends and pauses so far, the scheduling and the sends of one report."""
+    send_errors, sched, pauses = _HEAD.unpack_from(datagram)
     body = memoryview(datagram)[_HEAD.size :]
     return (
         send_errors,
         sched,
+        pauses,
         [(v, g, t, gap, bool(late)) for v, g, t, gap, late in _RECORD.iter_unpack(body)],
     )
 
@@ -243,12 +275,13 @@ def _serve(
                     return
                 continue
             started = time.monotonic()
-            child.tick()
+            if not child.parent_silent(started):
+                child.tick()
             now = time.monotonic()
             child.guard(now - started, period)
             # Never burst to catch up after a stall: the next tick is one period from the later.
             next_tick = max(next_tick + period, now)
-            if now >= next_report and child.sends:
+            if now >= next_report and (child.sends or child.paused):
                 child.report(reports)
                 next_report = now + REPORT_INTERVAL
     except (EOFError, OSError):  # the parent closed the pipe or ended
@@ -286,9 +319,11 @@ class SetpointProcess:
         child.close()
         child_reports.close()
         self._generation = 0
+        self.silence = silence_of(setup)  # real seconds
         self.ready = False
         self.send_errors = 0
         self.scheduling = scheduling.DEFAULT
+        self.pauses = 0
 
     def fileno(self) -> int:
         """The report socket's descriptor: readable when a report (or the child's end) is there."""
@@ -311,6 +346,10 @@ class SetpointProcess:
     def stop(self, vehicle: int) -> None:
         """Stop streaming to ``vehicle``."""
         self._request(("stop", vehicle))
+
+    def keepalive(self) -> None:
+        """Tell the child the mission's process is running (every :data:`KEEPALIVE_INTERVAL`)."""
+        self._request(("alive",))
 
     def _request(self, request: tuple[Any, ...]) -> None:
         # A child that ended has closed the pipe: :meth:`receive` tells the caller.
@@ -338,7 +377,7 @@ class SetpointProcess:
             if not datagram:  # the child never sends an empty message: this is its end
                 raise EOFError("the setpoint stream process ended")
             self.ready = True
-            self.send_errors, self.scheduling, batch = unpack_report(datagram)
+            self.send_errors, self.scheduling, self.pauses, batch = unpack_report(datagram)
             sends += batch
 
     @property
