@@ -12,15 +12,21 @@ Ports: every row draws a base port whose whole range is free, below the kernel's
 range (the simulator's sockets bind ephemeral ports) and away from 14550, where the
 simulator's PX4-like GCS link sends.
 
+Each row runs twice (``--stream both``): with the setpoint stream's process allowed to ask for
+real-time priority (the default, granted where the system lets it: root, ``CAP_SYS_NICE``,
+``ulimit -r``), and with ``[link] realtime_stream = false`` (a short fair-scheduler slice, what
+any user gets on Linux 6.12 and later).
+
 Reported per row: the mission's sim-time / wall-time ratio (log duration over wall time),
-controller CPU per EC iteration and per wall second (all its threads and its EC worker
-process), the simulators' CPU
-per wall second, late setpoints (and their ratio to the 1 % target) and vehicles lost.
-``--compare OLD.json`` (an earlier ``--json`` output) adds the ratios new / old of late
-setpoints and controller CPU per row.
+controller CPU per EC iteration and per wall second (all its threads and its child processes:
+the EC worker and the setpoint stream), the simulators' CPU per wall second, late setpoints
+(and their ratio to the 1 % target), vehicles lost, and the scheduling the stream process was
+granted. ``--compare OLD.json`` (an earlier ``--json`` output) adds the ratios new / old of
+late setpoints and controller CPU per row.
 
     python bench/mission.py [--speedups 5 10 20] [--iterations 12] [--survey-vehicles 200]
-        [--survey-iterations 4] [--only demo|survey] [--compare OLD.json] [--json]
+        [--survey-iterations 4] [--only demo|survey] [--stream realtime|fair|both]
+        [--compare OLD.json] [--json]
 """
 
 from __future__ import annotations
@@ -172,13 +178,35 @@ def _stop(sims: list[subprocess.Popen]) -> None:
 
 
 # Over 60 lines: start the processes, fly, sample the controller's threads, read the log, in one place.
+def with_stream(text: str, stream: str) -> str:
+    """``text`` with the stream's scheduling: ``realtime`` (the default) or ``fair`` (not asked)."""
+    if stream == "realtime":
+        return text
+    assert "[link]" not in text
+    return text + "\n[link]\nrealtime_stream = false\n"
+
+
+def _stream_scheduling(reader: MissionLogReader) -> str:
+    """What the stream process was granted, from its ``stream_process`` event ("-" if none)."""
+    for m in reader.messages("/events"):
+        if m.data["name"] == "stream_process":
+            return str(m.data["message"]).rsplit(", ", 1)[-1].rstrip(")")
+    return "-"
+
+
 def run_one(
-    name: str, text: str, sim_texts: list[str], speedup: float, vehicles: int, workdir: Path
+    name: str,
+    text: str,
+    sim_texts: list[str],
+    speedup: float,
+    vehicles: int,
+    workdir: Path,
+    stream: str = "realtime",
 ) -> dict:
-    tag = f"{name}-{speedup:g}"
+    tag = f"{name}-{speedup:g}-{stream}"
     mission = workdir / f"{tag}.toml"
-    mission.write_text(text)
-    row: dict = {"scenario": name, "vehicles": vehicles, "speedup": speedup}
+    mission.write_text(with_stream(text, stream))
+    row: dict = {"scenario": name, "vehicles": vehicles, "speedup": speedup, "stream": stream}
     row["sim_processes"] = len(sim_texts)
     sims = _start_sims(sim_texts, speedup, tag, workdir)
     try:
@@ -215,6 +243,7 @@ def run_one(
     with MissionLogReader(summary["log_path"]) as reader:
         st = reader.summary.statistics
         sim_seconds = (st.message_end_time - st.message_start_time) / 1e9
+        row["scheduling"] = _stream_scheduling(reader)
     its = max(1, summary["iterations_total"])
     return row | {
         "iterations": summary["iterations_total"],
@@ -228,15 +257,15 @@ def run_one(
     }
 
 
-def _key(row: dict) -> tuple[str, float]:
-    return row["scenario"], row["speedup"]
+def _key(row: dict) -> tuple[str, float, str]:
+    return row["scenario"], row["speedup"], row.get("stream", "realtime")
 
 
-def print_rows(rows: list[dict], old: dict[tuple[str, float], dict]) -> None:
+def print_rows(rows: list[dict], old: dict[tuple[str, float, str], dict]) -> None:
     print(
         f"{'scenario':>8s} {'N':>4s} {'speed-up':>8s} {'achieved':>8s} {'wall s':>7s} "
         f"{'ctl CPU/it s':>12s} {'ctl CPU':>7s} {'sim CPU':>7s} {'late sp':>8s} "
-        f"{'late/1%':>7s} {'lost':>4s}"
+        f"{'late/1%':>7s} {'lost':>4s}  {'stream scheduling':<30s}"
         + (f" {'late new/old':>12s} {'CPU new/old':>11s}" if old else "")
     )
     for r in rows:
@@ -250,7 +279,7 @@ def print_rows(rows: list[dict], old: dict[tuple[str, float], dict]) -> None:
             f"{r['controller_cpu_per_iteration_s']:12.3f} "
             f"{100 * r['controller_cpu_fraction']:6.0f}% "
             f"{100 * r['sim_cpu_fraction']:6.0f}% {100 * late:7.2f}% {late / TARGET_LATE:7.2f} "
-            f"{len(r['vehicles_lost']):4d}"
+            f"{len(r['vehicles_lost']):4d}  {r.get('scheduling', '-'):<30s}"
         )
         before = old.get(_key(r))
         if before is not None and "failed" not in before:
@@ -277,24 +306,34 @@ def main() -> None:
         help="`ecfleet sim` processes sharing the survey's vehicles (one cannot step 200 in real time)",
     )
     parser.add_argument("--only", choices=("demo", "survey"), default=None)
+    parser.add_argument(
+        "--stream",
+        choices=("realtime", "fair", "both"),
+        default="both",
+        help="the stream process may ask for real-time priority, or not ([link] realtime_stream)",
+    )
     parser.add_argument("--compare", type=Path, default=None, metavar="OLD.json")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     rng = np.random.default_rng()
     high = min(_ephemeral_low(), 60000)
+    streams = ("realtime", "fair") if args.stream == "both" else (args.stream,)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         if args.only != "survey":
             for s in args.speedups:
-                base = free_udp_base(args.vehicles, rng, low=PORT_LOW, high=high)
-                text = demo_text(args.vehicles, args.iterations, base)
-                rows.append(run_one("demo", text, [text], s, args.vehicles, Path(tmp)))
+                for stream in streams:
+                    base = free_udp_base(args.vehicles, rng, low=PORT_LOW, high=high)
+                    text = demo_text(args.vehicles, args.iterations, base)
+                    row = run_one("demo", text, [text], s, args.vehicles, Path(tmp), stream)
+                    rows.append(row)
         if args.only != "demo":
             n = args.survey_vehicles
-            base = free_udp_base(n, rng, low=PORT_LOW, high=high)
-            text = survey_text(n, args.survey_iterations, base)
-            sims = split_texts(text, n, base, args.survey_sims)
-            rows.append(run_one("survey", text, sims, 1.0, n, Path(tmp)))
+            for stream in streams:
+                base = free_udp_base(n, rng, low=PORT_LOW, high=high)
+                text = survey_text(n, args.survey_iterations, base)
+                sims = split_texts(text, n, base, args.survey_sims)
+                rows.append(run_one("survey", text, sims, 1.0, n, Path(tmp), stream))
     if args.json:
         print(json.dumps({"rows": rows}))
         return
