@@ -5,8 +5,9 @@ speed-up 1; this process binds the fleet's ports, arms every vehicle, takes off,
 switches to OFFBOARD and then, during a measurement window, streams setpoints
 at 20 Hz while re-targeting every vehicle once a second (as a planner would).
 Reported per size: CPU use of each side (% of one core, from getrusage and
-/proc/<pid>/stat), the fraction of late setpoints (more than 1.5 periods after
-the previous one to the same vehicle), and message rates in and out.
+/proc/<pid>/stat; the fleet side includes its setpoint stream process), the fraction of late
+setpoints (more than 1.5 periods after the previous one to the same vehicle), and message
+rates in and out.
 
 Run: ``.venv/bin/python bench/fleet.py [--sizes 8 32 64] [--window 12] [--json]``
 """
@@ -76,9 +77,12 @@ def _proc_cpu(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICKS
 
 
-def _self_cpu() -> float:
+def _fleet_cpu(fleet: Fleet) -> float:
+    """CPU seconds of this process and of the fleet link's setpoint stream process, if any."""
     r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
+    process = fleet._process
+    stream = _proc_cpu(process.pid) if process is not None and process.pid else 0.0
+    return r.ru_utime + r.ru_stime + stream
 
 
 async def _gather(coros: list) -> int:
@@ -121,7 +125,7 @@ async def _fly(n: int, base_port: int, window: float, seed: int) -> dict:
             )
             s0, cpu0, sim0, t0 = (
                 _snapshot(fleet),
-                _self_cpu(),
+                _fleet_cpu(fleet),
                 _proc_cpu(proc.pid),
                 time.monotonic(),
             )
@@ -133,7 +137,7 @@ async def _fly(n: int, base_port: int, window: float, seed: int) -> dict:
                 await clock.sleep(1.0)
             s1, cpu1, sim1, t1 = (
                 _snapshot(fleet),
-                _self_cpu(),
+                _fleet_cpu(fleet),
                 _proc_cpu(proc.pid),
                 time.monotonic(),
             )
