@@ -91,6 +91,7 @@ def start_mission(path: Path, out: Path, seed: int) -> subprocess.Popen[str]:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,  # its own process group, as a terminal gives a command
     )
 
 
@@ -210,7 +211,9 @@ def test_ctrl_c_holds_lands_and_finishes_the_log(
     mission = start_mission(path, out, seed)
     try:
         wait_for_iteration(mission, 2)
-        mission.send_signal(sig)
+        # To the whole group, as Ctrl-C in a terminal or systemd's stop: the EC worker and the
+        # setpoint stream's process get it too, and leave the safe stop to the mission.
+        os.killpg(mission.pid, sig)
         stdout, stderr = mission.communicate(timeout=200)
     finally:
         if mission.poll() is None:
@@ -231,6 +234,7 @@ def test_ctrl_c_holds_lands_and_finishes_the_log(
     with MissionLogReader(log) as reader:
         names = [m.data.get("name") for m in reader.messages("/events")]
         assert "abort" in names
+        assert "stream_process_ended" not in names and "ec_worker" not in names
         for v, t in final_telemetry(reader, [1, 2]).items():
             assert t["landed_state"] == "ON_GROUND" and t["armed"] is False, (v, t)
 

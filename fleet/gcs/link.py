@@ -253,7 +253,15 @@ class Fleet(FleetCommands):
             realtime=self.config.realtime_stream,
         )
         sockets = [link.udp_socket for link in links if isinstance(link, UdpLink)]
-        self._process = SetpointProcess(setup, sockets)
+        try:
+            self._process = SetpointProcess(setup, sockets)
+        except OSError as exc:  # no process or descriptor left: the stream stays here
+            text = f"could not start the setpoint stream process ({exc}); setpoints are sent from this process"
+            self._emit(
+                self.observer.on_event,
+                FleetEvent(self.clock.now(), "warning", "stream_process_ended", text),
+            )
+            return
         asyncio.get_running_loop().add_reader(self._process.fileno(), self._on_stream_reports)
 
     async def _end_stream_process(self) -> None:

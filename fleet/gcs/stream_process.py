@@ -38,6 +38,7 @@ import gc
 import multiprocessing
 import multiprocessing.connection
 import select
+import signal
 import socket
 import struct
 import time
@@ -56,6 +57,7 @@ __all__ = [
     "SendReport",
     "SetpointProcess",
     "StreamSetup",
+    "ignore_shutdown_signals",
     "stream_link_id",
 ]
 
@@ -83,6 +85,16 @@ _MAX_REPORT_BYTES = _HEAD.size + REPORT_MAX * _RECORD.size
 # One setpoint sent by the child: vehicle, generation of its target, clock time, gap to the
 # previous send to that vehicle (NaN for a stream's first), late.
 SendReport = tuple[int, int, float, float, bool]
+
+
+def ignore_shutdown_signals() -> None:
+    """Leave Ctrl-C and SIGTERM to the mission's process (a terminal sends them to the whole group).
+
+    The mission's process answers both with a safe stop, during which the stream must go on
+    until it stops each vehicle's; it then ends this child, whose pipe also closes if it dies.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def silence_of(setup: StreamSetup) -> float:
@@ -256,6 +268,7 @@ def _serve(
     sockets: list[socket.socket],
 ) -> None:
     """The child's loop: requests between ticks, a tick each period, a report each interval."""
+    ignore_shutdown_signals()
     child = _Child(setup, sockets)
     # The modules imported so far are never garbage: keep the collector's full passes (tens of
     # milliseconds over pymavlink's objects) off them.

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.fleet.gcs.stream_process import ignore_shutdown_signals
 from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.core import ECCore, partition_of
 from ecfleet.missions.ec.planner import Plan
@@ -57,6 +58,7 @@ def think(
 
 def _serve(conn: multiprocessing.connection.Connection) -> None:
     """The child: receive the core, then answer ``iterate`` and ``fetch`` requests until ``stop``."""
+    ignore_shutdown_signals()  # the mission's safe stop fetches the core from here at the end
     core, rng = conn.recv()
     while True:
         request = conn.recv()
