@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -84,3 +85,27 @@ def test_a_failing_iteration_is_one_line_and_the_worker_stays_usable(seed: int) 
     message, k = asyncio.run(fly())
     assert message.startswith("the EC worker failed while iterating: ") and "\n" not in message
     assert k == 0
+
+
+def test_the_posterior_comes_back_only_for_the_iterations_whose_grid_is_logged(
+    tmp_path: Path, seed: int
+) -> None:
+    path = tmp_path / "m.toml"
+    text = example_path("paper.toml").read_text()
+    path.write_text(text.replace("estimate_interval = 1", "estimate_interval = 3"))
+    spec = load_mission(path)
+    vehicles = list(spec.vehicle_ids)
+    core = ECCore(build_model(spec, "exact"))
+    rng = run_streams(np.random.default_rng(seed)).planner
+    readings = np.random.default_rng([seed, 1])
+    x = _starts(core, seed, len(vehicles))
+    sent, expected = {}, {}
+    for _ in range(ITERATIONS):
+        plan, record, _, posterior = think(core, rng, x, vehicles, *_measure(readings, x))
+        sent[record.k] = posterior is not None
+        expected[record.k] = record.k == 1 or record.k % 3 == 0 or record.complete
+        if posterior is not None:  # the estimator's grid as it is after this iteration
+            np.testing.assert_array_equal(posterior[1], core.model.estimator.variance_)
+        x = plan.targets
+    assert sent == expected and list(sent) == list(range(1, ITERATIONS + 1))
+    assert sent[2] is False  # neither the first iteration nor a multiple of 3

@@ -265,7 +265,6 @@ class IterationLogger:
 
     def __init__(self, log: LogSink, model: MissionModel, event: EventFn | None = None) -> None:
         self.log, self.model = log, model
-        self.interval = int(model.spec.log.get("estimate_interval", 1))
         self.event: EventFn = event or (
             lambda t, level, kind, msg: log.event(FleetEvent(t, level, kind, msg))
         )
@@ -306,7 +305,7 @@ class IterationLogger:
                 "configuration of the estimate",
             )
         log.iteration(time, record)
-        if k == 1 or k % self.interval == 0 or record.complete:
+        if estimate_logged(model, record):
             est = model.estimator
             mean, variance = posterior if posterior is not None else (est.mean_, est.variance_)
             log.estimate(time, k, model.grid, mean, variance)
@@ -315,6 +314,15 @@ class IterationLogger:
         log.partition(time, k, list(record.vehicles), cells)
         if record.complete:
             self.event(time, "info", "complete", f"phase II converged at iteration {k}")
+
+
+def estimate_logged(model: MissionModel, record: IterationRecord) -> bool:
+    """True if the posterior grid after ``record``'s iteration is logged.
+
+    It is logged at the first and the last iteration and every ``[log] estimate_interval``.
+    """
+    k = record.k
+    return k == 1 or k % int(model.spec.log.get("estimate_interval", 1)) == 0 or record.complete
 
 
 def partition_of(model: MissionModel, record: IterationRecord) -> list[Any]:

@@ -26,13 +26,15 @@ from numpy.typing import NDArray
 
 from ecfleet.fleet.gcs.stream_process import ignore_shutdown_signals
 from ecfleet.logs.records import IterationRecord
-from ecfleet.missions.ec.core import ECCore, partition_of
+from ecfleet.missions.ec.core import ECCore, estimate_logged, partition_of
 from ecfleet.missions.ec.planner import Plan
 
 __all__ = ["ECWorker", "Thought", "WorkerFailed", "think"]
 
-# One iteration's results: plan, record, Voronoi cells, posterior (mean, variance) on the grid.
-Thought = tuple[Plan, IterationRecord, list[Any], tuple[NDArray[np.float64], NDArray[np.float64]]]
+# One iteration's results: plan, record, Voronoi cells, posterior (mean, variance) on the grid
+# (None when this iteration's grid is not logged).
+Posterior = tuple[NDArray[np.float64], NDArray[np.float64]]
+Thought = tuple[Plan, IterationRecord, list[Any], Posterior | None]
 
 
 class WorkerFailed(RuntimeError):
@@ -49,10 +51,19 @@ def think(
     points: NDArray[np.float64],
     values: NDArray[np.float64],
 ) -> Thought:
-    """One EC iteration (:meth:`ECCore.iterate`), its Voronoi cells and the posterior on the grid."""
+    """One EC iteration (:meth:`ECCore.iterate`), its Voronoi cells and the posterior on the grid.
+
+    The posterior (two copies of shape (G,), 640 KB at 1 km) is returned only for the
+    iterations whose grid is logged (:func:`~ecfleet.missions.ec.core.estimate_logged`).
+    """
     plan, record = core.iterate(x, vehicles, points, values, rng)
     est = core.model.estimator
-    posterior = (np.array(est.mean_, dtype=np.float64), np.array(est.variance_, dtype=np.float64))
+    posterior = None
+    if estimate_logged(core.model, record):
+        posterior = (
+            np.array(est.mean_, dtype=np.float64),
+            np.array(est.variance_, dtype=np.float64),
+        )
     return plan, record, partition_of(core.model, record), posterior
 
 

@@ -487,7 +487,7 @@ class ECMission:
         record: IterationRecord,
         batch: list[Reading],
         cells: list[Any],
-        posterior: tuple[NDArray[np.float64], NDArray[np.float64]],
+        posterior: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
     ) -> None:
         """Log and print one iteration."""
         measurements = [(r.vehicle, np.array((r.north, r.east)), r.value) for r in batch]
