@@ -232,11 +232,17 @@ async def _block_the_mission(seed: int) -> dict:
             process = fleet._process
             assert process is not None
             out["silence"] = process.silence
+
             # Blocking the loop is the point: longer than the vehicle's offboard-loss timeout,
             # shorter than the child's patience.
+            def stalls() -> list[str]:
+                return [e.message for e in observer.events if e.kind == "link_stall"]
+
+            before = len(stalls())
             time.sleep(SHORT_BLOCK)  # noqa: ASYNC251
             await clock.sleep(1.0)
             out["mode_after_short"] = box["sim"].vehicle(v).mode
+            out["stalls_short"], before = stalls()[before:], len(stalls())
             out["paused_after_short"] = [e for e in observer.events if e.kind == "stream_paused"]
             # A hung mission: the child pauses and the vehicle's failsafe acts.
             time.sleep(LONG_BLOCK)  # noqa: ASYNC251
@@ -246,6 +252,7 @@ async def _block_the_mission(seed: int) -> dict:
             await clock.sleep(1.0)  # the child's next report
             out["mode_after_long"] = box["sim"].vehicle(v).mode
             out["paused_after_long"] = [e for e in observer.events if e.kind == "stream_paused"]
+            out["stalls_long"] = stalls()[before:]
             await fleet.land(v)
     finally:
         stop.set()
@@ -264,3 +271,7 @@ def test_the_stream_outlives_short_stalls_but_not_a_hung_mission(seed: int) -> N
     assert out["mode_after_short"] == "OFFBOARD" and out["paused_after_short"] == []
     assert out["left_offboard"] and out["mode_after_long"] != "OFFBOARD"
     assert [e.level for e in out["paused_after_long"]] == ["warning"]
+    # The stall warnings say what the stream did meanwhile.
+    (short,) = out["stalls_short"]
+    assert short.endswith("the stream process kept sending setpoints)")
+    assert any("the stream process paused after 2 s" in m for m in out["stalls_long"])

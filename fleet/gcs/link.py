@@ -437,16 +437,19 @@ class Fleet(FleetCommands):
         self.stats.loop_stalls += 1
         if now - self._last_stall_event >= STALL_EVENT_INTERVAL:
             self._last_stall_event = now
-            self._emit(
-                self.observer.on_event,
-                FleetEvent(
-                    now,
-                    "warning",
-                    "link_stall",
-                    f"fleet link loop stalled for {gap:.2f} s (the event loop was blocked; vehicles "
-                    f"fall back from OFFBOARD after 1 s without setpoints)",
-                ),
-            )
+            process = self._process
+            if process is not None and process.ready:
+                patience = process.silence * self.clock.speedup
+                effect = (
+                    "the stream process kept sending setpoints"
+                    if gap <= patience
+                    else f"the stream process paused after {patience:g} s: vehicles fall back "
+                    "from OFFBOARD after 1 s without setpoints"
+                )
+            else:
+                effect = "vehicles fall back from OFFBOARD after 1 s without setpoints"
+            text = f"fleet link loop stalled for {gap:.2f} s (the event loop was blocked; {effect})"
+            self._emit(self.observer.on_event, FleetEvent(now, "warning", "link_stall", text))
         return True
 
     def _send_setpoints(self, now: float) -> None:
