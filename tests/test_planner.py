@@ -40,13 +40,8 @@ def _setup(planner: str = "paper", side: float = 1.0, **options):
     domain = Domain.square(side)
     grid = QuadratureGrid.from_domain(domain, 0.05 * side)
     gp = ExactGP(SquaredExponential(1.0, 0.02 * side**2), 0.25, grid.points)
-    cfg = PlannerConfig(
-        name=planner,
-        step_mean=0.1 * side,
-        step_std=0.05 * side,
-        phase2_tolerance=1e-3 * side,
-        **options,
-    )
+    options.setdefault("phase2_tolerance", 1e-3 * side)
+    cfg = PlannerConfig(name=planner, step_mean=0.1 * side, step_std=0.05 * side, **options)
     return domain, grid, gp, ECPlanner(cfg, domain, grid, gp)
 
 
@@ -174,7 +169,10 @@ def _measured_everywhere(gp: ExactGP, grid: QuadratureGrid, rng: np.random.Gener
 
 
 def test_global_start_reassigns_once_inside_the_domain(rng: np.random.Generator) -> None:
-    domain, grid, gp, pl = _setup(phase2_start="global", global_starts=12)
+    # The global start polishes its Lloyd runs to Phase II's tolerance: with the default 1e-3 a
+    # last step under it can still move grid points between cells, and the next centroids by
+    # more (2e-3 seen), so the centroidal check runs the polish to a fixed point.
+    domain, grid, gp, pl = _setup(phase2_start="global", global_starts=12, phase2_tolerance=1e-9)
     _measured_everywhere(gp, grid, rng)
     x = sample_uniform(domain, 8, rng)
     plan = pl.plan(x, rng)
