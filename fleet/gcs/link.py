@@ -256,18 +256,28 @@ class Fleet(FleetCommands):
         try:
             self._process = SetpointProcess(setup, sockets)
         except OSError as exc:  # no process or descriptor left: the stream stays here
-            text = f"could not start the setpoint stream process ({exc}); setpoints are sent from this process"
-            self._emit(
-                self.observer.on_event,
-                FleetEvent(self.clock.now(), "warning", "stream_process_ended", text),
-            )
+            self._stream_here(f"could not start the setpoint stream process ({exc})")
             return
         asyncio.get_running_loop().add_reader(self._process.fileno(), self._on_stream_reports)
 
-    async def _end_stream_process(self) -> None:
+    def _detach_stream_process(self) -> SetpointProcess | None:
+        """Stop reading the child's reports and forget it: the stream is sent from here again."""
         process, self._process = self._process, None
         if process is not None:
             asyncio.get_running_loop().remove_reader(process.fileno())
+        return process
+
+    def _stream_here(self, why: str) -> None:
+        """The ``stream_process_ended`` warning: ``why``, and that this process streams now."""
+        text = f"{why}; setpoints are sent from the mission's process from now on"
+        self._emit(
+            self.observer.on_event,
+            FleetEvent(self.clock.now(), "warning", "stream_process_ended", text),
+        )
+
+    async def _end_stream_process(self) -> None:
+        process = self._detach_stream_process()
+        if process is not None:
             await asyncio.to_thread(process.close)
 
     def _on_stream_reports(self) -> None:
@@ -279,7 +289,8 @@ class Fleet(FleetCommands):
         try:
             sends = process.receive()
         except (EOFError, OSError):
-            self._stream_process_ended(process)
+            self._detach_stream_process()
+            self._stream_here(f"the setpoint stream process ended (exit code {process.exitcode})")
             return
         if process.ready and not was_ready:
             text = (
@@ -326,21 +337,6 @@ class Fleet(FleetCommands):
             for old in [g for g in targets if g < generation]:
                 del targets[old]
         return targets[generation]
-
-    def _stream_process_ended(self, process: SetpointProcess) -> None:
-        """The child ended on its own: the stream goes on from this process, with a warning."""
-        asyncio.get_running_loop().remove_reader(process.fileno())
-        self._process = None
-        self._emit(
-            self.observer.on_event,
-            FleetEvent(
-                self.clock.now(),
-                "warning",
-                "stream_process_ended",
-                f"the setpoint stream process ended (exit code {process.exitcode}); setpoints "
-                "are sent from the mission's process from now on",
-            ),
-        )
 
     # ------------------------------------------------------------- inbound
     def _state_handler(self, state: VehicleState) -> Callable[[Message, float], None]:
@@ -633,13 +629,10 @@ class Fleet(FleetCommands):
             lambda: self._process is None or self._process.ready,
             START_TIMEOUT * self.clock.speedup,
         ):
-            asyncio.get_running_loop().remove_reader(process.fileno())
-            self._process = None
+            self._detach_stream_process()
             await asyncio.to_thread(process.close, 0.0)
-            text = f"the setpoint stream process did not start within {START_TIMEOUT:g} s"
-            self._emit(
-                self.observer.on_event,
-                FleetEvent(self.clock.now(), "warning", "stream_process_ended", text),
+            self._stream_here(
+                f"the setpoint stream process did not start within {START_TIMEOUT:g} s"
             )
 
     def _stop_stream(self, vehicle: int) -> None:
