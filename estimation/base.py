@@ -98,6 +98,10 @@ class FieldEstimator(Protocol):
         """Gradient (p, 2) of the posterior variance at ``points`` (p, 2), per length unit."""
         ...
 
+    def predict_mean(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Posterior mean (p,) at ``points`` (p, 2), without the variance (cheaper than predict)."""
+        ...
+
 
 def check_kernel(kernel: Any, owner: str) -> SquaredExponential:
     """Return ``kernel`` or raise if it is not a :class:`SquaredExponential`."""

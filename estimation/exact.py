@@ -71,6 +71,7 @@ class ExactGP(GridPosterior):
         self._watch = np.zeros((0, 2))
         self._Vw = np.zeros((cap, 0))  # L^{-1} K(X, watched), like V for the grid
         self._watch_var = np.zeros(0)
+        self._alpha: NDArray[np.float64] | None = None  # cached for predict_mean
 
     def watch(self, points: NDArray[np.float64]) -> None:
         """Keep the variance at ``points`` (P, 2) current: P more columns of ``V``, O(n^2 P) once."""
@@ -165,6 +166,17 @@ class ExactGP(GridPosterior):
         self._L, self._V, self._Vw, self._w, self._X = L, V, Vw, w, X
 
     # -- queries -------------------------------------------------------------------------
+
+    def predict_mean(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Posterior mean (p,) at ``points`` (p, 2): ``K(p, X) alpha``, O(n p) (eq. Esmu)."""
+        p = check_points(points, "points", "ExactGP.predict_mean", allow_empty=True)
+        n = self._n
+        if n == 0:
+            return np.zeros(p.shape[0])
+        if self._alpha is None or self._alpha.shape[0] != n:
+            # alpha = (Kbar + s2 I)^{-1} y = L^{-T} w: the c_i of eq. Esmu.
+            self._alpha = _backward(self._L, n, self._w[:n, None], self._inverses)[:, 0]
+        return np.asarray(self._kernel.matrix(p, self._X[:n]) @ self._alpha, dtype=np.float64)
 
     def predict(
         self, points: NDArray[np.float64]

@@ -308,6 +308,10 @@ class LocalGP(GridPosterior):
 
     # -- queries -------------------------------------------------------------------------
 
+    def predict_mean(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Posterior mean (p,) at ``points`` (p, 2)."""
+        return self.predict(points)[0]
+
     def predict(
         self, points: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

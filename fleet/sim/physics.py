@@ -87,12 +87,14 @@ class KinematicCommand(NamedTuple):
     ----------
     kind : str
         ``"idle"`` (motors off: rest on the ground or fall), ``"position"`` (track
-        ``north, east, down``), ``"velocity"`` (track ``v_north, v_east, v_down``) or
-        ``"land"`` (hold ``north, east`` and descend until on the ground).
+        ``north, east, down``, with ``v_north, v_east, v_down`` as velocity feed-forward),
+        ``"velocity"`` (track ``v_north, v_east, v_down``) or ``"land"`` (hold
+        ``north, east`` and descend until on the ground).
     north, east, down : float
         Position target, m (local NED).
     v_north, v_east, v_down : float
-        Velocity target, m/s (local NED).
+        Velocity target, m/s (local NED); for ``"position"`` the feed-forward of a moving
+        target (PX4 adds it to the position loop's output: 0 holds the target).
     yaw : float
         Heading target, rad; NaN keeps the current heading.
     """
@@ -139,10 +141,23 @@ def _horizontal_velocity_target(
         return vn, ve
     dn, de = command.north - state.north, command.east - state.east
     d = math.hypot(dn, de)
+    ff_n, ff_e = command.v_north, command.v_east
     if d < _EPS:
-        return 0.0, 0.0
+        return _capped(ff_n, ff_e, limits.max_speed)
     speed = _approach_speed(d, limits.max_speed, limits.max_accel)
-    return speed * dn / d, speed * de / d
+    if not (ff_n or ff_e):
+        return speed * dn / d, speed * de / d
+    # A moving target (PX4's position controller): velocity setpoint = feed-forward +
+    # position-loop correction, capped at the speed limit.
+    return _capped(ff_n + speed * dn / d, ff_e + speed * de / d, limits.max_speed)
+
+
+def _capped(vn: float, ve: float, v_max: float) -> tuple[float, float]:
+    """The horizontal velocity ``(vn, ve)`` scaled down to at most ``v_max``."""
+    speed = math.hypot(vn, ve)
+    if speed <= v_max:
+        return vn, ve
+    return vn * v_max / speed, ve * v_max / speed
 
 
 def _vertical_velocity_target(
@@ -157,7 +172,8 @@ def _vertical_velocity_target(
     up = err < 0
     v_max = limits.max_climb if up else limits.max_descent
     speed = _approach_speed(abs(err), v_max, limits.max_accel)
-    return -speed if up else speed
+    target = command.v_down + (-speed if up else speed)
+    return min(max(target, -limits.max_climb), limits.max_descent)
 
 
 def _step_yaw(yaw: float, target: float, dt: float) -> float:
@@ -179,7 +195,8 @@ def _is_at_rest(state: KinematicState, command: KinematicCommand) -> bool:
         return state.on_ground
     if command.kind == "position":
         return (
-            state.north == command.north
+            not (command.v_north or command.v_east or command.v_down)
+            and state.north == command.north
             and state.east == command.east
             and state.down == command.down
             and (math.isnan(command.yaw) or state.yaw == command.yaw)
@@ -240,7 +257,8 @@ def step(
     n = north + 0.5 * (v_north + vn) * dt
     e = east + 0.5 * (v_east + ve) * dt
     d = down + 0.5 * (v_down + vd) * dt
-    if kind == "position":
+    moving = command.v_north or command.v_east or command.v_down
+    if kind == "position" and not moving:
         # Never step past a target the velocity already points at (discretisation guard;
         # it only acts within _PASS_BAND of the target, where most steps never are).
         if abs(n - command.north) < _PASS_BAND:

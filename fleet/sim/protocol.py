@@ -364,18 +364,26 @@ def _from_body(axes: Axes, yaw: float) -> Axes:
 
 
 def _kinematic(v: Vehicle, pos: Axes, vel: Axes, yaw: float) -> KinematicCommand | None:
-    """Position (unset axes keep the current position) wins over velocity (unset axes 0)."""
+    """Position (unset axes keep the current position) wins over velocity (unset axes 0).
+
+    A position with a velocity is a moving target: the velocity is the feed-forward PX4's
+    position controller adds to its output (a trajectory setpoint, MAVSDK's
+    ``set_position_velocity_ned``).
+    """
     s = v.state
     n, e, d = pos
+    vn, ve, vd = vel
     if n is not None or e is not None or d is not None:
         return KinematicCommand(
             "position",
             s.north if n is None else n,
             s.east if e is None else e,
             s.down if d is None else d,
+            v_north=vn or 0.0,
+            v_east=ve or 0.0,
+            v_down=vd or 0.0,
             yaw=yaw,
         )
-    vn, ve, vd = vel
     if vn is not None or ve is not None or vd is not None:
         return KinematicCommand(
             "velocity", v_north=vn or 0.0, v_east=ve or 0.0, v_down=vd or 0.0, yaw=yaw
@@ -396,7 +404,8 @@ def setpoint_command(v: Vehicle, msg: Message) -> KinematicCommand | None:
     BODY_NED), in north / east / down for the first and forward / right / down at the
     current heading for the body frames, whose velocities are forward / right / down too.
     Ignored (or NaN) position axes keep the current position; ignored velocity axes are
-    zero. Position wins over velocity; yaw is absolute in every frame.
+    zero. Position wins over velocity, which it takes as feed-forward; yaw is absolute in
+    every frame.
     """
     mask, s, frame = msg.type_mask, v.state, msg.coordinate_frame
     pos = _axes((msg.x, msg.y, msg.z), _IGNORE_POS, mask)

@@ -11,7 +11,7 @@ planner or estimator change is made once.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any, NamedTuple, Protocol
 
 import numpy as np
@@ -71,6 +71,9 @@ class ECCore:
         points: NDArray[np.float64],
         values: NDArray[np.float64],
         rng: np.random.Generator,
+        *,
+        velocities: NDArray[np.float64] | None = None,
+        goals: NDArray[np.float64] | None = None,
     ) -> tuple[Plan, IterationRecord]:
         """Run one iteration.
 
@@ -86,6 +89,9 @@ class ECCore:
             The measured values.
         rng : numpy.random.Generator
             The planner's stream (Phase I randomness).
+        velocities, goals : arrays of shape (N, 2), optional
+            The asynchronous planner's view of the fleet in flight: velocities (m/s) and the
+            goals the vehicles are flying to (see :meth:`ECPlanner.plan`).
 
         Returns
         -------
@@ -96,7 +102,7 @@ class ECCore:
         """
         estimator = self.model.estimator
         estimator.update(points, values)  # eqs. (Esmu), (Varmu) with the new measurements
-        plan = self.model.planner.plan(positions, rng)
+        plan = self.model.planner.plan(positions, rng, velocities=velocities, goals=goals)
         self.last = plan
         record = IterationRecord(
             k=plan.k,
@@ -203,11 +209,19 @@ class ECSummary:
     max_variance : float
         Maximum posterior variance on the grid at the end.
     distance_travelled : float
-        Sum over vehicles of the straight-line distance between consecutive positions (domain units).
+        Sum over vehicles of the distance flown (domain units).
     final_positions : array of shape (M, 2)
         Where the vehicles of the partition ended, [north, east].
     completed : bool
         Phase II converged.
+    mission_time_s : float or None
+        Mission seconds from the first EC step to the final formation (None: not reached).
+    readings : int
+        Sensor readings taken (every reading of continuous sampling, one per vehicle and
+        arrival otherwise).
+    min_separation_m : float or None
+        Closest horizontal approach of two vehicles at the same altitude over the mission, m
+        (None: fewer than two vehicles or not measured).
     """
 
     iterations_to_phase2: int | None
@@ -221,6 +235,18 @@ class ECSummary:
     best_known_cost: float | None
     final_positions: NDArray[np.float64]
     completed: bool
+    mission_time_s: float | None = None
+    readings: int = 0
+    min_separation_m: float | None = None
+
+    def with_flight(
+        self, *, mission_time: float | None, readings: int, min_separation: float | None
+    ) -> ECSummary:
+        """This summary with the flight figures (time to the final formation, readings, separation)."""
+        sep = None if min_separation is None or not np.isfinite(min_separation) else min_separation
+        return replace(
+            self, mission_time_s=mission_time, readings=int(readings), min_separation_m=sep
+        )
 
     def as_dict(self) -> dict[str, Any]:
         """The JSON keys of ``--json`` (callers add their own, e.g. ``wall_s``)."""

@@ -1,4 +1,4 @@
-"""The EC planner: Phase I random steps mixing centroid and variance-gradient directions, Phase II Lloyd."""
+"""The EC planner: Phase I (exploration mixed with coverage, weighted by a(t)), Phase II Lloyd on the estimate."""
 
 from __future__ import annotations
 
@@ -7,27 +7,38 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.coverage.assignment import match_sites
 from ecfleet.coverage.cost import cost_of_partition
 from ecfleet.coverage.domain import Domain
-from ecfleet.coverage.grid import QuadratureGrid, pull_inside
-from ecfleet.coverage.lloyd import best_coverage
+from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.sampling import boundary_points
 from ecfleet.coverage.validation import ParameterError, check_int, check_points, check_positive
 from ecfleet.coverage.voronoi import centroids, nearest
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.missions.ec.activation import ACTIVATIONS, make_activation
-from ecfleet.missions.ec.draws import TWO_PI, direction, truncated_normal
-from ecfleet.missions.ec.gradient import gradient_at, grid_gradient
+from ecfleet.missions.ec.informative import ExplorationSettings, choose_goals, due
+from ecfleet.missions.ec.phase2 import (
+    REPLACE_GAIN,
+    CoverageMap,
+    coverage_map,
+    fine_grid,
+    global_start,
+    settle,
+)
+from ecfleet.missions.ec.steps import maxvar_step, paper_step
 
-PLANNERS = ("paper", "maxvar")
+PLANNERS = ("info", "paper", "maxvar")
+# Planners that replan each vehicle ahead of its arrival (the others are synchronous: every
+# vehicle reaches its target before the next iteration).
+ASYNCHRONOUS = ("info",)
 GRADIENTS = ("grid", "analytic")
 PHASE2_DENSITIES = ("live", "frozen")
 PHASE2_STARTS = ("local", "global")
 VARIANCE_MAXIMA = ("grid", "domain")
-# Posterior standard deviations an estimate must exceed to count in Phase II with the global
-# start when ``significance`` is not given (see PlannerConfig.significance).
-GLOBAL_SIGNIFICANCE = 3.0
+# Posterior standard deviations subtracted from the estimate in Phase II with the global start
+# when ``significance`` is not given (see PlannerConfig.significance).
+GLOBAL_SIGNIFICANCE = 2.0
+# Phase II rounds of the asynchronous planner between two re-placement searches.
+REPLACE_EVERY = 4
 
 
 @dataclass(frozen=True)
@@ -36,9 +47,14 @@ class PlannerConfig:
 
     Attributes
     ----------
-    name : {"paper", "maxvar"}
-        ``paper``: Phase I exactly as the paper's Example 1. ``maxvar``: each agent steps
-        toward the maximum-variance grid point of its own Voronoi cell (same Phase II).
+    name : {"info", "paper", "maxvar"}
+        ``info`` (default): each vehicle, before it reaches its goal, gets the goal whose
+        path removes the most posterior variance per second of flight, pulled toward its
+        estimated centroid as a(t) falls (:mod:`~ecfleet.missions.ec.informative`); vehicles
+        are replanned one by one as they near their goals, never all waiting for the
+        slowest. ``paper``: Phase I exactly as the paper's Example 1. ``maxvar``: each agent
+        steps toward the maximum-variance grid point of its own Voronoi cell. Both of these
+        are synchronous: every agent reaches its target before the next iteration.
     activation : {"linear", "power", "smoothstep"}
         Shape of a(t), see :func:`ecfleet.missions.ec.activation.make_activation`.
     activation_power : float
@@ -87,17 +103,27 @@ class PlannerConfig:
     global_starts : int
         Number of multi-start Lloyd runs of the global start, the current positions included.
     significance : float or None
-        Phase II density: the estimate where it exceeds ``significance`` posterior standard
-        deviations, 0 elsewhere (``mu_hat [mu_hat > z sqrt(V)]``), so that regions where the
-        estimate is indistinguishable from noise carry no mass. None: 3 with the global start,
-        0 (the estimate clipped at 0, the paper's density) with the local start.
+        Phase II density with the global start: ``max(mu_hat - z sqrt(V), 0)``, a lower
+        confidence bound, so that regions where the estimate is noise carry no mass while a
+        weak real bump keeps its weight (:mod:`~ecfleet.missions.ec.phase2`). None: 2 with the
+        global start, 0 (the estimate clipped at 0, the paper's density) with the local start.
     phase2_tolerance : float
         Phase II ends (mission complete) when every agent is within it of its centroid.
     max_iterations : int
         Hard bound on EC iterations.
+    horizon : float
+        ``info``: longest leg a vehicle is given (> 0), domain units.
+    plan_period : float
+        ``info``: seconds between two planning rounds (> 0).
+    length_scale : float
+        ``info``: the path-point spacing's scale (the kernel's length scale when the caller
+        knows it; a learned kernel's current one is used instead when it changes).
+    max_speed, max_accel : float
+        ``info``: the speed and acceleration the vehicles fly with (the mission's ``[sim]``
+        limits), m/s and m/s^2.
     """
 
-    name: str = "paper"
+    name: str = "info"
     activation: str = "linear"
     activation_power: float = 2.0
     threshold: float = 0.3
@@ -108,12 +134,17 @@ class PlannerConfig:
     variance_gradient: str = "grid"
     direction_floor: float = 0.1
     phase2_density: str = "live"
-    max_variance_over: str = "grid"
-    phase2_start: str = "local"
+    max_variance_over: str = "domain"
+    phase2_start: str = "global"
     global_starts: int = 48
     significance: float | None = None
     phase2_tolerance: float = 1e-3
     max_iterations: int = 600
+    horizon: float = 0.5
+    plan_period: float = 0.5
+    length_scale: float = 0.1
+    max_speed: float = 10.0
+    max_accel: float = 4.0
 
     def __post_init__(self) -> None:
         owner = "PlannerConfig"
@@ -149,6 +180,11 @@ class PlannerConfig:
             "step_mean",
             "step_std",
             "phase2_tolerance",
+            "horizon",
+            "plan_period",
+            "length_scale",
+            "max_speed",
+            "max_accel",
         ):
             check_positive(getattr(self, attr), attr, owner)
         if not (isinstance(self.threshold, (int, float)) and 0.0 < self.threshold < 1.0):
@@ -191,9 +227,11 @@ class Plan:
         H(x; mu_tilde) at the current positions, mu_tilde the coverage density (see
         :meth:`ECPlanner.density`).
     reassigned : bool
-        This iteration is the global start's move: ``targets`` is the best multi-start
-        configuration, matched to the agents (one event per mission, see
+        This iteration is the global start's move, or a Phase II re-placement: ``targets``
+        is the best multi-start configuration, matched to the agents (see
         :attr:`PlannerConfig.phase2_start`).
+    replanned : array of shape (N,), bool
+        The vehicles given a new target (all of them for the synchronous planners).
     """
 
     k: int
@@ -208,6 +246,7 @@ class Plan:
     min_variance: float
     estimated_cost: float
     reassigned: bool = False
+    replanned: NDArray[np.bool_] | None = None
 
 
 @dataclass
@@ -218,7 +257,8 @@ class ECPlanner:
     to watch the variance at boundary samples of the domain, for a(t)); whoever owns the
     estimator feeds it the measurements.
     ``plan`` is called once per iteration, after the iteration's measurements entered the
-    estimator.
+    estimator: for the synchronous planners once every agent has reached its target, for
+    ``info`` every ``plan_period`` seconds of flight.
 
     Parameters
     ----------
@@ -237,14 +277,19 @@ class ECPlanner:
     phase: int = 1
     switched_at: int | None = None
     _frozen_density: NDArray[np.float64] | None = field(default=None, repr=False)
+    _fine: QuadratureGrid | None = field(default=None, repr=False)
+    _frozen_map: CoverageMap | None = field(default=None, repr=False)
+    _sites: NDArray[np.float64] | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
-        self._a_of_t = make_activation(
-            self.config.activation, self.estimator.kernel.variance, self.config.activation_power
-        )
         if self.config.max_variance_over == "domain":
             # The estimator keeps the variance at boundary samples current (see max_variance).
             self.estimator.watch(boundary_points(self.domain, 0.5 * self.grid.step))
+
+    @property
+    def asynchronous(self) -> bool:
+        """True for planners that replan vehicles ahead of their arrival (:data:`ASYNCHRONOUS`)."""
+        return self.config.name in ASYNCHRONOUS
 
     @property
     def significance(self) -> float:
@@ -253,20 +298,34 @@ class ECPlanner:
             return float(self.config.significance)
         return GLOBAL_SIGNIFICANCE if self.config.phase2_start == "global" else 0.0
 
-    def density(self) -> NDArray[np.float64]:
-        """The coverage density mu_tilde, shape (G,).
+    def a_of_t(self, max_variance: float) -> float:
+        """a(t) of ``max_variance``, relative to the estimator's current prior variance lam."""
+        lam = self.estimator.kernel.variance  # a learned kernel's current one
+        return make_activation(self.config.activation, lam, self.config.activation_power)(
+            max_variance
+        )
 
-        Phase I: the estimate clipped at 0. Phase II: the estimate where it exceeds
-        :attr:`significance` posterior standard deviations, else 0 (with z = 0 the estimate
-        clipped at 0), frozen at the switch if so configured.
+    def density(self) -> NDArray[np.float64]:
+        """The coverage density mu_tilde on the estimation grid, shape (G,).
+
+        Phase I: the estimate clipped at 0. Phase II: ``max(mu_hat - z sqrt(V), 0)`` with z
+        :attr:`significance` (z = 0: the estimate clipped at 0), frozen at the switch if so
+        configured.
         """
         if self._frozen_density is not None:
             return self._frozen_density
         mean = self.estimator.mean_
         if self.phase == 1:
             return np.maximum(mean, 0.0)
-        significant = mean > self.significance * np.sqrt(self.estimator.variance_)
-        return np.where(significant, mean, 0.0)
+        return np.maximum(mean - self.significance * np.sqrt(self.estimator.variance_), 0.0)
+
+    def coverage_map(self) -> CoverageMap:
+        """The Phase II density on the fine quadrature (:func:`~ecfleet.missions.ec.phase2.coverage_map`)."""
+        if self._frozen_map is not None:
+            return self._frozen_map
+        if self._fine is None:
+            self._fine = fine_grid(self.domain, self.grid)
+        return coverage_map(self.estimator, self.grid, self._fine, self.significance)
 
     def max_variance(self) -> float:
         """The argument of a(t): max V over the grid, and over the boundary samples for ``domain``."""
@@ -275,8 +334,30 @@ class ECPlanner:
             return on_grid
         return max(on_grid, float(self.estimator.watched_variance_.max(initial=0.0)))
 
-    def plan(self, positions: NDArray[np.float64], rng: np.random.Generator) -> Plan:
-        """Decide every agent's next position.
+    def exploration(self) -> ExplorationSettings:
+        """The ``info`` planner's settings, with the estimator's current length scale."""
+        c = self.config
+        ell = float(np.sqrt(self.estimator.kernel.width / 2.0))
+        lam, s2 = self.estimator.kernel.variance, self.estimator.noise_variance
+        return ExplorationSettings(
+            max_speed=c.max_speed,
+            accel=0.9 * c.max_accel,
+            length_scale=ell,
+            horizon=c.horizon,
+            plan_period=c.plan_period,
+            redundancy=lam / (lam + s2),
+            threshold=c.threshold,
+        )
+
+    def plan(
+        self,
+        positions: NDArray[np.float64],
+        rng: np.random.Generator,
+        *,
+        velocities: NDArray[np.float64] | None = None,
+        goals: NDArray[np.float64] | None = None,
+    ) -> Plan:
+        """Decide the agents' next targets.
 
         Parameters
         ----------
@@ -284,32 +365,53 @@ class ECPlanner:
             Current agent positions, inside the domain.
         rng : numpy.random.Generator
             Source of Phase I randomness and of the global start's seeds.
+        velocities, goals : arrays of shape (N, 2), optional
+            ``info`` only: the agents' velocities and the goals they are flying to (default:
+            at rest, at their positions).
         """
         x = check_points(positions, "positions", "ECPlanner.plan")
         self.k += 1
         variance = self.estimator.variance_
         max_var = self.max_variance()
-        a = self._a_of_t(max_var)
+        a = self.a_of_t(max_var)
         switching = self.phase == 1 and a < self.config.threshold
         if switching:
             # Phase II: Lloyd with mu set to the estimate (paper, eq. phaseII).
             self.phase, self.switched_at = 2, self.k
             if self.config.phase2_density == "frozen":
                 self._frozen_density = self.density()
+                if self.config.phase2_start == "global" or self.asynchronous:
+                    self._frozen_map = self.coverage_map()
         density = self.density()
         labels, d2 = nearest(self.grid.points, x)
         c = centroids(self.grid, density, x, labels=labels)
-        refused = np.zeros(x.shape[0], dtype=bool)
+        n = x.shape[0]
+        refused = np.zeros(n, dtype=bool)
+        replanned = np.ones(n, dtype=bool)
         complete = reassigned = False
-        if switching and self.config.phase2_start == "global":
-            targets, reassigned = self._global_start(x, density, rng), True
+        if self.asynchronous:
+            v = np.zeros_like(x) if velocities is None else np.asarray(velocities, dtype=float)
+            g = x.copy() if goals is None else np.asarray(goals, dtype=np.float64).copy()
+            targets, replanned, complete, reassigned = self._asynchronous(
+                x, v, g, c, a, switching, rng
+            )
+        elif switching and self.config.phase2_start == "global":
+            cmap = self.coverage_map()
+            tol = self.config.phase2_tolerance
+            targets = global_start(cmap, self.domain, x, self.config.global_starts, tol, rng)[0]
+            reassigned = True
         elif self.phase == 2:
+            if self.config.phase2_start == "global":
+                c = settle(self.coverage_map(), self.domain, x, self.config.phase2_tolerance)[0]
             complete = bool(np.max(np.linalg.norm(c - x, axis=1)) < self.config.phase2_tolerance)
             targets = x.copy() if complete else c
         elif self.config.name == "paper":
             targets, refused = self._paper_step(x, c, a, rng)
         else:
-            targets = self._maxvar_step(x, labels, variance)
+            max_step = self.config.step_mean + 3.0 * self.config.step_std
+            targets = maxvar_step(
+                x, labels, variance, domain=self.domain, grid=self.grid, max_step=max_step
+            )
         return Plan(
             k=self.k,
             phase=self.phase,
@@ -323,77 +425,105 @@ class ECPlanner:
             min_variance=float(variance.min()),
             estimated_cost=cost_of_partition(self.grid, density, d2),
             reassigned=reassigned,
+            replanned=replanned,
         )
 
-    def _global_start(
-        self, x: NDArray[np.float64], density: NDArray[np.float64], rng: np.random.Generator
-    ) -> NDArray[np.float64]:
-        """Best multi-start Lloyd configuration on ``density``, matched to the agents ``x``.
+    def _asynchronous(
+        self,
+        x: NDArray[np.float64],
+        v: NDArray[np.float64],
+        goals: NDArray[np.float64],
+        c: NDArray[np.float64],
+        a: float,
+        switching: bool,
+        rng: np.random.Generator,
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_], bool, bool]:
+        """One planning round of ``info``: targets, which changed, complete, reassigned."""
+        tol = self.config.phase2_tolerance
+        if self.phase == 1:
+            settings = self.exploration()
+            replan = due(x, v, goals, settings)
+            if np.any(replan):
+                targets = choose_goals(
+                    np.flatnonzero(replan),
+                    x,
+                    v,
+                    goals,
+                    self.grid.points,
+                    self.estimator.variance_,
+                    self.estimator.kernel.variance,
+                    self._sites_of(x, rng),
+                    a,
+                    settings,
+                )
+            else:
+                targets = goals
+            return targets, replan, False, False
+        cmap = self.coverage_map()
+        if switching and self.config.phase2_start == "global":
+            starts = self.config.global_starts
+            targets = global_start(cmap, self.domain, x, starts, tol, rng, initial=goals[None])[0]
+            return targets, np.ones(x.shape[0], dtype=bool), False, True
+        targets, cost = settle(cmap, self.domain, goals, tol)
+        reassigned = False
+        if (self.k - (self.switched_at or 0)) % REPLACE_EVERY == 0:
+            # A cell emptied by the live estimate strands its vehicle: look for a better basin.
+            starts = max(4, self.config.global_starts // 8)
+            better, new_cost = global_start(
+                cmap, self.domain, x, starts, tol, rng, initial=targets[None]
+            )
+            if new_cost < cost * (1.0 - REPLACE_GAIN):
+                targets, reassigned = better, True
+        speed = np.linalg.norm(v, axis=1)
+        settled = (
+            np.max(np.linalg.norm(targets - goals, axis=1)) < tol
+            and np.max(np.linalg.norm(targets - x, axis=1)) < tol
+            and float(speed.max()) < tol
+        )
+        moved = np.linalg.norm(targets - goals, axis=1) > 0.0
+        return (goals if settled else targets), moved, bool(settled), reassigned
 
-        The current positions are one of the starts, so the result is never worse (on the
-        density) than the local start's Lloyd. Centroids of grid points lie in the convex
-        domain; :func:`~ecfleet.coverage.grid.pull_inside` removes round-off outside it.
+    def _sites_of(self, x: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.float64]:
+        """Each vehicle's site in the best coverage of the current estimate, refreshed every few rounds.
+
+        The exploitation goal of ``info``'s Phase I: multi-start Lloyd on the estimate clipped at
+        0 (on the estimation grid; a few starts, the previous sites among them) matched to the
+        vehicles ``x`` (N, 2) by least squared distance.
         """
-        # Converged to Phase II's own stopping rule (no site moves phase2_tolerance): finer
-        # polishing is undone by the vehicles' arrival tolerance and costs Lloyd iterations.
-        tol = self.config.phase2_tolerance / self.domain.diameter
-        best = best_coverage(
-            self.grid,
-            density,
-            x.shape[0],
-            rng,
-            starts=self.config.global_starts,
-            tol=tol,
-            initial=x[None],
-        )
-        return pull_inside(self.domain, best.sites[match_sites(x, best.sites)])
+        if self._sites is None or self._sites.shape != x.shape or self.k % REPLACE_EVERY == 0:
+            density = np.maximum(self.estimator.mean_, 0.0)
+            if not np.any(density > 0.0):
+                density = np.ones_like(density)  # a blank map: the uniform coverage
+            cmap = CoverageMap(self.grid, density)
+            initial = None if self._sites is None or self._sites.shape != x.shape else self._sites
+            starts = max(4, self.config.global_starts // 8)
+            self._sites = global_start(
+                cmap,
+                self.domain,
+                x,
+                starts,
+                self.config.phase2_tolerance,
+                rng,
+                initial=None if initial is None else initial[None],
+            )[0]
+        return self._sites
 
     def _paper_step(
         self, x: NDArray[np.float64], c: NDArray[np.float64], a: float, rng: np.random.Generator
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-        """Phase I of the paper's Example 1: u = rho e^{j theta}; moves leaving X are refused."""
-        n = x.shape[0]
-        theta_c = direction(c - x, rng)
-        if self.config.variance_gradient == "grid":
-            grad = gradient_at(self.grid, grid_gradient(self.grid, self.estimator.variance_), x)
-        else:
-            grad = self.estimator.variance_gradient(x)
-        theta_delta = direction(grad, rng)
-        # p(theta) = (1-a)/b exp(-(theta-theta_C)^2/sigma_C^2) + a/c exp(-(theta-theta_D)^2/sigma_D^2)
-        # on [0, 2 pi]: each mode is a normal of variance sigma^2/2 truncated to [0, 2 pi].
-        use_gradient = rng.random(n) < a
-        centre = np.where(use_gradient, theta_delta, theta_c)
-        spread = np.sqrt(
-            np.where(use_gradient, self.config.sigma_delta2, self.config.sigma_c2) / 2.0
+        cfg = self.config
+        return paper_step(
+            x,
+            c,
+            a,
+            rng,
+            domain=self.domain,
+            grid=self.grid,
+            estimator=self.estimator,
+            analytic_gradient=cfg.variance_gradient == "analytic",
+            sigma_c2=cfg.sigma_c2,
+            sigma_delta2=cfg.sigma_delta2,
+            direction_floor=cfg.direction_floor,
+            step_mean=cfg.step_mean,
+            step_std=cfg.step_std,
         )
-        theta = truncated_normal(centre, spread, 0.0, TWO_PI, rng)
-        uniform = rng.random(n) < self.config.direction_floor
-        theta = np.where(uniform, rng.random(n) * TWO_PI, theta)
-        rho = truncated_normal(
-            np.full(n, self.config.step_mean), np.full(n, self.config.step_std), 0.0, np.inf, rng
-        )
-        proposal = x + rho[:, None] * np.column_stack([np.cos(theta), np.sin(theta)])
-        inside = self.domain.contains(proposal)
-        return np.where(inside[:, None], proposal, x), ~inside
-
-    def _maxvar_step(
-        self,
-        x: NDArray[np.float64],
-        labels: NDArray[np.intp],
-        variance: NDArray[np.float64],
-    ) -> NDArray[np.float64]:
-        """Step toward the maximum-variance grid point of the agent's own cell, at most a long step."""
-        n = x.shape[0]
-        # Sort grid points by (label, variance) once; the last point of each label is its maximum.
-        order = np.lexsort((variance, labels))
-        last = np.searchsorted(labels[order], np.arange(n), side="right") - 1
-        has_cell = (last >= 0) & (labels[order][np.clip(last, 0, None)] == np.arange(n))
-        goal = np.where(has_cell[:, None], self.grid.points[order[np.clip(last, 0, None)]], x)
-        delta = goal - x
-        dist = np.linalg.norm(delta, axis=1)
-        max_step = self.config.step_mean + 3.0 * self.config.step_std
-        scale = np.minimum(1.0, max_step / np.maximum(dist, 1e-300))
-        targets = x + scale[:, None] * delta
-        # Convex domain: the segment stays inside; guard anyway against round-off at the boundary.
-        inside = self.domain.contains(targets)
-        return np.where(inside[:, None], targets, x)

@@ -7,6 +7,7 @@ import numpy as np
 from ecfleet.coverage.validation import ConfigError
 from ecfleet.estimation.factory import choose_kind
 from ecfleet.estimation.local import state_bytes
+from ecfleet.missions.ec.planner import ASYNCHRONOUS
 from ecfleet.missions.files import limits as lim
 from ecfleet.missions.files.specs import SENSOR_RATE_HZ, MissionSpec
 
@@ -37,6 +38,7 @@ def _size(spec: MissionSpec) -> tuple[float, float, int, int]:
         spec.flight.sampling == "continuous",
         rate,
         spec.flight.step_timeout,
+        spec.planner.plan_period if spec.planner.name in ASYNCHRONOUS else None,
     )
     return float(height), float(width), cells, readings
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,7 @@ from ecfleet.missions.ec.planner import (
 )
 from ecfleet.missions.files import limits as lim
 from ecfleet.missions.files.budget import check_memory
+from ecfleet.missions.files.derived import DerivedDefaults, derive
 from ecfleet.missions.files.sections import (
     END_ACTIONS,
     SAMPLING_MODES,
@@ -148,30 +150,24 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
     root.unknown_keys(_TOP)
     vertices = parse_domain(root.table("domain"))
     extent = extent_of(vertices)
-    flight = parse_flight(root.table("mission"))
+    derived = derive(vertices)
+    flight = parse_flight(root.table("mission"), derived)
     origin = parse_origin(root.table("origin"))
-    vehicles = parse_vehicles(root.table("vehicles"), vertices)
-    top = flight.altitude + (vehicles.count - 1) * flight.altitude_step
-    if top > lim.MAX_ALTITUDE:
-        raise ConfigError(
-            source,
-            "mission.altitude_step",
-            f"puts the highest of {vehicles.count} vehicles at {top:g} m (altitude + "
-            f"(count - 1) * altitude_step), above {lim.MAX_ALTITUDE:g} m; lower altitude "
-            "or altitude_step",
-        )
+    spacing = _start_spacing(flight.separation, derived.scale)
+    vehicles = parse_vehicles(root.table("vehicles"), vertices, spacing)
+    _check_ceiling(source, flight, vehicles.count)
     if flight.min_vehicles > vehicles.count:
         raise ConfigError(
             source,
             "mission.min_vehicles",
             f"must be <= vehicles.count ({vehicles.count}), got {flight.min_vehicles}",
         )
-    estimator = parse_estimator(root.table("estimator"), extent)
+    estimator = parse_estimator(root.table("estimator"), extent, derived)
+    sim = parse_sim(root.table("sim"), vehicles)
     planner_t = root.table("planner")
-    planner = _parse_planner(planner_t)
+    planner = _parse_planner(planner_t, derived, estimator, sim)
     _check_planner_scale(planner_t, planner, extent)
     truth = parse_truth(root.table("truth"), extent) if "truth" in data else None
-    sim = parse_sim(root.table("sim"), vehicles)
     log = root.table("log")
     log.unknown_keys({"estimate_interval", "fsync"})
     interval = log.integer("estimate_interval", 1, minimum=1, maximum=lim.MAX_LOG_INTERVAL)
@@ -195,10 +191,47 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
     return spec
 
 
-def _parse_planner(t: Table) -> PlannerConfig:
+def _start_spacing(separation: float, scale: float) -> float:
+    """Distance between default start points: the separation with a 20 % margin (L / 50 if off)."""
+    return 1.2 * separation if separation > 0.0 else scale / 50.0
+
+
+def _check_ceiling(source: str, flight: FlightSpec, count: int) -> None:
+    """Every vehicle's altitude at or below ``mission.max_altitude`` (one line naming the fix)."""
+    top = flight.altitude + (count - 1) * flight.altitude_step
+    if top <= flight.max_altitude:
+        return
+    if flight.altitude_step > 0.0:
+        raise ConfigError(
+            source,
+            "mission.altitude_step",
+            f"puts the highest of {count} vehicles at {top:g} m (altitude + (count - 1) * "
+            f"altitude_step), above mission.max_altitude = {flight.max_altitude:g} m; use "
+            "altitude_step = 0 (one altitude, vehicles kept apart by mission.separation) or "
+            "lower it",
+        )
+    raise ConfigError(
+        source,
+        "mission.altitude",
+        f"must be <= mission.max_altitude = {flight.max_altitude:g} m, got {top:g} m",
+    )
+
+
+# Planner fields whose default is the mission's own (see missions/files/derived.py and [sim]).
+_DERIVED_PLANNER = ("step_mean", "step_std", "horizon", "phase2_tolerance")
+
+
+def _parse_planner(
+    t: Table, derived: DerivedDefaults, estimator: EstimatorSpec, sim: SimSpec
+) -> PlannerConfig:
     known = {f for f in PlannerConfig.__dataclass_fields__} | {"seed"}
-    t.unknown_keys(known)
-    d = PlannerConfig()
+    t.unknown_keys(known - {"length_scale", "max_speed", "max_accel"})
+    d = PlannerConfig(
+        **{k: derived[f"planner.{k}"] for k in _DERIVED_PLANNER},
+        length_scale=math.sqrt(estimator.kernel_width / 2.0),
+        max_speed=sim.max_speed,
+        max_accel=sim.max_accel,
+    )
     kwargs: dict[str, Any] = dict(
         name=t.text("name", d.name, choices=PLANNERS),
         activation=t.text("activation", d.activation, choices=ACTIVATIONS),
@@ -220,6 +253,11 @@ def _parse_planner(t: Table) -> PlannerConfig:
         ),
         phase2_tolerance=t.number("phase2_tolerance", d.phase2_tolerance, positive=True),
         max_iterations=t.integer("max_iterations", d.max_iterations, minimum=1),
+        horizon=t.number("horizon", d.horizon, positive=True),
+        plan_period=t.number("plan_period", d.plan_period, positive=True, maximum=60.0, unit="s"),
+        length_scale=d.length_scale,
+        max_speed=d.max_speed,
+        max_accel=d.max_accel,
     )
     try:
         return PlannerConfig(**kwargs)
@@ -229,7 +267,7 @@ def _parse_planner(t: Table) -> PlannerConfig:
 
 def _check_planner_scale(t: Table, planner: PlannerConfig, extent: float) -> None:
     """Planner lengths no larger than the domain, and a bounded number of iterations."""
-    for name in ("step_mean", "step_std", "phase2_tolerance"):
+    for name in ("step_mean", "step_std", "phase2_tolerance", "horizon"):
         value = getattr(planner, name)
         if value > extent:
             raise t.fail(
@@ -264,9 +302,16 @@ def paper_preset() -> dict[str, Any]:
     bounded below, Proposition 1) and Phase II follows the live estimate (Algorithm EC).
     """
     return {
-        "mission": {"name": "paper", "altitude": 10.0, "altitude_step": 2.0},
+        "mission": {
+            "name": "paper",
+            "altitude": 10.0,
+            "altitude_step": 2.0,
+            "sampling": "arrival",
+            "separation": 0.0,
+            "arrival_tolerance": 1e-3,
+        },
         "domain": {"vertices": [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]},
-        "vehicles": {"count": 8},
+        "vehicles": {"count": 8, "starts": "random"},
         "estimator": {
             "kind": "exact",
             "kernel_variance": 1.0,
@@ -284,6 +329,8 @@ def paper_preset() -> dict[str, Any]:
             "step_std": 0.05,
             "phase2_tolerance": 1e-3,
             "max_iterations": 600,
+            "phase2_start": "local",
+            "max_variance_over": "grid",
         },
         "truth": {
             "noise_std": 0.5,

@@ -18,6 +18,7 @@ MAX_TEXT = 200  # characters of any string field
 # -- flight ([mission], [sim]) ---------------------------------------------------------------
 MAX_ALTITUDE = 500.0  # m above the origin, for the highest vehicle (altitude + (count-1) * step)
 MAX_ALTITUDE_STEP = 50.0  # m between consecutive vehicles' altitudes
+MAX_SEPARATION = 100.0  # m, the buffer radius between vehicles at one altitude
 STEP_TIMEOUT = (1.0, 3600.0)  # s: below 1 s no vehicle can reach a point
 MAX_ARRIVAL_TOLERANCE = 100.0  # m
 MAX_SPEED = 50.0  # m/s horizontal (fast multirotors reach ~25)
@@ -96,15 +97,23 @@ def lattice_cells(height: float, width: float, step: float) -> int:
 
 
 def readings_bound(
-    count: int, max_iterations: int, continuous: bool, sensor_rate_hz: float, step_timeout: float
+    count: int,
+    max_iterations: int,
+    continuous: bool,
+    sensor_rate_hz: float,
+    step_timeout: float,
+    plan_period: float | None = None,
 ) -> int:
     """Most readings a mission can feed its estimator.
 
     ``arrival`` sampling takes one reading per vehicle and iteration (the paper);
-    ``continuous`` every reading of the step, ``rate * (step_timeout + 3 / rate + 2 s)``.
+    ``continuous`` every reading of the step, ``rate * (step_timeout + 3 / rate + 2 s)``, or
+    of the planning round for an asynchronous planner (``plan_period`` seconds each).
     """
     per_iteration = 1
-    if continuous:
+    if continuous and plan_period is not None:
+        per_iteration = math.ceil(sensor_rate_hz * plan_period)
+    elif continuous:
         per_iteration = math.ceil(sensor_rate_hz * (step_timeout + COLLECT_SLACK) + 3)
     return count * max_iterations * per_iteration
 

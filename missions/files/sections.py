@@ -9,9 +9,12 @@ import shapely
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.errors import GeometryError
+from ecfleet.coverage.sampling import start_formation
+from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.factory import ESTIMATORS
 from ecfleet.missions.files import limits as lim
 from ecfleet.missions.files.battery import parse_battery
+from ecfleet.missions.files.derived import DerivedDefaults
 from ecfleet.missions.files.specs import (
     SENSOR_RATE_HZ,
     Bump,
@@ -67,9 +70,17 @@ def parse_domain(t: Table) -> tuple[tuple[float, float], ...]:
     return tuple((a, b) for a, b in pts)
 
 
-def parse_flight(t: Table) -> FlightSpec:
+def parse_flight(t: Table, derived: DerivedDefaults) -> FlightSpec:
     t.unknown_keys({f for f in FlightSpec.__dataclass_fields__})
     d = FlightSpec()
+    ceiling = t.number(
+        "max_altitude",
+        d.max_altitude,
+        positive=True,
+        maximum=lim.MAX_ALTITUDE,
+        unit="m",
+        why="the ceiling above the origin (120 m: EU open category, US Part 107)",
+    )
     return FlightSpec(
         name=t.text("name", d.name),
         altitude=t.number(
@@ -83,10 +94,19 @@ def parse_flight(t: Table) -> FlightSpec:
         altitude_step=t.number(
             "altitude_step", d.altitude_step, minimum=0, maximum=lim.MAX_ALTITUDE_STEP, unit="m"
         ),
+        max_altitude=ceiling,
+        separation=t.number(
+            "separation",
+            d.separation,
+            minimum=0.0,
+            maximum=lim.MAX_SEPARATION,
+            unit="m",
+            why="smallest horizontal distance between two vehicles at one altitude; 0 = off",
+        ),
         sampling=t.text("sampling", d.sampling, choices=SAMPLING_MODES),
         arrival_tolerance=t.number(
             "arrival_tolerance",
-            d.arrival_tolerance,
+            min(derived["mission.arrival_tolerance"], lim.MAX_ARRIVAL_TOLERANCE),
             positive=True,
             maximum=lim.MAX_ARRIVAL_TOLERANCE,
             unit="m",
@@ -121,16 +141,38 @@ def parse_origin(t: Table) -> tuple[float, float, float]:
     )
 
 
-def parse_vehicles(t: Table, vertices: tuple[tuple[float, float], ...]) -> VehiclesSpec:
-    t.unknown_keys({f for f in VehiclesSpec.__dataclass_fields__})
+def parse_vehicles(
+    t: Table, vertices: tuple[tuple[float, float], ...], spacing: float
+) -> VehiclesSpec:
+    """The [vehicles] table; without ``starts`` the fleet starts in :func:`start_formation`.
+
+    ``spacing`` is the distance between default start points (a margin over the separation).
+    ``starts = "random"`` draws uniform random start points for each run (the paper's choice).
+    """
+    t.unknown_keys({f for f in VehiclesSpec.__dataclass_fields__} - {"random_starts"})
     d = VehiclesSpec()
     count = t.integer("count", d.count, minimum=1, maximum=254)
     low, high = lim.PORTS
     base_port = t.integer("base_port", d.base_port, minimum=low, maximum=high - count + 1)
     ports = t.int_list("ports", count, minimum=low, maximum=high)
     system_ids = t.int_list("system_ids", count, minimum=1, maximum=254)
-    starts = t.points("starts", required=False, max_count=254, magnitude=lim.MAX_COORDINATE)
-    if starts is not None:
+    random_starts = t.data.get("starts") == "random"
+    starts = (
+        None
+        if random_starts
+        else t.points("starts", required=False, max_count=254, magnitude=lim.MAX_COORDINATE)
+    )
+    if starts is None and not random_starts:
+        try:
+            formation = start_formation(Domain.from_vertices(np.asarray(vertices)), count, spacing)
+        except ParameterError as exc:
+            raise t.fail(
+                "count",
+                f"does not fit the domain with the start points {spacing:g} m apart "
+                f"({exc.expected}); give vehicles.starts or a smaller mission.separation",
+            ) from None
+        starts = [(float(a), float(b)) for a, b in formation]
+    elif starts is not None:
         if len(starts) != count:
             raise t.fail("starts", f"must have {count} points (one per vehicle), got {len(starts)}")
         poly = shapely.Polygon(vertices)
@@ -155,12 +197,15 @@ def parse_vehicles(t: Table, vertices: tuple[tuple[float, float], ...]) -> Vehic
         ports=tuple(ports or ()),
         system_ids=tuple(system_ids or ()),
         starts=tuple((a, b) for a, b in starts) if starts else (),
+        random_starts=random_starts,
     )
 
 
-def parse_estimator(t: Table, extent: float) -> EstimatorSpec:
+def parse_estimator(t: Table, extent: float, derived: DerivedDefaults) -> EstimatorSpec:
     t.unknown_keys({f for f in EstimatorSpec.__dataclass_fields__})
-    d = EstimatorSpec()
+    d = EstimatorSpec(
+        kernel_width=derived["estimator.kernel_width"], grid_step=derived["estimator.grid_step"]
+    )
     lam = t.number(
         "kernel_variance",
         d.kernel_variance,

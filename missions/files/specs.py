@@ -54,6 +54,7 @@ class VehiclesSpec:
     ports: tuple[int, ...] = ()
     system_ids: tuple[int, ...] = ()
     starts: tuple[tuple[float, float], ...] = ()
+    random_starts: bool = False  # ``starts = "random"``: uniform random points, drawn per run
 
     @property
     def ids(self) -> list[int]:
@@ -67,8 +68,10 @@ class FlightSpec:
 
     name: str = "mission"
     altitude: float = 10.0
-    altitude_step: float = 2.0
-    sampling: str = "arrival"
+    altitude_step: float = 0.0
+    max_altitude: float = 120.0
+    separation: float = 5.0
+    sampling: str = "continuous"
     arrival_tolerance: float = 1.0
     step_timeout: float = 30.0
     end_action: str = "land"
@@ -161,6 +164,12 @@ class MissionSpec:
         return self.vehicles.ids
 
     @property
+    def altitudes(self) -> list[float]:
+        """Flight altitude of each vehicle, m above the origin: ``altitude + i * altitude_step``."""
+        f = self.flight
+        return [f.altitude + i * f.altitude_step for i in range(self.vehicles.count)]
+
+    @property
     def ports(self) -> list[int]:
         """UDP ports, default ``base_port + i``."""
         return list(self.vehicles.ports) or [
@@ -180,12 +189,20 @@ class MissionSpec:
             "mission": asdict(self.flight),
             "origin": dict(zip(("latitude", "longitude", "altitude"), self.origin, strict=True)),
             "domain": {"vertices": [list(v) for v in self.vertices]},
-            "vehicles": {k: v for k, v in asdict(self.vehicles).items() if k != "starts"}
+            "vehicles": {
+                k: v
+                for k, v in asdict(self.vehicles).items()
+                if k not in ("starts", "random_starts")
+            }
             | {
                 "ports": self.ports,
                 "system_ids": self.vehicle_ids,
-            }
-            | ({"starts": [list(s) for s in self.vehicles.starts]} if self.vehicles.starts else {}),
+                "starts": (
+                    "random"
+                    if self.vehicles.random_starts
+                    else [list(s) for s in self.vehicles.starts]
+                ),
+            },
             "estimator": asdict(self.estimator),
             "planner": asdict(self.planner),
             "sim": asdict(self.sim),

@@ -1,4 +1,12 @@
-"""In-process EC runs with ideal agents: each iteration every agent reaches its point and measures once."""
+"""In-process EC runs: the mission flown by simulated vehicles under its kinematic limits, no MAVLink.
+
+The vehicles are those of ``ecfleet sim`` (:class:`~ecfleet.missions.run.kinematic_fleet.KinematicFleet`)
+tracking the reference trajectories the ground station would stream
+(:mod:`~ecfleet.missions.ec.motion`), so ``simulate`` reports the mission time, the distance flown
+and the readings taken as ``mission run`` would. The asynchronous ``info`` planner is replanned
+every ``plan_period`` seconds while the fleet flies; the synchronous planners (``paper``,
+``maxvar``) wait for every vehicle to reach its target, then read and plan.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +15,7 @@ from numpy.typing import NDArray
 
 from ecfleet.coverage.sampling import sample_uniform
 from ecfleet.coverage.validation import ConfigError
+from ecfleet.fleet.sim.physics import Limits
 from ecfleet.missions.ec.core import (
     ECCore,
     ECSummary,
@@ -16,17 +25,27 @@ from ecfleet.missions.ec.core import (
     run_streams,
 )
 from ecfleet.missions.ec.model import MissionModel, build_model
+from ecfleet.missions.ec.motion import MotionLimits, Trajectory, rollout
 from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.config import MissionSpec, truth_field
+from ecfleet.missions.run.kinematic_fleet import SETPOINT_PERIOD, KinematicFleet, Readings
+
+# Seconds of flight a synchronous iteration waits for its vehicles at most (as step_timeout).
+_ROLLOUT_STEP = SETPOINT_PERIOD
 
 
 def initial_positions(
     spec: MissionSpec, model: MissionModel, rng: np.random.Generator
 ) -> NDArray[np.float64]:
-    """``vehicles.starts`` if given, else uniform random points in the domain (the paper's choice), (N, 2)."""
-    if spec.vehicles.starts:
-        return np.asarray(spec.vehicles.starts, dtype=np.float64)
-    return sample_uniform(model.domain, spec.vehicles.count, rng)
+    """The start formation (N, 2): ``vehicles.starts``, or uniform random points for ``starts = "random"``."""
+    if spec.vehicles.random_starts:
+        return sample_uniform(model.domain, spec.vehicles.count, rng)
+    return np.asarray(spec.vehicles.starts, dtype=np.float64)
+
+
+def motion_limits(spec: MissionSpec) -> MotionLimits:
+    """The reference motion of a mission: its [sim] speed and acceleration, its separation."""
+    return MotionLimits(spec.sim.max_speed, spec.sim.max_accel, spec.flight.separation)
 
 
 def run_simulation(
@@ -37,12 +56,10 @@ def run_simulation(
     log: LogSink | None = None,
     reference: ReferenceFn | None = best_known,
 ) -> ECSummary:
-    """Run the EC algorithm (paper, Algorithm EC) with ideal agents against ``spec.truth``.
+    """Fly the EC algorithm (paper, Algorithm EC) with simulated vehicles against ``spec.truth``.
 
-    Each iteration: every agent measures the true field at its position with Gaussian
-    noise, the EC core updates the estimate and plans, the agents are at their targets
-    at the next iteration. Stops when Phase II converges or after ``planner.max_iterations``.
-    Mission time advances one second per iteration in the log.
+    Stops when Phase II converges or after ``planner.max_iterations``; the log's times are
+    mission seconds from the first EC step.
 
     Parameters
     ----------
@@ -65,23 +82,132 @@ def run_simulation(
         )
     model = build_model(spec, estimator_kind)
     streams = run_streams(rng)
-    field = truth_field(spec.truth)
-    core = ECCore(model)
-    logger = IterationLogger(log, model) if log is not None else None
-    vehicles = spec.vehicle_ids
-    x = initial_positions(spec, model, streams.starts)
-    for _ in range(spec.planner.max_iterations):
-        values = field(x) + spec.truth.noise_std * streams.sensor.standard_normal(x.shape[0])
-        plan, record = core.iterate(x, vehicles, x, values, streams.planner)
-        if logger is not None:
-            logger.record(
-                float(plan.k),
+    truth = spec.truth
+    x0 = initial_positions(spec, model, streams.starts)
+    s = spec.sim
+    fleet = KinematicFleet(
+        x0,
+        np.asarray(spec.altitudes, dtype=np.float64),
+        Limits(s.max_speed, s.max_accel, s.max_climb, s.max_descent, s.takeoff_altitude),
+        truth_field(truth),
+        truth.noise_std,
+        truth.sensor_rate_hz,
+        streams.sensor,
+    )
+    run = _Run(spec, model, fleet, streams.planner, log)
+    if model.planner.asynchronous:
+        run.asynchronous()
+    else:
+        run.synchronous()
+    core = run.core
+    core.distance = float(fleet.distance.sum())
+    return core.summary(fleet.positions, truth, reference).with_flight(
+        mission_time=run.finished_at,
+        readings=fleet.readings_taken,
+        min_separation=fleet.min_separation,
+    )
+
+
+class _Run:
+    """One simulated mission: the EC core driven by the kinematic fleet."""
+
+    def __init__(
+        self,
+        spec: MissionSpec,
+        model: MissionModel,
+        fleet: KinematicFleet,
+        rng: np.random.Generator,
+        log: LogSink | None,
+    ) -> None:
+        self.spec, self.model, self.fleet, self.rng = spec, model, fleet, rng
+        self.core = ECCore(model)
+        self.logger = IterationLogger(log, model) if log is not None else None
+        self.vehicles = spec.vehicle_ids
+        self.limits = motion_limits(spec)
+        self.continuous = spec.flight.sampling == "continuous"
+        self.finished_at: float | None = None
+
+    def _iterate(
+        self,
+        readings: Readings,
+        velocities: NDArray[np.float64] | None = None,
+        goals: NDArray[np.float64] | None = None,
+    ) -> tuple[NDArray[np.float64], bool]:
+        """Feed the readings, plan, log; return the targets and whether Phase II converged."""
+        x = self.fleet.positions
+        plan, record = self.core.iterate(
+            x,
+            self.vehicles,
+            readings.points,
+            readings.values,
+            self.rng,
+            velocities=velocities,
+            goals=goals,
+        )
+        if self.logger is not None:
+            self.logger.record(
+                self.fleet.time,
                 record,
-                zip(vehicles, x, values, strict=True),
+                zip(
+                    (self.vehicles[i] for i in readings.vehicles),
+                    readings.points,
+                    readings.values,
+                    strict=True,
+                ),
                 reassigned=plan.reassigned,
             )
         if plan.complete:
-            break
-        core.travelled(x, plan.targets)
-        x = plan.targets
-    return core.summary(x, spec.truth, reference)
+            self.finished_at = self.fleet.time
+        return plan.targets, plan.complete
+
+    def asynchronous(self) -> None:
+        """``info``: replan every ``plan_period`` while the fleet flies its references."""
+        period = self.spec.planner.plan_period
+        x = self.fleet.positions
+        goals = x.copy()
+        trajectory = _at_rest(x, self.fleet.time)
+        readings = self.fleet.read()
+        for _ in range(self.spec.planner.max_iterations):
+            goals, complete = self._iterate(readings, self.fleet.velocities, goals)
+            if complete:
+                return
+            p, v = trajectory.at(self.fleet.time)
+            trajectory = rollout(
+                p, v, goals, self.fleet.time, 2 * period, _ROLLOUT_STEP, self.limits
+            )
+            readings = self.fleet.fly(trajectory, self.fleet.time + period, sensing=True)
+
+    def synchronous(self) -> None:
+        """``paper``, ``maxvar``: every vehicle reaches its target, reads, then the next iteration."""
+        timeout = self.spec.flight.step_timeout
+        readings = self.fleet.read()
+        for _ in range(self.spec.planner.max_iterations):
+            targets, complete = self._iterate(readings)
+            if complete:
+                return
+            x = self.fleet.positions
+            start = self.fleet.time
+            trajectory = rollout(
+                x,
+                np.zeros_like(x),
+                targets,
+                start,
+                timeout,
+                _ROLLOUT_STEP,
+                self.limits,
+                until_rest=True,
+            )
+            flown = self.fleet.fly(
+                trajectory, trajectory.times[-1] + _settle_time(self.spec), sensing=self.continuous
+            )
+            readings = flown if self.continuous else self.fleet.read()
+
+
+def _at_rest(x: NDArray[np.float64], t: float) -> Trajectory:
+    """A trajectory holding every vehicle at rest at ``x`` (N, 2) from time ``t``."""
+    return Trajectory(np.array([t]), x[None].copy(), np.zeros((1,) + x.shape))
+
+
+def _settle_time(spec: MissionSpec) -> float:
+    """Seconds a vehicle is given after its reference stops, to settle on it (tracking lag)."""
+    return 1.0

@@ -1,0 +1,318 @@
+"""The fleet's reference motion: speed- and acceleration-limited paths to each vehicle's goal, kept apart.
+
+Every vehicle follows a reference trajectory (position and velocity, mission frame, one altitude
+band) that the ground station streams as position setpoints with velocity feed-forward. The
+reference of each vehicle steers toward its goal at most ``max_speed``, changes its velocity by at
+most ``max_accel`` per second and brakes so that it stops on the goal; a vehicle whose goal changes
+before it arrives carries its speed into the new leg, so a fleet that is replanned ahead of its
+arrivals never stops.
+
+Separation (buffered Voronoi cells, Zhou, Wang, Bandyopadhyay and Schwager, RA-L 2017): at every
+step each reference moves inside its own Voronoi cell of the fleet's reference positions, shrunk by
+half the separation radius. Two such cells are disjoint and at least the radius apart, and each
+step is a straight segment inside one cell, so two references are never closer than the radius
+(provided they start that far apart). Only pairs that can meet within a step constrain each other
+(the other half-planes are far from the reference), so a step costs O(N log N). The velocity
+toward a neighbour's half-plane is limited to what can stop before it, so the constraint seldom
+has to act on the position; a vehicle blocked head-on slides to its right (the paper's right-hand
+rule), which breaks the symmetric deadlock of two vehicles swapping places.
+
+Everything here is pure and vectorised over the fleet: :func:`rollout` is what ``ecfleet
+simulate`` flies and what the mission streams, so both move the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+__all__ = ["MotionLimits", "Trajectory", "braking_distance", "rollout", "step"]
+
+# Fraction of max_accel the reference brakes and turns with: the vehicle's position loop keeps
+# the rest to correct its tracking error.
+_ACCEL_MARGIN = 0.9
+# A reference this close to its goal and this slow is put on it (m, m/s).
+_SNAP_DISTANCE = 0.05
+_SNAP_SPEED = 0.3
+# Below this fraction of its unconstrained speed a vehicle held by a neighbour turns right.
+_BLOCKED = 0.2
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """What the references obey.
+
+    Attributes
+    ----------
+    max_speed : float
+        Horizontal speed limit, m/s (> 0).
+    max_accel : float
+        Horizontal acceleration limit, m/s^2 (> 0).
+    separation : float
+        Smallest horizontal distance between two references, m (0 turns separation off).
+    """
+
+    max_speed: float
+    max_accel: float
+    separation: float = 0.0
+
+    @property
+    def accel(self) -> float:
+        """The acceleration the reference plans with, m/s^2 (a margin below the limit)."""
+        return _ACCEL_MARGIN * self.max_accel
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Sampled reference trajectories of a fleet.
+
+    Attributes
+    ----------
+    times : array of shape (T,)
+        Sample times, s (the first is the start state).
+    positions : array of shape (T, N, 2)
+        Reference positions, [north, east] m.
+    velocities : array of shape (T, N, 2)
+        Reference velocities, m/s.
+    """
+
+    times: NDArray[np.float64]
+    positions: NDArray[np.float64]
+    velocities: NDArray[np.float64]
+
+    def at(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Positions and velocities (each (N, 2)) at time ``t``, linear between samples.
+
+        Before the first sample: the first; after the last: the last position at rest.
+        """
+        times = self.times
+        if t >= times[-1]:
+            return self.positions[-1].copy(), np.zeros_like(self.velocities[-1])
+        k = int(np.searchsorted(times, t, side="right")) - 1
+        if k < 0:
+            return self.positions[0].copy(), self.velocities[0].copy()
+        f = (t - times[k]) / (times[k + 1] - times[k])
+        p = self.positions[k] + f * (self.positions[k + 1] - self.positions[k])
+        v = self.velocities[k] + f * (self.velocities[k + 1] - self.velocities[k])
+        return p, v
+
+
+def braking_distance(velocities: NDArray[np.float64], limits: MotionLimits) -> NDArray[np.float64]:
+    """Distance each reference needs to stop, m, shape (N,), from velocities (N, 2)."""
+    speed2 = np.einsum("ij,ij->i", velocities, velocities)
+    return speed2 / (2.0 * limits.accel)
+
+
+def step(
+    p: NDArray[np.float64],
+    v: NDArray[np.float64],
+    goals: NDArray[np.float64],
+    dt: float,
+    limits: MotionLimits,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Advance every reference by ``dt`` seconds toward its goal.
+
+    Parameters
+    ----------
+    p, v : arrays of shape (N, 2)
+        Reference positions (m) and velocities (m/s); at least ``limits.separation`` apart.
+    goals : array of shape (N, 2)
+        Where each reference should come to rest.
+    dt : float
+        Step, s (> 0).
+    limits : MotionLimits
+
+    Returns
+    -------
+    p, v : arrays of shape (N, 2)
+        The new positions and velocities; still at least ``limits.separation`` apart.
+    """
+    accel = limits.accel
+    delta = goals - p
+    dist = np.sqrt(np.einsum("ij,ij->i", delta, delta))
+    speed = np.minimum(limits.max_speed, np.sqrt(2.0 * accel * dist))
+    unit = np.divide(delta, dist[:, None], out=np.zeros_like(delta), where=dist[:, None] > 0.0)
+    wanted = unit * speed[:, None]
+    pairs = _close_pairs(p, limits, dt) if limits.separation > 0.0 else None
+    if pairs is not None and pairs.size:
+        wanted = _yield_to_neighbours(p, wanted, pairs, limits, dt)
+    change = wanted - v
+    norm = np.sqrt(np.einsum("ij,ij->i", change, change))
+    scale = np.minimum(1.0, accel * dt / np.maximum(norm, 1e-300))
+    new_v = v + change * scale[:, None]
+    new_p = p + 0.5 * (v + new_v) * dt
+    if pairs is not None and pairs.size:
+        new_p, new_v = _inside_cells(p, new_p, new_v, pairs, limits, dt)
+    rest = np.sqrt(np.einsum("ij,ij->i", new_v, new_v))
+    snap = (np.linalg.norm(goals - new_p, axis=1) < _SNAP_DISTANCE) & (rest < _SNAP_SPEED)
+    if pairs is None or not pairs.size:
+        new_p[snap], new_v[snap] = goals[snap], 0.0
+    else:
+        # Snap only where no neighbour constrains: the goal may sit inside a buffer.
+        free = snap & ~np.isin(np.arange(p.shape[0]), pairs)
+        new_p[free], new_v[free] = goals[free], 0.0
+    return new_p, new_v
+
+
+def rollout(
+    p: NDArray[np.float64],
+    v: NDArray[np.float64],
+    goals: NDArray[np.float64],
+    t0: float,
+    horizon: float,
+    dt: float,
+    limits: MotionLimits,
+    *,
+    stop: bool = True,
+    until_rest: bool = False,
+) -> Trajectory:
+    """Fly every reference toward its goal for ``horizon`` seconds, then (``stop``) bring it to rest.
+
+    The stopping tail keeps the references apart too, so a trajectory that is not replaced in
+    time ends with the fleet at rest, separated, wherever it was heading.
+
+    Parameters
+    ----------
+    p, v : arrays of shape (N, 2)
+        Start state at time ``t0`` (s).
+    goals : array of shape (N, 2)
+    horizon : float
+        Seconds flown toward the goals (>= 0).
+    dt : float
+        Sample step, s (> 0).
+    limits : MotionLimits
+    stop : bool
+        Append the braking tail (goals moved to each vehicle's stopping point).
+    until_rest : bool
+        End as soon as every reference is at rest (on its goal, or held by a neighbour).
+
+    Returns
+    -------
+    Trajectory
+        ``T = 1 + ceil(horizon / dt)`` samples, plus the tail's until every reference is at rest.
+    """
+    times, ps, vs = [t0], [p.copy()], [v.copy()]
+    t = t0
+    for _ in range(int(np.ceil(horizon / dt - 1e-9))):
+        p, v = step(p, v, goals, dt, limits)
+        t += dt
+        times.append(t)
+        ps.append(p)
+        vs.append(v)
+        if until_rest and not np.any(v):
+            break
+    if stop:
+        tail_goal = p + v * (np.linalg.norm(v, axis=1) / (2.0 * limits.accel))[:, None]
+        for _ in range(int(np.ceil(limits.max_speed / (limits.accel * dt))) + 2):
+            if not np.any(v):
+                break
+            p, v = step(p, v, tail_goal, dt, limits)
+            t += dt
+            times.append(t)
+            ps.append(p)
+            vs.append(v)
+        if np.any(v):  # a reference still sliding along a buffer: stop it where it is
+            times.append(t + dt)
+            ps.append(p)
+            vs.append(np.zeros_like(v))
+    return Trajectory(np.array(times), np.array(ps), np.array(vs))
+
+
+def _close_pairs(p: NDArray[np.float64], limits: MotionLimits, dt: float) -> NDArray[np.intp]:
+    """Pairs (P, 2) of references that could come within the separation radius during a step."""
+    # Each of the two may step max_speed * dt and needs its braking distance to yield in time.
+    reach = limits.separation + 2.0 * (
+        limits.max_speed * dt + limits.max_speed**2 / (2.0 * limits.accel)
+    )
+    pairs = cKDTree(p).query_pairs(reach, output_type="ndarray")
+    return np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
+
+
+def _half_planes(
+    p: NDArray[np.float64], pairs: NDArray[np.intp], limits: MotionLimits
+) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]]:
+    """Each constraint ``n . x <= b`` of a buffered cell: owner (2P,), normal (2P, 2), offset (2P,).
+
+    Pair (i, j) gives i the half-plane toward j's bisector shrunk by half the separation, and
+    j the mirrored one.
+    """
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = p[j] - p[i]
+    length = np.sqrt(np.einsum("ij,ij->i", d, d))
+    n = d / np.maximum(length, 1e-300)[:, None]
+    mid = 0.5 * (p[i] + p[j])
+    r = 0.5 * limits.separation
+    b = np.einsum("ij,ij->i", n, mid) - r
+    owner = np.concatenate([i, j])
+    normal = np.concatenate([n, -n])
+    offset = np.concatenate([b, -b - 2.0 * r])  # -n . x <= -(n . mid) - r
+    return owner, normal, offset
+
+
+def _yield_to_neighbours(
+    p: NDArray[np.float64],
+    wanted: NDArray[np.float64],
+    pairs: NDArray[np.intp],
+    limits: MotionLimits,
+    dt: float,
+) -> NDArray[np.float64]:
+    """Cap each wanted velocity's approach to a neighbour's half-plane at what can stop before it."""
+    owner, normal, offset = _half_planes(p, pairs, limits)
+    # Yield to a buffer one step wider than the cell's, so the hard constraint seldom acts.
+    margin = limits.max_speed * dt
+    gap = np.maximum(offset - margin - np.einsum("ij,ij->i", normal, p[owner]), 0.0)
+    # Planned with half the braking the reference has: the gap also closes as the neighbour
+    # moves, and the slack keeps the hard constraint of _inside_cells from acting.
+    allowed = np.sqrt(limits.accel * gap)
+    out = wanted.copy()
+    free_speed = np.sqrt(np.einsum("ij,ij->i", wanted, wanted))
+    active = np.einsum("ij,ij->i", normal, wanted[owner]) > allowed
+    for k in np.flatnonzero(active)[np.argsort(-gap[active])]:  # the tightest last
+        i = owner[k]
+        excess = float(out[i] @ normal[k]) - allowed[k]
+        if excess > 0.0:
+            out[i] -= excess * normal[k]
+    speed = np.sqrt(np.einsum("ij,ij->i", out, out))
+    blocked = (speed < _BLOCKED * free_speed) & (free_speed > 0.0)
+    if np.any(blocked):
+        # Right-hand rule: slide to the right of the tightest neighbour's direction.
+        for i in np.flatnonzero(blocked):
+            mine = np.flatnonzero(owner == i)
+            k = mine[np.argmin(gap[mine])]
+            n = normal[k]
+            right = np.array([-n[1], n[0]])  # [north, east]: n rotated -90 degrees
+            out[i] += _BLOCKED * free_speed[i] * right
+    return out
+
+
+def _inside_cells(
+    p: NDArray[np.float64],
+    new_p: NDArray[np.float64],
+    new_v: NDArray[np.float64],
+    pairs: NDArray[np.intp],
+    limits: MotionLimits,
+    dt: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Project every new position into its buffered cell of ``p`` (the guarantee); adjust velocities."""
+    owner, normal, offset = _half_planes(p, pairs, limits)
+    q = new_p.copy()
+    for _ in range(8):  # cyclic projection onto the few half-planes of each cell
+        viol = np.einsum("ij,ij->i", normal, q[owner]) - offset
+        bad = viol > 1e-12
+        if not np.any(bad):
+            break
+        for k in np.flatnonzero(bad):
+            i = owner[k]
+            over = float(q[i] @ normal[k]) - offset[k]
+            if over > 0.0:
+                q[i] -= over * normal[k]
+    viol = np.einsum("ij,ij->i", normal, q[owner]) - offset
+    stuck = np.unique(owner[viol > 1e-9])
+    q[stuck] = p[stuck]  # the cell's own position is always inside it
+    moved = np.any(q != new_p, axis=1)
+    out_v = new_v.copy()
+    out_v[moved] = (q[moved] - p[moved]) / dt
+    return q, out_v
