@@ -167,6 +167,25 @@ class ExactGP(GridPosterior):
 
     # -- queries -------------------------------------------------------------------------
 
+    def covariance_quadratic(self, weights: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``diag(W^T C W)`` for the posterior covariance C on the grid, W of shape (G, m).
+
+        The posterior variance of m linear functionals of the field on the grid (eq. Varmu in
+        matrix form: ``C = K(grid, grid) - V^T V`` with ``V = L^{-1} K(X, grid)``), at
+        O(G^2 m + n G m) cost without forming C.
+
+        Returns
+        -------
+        array of shape (m,)
+        """
+        w = np.asarray(weights, dtype=np.float64)
+        prior = np.einsum("gm,gm->m", w, self._kernel.matrix(self._grid, self._grid) @ w)
+        n = self._n
+        if n == 0:
+            return prior
+        vw = self._V[:n] @ w
+        return np.asarray(prior - np.einsum("nm,nm->m", vw, vw), dtype=np.float64)
+
     def predict_mean(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
         """Posterior mean (p,) at ``points`` (p, 2): ``K(p, X) alpha``, O(n p) (eq. Esmu)."""
         p = check_points(points, "points", "ExactGP.predict_mean", allow_empty=True)

@@ -183,7 +183,19 @@ BATTERY = _obj(
 )
 
 SETPOINT = _obj(
-    {"timestamp": TIME, "vehicle": _INT, "north": _NUM, "east": _NUM, "down": _NUM, "late": _BOOL},
+    {
+        "timestamp": TIME,
+        "vehicle": _INT,
+        "north": _NUM,
+        "east": _NUM,
+        "down": _NUM,
+        "v_north": _NUM,
+        "v_east": _NUM,
+        "v_down": _NUM,
+        "track": _INT,
+        "late": _BOOL,
+    },
+    optional=("v_north", "v_east", "v_down", "track"),
     title="ecfleet.Setpoint",
 )
 

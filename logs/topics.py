@@ -225,6 +225,10 @@ def setpoint_payload(s: Setpoint, late: bool, ns: int) -> dict[str, Any]:
         "north": s.north,
         "east": s.east,
         "down": s.down,
+        "v_north": s.v_north,
+        "v_east": s.v_east,
+        "v_down": s.v_down,
+        "track": s.track,
         "late": bool(late),
     }
 

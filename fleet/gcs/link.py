@@ -9,6 +9,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from types import TracebackType
 
 from ecfleet.coverage.validation import ParameterError
@@ -22,7 +23,7 @@ from ecfleet.fleet.gcs.config import (
 )
 from ecfleet.fleet.gcs.peers import DROP_REASONS
 from ecfleet.fleet.gcs.readings import ReadingTagger
-from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint, Telemetry, Track
 from ecfleet.fleet.gcs.router import Endpoint, Router
 from ecfleet.fleet.gcs.scheduling import SCHEDULING_NAMES
 from ecfleet.fleet.gcs.session import FleetCommands
@@ -33,7 +34,7 @@ from ecfleet.fleet.gcs.stream_process import (
     SetpointProcess,
     StreamSetup,
 )
-from ecfleet.fleet.gcs.streaming import SetpointStreams, setpoint_message
+from ecfleet.fleet.gcs.streaming import SetpointStreams, local_track, setpoint_message
 from ecfleet.fleet.gcs.telemetry import TelemetryBuilder
 from ecfleet.fleet.mavlink.clock import ScaledClock, loop_time
 from ecfleet.fleet.mavlink.codec import Message, mavlink
@@ -151,7 +152,8 @@ class Fleet(FleetCommands):
         self._want_process = stream_process
         self._process: SetpointProcess | None = None
         # Per vehicle, the targets the child may still report sends of, by generation.
-        self._generations: dict[int, dict[int, Setpoint]] = {}
+        self._generations: dict[int, dict[int, Setpoint | Track]] = {}
+        self._tracks = 0  # tracks set so far (their ids)
         self._process_sent = 0
         self._next_keepalive = -math.inf
         self._subscribe()
@@ -328,15 +330,18 @@ class Fleet(FleetCommands):
                 s.late_setpoints += 1
             if gap == gap:  # not NaN: the stream's first send has no gap
                 s.max_send_gap = max(s.max_send_gap, gap)
-            self._emit(self.observer.on_setpoint, now, self._reported(vehicle, generation), late)
+            self._emit(
+                self.observer.on_setpoint, now, self._reported(vehicle, generation, now), late
+            )
 
-    def _reported(self, vehicle: int, generation: int) -> Setpoint:
-        """The target of ``generation``; older targets of ``vehicle`` are forgotten (sent no more)."""
+    def _reported(self, vehicle: int, generation: int, now: float) -> Setpoint:
+        """The setpoint ``generation`` sent at ``now``; older targets of ``vehicle`` are forgotten."""
         targets = self._generations[vehicle]
         if len(targets) > 1:
             for old in [g for g in targets if g < generation]:
                 del targets[old]
-        return targets[generation]
+        target = targets[generation]
+        return target if isinstance(target, Setpoint) else target.sample(now)
 
     # ------------------------------------------------------------- inbound
     def _state_handler(self, state: VehicleState) -> Callable[[Message, float], None]:
@@ -453,13 +458,14 @@ class Fleet(FleetCommands):
             return  # the child streams
         ms = self._time_boot_ms()
         for due in self._streams.due(now):
-            self._send(due.setpoint.vehicle, setpoint_message(ms, due.setpoint.vehicle, due.local))
+            vehicle = due.setpoint.vehicle
+            self._send(vehicle, setpoint_message(ms, vehicle, due.local, velocity=due.velocity))
             self.stats.setpoints_sent += 1
             if due.late:
                 self.stats.late_setpoints += 1
             if not math.isnan(due.gap):
                 self.stats.max_send_gap = max(self.stats.max_send_gap, due.gap)
-            self._emit(self.observer.on_setpoint, now, due.setpoint, due.late)
+            self._emit(self.observer.on_setpoint, now, due.record(), due.late)
 
     def _send_heartbeats(self) -> None:
         msg = mavlink.MAVLink_heartbeat_message(
@@ -615,6 +621,42 @@ class Fleet(FleetCommands):
                 index = self._endpoint_index[setpoint.vehicle]
                 generation = process.set(setpoint, local, index, address)
                 self._generations.setdefault(setpoint.vehicle, {})[generation] = setpoint
+
+    def set_track(self, track: Track) -> Track:
+        """Stream ``track`` to its vehicle (non-blocking): each tick sends its sample, then its end.
+
+        Positions and velocities are checked finite and converted to the vehicle's local NED
+        once, here. Returns the track with the id the records of its samples carry.
+
+        Raises
+        ------
+        ProtocolViolation
+            If the vehicle's local origin is not known yet (see :meth:`wait_connected`).
+        """
+        state = self._state(track.vehicle)
+        if not all(math.isfinite(x) for p in track.points for x in p) or not all(
+            math.isfinite(t) for t in track.times
+        ):
+            raise ParameterError("points", "Track", "finite floats", "a non-finite value")
+        transform = state.transform
+        if transform is None:
+            raise ProtocolViolation(
+                f"vehicle {track.vehicle}: local origin unknown; call wait_connected first"
+            )
+        self._tracks += 1
+        track = replace(track, ident=self._tracks)
+        local = local_track(track, transform)
+        end = track.end
+        self._streams.set_track(end, local, self.clock.now(), track)
+        process = self._process
+        if process is not None:
+            endpoint = self._endpoint_of[track.vehicle]
+            address = endpoint.peers.address_of.get(track.vehicle)
+            if address is not None:
+                index = self._endpoint_index[track.vehicle]
+                generation = process.set_track(end, local, index, address)
+                self._generations.setdefault(track.vehicle, {})[generation] = track
+        return track
 
     async def _stream_ready(self) -> None:
         """Wait until the stream's child process sends (or it is not used, or it failed to start).

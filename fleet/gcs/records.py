@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 
 @dataclass(frozen=True, slots=True)
 class Setpoint:
-    """A position target for one vehicle in the mission frame.
+    """A position target for one vehicle in the mission frame, with an optional velocity feed-forward.
 
     Attributes
     ----------
@@ -17,12 +18,80 @@ class Setpoint:
         Metres from the mission origin.
     down : float
         Metres below the mission origin's altitude (negative is up).
+    v_north, v_east, v_down : float
+        Velocity of a moving target, m/s (PX4 adds it to its position loop; 0: hold the target).
+    track : int
+        Id of the :class:`Track` this setpoint is a sample of (0: a fixed target).
     """
 
     vehicle: int
     north: float
     east: float
     down: float
+    v_north: float = 0.0
+    v_east: float = 0.0
+    v_down: float = 0.0
+    track: int = 0
+
+    @property
+    def moving(self) -> bool:
+        """True when the setpoint carries a velocity feed-forward."""
+        return bool(self.v_north or self.v_east or self.v_down)
+
+
+@dataclass(frozen=True)
+class Track:
+    """A timed reference for one vehicle: the setpoint stream plays it back, sample by sample.
+
+    Between samples the position and the velocity are interpolated linearly; after the last
+    sample the vehicle holds the last position (velocity 0).
+
+    Attributes
+    ----------
+    vehicle : int
+        System id.
+    times : tuple of float
+        Controller clock times of the samples, s, increasing.
+    points : tuple of (north, east, down, v_north, v_east, v_down)
+        Mission-frame position (m) and velocity (m/s) at each time.
+    ident : int
+        A number > 0 naming this track in the setpoints it produces (set by the fleet link).
+    """
+
+    vehicle: int
+    times: tuple[float, ...]
+    points: tuple[tuple[float, float, float, float, float, float], ...]
+    ident: int = 1
+
+    def __post_init__(self) -> None:
+        if not self.times or len(self.times) != len(self.points):
+            raise ValueError("a Track needs as many points as times, at least one")
+
+    @property
+    def end(self) -> Setpoint:
+        """The setpoint held after the last sample: its position, at rest."""
+        n, e, d = self.points[-1][:3]
+        return Setpoint(self.vehicle, n, e, d, track=self.ident)
+
+    def sample(self, t: float) -> Setpoint:
+        """The setpoint at controller time ``t``: interpolated, the first before, the end after."""
+        return Setpoint(self.vehicle, *interpolate(self.times, self.points, t), track=self.ident)
+
+
+def interpolate(
+    times: tuple[float, ...], points: tuple[tuple[float, ...], ...], t: float
+) -> tuple[float, ...]:
+    """Linear interpolation of ``points`` (6-tuples: position, velocity) at ``t``; velocity 0 after the end."""
+    k = bisect.bisect_right(times, t) - 1
+    if k >= len(times) - 1:
+        last = points[-1]
+        return (last[0], last[1], last[2], 0.0, 0.0, 0.0)
+    if k < 0:
+        return tuple(points[0])
+    t0, t1 = times[k], times[k + 1]
+    f = (t - t0) / (t1 - t0)
+    a, b = points[k], points[k + 1]
+    return tuple(x + f * (y - x) for x, y in zip(a, b, strict=True))
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,8 +18,9 @@ when the system grants it and ``StreamSetup.realtime`` allows, else a short fair
 slice. A stream whose ticks take more than half the period for :data:`OVERRUN_TICKS` ticks in a
 row leaves real-time priority.
 
-The parent sends ``("set", generation, setpoint, local, endpoint, address)``, ``("stop", vehicle)``
-and ``("close",)`` down a pipe. The child answers on a ``SOCK_SEQPACKET`` socket pair: a first,
+The parent sends ``("set", generation, setpoint, local, endpoint, address)``, ``("track",
+generation, end, local_track, endpoint, address)``, ``("stop", vehicle)`` and ``("close",)`` down
+a pipe. The child answers on a ``SOCK_SEQPACKET`` socket pair: a first,
 empty report when it is ready, then every :data:`REPORT_INTERVAL` a report of the failed sends
 so far, its scheduling and one ``(vehicle, generation, time, gap, late)`` per setpoint sent.
 The child never blocks on a report: while the parent's socket is full (its interpreter busy),
@@ -47,7 +48,7 @@ from typing import Any
 
 from ecfleet.fleet.gcs import scheduling
 from ecfleet.fleet.gcs.records import Setpoint
-from ecfleet.fleet.gcs.streaming import SetpointStreams, setpoint_message
+from ecfleet.fleet.gcs.streaming import LocalTrack, SetpointStreams, setpoint_message
 from ecfleet.fleet.mavlink.codec import CodecStats, MavlinkCodec
 from ecfleet.fleet.mavlink.signing import MessageSigning
 from ecfleet.fleet.mavlink.transport import Address
@@ -186,6 +187,10 @@ class _Child:
             _, generation, setpoint, local, endpoint, address = request
             self.route[setpoint.vehicle] = (generation, endpoint, address)
             self.streams.set_local(setpoint, local, self.now())
+        elif request[0] == "track":
+            _, generation, end, track, endpoint, address = request
+            self.route[end.vehicle] = (generation, endpoint, address)
+            self.streams.set_track(end, track, self.now())
         elif request[0] == "stop":
             self.streams.stop(request[1])
             self.route.pop(request[1], None)
@@ -231,7 +236,8 @@ class _Child:
         for due in self.streams.due(now):
             vehicle = due.setpoint.vehicle
             generation, endpoint, address = self.route[vehicle]
-            frame = self._codec(endpoint, address).encode(setpoint_message(ms, vehicle, due.local))
+            message = setpoint_message(ms, vehicle, due.local, velocity=due.velocity)
+            frame = self._codec(endpoint, address).encode(message)
             try:
                 self.sockets[endpoint].sendto(frame, address)
             except OSError:  # a full send buffer or an unreachable peer: UDP drops, we count
@@ -354,6 +360,18 @@ class SetpointProcess:
         """
         self._generation += 1
         self._request(("set", self._generation, setpoint, local, endpoint, address))
+        return self._generation
+
+    def set_track(self, end: Setpoint, track: LocalTrack, endpoint: int, address: Address) -> int:
+        """Stream a local-NED ``track`` (see :func:`~ecfleet.fleet.gcs.streaming.local_track`) ending at ``end``.
+
+        Returns
+        -------
+        int
+            The generation of this track, which the child's reports of its sends carry.
+        """
+        self._generation += 1
+        self._request(("track", self._generation, end, track, endpoint, address))
         return self._generation
 
     def stop(self, vehicle: int) -> None:

@@ -6,9 +6,11 @@ variance its straight path would remove, per second the path takes to fly:
 
     score(c) = (sum over path points q of V_claimed(q)) * spacing / T(c)
 
-``V_claimed`` is the posterior variance on the grid (paper eq. Varmu) discounted where the other
-vehicles' remaining paths will read anyway, so that vehicles spread instead of converging on one
-uncertain region. With continuous sensing a leg reads along its whole length; the path points
+``V_claimed`` is the posterior variance on the grid and at the watched boundary points (paper
+eq. Varmu) discounted where the other vehicles' remaining paths will read anyway, so that
+vehicles spread instead of converging on one uncertain region, and counted only above a floor
+of half the switch threshold: variance below it no longer holds Phase II back, so the last
+uncertain pockets (often corners and edges) draw the vehicles instead of well-read ground. With continuous sensing a leg reads along its whole length; the path points
 are a length scale / 2 apart, about the distance over which readings stop being redundant.
 ``T`` is the flight time under the speed and acceleration limits, including the time to turn the
 current velocity into the new direction.
@@ -32,6 +34,7 @@ from numpy.typing import NDArray
 from ecfleet.coverage.voronoi import nearest
 
 __all__ = ["ExplorationSettings", "choose_goals", "due"]
+FLOOR = 0.25
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,8 @@ class ExplorationSettings:
         Fraction of the variance a path point loses to a nearby reading of another vehicle's
         path (the GP's reduction from one reading at the point, lam / (lam + sigma_e^2)).
     threshold : float
-        a(t) at which Phase II starts (the pull toward the sites is full there).
+        a(t) at which Phase II starts (the pull toward the sites is full there). Variance
+        below ``threshold / 2`` of the prior does not count as gain.
     """
 
     max_speed: float
@@ -95,6 +99,8 @@ def choose_goals(
     goals: NDArray[np.float64],
     grid_points: NDArray[np.float64],
     variance: NDArray[np.float64],
+    watched: NDArray[np.float64],
+    watched_variance: NDArray[np.float64],
     prior_variance: float,
     centroids: NDArray[np.float64],
     a: float,
@@ -109,9 +115,11 @@ def choose_goals(
     positions, velocities, goals : arrays of shape (N, 2)
         The fleet's reference state and current goals.
     grid_points : array of shape (G, 2)
-        Candidate goals and the points the variance is known at.
+        Candidate goals.
     variance : array of shape (G,)
         Posterior variance on the grid.
+    watched, watched_variance : arrays of shape (P, 2), (P,)
+        Further points the variance is known at (the boundary samples of a(t)).
     prior_variance : float
         lam, the variance of an unexplored point.
     centroids : array of shape (N, 2)
@@ -126,13 +134,20 @@ def choose_goals(
     """
     out = goals.copy()
     ds = 0.5 * settings.length_scale
+    known = np.concatenate([grid_points, watched])
+    # Variance above the floor: what still holds Phase II back.
+    excess = np.maximum(
+        np.concatenate([variance, watched_variance]) - FLOOR * settings.threshold * prior_variance,
+        0.0,
+    )
     for i in vehicles:
         claimed = _claimed_points(positions, out, i, ds)
         out[i] = _best_goal(
             positions[i],
             velocities[i],
             grid_points,
-            variance,
+            known,
+            excess,
             prior_variance,
             claimed,
             centroids[i],
@@ -160,7 +175,8 @@ def _best_goal(
     p: NDArray[np.float64],
     v: NDArray[np.float64],
     grid_points: NDArray[np.float64],
-    variance: NDArray[np.float64],
+    known: NDArray[np.float64],
+    excess: NDArray[np.float64],
     prior_variance: float,
     claimed: NDArray[np.float64],
     centroid: NDArray[np.float64],
@@ -181,7 +197,7 @@ def _best_goal(
     valid = steps[None, :] <= n_pts[:, None]
     path = p + frac[:, :, None] * delta[:, None, :]
     flat = path.reshape(-1, 2)
-    var_at = variance[nearest(flat, grid_points)[0]]
+    var_at = excess[nearest(flat, known)[0]]
     if claimed.shape[0]:
         d2 = nearest(flat, claimed)[1]
         var_at = var_at * (1.0 - settings.redundancy * np.exp(-d2 / settings.length_scale**2))

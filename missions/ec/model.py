@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -10,10 +11,20 @@ from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.factory import make_estimator
+from ecfleet.estimation.hyper import Hyperparameters, bounds_for
 from ecfleet.estimation.kernels import SquaredExponential
+from ecfleet.estimation.learning import LearningGP
 from ecfleet.missions.ec.planner import ECPlanner
 from ecfleet.missions.files.budget import resolve_kind
 from ecfleet.missions.files.config import MissionSpec
+
+# [estimator] names of the learnable values -> LearningGP's parameter names.
+_HYPER_NAMES = {
+    "kernel_variance": "variance",
+    "kernel_width": "width",
+    "noise_variance": "noise_variance",
+    "prior_mean": "mean",
+}
 
 
 @dataclass
@@ -27,7 +38,11 @@ class MissionModel:
     planner: ECPlanner
 
 
-def build_model(spec: MissionSpec, estimator_kind: str | None = None) -> MissionModel:
+def build_model(
+    spec: MissionSpec,
+    estimator_kind: str | None = None,
+    rng: np.random.Generator | None = None,
+) -> MissionModel:
     """Create the domain, grid, estimator and planner described by ``spec``.
 
     Parameters
@@ -36,12 +51,48 @@ def build_model(spec: MissionSpec, estimator_kind: str | None = None) -> Mission
     estimator_kind : str, optional
         Overrides ``spec.estimator.kind`` (one of the factory's ``ESTIMATORS``; "auto" is
         resolved by :func:`~ecfleet.missions.files.budget.resolve_kind`).
+    rng : numpy.random.Generator, optional
+        The learned prior's stream (subsamples and restarts of its fits); unused when every
+        value is fixed. Default: seeded with 0.
     """
     domain = Domain.from_vertices(np.asarray(spec.vertices, dtype=np.float64))
     grid = QuadratureGrid.from_domain(domain, spec.estimator.grid_step)
-    kernel = SquaredExponential(spec.estimator.kernel_variance, spec.estimator.kernel_width)
-    estimator = make_estimator(
-        resolve_kind(spec, estimator_kind), kernel, spec.estimator.noise_variance, grid.points
-    )
+    kind = resolve_kind(spec, estimator_kind)
+    estimator = make_field_estimator(spec, kind, domain, grid, rng)
     planner = ECPlanner(spec.planner, domain, grid, estimator)
     return MissionModel(spec, domain, grid, estimator, planner)
+
+
+def make_field_estimator(
+    spec: MissionSpec,
+    kind: str,
+    domain: Domain,
+    grid: QuadratureGrid,
+    rng: np.random.Generator | None,
+) -> FieldEstimator:
+    """The mission's estimator: fixed prior, or one that learns what ``estimator.learn`` names.
+
+    Learned values start at the spec's values (the file's first guesses, else the
+    geometry-derived width with unit variance, noise 0.25 and zero mean) and are fitted
+    within bounds set by the domain's diameter, the grid step and the readings' spread
+    (:func:`~ecfleet.estimation.hyper.bounds_for`).
+    """
+    e = spec.estimator
+    if not e.learn:
+        kernel = SquaredExponential(e.kernel_variance, e.kernel_width)
+        return make_estimator(kind, kernel, e.noise_variance, grid.points)
+    values = {
+        "variance": e.kernel_variance,
+        "width": e.kernel_width,
+        "noise_variance": e.noise_variance,
+        "mean": e.prior_mean,
+    }
+    fixed = {_HYPER_NAMES[k]: v for k, v in e.as_values().items() if k not in e.learn}
+    return LearningGP(
+        kind,
+        grid.points,
+        Hyperparameters(**values),
+        partial(bounds_for, domain.diameter, grid.step),
+        rng if rng is not None else np.random.default_rng(0),
+        fixed={name: values[name] for name in fixed},
+    )

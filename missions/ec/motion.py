@@ -29,14 +29,22 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-__all__ = ["MotionLimits", "Trajectory", "braking_distance", "rollout", "step"]
+__all__ = [
+    "Fence",
+    "FleetMotion",
+    "MotionLimits",
+    "Trajectory",
+    "braking_distance",
+    "fence_of",
+    "rollout",
+    "step",
+]
 
 # Fraction of max_accel the reference brakes and turns with: the vehicle's position loop keeps
 # the rest to correct its tracking error.
 _ACCEL_MARGIN = 0.9
-# A reference this close to its goal and this slow is put on it (m, m/s).
+# A reference this close to its goal (m), and slow enough to stop in one step, is put on it.
 _SNAP_DISTANCE = 0.05
-_SNAP_SPEED = 0.3
 # Below this fraction of its unconstrained speed a vehicle held by a neighbour turns right.
 _BLOCKED = 0.2
 
@@ -63,6 +71,30 @@ class MotionLimits:
     def accel(self) -> float:
         """The acceleration the reference plans with, m/s^2 (a margin below the limit)."""
         return _ACCEL_MARGIN * self.max_accel
+
+
+@dataclass(frozen=True, eq=False)
+class Fence:
+    """A convex area the references stay in: ``normals @ x <= offsets`` (one row per edge).
+
+    Attributes
+    ----------
+    normals : array of shape (E, 2)
+        Outward unit normals of the edges.
+    offsets : array of shape (E,)
+    """
+
+    normals: NDArray[np.float64]
+    offsets: NDArray[np.float64]
+
+
+def fence_of(vertices: NDArray[np.float64]) -> Fence:
+    """The :class:`Fence` of a convex polygon (vertices (k, 2), counter-clockwise in [north, east])."""
+    v = np.asarray(vertices, dtype=np.float64)
+    e = np.roll(v, -1, axis=0) - v
+    n = np.column_stack([e[:, 1], -e[:, 0]])  # outward for counter-clockwise vertices
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    return Fence(n, np.einsum("ij,ij->i", n, v))
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,6 +144,7 @@ def step(
     goals: NDArray[np.float64],
     dt: float,
     limits: MotionLimits,
+    fence: Fence | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Advance every reference by ``dt`` seconds toward its goal.
 
@@ -124,6 +157,9 @@ def step(
     dt : float
         Step, s (> 0).
     limits : MotionLimits
+    fence : Fence, optional
+        A convex area every reference stays in (it brakes before an edge as before a
+        neighbour's buffer).
 
     Returns
     -------
@@ -133,27 +169,34 @@ def step(
     accel = limits.accel
     delta = goals - p
     dist = np.sqrt(np.einsum("ij,ij->i", delta, delta))
-    speed = np.minimum(limits.max_speed, np.sqrt(2.0 * accel * dist))
+    # The braking profile of these steps (each moves by its new velocity times dt): the largest
+    # speed from which braking by accel * dt per step stops on the goal, about sqrt(2 a d).
+    half = 0.5 * accel * dt
+    speed = np.minimum(limits.max_speed, np.sqrt(half * half + 2.0 * accel * dist) - half)
     unit = np.divide(delta, dist[:, None], out=np.zeros_like(delta), where=dist[:, None] > 0.0)
     wanted = unit * speed[:, None]
     pairs = _close_pairs(p, limits, dt) if limits.separation > 0.0 else None
-    if pairs is not None and pairs.size:
-        wanted = _yield_to_neighbours(p, wanted, pairs, limits, dt)
+    planes = _constraints(p, pairs, limits, fence)
+    if planes is not None:
+        wanted = _yield(p, wanted, planes, limits, dt)
     change = wanted - v
     norm = np.sqrt(np.einsum("ij,ij->i", change, change))
     scale = np.minimum(1.0, accel * dt / np.maximum(norm, 1e-300))
     new_v = v + change * scale[:, None]
-    new_p = p + 0.5 * (v + new_v) * dt
+    if planes is not None:
+        # The acceleration limit shares the braking with the turn: the approach to a plane
+        # must still stay on its braking profile, whatever the turn asks.
+        new_v = _yield(p, new_v, planes, limits, dt, turn=False)
+    new_p = p + new_v * dt
+    if planes is not None:
+        new_p, new_v = _inside(p, new_p, new_v, planes, dt)
+    # Stopping from below accel * dt in one step stays within the acceleration limit.
+    slow = np.einsum("ij,ij->i", v, v) <= (accel * dt) ** 2
+    snap = (np.linalg.norm(goals - new_p, axis=1) < _SNAP_DISTANCE) & slow
     if pairs is not None and pairs.size:
-        new_p, new_v = _inside_cells(p, new_p, new_v, pairs, limits, dt)
-    rest = np.sqrt(np.einsum("ij,ij->i", new_v, new_v))
-    snap = (np.linalg.norm(goals - new_p, axis=1) < _SNAP_DISTANCE) & (rest < _SNAP_SPEED)
-    if pairs is None or not pairs.size:
-        new_p[snap], new_v[snap] = goals[snap], 0.0
-    else:
         # Snap only where no neighbour constrains: the goal may sit inside a buffer.
-        free = snap & ~np.isin(np.arange(p.shape[0]), pairs)
-        new_p[free], new_v[free] = goals[free], 0.0
+        snap &= ~np.isin(np.arange(p.shape[0]), pairs)
+    new_p[snap], new_v[snap] = goals[snap], 0.0
     return new_p, new_v
 
 
@@ -166,6 +209,7 @@ def rollout(
     dt: float,
     limits: MotionLimits,
     *,
+    fence: Fence | None = None,
     stop: bool = True,
     until_rest: bool = False,
 ) -> Trajectory:
@@ -184,6 +228,8 @@ def rollout(
     dt : float
         Sample step, s (> 0).
     limits : MotionLimits
+    fence : Fence, optional
+        The area the references stay in (see :func:`step`).
     stop : bool
         Append the braking tail (goals moved to each vehicle's stopping point).
     until_rest : bool
@@ -197,7 +243,7 @@ def rollout(
     times, ps, vs = [t0], [p.copy()], [v.copy()]
     t = t0
     for _ in range(int(np.ceil(horizon / dt - 1e-9))):
-        p, v = step(p, v, goals, dt, limits)
+        p, v = step(p, v, goals, dt, limits, fence)
         t += dt
         times.append(t)
         ps.append(p)
@@ -209,7 +255,7 @@ def rollout(
         for _ in range(int(np.ceil(limits.max_speed / (limits.accel * dt))) + 2):
             if not np.any(v):
                 break
-            p, v = step(p, v, tail_goal, dt, limits)
+            p, v = step(p, v, tail_goal, dt, limits, fence)
             t += dt
             times.append(t)
             ps.append(p)
@@ -231,42 +277,71 @@ def _close_pairs(p: NDArray[np.float64], limits: MotionLimits, dt: float) -> NDA
     return np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
 
 
-def _half_planes(
-    p: NDArray[np.float64], pairs: NDArray[np.intp], limits: MotionLimits
-) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]]:
-    """Each constraint ``n . x <= b`` of a buffered cell: owner (2P,), normal (2P, 2), offset (2P,).
+# Constraints of the buffered cells and the fence: owner (C,), unit normal (C, 2), offset (C,),
+# meaning normal @ p[owner] <= offset, and the braking each is approached with (C,), m/s^2.
+_Planes = tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+
+def _constraints(
+    p: NDArray[np.float64],
+    pairs: NDArray[np.intp] | None,
+    limits: MotionLimits,
+    fence: Fence | None,
+) -> _Planes | None:
+    """Every half-plane that binds a reference this step (buffered cells, then the fence), or None.
 
     Pair (i, j) gives i the half-plane toward j's bisector shrunk by half the separation, and
-    j the mirrored one.
+    j the mirrored one; the fence gives every reference each edge's half-plane.
     """
-    i, j = pairs[:, 0], pairs[:, 1]
-    d = p[j] - p[i]
-    length = np.sqrt(np.einsum("ij,ij->i", d, d))
-    n = d / np.maximum(length, 1e-300)[:, None]
-    mid = 0.5 * (p[i] + p[j])
-    r = 0.5 * limits.separation
-    b = np.einsum("ij,ij->i", n, mid) - r
-    owner = np.concatenate([i, j])
-    normal = np.concatenate([n, -n])
-    offset = np.concatenate([b, -b - 2.0 * r])  # -n . x <= -(n . mid) - r
-    return owner, normal, offset
+    owners, normals, offsets, brakes = [], [], [], []
+    if pairs is not None and pairs.size:
+        i, j = pairs[:, 0], pairs[:, 1]
+        d = p[j] - p[i]
+        length = np.sqrt(np.einsum("ij,ij->i", d, d))
+        n = d / np.maximum(length, 1e-300)[:, None]
+        mid = 0.5 * (p[i] + p[j])
+        r = 0.5 * limits.separation
+        b = np.einsum("ij,ij->i", n, mid) - r
+        owners += [i, j]
+        normals += [n, -n]
+        offsets += [b, -b - 2.0 * r]  # -n . x <= -(n . mid) - r
+        # Half the braking: a neighbour's half-plane also closes in as the neighbour moves, and
+        # the slack keeps the hard constraint of _inside from acting. (Braking b allows an
+        # approach speed sqrt(b * gap): b = 2 accel would use all of the reference's braking.)
+        brakes.append(np.full(2 * i.size, limits.accel))
+    if fence is not None:
+        count, edges = p.shape[0], fence.offsets.shape[0]
+        owners.append(np.repeat(np.arange(count), edges))
+        normals.append(np.tile(fence.normals, (count, 1)))
+        offsets.append(np.tile(fence.offsets, count))
+        brakes.append(np.full(count * edges, 1.6 * limits.accel))  # a fence stands still
+    if not owners:
+        return None
+    return (
+        np.concatenate(owners),
+        np.concatenate(normals),
+        np.concatenate(offsets),
+        np.concatenate(brakes),
+    )
 
 
-def _yield_to_neighbours(
+def _yield(
     p: NDArray[np.float64],
     wanted: NDArray[np.float64],
-    pairs: NDArray[np.intp],
+    planes: _Planes,
     limits: MotionLimits,
     dt: float,
+    turn: bool = True,
 ) -> NDArray[np.float64]:
-    """Cap each wanted velocity's approach to a neighbour's half-plane at what can stop before it."""
-    owner, normal, offset = _half_planes(p, pairs, limits)
+    """Cap each velocity's approach to each half-plane at what can stop before it.
+
+    ``turn``: a vehicle held head-on by a neighbour slides to its right (the right-hand rule).
+    """
+    owner, normal, offset, brake = planes
     # Yield to a buffer one step wider than the cell's, so the hard constraint seldom acts.
     margin = limits.max_speed * dt
     gap = np.maximum(offset - margin - np.einsum("ij,ij->i", normal, p[owner]), 0.0)
-    # Planned with half the braking the reference has: the gap also closes as the neighbour
-    # moves, and the slack keeps the hard constraint of _inside_cells from acting.
-    allowed = np.sqrt(limits.accel * gap)
+    allowed = np.sqrt(brake * gap)
     out = wanted.copy()
     free_speed = np.sqrt(np.einsum("ij,ij->i", wanted, wanted))
     active = np.einsum("ij,ij->i", normal, wanted[owner]) > allowed
@@ -275,12 +350,17 @@ def _yield_to_neighbours(
         excess = float(out[i] @ normal[k]) - allowed[k]
         if excess > 0.0:
             out[i] -= excess * normal[k]
+    if not turn:
+        return out
     speed = np.sqrt(np.einsum("ij,ij->i", out, out))
     blocked = (speed < _BLOCKED * free_speed) & (free_speed > 0.0)
+    neighbour = brake < 1.5 * limits.accel  # the fence's planes stand still: no deadlock there
     if np.any(blocked):
         # Right-hand rule: slide to the right of the tightest neighbour's direction.
         for i in np.flatnonzero(blocked):
-            mine = np.flatnonzero(owner == i)
+            mine = np.flatnonzero((owner == i) & neighbour)
+            if not mine.size:
+                continue
             k = mine[np.argmin(gap[mine])]
             n = normal[k]
             right = np.array([-n[1], n[0]])  # [north, east]: n rotated -90 degrees
@@ -288,18 +368,17 @@ def _yield_to_neighbours(
     return out
 
 
-def _inside_cells(
+def _inside(
     p: NDArray[np.float64],
     new_p: NDArray[np.float64],
     new_v: NDArray[np.float64],
-    pairs: NDArray[np.intp],
-    limits: MotionLimits,
+    planes: _Planes,
     dt: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Project every new position into its buffered cell of ``p`` (the guarantee); adjust velocities."""
-    owner, normal, offset = _half_planes(p, pairs, limits)
+    """Project every new position into its half-planes (the guarantee); adjust the velocities."""
+    owner, normal, offset, _ = planes
     q = new_p.copy()
-    for _ in range(8):  # cyclic projection onto the few half-planes of each cell
+    for _ in range(8):  # cyclic projection onto the few half-planes of each reference
         viol = np.einsum("ij,ij->i", normal, q[owner]) - offset
         bad = viol > 1e-12
         if not np.any(bad):
@@ -311,8 +390,95 @@ def _inside_cells(
                 q[i] -= over * normal[k]
     viol = np.einsum("ij,ij->i", normal, q[owner]) - offset
     stuck = np.unique(owner[viol > 1e-9])
-    q[stuck] = p[stuck]  # the cell's own position is always inside it
+    q[stuck] = p[stuck]  # the step's start is inside every half-plane
     moved = np.any(q != new_p, axis=1)
     out_v = new_v.copy()
     out_v[moved] = (q[moved] - p[moved]) / dt
     return q, out_v
+
+
+class FleetMotion:
+    """The fleet's current reference trajectories, replanned toward new goals as a whole.
+
+    Every replan starts each vehicle's reference where its current trajectory has it at the
+    replan time, so references are continuous across replans. A vehicle without a reference
+    (new to the fleet) or whose vehicle is further than ``anchor_distance`` from it (it did
+    not follow: a failsafe, a pause) starts at its measured position and velocity.
+
+    Parameters
+    ----------
+    limits : MotionLimits
+    horizon : float
+        Seconds flown toward the goals per replan (before the stopping tail), s.
+    dt : float
+        Sample step of the trajectories, s.
+    fence : Fence, optional
+        The area the references stay in.
+    anchor_distance : float
+        Tracking error beyond which a reference restarts at its vehicle, m.
+    """
+
+    def __init__(
+        self,
+        limits: MotionLimits,
+        horizon: float,
+        dt: float,
+        fence: Fence | None = None,
+        anchor_distance: float = 3.0,
+    ) -> None:
+        self.limits, self.horizon, self.dt, self.fence = limits, horizon, dt, fence
+        self.anchor_distance = anchor_distance
+        self.trajectory: Trajectory | None = None
+        self.vehicles: list[int] = []
+
+    def replan(
+        self,
+        vehicles: list[int],
+        goals: NDArray[np.float64],
+        t: float,
+        positions: NDArray[np.float64],
+        velocities: NDArray[np.float64],
+    ) -> Trajectory:
+        """New trajectories from time ``t`` toward ``goals`` (N, 2) for ``vehicles`` (system ids).
+
+        ``positions`` and ``velocities`` (N, 2) are where the vehicles are measured to be.
+        """
+        p = np.asarray(positions, dtype=np.float64).copy()
+        v = np.asarray(velocities, dtype=np.float64).copy()
+        if self.trajectory is not None:
+            ref_p, ref_v = self.trajectory.at(t)
+            index = {sid: i for i, sid in enumerate(self.vehicles)}
+            for row, sid in enumerate(vehicles):
+                i = index.get(sid)
+                if i is not None and np.hypot(*(ref_p[i] - p[row])) <= self.anchor_distance:
+                    p[row], v[row] = ref_p[i], ref_v[i]
+        if self.fence is not None:
+            p, v = _into_fence(p, v, self.fence)
+        self.trajectory = rollout(
+            p,
+            v,
+            np.asarray(goals, dtype=np.float64),
+            t,
+            self.horizon,
+            self.dt,
+            self.limits,
+            fence=self.fence,
+        )
+        self.vehicles = list(vehicles)
+        return self.trajectory
+
+
+def _into_fence(
+    p: NDArray[np.float64], v: NDArray[np.float64], fence: Fence
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Start states moved into the fence (a vehicle measured just outside), outward speed removed."""
+    p, v = p.copy(), v.copy()
+    for _ in range(4):
+        over = p @ fence.normals.T - fence.offsets  # (N, E)
+        if not np.any(over > 0.0):
+            break
+        for i, k in zip(*np.nonzero(over > 0.0), strict=True):
+            n = fence.normals[k]
+            p[i] -= max(float(p[i] @ n) - fence.offsets[k], 0.0) * n
+            v[i] -= max(float(v[i] @ n), 0.0) * n
+    return p, v

@@ -141,7 +141,7 @@ class PlannerConfig:
     phase2_tolerance: float = 1e-3
     max_iterations: int = 600
     horizon: float = 0.5
-    plan_period: float = 0.5
+    plan_period: float = 0.25
     length_scale: float = 0.1
     max_speed: float = 10.0
     max_accel: float = 4.0
@@ -282,9 +282,11 @@ class ECPlanner:
     _sites: NDArray[np.float64] | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
+        self._watched = np.zeros((0, 2))
         if self.config.max_variance_over == "domain":
             # The estimator keeps the variance at boundary samples current (see max_variance).
-            self.estimator.watch(boundary_points(self.domain, 0.5 * self.grid.step))
+            self._watched = boundary_points(self.domain, 0.5 * self.grid.step)
+            self.estimator.watch(self._watched)
 
     @property
     def asynchronous(self) -> bool:
@@ -451,6 +453,8 @@ class ECPlanner:
                     goals,
                     self.grid.points,
                     self.estimator.variance_,
+                    self._watched,
+                    self.estimator.watched_variance_,
                     self.estimator.kernel.variance,
                     self._sites_of(x, rng),
                     a,
@@ -482,6 +486,35 @@ class ECPlanner:
         )
         moved = np.linalg.norm(targets - goals, axis=1) > 0.0
         return (goals if settled else targets), moved, bool(settled), reassigned
+
+    def expected_regret(self, sites: NDArray[np.float64]) -> float:
+        """Relative coverage cost the remaining uncertainty is expected to add at ``sites`` (N, 2).
+
+        For the coverage density mu of the estimate (clipped at 0) and the Voronoi cells of
+        ``sites``, the centroid of cell i moves, to first order, by
+        ``delta c_i = sum_{q in V_i} w_q (q - c_i) delta mu(q) / M_i`` when the field differs
+        from the estimate by ``delta mu``, and a site left at c_i then costs ``M_i |delta c_i|^2``
+        more. Under the posterior (paper eq. Varmu, the full covariance C on the grid) the
+        expected excess is ``sum_i M_i E|delta c_i|^2 = sum_i M_i tr(A_i^T C A_i)``, returned
+        relative to H(sites). An unexplored region inside a cell counts through its
+        covariance even where its estimated mass is zero.
+        """
+        density = np.maximum(self.estimator.mean_, 0.0)
+        labels, d2 = nearest(self.grid.points, sites)
+        n = sites.shape[0]
+        mass = np.bincount(labels, weights=self.grid.weights * density, minlength=n)
+        cost = float((self.grid.weights * density) @ d2)
+        if cost <= 0.0 or np.any(mass <= 0.0):
+            return float("inf")
+        c = centroids(self.grid, density, sites, labels=labels)
+        offset = self.grid.points - c[labels]  # (G, 2)
+        weights = np.zeros((len(self.grid), 2 * n))
+        rows = np.arange(len(self.grid))
+        scale = self.grid.weights / mass[labels]
+        weights[rows, 2 * labels] = scale * offset[:, 0]
+        weights[rows, 2 * labels + 1] = scale * offset[:, 1]
+        spread = self.estimator.covariance_quadratic(weights).reshape(n, 2).sum(axis=1)
+        return float(mass @ np.maximum(spread, 0.0)) / cost
 
     def _sites_of(self, x: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.float64]:
         """Each vehicle's site in the best coverage of the current estimate, refreshed every few rounds.

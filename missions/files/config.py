@@ -318,6 +318,7 @@ def paper_preset() -> dict[str, Any]:
             "kernel_width": 0.02,
             "noise_variance": 0.25,
             "grid_step": 0.05,
+            "learn": [],
         },
         "planner": {
             "name": "paper",

@@ -16,6 +16,7 @@ from ecfleet.missions.files import limits as lim
 from ecfleet.missions.files.battery import parse_battery
 from ecfleet.missions.files.derived import DerivedDefaults
 from ecfleet.missions.files.specs import (
+    LEARNABLE,
     SENSOR_RATE_HZ,
     Bump,
     EstimatorSpec,
@@ -25,7 +26,7 @@ from ecfleet.missions.files.specs import (
     TruthSpec,
     VehiclesSpec,
 )
-from ecfleet.missions.files.tables import Table
+from ecfleet.missions.files.tables import Table, short
 
 SAMPLING_MODES = ("arrival", "continuous")
 END_ACTIONS = ("land", "hold", "rtl")
@@ -202,10 +203,16 @@ def parse_vehicles(
 
 
 def parse_estimator(t: Table, extent: float, derived: DerivedDefaults) -> EstimatorSpec:
+    """The [estimator] table; the prior values the file leaves out are learned from the readings.
+
+    ``learn`` (a list of names of :data:`LEARNABLE`) overrides that choice: a value given
+    with its name in ``learn`` is a first guess, ``learn = []`` fixes every value.
+    """
     t.unknown_keys({f for f in EstimatorSpec.__dataclass_fields__})
     d = EstimatorSpec(
         kernel_width=derived["estimator.kernel_width"], grid_step=derived["estimator.grid_step"]
     )
+    learn = _learned(t)
     lam = t.number(
         "kernel_variance",
         d.kernel_variance,
@@ -240,8 +247,28 @@ def parse_estimator(t: Table, extent: float, derived: DerivedDefaults) -> Estima
             maximum=lim.MAX_NOISE_VARIANCE,
             why=f"at least {lim.MIN_NOISE_RATIO:g} x kernel_variance keeps the GP solve stable",
         ),
+        prior_mean=t.number(
+            "prior_mean",
+            d.prior_mean,
+            minimum=-lim.MAX_AMPLITUDE,
+            maximum=lim.MAX_AMPLITUDE,
+            why="constant prior mean of the field, field units",
+        ),
         grid_step=step,
+        learn=learn,
     )
+
+
+def _learned(t: Table) -> tuple[str, ...]:
+    """``estimator.learn``, or the :data:`LEARNABLE` names the table does not give."""
+    if "learn" not in t.data:
+        return tuple(name for name in LEARNABLE if name not in t.data)
+    raw = t.data["learn"]
+    if not isinstance(raw, list) or any(name not in LEARNABLE for name in raw):
+        raise t.fail(
+            "learn", f"must be a list of names among {', '.join(LEARNABLE)}, got {short(raw)}"
+        )
+    return tuple(name for name in LEARNABLE if name in raw)
 
 
 def parse_truth(t: Table, extent: float) -> TruthSpec:

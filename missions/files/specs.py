@@ -33,15 +33,38 @@ class TruthSpec:
     sensor_rate_hz: float = SENSOR_RATE_HZ
 
 
+# The hyper-parameters a mission can learn, by their [estimator] names.
+LEARNABLE = ("kernel_variance", "kernel_width", "noise_variance", "prior_mean")
+
+
 @dataclass(frozen=True)
 class EstimatorSpec:
-    """The [estimator] table: GP kernel, noise and grid."""
+    """The [estimator] table: GP prior (kernel, noise, constant mean), what is learned, the grid.
 
-    kind: str = "auto"  # resolved by missions.files.budget.resolve_kind
+    Attributes
+    ----------
+    kind : str
+        Estimator, ``"auto"`` resolved by :func:`~ecfleet.missions.files.budget.resolve_kind`.
+    kernel_variance, kernel_width, noise_variance, prior_mean : float
+        The prior in use: the file's values, or the first guesses of the learned ones.
+    grid_step : float
+        Estimation grid, m.
+    learn : tuple of str
+        The names of :data:`LEARNABLE` fitted to the readings (default: those the file does
+        not give); the others stay fixed.
+    """
+
+    kind: str = "auto"
     kernel_variance: float = 1.0
     kernel_width: float = 0.02
     noise_variance: float = 0.25
+    prior_mean: float = 0.0
     grid_step: float = 0.05
+    learn: tuple[str, ...] = ()
+
+    def as_values(self) -> dict[str, float]:
+        """The learnable values by their [estimator] names."""
+        return {name: float(getattr(self, name)) for name in LEARNABLE}
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,11 @@ class LoggingObserver:
 
     def on_setpoint(self, time: float, setpoint: Setpoint, late: bool) -> None:
         last = self._logged.get(setpoint.vehicle)
-        if last is None or late or last[1] != setpoint or time - last[0] >= SETPOINT_KEEPALIVE:
+        # A track's samples differ every tick: a new track, not a new sample, is a new target.
+        new = last is None or (
+            last[1].track != setpoint.track if setpoint.track else last[1] != setpoint
+        )
+        if new or late or time - last[0] >= SETPOINT_KEEPALIVE:
             self._logged[setpoint.vehicle] = (time, setpoint)
             self.log.setpoint(time, setpoint, late)
 

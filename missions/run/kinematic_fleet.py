@@ -14,9 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
-
 from ecfleet.coverage.fields import GaussianBumps
+from ecfleet.coverage.separation import Approach, SeparationMonitor
 from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step
 from ecfleet.missions.ec.motion import Trajectory
 
@@ -67,8 +66,15 @@ class KinematicFleet:
         Readings per second per vehicle.
     rng : numpy.random.Generator
         The sensor's noise stream.
-    separation_band : float
-        Vertical distance within which two vehicles count as at the same altitude, m.
+    separation : float
+        The mission's separation radius, m: closer approaches are kept in :attr:`approaches`.
+
+    Attributes
+    ----------
+    monitor : SeparationMonitor
+        Closest approach of two vehicles at one altitude so far (every physics step).
+    approaches : list of Approach
+        Every time two vehicles came closer than ``separation``.
     """
 
     def __init__(
@@ -80,7 +86,7 @@ class KinematicFleet:
         noise_std: float,
         sensor_rate_hz: float,
         rng: np.random.Generator,
-        separation_band: float = 1.0,
+        separation: float = 0.0,
     ) -> None:
         self.limits, self.field, self.noise_std, self.rng = limits, field, noise_std, rng
         self.altitudes = np.asarray(altitudes, dtype=np.float64)
@@ -91,13 +97,10 @@ class KinematicFleet:
         self.time = 0.0
         self.distance = np.zeros(len(self._states))
         self.readings_taken = 0
-        self.min_separation = float("inf")
-        self.track_errors: list[float] | None = None
         self._read_period = 1.0 / sensor_rate_hz
         self._next_read = 0.0
-        # Pairs that count for separation: within the vertical band of each other.
-        alt = self.altitudes
-        self._same_band = np.abs(alt[:, None] - alt[None, :]) < separation_band
+        self.monitor = SeparationMonitor(separation)
+        self.approaches: list[Approach] = []
         self._track_separation()
 
     @property
@@ -139,9 +142,6 @@ class KinematicFleet:
                 self.distance[i] += float(np.hypot(new.north - s.north, new.east - s.east))
                 self._states[i] = new
             self.time += SETPOINT_PERIOD
-            if self.track_errors is not None:
-                p_now = trajectory.at(self.time)[0]
-                self.track_errors.append(np.linalg.norm(self.positions - p_now, axis=1).max())
             self._track_separation()
             if sensing and self.time >= self._next_read - 1e-9:
                 self._next_read += self._read_period
@@ -160,12 +160,8 @@ class KinematicFleet:
         return Readings(who, where, when, values)
 
     def _track_separation(self) -> None:
-        """Keep the closest horizontal approach of two vehicles in the same altitude band."""
-        x = self.positions
-        if x.shape[0] < 2:
-            return
-        pairs = cKDTree(x).query_pairs(max(self.min_separation, 1e-6), output_type="ndarray")
-        for i, j in pairs:
-            if self._same_band[i, j]:
-                d = float(np.hypot(*(x[i] - x[j])))
-                self.min_separation = min(self.min_separation, d)
+        """Feed the separation monitor the positions of this step."""
+        n = len(self._states)
+        self.approaches += self.monitor.update_all(
+            self.time, list(range(n)), self.positions, self.altitudes
+        )

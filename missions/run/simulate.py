@@ -25,12 +25,17 @@ from ecfleet.missions.ec.core import (
     run_streams,
 )
 from ecfleet.missions.ec.model import MissionModel, build_model
-from ecfleet.missions.ec.motion import MotionLimits, Trajectory, rollout
+from ecfleet.missions.ec.motion import (
+    FleetMotion,
+    MotionLimits,
+    fence_of,
+    rollout,
+)
 from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.config import MissionSpec, truth_field
 from ecfleet.missions.run.kinematic_fleet import SETPOINT_PERIOD, KinematicFleet, Readings
 
-# Seconds of flight a synchronous iteration waits for its vehicles at most (as step_timeout).
+# Sample step of the reference trajectories: the setpoint stream's period.
 _ROLLOUT_STEP = SETPOINT_PERIOD
 
 
@@ -46,6 +51,19 @@ def initial_positions(
 def motion_limits(spec: MissionSpec) -> MotionLimits:
     """The reference motion of a mission: its [sim] speed and acceleration, its separation."""
     return MotionLimits(spec.sim.max_speed, spec.sim.max_accel, spec.flight.separation)
+
+
+def fleet_motion(spec: MissionSpec, model: MissionModel) -> FleetMotion:
+    """The mission's reference motion: replanned each ``plan_period``, held inside the domain.
+
+    Each replan flies four planning periods (at least 2 s) toward the goals, then the
+    stopping tail: a replan that comes late (a busy ground station) finds the fleet still
+    flying, not braking.
+    """
+    horizon = max(4.0 * spec.planner.plan_period, 2.0)
+    return FleetMotion(
+        motion_limits(spec), horizon, SETPOINT_PERIOD, fence_of(model.domain.vertices)
+    )
 
 
 def run_simulation(
@@ -93,6 +111,7 @@ def run_simulation(
         truth.noise_std,
         truth.sensor_rate_hz,
         streams.sensor,
+        spec.flight.separation,
     )
     run = _Run(spec, model, fleet, streams.planner, log)
     if model.planner.asynchronous:
@@ -104,7 +123,7 @@ def run_simulation(
     return core.summary(fleet.positions, truth, reference).with_flight(
         mission_time=run.finished_at,
         readings=fleet.readings_taken,
-        min_separation=fleet.min_separation,
+        min_separation=fleet.monitor.closest,
     )
 
 
@@ -124,8 +143,10 @@ class _Run:
         self.logger = IterationLogger(log, model) if log is not None else None
         self.vehicles = spec.vehicle_ids
         self.limits = motion_limits(spec)
+        self.fence = fence_of(model.domain.vertices)
         self.continuous = spec.flight.sampling == "continuous"
         self.finished_at: float | None = None
+        self._reported = 0  # separation approaches logged so far
 
     def _iterate(
         self,
@@ -145,6 +166,16 @@ class _Run:
             goals=goals,
         )
         if self.logger is not None:
+            for approach in self.fleet.approaches[self._reported :]:
+                a, b = (self.vehicles[i] for i in approach.vehicles)
+                self.logger.event(
+                    approach.time,
+                    "warning",
+                    "separation",
+                    f"vehicles {a} and {b} {approach.distance:.2f} m apart, closer than "
+                    f"mission.separation = {self.spec.flight.separation:g} m",
+                )
+            self._reported = len(self.fleet.approaches)
             self.logger.record(
                 self.fleet.time,
                 record,
@@ -163,19 +194,18 @@ class _Run:
     def asynchronous(self) -> None:
         """``info``: replan every ``plan_period`` while the fleet flies its references."""
         period = self.spec.planner.plan_period
-        x = self.fleet.positions
-        goals = x.copy()
-        trajectory = _at_rest(x, self.fleet.time)
-        readings = self.fleet.read()
+        motion = fleet_motion(self.spec, self.model)
+        fleet = self.fleet
+        goals = fleet.positions
+        readings = fleet.read()
         for _ in range(self.spec.planner.max_iterations):
-            goals, complete = self._iterate(readings, self.fleet.velocities, goals)
+            goals, complete = self._iterate(readings, fleet.velocities, goals)
             if complete:
                 return
-            p, v = trajectory.at(self.fleet.time)
-            trajectory = rollout(
-                p, v, goals, self.fleet.time, 2 * period, _ROLLOUT_STEP, self.limits
+            trajectory = motion.replan(
+                self.vehicles, goals, fleet.time, fleet.positions, fleet.velocities
             )
-            readings = self.fleet.fly(trajectory, self.fleet.time + period, sensing=True)
+            readings = fleet.fly(trajectory, fleet.time + period, sensing=True)
 
     def synchronous(self) -> None:
         """``paper``, ``maxvar``: every vehicle reaches its target, reads, then the next iteration."""
@@ -186,28 +216,17 @@ class _Run:
             if complete:
                 return
             x = self.fleet.positions
-            start = self.fleet.time
             trajectory = rollout(
                 x,
                 np.zeros_like(x),
                 targets,
-                start,
+                self.fleet.time,
                 timeout,
                 _ROLLOUT_STEP,
                 self.limits,
+                fence=self.fence,
                 until_rest=True,
             )
-            flown = self.fleet.fly(
-                trajectory, trajectory.times[-1] + _settle_time(self.spec), sensing=self.continuous
-            )
+            # A second after its reference stops, a vehicle has settled on it.
+            flown = self.fleet.fly(trajectory, trajectory.times[-1] + 1.0, sensing=self.continuous)
             readings = flown if self.continuous else self.fleet.read()
-
-
-def _at_rest(x: NDArray[np.float64], t: float) -> Trajectory:
-    """A trajectory holding every vehicle at rest at ``x`` (N, 2) from time ``t``."""
-    return Trajectory(np.array([t]), x[None].copy(), np.zeros((1,) + x.shape))
-
-
-def _settle_time(spec: MissionSpec) -> float:
-    """Seconds a vehicle is given after its reference stops, to settle on it (tracking lag)."""
-    return 1.0
