@@ -8,6 +8,7 @@ import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pymap3d
@@ -18,6 +19,7 @@ from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message
 from ecfleet.fleet.mavlink.errors import HostUnavailable
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.signing import LinkSigning, MessageSigning, SigningStats
+from ecfleet.fleet.mavlink.signing_state import SigningStateFile
 from ecfleet.fleet.mavlink.transport import (
     Address,
     DatagramLink,
@@ -57,6 +59,7 @@ class _Unit:
     parsers: dict[tuple[int, Address], MavlinkCodec] = field(default_factory=dict)
     encoders: dict[tuple[int, Address], MavlinkCodec] = field(default_factory=dict)
     signing: list[LinkSigning] | None = None  # per link index, on a signed simulator
+    system_signing: MessageSigning | None = None  # the vehicle's one state, shared by its links
     dead: bool = False  # killed: no physics, no traffic
     silent: bool = False  # keeps flying, sends and hears nothing
 
@@ -126,6 +129,15 @@ class FleetSimulator:
     bind : LinkFactory, optional
         Opens every link of every vehicle (default :meth:`UdpLink.bind`). With a
         custom one, ``config.host`` is used as given, without name resolution.
+    signing_state : path, optional
+        On a signed simulator, the folder where each vehicle's signing state (newest
+        timestamps per stream, local timestamp) survives a restart of the simulator
+        (:class:`~ecfleet.fleet.mavlink.signing_state.SigningStateFile`; ``ecfleet sim`` passes
+        one). Default None: kept in memory only, over vehicle reboots (:meth:`restart`) but
+        not over a new simulator.
+
+    Each vehicle is one MAVLink system with one signing state for all its sockets: a signed
+    frame obeyed on one socket is a replay on the other.
 
     Examples
     --------
@@ -142,6 +154,7 @@ class FleetSimulator:
         tick_interval: float | None = None,
         *,
         bind: LinkFactory | None = None,
+        signing_state: str | Path | None = None,
     ) -> None:
         self.config = config
         self.clock: Clock = clock if clock is not None else ScaledClock(1.0)
@@ -151,10 +164,9 @@ class FleetSimulator:
             tick_interval if tick_interval is not None else min(0.1, max(0.02, 0.02 * speedup))
         )
         self._bind_link: LinkFactory | None = bind
-        # Signing timestamps are UTC wall-clock time, whatever the clock's speed-up.
-        self._signing = (
-            MessageSigning(config.signing_key, time.time) if config.signing_key else None
-        )
+        self._signing_state = None if signing_state is None else Path(signing_state)
+        # Counters of every vehicle's signing (each vehicle has a state of its own).
+        self._signing_stats = SigningStats() if config.signing_key else None
         self._fault_rng: np.random.Generator | None = None
         self._units: dict[int, _Unit] = {}
         self._tg: asyncio.TaskGroup | None = None
@@ -185,6 +197,9 @@ class FleetSimulator:
             self._close()
             self._tasks.clear()
             self._tg = None
+            for unit in self._units.values():  # a clean exit: store the exact signing state
+                if unit.system_signing is not None:
+                    unit.system_signing.close()
 
     async def _resolve(self) -> tuple[str, LinkFactory]:
         """The host to bind and send to, and the link factory."""
@@ -243,15 +258,28 @@ class FleetSimulator:
                     charge=spec.charge,
                     links=len(links),
                 )
-                signing = None
-                if self._signing is not None:  # link id = link index: 0 main, 1 GCS link
-                    signing = [self._signing.link(i) for i in range(len(links))]
-                self._units[spec.system_id] = _Unit(vehicle, spec, links, fixed, signing=signing)
+                system = self._system_signing(spec.system_id)
+                # Link id = link index: 0 main, 1 GCS link; one replay table for both.
+                signing = None if system is None else [system.link(i) for i in range(len(links))]
+                self._units[spec.system_id] = _Unit(
+                    vehicle, spec, links, fixed, signing=signing, system_signing=system
+                )
         except BaseException:
             for link in links:
                 link.close()
             self._close()
             raise
+
+    def _system_signing(self, system_id: int) -> MessageSigning | None:
+        """The signing state of vehicle ``system_id`` (read from its file if there is a folder)."""
+        key = self.config.signing_key
+        if key is None:
+            return None
+        store = None
+        if self._signing_state is not None:
+            store = SigningStateFile(self._signing_state, key, system_id)
+        # Signing timestamps are UTC wall-clock time, whatever the clock's speed-up.
+        return MessageSigning(key, time.time, stats=self._signing_stats, store=store)
 
     def _close(self) -> None:
         for unit in self._units.values():
@@ -409,7 +437,7 @@ class FleetSimulator:
     @property
     def signing_stats(self) -> SigningStats | None:
         """Frames signed, accepted and dropped per reason by all vehicles; None when not keyed."""
-        return self._signing.stats if self._signing is not None else None
+        return self._signing_stats
 
     def gcs_address(self, system_id: int) -> Address | None:
         """The address the vehicle's GCS-link socket is bound to (None without a GCS port)."""

@@ -171,10 +171,11 @@ def _demo(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="ecfleet-demo-key-") as folder:
         key_file = Path(folder) / "signing.key"
         create_key_file(key_file)
-        return _demo_signed(args, key_file)
+        # A key used once: its vehicles' signing state goes with it, not to the cache.
+        return _demo_signed(args, key_file, Path(folder) / "signing-state")
 
 
-def _demo_signed(args: argparse.Namespace, key_file: Path) -> int:
+def _demo_signed(args: argparse.Namespace, key_file: Path, state: Path | None = None) -> int:
     from ecfleet.missions.files.config import load_mission
     from ecfleet.missions.run.demo import SimulatorProcess, check_ports_free, write_plots
 
@@ -204,6 +205,8 @@ def _demo_signed(args: argparse.Namespace, key_file: Path) -> int:
         log_dir=out,
     )
     simulator.args += ["--signing-key", str(key_file)]
+    if state is not None:
+        simulator.args += ["--signing-state", str(state)]
     with simulator:
         summary = _fly(spec, args, speedup=args.speedup, connect_timeout=30.0)
     summary["plots"] = [str(p) for p in write_plots(Path(summary["log_path"]), out)]

@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import signal
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -100,6 +101,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(a mode-0600 file of 64 hex characters; default: the file's [link] signing_key, if any)",
     )
     p.add_argument(
+        "--signing-state",
+        default=None,
+        metavar="DIR",
+        help="on a signed simulator, keep each vehicle's signing timestamps in DIR, so that "
+        "frames captured before a restart are refused after it (default: "
+        "$ECFLEET_CACHE_DIR/signing, else ~/.cache/ecfleet/signing)",
+    )
+    p.add_argument(
         "--loss",
         type=float,
         default=0.0,
@@ -185,7 +194,14 @@ def _faults(args: argparse.Namespace) -> Faults:
     return Faults(args.loss, args.duplicate, args.latency / 1000.0)
 
 
-async def _serve(cfg: SimConfig, speedup: float, seed: int | None) -> None:
+def signing_state_dir(args: argparse.Namespace) -> Path:
+    """Where ``ecfleet sim`` keeps the vehicles' signing state: ``--signing-state``, else the cache."""
+    from ecfleet.missions.ec.reference import cache_dir
+
+    return Path(args.signing_state) if args.signing_state else cache_dir() / "signing"
+
+
+async def _serve(cfg: SimConfig, speedup: float, seed: int | None, state: Path) -> None:
     import numpy as np
 
     from ecfleet.fleet.mavlink.clock import ScaledClock
@@ -195,7 +211,9 @@ async def _serve(cfg: SimConfig, speedup: float, seed: int | None) -> None:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    sim = FleetSimulator(cfg, clock=ScaledClock(speedup), rng=np.random.default_rng(seed))
+    sim = FleetSimulator(
+        cfg, clock=ScaledClock(speedup), rng=np.random.default_rng(seed), signing_state=state
+    )
     try:
         async with sim:
             for sid in sim.vehicle_ids:
@@ -216,7 +234,7 @@ async def _serve(cfg: SimConfig, speedup: float, seed: int | None) -> None:
                 )
             await sim.wait_ready()
             gcs = f", GCS link to {cfg.host}:{cfg.gcs_port}" if cfg.gcs_port else ", no GCS link"
-            signed = ", signed" if cfg.signing_key is not None else ""
+            signed = f", signed (state in {state})" if cfg.signing_key is not None else ""
             f = cfg.faults
             faults = (
                 f", each way loss {f.loss:g} duplicate {f.duplicate:g} latency {f.latency * 1e3:g} ms"
@@ -241,6 +259,6 @@ async def _serve(cfg: SimConfig, speedup: float, seed: int | None) -> None:
 def run(args: argparse.Namespace) -> int:
     """Handler of ``ecfleet sim``: returns 0 after a clean shutdown."""
     cfg = sim_config_from_args(args)
-    asyncio.run(_serve(cfg, args.speedup, args.seed))
+    asyncio.run(_serve(cfg, args.speedup, args.seed, signing_state_dir(args)))
     sys.stdout.flush()
     return 0
