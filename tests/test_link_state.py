@@ -83,12 +83,81 @@ def test_history_out_of_order_and_duplicates(rng: np.random.Generator) -> None:
     assert h.out_of_order > 0
 
 
-def test_history_clears_on_reboot() -> None:
-    h = PositionHistory(8)
-    for t in range(100_000, 100_400, 33):
-        h.add(t, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0))
-    assert h.add(50, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    assert h.n == 1 and h.latest[0] == 50
+def _flying(state: VehicleState, times: range, now: float = 0.0) -> list[str]:
+    """Feed positions at ``times`` (ms) on a straight line; the kinds of the events they cause."""
+    kinds = []
+    for t in times:
+        p = np.array([(t / 1000.0) % 100.0, 2.0, -10.0])
+        at = now + (t - times.start) / 1000.0
+        kinds += [e.kind for e in state.feed(local_position(t, p, np.zeros(3)), at)]
+    return kinds
+
+
+def test_a_reboot_is_believed_once_later_samples_confirm_it() -> None:
+    state = VehicleState(1, MissionFrame(ORIGIN))
+    assert _flying(state, range(100_000, 101_000, 100)) == []
+    assert _flying(state, range(0, 200, 100), now=101.0) == []  # two samples: not yet believed
+    assert state.boots == 0 and state.history.latest[0] == 100_900
+    assert _flying(state, range(200, 300, 100), now=101.2) == ["vehicle_rebooted"]
+    assert state.boots == 1 and state.history.samples[:, 0].tolist() == [0, 100, 200]
+    assert state.implausible == {"position": 0, "geodetic": 0, "time": 0}
+
+
+@pytest.mark.parametrize("forged_ms", [2**32 - 1, 50, 130_000])
+def test_one_forged_time_never_makes_genuine_samples_look_like_a_reboot(forged_ms: int) -> None:
+    state = VehicleState(1, MissionFrame(ORIGIN))
+    events = _flying(state, range(100_000, 105_000, 100))
+    events += _flying(state, range(forged_ms, forged_ms + 1))  # one packet off the timeline
+    events += _flying(state, range(105_000, 130_000, 100))  # the genuine ones carry on
+    assert events == [] and state.boots == 0
+    assert state.history.latest[0] == 129_900 and state.history.n == state.history.capacity
+    assert state.implausible["time"] == 1
+
+
+def test_a_forged_timeline_beside_the_genuine_one_is_never_believed() -> None:
+    """Bursts of consistent forged samples between genuine ones: the genuine stream never stops."""
+    state = VehicleState(1, MissionFrame(ORIGIN))
+    events = []
+    for k in range(200):
+        now = 0.1 * k
+        genuine = local_position(100_000 + 100 * k, np.array([1.0, 2.0, -10.0]), np.zeros(3))
+        events += state.feed(genuine, now)
+        for j in range(3):  # a whole timeline's worth of confirmation, every time
+            t = 10**9 + 300 * k + 100 * j
+            events += state.feed(local_position(t, np.zeros(3), np.zeros(3)), now + 0.03 * j)
+    assert events == [] and state.boots == 0 and state.history.latest[0] == 100_000 + 19_900
+    assert state.implausible["time"] == 600
+
+
+def test_a_pause_is_a_confirmed_forward_jump_and_clock_jump_events_are_rate_limited() -> None:
+    state = VehicleState(1, MissionFrame(ORIGIN))
+    kinds = _flying(state, range(0, 1000, 100))
+    kinds += _flying(state, range(21_000, 22_000, 100), now=21.0)  # 20 s paused
+    assert kinds == ["time_jump"] and state.history.samples[0, 0] == 21_000
+    # Many reboots in a row (or a relentless forger of whole timelines): each counted, reported
+    # at most every 10 s of controller time.
+    kinds = []
+    for k in range(20):
+        start = 50_000 if k % 2 else 0
+        kinds += _flying(state, range(start, start + 300, 100), now=40.0 + k * 0.5)
+    assert state.boots == 10 and kinds == ["vehicle_rebooted"]
+    assert _flying(state, range(0, 300, 100), now=51.0) == ["vehicle_rebooted"]
+
+
+def test_an_origin_or_fix_off_the_globe_is_dropped_and_counted() -> None:
+    state = VehicleState(1, MissionFrame(ORIGIN))
+    bad = mavlink.MAVLink_gps_global_origin_message(2_147_000_000, 0, 0, 0)  # latitude 214.7
+    assert state.feed(_msg(bad), 0.0) == [] and state.gps_origin is None
+    fix = mavlink.MAVLink_global_position_int_message(0, 0, 1_900_000_000, 0, 0, 0, 0, 0, 0)
+    home = mavlink.MAVLink_home_position_message(
+        914_000_000, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0
+    )
+    state.feed(_msg(fix), 0.0)
+    state.feed(_msg(home), 0.0)
+    assert state.global_position is None and state.home is None
+    assert state.implausible["geodetic"] == 3
+    state.feed(origin_msg(ORIGIN), 0.0)
+    assert state.gps_origin == pytest.approx(ORIGIN, abs=1e-6)
 
 
 def _state_with_origin(rng: np.random.Generator) -> tuple[VehicleState, MissionFrame, np.ndarray]:
@@ -137,7 +206,7 @@ def test_implausible_positions_and_readings_never_reach_the_mission(
         (p if k < 2 else vel)[k % 3] = bad
         state.feed(local_position(1033 + 33 * k, p, vel), 0.033 * (k + 1))
     np.testing.assert_array_equal(state.history.samples, before)
-    assert state.implausible == 3
+    assert state.implausible["position"] == 3
     out = tagger.add(reading(1010, bad), 0.2) + tagger.add(reading(1020, 4.0), 0.2)
     state.feed(local_position(1100, p0 + v * 0.1, v), 0.21)  # a good position releases the reading
     out += tagger.release(0.21)

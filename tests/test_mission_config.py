@@ -113,3 +113,25 @@ def test_link_realtime_stream_reaches_the_fleet_link(tmp_path: Path) -> None:
     path.write_text(example_path("paper.toml").read_text() + "\n[link]\nrealtime_stream = false\n")
     assert fleet_config(load_mission(path)).realtime_stream is False
     assert fleet_config(load_mission(example_path("paper.toml"))).realtime_stream is True
+
+
+def test_sensor_range_defaults_from_the_truth_or_the_prior_and_reaches_the_link(
+    tmp_path: Path,
+) -> None:
+    from ecfleet.missions.run.runner import fleet_config
+
+    paper = load_mission(example_path("paper.toml"))
+    # Bumps 20 + 20 + 5 + 5 = 50; noise 0.5: 10 noise std + a tenth of the peak either side.
+    assert paper.sensor.range == (-10.0, 60.0)
+    assert fleet_config(paper).reading_range == (-10.0, 60.0)
+    text = example_path("paper.toml").read_text()
+    no_truth = tmp_path / "no-truth.toml"
+    no_truth.write_text(text[: text.index("[truth]")] + text[text.index("[sim]") :])
+    # kernel_variance 1 + noise_variance 0.25: 1000 prior standard deviations.
+    low, high = load_mission(no_truth).sensor.range
+    assert high == -low == pytest.approx(1000 * 1.25**0.5)
+    explicit = tmp_path / "explicit.toml"
+    explicit.write_text(text + "\n[sensor]\nrange = [-1, 55]\n")
+    spec = load_mission(explicit)
+    assert spec.sensor.range == (-1.0, 55.0)
+    assert spec.to_dict()["sensor"] == {"range": [-1.0, 55.0]}

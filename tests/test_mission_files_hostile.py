@@ -171,6 +171,17 @@ CASES: dict[str, bytes] = {
     "noise-std-1e300": sub("noise_std = 0.5", "noise_std = 1e300"),
     "sensor-rate-0": sub("sensor_rate_hz = 5.0", "sensor_rate_hz = 0"),
     "sensor-rate-huge": sub("sensor_rate_hz = 5.0", "sensor_rate_hz = 1e9"),
+    # -- [sensor]
+    "sensor-range-inverted": add("[sensor]\nrange = [5.0, -5.0]"),
+    "sensor-range-empty": add("[sensor]\nrange = [1.0, 1.0]"),
+    "sensor-range-nan": add("[sensor]\nrange = [nan, 5.0]"),
+    "sensor-range-inf": add("[sensor]\nrange = [-inf, inf]"),
+    "sensor-range-1e300": add("[sensor]\nrange = [-1e300, 1e300]"),
+    "sensor-range-number": add("[sensor]\nrange = 5"),
+    "sensor-range-three": add("[sensor]\nrange = [0, 1, 2]"),
+    "sensor-range-strings": add('[sensor]\nrange = ["low", "high"]'),
+    "sensor-range-below-truth": add("[sensor]\nrange = [0.0, 10.0]"),
+    "sensor-unknown-key": add("[sensor]\nunits = 'ppm'"),
     # -- [sim] and [log]
     "max-speed-1e9": sub("max_speed = 10.0", "max_speed = 1e9"),
     "max-speed-0": sub("max_speed = 10.0", "max_speed = 0"),

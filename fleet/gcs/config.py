@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
 from ecfleet.coverage.validation import ParameterError, check_int, check_positive
 from ecfleet.fleet.gcs.rates import DEFAULT_POSITION_RATE_HZ
+from ecfleet.fleet.gcs.readings import MAX_READING
 from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.fleet.gcs.state import IMPLAUSIBLE_KINDS
 from ecfleet.fleet.mavlink.frames import Geodetic
 
 __all__ = [
+    "IMPLAUSIBLE_DROPS",
     "MIN_LOSS_REAL",
     "FleetConfig",
     "FleetObserver",
@@ -22,6 +26,12 @@ __all__ = [
 # Real seconds of silence a vehicle needs, whatever the speed-up, before it counts as lost: the
 # event loop of a busy host can stall this long (the command protocol's floor is MIN_REPLY_REAL).
 MIN_LOSS_REAL = 1.5
+
+#: The keys of :attr:`FleetStats.dropped` that count packets dropped as implausible:
+#: ``implausible_position``, ``_geodetic`` and ``_time`` (see
+#: :data:`~ecfleet.fleet.gcs.state.IMPLAUSIBLE_KINDS`) and ``implausible_reading`` (a value not
+#: finite or outside :attr:`FleetConfig.reading_range`, or stamped off the vehicle's timeline).
+IMPLAUSIBLE_DROPS = tuple(f"implausible_{kind}" for kind in (*IMPLAUSIBLE_KINDS, "reading"))
 
 
 @dataclass(frozen=True)
@@ -100,6 +110,10 @@ class FleetConfig:
         32-byte MAVLink 2 signing key (see :func:`~ecfleet.fleet.mavlink.signing.load_signing_key`):
         everything sent is signed, and unsigned or wrongly signed packets are dropped and counted
         in :attr:`FleetStats.dropped`. None (default): no signing.
+    reading_range : tuple of float
+        ``(low, high)``, the values the vehicles' sensors can report (the mission's ``[sensor]
+        range``); readings outside it are dropped and counted (``implausible_reading``).
+        Default: +-:data:`~ecfleet.fleet.gcs.readings.MAX_READING`.
     """
 
     vehicles: tuple[VehicleEndpoint, ...]
@@ -113,6 +127,7 @@ class FleetConfig:
     position_rate_hz: float = DEFAULT_POSITION_RATE_HZ
     realtime_stream: bool = True
     signing_key: bytes | None = field(default=None, repr=False)
+    reading_range: tuple[float, float] = (-MAX_READING, MAX_READING)
 
     def loss_timeout(self, speedup: float) -> float:
         """Clock seconds of silence before a vehicle counts as lost, on a clock at ``speedup``."""
@@ -155,6 +170,11 @@ class FleetConfig:
         key = self.signing_key
         if key is not None and (not isinstance(key, bytes) or len(key) != 32):
             raise ParameterError("signing_key", owner, "None or 32 bytes", type(key).__name__)
+        low, high = self.reading_range
+        if not (math.isfinite(low) and math.isfinite(high) and low < high):
+            raise ParameterError(
+                "reading_range", owner, "finite (low, high) with low < high", self.reading_range
+            )
 
 
 class FleetObserver(Protocol):
@@ -224,7 +244,8 @@ class FleetStats:
         :data:`ecfleet.fleet.gcs.peers.DROP_REASONS`: ``foreign_source``, ``unknown_system``,
         ``undiscovered``; on a signed link also
         :data:`ecfleet.fleet.mavlink.signing.SIGNING_DROP_REASONS`: ``unsigned``,
-        ``bad_signature``, ``replayed``, ``stale_stream``).
+        ``bad_signature``, ``replayed``, ``stale_stream``), and the packets dropped as
+        implausible (:data:`IMPLAUSIBLE_DROPS`).
     """
 
     setpoints_sent: int = 0

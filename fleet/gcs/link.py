@@ -20,6 +20,12 @@ from ecfleet.fleet.gcs.config import (
     NullObserver,
     VehicleEndpoint,
 )
+from ecfleet.fleet.gcs.drops import (
+    DropReport,
+    implausible_counts,
+    implausible_text,
+    signing_text,
+)
 from ecfleet.fleet.gcs.peers import DROP_REASONS
 from ecfleet.fleet.gcs.readings import ReadingTagger
 from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint, Telemetry
@@ -39,7 +45,7 @@ from ecfleet.fleet.mavlink.clock import ScaledClock, loop_time
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.errors import HostUnavailable, ProtocolViolation
 from ecfleet.fleet.mavlink.frames import MissionFrame
-from ecfleet.fleet.mavlink.signing import SIGNING_DROP_REASONS, MessageSigning
+from ecfleet.fleet.mavlink.signing import MessageSigning
 from ecfleet.fleet.mavlink.transport import LinkFactory, UdpLink
 from ecfleet.fleet.mavlink.virtual_time import VirtualTimeLoop
 
@@ -51,8 +57,6 @@ log = logging.getLogger(__name__)
 # 1 s offboard-loss timeout. Stall events are rate-limited.
 STALL_GAP = 0.5
 STALL_EVENT_INTERVAL = 5.0
-# Packets dropped by the signature checks are reported at most this often (clock s).
-SIGNING_EVENT_INTERVAL = 10.0
 # Whenever the loop blocks in a socket call, another thread of the process (the live view's
 # publisher, an executor thread waiting on the EC worker, a caller's own) may take the GIL and
 # keep it for the interpreter's switch interval (5 ms by default, longer than a setpoint period
@@ -111,7 +115,9 @@ class Fleet(FleetCommands):
         self._bind: LinkFactory = bind if bind is not None else UdpLink.bind
         self._loss_timeout = config.loss_timeout(clock.speedup)
         self._states = {v: VehicleState(v, self.frame) for v in self.vehicle_ids}
-        self._taggers = {v: ReadingTagger(s) for v, s in self._states.items()}
+        self._taggers = {
+            v: ReadingTagger(s, value_range=config.reading_range) for v, s in self._states.items()
+        }
         self._telemetry = TelemetryBuilder(self.frame)
         self._streams = SetpointStreams(config.setpoint_rate_hz)
         self._router = Router()
@@ -144,8 +150,10 @@ class Fleet(FleetCommands):
         self._signing = (
             MessageSigning(config.signing_key, time.time) if config.signing_key else None
         )
-        self._signing_reported = 0
-        self._last_signing_event = -math.inf
+        self._signing_report = DropReport("signing_drops", signing_text)
+        self._implausible_report = DropReport(
+            "implausible_packets", implausible_text(config.reading_range)
+        )
         self._listening_since = -math.inf
         self._switch_interval = sys.getswitchinterval()
         self._want_process = stream_process
@@ -486,27 +494,15 @@ class Fleet(FleetCommands):
             reason: sum(e.peers.drops[reason] for e in self._endpoints) for reason in DROP_REASONS
         }
         s.messages_in_by_vehicle = {v: st.messages_in for v, st in self._states.items()}
+        implausible = implausible_counts(self._states, self._taggers)
+        s.dropped |= implausible
+        reports = [self._implausible_report.check(implausible, now)]
         if self._signing is not None:
             s.dropped |= self._signing.stats.drops
-            self._report_signing(now)
-
-    def _report_signing(self, now: float) -> None:
-        """One ``signing_drops`` warning per interval while packets fail the signature checks."""
-        stats = self._signing.stats if self._signing is not None else None
-        if stats is None or stats.dropped == self._signing_reported:
-            return
-        if now - self._last_signing_event < SIGNING_EVENT_INTERVAL:
-            return
-        new = stats.dropped - self._signing_reported
-        self._signing_reported = stats.dropped
-        self._last_signing_event = now
-        counts = ", ".join(f"{stats.drops[r]} {r}" for r in SIGNING_DROP_REASONS if stats.drops[r])
-        text = (
-            f"{new} packets failed the MAVLink signature checks and were dropped (so far: "
-            f"{counts}): unsigned or bad_signature come from a sender without our key, replayed "
-            "from a duplicating link or a replay"
-        )
-        self._emit(self.observer.on_event, FleetEvent(now, "warning", "signing_drops", text))
+            reports.append(self._signing_report.check(self._signing.stats.drops, now))
+        for event in reports:
+            if event is not None:
+                self._emit(self.observer.on_event, event)
 
     # ------------------------------------------------------------- queries
     def _state(self, vehicle: int) -> VehicleState:

@@ -22,6 +22,13 @@ as ``a_max dt^2 / 2``). A reading older than the stored history is tagged with
 the oldest sample (counted in :attr:`TaggerStats.stale`). Readings that arrive
 before the vehicle's local origin is known cannot be placed in the mission frame;
 they are held for ``hold_timeout`` and then dropped (:attr:`TaggerStats.dropped`).
+
+A reading stamped more than :data:`~ecfleet.fleet.gcs.timeline.JUMP_MS` from the stored
+positions is off the vehicle's timeline (its clock jumped and the new timeline is not confirmed
+yet, or the packet is forged): it waits up to :data:`~ecfleet.fleet.gcs.timeline.CANDIDATE_TTL`
+for positions around it, else it is dropped (:attr:`TaggerStats.off_timeline`), never
+extrapolated that far. A value that is not finite or lies outside the sensor's range (the
+mission's ``[sensor] range``) is dropped at once (:attr:`TaggerStats.implausible`).
 """
 
 from __future__ import annotations
@@ -32,19 +39,25 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecfleet.fleet.gcs.records import Reading
-from ecfleet.fleet.gcs.state import VehicleState, plausible
+from ecfleet.fleet.gcs.state import VehicleState
+from ecfleet.fleet.gcs.timeline import CANDIDATE_TTL, JUMP_MS
 from ecfleet.fleet.mavlink.codec import Message
 from ecfleet.fleet.mavlink.frames import LocalTransform
 
 __all__ = ["MAX_READING", "ReadingTagger", "TaggerStats"]
 
-# Largest magnitude a field reading may have; beyond it (or NaN, inf) the reading is refused.
+# Largest magnitude a field reading may have whatever the mission says; beyond it (or NaN, inf)
+# the reading is refused. A mission's [sensor] range narrows it.
 MAX_READING = 1.0e12
 
 
 @dataclass
 class TaggerStats:
-    """Counters of one tagger: readings tagged, and the exceptional paths taken."""
+    """Counters of one tagger: readings tagged, and the exceptional paths taken.
+
+    ``implausible``: values not finite or outside the sensor range; ``off_timeline``: readings
+    stamped off the vehicle's timeline (see the module docstring); both dropped.
+    """
 
     tagged: int = 0
     held: int = 0
@@ -52,6 +65,7 @@ class TaggerStats:
     stale: int = 0
     dropped: int = 0
     implausible: int = 0
+    off_timeline: int = 0
 
 
 @dataclass(slots=True)
@@ -78,11 +92,19 @@ class ReadingTagger:
     hold_timeout : float
         Controller seconds a reading may wait for a newer position before it is
         extrapolated (or, without a known origin, dropped).
+    value_range : tuple of float
+        ``(low, high)``: the values the sensor can report; any other is dropped and counted.
     """
 
-    def __init__(self, state: VehicleState, hold_timeout: float = 0.25) -> None:
+    def __init__(
+        self,
+        state: VehicleState,
+        hold_timeout: float = 0.25,
+        value_range: tuple[float, float] = (-MAX_READING, MAX_READING),
+    ) -> None:
         self.state = state
         self.hold_timeout = float(hold_timeout)
+        self.low, self.high = (float(v) for v in value_range)
         self.stats = TaggerStats()
         self._pending: list[_Pending] = []
 
@@ -94,8 +116,8 @@ class ReadingTagger:
     def add(self, msg: Message, now: float) -> list[Reading]:
         """Accept one NAMED_VALUE_FLOAT received at ``now``; return the readings now taggable."""
         name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else str(msg.name)
-        if not plausible((msg.value,), MAX_READING):
-            self.stats.implausible += 1  # one NaN must not reach (and abort) the estimator
+        if not self.low <= msg.value <= self.high:  # NaN fails both comparisons
+            self.stats.implausible += 1  # one NaN or 1e11 must not reach the estimator
             return self.release(now)
         self._pending.append(_Pending(int(msg.time_boot_ms), float(msg.value), name, now))
         out = self.release(now)
@@ -128,15 +150,21 @@ class ReadingTagger:
             self.stats.dropped += len(self._pending) - len(keep)
             self._pending = keep
             return []
-        newest = float(history.samples[-1, 0])
+        oldest, newest = float(history.samples[0, 0]), float(history.samples[-1, 0])
         ready: list[_Pending] = []
         waiting: list[_Pending] = []
         for p in self._pending:  # tagged once a newer position is in, or once it waited too long
-            (ready if p.received + hold < now or p.time_boot_ms <= newest else waiting).append(p)
-        if not ready:
-            return []
+            if not oldest - JUMP_MS <= p.time_boot_ms <= newest + JUMP_MS:  # off the timeline
+                if p.received + CANDIDATE_TTL < now:
+                    self.stats.off_timeline += 1
+                else:
+                    waiting.append(p)
+            elif p.received + hold < now or p.time_boot_ms <= newest:
+                ready.append(p)
+            else:
+                waiting.append(p)
         self._pending = waiting
-        return self._tag(ready, transform)
+        return self._tag(ready, transform) if ready else []
 
     def _tag(self, ready: list[_Pending], transform: LocalTransform) -> list[Reading]:
         # A few readings per position sample: scalar arithmetic on the two bracketing rows

@@ -9,11 +9,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecfleet.fleet.gcs.records import FleetEvent
+from ecfleet.fleet.gcs.timeline import CONFIRM_SAMPLES, BootTimeline, Jump
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic, LocalTransform, MissionFrame
 
-__all__ = ["LANDED_STATES", "PositionHistory", "VehicleState"]
+__all__ = ["IMPLAUSIBLE_KINDS", "LANDED_STATES", "PositionHistory", "VehicleState"]
 
 LANDED_STATES = {
     mavlink.MAV_LANDED_STATE_UNDEFINED: "UNDEFINED",
@@ -37,9 +38,19 @@ def plausible(values: tuple[float, ...], bound: float) -> bool:
     return True
 
 
-# A time_boot_ms this far behind the newest sample means the vehicle rebooted (datagrams are
-# never reordered by more than a fraction of this; a restart takes longer than this to boot).
-REBOOT_JUMP_MS = 2_000
+#: What :attr:`VehicleState.implausible` counts: ``position`` (LOCAL_POSITION_NED not finite or
+#: beyond physical bounds), ``geodetic`` (an origin, home or global position off the globe),
+#: ``time`` (a jump of time_boot_ms that later samples never confirmed).
+IMPLAUSIBLE_KINDS = ("position", "geodetic", "time")
+# Clock seconds between two vehicle_rebooted (or time_jump) events of one vehicle.
+JUMP_EVENT_INTERVAL = 10.0
+
+
+def geodetic(latitude: float, longitude: float, altitude: float) -> Geodetic | None:
+    """The position, or None when it is off the globe or not finite (a packet to drop)."""
+    if -90.0 <= latitude <= 90.0 and -180.0 <= longitude <= 180.0 and math.isfinite(altitude):
+        return Geodetic(latitude, longitude, altitude)
+    return None
 
 
 class PositionHistory:
@@ -47,8 +58,8 @@ class PositionHistory:
 
     Rows are ``[time_boot_ms, x, y, z, vx, vy, vz]`` in the vehicle's local NED
     frame (metres, m/s). Samples arriving out of order are inserted at their
-    place; exact duplicates of a time are dropped; a time far behind the newest
-    sample (a reboot) clears the buffer.
+    place; exact duplicates of a time are dropped. Which times belong here at all
+    (a reboot, a pause) is decided before, by :class:`~ecfleet.fleet.gcs.timeline.BootTimeline`.
 
     Parameters
     ----------
@@ -76,6 +87,10 @@ class PositionHistory:
         """The newest sample, shape (7,), or None."""
         return self._data[self.n - 1] if self.n else None
 
+    def clear(self) -> None:
+        """Forget every sample (the vehicle's clock jumped: a new boot or a pause)."""
+        self.n = 0
+
     def add(
         self,
         time_boot_ms: int,
@@ -84,8 +99,6 @@ class PositionHistory:
     ) -> bool:
         """Insert one sample; return True if it became the newest."""
         row = (float(time_boot_ms), *position, *velocity)
-        if self.n and time_boot_ms < self._data[self.n - 1, 0] - REBOOT_JUMP_MS:
-            self.n = 0
         if self.n == 0 or time_boot_ms > self._data[self.n - 1, 0]:
             if self.n == self.capacity:
                 self._data[:-1] = self._data[1:]
@@ -155,6 +168,9 @@ class VehicleState:
         self.last_heard: float | None = None
         self.boots = 0
         self.rebooted_at: float | None = None
+        self.timeline = BootTimeline()
+        self._jump_reported = -math.inf
+        self._jumps_unreported = 0
         self.custom_mode: int | None = None
         self.mode = "UNKNOWN"
         self.armed = False
@@ -163,7 +179,8 @@ class VehicleState:
         self.gps_origin: Geodetic | None = None
         self.global_position: Geodetic | None = None
         self.position_time: float | None = None
-        self.implausible = 0
+        # Packets dropped as implausible, per kind of IMPLAUSIBLE_KINDS ("time": see the property).
+        self._implausible = dict.fromkeys(IMPLAUSIBLE_KINDS[:2], 0)
         self.lost = False
         self.messages_in = 0
         self.first_message: float | None = None
@@ -190,6 +207,11 @@ class VehicleState:
             if origin is not None:
                 self._transform = self.frame.transform(origin)
         return self._transform
+
+    @property
+    def implausible(self) -> dict[str, int]:
+        """Packets dropped as implausible, per kind of :data:`IMPLAUSIBLE_KINDS`."""
+        return self._implausible | {"time": self.timeline.unconfirmed}
 
     @property
     def position_valid(self) -> bool:
@@ -284,35 +306,64 @@ class VehicleState:
         )
 
     def _on_local_position(self, msg: Message, now: float) -> list[FleetEvent]:
-        """Add a plausible sample; a time far behind the newest is a new boot (``boots``)."""
+        """Add a plausible sample on the vehicle's timeline; a confirmed jump back is a new boot."""
         position, velocity = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
         if not plausible(position, MAX_LOCAL_DISTANCE) or not plausible(velocity, MAX_SPEED):
-            self.implausible += 1  # a broken estimator or sensor: never let it reach the mission
+            self._implausible["position"] += 1  # a broken estimator or sensor: never let it in
             return []
-        events = []
-        latest = self.history.latest
-        if latest is not None and msg.time_boot_ms < latest[0] - REBOOT_JUMP_MS:
-            self.boots += 1  # the history clears itself; the mission decides what to do
-            self.rebooted_at = now
-            events.append(
-                FleetEvent(
-                    now,
-                    "warning",
-                    "vehicle_rebooted",
-                    f"time_boot_ms went back from {latest[0] / 1000:.1f} s to "
-                    f"{msg.time_boot_ms / 1000:.1f} s: the autopilot restarted",
-                    self.system_id,
-                )
+        history = self.history
+        known = None if history.n == 0 else (float(history.samples[-1, 0]), history.n)
+        # The current timeline's usual sample interval, s (from the oldest and newest kept).
+        interval = 0.0
+        if history.n > 1:
+            interval = float(history.samples[-1, 0] - history.samples[0, 0]) / (
+                1000.0 * (history.n - 1)
             )
-        if self.history.add(msg.time_boot_ms, position, velocity):
-            self.position_time = now
-        return events
+        sample = (msg.time_boot_ms, position, velocity)
+        fits, jump = self.timeline.offer(sample, known, interval, now)
+        if fits:
+            if self.history.add(msg.time_boot_ms, position, velocity):
+                self.position_time = now
+            return []
+        if jump is None:
+            return []
+        self.history.clear()
+        for t, p, v in jump.samples:
+            self.history.add(t, p, v)
+        self.position_time = now
+        if jump.replaced_unconfirmed:  # the first samples heard were not the vehicle's clock
+            return []
+        if jump.backward:
+            self.boots += 1  # the mission decides what to do
+            self.rebooted_at = now
+        return self._jump_event(jump, now)
+
+    def _jump_event(self, jump: Jump, now: float) -> list[FleetEvent]:
+        """The ``vehicle_rebooted`` or ``time_jump`` event of a jump, at most every 10 s."""
+        if now - self._jump_reported < JUMP_EVENT_INTERVAL:
+            self._jumps_unreported += 1
+            return []
+        more = self._jumps_unreported
+        self._jump_reported, self._jumps_unreported = now, 0
+        also = f" ({more} more clock jumps since the last report)" if more else ""
+        times = f"from {jump.from_ms / 1000:.1f} s to {jump.to_ms / 1000:.1f} s"
+        confirmed = f"confirmed by {CONFIRM_SAMPLES} samples"
+        if jump.backward:
+            text = f"time_boot_ms went back {times} ({confirmed}): the autopilot restarted{also}"
+            return [FleetEvent(now, "warning", "vehicle_rebooted", text, self.system_id)]
+        text = (
+            f"time_boot_ms jumped ahead {times} ({confirmed}): the vehicle or its link was "
+            f"paused{also}"
+        )
+        return [FleetEvent(now, "info", "time_jump", text, self.system_id)]
 
     def _on_home(self, msg: Message, now: float) -> list[FleetEvent]:
-        home = Home(
-            Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3),
-            (float(msg.x), float(msg.y), float(msg.z)),
-        )
+        where = geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        local = (float(msg.x), float(msg.y), float(msg.z))
+        if where is None or not plausible(local, MAX_LOCAL_DISTANCE):
+            self._implausible["geodetic"] += 1
+            return []
+        home = Home(where, local)
         changed = self.home is not None and home != self.home
         self.home = home
         if self.gps_origin is None:
@@ -322,8 +373,10 @@ class VehicleState:
         return []
 
     def _on_origin(self, msg: Message, now: float) -> list[FleetEvent]:
-        origin = Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-        if origin != self.gps_origin:
+        origin = geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        if origin is None:
+            self._implausible["geodetic"] += 1
+        elif origin != self.gps_origin:
             self.gps_origin = origin
             self._transform = None
         return []
@@ -333,7 +386,11 @@ class VehicleState:
         return []
 
     def _on_global_position(self, msg: Message, now: float) -> list[FleetEvent]:
-        self.global_position = Geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+        fix = geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+        if fix is None:
+            self._implausible["geodetic"] += 1
+        else:
+            self.global_position = fix
         return []
 
     def _on_statustext(self, msg: Message, now: float) -> list[FleetEvent]:

@@ -203,6 +203,10 @@ class MemoryNetwork:
         """Let ``address`` talk again."""
         self._blocked.discard(address)
 
+    def forge(self, data: bytes, source: Address, destination: Address) -> None:
+        """Deliver ``data`` to ``destination`` as if ``source`` sent it (a raw-socket attacker)."""
+        self._route(data, source, destination)
+
     @property
     def addresses(self) -> list[Address]:
         """Addresses currently bound, in bind order."""

@@ -31,6 +31,7 @@ from ecfleet.missions.files.sections import (
     parse_flight,
     parse_link,
     parse_origin,
+    parse_sensor,
     parse_sim,
     parse_truth,
     parse_vehicles,
@@ -79,6 +80,7 @@ _TOP = {
     "link",
     "source",
     "run",
+    "sensor",
 }
 
 
@@ -190,6 +192,7 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
         sim,
         {"estimate_interval": interval, "fsync": fsync},
         parse_link(root.table("link")),
+        parse_sensor(root.table("sensor"), truth, estimator),
     )
     check_memory(spec)
     return spec

@@ -11,6 +11,8 @@ import math
 import os
 from dataclasses import dataclass
 
+from ecfleet.fleet.gcs.readings import MAX_READING as FLEET_MAX_READING
+
 # -- file ----------------------------------------------------------------------------------
 MAX_FILE_BYTES = 1 << 20  # a mission with 1000 vertices is ~40 kB
 MAX_TEXT = 200  # characters of any string field
@@ -45,6 +47,15 @@ MAX_AMPLITUDE = 1e6  # field units
 BUMP_LENGTH = (1e-3, 100.0)  # sqrt(width) between 1e-3 and 100 x the domain extent
 MAX_NOISE_STD = 1e6
 SENSOR_RATE_HZ = (0.1, 100.0)
+
+# -- sensor ----------------------------------------------------------------------------------
+MAX_READING = FLEET_MAX_READING  # |value| of any reading: the fleet link's own bound, 1e12
+# The default [sensor] range: the [truth] field's [0, sum of amplitudes] widened by this many
+# noise standard deviations plus this fraction of the peak; without [truth], this many prior
+# standard deviations sqrt(kernel_variance + noise_variance) either side of 0.
+RANGE_NOISE_STDS = 10.0
+RANGE_PEAK_MARGIN = 0.1
+RANGE_PRIOR_STDS = 1000.0
 
 # -- planner, network, log -------------------------------------------------------------------
 MAX_ITERATIONS = 1_000_000

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -18,11 +19,12 @@ from ecfleet.missions.files.specs import (
     EstimatorSpec,
     FlightSpec,
     LinkSpec,
+    SensorSpec,
     SimSpec,
     TruthSpec,
     VehiclesSpec,
 )
-from ecfleet.missions.files.tables import Table
+from ecfleet.missions.files.tables import Table, short
 
 SAMPLING_MODES = ("arrival", "continuous")
 END_ACTIONS = ("land", "hold", "rtl")
@@ -243,6 +245,54 @@ def parse_truth(t: Table, extent: float) -> TruthSpec:
             unit="Hz",
         ),
     )
+
+
+def default_sensor_range(truth: TruthSpec | None, estimator: EstimatorSpec) -> tuple[float, float]:
+    """The [sensor] range a mission gets when it names none.
+
+    With [truth]: the field lies in [0, sum of amplitudes] (positive bumps), and a reading adds
+    Gaussian noise, so the range is that interval widened by ``RANGE_NOISE_STDS`` noise
+    standard deviations plus ``RANGE_PEAK_MARGIN`` of the peak. Without: ``RANGE_PRIOR_STDS``
+    prior standard deviations of a reading, ``sqrt(kernel_variance + noise_variance)``, either
+    side of 0 (the GP's prior mean).
+    """
+    if truth is not None:
+        peak = sum(b.amplitude for b in truth.bumps)
+        margin = lim.RANGE_NOISE_STDS * truth.noise_std + lim.RANGE_PEAK_MARGIN * peak
+        return -margin, peak + margin
+    spread = lim.RANGE_PRIOR_STDS * math.sqrt(estimator.kernel_variance + estimator.noise_variance)
+    return -spread, spread
+
+
+def parse_sensor(t: Table, truth: TruthSpec | None, estimator: EstimatorSpec) -> SensorSpec:
+    """The [sensor] table: ``range = [min, max]``, finite, min < max, covering the [truth] field."""
+    t.unknown_keys({"range"})
+    if not t.has("range"):
+        return SensorSpec(default_sensor_range(truth, estimator))
+    value = t.data["range"]
+    if not (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    ):
+        raise t.fail("range", f"must be [min, max], two numbers, got {short(value)}")
+    low, high = (float(v) for v in value)
+    if not all(math.isfinite(v) and abs(v) <= lim.MAX_READING for v in (low, high)):
+        raise t.fail(
+            "range",
+            f"must be two finite numbers within +-{lim.MAX_READING:g}, got {short(value)}",
+        )
+    if not low < high:
+        raise t.fail("range", f"must be [min, max] with min < max, got {short(value)}")
+    if truth is not None:
+        peak = sum(b.amplitude for b in truth.bumps)
+        if low > 0.0 or high < peak:
+            raise t.fail(
+                "range",
+                f"must cover the [truth] field's values, 0 to {peak:g} (the sum of the bump "
+                f"amplitudes), got {short(value)}; widen it or drop it for the default",
+            )
+    return SensorSpec((low, high))
 
 
 def parse_link(t: Table) -> LinkSpec:

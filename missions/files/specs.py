@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from ecfleet.fleet.gcs.rates import DEFAULT_POSITION_RATE_HZ
+from ecfleet.fleet.gcs.readings import MAX_READING
 from ecfleet.fleet.sim.physics import Limits
 from ecfleet.missions.ec.planner import PlannerConfig
 from ecfleet.missions.files.battery import BatterySpec
@@ -31,6 +32,21 @@ class TruthSpec:
     bumps: tuple[Bump, ...]
     noise_std: float = 0.5
     sensor_rate_hz: float = SENSOR_RATE_HZ
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """The [sensor] table: what the vehicles' sensors can report.
+
+    Attributes
+    ----------
+    range : tuple of float
+        ``(low, high)`` in field units; readings outside it are dropped at the link and
+        counted. Default (see :func:`~ecfleet.missions.files.sections.parse_sensor`): from
+        the [truth] field when there is one, else 1000 prior standard deviations.
+    """
+
+    range: tuple[float, float] = (-MAX_READING, MAX_READING)
 
 
 @dataclass(frozen=True)
@@ -141,6 +157,8 @@ class MissionSpec:
         The [log] table (``estimate_interval``, ``fsync``).
     link : LinkSpec
         The [link] table (signing).
+    sensor : SensorSpec
+        The [sensor] table (the range of plausible readings).
     """
 
     source: str
@@ -154,6 +172,7 @@ class MissionSpec:
     sim: SimSpec = field(default_factory=SimSpec)
     log: dict[str, Any] = field(default_factory=dict)
     link: LinkSpec = field(default_factory=LinkSpec)
+    sensor: SensorSpec = field(default_factory=SensorSpec)
 
     @property
     def vehicle_ids(self) -> list[int]:
@@ -190,6 +209,7 @@ class MissionSpec:
             "planner": asdict(self.planner),
             "sim": asdict(self.sim),
             "log": dict(self.log),
+            "sensor": {"range": list(self.sensor.range)},
             "source": self.source,
         }
         if truth is not None:

@@ -82,6 +82,7 @@ def fly_in_memory(
     faults: Faults = NO_FAULTS,
     scenario: Scenario | None = None,
     reference: ReferenceFn | None = None,
+    network: MemoryNetwork | None = None,
 ) -> MemoryFlight:
     """Fly ``spec`` against its simulator over an in-memory network on virtual time.
 
@@ -102,10 +103,12 @@ def fly_in_memory(
         ``await scenario(sim)`` runs beside the mission.
     reference : callable, optional
         Best-known coverage for the cost ratio (None: no ratio).
+    network : MemoryNetwork, optional
+        The network to fly on (e.g. one a scenario forges packets on); default a new one.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     cfg = replace(sim_config(spec), faults=faults, fault_seed=seed + 2)
-    net = MemoryNetwork()
+    net = network if network is not None else MemoryNetwork()
 
     async def main() -> MemoryFlight:
         clock = ScaledClock(1.0)  # virtual: real-time floors (loss, replies) are loop seconds

@@ -67,6 +67,7 @@ def fleet_config(spec: MissionSpec) -> FleetConfig:
         position_rate_hz=spec.link.position_rate_hz,
         realtime_stream=spec.link.realtime_stream,
         signing_key=spec.link.load_key(),
+        reading_range=spec.sensor.range,
     )
 
 
