@@ -126,7 +126,7 @@ def test_a_forged_timeline_beside_the_genuine_one_is_never_believed() -> None:
             t = 10**9 + 300 * k + 100 * j
             events += state.feed(local_position(t, np.zeros(3), np.zeros(3)), now + 0.03 * j)
     assert events == [] and state.boots == 0 and state.history.latest[0] == 100_000 + 19_900
-    assert state.implausible["time"] == 600
+    assert state.implausible["time"] == 597  # the last burst still waits as a candidate
 
 
 def test_a_pause_is_a_confirmed_forward_jump_and_clock_jump_events_are_rate_limited() -> None:

@@ -173,7 +173,7 @@ def test_same_seed_same_mission(tmp_path: Path, seed: int) -> None:
     assert runs[0]["measurements"] == runs[1]["measurements"] == 6
 
 
-def test_vehicle_silenced_past_the_loss_timeout_comes_back_and_every_vehicle_lands(
+def test_vehicle_silenced_past_the_loss_timeout_is_readopted_and_every_vehicle_lands(
     tmp_path: Path, seed: int
 ) -> None:
     # A higher threshold than the example's: Phase II (and the end) comes in a few dozen iterations.
@@ -197,13 +197,21 @@ def test_vehicle_silenced_past_the_loss_timeout_comes_back_and_every_vehicle_lan
     assert "at" in silenced
     assert error is None, error
     assert summary["completed"]
-    assert summary["vehicles_lost"] == [4] and summary["vehicles_not_down"] == []
+    assert summary["vehicles_lost"] == [] and summary["vehicles_not_down"] == []
     for v, t in truth.items():
         assert t.landed and not t.armed, (v, t)
     assert all(st["state"] == "landed" for st in summary["vehicles"].values())
     with MissionLogReader(Path(summary["log_path"])) as reader:
-        names = [m.data.get("name") for m in reader.messages("/events")]
-    assert "vehicle_dropped" in names and "vehicle_home" in names
+        events = [(m.data.get("name"), m.data.get("message")) for m in reader.messages("/events")]
+        last = list(reader.messages("/ec/iteration"))[-1].data
+    names = [name for name, _ in events]
+    # Dropped while silent; heard again in the air (in HOLD after the offboard-loss failsafe,
+    # 1 s without setpoints), put back into OFFBOARD and into the partition: never sent home.
+    assert "vehicle_dropped" in names and "vehicle_back" in names
+    assert "vehicle_home" not in names
+    back = next(text for name, text in events if name == "vehicle_back")
+    assert "in the air, armed, mode HOLD" in back
+    assert 4 in [p["vehicle"] for p in last["positions"]]
 
 
 def test_abort_below_min_vehicles_names_the_cause_and_lands_the_rest(

@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -16,6 +17,7 @@ import numpy as np
 import pytest
 import shapely
 
+from ecfleet.fleet.mavlink.codec import mavlink
 from ecfleet.fleet.mavlink.transport import first_busy_udp_port, free_udp_base
 from ecfleet.logs.integrity import doctor
 from ecfleet.logs.reader import MissionLogReader
@@ -388,3 +390,130 @@ def test_demo_end_to_end(tmp_path: Path, rng: np.random.Generator, seed: int) ->
     assert Path(summary["log_path"]) == tmp_path / "mission.mcap"
     assert "stopped" in (tmp_path / "sim.log").read_text()  # the simulator exited cleanly
     assert first_busy_udp_port("127.0.0.1", range(base, base + 8)) is None
+
+
+# ------------------------------------------------------------------ paused and restarted simulators
+PAUSE_COUNT = 3
+
+
+class Listener:
+    """A pymavlink parser on a UDP port, in a thread: each vehicle's last heartbeat and landed state."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.2)
+        self.mav = mavlink.MAVLink(None)
+        self.mav.robust_parsing = True
+        self.armed: dict[int, bool] = {}
+        self.landed: dict[int, int] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(65535)
+            except TimeoutError:
+                continue
+            for msg in self.mav.parse_buffer(data) or ():
+                kind, sysid = msg.get_type(), msg.get_srcSystem()
+                if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                    self.armed[sysid] = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                elif kind == "EXTENDED_SYS_STATE":
+                    self.landed[sysid] = msg.landed_state
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sock.close()
+
+    def all_down(self) -> bool:
+        ids = range(1, PAUSE_COUNT + 1)
+        return all(
+            self.armed.get(v) is False and self.landed.get(v) == mavlink.MAV_LANDED_STATE_ON_GROUND
+            for v in ids
+        )
+
+
+def _pause_setup(tmp_path: Path, seed: int) -> tuple[Path, list[str], int]:
+    rng = np.random.default_rng(seed)
+    base = free_udp_base(PAUSE_COUNT, rng)
+    local = free_udp_base(PAUSE_COUNT, rng)
+    gcs = free_udp_base(1, rng)
+    path = mission_file(tmp_path, base, PAUSE_COUNT)
+    args = ["--config", str(path), "--speedup", "10", "--seed", str(seed)]
+    args += ["--gcs-port", str(gcs), "--local-base-port", str(local)]  # fixed ports, as PX4 SITL
+    return path, args, gcs
+
+
+def _pause_finish(mission: subprocess.Popen[str]) -> tuple[dict, str]:
+    stdout, stderr = mission.communicate(timeout=600)
+    lines = stdout.strip().splitlines()
+    assert lines, stderr[-3000:]
+    return json.loads(lines[-1]), stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("pause", [2.0, 20.0])
+def test_a_mission_survives_its_simulator_paused_and_every_vehicle_lands(
+    tmp_path: Path, seed: int, pause: float
+) -> None:
+    path, args, gcs = _pause_setup(tmp_path, seed)
+    listener = Listener(gcs)
+    sim = Sim(args, tmp_path / "sim.log")
+    mission = start_mission(path, tmp_path / "out", seed)
+    try:
+        wait_for_iteration(mission, 2)  # Phase I
+        sim.proc.send_signal(signal.SIGSTOP)
+        time.sleep(pause)
+        sim.proc.send_signal(signal.SIGCONT)
+        summary, stderr = _pause_finish(mission)
+        deadline = time.monotonic() + 30.0  # the listener hears the last heartbeats
+        while not listener.all_down() and time.monotonic() < deadline:
+            time.sleep(0.1)
+    finally:
+        if mission.poll() is None:
+            mission.kill()
+        sim.stop()
+        listener.close()
+    assert mission.returncode == 0, stderr[-3000:]
+    assert summary["completed"] and summary["vehicles_not_down"] == []
+    assert {st["state"] for st in summary["vehicles"].values()} == {"landed"}
+    assert listener.all_down(), (listener.armed, listener.landed)
+    assert "Traceback" not in stderr
+
+
+@pytest.mark.slow
+def test_a_mission_readopts_the_vehicles_of_a_restarted_simulator_or_exits_4(
+    tmp_path: Path, seed: int
+) -> None:
+    path, args, gcs = _pause_setup(tmp_path, seed)
+    listener = Listener(gcs)
+    sim = Sim(args, tmp_path / "sim.log")
+    mission = start_mission(path, tmp_path / "out", seed)
+    try:
+        wait_for_iteration(mission, 2)
+        sim.stop(signal.SIGKILL)
+        time.sleep(3.0)  # lost (1.5 s of real time at least), then back on the same ports
+        sim = Sim(args, tmp_path / "sim2.log")
+        summary, stderr = _pause_finish(mission)
+        deadline = time.monotonic() + 30.0
+        while not listener.all_down() and time.monotonic() < deadline:
+            time.sleep(0.1)
+    finally:
+        if mission.poll() is None:
+            mission.kill()
+        sim.stop()
+        listener.close()
+    assert "Traceback" not in stderr
+    states = {v: st["state"] for v, st in summary["vehicles"].items()}
+    if mission.returncode == 0:  # every vehicle relaunched, rejoined and landed
+        assert summary["completed"] and set(states.values()) == {"landed"}
+        assert listener.all_down(), (listener.armed, listener.landed)
+    else:  # or an honest account: what is not confirmed down is not called landed
+        assert mission.returncode == 4, stderr[-3000:]
+        assert summary["vehicles_not_down"]
+        for v in summary["vehicles_not_down"]:
+            assert states[str(v)] != "landed"

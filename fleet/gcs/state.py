@@ -182,6 +182,8 @@ class VehicleState:
         # Packets dropped as implausible, per kind of IMPLAUSIBLE_KINDS ("time": see the property).
         self._implausible = dict.fromkeys(IMPLAUSIBLE_KINDS[:2], 0)
         self.lost = False
+        self.recovered_at: float | None = None  # when the link last came back after a loss
+        self.landed_time: float | None = None  # when EXTENDED_SYS_STATE last arrived
         self.messages_in = 0
         self.first_message: float | None = None
         self._transform: LocalTransform | None = None
@@ -211,12 +213,23 @@ class VehicleState:
     @property
     def implausible(self) -> dict[str, int]:
         """Packets dropped as implausible, per kind of :data:`IMPLAUSIBLE_KINDS`."""
-        return self._implausible | {"time": self.timeline.unconfirmed}
+        return self._implausible | {"time": self.timeline.refused}
 
     @property
     def position_valid(self) -> bool:
         """True once at least one LOCAL_POSITION_NED arrived."""
         return self.history.n > 0
+
+    def fresh_since(self, since: float) -> bool:
+        """True once a heartbeat, a position and (if it ever sent one) a landed state came after ``since``."""
+        return (
+            not self.lost
+            and self.last_heartbeat is not None
+            and self.last_heartbeat > since
+            and self.position_time is not None
+            and self.position_time > since
+            and (self.landed_time is None or self.landed_time > since)
+        )
 
     def missing(self) -> list[str]:
         """What a pre-flight check still lacks: 'heartbeat', 'position', 'home', 'origin'."""
@@ -248,6 +261,7 @@ class VehicleState:
             self.last_heard = now
             if self.lost:
                 self.lost = False
+                self.recovered_at = now
                 events.append(
                     FleetEvent(now, "info", "vehicle_recovered", "link back", self.system_id)
                 )
@@ -383,6 +397,7 @@ class VehicleState:
 
     def _on_extended_state(self, msg: Message, now: float) -> list[FleetEvent]:
         self.landed_state = LANDED_STATES.get(msg.landed_state, "UNDEFINED")
+        self.landed_time = now
         return []
 
     def _on_global_position(self, msg: Message, now: float) -> list[FleetEvent]:

@@ -86,18 +86,18 @@ class BootTimeline:
         Samples that were off the current timeline (each waited on a candidate).
     adopted : int
         Of those, samples of candidates that were confirmed (and are in the history now).
+    refused : int
+        Of those, samples dropped for good: their candidate was forgotten, or they were on
+        neither timeline (never decreases; a candidate still waiting counts in neither).
     """
 
     held: int = 0
     adopted: int = 0
+    refused: int = 0
     _candidate: list[Sample] = field(default_factory=list)
     _received: list[float] = field(default_factory=list)  # clock time of each candidate sample
     _current: float = -float("inf")  # clock time of the newest sample on the current timeline
 
-    @property
-    def unconfirmed(self) -> int:
-        """Samples held that never became part of the history (forged, or a jump unconfirmed yet)."""
-        return self.held - self.adopted
 
     def offer(
         self, sample: Sample, history: tuple[float, int] | None, interval: float, now: float
@@ -137,12 +137,15 @@ class BootTimeline:
                 self.held -= 1
                 return False, None
         elif len(candidate) >= 2:
-            return False, None  # on neither timeline: it does not displace a candidate
+            self.refused += 1  # on neither timeline: it does not displace a candidate
+            return False, None
         else:
             self._forget()  # a timeline of its own: the old candidate was never confirmed
         candidate.append(sample)
         received.append(now)
-        del candidate[:-MAX_CANDIDATE], received[:-MAX_CANDIDATE]
+        if len(candidate) > MAX_CANDIDATE:
+            self.refused += len(candidate) - MAX_CANDIDATE
+            del candidate[:-MAX_CANDIDATE], received[:-MAX_CANDIDATE]
         if len(candidate) < CONFIRM_SAMPLES:
             return False, None
         heard_over = received[-1] - received[0]
@@ -153,10 +156,13 @@ class BootTimeline:
             return False, None
         self.adopted += len(candidate)
         jump = Jump(newest, tuple(candidate), replaced_unconfirmed=weak)
-        self._forget()
+        candidate.clear()
+        received.clear()
         self._current = now
         return False, jump
 
     def _forget(self) -> None:
+        """Drop the candidate unconfirmed."""
+        self.refused += len(self._candidate)
         self._candidate.clear()
         self._received.clear()

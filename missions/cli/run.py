@@ -132,8 +132,16 @@ def _fly(
         with serving(args.live, progress.message):
             return asyncio.run(fly())
     except BaseException as exc:
-        if args.json and "summary" in outcome:
-            _print_json(outcome["summary"])
+        summary = outcome.get("summary")
+        if args.json and summary is not None:
+            _print_json(summary)
+        if summary is not None and summary["vehicles_not_down"]:
+            # Whatever stopped the mission, vehicles it armed may still be flying: exit 4.
+            from ecfleet.missions.run.outcome import VehiclesNotDown
+
+            stopped = summary.get("error") or ("terminated" if terminated else "interrupted")
+            action = spec.flight.end_action
+            raise VehiclesNotDown(summary["vehicles_not_down"], action, stopped) from None
         if isinstance(exc, asyncio.CancelledError) and terminated:
             print("ecfleet: terminated", file=sys.stderr)
             raise SystemExit(143) from None

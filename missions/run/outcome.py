@@ -19,11 +19,12 @@ class VehiclesNotDown(Exception):
 
     exit_code = 4
 
-    def __init__(self, vehicles: list[int], action: str) -> None:
+    def __init__(self, vehicles: list[int], action: str, stopped: str | None = None) -> None:
         self.vehicles = vehicles
+        why = f"; the mission stopped: {stopped}" if stopped else ""
         super().__init__(
             f"vehicles {vehicles} not confirmed landed and disarmed after '{action}' "
-            "(see the summary's 'vehicles'); check them now"
+            f"(see the summary's 'vehicles'); check them now{why}"
         )
 
 
@@ -63,20 +64,32 @@ class VehicleAccount:
         return sorted(v for v in self.launched if not self.down(v))
 
     def final_states(self) -> dict[str, dict[str, Any]]:
-        """Per system id: ``state`` (landed, in_air, unknown), armed, landed state, mode, link, dropped."""
+        """Per system id: ``state`` now, and what was last confirmed and how long ago.
+
+        ``state`` is ``landed`` (on the ground and disarmed when last heard), ``in_air`` (its
+        link is up and it is not landed) or ``unknown`` (never heard, or its link is lost and
+        it was not landed when last heard: nothing current can be said). ``last_confirmed``
+        (``landed`` / ``in_air``), ``armed``, ``landed_state`` and ``mode`` are the latest
+        telemetry, ``confirmed_age_s`` how many mission seconds ago its last heartbeat came;
+        ``link``, ``launched`` and ``dropped`` as the mission saw them.
+        """
+        now = self.fleet.clock.now()
         out: dict[str, dict[str, Any]] = {}
         for v in self.fleet.vehicle_ids:
             t = self.fleet.telemetry(v)
-            if t is None:
-                state = "unknown"
-            else:
-                state = "landed" if self.down(v) else "in_air"
+            lost = self.fleet.is_lost(v)
+            confirmed = None if t is None else ("landed" if t.landed else "in_air")
+            current = confirmed == "landed" or (confirmed is not None and not lost)
+            state = confirmed if current else "unknown"
+            heard = self.fleet.state(v).last_heartbeat
             out[str(v)] = {
                 "state": state,
+                "last_confirmed": confirmed,
+                "confirmed_age_s": None if heard is None else round(now - heard, 3),
                 "armed": None if t is None else t.armed,
                 "landed_state": None if t is None else t.landed_state,
                 "mode": None if t is None else t.mode,
-                "link": "lost" if self.fleet.is_lost(v) else "ok",
+                "link": "lost" if lost else "ok",
                 "launched": v in self.launched,
                 "dropped": v in self.dropped,
             }
