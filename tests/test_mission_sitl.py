@@ -198,10 +198,12 @@ def test_paper_planner_over_mavlink(
 
 
 @pytest.mark.parametrize(
-    ("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["ctrl-c", "sigterm"]
+    ("sig", "code", "times"),
+    [(signal.SIGINT, 130, 1), (signal.SIGTERM, 143, 1), (signal.SIGINT, 130, 3)],
+    ids=["ctrl-c", "sigterm", "ctrl-c-three-times"],
 )
 def test_ctrl_c_holds_lands_and_finishes_the_log(
-    tmp_path: Path, rng: np.random.Generator, seed: int, sig: int, code: int
+    tmp_path: Path, rng: np.random.Generator, seed: int, sig: int, code: int, times: int
 ) -> None:
     base = free_udp_base(2, rng)
     path = mission_file(tmp_path, base, 2)
@@ -216,6 +218,9 @@ def test_ctrl_c_holds_lands_and_finishes_the_log(
         # To the whole group, as Ctrl-C in a terminal or systemd's stop: the EC worker and the
         # setpoint stream's process get it too, and leave the safe stop to the mission.
         os.killpg(mission.pid, sig)
+        for _ in range(times - 1):  # again while the vehicles hold and land: not cut short
+            time.sleep(0.3)
+            os.killpg(mission.pid, sig)
         stdout, stderr = mission.communicate(timeout=200)
     finally:
         if mission.poll() is None:
@@ -390,6 +395,45 @@ def test_demo_end_to_end(tmp_path: Path, rng: np.random.Generator, seed: int) ->
     assert Path(summary["log_path"]) == tmp_path / "mission.mcap"
     assert "stopped" in (tmp_path / "sim.log").read_text()  # the simulator exited cleanly
     assert first_busy_udp_port("127.0.0.1", range(base, base + 8)) is None
+
+
+# ------------------------------------------------------------------ Ctrl-C at any moment
+@pytest.mark.slow
+def test_ctrl_c_at_any_moment_of_start_up_gives_no_traceback_and_a_summary(
+    tmp_path: Path, rng: np.random.Generator, seed: int
+) -> None:
+    """Ctrl-C to the whole group while modules load, at pre-flight, at launch, in flight."""
+    base = free_udp_base(2, rng)
+    path = mission_file(tmp_path, base, 2)
+    sim = Sim(
+        ["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "s.log"
+    )
+    seen = set()
+    try:
+        for k, delay in enumerate((0.2, 0.6, 1.2, 2.0, 3.0, 4.5, 7.0)):
+            mission = start_mission(path, tmp_path / f"out{k}", seed)
+            try:
+                time.sleep(delay)
+                os.killpg(mission.pid, signal.SIGINT)
+                stdout, stderr = mission.communicate(timeout=200)
+            finally:
+                if mission.poll() is None:
+                    mission.kill()
+            assert "Traceback" not in stderr, (delay, stderr[-3000:])
+            lines = stdout.strip().splitlines()
+            if lines:  # from the moment the mission file was read: the summary, whole
+                summary = json.loads(lines[-1])
+                assert summary["error"] == "interrupted" and not summary["completed"]
+                assert set(summary["vehicles"]) == {"1", "2"}
+                seen.add(summary["iterations_total"] > 0)
+            if mission.returncode == 4:  # honest: what it armed is not confirmed down
+                assert lines and summary["vehicles_not_down"], stderr[-2000:]
+            else:
+                assert mission.returncode == 130, (delay, stderr[-2000:])
+                assert stderr.strip().splitlines()[-1] == "ecfleet: interrupted"
+    finally:
+        sim.stop()
+    assert seen  # at least one stop came late enough to have a summary
 
 
 # ------------------------------------------------------------------ paused and restarted simulators

@@ -576,3 +576,48 @@ def test_signed_mission_against_a_signed_simulator_completes(tmp_path: Path, see
     assert events and "unsigned" in events[0]["message"]
     assert summary["packets_dropped"]["unsigned"] > 0  # the intruder's packets, in the summary
     os.remove(key_path)
+
+
+def test_an_unsigned_mission_against_a_signed_simulator_says_why_and_launched_nothing(
+    tmp_path: Path, seed: int
+) -> None:
+    spec = load_mission(example_path("paper.toml"), {"vehicles": {"count": 2}})
+    cfg = dataclasses.replace(
+        sim_setup.sim_config(spec), signing_key=np.random.default_rng(seed).bytes(KEY_BYTES)
+    )
+    net = MemoryNetwork()
+    out = tmp_path / "out"
+    out.mkdir()
+    outcome: dict[str, object] = {}
+
+    async def inline(fn: Callable[[], object]) -> object:
+        return fn()
+
+    async def main_() -> BaseException | None:
+        clock = ScaledClock(1.0)
+        sim = FleetSimulator(cfg, clock=clock, rng=np.random.default_rng(seed), bind=net.bind)
+        async with sim:
+            try:
+                await run_mission(
+                    spec,
+                    out_dir=out,
+                    clock=clock,
+                    rng=np.random.default_rng(seed),
+                    progress=Progress(quiet=True),
+                    bind=net.bind,
+                    offload=inline,
+                    reference=None,
+                    outcome=outcome,
+                )
+            except Exception as exc:  # the abort is the outcome under test
+                return exc
+        return None
+
+    error = virtual_time.run(main_())
+    assert error is not None and "only 0 vehicles left" in str(error)
+    assert "were signed (MAVLink 2 signing) and this link is not" in str(error)
+    assert "--signing-key" in str(error)
+    summary = outcome["summary"]
+    assert isinstance(summary, dict)
+    assert all(st["launched"] is False for st in summary["vehicles"].values())
+    assert summary["vehicles_not_down"] == []  # never armed: nothing to bring down

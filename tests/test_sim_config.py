@@ -277,3 +277,38 @@ def test_taken_local_port_raises_port_in_use_and_releases_the_others(
     # The first vehicle's port was released again.
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as again:
         again.bind(("127.0.0.1", free))
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (("--gcs-port", "70000"), "ecfleet sim: --gcs-port must be <= 65535, got 70000"),
+        (("--gcs-port", "14541"), "ecfleet sim: --gcs-port must be 0 (off) or a free port"),
+        (("--vehicles", "1000"), "ecfleet sim: --vehicles must be <= 254, got 1000"),
+        (("--base-port", "65530"), "ecfleet sim: --base-port must be <= 65528, got 65530"),
+        (("--host", "not a host!"), "ecfleet sim: --host must be an IP address or a host name"),
+        # Vehicle i would bind 14540 + i, where the ground station listens for it.
+        (
+            ("--local-base-port", "14538"),
+            "ecfleet sim: --local-base-port binds ports 14538..14545, which include 14540",
+        ),
+        (
+            ("--local-base-port", "14549", "--vehicles", "2"),
+            "include 14550, a port the vehicles send to",
+        ),
+    ],
+)
+def test_a_bad_command_line_value_blames_the_option_not_the_mission_file(
+    argv: tuple[str, ...], message: str
+) -> None:
+    with pytest.raises(ConfigError) as info:
+        _sim(*argv)
+    assert str(info.value).startswith(message) or message in str(info.value), str(info.value)
+    assert "paper.toml" not in str(info.value)
+
+
+def test_the_same_values_from_the_file_blame_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "m.toml"
+    path.write_text(example_path("paper.toml").read_text().replace("count = 8", "count = 1000"))
+    with pytest.raises(ConfigError, match=r"m\.toml: vehicles\.count must be <= 254"):
+        _sim("--config", str(path))

@@ -108,16 +108,29 @@ class FleetCommands:
             remaining = deadline - self.clock.now()
             if remaining <= 0:
                 detail = "; ".join(f"vehicle {v} lacks {', '.join(m)}" for v, m in missing.items())
-                raise LinkTimeout(f"pre-flight state ({detail}){self._signing_hint()}", timeout)
+                raise LinkTimeout(f"pre-flight state ({detail}){self.signing_hint()}", timeout)
             self._request_missing(missing)
             await self.wait_until(
                 lambda: not any(s.missing() for s in states), min(REQUEST_INTERVAL, remaining)
             )
 
-    def _signing_hint(self) -> str:
-        """Why a signed link may hear nothing: packets that failed the signature checks, if any."""
+    def signing_hint(self) -> str:
+        """Why a link may hear nothing or be ignored: signing problems seen so far ("" if none).
+
+        On a signed link: packets that failed the signature checks. On an unsigned one: signed
+        packets from the vehicles, which then ignore our unsigned commands.
+        """
         stats = self._signing.stats if self._signing is not None else None
-        if stats is None or not (stats.drops["bad_signature"] or stats.drops["unsigned"]):
+        if stats is None:
+            signed = sum(e.stats.signed_unverified for e in set(self._endpoint_of.values()))
+            if not signed:
+                return ""
+            return (
+                f"; {signed} packets from the vehicles were signed (MAVLink 2 signing) and this "
+                "link is not: signed vehicles ignore unsigned commands; give the mission their "
+                "key ([link] signing_key or --signing-key)"
+            )
+        if not (stats.drops["bad_signature"] or stats.drops["unsigned"]):
             return ""
         return (
             f"; {stats.drops['bad_signature']} packets failed the signature check and "

@@ -98,7 +98,6 @@ class BootTimeline:
     _received: list[float] = field(default_factory=list)  # clock time of each candidate sample
     _current: float = -float("inf")  # clock time of the newest sample on the current timeline
 
-
     def offer(
         self, sample: Sample, history: tuple[float, int] | None, interval: float, now: float
     ) -> tuple[bool, Jump | None]:

@@ -212,6 +212,9 @@ class CodecStats:
         Messages encoded.
     rejected : int
         Messages decoded but dropped by the signature checks (reasons counted by the signing).
+    signed_unverified : int
+        Signed MAVLink 2 frames decoded by a codec without a key (MAVLink lets them be read,
+        but their sender signs: it will ignore what we send unsigned).
     """
 
     messages_in: int = 0
@@ -220,6 +223,7 @@ class CodecStats:
     rejected: int = 0
     bytes_in: int = 0
     messages_out: int = 0
+    signed_unverified: int = 0
 
 
 class MavlinkCodec:
@@ -338,6 +342,8 @@ class MavlinkCodec:
             elif data[pos + 2] & ~IFLAG_SIGNED:  # an incompat flag we do not know: not ours to read
                 self.stats.bad_frames += 1
             else:
+                if data[pos + 2] and self.signing is None:
+                    self.stats.signed_unverified += 1
                 layout = _LAYOUT_OF_ID.get(msgid)
                 try:
                     if layout is None:  # pymavlink makes it a MAVLink_unknown: a bad frame

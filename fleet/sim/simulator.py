@@ -35,6 +35,9 @@ __all__ = ["FleetSimulator", "VehicleTruth", "home_of"]
 log = logging.getLogger(__name__)
 
 PEER_TIMEOUT = 10.0  # sim s: keep sending telemetry to a peer this long after it last spoke
+# Sim seconds of physics one tick steps at most: a vehicle further behind (the host was paused
+# or cannot keep up with the speed-up) skips the rest, so no tick blocks the loop for long.
+MAX_TICK_SPAN = 1.0
 COMPONENT_ID = 1
 
 
@@ -99,7 +102,7 @@ class _Unit:
     def tick(self, now: float) -> None:
         """Step the vehicle to ``now``; send each link's due streams (main, GCS) and the common traffic."""
         v = self.vehicle
-        common = v.step_to(now)
+        common = v.step_to(now, MAX_TICK_SPAN)
         streams = [v.due_streams(0, now)]
         if len(self.links) > 1:
             streams.append(v.due_streams(1, now))
@@ -433,6 +436,11 @@ class FleetSimulator:
     def local_address(self, system_id: int) -> Address:
         """The address the vehicle's main socket is bound to."""
         return self._unit(system_id, "FleetSimulator.local_address").links[0].local_address
+
+    @property
+    def physics_skipped(self) -> float:
+        """Sim seconds of physics the vehicles skipped, summed (see :data:`MAX_TICK_SPAN`)."""
+        return sum(unit.vehicle.skipped for unit in self._units.values())
 
     @property
     def signing_stats(self) -> SigningStats | None:

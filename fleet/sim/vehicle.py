@@ -185,6 +185,7 @@ class Vehicle:
         self.ground_since = now
         self.flown = False
         self.next_sample = now
+        self.skipped = 0.0  # seconds of physics skipped by step_to's max_span
         self.last_gcs = -math.inf  # no GCS heard yet: data-link loss needs a link first
         self.gcs_lost = False
         self.streams = [StreamSchedule(DEFAULT_INTERVALS, now) for _ in range(links)]
@@ -413,10 +414,22 @@ class Vehicle:
         out.extend(self.due_streams(0, now))
         return out
 
-    def step_to(self, now: float) -> list[Message]:
-        """Step the physics up to ``now``; the readings, mission traffic and events for every link."""
+    def step_to(self, now: float, max_span: float | None = None) -> list[Message]:
+        """Step the physics up to ``now``; the readings, mission traffic and events for every link.
+
+        With ``max_span``, at most that many seconds of physics are stepped: a vehicle further
+        behind (its host was paused or too slow) skips the rest as if the world had stood still
+        meanwhile (no motion, no readings, no battery drain; timers see the time pass), so one
+        call costs at most ``max_span / PHYSICS_DT`` steps. The time skipped adds to
+        :attr:`skipped`.
+        """
         out: list[Message] = []
         self._built.clear()
+        if max_span is not None and now - self.t > max_span:
+            gap = now - max_span - self.t
+            self.t += gap
+            self.skipped += gap
+            self.next_sample = max(self.next_sample, self.t)
         end = now + 1e-9
         sampling = self.field is not None
         while self.t + PHYSICS_DT <= end:

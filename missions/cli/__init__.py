@@ -2,11 +2,29 @@
 
 from __future__ import annotations
 
-import argparse
-import importlib
 import os
+import signal
 import sys
-from collections.abc import Sequence
+
+
+def _interrupted_on_start(signum: int, frame: object) -> None:
+    """Ctrl-C before :func:`main` runs: nothing started yet, so leave at once, quietly (130)."""
+    os.write(2, b"ecfleet: interrupted\n")
+    os._exit(130)
+
+
+# Run as the `ecfleet` command (or `python -m ecfleet.missions.cli`): a Ctrl-C while this
+# module and argparse load ends the command without a traceback; main() takes over from there.
+_main = sys.modules.get("__main__")
+if sys.argv[:1] == ["-m"] or os.path.basename(getattr(_main, "__file__", "") or "") == "ecfleet":
+    try:  # noqa: SIM105 (contextlib would widen the window this closes)
+        signal.signal(signal.SIGINT, _interrupted_on_start)
+    except ValueError:  # imported from another thread than the main one: not the command
+        pass
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
 
 # The matrices here are small (hundreds to a few thousand rows) and the event loop shares two
 # cores with the simulator: a multi-threaded BLAS only oversubscribes them (measured 3-20x
@@ -57,12 +75,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     line on stderr with a non-zero exit code; any other exception is a bug and keeps
     its traceback.
     """
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help(sys.stderr)
-        return 2
     try:
+        if signal.getsignal(signal.SIGINT) is _interrupted_on_start:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+        # Inside the try: the sub-commands' modules import numpy and the rest, which takes long
+        # enough for a Ctrl-C to land there.
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help(sys.stderr)
+            return 2
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("ecfleet: interrupted", file=sys.stderr)

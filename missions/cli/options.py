@@ -6,6 +6,10 @@ import argparse
 
 from ecfleet.logs.live import DEFAULT_PORT as LIVE_PORT
 
+# The fastest clock any command runs: beyond it a simulator's physics and a controller's
+# setpoint stream (20 Hz of mission time, 2000 a second at 100) cannot keep up on any machine.
+MAX_SPEEDUP = 100.0
+
 
 def add_link_options(p: argparse.ArgumentParser, key_source: str, note: str = "") -> None:
     """``--signing-key FILE`` (overriding ``key_source``'s [link] signing_key) and ``--live [PORT]``."""
@@ -26,11 +30,21 @@ def add_link_options(p: argparse.ArgumentParser, key_source: str, note: str = ""
     )
 
 
+def check_speedup(value: float, command: str) -> float:
+    """``value`` if it is a speed-up in (0, :data:`MAX_SPEEDUP`]; else one-line ParameterError (exit 2)."""
+    from ecfleet.coverage.validation import ParameterError
+
+    if not 0.0 < value <= MAX_SPEEDUP:  # NaN fails too
+        raise ParameterError("--speedup", command, f"a float in (0, {MAX_SPEEDUP:g}]", value)
+    return value
+
+
 def add_speedup_option(p: argparse.ArgumentParser) -> None:
     """``--speedup S``: the vehicles' clock rate (default 1, real vehicles)."""
     p.add_argument(
         "--speedup",
         type=float,
         default=1.0,
-        help="clock rate of the vehicles: 1 for real vehicles, the simulator's --speedup for `ecfleet sim`",
+        help="clock rate of the vehicles: 1 for real vehicles, the simulator's --speedup for "
+        f"`ecfleet sim` (at most {MAX_SPEEDUP:g})",
     )

@@ -7,7 +7,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from ecfleet.missions.cli.options import add_link_options, add_speedup_option
+from ecfleet.missions.cli.options import add_link_options, add_speedup_option, check_speedup
 from ecfleet.missions.files.specs import LinkSpec
 
 
@@ -48,6 +48,7 @@ def _resume(args: argparse.Namespace) -> int:
     from ecfleet.missions.cli.run import _finish, _fly
     from ecfleet.missions.run.resume import load_continuation
 
+    check_speedup(args.speedup, "ecfleet mission resume")
     source, out = Path(args.log), Path(args.out)
     if (out / "mission.mcap").resolve() in (
         source.resolve(),

@@ -11,7 +11,7 @@ from typing import Any
 
 from ecfleet.estimation.factory import ESTIMATORS
 from ecfleet.missions.cli import resume as resume_cli
-from ecfleet.missions.cli.options import add_link_options, add_speedup_option
+from ecfleet.missions.cli.options import add_link_options, add_speedup_option, check_speedup
 from ecfleet.missions.examples import example_path
 
 
@@ -72,6 +72,7 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
 def _run(args: argparse.Namespace) -> int:
     from ecfleet.missions.files.config import load_mission
 
+    check_speedup(args.speedup, "ecfleet mission run")
     overrides = {"estimator": {"kind": args.estimator}} if args.estimator else {}
     overrides |= _signing_override(args.signing_key)
     spec = load_mission(args.file, overrides)
@@ -87,10 +88,53 @@ def _fly(
     connect_timeout: float,
     resume: Any = None,
 ) -> dict[str, Any]:
-    """Fly ``spec``; on any error the summary is still printed with ``--json`` before the error line.
+    """Fly ``spec``; on any exit but success the summary is still printed with ``--json`` first.
 
     ``resume``: a :class:`~ecfleet.missions.run.resume.Continuation` to continue instead.
+    Stopped before the mission could account for anything (Ctrl-C while modules load, a
+    worker that cannot start), the summary is that of nothing flown.
     """
+    stopped_by: list[str] = []  # "interrupted" (Ctrl-C) or "terminated" (SIGTERM), once
+    outcome: dict[str, Any] = {}
+    try:
+        return _fly_mission(spec, args, speedup, connect_timeout, resume, outcome, stopped_by)
+    except BaseException as exc:
+        import asyncio
+
+        from ecfleet.missions.run.outcome import VehiclesNotDown, early_summary
+
+        if isinstance(exc, SystemExit):
+            raise
+        interrupt = isinstance(exc, (asyncio.CancelledError, KeyboardInterrupt))
+        why = stopped_by[0] if stopped_by else ("interrupted" if interrupt else None)
+        summary = outcome.get("summary") or early_summary(
+            spec, Path(args.out) / "mission.mcap", exc
+        )
+        if args.json:
+            _print_json(summary)
+        if summary["vehicles_not_down"]:
+            # Whatever stopped the mission, vehicles it armed may still be flying: exit 4.
+            stopped = summary.get("error") or why
+            action = spec.flight.end_action
+            raise VehiclesNotDown(summary["vehicles_not_down"], action, stopped) from None
+        if why == "terminated":
+            print("ecfleet: terminated", file=sys.stderr)
+            raise SystemExit(143) from None
+        if interrupt:
+            raise KeyboardInterrupt from None  # `ecfleet: interrupted`, exit 130
+        raise
+
+
+def _fly_mission(
+    spec: Any,
+    args: argparse.Namespace,
+    speedup: float,
+    connect_timeout: float,
+    resume: Any,
+    outcome: dict[str, Any],
+    stopped_by: list[str],
+) -> dict[str, Any]:
+    """The mission itself: ``outcome["summary"]`` is set whenever it got as far as a log."""
     import asyncio
 
     import numpy as np
@@ -103,20 +147,27 @@ def _fly(
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     progress = Progress(quiet=args.quiet)
-    terminated = False
-    outcome: dict[str, Any] = {}
 
     async def fly() -> dict[str, Any]:
-        # SIGTERM stops the mission like Ctrl-C does: safe stop, log finished.
+        # Ctrl-C and SIGTERM stop the mission the same way: safe stop, log finished, summary.
+        # Once: another one while the vehicles are told to hold and land (every wait bounded)
+        # must not cut that short.
         task = asyncio.current_task()
         assert task is not None
 
-        def on_term() -> None:
-            nonlocal terminated
-            terminated = True
+        def on_signal(why: str) -> None:
+            if stopped_by:
+                progress.message(
+                    "already stopping: the vehicles are told to hold, then to "
+                    f"{spec.flight.end_action} (every wait is bounded); the summary follows"
+                )
+                return
+            stopped_by.append(why)
             task.cancel()
 
-        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, on_term)
+        loop = asyncio.get_running_loop()
+        loop.add_signal_handler(signal.SIGINT, on_signal, "interrupted")
+        loop.add_signal_handler(signal.SIGTERM, on_signal, "terminated")
         return await run_mission(
             spec,
             out_dir=out,
@@ -128,24 +179,8 @@ def _fly(
             resume=resume,
         )
 
-    try:
-        with serving(args.live, progress.message):
-            return asyncio.run(fly())
-    except BaseException as exc:
-        summary = outcome.get("summary")
-        if args.json and summary is not None:
-            _print_json(summary)
-        if summary is not None and summary["vehicles_not_down"]:
-            # Whatever stopped the mission, vehicles it armed may still be flying: exit 4.
-            from ecfleet.missions.run.outcome import VehiclesNotDown
-
-            stopped = summary.get("error") or ("terminated" if terminated else "interrupted")
-            action = spec.flight.end_action
-            raise VehiclesNotDown(summary["vehicles_not_down"], action, stopped) from None
-        if isinstance(exc, asyncio.CancelledError) and terminated:
-            print("ecfleet: terminated", file=sys.stderr)
-            raise SystemExit(143) from None
-        raise
+    with serving(args.live, progress.message):
+        return asyncio.run(fly())
 
 
 def _finish(summary: dict[str, Any], spec: Any, args: argparse.Namespace) -> int:
@@ -171,6 +206,7 @@ def _demo(args: argparse.Namespace) -> int:
 
     from ecfleet.fleet.mavlink.signing import create_key_file, load_signing_key
 
+    check_speedup(args.speedup, "ecfleet demo")
     if args.signing_key is not None:
         load_signing_key(args.signing_key)
         return _demo_signed(args, Path(args.signing_key).absolute())
@@ -245,10 +281,10 @@ def _report(summary: dict[str, Any], args: argparse.Namespace) -> None:
 
 
 def _states(vehicles: dict[str, dict[str, Any]]) -> str:
-    """``"8 landed"`` or ``"6 landed; in_air: 3, 5"``: the final state of the vehicles the mission armed."""
+    """``"8 landed"`` or ``"6 landed; unknown: 3, 5"``: the vehicles that flew or are armed."""
     by_state: dict[str, list[str]] = {}
     for v, st in vehicles.items():
-        if st["launched"]:
+        if st["launched"] or st["armed"]:
             by_state.setdefault(st["state"], []).append(v)
     landed = len(by_state.pop("landed", []))
     rest = "; ".join(f"{state}: {', '.join(ids)}" for state, ids in sorted(by_state.items()))

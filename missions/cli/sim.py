@@ -17,6 +17,14 @@ __all__ = ["PX4_GCS_PORT", "register", "run", "sim_config_from_args"]
 
 PX4_GCS_PORT = 14550  # where PX4 SITL's GCS link sends, and QGroundControl listens
 
+# The mission-file fields that `ecfleet sim`'s options override: their errors name the option.
+_OPTION_OF_FIELD = {
+    "vehicles.count": "--vehicles",
+    "vehicles.base_port": "--base-port",
+    "vehicles.host": "--host",
+    "sim.gcs_port": "--gcs-port",
+}
+
 
 # Over 60 lines: the `ecfleet sim` options as one declarative argparse block (the command's reference).
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -52,7 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=float,
         default=1.0,
         metavar="S",
-        help="sim seconds per real second (default 1)",
+        help="sim seconds per real second, in (0, 100] (default 1)",
     )
     p.add_argument(
         "--seed",
@@ -152,30 +160,39 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
     from pathlib import Path
 
     from ecfleet.coverage.validation import ConfigError, ParameterError
+    from ecfleet.missions.cli.options import check_speedup
     from ecfleet.missions.examples import example_path
     from ecfleet.missions.files.config import load_mission
     from ecfleet.missions.run.sim_setup import sim_config, sim_overrides
 
     if args.vehicles is not None and args.vehicles < 1:
         raise ParameterError("--vehicles", "ecfleet sim", "an int >= 1", args.vehicles)
-    if not args.speedup > 0:
-        raise ParameterError("--speedup", "ecfleet sim", "a float > 0", args.speedup)
+    check_speedup(args.speedup, "ecfleet sim")
     path = args.config if args.config is not None else example_path("paper.toml")
     overrides = sim_overrides(
         vehicles=args.vehicles, base_port=args.base_port, host=args.host, gcs_port=args.gcs_port
     )
     if args.signing_key is not None:  # relative to where the command runs, not to the file
         overrides["link"] = {"signing_key": str(Path(args.signing_key).absolute())}
-    spec = load_mission(path, overrides)
+    try:
+        spec = load_mission(path, overrides)
+    except ConfigError as exc:  # a value from the command line: name the option, not the file
+        option = _OPTION_OF_FIELD.get(exc.field)
+        if option is None or getattr(args, option[2:].replace("-", "_")) is None:
+            raise
+        raise ConfigError("ecfleet sim", option, exc.problem) from None
     if args.base_port is not None and spec.vehicles.ports:
         raise ConfigError(
             spec.source,
             "vehicles.ports",
             "lists every vehicle's port, so --base-port cannot move them; drop one of the two",
         )
-    cfg = sim_config(spec, sensor=not args.no_sensor, local_base_port=args.local_base_port)
-    if args.gcs_port is None and cfg.gcs_port == 0 and PX4_GCS_PORT not in spec.ports:
-        cfg = dataclasses.replace(cfg, gcs_port=PX4_GCS_PORT)
+    gcs_port = spec.sim.gcs_port
+    if args.gcs_port is None and gcs_port == 0 and PX4_GCS_PORT not in spec.ports:
+        gcs_port = PX4_GCS_PORT
+    cfg = sim_config(
+        spec, sensor=not args.no_sensor, local_base_port=args.local_base_port, gcs_port=gcs_port
+    )
     return dataclasses.replace(
         cfg, signing_key=spec.link.load_key(), faults=_faults(args), fault_seed=args.fault_seed
     )
@@ -249,6 +266,11 @@ async def _serve(cfg: SimConfig, speedup: float, seed: int | None, state: Path) 
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
+    if sim.physics_skipped > 0:
+        print(
+            f"physics skipped: {sim.physics_skipped:.1f} s over all vehicles (this host was "
+            f"paused, or too slow for speed-up {speedup:g}: the vehicles stood still meanwhile)"
+        )
     stats = sim.signing_stats
     if stats is not None:
         drops = ", ".join(f"{n} {reason}" for reason, n in stats.drops.items())

@@ -69,6 +69,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _jobs(args: argparse.Namespace) -> list[Any]:
     from ecfleet.missions.cli.simulate import load_scenario, scenario_overrides
+    from ecfleet.missions.run.simulate import require_truth
     from ecfleet.missions.run.sweep import SweepJob, job_params, parse_seeds
 
     seeds = parse_seeds(args.seeds)
@@ -87,6 +88,7 @@ def _jobs(args: argparse.Namespace) -> list[Any]:
             if kind == "config"
             else load_scenario(None, name, overrides)
         )
+        require_truth(spec)  # refused here, in one line, not by every worker
         params = job_params(spec, name if kind == "config" else f"preset:{name}")
         jobs.extend(SweepJob(spec, seed, params) for seed in seeds)
     return jobs

@@ -1,4 +1,5 @@
-"""The parse-time memory check: refuse a mission whose grid or estimator would not fit."""
+"""The parse-time budget checks: refuse a mission whose grid or estimator would not fit, or
+whose global Phase II start would not end."""
 
 from __future__ import annotations
 
@@ -63,6 +64,7 @@ def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstima
     """
     kind = resolve_kind(spec, kind)
     height, width, cells, readings = _size(spec)
+    _check_global_starts(spec, cells)
     step = spec.estimator.grid_step
     local = state_bytes(spec.estimator.kernel_width, height, width, cells)
     est = lim.estimate(kind, cells, readings, spec.vehicles.count, local)
@@ -88,6 +90,20 @@ def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstima
         "estimator.grid_step",
         f"is too fine: {what}; use grid_step >= {coarser:.3g}, a smaller domain"
         + (' or kind = "local" (memory in proportion to the area)' if kind != "local" else ""),
+    )
+
+
+def _check_global_starts(spec: MissionSpec, cells: int) -> None:
+    """``planner.global_starts`` x grid cells within ``GLOBAL_START_WORK`` (one descent per start)."""
+    starts = spec.planner.global_starts
+    if spec.planner.phase2_start != "global" or starts * cells <= lim.GLOBAL_START_WORK:
+        return
+    most = max(1, int(lim.GLOBAL_START_WORK // cells))
+    raise ConfigError(
+        spec.source,
+        "planner.global_starts",
+        f"must be <= {most} on this grid of {cells} cells (each start is a Lloyd descent over "
+        f"the grid; starts x cells <= {lim.GLOBAL_START_WORK:g}), got {starts}",
     )
 
 

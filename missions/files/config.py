@@ -216,7 +216,9 @@ def _parse_planner(t: Table) -> PlannerConfig:
         phase2_density=t.text("phase2_density", d.phase2_density, choices=PHASE2_DENSITIES),
         max_variance_over=t.text("max_variance_over", d.max_variance_over, choices=VARIANCE_MAXIMA),
         phase2_start=t.text("phase2_start", d.phase2_start, choices=PHASE2_STARTS),
-        global_starts=t.integer("global_starts", d.global_starts, minimum=1),
+        global_starts=t.integer(
+            "global_starts", d.global_starts, minimum=1, maximum=lim.MAX_GLOBAL_STARTS
+        ),
         # None (null in a logged config) selects the default of the Phase II start.
         significance=(
             None if t.data.get("significance") is None else t.number("significance", minimum=0.0)

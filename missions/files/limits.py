@@ -59,6 +59,11 @@ RANGE_PRIOR_STDS = 1000.0
 
 # -- planner, network, log -------------------------------------------------------------------
 MAX_ITERATIONS = 1_000_000
+# The global Phase II start runs one Lloyd descent per start over the grid: at most this many
+# starts, and starts x grid cells at most GLOBAL_START_WORK (the 1 km survey's 48 starts on
+# 40,000 cells are 1.9e6; its start takes seconds).
+MAX_GLOBAL_STARTS = 10_000
+GLOBAL_START_WORK = 2e7
 PORTS = (1024, 65535)  # ports below 1024 need root
 MAX_LOG_INTERVAL = 1_000_000
 

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.fleet.gcs.stream_process import ignore_shutdown_signals
+from ecfleet.fleet.gcs.stream_process import ignore_shutdown_signals, start_child
 from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.core import ECCore, estimate_logged, partition_of
 from ecfleet.missions.ec.planner import Plan
@@ -106,7 +106,7 @@ class ECWorker:
         self._lock = threading.Lock()
 
     async def __aenter__(self) -> ECWorker:
-        self._process.start()
+        start_child(self._process)
         self._child.close()
         # Pickling the start state (the estimator is large on a 1 km grid) happens off the loop.
         await asyncio.to_thread(self._conn.send, self._start)

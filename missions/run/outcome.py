@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+from dataclasses import fields
+from pathlib import Path
 from typing import Any
 
 from ecfleet.fleet.gcs.link import Fleet
+from ecfleet.missions.ec.core import ECSummary
+from ecfleet.missions.files.config import MissionSpec
 
 
 class MissionAborted(Exception):
@@ -37,6 +41,45 @@ def abort_reason(exc: BaseException) -> str:
     return str(exc) or type(exc).__name__
 
 
+def early_summary(spec: MissionSpec, log_path: Path, error: BaseException) -> dict[str, Any]:
+    """The summary of a mission stopped before it could account for anything (nothing flown).
+
+    The keys of a full summary: no iteration, no measurement, nothing scored, every vehicle
+    ``unknown`` and not launched.
+    """
+    out: dict[str, Any] = {f.name: None for f in fields(ECSummary)}
+    out |= {
+        "iterations_total": 0,
+        "measurements": 0,
+        "distance_travelled": 0.0,
+        "final_positions": [],
+        "completed": False,
+        "wall_s": None,
+        "vehicles_lost": [],
+        "vehicles": {
+            str(v): {
+                "state": "unknown",
+                "last_confirmed": None,
+                "confirmed_age_s": None,
+                "armed": None,
+                "landed_state": None,
+                "mode": None,
+                "link": "unknown",
+                "launched": False,
+                "dropped": False,
+            }
+            for v in spec.vehicle_ids
+        },
+        "vehicles_not_down": [],
+        "late_setpoint_fraction": 0.0,
+        "packets_dropped": {},
+        "battery": dict.fromkeys(map(str, spec.vehicle_ids)),
+        "log_path": str(log_path),
+        "error": abort_reason(error),
+    }
+    return out
+
+
 class VehicleAccount:
     """Every vehicle the mission armed, whatever became of it: in the partition, dropped, sent home.
 
@@ -50,7 +93,8 @@ class VehicleAccount:
 
     def __init__(self, fleet: Fleet, end_action: str) -> None:
         self.fleet, self.end_action = fleet, end_action
-        self.launched: set[int] = set()
+        self.launched: set[int] = set()  # the mission tried to launch them (it may have armed them)
+        self.flown: set[int] = set()  # launched: armed, airborne and in OFFBOARD at least once
         self.dropped: set[int] = set()
         self.sent_home: set[int] = set()
 
@@ -71,7 +115,8 @@ class VehicleAccount:
         it was not landed when last heard: nothing current can be said). ``last_confirmed``
         (``landed`` / ``in_air``), ``armed``, ``landed_state`` and ``mode`` are the latest
         telemetry, ``confirmed_age_s`` how many mission seconds ago its last heartbeat came;
-        ``link``, ``launched`` and ``dropped`` as the mission saw them.
+        ``link`` and ``dropped`` as the mission saw them; ``launched``: airborne in OFFBOARD at
+        least once (a vehicle whose launch failed is not, though it is accounted for).
         """
         now = self.fleet.clock.now()
         out: dict[str, dict[str, Any]] = {}
@@ -90,7 +135,7 @@ class VehicleAccount:
                 "landed_state": None if t is None else t.landed_state,
                 "mode": None if t is None else t.mode,
                 "link": "lost" if lost else "ok",
-                "launched": v in self.launched,
+                "launched": v in self.flown,
                 "dropped": v in self.dropped,
             }
         return out

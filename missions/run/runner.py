@@ -35,7 +35,12 @@ from ecfleet.missions.run.battery import BatteryGuard
 from ecfleet.missions.run.ecworker import ECWorker, Thought, WorkerFailed, think
 from ecfleet.missions.run.fleetlog import LoggingObserver
 from ecfleet.missions.run.flight import FlightOps
-from ecfleet.missions.run.outcome import MissionAborted, VehicleAccount, abort_reason
+from ecfleet.missions.run.outcome import (
+    MissionAborted,
+    VehicleAccount,
+    abort_reason,
+    early_summary,
+)
 from ecfleet.missions.run.progress import Progress
 from ecfleet.missions.run.reconnect import Restarts, Returns
 from ecfleet.missions.run.resume import Continuation
@@ -166,28 +171,45 @@ async def run_mission(
             resume.relog(log)
         observer = LoggingObserver(log, progress)
         core = ECCore(model) if resume is None else resume.core
-        async with contextlib.AsyncExitStack() as stack:
-            # The worker gets its (large) start state before the link opens: no stall in flight.
-            worker = None
-            if offload is None:
-                worker = await stack.enter_async_context(ECWorker(core, planner_rng))
-            fleet = await stack.enter_async_context(Fleet(link, clock, observer, bind=bind))
-            mission = ECMission(
-                spec, model, core, fleet, log, clock, planner_rng, progress, offload, worker, resume
-            )
-            error: BaseException | None = None
-            try:
-                await mission.fly(connect_timeout)
-            except BaseException as exc:
-                error = exc
-                task = asyncio.current_task()
-                if isinstance(exc, asyncio.CancelledError) and task is not None:
-                    task.uncancel()  # let the bounded safe stop run to completion
-                await mission.safe_stop(abort_reason(exc))
-            finally:
-                progress.close()
-            await mission.bring_back()  # every vehicle is down, or holding, by now
-            summary = mission.summary(wall0, log_path, fleet.stats.late_fraction, reference, error)
+        error: BaseException | None = None
+        try:
+            async with contextlib.AsyncExitStack() as stack:
+                # The worker gets its (large) start state before the link opens: no stall later.
+                worker = None
+                if offload is None:
+                    worker = await stack.enter_async_context(ECWorker(core, planner_rng))
+                fleet = await stack.enter_async_context(Fleet(link, clock, observer, bind=bind))
+                mission = ECMission(
+                    spec,
+                    model,
+                    core,
+                    fleet,
+                    log,
+                    clock,
+                    planner_rng,
+                    progress,
+                    offload,
+                    worker,
+                    resume,
+                )
+                try:
+                    await mission.fly(connect_timeout)
+                except BaseException as exc:
+                    error = exc
+                    task = asyncio.current_task()
+                    if isinstance(exc, asyncio.CancelledError) and task is not None:
+                        task.uncancel()  # let the bounded safe stop run to completion
+                    await mission.safe_stop(abort_reason(exc))
+                finally:
+                    progress.close()
+                await mission.bring_back()  # every vehicle is down, or holding, by now
+                late = fleet.stats.late_fraction
+                summary = mission.summary(wall0, log_path, late, reference, error)
+        except BaseException as exc:  # before any vehicle was contacted (worker or link start)
+            if error is not None:
+                raise
+            error = exc
+            summary = early_summary(spec, log_path, exc)
         log.summary(summary)
     outcome["summary"] = summary
     if error is not None:
@@ -298,7 +320,8 @@ class ECMission:
         flying = [v for v in self.active if self.resume is not None and self.in_air(v)]
         failed = await self.ops.launch([v for v in self.active if v not in flying])
         failed += await self.ops.reengage(flying)
-        self.drop(failed, "could not be launched")
+        self.account.flown.update(v for v in self.active if v not in failed)
+        self.drop(failed, f"could not be launched{self.fleet.signing_hint()}")
         await self.fly_formation()
         await self.ec_loop()
         await self.end()
@@ -395,7 +418,7 @@ class ECMission:
             lost = f"; vehicles {sorted(self.returns.lost)} lost" if self.returns.lost else ""
             raise MissionAborted(
                 f"only {len(self.active)} vehicles left, below mission.min_vehicles = "
-                f"{self.spec.flight.min_vehicles}{lost}"
+                f"{self.spec.flight.min_vehicles}{lost}{self.fleet.signing_hint()}"
             )
 
     async def ensure_minimum(self) -> None:
@@ -428,6 +451,7 @@ class ECMission:
         for v in rejoined:
             if v not in self.active:
                 self.active.append(v)
+            self.account.flown.add(v)
             self.account.dropped.discard(v)
             self.account.sent_home.discard(v)
             self.arrival[v] = self.clock.now()
@@ -446,6 +470,7 @@ class ECMission:
         for v in rejoined:
             if v not in self.active:
                 self.active.append(v)
+            self.account.flown.add(v)
             self.account.dropped.discard(v)
             self.account.sent_home.discard(v)
             self.arrival[v] = self.clock.now()
@@ -614,7 +639,10 @@ class ECMission:
         """The final summary: the EC summary of ``ecfleet simulate`` plus fleet figures and vehicle states."""
         known = [v for v in self.active if self.fleet.telemetry(v) is not None]
         x = self.positions() if known == self.active and known else np.zeros((0, 2))
-        out = self.core.summary(x, self.spec.truth, reference).as_dict()
+        # Without one iteration there is no estimate and no coverage to score: none is given.
+        flown = self.core.last is not None
+        truth = self.spec.truth if flown else None
+        out = self.core.summary(x, truth, reference if flown else None).as_dict()
         final = self.account.final_states()
         out |= {
             "wall_s": time.perf_counter() - wall0,

@@ -70,7 +70,11 @@ def sim_overrides(
 
 
 def sim_config(
-    spec: MissionSpec, *, sensor: bool = True, local_base_port: int | None = None
+    spec: MissionSpec,
+    *,
+    sensor: bool = True,
+    local_base_port: int | None = None,
+    gcs_port: int | None = None,
 ) -> SimConfig:
     """The simulator for ``spec``: its vehicles, ports, host, origin, [truth] field and [sim] limits.
 
@@ -83,6 +87,8 @@ def sim_config(
         False runs the vehicles without a sensor (no readings), with or without [truth].
     local_base_port : int, optional
         Vehicle i binds ``local_base_port + i``; default ephemeral ports.
+    gcs_port : int, optional
+        Where the GCS link sends (0: off); default the file's ``[sim] gcs_port``.
 
     Raises
     ------
@@ -98,12 +104,9 @@ def sim_config(
             "bumps, or pass --no-sensor to fly without a sensor",
         )
     count = spec.vehicles.count
-    if local_base_port and not PORTS[0] <= local_base_port <= PORTS[1] - count + 1:
-        raise ConfigError(
-            spec.source,
-            "--local-base-port",
-            f"must leave room for {count} ports in {PORTS[0]}..{PORTS[1]}, got {local_base_port}",
-        )
+    gcs = spec.sim.gcs_port if gcs_port is None else gcs_port
+    if local_base_port:
+        _check_local_ports(spec, local_base_port, gcs)
     starts = spec.vehicles.starts or default_starts(spec.vertices, count)
     vehicles = tuple(
         VehicleSpec(
@@ -129,10 +132,35 @@ def sim_config(
         noise_std=truth.noise_std if truth is not None else 0.0,
         sensor_rate_hz=truth.sensor_rate_hz if truth is not None else SENSOR_RATE_HZ,
         limits=limits,
-        gcs_port=s.gcs_port,
+        gcs_port=gcs,
         source=spec.source,
         battery=s.battery.model,
     )
+
+
+def _check_local_ports(spec: MissionSpec, base: int, gcs_port: int) -> None:
+    """``--local-base-port``: room for every vehicle, clear of the ports they send to.
+
+    A vehicle bound on a port the ground station listens on (or the GCS link's) would take it
+    from the ground station, or talk to itself.
+    """
+    count = spec.vehicles.count
+    if not PORTS[0] <= base <= PORTS[1] - count + 1:
+        raise ConfigError(
+            "ecfleet sim",
+            "--local-base-port",
+            f"must leave room for {count} ports in {PORTS[0]}..{PORTS[1]}, got {base}",
+        )
+    local = set(range(base, base + count))
+    taken = sorted(local & ({*spec.ports} | ({gcs_port} - {0})))
+    if taken:
+        raise ConfigError(
+            "ecfleet sim",
+            "--local-base-port",
+            f"binds ports {base}..{base + count - 1}, which include {taken[0]}, a port the "
+            "vehicles send to; choose a base clear of vehicles.base_port and the GCS port "
+            "(PX4 SITL: 14580)",
+        )
 
 
 def example_sim_config(

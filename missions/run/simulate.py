@@ -17,7 +17,7 @@ from ecfleet.missions.ec.core import (
 )
 from ecfleet.missions.ec.model import MissionModel, build_model
 from ecfleet.missions.ec.reference import best_known
-from ecfleet.missions.files.config import MissionSpec, truth_field
+from ecfleet.missions.files.config import MissionSpec, TruthSpec, truth_field
 
 
 def initial_positions(
@@ -27,6 +27,15 @@ def initial_positions(
     if spec.vehicles.starts:
         return np.asarray(spec.vehicles.starts, dtype=np.float64)
     return sample_uniform(model.domain, spec.vehicles.count, rng)
+
+
+def require_truth(spec: MissionSpec) -> TruthSpec:
+    """The [truth] table a simulation measures; one-line ConfigError (exit 2) without one."""
+    if spec.truth is None:
+        raise ConfigError(
+            spec.source, "truth", "is missing; a simulation needs a [truth] field to measure"
+        )
+    return spec.truth
 
 
 def run_simulation(
@@ -59,19 +68,16 @@ def run_simulation(
     reference : callable or None
         Best-known coverage for the cost ratio; None skips it (the ratio is then None).
     """
-    if spec.truth is None:
-        raise ConfigError(
-            spec.source, "truth", "is missing; a simulation needs a [truth] field to measure"
-        )
+    truth = require_truth(spec)
     model = build_model(spec, estimator_kind)
     streams = run_streams(rng)
-    field = truth_field(spec.truth)
+    field = truth_field(truth)
     core = ECCore(model)
     logger = IterationLogger(log, model) if log is not None else None
     vehicles = spec.vehicle_ids
     x = initial_positions(spec, model, streams.starts)
     for _ in range(spec.planner.max_iterations):
-        values = field(x) + spec.truth.noise_std * streams.sensor.standard_normal(x.shape[0])
+        values = field(x) + truth.noise_std * streams.sensor.standard_normal(x.shape[0])
         plan, record = core.iterate(x, vehicles, x, values, streams.planner)
         if logger is not None:
             logger.record(
