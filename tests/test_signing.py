@@ -236,6 +236,9 @@ def test_key_files_load_with_or_without_a_newline(tmp_path: Path, rng: np.random
         ("ab" * 32 + "\n\n", 0o600, "found 65 characters"),
         ("zz" + "ab" * 31, 0o600, "not hex at position 1"),
         ("", 0o600, "found 0 characters"),
+        ("ab" * 2048, 0o600, "found 4096 characters"),
+        ("ab" * 2048 + "a", 0o600, "is 4097 bytes; a key file holds 64 hex characters"),
+        ("0" * (1 << 20), 0o600, "is 1048576 bytes; a key file holds 64 hex characters"),
     ],
 )
 def test_bad_key_files_are_one_line_errors(

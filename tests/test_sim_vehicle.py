@@ -142,6 +142,23 @@ def test_offboard_loss_fails_safe_to_hold_after_com_of_loss_t() -> None:
     assert np.allclose([b.v.state.north, b.v.state.east, b.v.state.down], target, atol=0.3)
 
 
+@pytest.mark.parametrize("speedup", [1.0, 10.0])
+def test_a_fast_simulator_judges_offboard_loss_with_a_real_time_floor(speedup: float) -> None:
+    """At speed-up 10 PX4's 1 s is 0.1 s of the host's time: the floor is 0.5 real seconds."""
+    from ecfleet.fleet.sim.simulator import OFFBOARD_REAL_FLOOR
+
+    b = Bench(offboard_floor=OFFBOARD_REAL_FLOOR * speedup)
+    b.fly_to_hold()
+    b.advance(1.0, stream=(0.0, 0.0, -4.0))
+    assert b.command(176, 129, 6, 0).result == mavlink.MAV_RESULT_ACCEPTED
+    last_setpoint = b.v.last_setpoint
+    while b.v.mode == "OFFBOARD":
+        b.advance(PHYSICS_DT)
+    expected = max(1.0, OFFBOARD_REAL_FLOOR * speedup)  # 1 s at speed-up 1, 5 s at 10
+    assert expected <= b.now - last_setpoint <= expected + 2 * PHYSICS_DT
+    assert b.v.mode == "HOLD" and b.v.failsafe
+
+
 def test_setpoint_in_unsupported_frame_is_dropped_with_statustext() -> None:
     b = Bench()
     b.setpoint(1.0, 1.0, -2.0, frame=mavlink.MAV_FRAME_BODY_FRD)

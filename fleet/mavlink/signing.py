@@ -108,7 +108,13 @@ def load_signing_key(path: str | Path) -> bytes:
             raise SigningKeyError(
                 path, f"is readable by group or others (mode {mode:04o}); run `chmod 600 {path}`"
             )
-        raw = os.read(fd, _KEY_FILE_LIMIT)
+        if info.st_size > _KEY_FILE_LIMIT:  # not a key file: say how big, read none of it
+            raise SigningKeyError(
+                path,
+                f"is {info.st_size} bytes; a key file holds 64 hex characters (a 32-byte key) "
+                "on one line: check the path",
+            )
+        raw = os.read(fd, _KEY_FILE_LIMIT + 1)
     finally:
         os.close(fd)
     text = raw.removesuffix(b"\n").removesuffix(b"\r")

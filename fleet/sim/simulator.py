@@ -38,6 +38,10 @@ PEER_TIMEOUT = 10.0  # sim s: keep sending telemetry to a peer this long after i
 # Sim seconds of physics one tick steps at most: a vehicle further behind (the host was paused
 # or cannot keep up with the speed-up) skips the rest, so no tick blocks the loop for long.
 MAX_TICK_SPAN = 1.0
+# Real seconds without a setpoint before a vehicle's OFFBOARD counts as lost, at the least (PX4's
+# COM_OF_LOSS_T is 1 s of vehicle time: 0.1 s of a host's time at speed-up 10, shorter than the
+# stalls of a busy host).
+OFFBOARD_REAL_FLOOR = 0.5
 COMPONENT_ID = 1
 
 
@@ -260,6 +264,7 @@ class FleetSimulator:
                     battery=cfg.battery,
                     charge=spec.charge,
                     links=len(links),
+                    offboard_floor=OFFBOARD_REAL_FLOOR * self.clock.speedup,
                 )
                 system = self._system_signing(spec.system_id)
                 # Link id = link index: 0 main, 1 GCS link; one replay table for both.
@@ -413,6 +418,7 @@ class FleetSimulator:
             battery=old.battery.model,  # the same pack, with the charge it had left
             charge=old.battery.state.remaining,
             links=len(unit.links),
+            offboard_floor=old.offboard_floor,
         )
         unit.peers.clear()
         unit.parsers.clear()

@@ -128,6 +128,10 @@ class Vehicle:
         Battery charge at boot, fraction 0..1.
     links : int
         Number of MAVLink links (1: the main link; 2: also the GCS link).
+    offboard_floor : float
+        Sim seconds without a setpoint before OFFBOARD counts as lost, at the least (default
+        0: COM_OF_LOSS_T alone, as PX4). A simulator faster than real time sets a real-time
+        floor here: at speed-up 10, PX4's 1 s would be 0.1 s of the host's time.
 
     Attributes
     ----------
@@ -154,6 +158,7 @@ class Vehicle:
         battery: BatteryModel = DEFAULT_BATTERY,
         charge: float = 1.0,
         links: int = 1,
+        offboard_floor: float = 0.0,
     ) -> None:
         if noise_std > 0 and rng is None:
             raise ParameterError("rng", "Vehicle", "a numpy Generator when noise_std > 0", rng)
@@ -165,6 +170,7 @@ class Vehicle:
         self.sensor_interval = 1.0 / sensor_rate_hz
         self.rng = rng
         self.unix_offset = unix_offset
+        self.offboard_floor = float(offboard_floor)
         self.build = VehicleMessageBuilder(system_id, home)
         self.mission = MissionServer()
         self.mission_mode = MissionMode(self.mission)
@@ -280,11 +286,9 @@ class Vehicle:
         self._events.append(self._heartbeat())
 
     def has_offboard_signal(self, now: float) -> bool:
-        """True if a valid setpoint arrived within COM_OF_LOSS_T."""
-        return (
-            self.offboard is not None
-            and now - self.last_setpoint <= self.params.values["COM_OF_LOSS_T"]
-        )
+        """True if a valid setpoint arrived within COM_OF_LOSS_T (and the offboard floor)."""
+        timeout = max(self.params.values["COM_OF_LOSS_T"], self.offboard_floor)
+        return self.offboard is not None and now - self.last_setpoint <= timeout
 
     def apply_params(self) -> None:
         """Refresh the kinematic limits from the MPC_* parameters."""
