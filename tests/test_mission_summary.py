@@ -103,3 +103,39 @@ def test_the_early_summary_has_every_key_of_a_full_one(
     early = early_summary(spec, tmp_path / "mission.mcap", KeyboardInterrupt())
     assert set(early) == set(full) and early["error"] == "interrupted"
     assert set(early["vehicles"]["1"]) == set(full["vehicles"]["1"])
+
+
+def test_ctrl_c_at_preflight_leaves_a_summary(tmp_path: Path, seed: int) -> None:
+    """Cancelled (as Ctrl-C cancels the mission's task) while waiting for vehicles that never come."""
+    import asyncio
+
+    spec = load_mission(example_path("paper.toml"), {"vehicles": {"count": 2}})
+    outcome: dict[str, Any] = {}
+
+    async def main_() -> BaseException | None:
+        task = asyncio.ensure_future(
+            run_mission(
+                spec,
+                out_dir=tmp_path,
+                clock=ScaledClock(1.0),
+                rng=np.random.default_rng(seed),
+                progress=Progress(quiet=True),
+                connect_timeout=60.0,
+                bind=MemoryNetwork().bind,
+                offload=_inline,
+                reference=None,
+                outcome=outcome,
+            )
+        )
+        await asyncio.sleep(5.0)  # in the pre-flight wait
+        task.cancel()
+        try:
+            await task
+        except asyncio.CancelledError as exc:
+            return exc
+        return None
+
+    assert virtual_time.run(main_()) is not None
+    summary = outcome["summary"]
+    assert summary["error"] == "interrupted" and summary["iterations_total"] == 0
+    assert summary["vehicles_not_down"] == [] and set(summary["vehicles"]) == {"1", "2"}
