@@ -60,16 +60,17 @@ def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstima
     ------
     ConfigError
         If the estimate exceeds :func:`~ecfleet.missions.files.limits.memory_limit`; the message
-        states the estimate, the limit and the fix.
+        states the estimate, the limit and the fix. Or, on a grid that fits, if the global
+        Phase II start's ``global_starts`` x grid cells exceeds ``GLOBAL_START_WORK``.
     """
     kind = resolve_kind(spec, kind)
     height, width, cells, readings = _size(spec)
-    _check_global_starts(spec, cells)
     step = spec.estimator.grid_step
     local = state_bytes(spec.estimator.kernel_width, height, width, cells)
     est = lim.estimate(kind, cells, readings, spec.vehicles.count, local)
     limit = lim.memory_limit()
     if est.estimator_bytes <= limit:
+        _check_global_starts(spec, cells)  # a grid that fits: then the work on it
         return est
     need = lim.describe_bytes(est.estimator_bytes)
     what = (

@@ -36,13 +36,12 @@ from ecfleet.missions.run.ecworker import ECWorker, Thought, WorkerFailed, think
 from ecfleet.missions.run.fleetlog import LoggingObserver
 from ecfleet.missions.run.flight import FlightOps
 from ecfleet.missions.run.outcome import (
-    MissionAborted,
     VehicleAccount,
     abort_reason,
     early_summary,
 )
+from ecfleet.missions.run.partition import Partition
 from ecfleet.missions.run.progress import Progress
-from ecfleet.missions.run.reconnect import Restarts, Returns
 from ecfleet.missions.run.resume import Continuation
 
 if TYPE_CHECKING:
@@ -75,10 +74,6 @@ def fleet_config(spec: MissionSpec) -> FleetConfig:
         reading_range=spec.sensor.range,
     )
 
-
-# Real seconds (and at least as many mission seconds) a mission with too few vehicles left waits
-# for lost ones to be heard again (a link outage, a paused or restarted simulator) before it aborts.
-RECONNECT_PATIENCE = 30.0
 
 # Turns the log gets per setpoint period, each at most a quarter of the period.
 PUMP_TURNS_PER_PERIOD = 2
@@ -240,7 +235,6 @@ class ECMission:
         self.core, self.worker = core, worker  # the core is in the worker while there is one
         self.logger = IterationLogger(log, model) if resume is None else resume.logger
         self.logger.event = self._milestone
-        self.active: list[int] = list(spec.vehicle_ids)
         self.altitude = {
             v: spec.flight.altitude + i * spec.flight.altitude_step
             for i, v in enumerate(spec.vehicle_ids)
@@ -250,10 +244,24 @@ class ECMission:
         self.battery = BatteryGuard(
             fleet, log, spec.flight.battery_reserve, self.ops, self.account, self.event
         )
-        self.restarts = Restarts(fleet, self.ops, self.event)
-        self.returns = Returns(fleet, self.ops, self.restarts, self.event)
-        self.pending: dict[int, list[Reading]] = {v: [] for v in self.active}
-        self.arrival: dict[int, float] = {}
+        self.partition = Partition(
+            fleet, clock, self.ops, self.account, self.battery, spec, self.event
+        )
+        self.pending: dict[int, list[Reading]] = {v: [] for v in spec.vehicle_ids}
+
+    @property
+    def active(self) -> list[int]:
+        """The vehicles covering the domain now, in partition order (see :class:`Partition`)."""
+        return self.partition.active
+
+    @property
+    def arrival(self) -> dict[int, float]:
+        """Controller time at which each vehicle arrived at its latest target."""
+        return self.partition.arrival
+
+    @arrival.setter
+    def arrival(self, value: dict[int, float]) -> None:
+        self.partition.arrival = value
 
     # -- helpers -------------------------------------------------------------------------
     def event(
@@ -321,7 +329,7 @@ class ECMission:
         failed = await self.ops.launch([v for v in self.active if v not in flying])
         failed += await self.ops.reengage(flying)
         self.account.flown.update(v for v in self.active if v not in failed)
-        self.drop(failed, f"could not be launched{self.fleet.signing_hint()}")
+        self.partition.drop(failed, f"could not be launched{self.fleet.signing_hint()}")
         await self.fly_formation()
         await self.ec_loop()
         await self.end()
@@ -369,7 +377,7 @@ class ECMission:
             self.arrival = await self.ops.wait_arrival(
                 self.active, plan.targets, self.spec.flight.step_timeout
             )
-            await self.review_vehicles()
+            await self.partition.review()
             new_x = self.positions()
             both = [i for i, v in enumerate(self.active) if v in vehicles]  # rejoined: appended
             self.core.travelled(x[[vehicles.index(self.active[i]) for i in both]], new_x[both])
@@ -379,131 +387,6 @@ class ECMission:
             "max_iterations",
             f"stopped after {self.spec.planner.max_iterations} iterations",
         )
-
-    async def review_vehicles(self) -> None:
-        """After a step: batteries, restarts, offboard, lost and returning vehicles, the minimum."""
-        for v, why in await self.battery.review(self.active):
-            self.drop([v], why, check=False)
-        await self.rejoin_restarted()
-        self.drop(await self.ops.reengage(self.active), "is out of offboard control", check=False)
-        lost = [v for v in self.active if self.fleet.is_lost(v)]
-        self.drop(lost, "was lost", check=False)
-        self.returns.note(lost)
-        await self.readopt_returned()
-        await self.send_home_recovered()
-        await self.ensure_minimum()
-
-    def drop(self, vehicles: list[int], why: str, *, check: bool = True) -> None:
-        """Remove ``vehicles`` from the partition (they are still accounted for).
-
-        With ``check``, abort below the minimum (:meth:`check_minimum`).
-        """
-        for v in vehicles:
-            if v not in self.active:
-                continue
-            self.active.remove(v)
-            self.account.dropped.add(v)
-            self.event(
-                "warning",
-                "vehicle_dropped",
-                f"{why}; {len(self.active)} vehicles cover the domain",
-                vehicle=v,
-            )
-        if check:
-            self.check_minimum()
-
-    def check_minimum(self) -> None:
-        """Abort (:class:`MissionAborted`) when fewer than ``mission.min_vehicles`` are active."""
-        if len(self.active) < self.spec.flight.min_vehicles:
-            lost = f"; vehicles {sorted(self.returns.lost)} lost" if self.returns.lost else ""
-            raise MissionAborted(
-                f"only {len(self.active)} vehicles left, below mission.min_vehicles = "
-                f"{self.spec.flight.min_vehicles}{lost}{self.fleet.signing_hint()}"
-            )
-
-    async def ensure_minimum(self) -> None:
-        """Below the minimum with vehicles lost: wait (bounded) for them to come back, else abort.
-
-        The wait lasts :data:`RECONNECT_PATIENCE` real seconds (and at least as many mission
-        seconds); meanwhile returning and restarted vehicles are re-adopted.
-        """
-        minimum = self.spec.flight.min_vehicles
-        if len(self.active) >= minimum or not self.returns.lost:
-            self.check_minimum()
-            return
-        patience = RECONNECT_PATIENCE * max(1.0, self.clock.speedup)
-        self.event(
-            "warning",
-            "waiting_for_vehicles",
-            f"only {len(self.active)} vehicles left, below mission.min_vehicles = {minimum}: "
-            f"waiting up to {patience:g} s for lost vehicles {sorted(self.returns.lost)}",
-        )
-        deadline = self.clock.now() + patience
-        while len(self.active) < minimum and self.returns.lost and self.clock.now() < deadline:
-            await self.clock.sleep(self.ops.poll_interval)
-            await self.rejoin_restarted()
-            await self.readopt_returned()
-        self.check_minimum()
-
-    async def readopt_returned(self) -> None:
-        """Lost vehicles heard again: back into the partition, or out with the reason."""
-        rejoined, out = await self.returns.readopt(self.returns.back())
-        for v in rejoined:
-            if v not in self.active:
-                self.active.append(v)
-            self.account.flown.add(v)
-            self.account.dropped.discard(v)
-            self.account.sent_home.discard(v)
-            self.arrival[v] = self.clock.now()
-        for v, why in out.items():
-            t = self.fleet.telemetry(v)
-            homing = t is not None and t.mode in ("RTL", "LAND")
-            if self.account.down(v) or homing:  # nothing to send home
-                self.account.sent_home.add(v)
-            self.event("warning", "vehicle_dropped", f"{why}; it stays out", vehicle=v)
-
-    async def rejoin_restarted(self) -> None:
-        """A launched vehicle back from a restart is launched again into the partition, or dropped."""
-        back = self.restarts.back(sorted(self.account.launched))
-        self.returns.lost.difference_update(back)  # re-adopted here, as a restart
-        rejoined, dropped = await self.restarts.relaunch(back)
-        for v in rejoined:
-            if v not in self.active:
-                self.active.append(v)
-            self.account.flown.add(v)
-            self.account.dropped.discard(v)
-            self.account.sent_home.discard(v)
-            self.arrival[v] = self.clock.now()
-        for v, why in dropped.items():
-            if self.account.down(v):  # on the ground and disarmed: nothing to send home
-                self.account.sent_home.add(v)
-            if v in self.active:
-                self.drop([v], why, check=False)  # the caller checks the minimum
-            else:
-                self.account.dropped.add(v)
-                self.event("warning", "vehicle_dropped", f"{why}; it stays out", vehicle=v)
-
-    async def send_home_recovered(self) -> None:
-        """A dropped vehicle that can be reached is sent home (RTL) once; it stays out of the partition.
-
-        Vehicles dropped for silence are not, while :class:`Returns` waits to re-adopt them.
-
-        All of them at once: each RTL waits up to the command deadline for its confirmation.
-        """
-        back = [
-            v
-            for v in sorted(self.account.dropped - self.account.sent_home - self.returns.lost)
-            if not self.fleet.is_lost(v)
-        ]
-        for v in back:
-            self.account.sent_home.add(v)
-            self.event(
-                "warning",
-                "vehicle_home",
-                "link is back after the vehicle was dropped; sending it home (RTL)",
-                vehicle=v,
-            )
-        await asyncio.gather(*(self.ops.command_home(v) for v in back))
 
     async def collect(self) -> list[Reading]:
         """This iteration's readings, each tagged with the telemetry position it was taken at.
