@@ -8,6 +8,7 @@ import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pymap3d
@@ -18,6 +19,7 @@ from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message
 from ecfleet.fleet.mavlink.errors import HostUnavailable
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.signing import LinkSigning, MessageSigning, SigningStats
+from ecfleet.fleet.mavlink.signing_state import SigningStateFile
 from ecfleet.fleet.mavlink.transport import (
     Address,
     DatagramLink,
@@ -33,6 +35,13 @@ __all__ = ["FleetSimulator", "VehicleTruth", "home_of"]
 log = logging.getLogger(__name__)
 
 PEER_TIMEOUT = 10.0  # sim s: keep sending telemetry to a peer this long after it last spoke
+# Sim seconds of physics one tick steps at most: a vehicle further behind (the host was paused
+# or cannot keep up with the speed-up) skips the rest, so no tick blocks the loop for long.
+MAX_TICK_SPAN = 1.0
+# Real seconds without a setpoint before a vehicle's OFFBOARD counts as lost, at the least (PX4's
+# COM_OF_LOSS_T is 1 s of vehicle time: 0.1 s of a host's time at speed-up 10, shorter than the
+# stalls of a busy host).
+OFFBOARD_REAL_FLOOR = 0.5
 COMPONENT_ID = 1
 
 
@@ -57,6 +66,7 @@ class _Unit:
     parsers: dict[tuple[int, Address], MavlinkCodec] = field(default_factory=dict)
     encoders: dict[tuple[int, Address], MavlinkCodec] = field(default_factory=dict)
     signing: list[LinkSigning] | None = None  # per link index, on a signed simulator
+    system_signing: MessageSigning | None = None  # the vehicle's one state, shared by its links
     dead: bool = False  # killed: no physics, no traffic
     silent: bool = False  # keeps flying, sends and hears nothing
 
@@ -96,7 +106,7 @@ class _Unit:
     def tick(self, now: float) -> None:
         """Step the vehicle to ``now``; send each link's due streams (main, GCS) and the common traffic."""
         v = self.vehicle
-        common = v.step_to(now)
+        common = v.step_to(now, MAX_TICK_SPAN)
         streams = [v.due_streams(0, now)]
         if len(self.links) > 1:
             streams.append(v.due_streams(1, now))
@@ -126,6 +136,15 @@ class FleetSimulator:
     bind : LinkFactory, optional
         Opens every link of every vehicle (default :meth:`UdpLink.bind`). With a
         custom one, ``config.host`` is used as given, without name resolution.
+    signing_state : path, optional
+        On a signed simulator, the folder where each vehicle's signing state (newest
+        timestamps per stream, local timestamp) survives a restart of the simulator
+        (:class:`~ecfleet.fleet.mavlink.signing_state.SigningStateFile`; ``ecfleet sim`` passes
+        one). Default None: kept in memory only, over vehicle reboots (:meth:`restart`) but
+        not over a new simulator.
+
+    Each vehicle is one MAVLink system with one signing state for all its sockets: a signed
+    frame obeyed on one socket is a replay on the other.
 
     Examples
     --------
@@ -142,6 +161,7 @@ class FleetSimulator:
         tick_interval: float | None = None,
         *,
         bind: LinkFactory | None = None,
+        signing_state: str | Path | None = None,
     ) -> None:
         self.config = config
         self.clock: Clock = clock if clock is not None else ScaledClock(1.0)
@@ -151,10 +171,9 @@ class FleetSimulator:
             tick_interval if tick_interval is not None else min(0.1, max(0.02, 0.02 * speedup))
         )
         self._bind_link: LinkFactory | None = bind
-        # Signing timestamps are UTC wall-clock time, whatever the clock's speed-up.
-        self._signing = (
-            MessageSigning(config.signing_key, time.time) if config.signing_key else None
-        )
+        self._signing_state = None if signing_state is None else Path(signing_state)
+        # Counters of every vehicle's signing (each vehicle has a state of its own).
+        self._signing_stats = SigningStats() if config.signing_key else None
         self._fault_rng: np.random.Generator | None = None
         self._units: dict[int, _Unit] = {}
         self._tg: asyncio.TaskGroup | None = None
@@ -185,6 +204,9 @@ class FleetSimulator:
             self._close()
             self._tasks.clear()
             self._tg = None
+            for unit in self._units.values():  # a clean exit: store the exact signing state
+                if unit.system_signing is not None:
+                    unit.system_signing.close()
 
     async def _resolve(self) -> tuple[str, LinkFactory]:
         """The host to bind and send to, and the link factory."""
@@ -242,16 +264,30 @@ class FleetSimulator:
                     battery=cfg.battery,
                     charge=spec.charge,
                     links=len(links),
+                    offboard_floor=OFFBOARD_REAL_FLOOR * self.clock.speedup,
                 )
-                signing = None
-                if self._signing is not None:  # link id = link index: 0 main, 1 GCS link
-                    signing = [self._signing.link(i) for i in range(len(links))]
-                self._units[spec.system_id] = _Unit(vehicle, spec, links, fixed, signing=signing)
+                system = self._system_signing(spec.system_id)
+                # Link id = link index: 0 main, 1 GCS link; one replay table for both.
+                signing = None if system is None else [system.link(i) for i in range(len(links))]
+                self._units[spec.system_id] = _Unit(
+                    vehicle, spec, links, fixed, signing=signing, system_signing=system
+                )
         except BaseException:
             for link in links:
                 link.close()
             self._close()
             raise
+
+    def _system_signing(self, system_id: int) -> MessageSigning | None:
+        """The signing state of vehicle ``system_id`` (read from its file if there is a folder)."""
+        key = self.config.signing_key
+        if key is None:
+            return None
+        store = None
+        if self._signing_state is not None:
+            store = SigningStateFile(self._signing_state, key, system_id)
+        # Signing timestamps are UTC wall-clock time, whatever the clock's speed-up.
+        return MessageSigning(key, time.time, stats=self._signing_stats, store=store)
 
     def _close(self) -> None:
         for unit in self._units.values():
@@ -382,6 +418,7 @@ class FleetSimulator:
             battery=old.battery.model,  # the same pack, with the charge it had left
             charge=old.battery.state.remaining,
             links=len(unit.links),
+            offboard_floor=old.offboard_floor,
         )
         unit.peers.clear()
         unit.parsers.clear()
@@ -407,9 +444,14 @@ class FleetSimulator:
         return self._unit(system_id, "FleetSimulator.local_address").links[0].local_address
 
     @property
+    def physics_skipped(self) -> float:
+        """Sim seconds of physics the vehicles skipped, summed (see :data:`MAX_TICK_SPAN`)."""
+        return sum(unit.vehicle.skipped for unit in self._units.values())
+
+    @property
     def signing_stats(self) -> SigningStats | None:
         """Frames signed, accepted and dropped per reason by all vehicles; None when not keyed."""
-        return self._signing.stats if self._signing is not None else None
+        return self._signing_stats
 
     def gcs_address(self, system_id: int) -> Address | None:
         """The address the vehicle's GCS-link socket is bound to (None without a GCS port)."""

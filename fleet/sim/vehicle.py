@@ -128,6 +128,10 @@ class Vehicle:
         Battery charge at boot, fraction 0..1.
     links : int
         Number of MAVLink links (1: the main link; 2: also the GCS link).
+    offboard_floor : float
+        Sim seconds without a setpoint before OFFBOARD counts as lost, at the least (default
+        0: COM_OF_LOSS_T alone, as PX4). A simulator faster than real time sets a real-time
+        floor here: at speed-up 10, PX4's 1 s would be 0.1 s of the host's time.
 
     Attributes
     ----------
@@ -154,6 +158,7 @@ class Vehicle:
         battery: BatteryModel = DEFAULT_BATTERY,
         charge: float = 1.0,
         links: int = 1,
+        offboard_floor: float = 0.0,
     ) -> None:
         if noise_std > 0 and rng is None:
             raise ParameterError("rng", "Vehicle", "a numpy Generator when noise_std > 0", rng)
@@ -165,6 +170,7 @@ class Vehicle:
         self.sensor_interval = 1.0 / sensor_rate_hz
         self.rng = rng
         self.unix_offset = unix_offset
+        self.offboard_floor = float(offboard_floor)
         self.build = VehicleMessageBuilder(system_id, home)
         self.mission = MissionServer()
         self.mission_mode = MissionMode(self.mission)
@@ -185,6 +191,7 @@ class Vehicle:
         self.ground_since = now
         self.flown = False
         self.next_sample = now
+        self.skipped = 0.0  # seconds of physics skipped by step_to's max_span
         self.last_gcs = -math.inf  # no GCS heard yet: data-link loss needs a link first
         self.gcs_lost = False
         self.streams = [StreamSchedule(DEFAULT_INTERVALS, now) for _ in range(links)]
@@ -279,11 +286,9 @@ class Vehicle:
         self._events.append(self._heartbeat())
 
     def has_offboard_signal(self, now: float) -> bool:
-        """True if a valid setpoint arrived within COM_OF_LOSS_T."""
-        return (
-            self.offboard is not None
-            and now - self.last_setpoint <= self.params.values["COM_OF_LOSS_T"]
-        )
+        """True if a valid setpoint arrived within COM_OF_LOSS_T (and the offboard floor)."""
+        timeout = max(self.params.values["COM_OF_LOSS_T"], self.offboard_floor)
+        return self.offboard is not None and now - self.last_setpoint <= timeout
 
     def apply_params(self) -> None:
         """Refresh the kinematic limits from the MPC_* parameters."""
@@ -413,10 +418,22 @@ class Vehicle:
         out.extend(self.due_streams(0, now))
         return out
 
-    def step_to(self, now: float) -> list[Message]:
-        """Step the physics up to ``now``; the readings, mission traffic and events for every link."""
+    def step_to(self, now: float, max_span: float | None = None) -> list[Message]:
+        """Step the physics up to ``now``; the readings, mission traffic and events for every link.
+
+        With ``max_span``, at most that many seconds of physics are stepped: a vehicle further
+        behind (its host was paused or too slow) skips the rest as if the world had stood still
+        meanwhile (no motion, no readings, no battery drain; timers see the time pass), so one
+        call costs at most ``max_span / PHYSICS_DT`` steps. The time skipped adds to
+        :attr:`skipped`.
+        """
         out: list[Message] = []
         self._built.clear()
+        if max_span is not None and now - self.t > max_span:
+            gap = now - max_span - self.t
+            self.t += gap
+            self.skipped += gap
+            self.next_sample = max(self.next_sample, self.t)
         end = now + 1e-9
         sampling = self.field is not None
         while self.t + PHYSICS_DT <= end:

@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import signal
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -15,6 +16,14 @@ if TYPE_CHECKING:
 __all__ = ["PX4_GCS_PORT", "register", "run", "sim_config_from_args"]
 
 PX4_GCS_PORT = 14550  # where PX4 SITL's GCS link sends, and QGroundControl listens
+
+# The mission-file fields that `ecfleet sim`'s options override: their errors name the option.
+_OPTION_OF_FIELD = {
+    "vehicles.count": "--vehicles",
+    "vehicles.base_port": "--base-port",
+    "vehicles.host": "--host",
+    "sim.gcs_port": "--gcs-port",
+}
 
 
 # Over 60 lines: the `ecfleet sim` options as one declarative argparse block (the command's reference).
@@ -51,7 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=float,
         default=1.0,
         metavar="S",
-        help="sim seconds per real second (default 1)",
+        help="sim seconds per real second, in (0, 100] (default 1)",
     )
     p.add_argument(
         "--seed",
@@ -100,6 +109,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(a mode-0600 file of 64 hex characters; default: the file's [link] signing_key, if any)",
     )
     p.add_argument(
+        "--signing-state",
+        default=None,
+        metavar="DIR",
+        help="on a signed simulator, keep each vehicle's signing timestamps in DIR, so that "
+        "frames captured before a restart are refused after it (default: "
+        "$ECFLEET_CACHE_DIR/signing, else ~/.cache/ecfleet/signing)",
+    )
+    p.add_argument(
         "--loss",
         type=float,
         default=0.0,
@@ -143,30 +160,39 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
     from pathlib import Path
 
     from ecfleet.coverage.validation import ConfigError, ParameterError
+    from ecfleet.missions.cli.options import check_speedup
     from ecfleet.missions.examples import example_path
     from ecfleet.missions.files.config import load_mission
     from ecfleet.missions.run.sim_setup import sim_config, sim_overrides
 
     if args.vehicles is not None and args.vehicles < 1:
         raise ParameterError("--vehicles", "ecfleet sim", "an int >= 1", args.vehicles)
-    if not args.speedup > 0:
-        raise ParameterError("--speedup", "ecfleet sim", "a float > 0", args.speedup)
+    check_speedup(args.speedup, "ecfleet sim")
     path = args.config if args.config is not None else example_path("paper.toml")
     overrides = sim_overrides(
         vehicles=args.vehicles, base_port=args.base_port, host=args.host, gcs_port=args.gcs_port
     )
     if args.signing_key is not None:  # relative to where the command runs, not to the file
         overrides["link"] = {"signing_key": str(Path(args.signing_key).absolute())}
-    spec = load_mission(path, overrides)
+    try:
+        spec = load_mission(path, overrides)
+    except ConfigError as exc:  # a value from the command line: name the option, not the file
+        option = _OPTION_OF_FIELD.get(exc.field)
+        if option is None or getattr(args, option[2:].replace("-", "_")) is None:
+            raise
+        raise ConfigError("ecfleet sim", option, exc.problem) from None
     if args.base_port is not None and spec.vehicles.ports:
         raise ConfigError(
             spec.source,
             "vehicles.ports",
             "lists every vehicle's port, so --base-port cannot move them; drop one of the two",
         )
-    cfg = sim_config(spec, sensor=not args.no_sensor, local_base_port=args.local_base_port)
-    if args.gcs_port is None and cfg.gcs_port == 0 and PX4_GCS_PORT not in spec.ports:
-        cfg = dataclasses.replace(cfg, gcs_port=PX4_GCS_PORT)
+    gcs_port = spec.sim.gcs_port
+    if args.gcs_port is None and gcs_port == 0 and PX4_GCS_PORT not in spec.ports:
+        gcs_port = PX4_GCS_PORT
+    cfg = sim_config(
+        spec, sensor=not args.no_sensor, local_base_port=args.local_base_port, gcs_port=gcs_port
+    )
     return dataclasses.replace(
         cfg, signing_key=spec.link.load_key(), faults=_faults(args), fault_seed=args.fault_seed
     )
@@ -185,7 +211,14 @@ def _faults(args: argparse.Namespace) -> Faults:
     return Faults(args.loss, args.duplicate, args.latency / 1000.0)
 
 
-async def _serve(cfg: SimConfig, speedup: float, seed: int | None) -> None:
+def signing_state_dir(args: argparse.Namespace) -> Path:
+    """Where ``ecfleet sim`` keeps the vehicles' signing state: ``--signing-state``, else the cache."""
+    from ecfleet.missions.ec.reference import cache_dir
+
+    return Path(args.signing_state) if args.signing_state else cache_dir() / "signing"
+
+
+async def _serve(cfg: SimConfig, speedup: float, seed: int | None, state: Path) -> None:
     import numpy as np
 
     from ecfleet.fleet.mavlink.clock import ScaledClock
@@ -195,7 +228,9 @@ async def _serve(cfg: SimConfig, speedup: float, seed: int | None) -> None:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    sim = FleetSimulator(cfg, clock=ScaledClock(speedup), rng=np.random.default_rng(seed))
+    sim = FleetSimulator(
+        cfg, clock=ScaledClock(speedup), rng=np.random.default_rng(seed), signing_state=state
+    )
     try:
         async with sim:
             for sid in sim.vehicle_ids:
@@ -216,7 +251,7 @@ async def _serve(cfg: SimConfig, speedup: float, seed: int | None) -> None:
                 )
             await sim.wait_ready()
             gcs = f", GCS link to {cfg.host}:{cfg.gcs_port}" if cfg.gcs_port else ", no GCS link"
-            signed = ", signed" if cfg.signing_key is not None else ""
+            signed = f", signed (state in {state})" if cfg.signing_key is not None else ""
             f = cfg.faults
             faults = (
                 f", each way loss {f.loss:g} duplicate {f.duplicate:g} latency {f.latency * 1e3:g} ms"
@@ -231,6 +266,11 @@ async def _serve(cfg: SimConfig, speedup: float, seed: int | None) -> None:
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
+    if sim.physics_skipped > 0:
+        print(
+            f"physics skipped: {sim.physics_skipped:.1f} s over all vehicles (this host was "
+            f"paused, or too slow for speed-up {speedup:g}: the vehicles stood still meanwhile)"
+        )
     stats = sim.signing_stats
     if stats is not None:
         drops = ", ".join(f"{n} {reason}" for reason, n in stats.drops.items())
@@ -241,6 +281,6 @@ async def _serve(cfg: SimConfig, speedup: float, seed: int | None) -> None:
 def run(args: argparse.Namespace) -> int:
     """Handler of ``ecfleet sim``: returns 0 after a clean shutdown."""
     cfg = sim_config_from_args(args)
-    asyncio.run(_serve(cfg, args.speedup, args.seed))
+    asyncio.run(_serve(cfg, args.speedup, args.seed, signing_state_dir(args)))
     sys.stdout.flush()
     return 0

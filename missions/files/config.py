@@ -33,6 +33,7 @@ from ecfleet.missions.files.sections import (
     parse_flight,
     parse_link,
     parse_origin,
+    parse_sensor,
     parse_sim,
     parse_truth,
     parse_vehicles,
@@ -81,6 +82,7 @@ _TOP = {
     "link",
     "source",
     "run",
+    "sensor",
 }
 
 
@@ -186,6 +188,7 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
         sim,
         {"estimate_interval": interval, "fsync": fsync},
         parse_link(root.table("link")),
+        parse_sensor(root.table("sensor"), truth, estimator),
     )
     check_memory(spec)
     return spec
@@ -246,7 +249,9 @@ def _parse_planner(
         phase2_density=t.text("phase2_density", d.phase2_density, choices=PHASE2_DENSITIES),
         max_variance_over=t.text("max_variance_over", d.max_variance_over, choices=VARIANCE_MAXIMA),
         phase2_start=t.text("phase2_start", d.phase2_start, choices=PHASE2_STARTS),
-        global_starts=t.integer("global_starts", d.global_starts, minimum=1),
+        global_starts=t.integer(
+            "global_starts", d.global_starts, minimum=1, maximum=lim.MAX_GLOBAL_STARTS
+        ),
         # None (null in a logged config) selects the default of the Phase II start.
         significance=(
             None if t.data.get("significance") is None else t.number("significance", minimum=0.0)

@@ -11,6 +11,8 @@ import math
 import os
 from dataclasses import dataclass
 
+from ecfleet.fleet.gcs.readings import MAX_READING as FLEET_MAX_READING
+
 # -- file ----------------------------------------------------------------------------------
 MAX_FILE_BYTES = 1 << 20  # a mission with 1000 vertices is ~40 kB
 MAX_TEXT = 200  # characters of any string field
@@ -47,8 +49,22 @@ BUMP_LENGTH = (1e-3, 100.0)  # sqrt(width) between 1e-3 and 100 x the domain ext
 MAX_NOISE_STD = 1e6
 SENSOR_RATE_HZ = (0.1, 100.0)
 
+# -- sensor ----------------------------------------------------------------------------------
+MAX_READING = FLEET_MAX_READING  # |value| of any reading: the fleet link's own bound, 1e12
+# The default [sensor] range: the [truth] field's [0, sum of amplitudes] widened by this many
+# noise standard deviations plus this fraction of the peak; without [truth], this many prior
+# standard deviations sqrt(kernel_variance + noise_variance) either side of 0.
+RANGE_NOISE_STDS = 10.0
+RANGE_PEAK_MARGIN = 0.1
+RANGE_PRIOR_STDS = 1000.0
+
 # -- planner, network, log -------------------------------------------------------------------
 MAX_ITERATIONS = 1_000_000
+# The global Phase II start runs one Lloyd descent per start over the grid: at most this many
+# starts, and starts x grid cells at most GLOBAL_START_WORK (the 1 km survey's 48 starts on
+# 40,000 cells are 1.9e6; its start takes seconds).
+MAX_GLOBAL_STARTS = 10_000
+GLOBAL_START_WORK = 2e7
 PORTS = (1024, 65535)  # ports below 1024 need root
 MAX_LOG_INTERVAL = 1_000_000
 

@@ -35,9 +35,13 @@ from ecfleet.missions.run.battery import BatteryGuard
 from ecfleet.missions.run.ecworker import ECWorker, Thought, WorkerFailed, think
 from ecfleet.missions.run.fleetlog import LoggingObserver
 from ecfleet.missions.run.flight import FlightOps
-from ecfleet.missions.run.outcome import MissionAborted, VehicleAccount, abort_reason
+from ecfleet.missions.run.outcome import (
+    VehicleAccount,
+    abort_reason,
+    early_summary,
+)
+from ecfleet.missions.run.partition import Partition
 from ecfleet.missions.run.progress import Progress
-from ecfleet.missions.run.reconnect import Restarts
 from ecfleet.missions.run.resume import Continuation
 
 if TYPE_CHECKING:
@@ -67,6 +71,7 @@ def fleet_config(spec: MissionSpec) -> FleetConfig:
         position_rate_hz=spec.link.position_rate_hz,
         realtime_stream=spec.link.realtime_stream,
         signing_key=spec.link.load_key(),
+        reading_range=spec.sensor.range,
     )
 
 
@@ -161,28 +166,45 @@ async def run_mission(
             resume.relog(log)
         observer = LoggingObserver(log, progress)
         core = ECCore(model) if resume is None else resume.core
-        async with contextlib.AsyncExitStack() as stack:
-            # The worker gets its (large) start state before the link opens: no stall in flight.
-            worker = None
-            if offload is None:
-                worker = await stack.enter_async_context(ECWorker(core, planner_rng))
-            fleet = await stack.enter_async_context(Fleet(link, clock, observer, bind=bind))
-            mission = ECMission(
-                spec, model, core, fleet, log, clock, planner_rng, progress, offload, worker, resume
-            )
-            error: BaseException | None = None
-            try:
-                await mission.fly(connect_timeout)
-            except BaseException as exc:
-                error = exc
-                task = asyncio.current_task()
-                if isinstance(exc, asyncio.CancelledError) and task is not None:
-                    task.uncancel()  # let the bounded safe stop run to completion
-                await mission.safe_stop(abort_reason(exc))
-            finally:
-                progress.close()
-            await mission.bring_back()  # every vehicle is down, or holding, by now
-            summary = mission.summary(wall0, log_path, fleet.stats.late_fraction, reference, error)
+        error: BaseException | None = None
+        try:
+            async with contextlib.AsyncExitStack() as stack:
+                # The worker gets its (large) start state before the link opens: no stall later.
+                worker = None
+                if offload is None:
+                    worker = await stack.enter_async_context(ECWorker(core, planner_rng))
+                fleet = await stack.enter_async_context(Fleet(link, clock, observer, bind=bind))
+                mission = ECMission(
+                    spec,
+                    model,
+                    core,
+                    fleet,
+                    log,
+                    clock,
+                    planner_rng,
+                    progress,
+                    offload,
+                    worker,
+                    resume,
+                )
+                try:
+                    await mission.fly(connect_timeout)
+                except BaseException as exc:
+                    error = exc
+                    task = asyncio.current_task()
+                    if isinstance(exc, asyncio.CancelledError) and task is not None:
+                        task.uncancel()  # let the bounded safe stop run to completion
+                    await mission.safe_stop(abort_reason(exc))
+                finally:
+                    progress.close()
+                await mission.bring_back()  # every vehicle is down, or holding, by now
+                late = fleet.stats.late_fraction
+                summary = mission.summary(wall0, log_path, late, reference, error)
+        except BaseException as exc:  # before any vehicle was contacted (worker or link start)
+            if error is not None:
+                raise
+            error = exc
+            summary = early_summary(spec, log_path, exc)
         log.summary(summary)
     outcome["summary"] = summary
     if error is not None:
@@ -213,7 +235,6 @@ class ECMission:
         self.core, self.worker = core, worker  # the core is in the worker while there is one
         self.logger = IterationLogger(log, model) if resume is None else resume.logger
         self.logger.event = self._milestone
-        self.active: list[int] = list(spec.vehicle_ids)
         self.altitude = {
             v: spec.flight.altitude + i * spec.flight.altitude_step
             for i, v in enumerate(spec.vehicle_ids)
@@ -223,9 +244,24 @@ class ECMission:
         self.battery = BatteryGuard(
             fleet, log, spec.flight.battery_reserve, self.ops, self.account, self.event
         )
-        self.restarts = Restarts(fleet, self.ops, self.event)
-        self.pending: dict[int, list[Reading]] = {v: [] for v in self.active}
-        self.arrival: dict[int, float] = {}
+        self.partition = Partition(
+            fleet, clock, self.ops, self.account, self.battery, spec, self.event
+        )
+        self.pending: dict[int, list[Reading]] = {v: [] for v in spec.vehicle_ids}
+
+    @property
+    def active(self) -> list[int]:
+        """The vehicles covering the domain now, in partition order (see :class:`Partition`)."""
+        return self.partition.active
+
+    @property
+    def arrival(self) -> dict[int, float]:
+        """Controller time at which each vehicle arrived at its latest target."""
+        return self.partition.arrival
+
+    @arrival.setter
+    def arrival(self, value: dict[int, float]) -> None:
+        self.partition.arrival = value
 
     # -- helpers -------------------------------------------------------------------------
     def event(
@@ -292,7 +328,8 @@ class ECMission:
         flying = [v for v in self.active if self.resume is not None and self.in_air(v)]
         failed = await self.ops.launch([v for v in self.active if v not in flying])
         failed += await self.ops.reengage(flying)
-        self.drop(failed, "could not be launched")
+        self.account.flown.update(v for v in self.active if v not in failed)
+        self.partition.drop(failed, f"could not be launched{self.fleet.signing_hint()}")
         await self.fly_formation()
         await self.ec_loop()
         await self.end()
@@ -340,12 +377,7 @@ class ECMission:
             self.arrival = await self.ops.wait_arrival(
                 self.active, plan.targets, self.spec.flight.step_timeout
             )
-            for v, why in await self.battery.review(self.active):
-                self.drop([v], why)
-            await self.rejoin_restarted()
-            self.drop(await self.ops.reengage(self.active), "is out of offboard control")
-            self.drop([v for v in self.active if self.fleet.is_lost(v)], "was lost")
-            await self.send_home_recovered()
+            await self.partition.review()
             new_x = self.positions()
             both = [i for i, v in enumerate(self.active) if v in vehicles]  # rejoined: appended
             self.core.travelled(x[[vehicles.index(self.active[i]) for i in both]], new_x[both])
@@ -355,65 +387,6 @@ class ECMission:
             "max_iterations",
             f"stopped after {self.spec.planner.max_iterations} iterations",
         )
-
-    def drop(self, vehicles: list[int], why: str) -> None:
-        """Remove ``vehicles`` from the partition (they are still accounted for); abort below the minimum."""
-        for v in vehicles:
-            if v not in self.active:
-                continue
-            self.active.remove(v)
-            self.account.dropped.add(v)
-            self.event(
-                "warning",
-                "vehicle_dropped",
-                f"{why}; {len(self.active)} vehicles cover the domain",
-                vehicle=v,
-            )
-        if len(self.active) < self.spec.flight.min_vehicles:
-            raise MissionAborted(
-                f"only {len(self.active)} vehicles left, below mission.min_vehicles = "
-                f"{self.spec.flight.min_vehicles}"
-            )
-
-    async def rejoin_restarted(self) -> None:
-        """A launched vehicle back from a restart is launched again into the partition, or dropped."""
-        rejoined, dropped = await self.restarts.relaunch(
-            self.restarts.back(sorted(self.account.launched))
-        )
-        for v in rejoined:
-            if v not in self.active:
-                self.active.append(v)
-            self.account.dropped.discard(v)
-            self.account.sent_home.discard(v)
-            self.arrival[v] = self.clock.now()
-        for v, why in dropped.items():
-            if self.account.down(v):  # on the ground and disarmed: nothing to send home
-                self.account.sent_home.add(v)
-            if v in self.active:
-                self.drop([v], why)
-            else:
-                self.account.dropped.add(v)
-                self.event("warning", "vehicle_dropped", f"{why}; it stays out", vehicle=v)
-
-    async def send_home_recovered(self) -> None:
-        """A dropped vehicle whose link came back is sent home (RTL) once; it stays out of the partition.
-
-        All of them at once: each RTL waits up to the command deadline for its confirmation.
-        """
-        back = [
-            v
-            for v in sorted(self.account.dropped - self.account.sent_home)
-            if not self.fleet.is_lost(v)
-        ]
-        for v in back:
-            self.account.sent_home.add(v)
-            self.event(
-                "warning",
-                "vehicle_home",
-                "link is back after the vehicle was dropped; sending it home (RTL)",
-                vehicle=v,
-            )
-        await asyncio.gather(*(self.ops.command_home(v) for v in back))
 
     async def collect(self) -> list[Reading]:
         """This iteration's readings, each tagged with the telemetry position it was taken at.
@@ -549,7 +522,10 @@ class ECMission:
         """The final summary: the EC summary of ``ecfleet simulate`` plus fleet figures and vehicle states."""
         known = [v for v in self.active if self.fleet.telemetry(v) is not None]
         x = self.positions() if known == self.active and known else np.zeros((0, 2))
-        out = self.core.summary(x, self.spec.truth, reference).as_dict()
+        # Without one iteration there is no estimate and no coverage to score: none is given.
+        flown = self.core.last is not None
+        truth = self.spec.truth if flown else None
+        out = self.core.summary(x, truth, reference if flown else None).as_dict()
         final = self.account.final_states()
         out |= {
             "wall_s": time.perf_counter() - wall0,

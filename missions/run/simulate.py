@@ -32,7 +32,7 @@ from ecfleet.missions.ec.motion import (
     rollout,
 )
 from ecfleet.missions.ec.reference import best_known
-from ecfleet.missions.files.config import MissionSpec, truth_field
+from ecfleet.missions.files.config import MissionSpec, TruthSpec, truth_field
 from ecfleet.missions.run.kinematic_fleet import SETPOINT_PERIOD, KinematicFleet, Readings
 
 # Sample step of the reference trajectories: the setpoint stream's period.
@@ -66,6 +66,15 @@ def fleet_motion(spec: MissionSpec, model: MissionModel) -> FleetMotion:
     )
 
 
+def require_truth(spec: MissionSpec) -> TruthSpec:
+    """The [truth] table a simulation measures; one-line ConfigError (exit 2) without one."""
+    if spec.truth is None:
+        raise ConfigError(
+            spec.source, "truth", "is missing; a simulation needs a [truth] field to measure"
+        )
+    return spec.truth
+
+
 def run_simulation(
     spec: MissionSpec,
     rng: np.random.Generator,
@@ -94,13 +103,9 @@ def run_simulation(
     reference : callable or None
         Best-known coverage for the cost ratio; None skips it (the ratio is then None).
     """
-    if spec.truth is None:
-        raise ConfigError(
-            spec.source, "truth", "is missing; a simulation needs a [truth] field to measure"
-        )
+    truth = require_truth(spec)
     model = build_model(spec, estimator_kind)
     streams = run_streams(rng)
-    truth = spec.truth
     x0 = initial_positions(spec, model, streams.starts)
     s = spec.sim
     fleet = KinematicFleet(
