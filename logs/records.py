@@ -34,6 +34,15 @@ class IterationRecord:
         Where the planner sends them next, [north, east] m.
     measurements : int
         Measurements in the estimator after this iteration.
+    velocities : array of shape (N, 2), optional
+        The vehicles' velocities, m/s, when an asynchronous planner planned in flight.
+    goals : array of shape (N, 2), optional
+        The goals they were flying to then, [north, east] m.
+    flight_time : float, optional
+        The controller time the new reference trajectories start at, s.
+    prior : dict, optional
+        The GP prior in use after the iteration's readings: ``kernel_variance``,
+        ``kernel_width``, ``noise_variance``, ``prior_mean`` (learned or fixed).
     """
 
     k: int
@@ -48,3 +57,7 @@ class IterationRecord:
     positions: NDArray[np.float64]
     targets: NDArray[np.float64]
     measurements: int
+    velocities: NDArray[np.float64] | None = None
+    goals: NDArray[np.float64] | None = None
+    flight_time: float | None = None
+    prior: dict[str, float] | None = None

@@ -231,7 +231,21 @@ ITERATION = _obj(
         "positions": _arr(POINT_NE),
         "targets": _arr(POINT_NE),
         "measurements": _INT,
+        "velocities": _arr(
+            _obj({"vehicle": _INT, "v_north": _NUM, "v_east": _NUM}, title="")
+        ),
+        "goals": _arr(POINT_NE),
+        "flight_time": _NUM,
+        "prior": _obj(
+            {
+                "kernel_variance": _NUM,
+                "kernel_width": _NUM,
+                "noise_variance": _NUM,
+                "prior_mean": _NUM,
+            }
+        ),
     },
+    optional=("velocities", "goals", "flight_time", "prior"),
     title="ecfleet.Iteration",
 )
 

@@ -296,4 +296,22 @@ def iteration_payload(ns: int, record: IterationRecord) -> dict[str, Any]:
         "positions": _points(vehicles, record.positions),
         "targets": _points(vehicles, record.targets),
         "measurements": int(record.measurements),
-    }
+    } | _in_flight(vehicles, record)
+
+
+def _in_flight(vehicles: list[int], record: IterationRecord) -> dict[str, Any]:
+    """The optional keys of ``/ec/iteration``: the fleet in flight, the GP prior in use."""
+    out: dict[str, Any] = {}
+    if record.velocities is not None:
+        v = np.asarray(record.velocities, dtype=np.float64).reshape(-1, 2)
+        out["velocities"] = [
+            {"vehicle": sid, "v_north": float(a), "v_east": float(b)}
+            for sid, (a, b) in zip(vehicles, v, strict=True)
+        ]
+    if record.goals is not None:
+        out["goals"] = _points(vehicles, record.goals)
+    if record.flight_time is not None:
+        out["flight_time"] = float(record.flight_time)
+    if record.prior is not None:
+        out["prior"] = {k: float(v) for k, v in record.prior.items()}
+    return out

@@ -23,6 +23,7 @@ from ecfleet.coverage.polygons import voronoi_cells
 from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.model import MissionModel
+from ecfleet.missions.ec.motion import Trajectory
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import Reference, best_known
 from ecfleet.missions.files.budget import resolve_kind
@@ -117,8 +118,37 @@ class ECCore:
             positions=np.array(positions, dtype=np.float64),
             targets=np.array(plan.targets, dtype=np.float64),
             measurements=estimator.n_measurements_,
+            velocities=None if velocities is None else np.array(velocities, dtype=np.float64),
+            goals=None if goals is None else np.array(goals, dtype=np.float64),
+            prior=prior_of(estimator),
         )
         return plan, record
+
+    def fly(
+        self,
+        positions: NDArray[np.float64],
+        velocities: NDArray[np.float64],
+        goals: NDArray[np.float64],
+        vehicles: Sequence[int],
+        points: NDArray[np.float64],
+        values: NDArray[np.float64],
+        rng: np.random.Generator,
+        time: float,
+    ) -> tuple[Plan, IterationRecord, Trajectory]:
+        """One planning round of an asynchronous planner, and the fleet's new reference trajectories.
+
+        :meth:`iterate` with the fleet in flight (its velocities and the goals it flies to),
+        then the reference motion replanned from ``time`` (s) toward the new goals
+        (:class:`~ecfleet.missions.ec.motion.FleetMotion`): what ``simulate`` flies and
+        ``mission run`` streams.
+        """
+        plan, record = self.iterate(
+            positions, vehicles, points, values, rng, velocities=velocities, goals=goals
+        )
+        trajectory = self.model.motion.replan(
+            list(vehicles), plan.targets, time, positions, velocities
+        )
+        return plan, replace(record, flight_time=float(time)), trajectory
 
     def travelled(self, before: NDArray[np.float64], after: NDArray[np.float64]) -> None:
         """Add the straight-line distance from ``before`` to ``after`` (both (N, 2)) to the total."""
@@ -146,6 +176,24 @@ class ECCore:
             final_positions=np.array(positions, dtype=np.float64).reshape(-1, 2),
             completed=bool(plan is not None and plan.complete),
         )
+
+
+def prior_of(estimator: Any) -> dict[str, float]:
+    """The GP prior an estimator uses now, by its [estimator] names (a learned one's current fit)."""
+    hyper = getattr(estimator, "hyper_", None)
+    if hyper is not None:
+        return {
+            "kernel_variance": hyper.variance,
+            "kernel_width": hyper.width,
+            "noise_variance": hyper.noise_variance,
+            "prior_mean": hyper.mean,
+        }
+    return {
+        "kernel_variance": float(estimator.kernel.variance),
+        "kernel_width": float(estimator.kernel.width),
+        "noise_variance": float(estimator.noise_variance),
+        "prior_mean": 0.0,
+    }
 
 
 class Score(NamedTuple):

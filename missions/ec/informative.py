@@ -9,9 +9,10 @@ variance its straight path would remove, per second the path takes to fly:
 ``V_claimed`` is the posterior variance on the grid and at the watched boundary points (paper
 eq. Varmu) discounted where the other vehicles' remaining paths will read anyway, so that
 vehicles spread instead of converging on one uncertain region, and counted only above a floor
-of half the switch threshold: variance below it no longer holds Phase II back, so the last
-uncertain pockets (often corners and edges) draw the vehicles instead of well-read ground. With continuous sensing a leg reads along its whole length; the path points
-are a length scale / 2 apart, about the distance over which readings stop being redundant.
+(:data:`FLOOR` times the switch threshold): variance below it hardly holds Phase II back, so
+the last uncertain pockets (often corners and edges) draw the vehicles instead of well-read
+ground. With continuous sensing a leg reads along its whole length; the path points are a
+length scale / 2 apart, about the distance over which readings stop being redundant.
 ``T`` is the flight time under the speed and acceleration limits, including the time to turn the
 current velocity into the new direction.
 
@@ -34,6 +35,7 @@ from numpy.typing import NDArray
 from ecfleet.coverage.voronoi import nearest
 
 __all__ = ["ExplorationSettings", "choose_goals", "due"]
+# Fraction of the switch threshold (of the prior variance) below which variance is no gain.
 FLOOR = 0.25
 
 
@@ -57,7 +59,7 @@ class ExplorationSettings:
         path (the GP's reduction from one reading at the point, lam / (lam + sigma_e^2)).
     threshold : float
         a(t) at which Phase II starts (the pull toward the sites is full there). Variance
-        below ``threshold / 2`` of the prior does not count as gain.
+        below ``FLOOR * threshold`` of the prior does not count as gain.
     """
 
     max_speed: float

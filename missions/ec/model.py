@@ -14,6 +14,7 @@ from ecfleet.estimation.factory import make_estimator
 from ecfleet.estimation.hyper import Hyperparameters, bounds_for
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.estimation.learning import LearningGP
+from ecfleet.missions.ec.motion import SAMPLE_STEP, FleetMotion, MotionLimits, fence_of
 from ecfleet.missions.ec.planner import ECPlanner
 from ecfleet.missions.files.budget import resolve_kind
 from ecfleet.missions.files.config import MissionSpec
@@ -29,13 +30,30 @@ _HYPER_NAMES = {
 
 @dataclass
 class MissionModel:
-    """The computational side of one mission: domain, estimation grid, estimator and planner."""
+    """The computational side of one mission: domain, grid, estimator, planner, reference motion."""
 
     spec: MissionSpec
     domain: Domain
     grid: QuadratureGrid
     estimator: FieldEstimator
     planner: ECPlanner
+    motion: FleetMotion
+
+
+def motion_limits(spec: MissionSpec) -> MotionLimits:
+    """The reference motion of a mission: its [sim] speed and acceleration, its separation."""
+    return MotionLimits(spec.sim.max_speed, spec.sim.max_accel, spec.flight.separation)
+
+
+def fleet_motion(spec: MissionSpec, domain: Domain) -> FleetMotion:
+    """The mission's reference motion: replanned each ``plan_period``, held inside the domain.
+
+    Each replan flies four planning periods (at least 2 s) toward the goals, then the
+    stopping tail: a replan that comes late (a busy ground station) finds the fleet still
+    flying, not braking.
+    """
+    horizon = max(4.0 * spec.planner.plan_period, 2.0)
+    return FleetMotion(motion_limits(spec), horizon, SAMPLE_STEP, fence_of(domain.vertices))
 
 
 def build_model(
@@ -60,7 +78,7 @@ def build_model(
     kind = resolve_kind(spec, estimator_kind)
     estimator = make_field_estimator(spec, kind, domain, grid, rng)
     planner = ECPlanner(spec.planner, domain, grid, estimator)
-    return MissionModel(spec, domain, grid, estimator, planner)
+    return MissionModel(spec, domain, grid, estimator, planner, fleet_motion(spec, domain))
 
 
 def make_field_estimator(

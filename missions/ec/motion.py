@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 __all__ = [
+    "SAMPLE_STEP",
     "Fence",
     "FleetMotion",
     "MotionLimits",
@@ -40,6 +41,9 @@ __all__ = [
     "step",
 ]
 
+# Sample step of the trajectories, s: the ground station's setpoint period (20 Hz), so the
+# stream plays back a sample per setpoint.
+SAMPLE_STEP = 0.05
 # Fraction of max_accel the reference brakes and turns with: the vehicle's position loop keeps
 # the rest to correct its tracking error.
 _ACCEL_MARGIN = 0.9

@@ -6,10 +6,11 @@ up to the switch interval to get it back, hundreds of times per tick at 200 vehi
 child process it runs on its own, on the same :class:`~ecfleet.missions.ec.core.ECCore` code
 with the same random stream, so a mission's iterations are the same either way.
 
-The child owns the core (estimator, planner, random stream) for the whole mission: each
-iteration sends the positions and this iteration's measurements and gets back the plan, the
-record to log, the Voronoi cells and the posterior on the grid; :meth:`ECWorker.fetch`
-brings the final core back for the summary.
+The child owns the core (estimator, planner, reference motion, random stream) for the whole
+mission: each iteration sends the positions and this iteration's measurements (and, for an
+asynchronous planner, the velocities, the goals flown to and the time) and gets back the plan,
+the record to log, the Voronoi cells, the posterior on the grid and the fleet's new reference
+trajectories; :meth:`ECWorker.fetch` brings the final core back for the summary.
 """
 
 from __future__ import annotations
@@ -27,14 +28,17 @@ from numpy.typing import NDArray
 from ecfleet.fleet.gcs.stream_process import ignore_shutdown_signals, start_child
 from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.core import ECCore, estimate_logged, partition_of
+from ecfleet.missions.ec.motion import Trajectory
 from ecfleet.missions.ec.planner import Plan
 
-__all__ = ["ECWorker", "Thought", "WorkerFailed", "think"]
+__all__ = ["ECWorker", "InFlight", "Thought", "WorkerFailed", "think"]
 
 # One iteration's results: plan, record, Voronoi cells, posterior (mean, variance) on the grid
-# (None when this iteration's grid is not logged).
+# (None when this iteration's grid is not logged), reference trajectories (None: synchronous).
 Posterior = tuple[NDArray[np.float64], NDArray[np.float64]]
-Thought = tuple[Plan, IterationRecord, list[Any], Posterior | None]
+Thought = tuple[Plan, IterationRecord, list[Any], Posterior | None, Trajectory | None]
+# The fleet in flight, for an asynchronous planner: velocities (N, 2), goals (N, 2), time (s).
+InFlight = tuple[NDArray[np.float64], NDArray[np.float64], float]
 
 
 class WorkerFailed(RuntimeError):
@@ -50,13 +54,21 @@ def think(
     vehicles: list[int],
     points: NDArray[np.float64],
     values: NDArray[np.float64],
+    flight: InFlight | None = None,
 ) -> Thought:
-    """One EC iteration (:meth:`ECCore.iterate`), its Voronoi cells and the posterior on the grid.
+    """One EC iteration, its Voronoi cells, the posterior on the grid and the new trajectories.
 
-    The posterior (two copies of shape (G,), 640 KB at 1 km) is returned only for the
-    iterations whose grid is logged (:func:`~ecfleet.missions.ec.core.estimate_logged`).
+    Synchronous planners: :meth:`ECCore.iterate`. With ``flight`` (asynchronous planners):
+    :meth:`ECCore.fly`, which also replans the reference motion. The posterior (two copies of
+    shape (G,), 640 KB at 1 km) is returned only for the iterations whose grid is logged
+    (:func:`~ecfleet.missions.ec.core.estimate_logged`).
     """
-    plan, record = core.iterate(x, vehicles, points, values, rng)
+    trajectory = None
+    if flight is None:
+        plan, record = core.iterate(x, vehicles, points, values, rng)
+    else:
+        v, goals, time = flight
+        plan, record, trajectory = core.fly(x, v, goals, vehicles, points, values, rng, time)
     est = core.model.estimator
     posterior = None
     if estimate_logged(core.model, record):
@@ -64,7 +76,7 @@ def think(
             np.array(est.mean_, dtype=np.float64),
             np.array(est.variance_, dtype=np.float64),
         )
-    return plan, record, partition_of(core.model, record), posterior
+    return plan, record, partition_of(core.model, record), posterior, trajectory
 
 
 def _serve(conn: multiprocessing.connection.Connection) -> None:
@@ -154,9 +166,10 @@ class ECWorker:
         vehicles: list[int],
         points: NDArray[np.float64],
         values: NDArray[np.float64],
+        flight: InFlight | None = None,
     ) -> Thought:
         """One iteration in the child (see :func:`think`); the loop keeps running meanwhile."""
-        request = ("iterate", x, list(vehicles), points, values)
+        request = ("iterate", x, list(vehicles), points, values, flight)
         thought: Thought = await asyncio.to_thread(self._call, request, "iterating")
         return thought
 

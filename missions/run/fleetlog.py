@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from ecfleet.coverage.separation import SeparationMonitor
 from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 
 if TYPE_CHECKING:
@@ -23,15 +24,33 @@ class LoggingObserver:
     target when first sent, every late send, and the current target once per
     :data:`SETPOINT_KEEPALIVE` (the stream's timing is in the summary and ``link_stall``
     events). Warnings and errors are also printed as permanent progress lines.
+
+    Every telemetry snapshot also feeds a :class:`SeparationMonitor` (``separation``, the
+    mission's radius): two vehicles at one altitude closer than it are a ``separation``
+    warning naming both, and the closest approach is in the summary.
     """
 
-    def __init__(self, log: MissionLog, progress: Progress | None = None) -> None:
+    def __init__(
+        self, log: MissionLog, progress: Progress | None = None, separation: float = 0.0
+    ) -> None:
         self.log = log
         self.progress = progress
         self._logged: dict[int, tuple[float, Setpoint]] = {}  # vehicle -> (time, setpoint)
+        self.separation = SeparationMonitor(separation)
 
     def on_telemetry(self, t: Telemetry) -> None:
         self.log.telemetry(t)
+        for approach in self.separation.update(t.vehicle, t.time, t.north, t.east, -t.down):
+            a, b = approach.vehicles
+            self.on_event(
+                FleetEvent(
+                    approach.time,
+                    "warning",
+                    "separation",
+                    f"vehicles {a} and {b} {approach.distance:.2f} m apart, closer than "
+                    f"mission.separation = {self.separation.radius:g} m",
+                )
+            )
 
     def on_setpoint(self, time: float, setpoint: Setpoint, late: bool) -> None:
         last = self._logged.get(setpoint.vehicle)

@@ -14,15 +14,16 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
 from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.separation import Approach, SeparationMonitor
 from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step
-from ecfleet.missions.ec.motion import Trajectory
+from ecfleet.missions.ec.motion import SAMPLE_STEP, Trajectory
 
 __all__ = ["KinematicFleet", "Readings"]
 
-# Setpoint period of the ground station's stream, s (20 Hz), also the physics step here.
-SETPOINT_PERIOD = 0.05
+# The ground station's setpoint period, s (20 Hz), also the physics step here.
+SETPOINT_PERIOD = SAMPLE_STEP
 
 
 @dataclass(frozen=True, eq=False)

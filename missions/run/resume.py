@@ -289,7 +289,15 @@ class _Replay:
         x = _xy(d["positions"])
         points = _xy([m.data for m in batch])
         values = np.array([m.data["value"] for m in batch], dtype=np.float64)
-        plan, record = self.core.iterate(x, vehicles, points, values, self.rng)
+        if "flight_time" in d:  # an asynchronous planner, planned in flight
+            v = np.array(
+                [(p["v_north"], p["v_east"]) for p in d["velocities"]], dtype=np.float64
+            ).reshape(-1, 2)
+            plan, record, _ = self.core.fly(
+                x, v, _xy(d["goals"]), vehicles, points, values, self.rng, d["flight_time"]
+            )
+        else:
+            plan, record = self.core.iterate(x, vehicles, points, values, self.rng)
         self._check(it, plan.phase, record.measurements, plan.targets)
         measurements = [
             (int(m.data["vehicle"]), np.array((m.data["north"], m.data["east"])), m.data["value"])

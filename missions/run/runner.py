@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
-from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint
+from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint, Track
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.transport import LinkFactory
@@ -27,12 +27,13 @@ from ecfleet.missions.ec.core import (
     run_streams,
 )
 from ecfleet.missions.ec.model import MissionModel, build_model
+from ecfleet.missions.ec.motion import Trajectory
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.config import MissionSpec
 from ecfleet.missions.files.specs import SENSOR_RATE_HZ
 from ecfleet.missions.run.battery import BatteryGuard
-from ecfleet.missions.run.ecworker import ECWorker, Thought, WorkerFailed, think
+from ecfleet.missions.run.ecworker import ECWorker, InFlight, Thought, WorkerFailed, think
 from ecfleet.missions.run.fleetlog import LoggingObserver
 from ecfleet.missions.run.flight import FlightOps
 from ecfleet.missions.run.outcome import (
@@ -164,7 +165,7 @@ async def run_mission(
     ):
         if resume is not None:
             resume.relog(log)
-        observer = LoggingObserver(log, progress)
+        observer = LoggingObserver(log, progress, spec.flight.separation)
         core = ECCore(model) if resume is None else resume.core
         error: BaseException | None = None
         try:
@@ -235,10 +236,7 @@ class ECMission:
         self.core, self.worker = core, worker  # the core is in the worker while there is one
         self.logger = IterationLogger(log, model) if resume is None else resume.logger
         self.logger.event = self._milestone
-        self.altitude = {
-            v: spec.flight.altitude + i * spec.flight.altitude_step
-            for i, v in enumerate(spec.vehicle_ids)
-        }
+        self.altitude = dict(zip(spec.vehicle_ids, spec.altitudes, strict=True))
         self.ops = FlightOps(fleet, clock, self.altitude, spec.flight.arrival_tolerance, self.event)
         self.account = VehicleAccount(fleet, spec.flight.end_action)
         self.battery = BatteryGuard(
@@ -248,6 +246,10 @@ class ECMission:
             fleet, clock, self.ops, self.account, self.battery, spec, self.event
         )
         self.pending: dict[int, list[Reading]] = {v: [] for v in spec.vehicle_ids}
+        self.observer: LoggingObserver | None = None
+        self.started_at: float | None = None  # clock time of the first EC step
+        self.finished_at: float | None = None  # clock time Phase II converged
+        self.readings = 0  # readings fed to the estimator
 
     @property
     def active(self) -> list[int]:
@@ -358,8 +360,44 @@ class ECMission:
         )
         self.event("info", "formation", f"{len(self.active)} vehicles at the start formation")
 
+    def velocities(self) -> NDArray[np.float64]:
+        """Mission-frame [v_north, v_east] of the active vehicles, shape (N, 2), m/s."""
+        rows = []
+        for v in self.active:
+            t = self.fleet.telemetry(v)
+            assert t is not None
+            rows.append((t.v_north, t.v_east))
+        return np.asarray(rows, dtype=np.float64).reshape(-1, 2)
+
+    def send_tracks(self, trajectory: Trajectory, vehicles: list[int]) -> None:
+        """Geofence-check every sample of the fleet's reference, then stream each vehicle's track."""
+        inside = self.model.domain.distance_outside(trajectory.positions.reshape(-1, 2))
+        # The references are held inside the domain's half-planes: beyond round-off, a bug.
+        if np.any(inside > 1e-6):
+            k = int(np.argmax(inside))
+            bad = trajectory.positions.reshape(-1, 2)[k]
+            raise GeofenceViolation(
+                f"reference {bad.tolist()} for vehicle {vehicles[k % len(vehicles)]} "
+                "lies outside the domain"
+            )
+        times = tuple(float(t) for t in trajectory.times)
+        for i, v in enumerate(vehicles):
+            if v not in self.active:
+                continue
+            down = -self.altitude[v]
+            p, vel = trajectory.positions[:, i], trajectory.velocities[:, i]
+            points = tuple(
+                (float(n), float(e), down, float(vn), float(ve), 0.0)
+                for (n, e), (vn, ve) in zip(p.tolist(), vel.tolist(), strict=True)
+            )
+            self.fleet.set_track(Track(v, times, points))
+
     async def ec_loop(self) -> None:
         """EC iterations (paper, Algorithm EC) until Phase II converges or max_iterations."""
+        self.started_at = self.clock.now()
+        if self.model.planner.asynchronous:
+            await self.ec_rounds()
+            return
         x = self.positions()
         # A resumed mission continues the count (k iterations already flown).
         for _ in range(self.spec.planner.max_iterations - self.model.planner.k):
@@ -369,9 +407,10 @@ class ECMission:
             vehicles = list(self.active)
             # Estimation, planning and the partition to log run off the event loop so setpoints
             # and heartbeats keep flowing.
-            plan, record, cells, posterior = await self.think(x, vehicles, points, values)
+            plan, record, cells, posterior, _ = await self.think(x, vehicles, points, values)
             self.record(plan, record, batch, cells, posterior)
             if plan.complete:
+                self.finished_at = self.clock.now()
                 return
             self.send_targets(plan.targets)
             self.arrival = await self.ops.wait_arrival(
@@ -387,6 +426,64 @@ class ECMission:
             "max_iterations",
             f"stopped after {self.spec.planner.max_iterations} iterations",
         )
+
+    async def ec_rounds(self) -> None:
+        """Asynchronous EC (the ``info`` planner): a planning round every ``plan_period``.
+
+        Each round feeds the readings taken since the last one, plans with the fleet in
+        flight (telemetry positions and velocities, the goals flown to) and streams the
+        fleet's new reference trajectories, without waiting for any vehicle to arrive. The
+        partition's bookkeeping (batteries, restarts, lost vehicles) runs between rounds; a
+        vehicle that rejoins starts its goal where it is.
+        """
+        period = self.spec.planner.plan_period
+        goals = dict(zip(self.active, self.positions().tolist(), strict=True))
+        x_before, v_before = self.positions(), list(self.active)
+        next_round = self.clock.now()
+        for _ in range(self.spec.planner.max_iterations - self.model.planner.k):
+            await self.clock.sleep_until(next_round)
+            batch = self.drain()
+            points = np.array([(r.north, r.east) for r in batch], dtype=np.float64).reshape(-1, 2)
+            values = np.array([r.value for r in batch], dtype=np.float64)
+            vehicles = list(self.active)
+            x, v = self.positions(), self.velocities()
+            g = np.array(
+                [goals.get(sid, p) for sid, p in zip(vehicles, x.tolist(), strict=True)],
+                dtype=np.float64,
+            ).reshape(-1, 2)
+            flight = (v, g, self.clock.now())
+            plan, record, cells, posterior, trajectory = await self.think(
+                x, vehicles, points, values, flight
+            )
+            self.record(plan, record, batch, cells, posterior)
+            self.core.travelled(
+                x_before[[v_before.index(sid) for sid in vehicles if sid in v_before]],
+                x[[i for i, sid in enumerate(vehicles) if sid in v_before]],
+            )
+            x_before, v_before = x, vehicles
+            if plan.complete:
+                self.finished_at = self.clock.now()
+                return
+            assert trajectory is not None
+            self.send_tracks(trajectory, vehicles)
+            goals = dict(zip(vehicles, plan.targets.tolist(), strict=True))
+            await self.partition.review()
+            next_round = max(next_round + period, self.clock.now())
+        self.event(
+            "warning",
+            "max_iterations",
+            f"stopped after {self.spec.planner.max_iterations} iterations",
+        )
+
+    def drain(self) -> list[Reading]:
+        """Every reading of the active vehicles since the last call (continuous sampling)."""
+        for r in self.fleet.drain_readings():
+            if r.vehicle in self.pending:
+                self.pending[r.vehicle].append(r)
+        batch = [r for v in self.active for r in self.pending[v]]
+        for v in self.pending:
+            self.pending[v] = []
+        return batch
 
     async def collect(self) -> list[Reading]:
         """This iteration's readings, each tagged with the telemetry position it was taken at.
@@ -444,13 +541,15 @@ class ECMission:
         vehicles: list[int],
         points: NDArray[np.float64],
         values: NDArray[np.float64],
+        flight: InFlight | None = None,
     ) -> Thought:
         """One EC iteration (see :func:`ecworker.think`) off the event loop: in the worker or offloaded."""
+        self.readings += points.shape[0]
         if self.worker is not None:
-            return await self.worker.iterate(x, vehicles, points, values)
+            return await self.worker.iterate(x, vehicles, points, values, flight)
         assert self.offload is not None
         thought: Thought = await self.offload(
-            partial(think, self.core, self.rng, x, vehicles, points, values)
+            partial(think, self.core, self.rng, x, vehicles, points, values, flight)
         )
         return thought
 
@@ -525,7 +624,19 @@ class ECMission:
         # Without one iteration there is no estimate and no coverage to score: none is given.
         flown = self.core.last is not None
         truth = self.spec.truth if flown else None
-        out = self.core.summary(x, truth, reference if flown else None).as_dict()
+        finished = self.finished_at is not None and self.started_at is not None
+        monitor = self.observer.separation if self.observer is not None else None
+        out = (
+            self.core.summary(x, truth, reference if flown else None)
+            .with_flight(
+                mission_time=(self.finished_at - self.started_at)  # type: ignore[operator]
+                if finished
+                else None,
+                readings=self.readings,
+                min_separation=monitor.closest if monitor is not None else None,
+            )
+            .as_dict()
+        )
         final = self.account.final_states()
         out |= {
             "wall_s": time.perf_counter() - wall0,

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from ecfleet.coverage.sampling import sample_uniform
 from ecfleet.coverage.validation import ConfigError
 from ecfleet.fleet.sim.physics import Limits
+from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.core import (
     ECCore,
     ECSummary,
@@ -24,19 +25,12 @@ from ecfleet.missions.ec.core import (
     ReferenceFn,
     run_streams,
 )
-from ecfleet.missions.ec.model import MissionModel, build_model
-from ecfleet.missions.ec.motion import (
-    FleetMotion,
-    MotionLimits,
-    fence_of,
-    rollout,
-)
+from ecfleet.missions.ec.model import MissionModel, build_model, motion_limits
+from ecfleet.missions.ec.motion import SAMPLE_STEP, fence_of, rollout
+from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.config import MissionSpec, TruthSpec, truth_field
-from ecfleet.missions.run.kinematic_fleet import SETPOINT_PERIOD, KinematicFleet, Readings
-
-# Sample step of the reference trajectories: the setpoint stream's period.
-_ROLLOUT_STEP = SETPOINT_PERIOD
+from ecfleet.missions.run.kinematic_fleet import KinematicFleet, Readings
 
 
 def initial_positions(
@@ -46,24 +40,6 @@ def initial_positions(
     if spec.vehicles.random_starts:
         return sample_uniform(model.domain, spec.vehicles.count, rng)
     return np.asarray(spec.vehicles.starts, dtype=np.float64)
-
-
-def motion_limits(spec: MissionSpec) -> MotionLimits:
-    """The reference motion of a mission: its [sim] speed and acceleration, its separation."""
-    return MotionLimits(spec.sim.max_speed, spec.sim.max_accel, spec.flight.separation)
-
-
-def fleet_motion(spec: MissionSpec, model: MissionModel) -> FleetMotion:
-    """The mission's reference motion: replanned each ``plan_period``, held inside the domain.
-
-    Each replan flies four planning periods (at least 2 s) toward the goals, then the
-    stopping tail: a replan that comes late (a busy ground station) finds the fleet still
-    flying, not braking.
-    """
-    horizon = max(4.0 * spec.planner.plan_period, 2.0)
-    return FleetMotion(
-        motion_limits(spec), horizon, SETPOINT_PERIOD, fence_of(model.domain.vertices)
-    )
 
 
 def require_truth(spec: MissionSpec) -> TruthSpec:
@@ -153,63 +129,55 @@ class _Run:
         self.finished_at: float | None = None
         self._reported = 0  # separation approaches logged so far
 
-    def _iterate(
-        self,
-        readings: Readings,
-        velocities: NDArray[np.float64] | None = None,
-        goals: NDArray[np.float64] | None = None,
-    ) -> tuple[NDArray[np.float64], bool]:
-        """Feed the readings, plan, log; return the targets and whether Phase II converged."""
-        x = self.fleet.positions
-        plan, record = self.core.iterate(
-            x,
-            self.vehicles,
-            readings.points,
-            readings.values,
-            self.rng,
-            velocities=velocities,
-            goals=goals,
-        )
-        if self.logger is not None:
-            for approach in self.fleet.approaches[self._reported :]:
-                a, b = (self.vehicles[i] for i in approach.vehicles)
-                self.logger.event(
-                    approach.time,
-                    "warning",
-                    "separation",
-                    f"vehicles {a} and {b} {approach.distance:.2f} m apart, closer than "
-                    f"mission.separation = {self.spec.flight.separation:g} m",
-                )
-            self._reported = len(self.fleet.approaches)
-            self.logger.record(
-                self.fleet.time,
-                record,
-                zip(
-                    (self.vehicles[i] for i in readings.vehicles),
-                    readings.points,
-                    readings.values,
-                    strict=True,
-                ),
-                reassigned=plan.reassigned,
-            )
+    def _log(self, plan: Plan, record: IterationRecord, readings: Readings) -> None:
+        """Log one iteration with its readings and the separation warnings since the last one."""
         if plan.complete:
             self.finished_at = self.fleet.time
-        return plan.targets, plan.complete
+        if self.logger is None:
+            return
+        for approach in self.fleet.approaches[self._reported :]:
+            a, b = (self.vehicles[i] for i in approach.vehicles)
+            self.logger.event(
+                approach.time,
+                "warning",
+                "separation",
+                f"vehicles {a} and {b} {approach.distance:.2f} m apart, closer than "
+                f"mission.separation = {self.spec.flight.separation:g} m",
+            )
+        self._reported = len(self.fleet.approaches)
+        self.logger.record(
+            self.fleet.time,
+            record,
+            zip(
+                (self.vehicles[i] for i in readings.vehicles),
+                readings.points,
+                readings.values,
+                strict=True,
+            ),
+            reassigned=plan.reassigned,
+        )
 
     def asynchronous(self) -> None:
         """``info``: replan every ``plan_period`` while the fleet flies its references."""
         period = self.spec.planner.plan_period
-        motion = fleet_motion(self.spec, self.model)
         fleet = self.fleet
         goals = fleet.positions
         readings = fleet.read()
         for _ in range(self.spec.planner.max_iterations):
-            goals, complete = self._iterate(readings, fleet.velocities, goals)
-            if complete:
-                return
-            trajectory = motion.replan(
-                self.vehicles, goals, fleet.time, fleet.positions, fleet.velocities
+            plan, record, trajectory = self.core.fly(
+                fleet.positions,
+                fleet.velocities,
+                goals,
+                self.vehicles,
+                readings.points,
+                readings.values,
+                self.rng,
+                fleet.time,
             )
+            self._log(plan, record, readings)
+            if plan.complete:
+                return
+            goals = plan.targets
             readings = fleet.fly(trajectory, fleet.time + period, sensing=True)
 
     def synchronous(self) -> None:
@@ -217,17 +185,20 @@ class _Run:
         timeout = self.spec.flight.step_timeout
         readings = self.fleet.read()
         for _ in range(self.spec.planner.max_iterations):
-            targets, complete = self._iterate(readings)
-            if complete:
-                return
             x = self.fleet.positions
+            plan, record = self.core.iterate(
+                x, self.vehicles, readings.points, readings.values, self.rng
+            )
+            self._log(plan, record, readings)
+            if plan.complete:
+                return
             trajectory = rollout(
                 x,
                 np.zeros_like(x),
-                targets,
+                plan.targets,
                 self.fleet.time,
                 timeout,
-                _ROLLOUT_STEP,
+                SAMPLE_STEP,
                 self.limits,
                 fence=self.fence,
                 until_rest=True,
