@@ -13,7 +13,7 @@ class LogError(Exception):
 
 
 class LogFileError(LogError):
-    """The file is missing, empty, truncated, corrupted or not an MCAP mission log.
+    """The file is truncated, corrupted or not a mission log (missing or foreign: :class:`LogInputError`).
 
     Attributes
     ----------
@@ -27,6 +27,16 @@ class LogFileError(LogError):
         self.path = str(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
+
+
+class LogInputError(LogFileError):
+    """The path names no MCAP file at all: missing, not a regular file, unreadable, empty or
+    foreign (neither the MCAP magic nor a single MCAP record in it).
+
+    Bad input, so the exit code is 2; a damaged MCAP file is a :class:`LogFileError` (1).
+    """
+
+    exit_code = 2
 
 
 class LogUsageError(LogError):

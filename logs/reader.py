@@ -15,10 +15,10 @@ from mcap.records import Channel, Schema, Statistics
 from ecfleet.logs import metadata as md
 from ecfleet.logs import scenes as sc
 from ecfleet.logs import topics as tp
-from ecfleet.logs.errors import LogFileError, LogUsageError
+from ecfleet.logs.errors import LogFileError, LogInputError, LogUsageError
+from ecfleet.logs.framing import MAGIC
+from ecfleet.logs.scan import Found, RecordScan
 from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMAS, validate
-
-MAGIC = b"\x89MCAP0\r\n"
 
 
 def _no_constant(name: str) -> float:
@@ -68,22 +68,49 @@ class LogMessage:
     data: dict[str, Any]
 
 
-def check_magic(path: Path) -> None:
-    """Raise :class:`LogFileError` unless ``path`` is a non-empty file starting with the MCAP magic."""
+NOT_MCAP = "not an MCAP file (neither the MCAP magic nor an MCAP record in it): check the path"
+
+
+def check_file(path: Path) -> None:
+    """Raise :class:`LogInputError` unless ``path`` is a readable, non-empty regular file."""
     if not path.exists():
-        raise LogFileError(path, "no such file")
+        raise LogInputError(path, "no such file")
     if not path.is_file():
-        raise LogFileError(path, "not a regular file")
+        raise LogInputError(path, "not a regular file")
     try:
         size = path.stat().st_size
-        with path.open("rb") as f:
-            head = f.read(len(MAGIC))
+        with path.open("rb"):
+            pass
     except OSError as exc:
-        raise LogFileError(path, f"cannot be read ({exc.strerror or exc})") from None
+        raise LogInputError(path, f"cannot be read ({exc.strerror or exc})") from None
     if size == 0:
-        raise LogFileError(path, "empty file")
-    if head != MAGIC:
-        raise LogFileError(path, "not an MCAP file (bad magic)")
+        raise LogInputError(path, "empty file")
+
+
+def check_magic(path: Path) -> None:
+    """Raise unless ``path`` is a non-empty file starting with the MCAP magic.
+
+    Raises
+    ------
+    LogInputError
+        Missing, unreadable, empty, or not MCAP at all (exit code 2).
+    LogFileError
+        An MCAP file whose leading magic is damaged: ``ecfleet log recover`` salvages it.
+    """
+    check_file(path)
+    with path.open("rb") as f:
+        head = f.read(len(MAGIC))
+    if head == MAGIC:
+        return
+    with RecordScan(path) as scan:
+        first = next((item for item in scan if isinstance(item, Found)), None)
+    if first is None:
+        raise LogInputError(path, NOT_MCAP)
+    raise LogFileError(
+        path,
+        f"damaged MCAP file: no MCAP magic at the start (its records start at offset "
+        f"{first.offset}); salvage it with `ecfleet log recover {path}`",
+    )
 
 
 class MissionLogReader:

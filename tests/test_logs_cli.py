@@ -280,10 +280,12 @@ def _first_chunk_end(path: Path) -> int:
     return int(first.chunk_start_offset + first.chunk_length)
 
 
-@pytest.mark.parametrize("kind", ["truncated", "empty", "random", "text", "missing"])
+@pytest.mark.parametrize("kind", ["truncated", "empty", "random", "text", "missing", "directory"])
 def test_broken_files_give_one_line_errors(
     mission_log: Path, tmp_path: Path, kind: str, rng: np.random.Generator
 ) -> None:
+    """A damaged MCAP file exits 1 (`recover` salvages it: 3); a missing or foreign one is bad
+    input, exit 2, for every `log` command alike."""
     path = tmp_path / f"{kind}.mcap"
     data = mission_log.read_bytes()
     content = {
@@ -292,9 +294,12 @@ def test_broken_files_give_one_line_errors(
         "random": rng.bytes(4096),
         "text": b"[mission]\nname = 'x'\n",
         "missing": None,
+        "directory": None,
     }[kind]
     if content is not None:
         path.write_bytes(content)
+    if kind == "directory":
+        path.mkdir()
     for cmd in (
         ["info"],
         ["plot", "--out", str(tmp_path / "p")],
@@ -304,10 +309,15 @@ def test_broken_files_give_one_line_errors(
         ["recover"],
     ):
         rc, out, err = _run("log", cmd[0], str(path), *cmd[1:])
-        if kind == "truncated" and cmd[0] == "recover":
-            assert rc == 3 and "recovered" in out, err
-            continue
-        assert rc != 0, (cmd, out)
         assert "Traceback" not in err
-        if cmd[0] != "doctor":
-            assert err.count("\n") == 1 and err.startswith("ecfleet: error: "), (cmd, err)
+        if kind != "truncated":
+            assert rc == 2 and not out, (cmd, rc, out)
+        elif cmd[0] == "recover":
+            assert rc == 3 and "recovered" in out and not err, err
+            continue
+        elif cmd[0] == "doctor":
+            assert rc == 1 and "cut short" in out and not err, (out, err)
+            continue
+        else:
+            assert rc == 1, (cmd, rc)
+        assert err.count("\n") == 1 and err.startswith("ecfleet: error: "), (cmd, err)
