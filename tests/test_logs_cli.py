@@ -321,3 +321,10 @@ def test_broken_files_give_one_line_errors(
         else:
             assert rc == 1, (cmd, rc)
         assert err.count("\n") == 1 and err.startswith("ecfleet: error: "), (cmd, err)
+
+
+def test_recover_refuses_a_bad_output_path(mission_log: Path, tmp_path: Path) -> None:
+    for out in (str(mission_log), str(tmp_path / "no" / "such" / "dir.mcap")):
+        rc, _, err = _run("log", "recover", str(mission_log), "-o", out)
+        assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert not list(tmp_path.iterdir())

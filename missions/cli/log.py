@@ -7,6 +7,8 @@ import json
 import os
 import sys
 
+MAX_SKIPPED_LINES = 20  # skipped ranges `log recover` lists, one per line
+
 
 # Over 60 lines: one declarative argparse block per `ecfleet log` sub-command; splitting it would
 # only scatter the command-line reference.
@@ -54,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_replay)
 
-    p = sub.add_parser("doctor", help="structural check; exit 1 listing every problem")
+    p = sub.add_parser("doctor", help="structural check, past damage; exit 1 listing every problem")
     p.add_argument("file")
     p.add_argument("--json", action="store_true")
     p.add_argument(
@@ -65,7 +67,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_doctor)
 
     p = sub.add_parser(
-        "recover", help="salvage a truncated or crashed log (exit 0 all, 3 lossy, 1 nothing)"
+        "recover",
+        help="salvage a damaged, truncated or crashed log (exit 0 all data, 3 lossy, 1 nothing)",
     )
     p.add_argument("file")
     p.add_argument(
@@ -159,10 +162,14 @@ def _recover(args: argparse.Namespace) -> int:
     from ecfleet.logs.recover import recover
 
     result = recover(args.file, args.out)
-    state = (
-        f"lossy, the file ended in a broken record ({result.reason})"
-        if result.lossy
-        else "complete"
-    )
-    print(f"recovered {result.messages} messages into {result.out} ({state})")
+    of = f" of {result.expected}" if result.expected is not None else ""
+    if result.lossy:
+        state = f"lossy: {result.reason}"
+    else:
+        state = f"complete; {result.reason}" if result.reason else "complete"
+    print(f"recovered {result.messages}{of} messages into {result.out} ({state})")
+    for skipped in result.skipped[:MAX_SKIPPED_LINES]:
+        print(f"  skipped {skipped.describe()}")
+    if len(result.skipped) > MAX_SKIPPED_LINES:
+        print(f"  ... and {len(result.skipped) - MAX_SKIPPED_LINES} more skipped ranges")
     return 3 if result.lossy else 0
