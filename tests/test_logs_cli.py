@@ -6,6 +6,9 @@ import contextlib
 import csv
 import io
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -328,3 +331,65 @@ def test_recover_refuses_a_bad_output_path(mission_log: Path, tmp_path: Path) ->
         rc, _, err = _run("log", "recover", str(mission_log), "-o", out)
         assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, err
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("cmd", "code"),
+    [
+        (["info"], 0),
+        (["info", "--json"], 0),
+        (["export", "--topic", "/ec/iteration"], 0),
+        (["export", "--topic", "/ec/estimate", "--format", "ndjson"], 0),
+        (["replay"], 0),
+        (["doctor"], 0),
+        (["doctor", "--json"], 0),
+        (["recover", "-o", "{tmp}/copy.mcap"], 0),
+        (["plot", "--out", "{tmp}/fig", "--iteration", "1"], 0),
+    ],
+    ids=lambda v: "-".join(v).replace("/", "") if isinstance(v, list) else str(v),
+)
+def test_a_closed_stdout_ends_quietly(
+    mission_log: Path, tmp_path: Path, cmd: list[str], code: int
+) -> None:
+    """`ecfleet log info F | head`: the reader has gone, the command ends without a traceback.
+
+    The pipe's read end is closed before the command starts, so every write fails with
+    EPIPE, whenever it happens.
+    """
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in cmd]
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "ecfleet.missions.cli", "log", argv[0], str(mission_log)]
+            + argv[1:],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=600,
+            check=False,
+        )
+    finally:
+        os.close(write_end)
+    assert done.stderr == "" and done.returncode == code, done.stderr[-2000:]
+    if argv[0] == "recover":  # the work is done even though nobody reads the report
+        assert (tmp_path / "copy.mcap").stat().st_size > 0
+
+
+def test_a_closed_stdout_keeps_the_verdict(mission_log: Path, tmp_path: Path) -> None:
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(mission_log.read_bytes()[: _first_chunk_end(mission_log) + 1])
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "ecfleet.missions.cli", "log", "doctor", str(cut)],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=600,
+            check=False,
+        )
+    finally:
+        os.close(write_end)
+    assert done.stderr == "" and done.returncode == 1, done.stderr[-2000:]

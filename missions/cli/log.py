@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
+from collections.abc import Callable
 
+Handler = Callable[[argparse.Namespace], int]
 MAX_SKIPPED_LINES = 20  # skipped ranges `log recover` lists, one per line
 
 
@@ -27,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=_info)
+    p.set_defaults(func=_quiet_when_stdout_closes(_info))
 
     p = sub.add_parser(
         "plot", help="PNG figures: variance and gradient, variance history, Voronoi, trajectories"
@@ -40,21 +43,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="K",
         help="iteration of the variance/gradient figure (default: the first logged)",
     )
-    p.set_defaults(func=_plot)
+    p.set_defaults(func=_quiet_when_stdout_closes(_plot))
 
     p = sub.add_parser("export", help="one topic as CSV (flattened a.b / a.0 columns) or NDJSON")
     p.add_argument("file")
     p.add_argument("--topic", required=True)
     p.add_argument("--format", choices=("csv", "ndjson"), default="csv")
     p.add_argument("--out", metavar="PATH", help="output file (default: stdout)")
-    p.set_defaults(func=_export)
+    p.set_defaults(func=_quiet_when_stdout_closes(_export))
 
     p = sub.add_parser(
         "replay", help="rebuild the estimate from the logged measurements and compare"
     )
     p.add_argument("file")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=_replay)
+    p.set_defaults(func=_quiet_when_stdout_closes(_replay))
 
     p = sub.add_parser("doctor", help="structural check, past damage; exit 1 listing every problem")
     p.add_argument("file")
@@ -64,7 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="treat a channel whose log_time decreases as a problem, not a warning",
     )
-    p.set_defaults(func=_doctor)
+    p.set_defaults(func=_quiet_when_stdout_closes(_doctor))
 
     p = sub.add_parser(
         "recover",
@@ -77,12 +80,48 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="OUT",
         help="output (default: FILE without .part, else NAME.recovered.mcap)",
     )
-    p.set_defaults(func=_recover)
+    p.set_defaults(func=_quiet_when_stdout_closes(_recover))
 
 
-def _print_json(obj: object) -> None:
-    json.dump(obj, sys.stdout, indent=None)
-    sys.stdout.write("\n")
+def _quiet_when_stdout_closes(handler: Handler) -> Handler:
+    """``handler`` that ends quietly when its reader goes away mid-output.
+
+    ``ecfleet log export F | head`` closes the pipe early; like a Unix tool stopped by
+    SIGPIPE the command stops writing, with no traceback. Output streamed by the command
+    ends it with exit 0; a report printed with :func:`_write` keeps the command's exit code.
+    """
+
+    @functools.wraps(handler)
+    def run(args: argparse.Namespace) -> int:
+        try:
+            code = handler(args)
+            sys.stdout.flush()
+        except BrokenPipeError:
+            _silence_stdout()
+            return 0
+        return code
+
+    return run
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null: the interpreter's flush at exit must not fail a second time."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+
+
+def _write(lines: list[str]) -> None:
+    """Print ``lines``; a closed stdout (``| head``) only ends the output, the command goes on."""
+    try:
+        sys.stdout.write("".join(line + "\n" for line in lines))
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _silence_stdout()
+
+
+def _json_line(obj: object) -> str:
+    return json.dumps(obj, indent=None)
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -91,10 +130,7 @@ def _info(args: argparse.Namespace) -> int:
 
     with MissionLogReader(args.file) as reader:
         result = info(reader)
-    if args.json:
-        _print_json(result)
-    else:
-        print(format_info(result))
+    _write([_json_line(result) if args.json else format_info(result)])
     return 0
 
 
@@ -104,8 +140,7 @@ def _plot(args: argparse.Namespace) -> int:
 
     with MissionLogReader(args.file) as reader:
         paths = plot_log(reader, args.out, args.iteration)
-    for path in paths:
-        print(path)
+    _write([str(path) for path in paths])
     return 0
 
 
@@ -120,11 +155,7 @@ def _export(args: argparse.Namespace) -> int:
                 n = export(reader, args.topic, args.format, out)
             print(f"{n} messages written to {args.out}", file=sys.stderr)
         else:
-            try:
-                export(reader, args.topic, args.format, sys.stdout)
-                sys.stdout.flush()
-            except BrokenPipeError:  # `| head`: the reader went away; that is not an error
-                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            export(reader, args.topic, args.format, sys.stdout)
     return 0
 
 
@@ -134,10 +165,7 @@ def _replay(args: argparse.Namespace) -> int:
 
     with MissionLogReader(args.file) as reader:
         result = replay(reader)
-    if args.json:
-        _print_json(result)
-    else:
-        print(format_replay(result))
+    _write([_json_line(result) if args.json else format_replay(result)])
     return 0
 
 
@@ -146,15 +174,14 @@ def _doctor(args: argparse.Namespace) -> int:
 
     report = doctor(args.file, strict_message_order=args.strict_message_order)
     if args.json:
-        _print_json(report.as_dict())
+        _write([_json_line(report.as_dict())])
     else:
-        print(
-            f"{report.path}: {'OK' if report.ok else 'PROBLEMS'} ({report.messages} messages, {report.chunks} chunks)"
+        verdict = "OK" if report.ok else "PROBLEMS"
+        _write(
+            [f"{report.path}: {verdict} ({report.messages} messages, {report.chunks} chunks)"]
+            + [f"  problem: {line}" for line in report.problems]
+            + [f"  warning: {line}" for line in report.warnings]
         )
-        for line in report.problems:
-            print(f"  problem: {line}")
-        for line in report.warnings:
-            print(f"  warning: {line}")
     return 0 if report.ok else 1
 
 
@@ -167,9 +194,9 @@ def _recover(args: argparse.Namespace) -> int:
         state = f"lossy: {result.reason}"
     else:
         state = f"complete; {result.reason}" if result.reason else "complete"
-    print(f"recovered {result.messages}{of} messages into {result.out} ({state})")
-    for skipped in result.skipped[:MAX_SKIPPED_LINES]:
-        print(f"  skipped {skipped.describe()}")
+    lines = [f"recovered {result.messages}{of} messages into {result.out} ({state})"]
+    lines += [f"  skipped {s.describe()}" for s in result.skipped[:MAX_SKIPPED_LINES]]
     if len(result.skipped) > MAX_SKIPPED_LINES:
-        print(f"  ... and {len(result.skipped) - MAX_SKIPPED_LINES} more skipped ranges")
+        lines.append(f"  ... and {len(result.skipped) - MAX_SKIPPED_LINES} more skipped ranges")
+    _write(lines)
     return 3 if result.lossy else 0
