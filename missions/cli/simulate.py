@@ -1,4 +1,4 @@
-"""`ecfleet simulate`: the paper's experiment in-process, with ideal agents and no MAVLink."""
+"""`ecfleet simulate`: a mission flown in-process by simulated vehicles, without MAVLink."""
 
 from __future__ import annotations
 
@@ -16,9 +16,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``simulate`` to ``subparsers``."""
     p = subparsers.add_parser(
         "simulate",
-        help="run EC in-process with ideal agents (reproduces the paper's experiment)",
-        description="Run the EC algorithm in-process: each iteration every agent reaches its next "
-        "point and takes one noisy reading there. Prints the result; --json emits it as one object.",
+        help="fly a mission in-process with simulated vehicles (no MAVLink)",
+        description="Fly the EC algorithm in-process: the simulator's vehicles under the mission's "
+        "[sim] limits, reading the [truth] field as they fly. Prints the result; --json emits it "
+        "as one object.",
     )
     src = p.add_mutually_exclusive_group()
     src.add_argument("--preset", default=None, help="built-in scenario (default: paper)")
@@ -62,6 +63,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="skip the best-known cost (coverage_cost_ratio, final_cost, best_known_cost are null)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument(
+        "--explain",
+        action="store_true",
+        help="say on stderr which values were derived from the mission's geometry, and why",
+    )
     p.set_defaults(func=run)
 
 
@@ -101,6 +107,9 @@ def run(args: argparse.Namespace) -> int:
 
     overrides = scenario_overrides(args.planner, args.vehicles, args.phase2_start, args.estimator)
     spec = load_scenario(args.config, args.preset, overrides)
+    if args.explain:
+        for line in spec.explain():
+            print(line, file=sys.stderr)
     rng = np.random.default_rng(args.seed)
     reference = None if args.no_reference else best_known_with_progress
     start = time.perf_counter()
@@ -169,9 +178,20 @@ def _print_summary(s: dict[str, Any]) -> None:
         f"best-known cost H*              {num('best_known_cost', '.6g')}",
         f"estimate RMSE                   {s['rmse']:.4g}",
         f"max posterior variance          {s['max_variance']:.4g}",
-        f"distance travelled              {s['distance_travelled']:.4g}",
+        f"mission time                    {_seconds(s['mission_time_s'])}",
+        f"distance travelled              {s['distance_travelled']:.4g} m",
+        f"readings                        {s['readings']}",
+        f"closest approach                {_metres(s['min_separation_m'])}",
         f"wall time                       {s['wall_s']:.2f} s",
     ]
     if "log_path" in s:
         lines.append(f"log                             {s['log_path']}")
     print("\n".join(lines))
+
+
+def _seconds(value: float | None) -> str:
+    return "(not reached)" if value is None else f"{value:.1f} s (first EC step to final formation)"
+
+
+def _metres(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f} m (two vehicles at one altitude)"

@@ -3,10 +3,17 @@
 Phase II is Lloyd's algorithm with mu set to the estimate (paper, eq. phaseII). Three choices
 make it robust on fields unlike the paper's:
 
-* **Density.** The estimate minus ``significance`` posterior standard deviations, clipped at 0
-  (a lower confidence bound). Where the field is empty the estimate is noise of about one
-  standard deviation, which the bound removes; a weak but real bump keeps nearly all its
-  weight, which a hard cut at z standard deviations would erase.
+* **Density.** The coverage cost weighs mass by its squared distance to the nearest vehicle,
+  so a little spurious mass far from the fleet moves vehicles a long way: the estimate of an
+  empty region is noise of about a standard deviation, and clipped at 0 (or even left signed,
+  the Bayes decision for a linear cost, whose optimiser then chases the noise) it pulls a
+  plume's fleet apart. Weak real bumps, on the other hand, must keep their weight. So the
+  density is the estimate on the regions where it exceeds one posterior standard deviation
+  that are *significant as a whole*: each connected region counts if its mass exceeds
+  ``significance`` standard deviations of that mass (the posterior covariance of the region's
+  integral, exact for the exact estimator), and is 0 elsewhere. A noise blob is a length
+  scale across and insignificant; a weak bump is hundreds of square metres of consistent
+  excess and highly significant; its values are kept whole (no shrinking).
 * **Quadrature.** Centroids are integrals of the density; on the estimation grid (a few cells
   per kernel length scale) they are off by a fraction of a cell, which costs a narrow plume
   several percent. The mean is evaluated on a grid :data:`FINE_FACTOR` times finer per side
@@ -25,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 
 from ecfleet.coverage.assignment import match_sites
 from ecfleet.coverage.domain import Domain
@@ -65,7 +73,7 @@ def fine_grid(domain: Domain, grid: QuadratureGrid) -> QuadratureGrid:
 def coverage_map(
     estimator: FieldEstimator, grid: QuadratureGrid, fine: QuadratureGrid, significance: float
 ) -> CoverageMap:
-    """The Phase II density on ``fine``: the estimate's lower confidence bound, clipped at 0.
+    """The Phase II density on ``fine``: the estimate on its significant regions (see the module).
 
     Parameters
     ----------
@@ -74,15 +82,65 @@ def coverage_map(
     grid : QuadratureGrid
         The estimation grid (for the variance).
     fine : QuadratureGrid
-        Where the density is evaluated.
+        Where the density is evaluated (a lattice: regions are its 8-connected components).
     significance : float
-        z >= 0, standard deviations subtracted from the mean.
+        z >= 0: a region counts when its mass exceeds z standard deviations of its mass;
+        0 keeps the estimate clipped at 0 everywhere.
     """
     mean = estimator.predict_mean(fine.points)
-    if significance > 0.0:
-        sd = np.sqrt(estimator.variance_)[nearest(fine.points, grid.points)[0]]
-        mean = mean - significance * sd
-    return CoverageMap(fine, np.maximum(mean, 0.0))
+    if significance <= 0.0:
+        return CoverageMap(fine, np.maximum(mean, 0.0))
+    coarse = nearest(fine.points, grid.points)[0]
+    sd = np.sqrt(estimator.variance_)[coarse]
+    return CoverageMap(
+        fine, significant_regions(estimator, grid, fine, coarse, mean, sd, significance)
+    )
+
+
+def significant_regions(
+    estimator: FieldEstimator,
+    grid: QuadratureGrid,
+    fine: QuadratureGrid,
+    coarse: NDArray[np.intp],
+    mean: NDArray[np.float64],
+    sd: NDArray[np.float64],
+    significance: float,
+) -> NDArray[np.float64]:
+    """``mean`` (F,) on the regions above one ``sd`` whose mass is significant, 0 elsewhere.
+
+    ``coarse`` (F,) maps each fine point to its estimation-grid point. A region's mass
+    ``sum w mean`` is compared with the posterior standard deviation of that integral,
+    ``sqrt(a^T C a)`` with ``a`` the region's fine weights gathered on the estimation grid:
+    the estimator's :meth:`covariance_quadratic` when it has one, else the bound of a region
+    correlated over one kernel area (``sum w sd`` times ``sqrt(min(1, pi l^2 / area))``).
+    """
+    above = mean > sd
+    lattice = np.zeros(fine.shape, dtype=bool)
+    lattice[fine.index[:, 0], fine.index[:, 1]] = above
+    labels, count = ndimage.label(lattice, structure=np.ones((3, 3), dtype=bool))
+    region = labels[fine.index[:, 0], fine.index[:, 1]]  # 0: below one sd
+    out = np.zeros_like(mean)
+    if count == 0:
+        return out
+    mass = np.bincount(region, weights=fine.weights * mean, minlength=count + 1)[1:]
+    # a (G, R): each region's fine weights summed onto the estimation grid.
+    inside = region > 0
+    weights = np.zeros((len(grid), count))
+    np.add.at(weights, (coarse[inside], region[inside] - 1), fine.weights[inside])
+    quadratic = getattr(estimator, "covariance_quadratic", None)
+    try:
+        if quadratic is None:
+            raise NotImplementedError
+        spread = np.sqrt(np.maximum(quadratic(weights), 0.0))
+    except NotImplementedError:
+        area = np.bincount(region, weights=fine.weights, minlength=count + 1)[1:]
+        ell2 = estimator.kernel.width / 2.0
+        spread = np.bincount(region, weights=fine.weights * sd, minlength=count + 1)[1:]
+        spread = spread * np.sqrt(np.minimum(1.0, np.pi * ell2 / np.maximum(area, 1e-300)))
+    keep = np.concatenate([[False], mass > significance * spread])
+    take = keep[region]
+    out[take] = mean[take]
+    return out
 
 
 def global_start(

@@ -23,6 +23,7 @@ from ecfleet.missions.ec.phase2 import (
     fine_grid,
     global_start,
     settle,
+    significant_regions,
 )
 from ecfleet.missions.ec.steps import maxvar_step, paper_step
 
@@ -36,7 +37,7 @@ PHASE2_STARTS = ("local", "global")
 VARIANCE_MAXIMA = ("grid", "domain")
 # Posterior standard deviations subtracted from the estimate in Phase II with the global start
 # when ``significance`` is not given (see PlannerConfig.significance).
-GLOBAL_SIGNIFICANCE = 2.0
+GLOBAL_SIGNIFICANCE = 3.0
 # Phase II rounds of the asynchronous planner between two re-placement searches.
 REPLACE_EVERY = 4
 
@@ -103,10 +104,11 @@ class PlannerConfig:
     global_starts : int
         Number of multi-start Lloyd runs of the global start, the current positions included.
     significance : float or None
-        Phase II density with the global start: ``max(mu_hat - z sqrt(V), 0)``, a lower
-        confidence bound, so that regions where the estimate is noise carry no mass while a
-        weak real bump keeps its weight (:mod:`~ecfleet.missions.ec.phase2`). None: 2 with the
-        global start, 0 (the estimate clipped at 0, the paper's density) with the local start.
+        Phase II density with the global start: the estimate on the regions above one
+        posterior standard deviation whose mass exceeds ``significance`` standard deviations
+        of that mass, 0 elsewhere, so that noise carries no mass while a weak real bump keeps
+        its whole weight (:mod:`~ecfleet.missions.ec.phase2`). None: 3 with the global start,
+        0 (the estimate clipped at 0, the paper's density) with the local start.
     phase2_tolerance : float
         Phase II ends (mission complete) when every agent is within it of its centroid.
     max_iterations : int
@@ -310,16 +312,20 @@ class ECPlanner:
     def density(self) -> NDArray[np.float64]:
         """The coverage density mu_tilde on the estimation grid, shape (G,).
 
-        Phase I: the estimate clipped at 0. Phase II: ``max(mu_hat - z sqrt(V), 0)`` with z
-        :attr:`significance` (z = 0: the estimate clipped at 0), frozen at the switch if so
-        configured.
+        Phase I: the estimate clipped at 0. Phase II: the estimate on its significant regions
+        (:func:`~ecfleet.missions.ec.phase2.significant_regions` with z :attr:`significance`;
+        z = 0: the estimate clipped at 0), frozen at the switch if so configured.
         """
         if self._frozen_density is not None:
             return self._frozen_density
         mean = self.estimator.mean_
-        if self.phase == 1:
+        if self.phase == 1 or self.significance <= 0.0:
             return np.maximum(mean, 0.0)
-        return np.maximum(mean - self.significance * np.sqrt(self.estimator.variance_), 0.0)
+        sd = np.sqrt(self.estimator.variance_)
+        everywhere = np.arange(len(self.grid))
+        return significant_regions(
+            self.estimator, self.grid, self.grid, everywhere, mean, sd, self.significance
+        )
 
     def coverage_map(self) -> CoverageMap:
         """The Phase II density on the fine quadrature (:func:`~ecfleet.missions.ec.phase2.coverage_map`)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -22,8 +23,8 @@ from ecfleet.missions.ec.planner import (
     PlannerConfig,
 )
 from ecfleet.missions.files import limits as lim
-from ecfleet.missions.files.budget import check_memory
-from ecfleet.missions.files.derived import DerivedDefaults, derive
+from ecfleet.missions.files.budget import check_memory, resolve_kind
+from ecfleet.missions.files.derived import DerivedDefaults, derive, explain
 from ecfleet.missions.files.sections import (
     END_ACTIONS,
     SAMPLING_MODES,
@@ -191,7 +192,38 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
         parse_sensor(root.table("sensor"), truth, estimator),
     )
     check_memory(spec)
-    return spec
+    return replace(spec, notes=explain(data, derived, _notes(data, spec)))
+
+
+def _notes(data: dict[str, Any], spec: MissionSpec) -> dict[str, str]:
+    """How the values a user did not give were chosen, beyond the geometry-derived lengths."""
+    notes: dict[str, str] = {}
+    e = spec.estimator
+    for name in e.learn:
+        notes[f"estimator.{name}"] = (
+            "learned from the readings (maximum marginal likelihood, refitted as they arrive); "
+            f"first guess {getattr(e, name):.4g}"
+        )
+    if e.kind == "auto":
+        notes["estimator.kind"] = f"auto chose {resolve_kind(spec)!r} for this grid and readings"
+    vehicles = data.get("vehicles", {})
+    if isinstance(vehicles, dict) and "starts" not in vehicles:
+        notes["vehicles.starts"] = (
+            f"{spec.vehicles.count} start points around the domain's centroid, "
+            f"{_start_spacing(spec.flight.separation, _scale(spec)):.3g} m apart "
+            "(1.2 x mission.separation)"
+        )
+    planner = data.get("planner", {})
+    if not (isinstance(planner, dict) and "name" in planner):
+        notes["planner.name"] = f"{spec.planner.name!r}, the default"
+    notes["planner.max_speed"] = f"{spec.planner.max_speed:g} m/s and max_accel "
+    notes["planner.max_speed"] += f"{spec.planner.max_accel:g} m/s^2, from [sim]"
+    return notes
+
+
+def _scale(spec: MissionSpec) -> float:
+    """``sqrt(area)`` of the mission's domain, m."""
+    return derive(spec.vertices).scale
 
 
 def _start_spacing(separation: float, scale: float) -> float:

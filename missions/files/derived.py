@@ -26,11 +26,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import shapely
 
-__all__ = ["DerivedDefaults", "derive"]
+__all__ = ["DerivedDefaults", "derive", "explain"]
 
 _CELLS_PER_SIDE = 32  # L / grid_step
 _CELLS_ACROSS_NARROWEST = 8
@@ -104,3 +105,18 @@ def derive(vertices: tuple[tuple[float, float], ...]) -> DerivedDefaults:
 def _put(d: DerivedDefaults, key: str, value: float, reason: str) -> None:
     d.values[key] = float(value)
     d.reasons[key] = reason
+
+
+def explain(data: dict[str, Any], derived: DerivedDefaults, notes: dict[str, str]) -> tuple[str, ...]:
+    """Lines for the derived values the mission file ``data`` does not set, plus ``notes``.
+
+    ``notes`` maps further dotted names (learned values, the start formation) to their line.
+    """
+    out = []
+    for key, value in derived.values.items():
+        table, name = key.split(".")
+        if name in data.get(table, {}) if isinstance(data.get(table), dict) else False:
+            continue
+        out.append(f"{key} = {value:.4g}: {derived.reasons[key]}")
+    out += [f"{key}: {line}" for key, line in notes.items()]
+    return tuple(out)

@@ -199,6 +199,11 @@ class MissionSpec:
     log: dict[str, Any] = field(default_factory=dict)
     link: LinkSpec = field(default_factory=LinkSpec)
     sensor: SensorSpec = field(default_factory=SensorSpec)
+    notes: tuple[str, ...] = ()
+
+    def explain(self) -> tuple[str, ...]:
+        """One line per value the reader derived rather than read (``simulate --explain``)."""
+        return self.notes
 
     @property
     def vehicle_ids(self) -> list[int]:

@@ -188,6 +188,7 @@ async def run_mission(
                     worker,
                     resume,
                 )
+                mission.observer = observer
                 try:
                     await mission.fly(connect_timeout)
                 except BaseException as exc:
@@ -200,7 +201,7 @@ async def run_mission(
                     progress.close()
                 await mission.bring_back()  # every vehicle is down, or holding, by now
                 late = fleet.stats.late_fraction
-                summary = mission.summary(wall0, log_path, late, reference, error)
+                summary = await mission.summary(wall0, log_path, late, reference, error)
         except BaseException as exc:  # before any vehicle was contacted (worker or link start)
             if error is not None:
                 raise
@@ -610,7 +611,7 @@ class ECMission:
             if t is not None:
                 self.log.telemetry(t)
 
-    def summary(
+    async def summary(
         self,
         wall0: float,
         log_path: Path,
@@ -618,7 +619,11 @@ class ECMission:
         reference: ReferenceFn | None,
         error: BaseException | None,
     ) -> dict[str, Any]:
-        """The final summary: the EC summary of ``ecfleet simulate`` plus fleet figures and vehicle states."""
+        """The final summary: the EC summary of ``ecfleet simulate`` plus fleet figures and vehicle states.
+
+        The scoring (the best-known cost: a multi-start Lloyd on a fine grid the first time a
+        scenario is seen) runs in a thread, so the link keeps streaming and heartbeating.
+        """
         known = [v for v in self.active if self.fleet.telemetry(v) is not None]
         x = self.positions() if known == self.active and known else np.zeros((0, 2))
         # Without one iteration there is no estimate and no coverage to score: none is given.
@@ -626,17 +631,14 @@ class ECMission:
         truth = self.spec.truth if flown else None
         finished = self.finished_at is not None and self.started_at is not None
         monitor = self.observer.separation if self.observer is not None else None
-        out = (
-            self.core.summary(x, truth, reference if flown else None)
-            .with_flight(
-                mission_time=(self.finished_at - self.started_at)  # type: ignore[operator]
-                if finished
-                else None,
-                readings=self.readings,
-                min_separation=monitor.closest if monitor is not None else None,
-            )
-            .as_dict()
-        )
+        scored = await asyncio.to_thread(self.core.summary, x, truth, reference if flown else None)
+        out = scored.with_flight(
+            mission_time=(self.finished_at - self.started_at)  # type: ignore[operator]
+            if finished
+            else None,
+            readings=self.readings,
+            min_separation=monitor.closest if monitor is not None else None,
+        ).as_dict()
         final = self.account.final_states()
         out |= {
             "wall_s": time.perf_counter() - wall0,
