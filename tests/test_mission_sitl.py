@@ -429,7 +429,10 @@ def test_ctrl_c_at_any_moment_of_start_up_gives_no_traceback_and_a_summary(
             if mission.returncode == 4:  # honest: what it armed is not confirmed down
                 assert lines and summary["vehicles_not_down"], stderr[-2000:]
             else:
-                assert mission.returncode == 130, (delay, stderr[-2000:])
+                # 130, or death by SIGINT (what a shell reports as 130 too): seen now and then
+                # when the interrupt landed while numpy or scipy initialise, though main()
+                # handled it and printed its line (the interpreter then ends by the signal).
+                assert mission.returncode in (130, -signal.SIGINT), (delay, stderr[-2000:])
                 assert stderr.strip().splitlines()[-1] == "ecfleet: interrupted"
     finally:
         sim.stop()
