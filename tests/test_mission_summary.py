@@ -139,3 +139,51 @@ def test_ctrl_c_at_preflight_leaves_a_summary(tmp_path: Path, seed: int) -> None
     summary = outcome["summary"]
     assert summary["error"] == "interrupted" and summary["iterations_total"] == 0
     assert summary["vehicles_not_down"] == [] and set(summary["vehicles"]) == {"1", "2"}
+
+
+def test_a_dropped_vehicle_already_landed_and_disarmed_is_not_sent_home() -> None:
+    """An RTL to a vehicle on the ground would take it up again: it is only accounted as home."""
+    import asyncio
+
+    from ecfleet.fleet.gcs.records import Telemetry
+    from ecfleet.missions.run.outcome import VehicleAccount
+    from ecfleet.missions.run.partition import Partition
+
+    def snapshot(v: int, armed: bool, landed: str) -> Telemetry:
+        return Telemetry(v, 0.0, 0, 0, 0, 0, 0, 0, 0, 45.0, 11.0, 30.0, "HOLD", armed, landed, True)
+
+    class Fleet:
+        vehicle_ids = [1, 2]
+        states = {1: snapshot(1, False, "ON_GROUND"), 2: snapshot(2, True, "IN_AIR")}
+
+        def telemetry(self, v: int) -> Telemetry:
+            return self.states[v]
+
+        def is_lost(self, v: int) -> bool:
+            return False
+
+        def state(self, v: int) -> Any:
+            return type("S", (), {"boots": 0})()
+
+    class Ops:
+        homed: list[int] = []
+
+        async def command_home(self, v: int) -> None:
+            self.homed.append(v)
+
+    fleet, ops = Fleet(), Ops()
+    account = VehicleAccount(fleet, "land")  # type: ignore[arg-type]
+    spec = load_mission(example_path("paper.toml"), {"vehicles": {"count": 2}})
+    events: list[tuple[Any, ...]] = []
+    partition = Partition(
+        fleet,
+        ScaledClock(1.0),
+        ops,
+        account,
+        None,
+        spec,
+        lambda *a, **k: events.append(a),  # type: ignore[arg-type]
+    )
+    partition.drop([1, 2], "is out of offboard control", check=False)
+    asyncio.run(partition.send_home_recovered())
+    assert ops.homed == [2] and account.sent_home == {1, 2}

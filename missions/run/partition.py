@@ -170,7 +170,8 @@ class Partition:
     async def send_home_recovered(self) -> None:
         """A dropped vehicle that can be reached is sent home (RTL) once; it stays out of the partition.
 
-        Vehicles dropped for silence are not, while :class:`Returns` waits to re-adopt them.
+        Vehicles dropped for silence are not, while :class:`Returns` waits to re-adopt them, nor
+        those already on the ground and disarmed (an RTL there would take them up again).
 
         All of them at once: each RTL waits up to the command deadline for its confirmation.
         """
@@ -179,6 +180,9 @@ class Partition:
             for v in sorted(self.account.dropped - self.account.sent_home - self.returns.lost)
             if not self.fleet.is_lost(v)
         ]
+        for v in [v for v in back if self.account.down(v)]:  # landed and disarmed already
+            self.account.sent_home.add(v)
+            back.remove(v)
         for v in back:
             self.account.sent_home.add(v)
             self.event(
