@@ -3,6 +3,13 @@
 from __future__ import annotations
 
 import os
+
+# As the ecfleet command does (missions/cli): single-threaded BLAS, set before numpy loads. On a
+# shared 2-core machine OpenBLAS threads that wait for descheduled siblings make small factorisations
+# 10-50x slower and their timing erratic.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import secrets
 
 import numpy as np
