@@ -94,6 +94,14 @@ class FieldEstimator(Protocol):
         """Posterior mean (p,) and variance (p,) at arbitrary ``points`` (p, 2)."""
         ...
 
+    def predict_mean(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Posterior mean (p,) at arbitrary ``points`` (p, 2): :meth:`predict`'s mean, cheaper.
+
+        For dense quadrature of the mean (e.g. on a grid finer than :attr:`grid`): each
+        estimator's cheapest exact path, never the cost of the variance.
+        """
+        ...
+
     def variance_gradient(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
         """Gradient (p, 2) of the posterior variance at ``points`` (p, 2), per length unit."""
         ...

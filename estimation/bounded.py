@@ -245,6 +245,23 @@ class BoundedGP(GridPosterior):
         var = lam - np.einsum("ij,ij->i", phi - self._times_cov(phi), phi)
         return phi @ self._m, clip_variance(var, lam, OWNER)
 
+    def predict_mean(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Posterior (DTC) mean ``phi(x)^T m`` at arbitrary points, without the variance.
+
+        O(p M) (the basis combines ``m`` first: no (p, r) features and no ``S``), where
+        :meth:`predict` costs O(p r (r + M)).
+
+        Parameters
+        ----------
+        points : array of shape (p, 2)
+
+        Returns
+        -------
+        mean : array of shape (p,)
+        """
+        x = check_points(points, "points", "BoundedGP.predict_mean", allow_empty=True)
+        return self._basis.combine(x, self._m)
+
     def variance_gradient(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
         """Gradient of the DTC variance, ``-2 (dphi/dx)^T (I - S) phi(x)``.
 

@@ -71,6 +71,7 @@ class ExactGP(GridPosterior):
         self._watch = np.zeros((0, 2))
         self._Vw = np.zeros((cap, 0))  # L^{-1} K(X, watched), like V for the grid
         self._watch_var = np.zeros(0)
+        self._alpha: NDArray[np.float64] | None = None  # (Kbar + s2 I)^{-1} y, when asked for
 
     def watch(self, points: NDArray[np.float64]) -> None:
         """Keep the variance at ``points`` (P, 2) current: P more columns of ``V``, O(n^2 P) once."""
@@ -141,6 +142,7 @@ class ExactGP(GridPosterior):
         self._w[n : n + b] = w_new
         self._X[n : n + b] = x
         self._n = n + b
+        self._alpha = None
         # mean = V^T w and var = lam - colsum(V^2): only the new rows change them.
         self._mean += v_new.T @ w_new
         self._var -= np.einsum("ij,ij->j", v_new, v_new)
@@ -190,6 +192,30 @@ class ExactGP(GridPosterior):
         mean = a.T @ self._w[: self._n]
         var = lam - np.einsum("ij,ij->j", a, a)
         return mean, clip_variance(var, lam, "ExactGP")
+
+    def predict_mean(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Posterior mean at arbitrary points, ``k_x^T alpha`` (eq. Esmu), without the variance.
+
+        ``alpha = (Kbar + s2 I)^{-1} y = L^{-T} w`` is computed once per update (O(n^2)), so
+        a query costs O(n p), or O(n sqrt(p)) exponentials on the points of a grid
+        (:meth:`~ecfleet.estimation.kernels.SquaredExponential.weighted_sum`), where
+        :meth:`predict` costs O(n^2 p).
+
+        Parameters
+        ----------
+        points : array of shape (p, 2)
+
+        Returns
+        -------
+        mean : array of shape (p,)
+        """
+        p = check_points(points, "points", "ExactGP.predict_mean", allow_empty=True)
+        n = self._n
+        if n == 0:
+            return np.zeros(p.shape[0])
+        if self._alpha is None:
+            self._alpha = _backward(self._L, n, self._w[:n, None], self._inverses)[:, 0]
+        return self._kernel.weighted_sum(p, self._X[:n], self._alpha)
 
     def variance_gradient(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
         """Gradient of the posterior variance, ``-2 (dk_x/dx)^T (Kbar + s2 I)^{-1} k_x``.

@@ -7,6 +7,15 @@ from numpy.typing import NDArray
 
 from ecfleet.coverage.validation import check_points, check_positive
 
+# weighted_sum: rows of K per chunk on scattered points (a 1024 x m block at a time).
+_CHUNK = 1024
+
+# weighted_sum evaluates on the whole lattice of the points' distinct coordinates while it has
+# at most this many nodes per point: a lattice node costs one multiply-add per centre in a
+# matrix product, a scattered point an exponential and a squared distance (~30x more). A
+# grid clipped to a domain qualifies unless the domain fills under 1/16 of its bounding box.
+_LATTICE_FILL = 16
+
 
 class SquaredExponential:
     """The radial kernel ``K(a, b) = lam * exp(-|a - b|^2 / w)``.
@@ -95,6 +104,48 @@ class SquaredExponential:
         if self.variance != 1.0:
             d2 *= self.variance
         return d2
+
+    def weighted_sum(
+        self,
+        points: NDArray[np.float64],
+        centres: NDArray[np.float64],
+        weights: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """``K(points, centres) @ weights`` without storing the (p, m) matrix; unvalidated.
+
+        Points that fill much of the lattice of their distinct coordinates (a grid, possibly
+        clipped to a polygon) use the kernel's separability,
+        ``K(a, c) = lam k1(a_n, c_n) k1(a_e, c_e)`` with ``k1(s, t) = exp(-(s - t)^2 / w)``: one
+        (N, m) and one (E, m) factor and an (N, m) x (m, E) product give the sum at every node
+        of the N x E lattice, O((N + E) m) exponentials instead of O(p m). Other points are
+        summed in chunks of :data:`_CHUNK` rows of ``K``.
+
+        Parameters
+        ----------
+        points : array of shape (p, 2)
+        centres : array of shape (m, 2)
+        weights : array of shape (m,)
+
+        Returns
+        -------
+        sums : array of shape (p,)
+            ``sum_k weights[k] K(points_i, centres_k)``, the weights' units times field units
+            squared.
+        """
+        p = points.shape[0]
+        if p == 0 or centres.shape[0] == 0:
+            return np.zeros(p)
+        north, row = np.unique(points[:, 0], return_inverse=True)
+        east, col = np.unique(points[:, 1], return_inverse=True)
+        if north.size * east.size <= _LATTICE_FILL * p:
+            k_n = np.exp(np.square(np.subtract.outer(north, centres[:, 0])) * (-1.0 / self.width))
+            k_e = np.exp(np.square(np.subtract.outer(east, centres[:, 1])) * (-1.0 / self.width))
+            table = (k_n * (self.variance * weights)) @ k_e.T  # (N, E): every lattice node
+            return np.asarray(table[row, col], dtype=np.float64)
+        out = np.empty(p)
+        for i in range(0, p, _CHUNK):
+            out[i : i + _CHUNK] = self.matrix(points[i : i + _CHUNK], centres) @ weights
+        return out
 
     def matrix_gradient(
         self, p: NDArray[np.float64], b: NDArray[np.float64]

@@ -73,6 +73,13 @@ class NodeLattice:
         h1[p_idx, a_idx, near[snap].astype(np.intp)] = 1.0
         return h1
 
+    def kriging_weights(
+        self, points: NDArray[np.float64], corners: NDArray[np.intp]
+    ) -> NDArray[np.float64]:
+        """Kriging weights ``h`` (p, q^2) alone (a point on a node: that node's unit vector)."""
+        h1 = self.axis_weights(points, corners)
+        return _outer(h1[:, 0], h1[:, 1])
+
     def weights(
         self, points: NDArray[np.float64], corners: NDArray[np.intp]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:

@@ -215,9 +215,13 @@ class LocalGP(GridPosterior):
         """Node means (p, q^2) and covariances (p, q^2, q^2) of the kriging blocks at ``corners``."""
         w1 = 2 * self._rho + 1
         base = corners[:, 0] * self.lattice.shape[1] + corners[:, 1]
-        m_n = self._m.reshape(-1)[base[:, None] + self._rel_mean]
         s_nn = self._S.reshape(-1)[(base * w1 * w1)[:, None, None] + self._rel]
-        return m_n, s_nn
+        return self._block_mean(corners), s_nn
+
+    def _block_mean(self, corners: NDArray[np.intp]) -> NDArray[np.float64]:
+        """Node means (p, q^2) of the kriging blocks at ``corners`` (p, 2)."""
+        base = corners[:, 0] * self.lattice.shape[1] + corners[:, 1]
+        return np.asarray(self._m.reshape(-1)[base[:, None] + self._rel_mean], dtype=np.float64)
 
     def _refresh(self) -> None:
         """Recompute ``mean_``, ``variance_`` and the watched variance from the state."""
@@ -326,6 +330,30 @@ class LocalGP(GridPosterior):
         mean, var = np.zeros(x.shape[0]), np.full(x.shape[0], self._kernel.variance)
         self._evaluate(self._query(x), mean, var)
         return mean, clip_variance(var, self._kernel.variance, OWNER)
+
+    def predict_mean(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Posterior mean at arbitrary points, ``h(x)^T m_N``: :meth:`predict` without the variance.
+
+        O(q^2) per point (the kriging of the point's block of node means) instead of the
+        O(q^4) block-covariance gather the variance needs; the prior (0) outside the lattice.
+
+        Parameters
+        ----------
+        points : array of shape (p, 2)
+
+        Returns
+        -------
+        mean : array of shape (p,)
+        """
+        x = check_points(points, "points", "LocalGP.predict_mean", allow_empty=True)
+        mean = np.zeros(x.shape[0])
+        corners = self.lattice.corners(x)
+        idx = np.flatnonzero(self._active(corners))
+        for i in range(0, idx.size, _CHUNK):
+            sel = idx[i : i + _CHUNK]
+            h = self.lattice.kriging_weights(x[sel], corners[sel])  # a node's: its unit vector
+            mean[sel] = np.einsum("pn,pn->p", h, self._block_mean(corners[sel]))
+        return mean
 
     def variance_gradient(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
         """Gradient of the variance ``h^T S_NN h + r``: ``2 dk^T K_NN^{-1} (S_NN h - k)``.

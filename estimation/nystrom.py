@@ -36,6 +36,10 @@ class DenseBasis:
         """``d phi / dx`` for ``x`` (p, 2), shape (p, r, 2)."""
         return np.einsum("pmd,mr->prd", self.kernel.matrix_gradient(x, self.inducing), self._W)
 
+    def combine(self, x: NDArray[np.float64], z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``phi(x) @ z`` for ``x`` (p, 2), ``z`` (r,): ``k_xU^T (W z)``, O(p M), shape (p,)."""
+        return self.kernel.weighted_sum(x, self.inducing, self._W @ z)
+
     def grid_map(self, grid: NDArray[np.float64]) -> GridMap:
         """The map ``c -> phi(grid) c`` used for the grid's share of each update."""
         return GridMap(self.features(grid))
@@ -99,7 +103,8 @@ class TensorBasis:
         return k1 @ a, (k1 * diff * (-2.0 / self.kernel.width)) @ a
 
     def _outer(self, f_n: NDArray[np.float64], f_e: NDArray[np.float64]) -> NDArray[np.float64]:
-        out = (f_n[:, :, None] * f_e[:, None, :]).reshape(f_n.shape[0], -1)[:, self._keep]
+        pairs = f_n.shape[1] * f_e.shape[1]
+        out = (f_n[:, :, None] * f_e[:, None, :]).reshape(f_n.shape[0], pairs)[:, self._keep]
         return out * np.sqrt(self.kernel.variance)
 
     def features(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -113,6 +118,22 @@ class TensorBasis:
         f_n, d_n = self._factors(x[:, 0], self.north, self._a_n)
         f_e, d_e = self._factors(x[:, 1], self.east, self._a_e)
         return np.stack([self._outer(d_n, f_e), self._outer(f_n, d_e)], axis=-1)
+
+    def combine(self, x: NDArray[np.float64], z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``phi(x) @ z`` for ``x`` (p, 2), ``z`` (r,), shape (p,), without the (p, r) features.
+
+        ``phi(x) @ z = sqrt(lam) k1(x_n, north) B k1(x_e, east)^T`` with
+        ``B = A_n Z A_e^T`` (``Z``: ``z`` on the kept pairs), O(p sqrt(M)) exponentials and
+        O(p M) products.
+        """
+        full = np.zeros(self.north.size * self.east.size)
+        full[self._keep] = z
+        b = self._a_n @ full.reshape(self.north.size, self.east.size) @ self._a_e.T
+        k_n = np.exp(-(np.subtract.outer(x[:, 0], self.north) ** 2) / self.kernel.width)
+        k_e = np.exp(-(np.subtract.outer(x[:, 1], self.east) ** 2) / self.kernel.width)
+        return np.asarray(
+            np.sqrt(self.kernel.variance) * np.einsum("pa,pa->p", k_n @ b, k_e), dtype=np.float64
+        )
 
     def node_index(self, points: NDArray[np.float64]) -> NDArray[np.intp] | None:
         """Flat node index ``a * n_e + b`` of each point, or None if a point is not a node."""

@@ -100,3 +100,27 @@ def test_option_of_another_kind_is_rejected() -> None:
     assert str(info.value).startswith(
         "The 'inducing' parameter of make_estimator must be absent (options of 'exact': capacity)."
     )
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_predict_mean_is_the_mean_of_predict(kind: str, rng: np.random.Generator) -> None:
+    step = 0.1
+    s = np.arange(step / 2, 1.0, step)
+    north, east = np.meshgrid(s, s, indexing="ij")
+    grid = np.column_stack([north.ravel(), east.ravel()])
+    est = make_estimator(kind, SquaredExponential(1.0, 0.05), 0.2, grid)
+    fine = np.arange(-0.1, 1.1, step / 5)  # a quadrature grid 5x finer, clipped to a disc
+    north, east = np.meshgrid(fine, fine, indexing="ij")
+    lattice = np.column_stack([north.ravel(), east.ravel()])
+    lattice = lattice[np.hypot(lattice[:, 0] - 0.5, lattice[:, 1] - 0.5) <= 0.55]
+    scattered = rng.uniform(-0.2, 1.2, (500, 2))
+    np.testing.assert_array_equal(est.predict_mean(scattered), 0.0)  # the prior
+    est.watch(np.zeros((0, 2)))  # an empty watch set is valid for every kind
+    for _ in range(3):  # a cached solve must follow the updates
+        x = rng.uniform(0.0, 1.0, (40, 2))
+        est.update(x, 3.0 * np.sin(4.0 * x[:, 0]) + rng.normal(0.0, 0.4, 40))
+        for points in (lattice, scattered):
+            np.testing.assert_allclose(
+                est.predict_mean(points), est.predict(points)[0], rtol=0, atol=1e-9
+            )
+    assert est.predict_mean(np.zeros((0, 2))).shape == (0,)

@@ -63,3 +63,22 @@ def test_kernel_rejects_bad_points() -> None:
         match=r"^The 'a' parameter of SquaredExponential must be an array of shape \(n, 2\)",
     ):
         SquaredExponential()(np.zeros((3, 3)), np.zeros((1, 2)))
+
+
+@pytest.mark.parametrize("lattice", [True, False])
+def test_weighted_sum_is_the_matrix_product(rng: np.random.Generator, lattice: bool) -> None:
+    k = SquaredExponential(1.7, 0.03)
+    centres = rng.uniform(0.0, 1.0, (300, 2))
+    weights = rng.normal(0.0, 1.0, 300)
+    if lattice:  # a fine grid clipped to a triangle: the separable path
+        s = np.linspace(-0.1, 1.1, 61)
+        north, east = np.meshgrid(s, s, indexing="ij")
+        points = np.column_stack([north.ravel(), east.ravel()])
+        points = points[points.sum(axis=1) <= 1.0]
+    else:
+        points = rng.uniform(-0.1, 1.1, (2500, 2))  # crosses the 1024-row chunks
+    expected = k(points, centres) @ weights
+    got = k.weighted_sum(points, centres, weights)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * np.abs(weights).sum())
+    assert k.weighted_sum(points[:0], centres, weights).shape == (0,)
+    np.testing.assert_array_equal(k.weighted_sum(points, centres[:0], weights[:0]), 0.0)
