@@ -31,9 +31,10 @@ class EstimationWarning(RuntimeWarning):
 class FieldEstimator(Protocol):
     """Gaussian-process posterior of the field on a fixed grid, updated batch by batch.
 
-    Zero prior mean, kernel ``K``, measurements ``y = mu(x) + nu`` with
-    ``nu ~ N(0, noise_variance)``. After :meth:`update`, ``mean_`` and ``variance_`` hold the
-    posterior mean (paper eq. Esmu) and variance (paper eq. Varmu) on ``grid``.
+    Zero prior mean (a learned constant for :class:`~ecfleet.estimation.learning.LearningGP`),
+    kernel ``K``, measurements ``y = mu(x) + nu`` with ``nu ~ N(0, noise_variance)``. After
+    :meth:`update`, ``mean_`` and ``variance_`` hold the posterior mean (paper eq. Esmu) and
+    variance (paper eq. Varmu) on ``grid``.
     """
 
     @property
