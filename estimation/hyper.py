@@ -91,12 +91,7 @@ class Hyperparameters:
             object.__setattr__(
                 self, name, check_positive(getattr(self, name), name, "Hyperparameters")
             )
-        mean = self.mean
-        if isinstance(mean, bool) or not isinstance(mean, (int, float, np.floating, np.integer)):
-            raise ParameterError("mean", "Hyperparameters", "a finite float", mean)
-        if not math.isfinite(mean):
-            raise ParameterError("mean", "Hyperparameters", "a finite float", mean)
-        object.__setattr__(self, "mean", float(mean))
+        object.__setattr__(self, "mean", _check_mean(self.mean, "Hyperparameters"))
 
     @property
     def length_scale(self) -> float:
@@ -139,6 +134,15 @@ class HyperBounds:
         """``log(low), log(high)`` of the named parameters, shape (k, 2)."""
         pairs = [getattr(self, name) for name in names]
         return np.log(np.array(pairs, dtype=np.float64).reshape(len(names), 2))
+
+
+def _check_mean(value: Any, owner: str) -> float:
+    """Return ``value`` as a float, or raise if it is not a finite number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ParameterError("mean", owner, "a finite float", value)
+    if not math.isfinite(value):
+        raise ParameterError("mean", owner, "a finite float", value)
+    return float(value)
 
 
 def _check_interval(value: Any, name: str, owner: str = "HyperBounds") -> tuple[float, float]:
@@ -268,8 +272,9 @@ def fit_hyperparameters(
     bounds : HyperBounds
         Search box of the free kernel parameters (e.g. from :func:`bounds_for`).
     rng : numpy.random.Generator
-        Source of the subsample and the restarts (drawn in that order); the result is a
-        deterministic function of the inputs and the generator's state.
+        Source of the subsample, the restarts and the coarse subsample (drawn in that
+        order); the result is a deterministic function of the inputs and the generator's
+        state.
     initial : Hyperparameters, optional
         First start of the optimiser (e.g. the previous fit), moved into ``bounds``; default
         ``lam = s^2 / 2``, ``sigma^2 = s^2 / 10`` from the readings' sample variance ``s^2``
@@ -348,7 +353,7 @@ def check_fixed(fixed: Mapping[str, float] | None, owner: str) -> dict[str, floa
                 "fixed", owner, "keyed by " + ", ".join(repr(p) for p in PARAMETERS), name
             )
         if name == "mean":
-            out[name] = Hyperparameters(1.0, 1.0, 1.0, value).mean
+            out[name] = _check_mean(value, owner)
         else:
             out[name] = check_positive(value, name, owner)
     return out

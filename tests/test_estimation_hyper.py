@@ -279,3 +279,14 @@ def test_hyperparameters_and_bounds_validate() -> None:
         Hyperparameters(1.0, 1.0, 0.1, float("nan"))
     with pytest.raises(ParameterError, match="'variance' parameter of HyperBounds must be a pair"):
         HyperBounds((2.0, 1.0), (1.0, 2.0), (1.0, 2.0))
+
+
+def test_a_start_outside_the_bounds_is_moved_in(rng: np.random.Generator) -> None:
+    x, y = readings(rng, 150)
+    bounds = HyperBounds((0.5, 10.0), (20.0, 200.0), (0.01, 1.0))
+    far = Hyperparameters(1e6, 1e-6, 1e3, mean=1e9)  # a start only: its mean is not used
+    fit = fit_hyperparameters(x, y, bounds, rng, initial=far, restarts=0)
+    for name in ("variance", "width", "noise_variance"):
+        low, high = getattr(bounds, name)
+        assert low <= getattr(fit.hyper, name) <= high
+    assert abs(fit.hyper.mean - TRUTH.mean) < 5.0 * math.sqrt(TRUTH.variance)
