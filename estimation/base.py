@@ -31,9 +31,10 @@ class EstimationWarning(RuntimeWarning):
 class FieldEstimator(Protocol):
     """Gaussian-process posterior of the field on a fixed grid, updated batch by batch.
 
-    Zero prior mean, kernel ``K``, measurements ``y = mu(x) + nu`` with
-    ``nu ~ N(0, noise_variance)``. After :meth:`update`, ``mean_`` and ``variance_`` hold the
-    posterior mean (paper eq. Esmu) and variance (paper eq. Varmu) on ``grid``.
+    Zero prior mean (a learned constant for :class:`~ecfleet.estimation.learning.LearningGP`),
+    kernel ``K``, measurements ``y = mu(x) + nu`` with ``nu ~ N(0, noise_variance)``. After
+    :meth:`update`, ``mean_`` and ``variance_`` hold the posterior mean (paper eq. Esmu) and
+    variance (paper eq. Varmu) on ``grid``.
     """
 
     @property
@@ -94,12 +95,16 @@ class FieldEstimator(Protocol):
         """Posterior mean (p,) and variance (p,) at arbitrary ``points`` (p, 2)."""
         ...
 
-    def variance_gradient(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Gradient (p, 2) of the posterior variance at ``points`` (p, 2), per length unit."""
+    def predict_mean(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Posterior mean (p,) at arbitrary ``points`` (p, 2): :meth:`predict`'s mean, cheaper.
+
+        For dense quadrature of the mean (e.g. on a grid finer than :attr:`grid`): each
+        estimator's cheapest exact path, never the cost of the variance.
+        """
         ...
 
-    def predict_mean(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Posterior mean (p,) at ``points`` (p, 2), without the variance (cheaper than predict)."""
+    def variance_gradient(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Gradient (p, 2) of the posterior variance at ``points`` (p, 2), per length unit."""
         ...
 
 

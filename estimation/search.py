@@ -91,9 +91,11 @@ def multistart(
     likelihood of all the readings, and the best two that differ by over 10 % in some
     parameter are polished on all of them: a subsample's sparser readings can miss a short
     length scale (or a low noise) that all the readings show, and then none of its optima is
-    in the right basin. Measured on 400 readings of fields drawn from the prior, length scales
-    1 to 1.2 grid steps, 120 fits: polishing only the subsample's best optimum missed the best
-    basin 4 times (by up to 26 nats); this never did.
+    in the right basin. Measured on 400 readings of fields drawn from the prior with length
+    scales of 1 and 1.2 grid steps (the shortest the bounds allow), along tracks and
+    scattered, 120 fits: polishing only the subsample's best optimum fell short of the best
+    of 11 L-BFGS-B runs on all the readings 4 times (by up to 26 nats); this never did, at
+    about twice the cost (two polishes).
     """
     runs = [coarse.maximise(start, log_b) for start in starts]
     evaluations = sum(run[2] for run in runs)
