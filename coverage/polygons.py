@@ -1,14 +1,37 @@
-"""Exact Voronoi cells of a set of sites, clipped to the domain, as shapely polygons."""
+"""Exact Voronoi cells of a set of sites, clipped to the domain, as shapely polygons.
+
+Each cell is the convex domain clipped by bisector half-planes (Sutherland-Hodgman, all cells
+at once, one neighbour per cell per step): first those of the site's Delaunay neighbours (a
+speed-up only: Qhull may refuse or drop sites), then of every site that still cuts it, until
+none does. A site cuts a convex cell if and only if one of the cell's vertices is strictly on
+its side of the bisector, and only sites within twice the cell's radius (largest vertex
+distance from the site) can (the "security radius" of clipping-based Voronoi construction),
+so the check is exact and short. The cells come from arithmetic on vertices alone: no site set
+(cocircular, collinear, lattice, near-duplicate, outside the domain) can make it fail, as
+GEOS's Voronoi builder followed by an overlay did on cocircular lattice sites.
+"""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import shapely
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from ecfleet.coverage.domain import Domain
-from ecfleet.coverage.errors import GeometryError
 from ecfleet.coverage.validation import ParameterError, check_points
+
+# Vertex slots (rings x vertices) handled at once: a domain with many vertices is clipped in
+# batches of cells so the padded rings stay within 2**20 slots (16 MiB of coordinate pairs).
+_SLOTS = 1 << 20
+# Sites that still cut a cell clipped by per pass (nearest first), and candidate neighbours per
+# site where Qhull gives none.
+_NEAREST = 6
+# The check asks for sites within (1 + this) x twice a cell's radius: asking for more is safe.
+_RADIUS_MARGIN = 1e-9
+_EMPTY = shapely.Polygon()  # immutable, so one for every empty cell
 
 
 def voronoi_cells(domain: Domain, sites: ArrayLike) -> list[shapely.Polygon]:
@@ -18,49 +41,270 @@ def voronoi_cells(domain: Domain, sites: ArrayLike) -> list[shapely.Polygon]:
     ----------
     domain : Domain
     sites : array_like of shape (N, 2)
-        Any finite points; N = 1, 2 and collinear sites are fine. Of several identical
+        Any finite points, in the units of the domain: cocircular, collinear, lattice and
+        near-duplicate sites and sites outside the domain are fine. Of several identical
         sites the first gets the cell and the later ones an empty polygon.
 
     Returns
     -------
     cells : list of N shapely.Polygon
-        Convex cells (the domain is convex) that tile the domain: their union is the domain
-        and their interiors are disjoint. A site outside the domain may get an empty cell.
+        Valid convex cells (the domain is convex) that tile the domain: their union is the
+        domain and their interiors are disjoint, up to round-off of the vertices. A site
+        outside the domain may get an empty cell.
     """
     owner = "voronoi_cells"
     if not isinstance(domain, Domain):
         raise ParameterError("domain", owner, "a Domain", domain)
     x = check_points(sites, "sites", owner)
-    # GEOS refuses repeated input points: partition the distinct sites, in input order.
-    owner_of = np.sort(
-        np.unique(x, axis=0, return_index=True)[1]
-    )  # input index of each distinct site, ascending
-    if owner_of.size == 1:
-        distinct = [domain.polygon]
-    else:
-        diagram = shapely.voronoi_polygons(
-            shapely.multipoints(x[owner_of]), extend_to=domain.polygon, ordered=True
+    # Partition the distinct sites: input index of each one's first copy, ascending.
+    first = np.sort(np.unique(x, axis=0, return_index=True)[1])
+    cells = [_EMPTY] * x.shape[0]
+    for i, cell in zip(first.tolist(), clipped_cells(domain.vertices, x[first]), strict=True):
+        cells[i] = cell
+    return cells
+
+
+def clipped_cells(
+    vertices: NDArray[np.float64], sites: NDArray[np.float64]
+) -> list[shapely.Polygon]:
+    """Voronoi cells of distinct sites in a convex polygon, without validation.
+
+    Parameters
+    ----------
+    vertices : array of shape (k, 2)
+        The convex polygon's vertices, counter-clockwise, without the closing repeat.
+    sites : array of shape (M, 2)
+        Distinct sites.
+
+    Returns
+    -------
+    cells : list of M shapely.Polygon
+        Valid, possibly empty.
+    """
+    m = sites.shape[0]
+    tree = cKDTree(sites)
+    first, second = _candidates(sites, tree)
+    batch = max(1, _SLOTS // (vertices.shape[0] + 2))
+    cells: list[shapely.Polygon] = []
+    for lo in range(0, m, batch):  # batches of cells, so a finely sampled polygon fits in memory
+        own = np.arange(lo, min(lo + batch, m))
+        pick = (first >= lo) & (first < own[-1] + 1)
+        rings = _clip_batch(vertices, sites, own, tree, first[pick] - lo, second[pick])
+        cells.extend(_polygons(*rings))
+    return cells
+
+
+def _candidates(
+    sites: NDArray[np.float64], tree: cKDTree
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Likely Voronoi neighbours: pairs ``(i, j)`` grouped by i, nearest j first.
+
+    The edges of Qhull's Delaunay triangulation (every pair of sites whose cells share an
+    edge is one), or each site's nearest few sites where Qhull refuses (collinear sites,
+    fewer than 3) or leaves a site out (near-duplicates). Only a speed-up: the cells are
+    checked for sites that still cut them whatever the candidates.
+    """
+    m = sites.shape[0]
+    if m == 1:
+        return np.empty(0, dtype=np.intp), np.empty(0, dtype=np.intp)
+    try:
+        triangulation = Delaunay(sites)
+    except QhullError:
+        triangulation = None
+    if triangulation is None or len(triangulation.coplanar):
+        near = min(m, _NEAREST + 1)
+        nbr = tree.query(sites, k=near)[1].reshape(m, near)[:, 1:]  # column 0: the site itself
+        return np.repeat(np.arange(m), near - 1), nbr.ravel().astype(np.intp)
+    start, adjacent = triangulation.vertex_neighbor_vertices
+    first, second = np.repeat(np.arange(m), np.diff(start)), adjacent.astype(np.intp)
+    # Nearest first: a near bisector cuts most, so the rings (and the work) shrink soonest.
+    order = np.lexsort((((sites[second] - sites[first]) ** 2).sum(axis=1), first))
+    return first[order], second[order]
+
+
+def _clip_batch(
+    vertices: NDArray[np.float64],
+    sites: NDArray[np.float64],
+    own: NDArray[np.intp],
+    tree: cKDTree,
+    rows: NDArray[np.intp],
+    cols: NDArray[np.intp],
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """Cells of the sites ``own`` (B,) as closed padded rings (B, C, 2) and vertex counts (B,).
+
+    The rings start as the polygon, are clipped by the bisectors of the candidate pairs
+    (``rows`` into ``own``, grouped; ``cols`` into ``sites``), then by every site that still
+    cuts them. ``rings[i, :count[i]]`` are cell i's counter-clockwise vertices (clipping keeps
+    the orientation and convexity up to round-off) and ``rings[i, count[i]]`` repeats the first.
+    """
+    b, m, k = own.size, sites.shape[0], vertices.shape[0]
+    rings = np.zeros((b, k + 1, 2))
+    rings[:, :k], rings[:, k] = vertices, vertices[0]
+    count = np.full(b, k, dtype=np.intp)
+    applied = np.empty(0, dtype=np.intp)  # row * m + col of every bisector clipped by
+    live = np.arange(b)  # rings to check: all at first, then those clipped since
+    while rows.size or live.size:  # each pass clips by bisectors not yet applied, so it ends
+        if rows.size:
+            rings, count = _clip_pairs(rings, count, rows, sites[own[rows]], sites[cols])
+            applied = np.union1d(applied, rows * m + cols)
+            live = np.unique(np.r_[live, rows])
+        rows, cols = _cutting(rings, count, sites, own, live, tree, applied)
+        live = live[:0]
+    return rings, count
+
+
+def _clip_pairs(
+    rings: NDArray[np.float64],
+    count: NDArray[np.intp],
+    rows: NDArray[np.intp],
+    site: NDArray[np.float64],
+    other: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """Clip ring ``rows[p]`` by the bisector of ``site[p]`` and ``other[p]``, for every pair p.
+
+    ``rows`` is grouped by ring; a ring's pairs are applied in turn, one per step.
+    """
+    rank = _rank(rows)
+    order = np.argsort(rank, kind="stable")  # step r clips by every ring's r-th pair
+    rows, site, other = rows[order], site[order], other[order]
+    bounds = np.searchsorted(rank[order], np.arange(int(rank.max()) + 2))
+    for lo, hi in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
+        rings, count = _clip(rings, count, rows[lo:hi], site[lo:hi], other[lo:hi])
+    return rings, count
+
+
+def _clip(
+    rings: NDArray[np.float64],
+    count: NDArray[np.intp],
+    rows: NDArray[np.intp],
+    site: NDArray[np.float64],
+    other: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """Clip the closed rings ``rings[rows]`` (Sutherland-Hodgman) to ``|q - site| <= |q - other|``.
+
+    The half-plane is ``(q - (site + other) / 2) . (other - site) <= 0``, the bisector
+    computed once per pair. A vertex whose value is <= 0 is kept, and an edge whose ends
+    have values of strictly opposite signs gains the point where it crosses the bisector; a
+    convex ring gains at most one vertex.
+
+    Returns
+    -------
+    rings : array of shape (B, C', 2)
+        The closed rings, as many slots as the longest needs.
+    count : int array of shape (B,)
+        Vertices of each ring (a new array).
+    """
+    p, n = rings[rows], count[rows]
+    side = _side(p, site, other)  # (R, C)
+    start, end = side[:, :-1], side[:, 1:]  # edge e runs from vertex e to vertex e + 1
+    valid = np.arange(start.shape[1]) < n[:, None]
+    keep = valid & (start <= 0.0)
+    cross = valid & (np.sign(start) * np.sign(end) < 0.0)
+    t = np.where(cross, start, 0.0) / np.where(cross, start - end, 1.0)  # padding stays finite
+    # Each edge emits its start (if kept), then its crossing (if any): interleave and compact.
+    candidates = np.empty((rows.size, start.shape[1], 2, 2))
+    candidates[:, :, 0] = p[:, :-1]
+    candidates[:, :, 1] = p[:, :-1] + t[:, :, None] * (p[:, 1:] - p[:, :-1])
+    emitted = np.stack([keep, cross], axis=2).reshape(rows.size, -1)
+    count = count.copy()
+    count[rows] = emitted.sum(axis=1)
+    width = int(count.max()) + 1
+    if width > rings.shape[1]:
+        rings = np.concatenate([rings, np.zeros((rings.shape[0], 1, 2))], axis=1)
+    order = np.argsort(~emitted, axis=1, kind="stable")[:, : rings.shape[1], None]
+    out = np.take_along_axis(candidates.reshape(rows.size, -1, 2), order, axis=1)
+    out[np.arange(rows.size), count[rows]] = out[:, 0]  # close each ring
+    rings[rows] = out
+    return rings[:, :width], count
+
+
+def _cutting(
+    rings: NDArray[np.float64],
+    count: NDArray[np.intp],
+    sites: NDArray[np.float64],
+    own: NDArray[np.intp],
+    live: NDArray[np.intp],
+    tree: cKDTree,
+    applied: NDArray[np.intp],
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Pairs (ring of ``live``, site) whose bisector, not yet applied, cuts the ring.
+
+    A bisector cuts a convex ring if and only if one of its vertices is strictly on the far
+    side, and only sites within twice the ring's radius R (largest vertex distance from its
+    site) can: for ``|x_j - x_i| > 2 R`` and ``|q - x_i| <= R``, ``|q - x_j| >= |x_j - x_i|
+    - |q - x_i| > R``. Pairs already applied are skipped (round-off can leave a vertex a hair
+    beyond). Grouped by ring, nearest site first, at most :data:`_NEAREST` per ring: the
+    others wait for the next check, as the nearest may leave them nothing to cut.
+    """
+    m, width = sites.shape[0], rings.shape[1]
+    reach = 2.0 * np.sqrt(_radius2(rings[live], count[live], sites[own[live]]))
+    found = tree.query_ball_point(sites[own[live]], r=reach * (1.0 + _RADIUS_MARGIN))
+    lengths = np.fromiter(map(len, found), dtype=np.intp, count=live.size)
+    rows = np.repeat(live, lengths)
+    cols = np.fromiter(itertools.chain.from_iterable(found), dtype=np.intp, count=rows.size)
+    todo = (cols != own[rows]) & ~np.isin(rows * m + cols, applied, assume_unique=True)
+    rows, cols = rows[todo], cols[todo]
+    cuts = np.zeros(rows.size, dtype=bool)
+    step = max(1, _SLOTS // width)
+    for lo in range(0, rows.size, step):  # pairs in blocks, so the gathered rings fit in memory
+        r, c = rows[lo : lo + step], cols[lo : lo + step]
+        valid = np.arange(width)[None, :] < count[r, None]
+        cuts[lo : lo + step] = np.any(valid & (_side(rings[r], sites[own[r]], sites[c]) > 0.0), 1)
+    rows, cols = rows[cuts], cols[cuts]
+    order = np.lexsort((((sites[cols] - sites[own[rows]]) ** 2).sum(axis=1), rows))
+    rows, cols = rows[order], cols[order]
+    first = _rank(rows) < _NEAREST
+    return rows[first], cols[first]
+
+
+def _radius2(
+    rings: NDArray[np.float64], count: NDArray[np.intp], site: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Largest squared distance from each site (B, 2) to its ring's vertices; 0 for no vertex."""
+    d2 = (rings[:, :, 0] - site[:, 0, None]) ** 2 + (rings[:, :, 1] - site[:, 1, None]) ** 2
+    d2[np.arange(rings.shape[1])[None, :] >= count[:, None]] = 0.0
+    return d2.max(axis=1)
+
+
+def _rank(rows: NDArray[np.intp]) -> NDArray[np.intp]:
+    """Position of each entry of a grouped, non-empty index array (R,) within its group."""
+    start = np.r_[0, np.flatnonzero(np.diff(rows)) + 1]
+    return np.arange(rows.size) - np.repeat(start, np.diff(np.r_[start, rows.size]))
+
+
+def _side(
+    points: NDArray[np.float64], site: NDArray[np.float64], other: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``(q - (site + other) / 2) . (other - site)`` for the points (R, C, 2) of each pair (R,).
+
+    Negative on ``site``'s side of the bisector, positive on ``other``'s.
+    """
+    normal = other - site
+    mid = 0.5 * (site + other)
+    side = (points[:, :, 0] - mid[:, 0, None]) * normal[:, 0, None]
+    side += (points[:, :, 1] - mid[:, 1, None]) * normal[:, 1, None]
+    return side
+
+
+def _polygons(rings: NDArray[np.float64], count: NDArray[np.intp]) -> list[shapely.Polygon]:
+    """Closed padded rings (B, C, 2) as valid Polygons, empty where a ring encloses no area.
+
+    Round-off can leave a sliver ring (a cell pinched between near-parallel bisectors) that
+    GEOS calls invalid; the true cell is convex, so its vertices' convex hull repairs it.
+    """
+    b = rings.shape[0]
+    valid = np.arange(rings.shape[1] - 1)[None, :] < count[:, None]
+    p, q = rings[:, :-1], rings[:, 1:]
+    twice_area = np.where(valid, p[:, :, 0] * q[:, :, 1] - q[:, :, 0] * p[:, :, 1], 0.0).sum(1)
+    full = (count >= 3) & (twice_area > 0.0)
+    cells = np.full(b, _EMPTY, dtype=object)
+    if full.any():
+        ring = shapely.linearrings(
+            p[valid & full[:, None]], indices=np.repeat(np.arange(int(full.sum())), count[full])
         )
-        raw = shapely.get_parts(diagram)
-        if raw.size != owner_of.size:
-            raise GeometryError(
-                "sites",
-                owner,
-                "points GEOS can partition",
-                f"{owner_of.size} sites and {raw.size} cells",
-            )
-        distinct = [_as_polygon(c) for c in shapely.intersection(raw, domain.polygon)]
-    # Site i owns a cell when it is the first copy of its point; later copies get nothing.
-    cell_of_first = dict(zip(owner_of.tolist(), distinct, strict=True))
-    empty = shapely.Polygon()
-    return [cell_of_first.get(i, empty) for i in range(x.shape[0])]
-
-
-def _as_polygon(geometry: shapely.Geometry) -> shapely.Polygon:
-    """A clipped cell as a Polygon: the intersection of convex sets, or empty when it has no area."""
-    if isinstance(geometry, shapely.Polygon):
-        return geometry
-    polygons = [
-        g for g in shapely.get_parts(geometry) if isinstance(g, shapely.Polygon) and g.area > 0.0
-    ]
-    return polygons[0] if len(polygons) == 1 else shapely.Polygon()
+        cells[full] = shapely.polygons(ring)
+    for i in np.flatnonzero(~shapely.is_valid(cells)):
+        hull = shapely.convex_hull(shapely.multipoints(p[i, : count[i]]))
+        ok = isinstance(hull, shapely.Polygon) and hull.area > 0.0
+        cells[i] = hull if ok else _EMPTY
+    return list(cells)

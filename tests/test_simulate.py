@@ -9,7 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
 
+from ecfleet.logs import topics as tp
+from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.cli import main
 from ecfleet.missions.files.config import preset_mission
 from ecfleet.missions.run.simulate import run_simulation
@@ -96,6 +99,22 @@ def test_same_seed_same_run(seed: int) -> None:
     b = run_simulation(spec, np.random.default_rng(seed))
     np.testing.assert_array_equal(a.final_positions, b.final_positions)
     assert a.as_dict() == b.as_dict()
+
+
+def test_lattice_sites_log_a_partition_that_tiles_the_square(tmp_path: Path) -> None:
+    """Seed 7102 at N = 16 puts sites on the grid lattice; GEOS's partition raised on them."""
+    path = tmp_path / "n16.mcap"
+    argv = ["simulate", "--preset", "paper", "--vehicles", "16", "--planner", "maxvar"]
+    argv += ["--phase2-start", "global", "--seed", "7102", "--no-reference", "--log", str(path)]
+    assert main(argv) == 0
+    with MissionLogReader(path) as reader:
+        partitions = list(reader.messages(tp.PARTITION))
+        assert partitions
+        for message in partitions:
+            cells = reader.cells(message)
+            assert len(cells) == 16
+            area = sum(shapely.Polygon(ring).area for ring in cells.values() if len(ring) >= 3)
+            assert area == pytest.approx(1.0, rel=1e-9)
 
 
 def test_custom_config_file(tmp_path: Path, seed: int) -> None:
