@@ -77,7 +77,7 @@ def lloyd(
     x = check_points(sites, "sites", owner)
     tol = check_positive(tol, "tol", owner)
     max_iter = check_int(max_iter, "max_iter", owner, minimum=0)
-    return _iterate(grid.points, grid.weights * mu, x, tol * _diameter(grid), max_iter)
+    return iterate(grid.points, grid.weights * mu, x, tol * diameter(grid), max_iter)
 
 
 # Over 60 lines: most of it is the docstring; the body is one multi-start loop that must draw its
@@ -144,8 +144,8 @@ def best_coverage(
     given = _check_initial(initial, n_sites, starts, owner)
 
     mass = grid.weights * mu
-    step_tol = tol * _diameter(grid)
-    points, coarse_mass = (grid.points, mass) if len(grid) <= COARSE_ABOVE else _binned(grid, mass)
+    step_tol = tol * diameter(grid)
+    points, coarse_mass = (grid.points, mass) if len(grid) <= COARSE_ABOVE else binned(grid, mass)
     seeds = given + _seeds(grid, points, coarse_mass, n_sites, starts - len(given), rng)
     polished = points is not grid.points
     total = len(seeds) + (min(_POLISHED, len(seeds)) if polished else 0)
@@ -161,7 +161,7 @@ def best_coverage(
 
     runs = tracked([_Job(points, coarse_mass, s, step_tol, max_iter) for s in seeds], 0)
     if polished:
-        best = _distinct_best(runs)
+        best = distinct_best(runs, _POLISHED)
         total = len(seeds) + len(best)  # fewer polishes when starts share a minimum
         runs = tracked(
             [_Job(grid.points, mass, r.sites, step_tol, max_iter) for r in best], len(seeds)
@@ -184,7 +184,7 @@ class _Job:
 
 
 def _run_job(job: _Job) -> LloydResult:
-    return _iterate(job.points, job.mass, job.sites, job.step_tol, job.max_iter)
+    return iterate(job.points, job.mass, job.sites, job.step_tol, job.max_iter)
 
 
 def _check_initial(
@@ -206,22 +206,40 @@ def _check_initial(
     return [a.copy() for a in arr]
 
 
-def _iterate(
+def iterate(
     points: NDArray[np.float64],
     mass: NDArray[np.float64],
     x: NDArray[np.float64],
     step_tol: float,
     max_iter: int,
 ) -> LloydResult:
-    """Lloyd on weighted points ``(points, mass)`` from sites ``x``; no validation."""
+    """Lloyd on weighted points ``(points, mass)`` from sites ``x``, without validation.
+
+    Parameters
+    ----------
+    points : array of shape (G, 2)
+    mass : array of shape (G,)
+        Quadrature weight times density, >= 0.
+    x : array of shape (N, 2)
+        Initial sites.
+    step_tol : float
+        Stop once no site moves by this much (in the units of the points).
+    max_iter : int
+        Largest number of updates.
+
+    Returns
+    -------
+    LloydResult
+    """
     labels, d2 = nearest(points, x)
     costs = [float(mass @ d2)]
     converged = False
     for _ in range(max_iter):
         c = weighted_centroids(points, mass, labels, x)  # eq. Lloyd: x(k+1) = c(V(x(k)))
-        move = float(np.sqrt(((c - x) ** 2).sum(axis=1)).max())
+        shift = ((c - x) ** 2).sum(axis=1)
+        move = float(np.sqrt(shift.max()))
         x = c
-        new_labels, d2 = nearest(points, x)
+        new_labels, d2 = _relabel(points, x, labels, d2, np.flatnonzero(shift > 0.0))
         costs.append(float(mass @ d2))
         # Unchanged labels make x a fixed point: the next centroids would be x itself.
         if move < step_tol or np.array_equal(new_labels, labels):
@@ -237,18 +255,54 @@ def _iterate(
     )
 
 
-def _diameter(grid: QuadratureGrid) -> float:
+def _relabel(
+    points: NDArray[np.float64],
+    x: NDArray[np.float64],
+    labels: NDArray[np.intp],
+    d2: NDArray[np.float64],
+    moved: NDArray[np.intp],
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """:func:`~ecfleet.coverage.voronoi.nearest` after only the sites ``moved`` changed.
+
+    A site whose cell kept its points keeps its centroid exactly (the same sums in the same
+    order), so late in Lloyd's iteration few sites move. A point of a moved site's cell is
+    labelled afresh; any other point keeps its site unless a moved site is now nearer (or
+    as near with a lower index). Labels and distances equal :func:`nearest`'s bit for bit.
+    """
+    if moved.size == x.shape[0]:
+        return nearest(points, x)
+    stale = np.zeros(x.shape[0], dtype=bool)
+    stale[moved] = True
+    in_moved_cell = stale[labels]
+    own, rest = np.flatnonzero(in_moved_cell), np.flatnonzero(~in_moved_cell)
+    labels, d2 = labels.copy(), d2.copy()
+    if own.size:
+        labels[own], d2[own] = nearest(points[own], x)
+    if rest.size and moved.size:
+        near, dist = nearest(points[rest], x[moved])
+        near = moved[near]
+        better = (dist < d2[rest]) | ((dist == d2[rest]) & (near < labels[rest]))
+        labels[rest[better]], d2[rest[better]] = near[better], dist[better]
+    return labels, d2
+
+
+def diameter(grid: QuadratureGrid) -> float:
+    """The grid's domain's diameter, else its points' bounding-box diagonal (1 if none)."""
     if grid.domain is not None:
         return grid.domain.diameter
     span = np.ptp(grid.points, axis=0) if len(grid) else np.zeros(2)
     return float(np.hypot(span[0], span[1])) or 1.0
 
 
-def _binned(
-    grid: QuadratureGrid, mass: NDArray[np.float64]
+def binned(
+    grid: QuadratureGrid, mass: NDArray[np.float64], target: int = _COARSE_TARGET
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The grid binned into blocks of ``f x f`` lattice cells: block mu-centroids and masses."""
-    f = max(2, math.ceil(math.sqrt(len(grid) / _COARSE_TARGET)))
+    """The grid binned into blocks of ``f x f`` lattice cells: block mu-centroids and masses.
+
+    ``f >= 2`` is the least block side that leaves at most about ``target`` blocks; blocks
+    without mass are dropped. Returns points (B, 2) and masses (B,).
+    """
+    f = max(2, math.ceil(math.sqrt(len(grid) / target)))
     block = grid.index // f
     key = block[:, 0] * (grid.shape[1] // f + 1) + block[:, 1]
     m = np.bincount(key, weights=mass).astype(np.float64)
@@ -268,7 +322,7 @@ def _seeds(
 ) -> list[NDArray[np.float64]]:
     """``ceil(starts / 2)`` k-means++ seeds on (points, mass), the rest uniform on the domain."""
     kpp = (starts + 1) // 2
-    seeds = [_kmeans_pp(points, mass, n_sites, rng) for _ in range(kpp)]
+    seeds = [kmeans_pp(points, mass, n_sites, rng) for _ in range(kpp)]
     for _ in range(starts - kpp):
         if grid.domain is not None:
             seeds.append(sample_uniform(grid.domain, n_sites, rng))
@@ -278,7 +332,7 @@ def _seeds(
     return seeds
 
 
-def _kmeans_pp(
+def kmeans_pp(
     points: NDArray[np.float64], mass: NDArray[np.float64], n_sites: int, rng: np.random.Generator
 ) -> NDArray[np.float64]:
     """k-means++ seeding weighted by mass: P(next = q) proportional to mass(q) d(q, sites)^2."""
@@ -298,12 +352,12 @@ def _kmeans_pp(
     return points[chosen].copy()
 
 
-def _distinct_best(runs: list[LloydResult]) -> list[LloydResult]:
-    """The lowest-cost runs, at most one per local minimum (costs equal to 1e-9 relative)."""
+def distinct_best(runs: list[LloydResult], count: int) -> list[LloydResult]:
+    """The ``count`` lowest-cost runs, at most one per local minimum (costs equal to 1e-9 relative)."""
     out: list[LloydResult] = []
     for run in sorted(runs, key=lambda r: r.cost):
         if all(abs(run.cost - kept.cost) > 1e-9 * max(kept.cost, 1e-300) for kept in out):
             out.append(run)
-        if len(out) == _POLISHED:
+        if len(out) == count:
             break
     return out

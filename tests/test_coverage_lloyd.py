@@ -11,10 +11,10 @@ from ecfleet.coverage.cost import coverage_cost, field_integral
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.fields import paper_field
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.coverage.lloyd import LloydResult, best_coverage, lloyd
+from ecfleet.coverage.lloyd import LloydResult, best_coverage, iterate, lloyd
 from ecfleet.coverage.sampling import sample_uniform
 from ecfleet.coverage.validation import ParameterError
-from ecfleet.coverage.voronoi import centroids, nearest
+from ecfleet.coverage.voronoi import centroids, nearest, weighted_centroids
 
 # Independently computed on a 400 x 400 cell-centred grid of the unit square, N = 8.
 H_STAR = 0.078321
@@ -47,6 +47,40 @@ def test_costs_never_increase_and_the_result_is_centroidal(rng: np.random.Genera
     move = np.linalg.norm(centroids(COARSE, COARSE_MU, result.sites) - result.sites, axis=1)
     assert move.max() < 1e-7 * SQUARE.diameter
     assert np.all(SQUARE.contains(result.sites))
+
+
+def _plain_iteration(
+    points: np.ndarray, mass: np.ndarray, x: np.ndarray, step_tol: float, max_iter: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The textbook loop: every point relabelled against every site at every step."""
+    labels, d2 = nearest(points, x)
+    costs = [float(mass @ d2)]
+    for _ in range(max_iter):
+        c = weighted_centroids(points, mass, labels, x)
+        move = float(np.sqrt(((c - x) ** 2).sum(axis=1)).max())
+        x = c
+        new_labels, d2 = nearest(points, x)
+        costs.append(float(mass @ d2))
+        if move < step_tol or np.array_equal(new_labels, labels):
+            break
+        labels = new_labels
+    return x, np.array(costs)
+
+
+@pytest.mark.parametrize("n", [5, 70])  # 70 sites: the k-d tree's path of nearest()
+def test_relabelling_only_around_moved_sites_matches_the_plain_iteration(
+    n: int, rng: np.random.Generator
+) -> None:
+    mass = COARSE.weights * COARSE_MU
+    starts = [sample_uniform(SQUARE, n, rng) for _ in range(3)]
+    settled = iterate(COARSE.points, mass, starts[0], 1e-9, 1000).sites
+    moved = settled.copy()
+    moved[rng.integers(n)] = sample_uniform(SQUARE, 1, rng)[0]  # one site moved: few move after
+    for x in [*starts, moved]:
+        result = iterate(COARSE.points, mass, x, 1e-9, 1000)
+        sites, costs = _plain_iteration(COARSE.points, mass, x, 1e-9, 1000)
+        np.testing.assert_array_equal(result.sites, sites)
+        np.testing.assert_array_equal(result.costs, costs)
 
 
 def test_max_iter_bounds_the_work(rng: np.random.Generator) -> None:
