@@ -333,13 +333,35 @@ def _seeds(
 
 
 def kmeans_pp(
-    points: NDArray[np.float64], mass: NDArray[np.float64], n_sites: int, rng: np.random.Generator
+    points: NDArray[np.float64],
+    mass: NDArray[np.float64],
+    n_sites: int,
+    rng: np.random.Generator,
+    kept: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
-    """k-means++ seeding weighted by mass: P(next = q) proportional to mass(q) d(q, sites)^2."""
+    """k-means++ seeding weighted by mass: P(next = q) proportional to mass(q) d(q, sites)^2.
+
+    Parameters
+    ----------
+    points : array of shape (G, 2)
+    mass : array of shape (G,)
+    n_sites : int
+        Sites in the result.
+    rng : numpy.random.Generator
+    kept : array of shape (K, 2), optional
+        Sites already placed (K < ``n_sites``): the draws continue from them, and they come
+        first in the result. Without them the first site is drawn with P proportional to mass.
+
+    Returns
+    -------
+    sites : array of shape (N, 2)
+    """
     weight = mass if mass.sum() > 0.0 else np.ones_like(mass)
-    chosen = [int(rng.choice(points.shape[0], p=weight / weight.sum()))]
-    d2 = ((points - points[chosen[0]]) ** 2).sum(axis=1)
-    for _ in range(1, n_sites):  # one draw per site
+    if kept is None:
+        kept = points[[int(rng.choice(points.shape[0], p=weight / weight.sum()))]]
+    d2 = nearest(points, kept)[1]
+    chosen: list[int] = []
+    for _ in range(kept.shape[0], n_sites):  # one draw per site
         p = weight * d2
         total = p.sum()
         nxt = (
@@ -349,7 +371,7 @@ def kmeans_pp(
         )
         chosen.append(nxt)
         d2 = np.minimum(d2, ((points - points[nxt]) ** 2).sum(axis=1))
-    return points[chosen].copy()
+    return np.concatenate([kept, points[chosen]])
 
 
 def distinct_best(runs: list[LloydResult], count: int) -> list[LloydResult]:

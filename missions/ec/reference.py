@@ -1,4 +1,4 @@
-"""Best-known coverage of a true field: multi-start Lloyd on a fine grid, cached on disk."""
+"""Best-known coverage of a true field: a best-basin search on a fine grid, cached on disk."""
 
 from __future__ import annotations
 
@@ -18,21 +18,29 @@ from ecfleet.coverage.cost import coverage_cost
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.coverage.lloyd import MapFn, best_coverage
+from ecfleet.coverage.lloyd import MapFn
+from ecfleet.coverage.search import search_basins
 
 FINE_CELLS = 400  # cells along the longer side of the domain's bounding box (>= 200 required)
-STARTS = 24
-_CACHE_VERSION = 1
+# Version 2: the best-basin search (Lloyd chains with swap moves and a stopping rule) replaced
+# 24 Lloyd starts on a 2,500-point binned grid, which ranked the basins wrongly at N >= 16.
+_CACHE_VERSION = 2
 
 
 @dataclass(frozen=True)
 class Reference:
-    """The best-known coverage for a (domain, field, N) and the fine grid it was evaluated on."""
+    """The best-known coverage for a (domain, field, N) and the fine grid it was evaluated on.
+
+    ``chains`` and ``hits`` say how the search went: ``hits`` of its ``chains`` chains
+    ended in the best basin (see :class:`~ecfleet.coverage.search.BasinSearch`).
+    """
 
     cost: float
     sites: NDArray[np.float64]
     grid: QuadratureGrid
     density: NDArray[np.float64]
+    chains: int = 0
+    hits: int = 0
 
     def cost_of(self, positions: NDArray[np.float64]) -> float:
         """True-field coverage cost H of ``positions`` (N, 2) on the fine grid."""
@@ -65,9 +73,10 @@ def best_known(
 ) -> Reference:
     """Best-known true-field coverage for ``n_agents`` agents, computed once and cached.
 
-    The search is multi-start Lloyd (seeded, deterministic) on a fine cell-centred grid,
-    its runs spread over a pool of worker threads; the result is cached as JSON keyed by
-    the domain, the field, N and the grid, and does not depend on the number of workers.
+    The search is :func:`~ecfleet.coverage.search.search_basins` (seeded, deterministic)
+    with the budget of :func:`search_budget`, its chains spread over a pool of worker
+    threads; the result is cached as JSON keyed by the domain, the field, N, the grid and
+    the search's version, and does not depend on the number of workers.
 
     Parameters
     ----------
@@ -79,8 +88,8 @@ def best_known(
     cells : int
         Fine-grid cells along the longer side of the bounding box.
     progress : callable, optional
-        Called with a one-line message (``"best-known cost: Lloyd run 5/27"``) after each
-        run of a computation; never called on a cache hit.
+        Called with a one-line message (``"best-known cost: chain 5 (at most 16), 2 without
+        improvement"``) after each chain of a computation; never called on a cache hit.
     workers : int, optional
         Worker threads; default one per CPU, 1 computes in the calling thread.
     """
@@ -91,42 +100,66 @@ def best_known(
     try:
         cached = json.loads(path.read_text())
         sites = np.asarray(cached["sites"], dtype=np.float64)
-        return Reference(float(cached["cost"]), sites, grid, density)
-    except (OSError, ValueError, KeyError):
+        chains, hits = int(cached["chains"]), int(cached["hits"])
+        return Reference(float(cached["cost"]), sites, grid, density, chains, hits)
+    except (OSError, ValueError, KeyError, TypeError):
         pass
     report = None
     if progress is not None:
         sink = progress
 
-        def report(done: int, total: int) -> None:
-            sink(f"best-known cost: Lloyd run {done}/{total}")
+        def report(done: int, total: int, quiet: int) -> None:
+            sink(f"best-known cost: chain {done} (at most {total}), {quiet} without improvement")
 
-    with _runner(os.cpu_count() or 1 if workers is None else workers) as map_fn:
-        result = best_coverage(
+    with _runner((os.cpu_count() or 1) if workers is None else workers) as map_fn:
+        search = search_basins(
             grid,
             density,
             n_agents,
             np.random.default_rng(0),
-            starts=STARTS,
+            **search_budget(n_agents),
             map_fn=map_fn,
             progress=report,
         )
+    result = search.result
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"cost": result.cost, "sites": result.sites.tolist()}))
+        record = {"cost": result.cost, "sites": result.sites.tolist()}
+        tmp.write_text(json.dumps(record | {"chains": search.chains, "hits": search.hits}))
         tmp.replace(path)
     except OSError:
         pass  # a read-only cache only costs recomputation next time
-    return Reference(float(result.cost), result.sites, grid, density)
+    return Reference(float(result.cost), result.sites, grid, density, search.chains, search.hits)
+
+
+def search_budget(n_agents: int) -> dict[str, int]:
+    """Keyword arguments of :func:`~ecfleet.coverage.search.search_basins` for N agents.
+
+    About 600 exploration points per agent: at 150 (the 2,500-point grid of the first
+    version) the basins of N = 16 ranked otherwise than on the fine grid. The chains stop
+    after max(3, N / 4) in a row without improvement: the more sites, the more basins within
+    a fraction of a percent of each other. Beyond 64 agents (the 200-vehicle survey) a
+    single round of 4 chains keeps the one-off cost to minutes.
+    """
+    many = n_agents > 64
+    return {
+        "explore_points": max(10_000, 600 * n_agents),
+        "min_chains": 4,
+        "max_chains": 4 if many else 16,
+        "confirm": max(3, n_agents // 4),
+        "patience": 10 if many else 15,
+        "polished": 8,
+        "refine": 5,
+    }
 
 
 @contextmanager
 def _runner(workers: int) -> Iterator[MapFn | None]:
     """``Executor.map`` of a pool of ``workers`` threads, or None (the builtin map) for 1.
 
-    Threads, not processes: a Lloyd run is large numpy array operations, which release the
-    GIL, and threads share the fine grid instead of pickling it to every worker.
+    Threads, not processes: a chain is large numpy array operations, which release the GIL,
+    and threads share the fine grid instead of pickling it to every worker.
     """
     if workers <= 1:
         yield None
@@ -145,7 +178,7 @@ def _cache_key(domain: Domain, field: GaussianBumps, n_agents: int, cells: int) 
             "widths": np.round(field.widths, 12).tolist(),
             "n": n_agents,
             "cells": cells,
-            "starts": STARTS,
+            "search": search_budget(n_agents),
         },
         sort_keys=True,
     )
