@@ -8,7 +8,9 @@ its side of the bisector, and only sites within twice the cell's radius (largest
 distance from the site) can (the "security radius" of clipping-based Voronoi construction),
 so the check is exact and short. The cells come from arithmetic on vertices alone: no site set
 (cocircular, collinear, lattice, near-duplicate, outside the domain) can make it fail, as
-GEOS's Voronoi builder followed by an overlay did on cocircular lattice sites.
+GEOS's Voronoi builder followed by an overlay did on cocircular lattice sites. Sites too far
+out to own any of the domain are dropped first, and the rest are clipped in coordinates
+scaled by a power of two, so squared distances stay finite however far out a site is.
 """
 
 from __future__ import annotations
@@ -81,17 +83,37 @@ def clipped_cells(
     cells : list of M shapely.Polygon
         Valid, possibly empty.
     """
-    m = sites.shape[0]
-    tree = cKDTree(sites)
-    first, second = _candidates(sites, tree)
-    batch = max(1, _SLOTS // (vertices.shape[0] + 2))
-    cells: list[shapely.Polygon] = []
+    cells = [_EMPTY] * sites.shape[0]
+    near = np.flatnonzero(_may_own(vertices, sites))
+    # Clip in coordinates scaled by a power of two (exact) to below 1: squared distances of
+    # sites however far out stay finite.
+    top = float(np.abs(np.concatenate([vertices, sites[near]])).max())
+    scale = 2.0 ** -int(np.frexp(top)[1]) if top > 0.0 else 1.0
+    v, x = vertices * scale, sites[near] * scale
+    m = x.shape[0]
+    tree = cKDTree(x)
+    first, second = _candidates(x, tree)
+    batch = max(1, _SLOTS // (v.shape[0] + 2))
     for lo in range(0, m, batch):  # batches of cells, so a finely sampled polygon fits in memory
         own = np.arange(lo, min(lo + batch, m))
         pick = (first >= lo) & (first < own[-1] + 1)
-        rings = _clip_batch(vertices, sites, own, tree, first[pick] - lo, second[pick])
-        cells.extend(_polygons(*rings))
+        rings, count = _clip_batch(v, x, own, tree, first[pick] - lo, second[pick])
+        for i, cell in zip(near[own].tolist(), _polygons(rings / scale, count), strict=True):
+            cells[i] = cell
     return cells
+
+
+def _may_own(vertices: NDArray[np.float64], sites: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Sites (M,) that may own part of the polygon: none farther out than the nearest by 2 D.
+
+    With D the polygon's diameter and v a vertex, every point q of the polygon has
+    ``|q - v| <= D``; a site x_j with ``|x_j - v| > |x_i - v| + 2 D`` is then farther from
+    every q than x_i is, and its cell is empty (4 x the bounding box's larger side bounds
+    2 D). Distances by ``hypot`` do not overflow.
+    """
+    span = float(np.ptp(vertices, axis=0).max())
+    reach = np.hypot(sites[:, 0] - vertices[0, 0], sites[:, 1] - vertices[0, 1])
+    return reach <= (reach.min() + 4.0 * span) * (1.0 + 1e-9)  # generous: keeping more is exact
 
 
 def _candidates(

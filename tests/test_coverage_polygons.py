@@ -250,6 +250,20 @@ def test_sites_outside_the_domain() -> None:
     np.testing.assert_allclose([c.area for c in cells], [0.5, 0.5])
 
 
+def test_sites_however_far_out() -> None:
+    """Squared distances of 1e300 overflow: far sites that own nothing are dropped first and
+    the rest clipped in coordinates scaled by a power of two."""
+    square = Domain.square()
+    far = [[1e300, 1e300], [0.5, 0.5], [-1e300, 0.3]]
+    assert [c.area for c in voronoi_cells(square, far)] == [0.0, 1.0, 0.0]
+    opposite = voronoi_cells(square, [[-1e308, 0.0], [1e308, 0.0]])  # bisector x = 0
+    assert opposite[0].is_empty and shapely.equals(opposite[1], square.polygon)
+    split = voronoi_cells(square, [[3e200, 0.5e200], [3e200, -0.5e200]])  # bisector y = 0
+    assert shapely.equals(split[0], square.polygon) and split[1].is_empty
+    tiny = voronoi_cells(square, [[1e-300, 0.0], [0.0, 0.0], [0.5, 0.5]])
+    np.testing.assert_allclose([c.area for c in tiny], [0.125, 0.0, 0.875], atol=1e-15)
+
+
 @pytest.mark.parametrize("step", [0.05, 0.02])
 def test_grid_centroids_and_masses_agree_with_exact_cells_to_order_step(
     step: float, rng: np.random.Generator
