@@ -10,7 +10,8 @@ of :func:`~ecfleet.missions.ec.reference.fine_grid`, with ``--workers`` threads:
 * ``--long``: an independent, much longer search: other seeds, 3 x the most chains (never
   stopping early), twice the patience, an exploration grid with twice the points and twice
   the final descent (about 10 x the work of the new search's longest run);
-* ``--survey``: N = 200 on the paper field scaled to 1 km (the 200-vehicle survey), old and new.
+* ``--scenarios "survey 1 km N=200"``: the paper field scaled to 1 km with N = 200 (the
+  200-vehicle survey), old and new only.
 
 Each row gives the cost H*, wall and CPU seconds (CPU of this process: all its threads), the
 new search's improvement over the old in %, how many of its chains reached the best basin, and
@@ -20,7 +21,7 @@ mission's estimation grid and true field, from random positions): its Lloyd iter
 only the points near moved sites (now) against relabelling every point at every step (before),
 alternating, median CPU ms, with identical results asserted.
 
-    python bench/best_known.py [--scenarios NAME ...] [--long] [--survey] [--workers 2] [--json]
+    python bench/best_known.py [--scenarios NAME ...] [--long] [--workers 2] [--json]
     python bench/best_known.py --planner [--repeats 9]
 """
 
@@ -88,7 +89,8 @@ SCENARIOS: dict[str, tuple[Domain, GaussianBumps, int]] = {
         8,
     ),
 }
-SURVEY = ("survey 1 km N=200", Domain.square(1000.0), paper_field().scaled(1000.0), 200)
+# The 200-vehicle survey: old and new only (``--scenarios "survey 1 km N=200"``).
+SURVEY = {"survey 1 km N=200": (Domain.square(1000.0), paper_field().scaled(1000.0), 200)}
 
 
 def long_budget(n_agents: int) -> dict[str, int]:
@@ -210,9 +212,8 @@ def planner_rows(repeats: int) -> list[dict[str, Any]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS), default=None)
+    parser.add_argument("--scenarios", nargs="+", choices=[*SCENARIOS, *SURVEY], default=None)
     parser.add_argument("--long", action="store_true", help="add the independent long search")
-    parser.add_argument("--survey", action="store_true", help="add N = 200 on the 1 km field")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--planner", action="store_true", help="time the global Phase II start")
     parser.add_argument("--repeats", type=int, default=9)
@@ -231,14 +232,13 @@ def main() -> None:
                 f"| {r['old_ms'] / r['new_ms']:.2f} |"
             )
         return
-    chosen = {k: SCENARIOS[k] for k in args.scenarios or SCENARIOS}
+    table = SCENARIOS | SURVEY
     rows = []
-    for name, (domain, field, n) in chosen.items():
-        rows.append(scenario_row(name, domain, field, n, args.workers, args.long))
+    for name in args.scenarios or SCENARIOS:
+        long = args.long and name not in SURVEY
+        rows.append(scenario_row(name, *table[name], args.workers, long))
         if not args.json:
             print(json.dumps(rows[-1]), flush=True)
-    if args.survey:
-        rows.append(scenario_row(*SURVEY, args.workers, long=False))
     if args.json:
         print(json.dumps(rows))
         return

@@ -20,6 +20,10 @@ from ecfleet.coverage.voronoi import check_density, nearest, weighted_centroids
 COARSE_ABOVE = 12_000
 _COARSE_TARGET = 3_000
 _POLISHED = 3
+# Below this many point-site pairs, relabelling every point at every Lloyd step is faster than
+# finding the points that may change (400 points and 8 sites: 0.11 ms against 0.16 ms a step;
+# even at about 50,000 pairs; 25,600 points and 16 sites: 8.5 ms against 6.7 ms).
+_RELABEL_ALL_BELOW = 50_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,12 +238,16 @@ def iterate(
     labels, d2 = nearest(points, x)
     costs = [float(mass @ d2)]
     converged = False
+    few_pairs = points.shape[0] * x.shape[0] < _RELABEL_ALL_BELOW
     for _ in range(max_iter):
         c = weighted_centroids(points, mass, labels, x)  # eq. Lloyd: x(k+1) = c(V(x(k)))
         shift = ((c - x) ** 2).sum(axis=1)
         move = float(np.sqrt(shift.max()))
         x = c
-        new_labels, d2 = _relabel(points, x, labels, d2, np.flatnonzero(shift > 0.0))
+        if few_pairs:
+            new_labels, d2 = nearest(points, x)
+        else:
+            new_labels, d2 = _relabel(points, x, labels, d2, np.flatnonzero(shift > 0.0))
         costs.append(float(mass @ d2))
         # Unchanged labels make x a fixed point: the next centroids would be x itself.
         if move < step_tol or np.array_equal(new_labels, labels):
@@ -268,6 +276,7 @@ def _relabel(
     order), so late in Lloyd's iteration few sites move. A point of a moved site's cell is
     labelled afresh; any other point keeps its site unless a moved site is now nearer (or
     as near with a lower index). Labels and distances equal :func:`nearest`'s bit for bit.
+    :func:`iterate` relabels every point instead on small problems, where that is faster.
     """
     if moved.size == x.shape[0]:
         return nearest(points, x)

@@ -67,18 +67,19 @@ def _plain_iteration(
     return x, np.array(costs)
 
 
-@pytest.mark.parametrize("n", [5, 70])  # 70 sites: the k-d tree's path of nearest()
+@pytest.mark.parametrize(("n", "step"), [(5, 1 / 120), (70, 1 / 50)])  # 70: nearest()'s k-d tree
 def test_relabelling_only_around_moved_sites_matches_the_plain_iteration(
-    n: int, rng: np.random.Generator
+    n: int, step: float, rng: np.random.Generator
 ) -> None:
-    mass = COARSE.weights * COARSE_MU
+    grid = QuadratureGrid.from_domain(SQUARE, step)  # > 50,000 point-site pairs
+    mass = grid.weights * FIELD(grid.points)
     starts = [sample_uniform(SQUARE, n, rng) for _ in range(3)]
-    settled = iterate(COARSE.points, mass, starts[0], 1e-9, 1000).sites
+    settled = iterate(grid.points, mass, starts[0], 1e-9, 1000).sites
     moved = settled.copy()
     moved[rng.integers(n)] = sample_uniform(SQUARE, 1, rng)[0]  # one site moved: few move after
     for x in [*starts, moved]:
-        result = iterate(COARSE.points, mass, x, 1e-9, 1000)
-        sites, costs = _plain_iteration(COARSE.points, mass, x, 1e-9, 1000)
+        result = iterate(grid.points, mass, x, 1e-9, 1000)
+        sites, costs = _plain_iteration(grid.points, mass, x, 1e-9, 1000)
         np.testing.assert_array_equal(result.sites, sites)
         np.testing.assert_array_equal(result.costs, costs)
 
