@@ -20,6 +20,10 @@ from ecfleet.coverage.voronoi import check_density, nearest, weighted_centroids
 COARSE_ABOVE = 12_000
 _COARSE_TARGET = 3_000
 _POLISHED = 3
+# Below this many point-site pairs, relabelling every point at every Lloyd step is faster than
+# finding the points that may change (400 points and 8 sites: 0.11 ms against 0.16 ms a step;
+# even at about 50,000 pairs; 25,600 points and 16 sites: 8.5 ms against 6.7 ms).
+_RELABEL_ALL_BELOW = 50_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,7 +81,7 @@ def lloyd(
     x = check_points(sites, "sites", owner)
     tol = check_positive(tol, "tol", owner)
     max_iter = check_int(max_iter, "max_iter", owner, minimum=0)
-    return _iterate(grid.points, grid.weights * mu, x, tol * _diameter(grid), max_iter)
+    return iterate(grid.points, grid.weights * mu, x, tol * diameter(grid), max_iter)
 
 
 # Over 60 lines: most of it is the docstring; the body is one multi-start loop that must draw its
@@ -144,8 +148,8 @@ def best_coverage(
     given = _check_initial(initial, n_sites, starts, owner)
 
     mass = grid.weights * mu
-    step_tol = tol * _diameter(grid)
-    points, coarse_mass = (grid.points, mass) if len(grid) <= COARSE_ABOVE else _binned(grid, mass)
+    step_tol = tol * diameter(grid)
+    points, coarse_mass = (grid.points, mass) if len(grid) <= COARSE_ABOVE else binned(grid, mass)
     seeds = given + _seeds(grid, points, coarse_mass, n_sites, starts - len(given), rng)
     polished = points is not grid.points
     total = len(seeds) + (min(_POLISHED, len(seeds)) if polished else 0)
@@ -161,7 +165,7 @@ def best_coverage(
 
     runs = tracked([_Job(points, coarse_mass, s, step_tol, max_iter) for s in seeds], 0)
     if polished:
-        best = _distinct_best(runs)
+        best = distinct_best(runs, _POLISHED)
         total = len(seeds) + len(best)  # fewer polishes when starts share a minimum
         runs = tracked(
             [_Job(grid.points, mass, r.sites, step_tol, max_iter) for r in best], len(seeds)
@@ -184,7 +188,7 @@ class _Job:
 
 
 def _run_job(job: _Job) -> LloydResult:
-    return _iterate(job.points, job.mass, job.sites, job.step_tol, job.max_iter)
+    return iterate(job.points, job.mass, job.sites, job.step_tol, job.max_iter)
 
 
 def _check_initial(
@@ -206,22 +210,44 @@ def _check_initial(
     return [a.copy() for a in arr]
 
 
-def _iterate(
+def iterate(
     points: NDArray[np.float64],
     mass: NDArray[np.float64],
     x: NDArray[np.float64],
     step_tol: float,
     max_iter: int,
 ) -> LloydResult:
-    """Lloyd on weighted points ``(points, mass)`` from sites ``x``; no validation."""
+    """Lloyd on weighted points ``(points, mass)`` from sites ``x``, without validation.
+
+    Parameters
+    ----------
+    points : array of shape (G, 2)
+    mass : array of shape (G,)
+        Quadrature weight times density, >= 0.
+    x : array of shape (N, 2)
+        Initial sites.
+    step_tol : float
+        Stop once no site moves by this much (in the units of the points).
+    max_iter : int
+        Largest number of updates.
+
+    Returns
+    -------
+    LloydResult
+    """
     labels, d2 = nearest(points, x)
     costs = [float(mass @ d2)]
     converged = False
+    few_pairs = points.shape[0] * x.shape[0] < _RELABEL_ALL_BELOW
     for _ in range(max_iter):
         c = weighted_centroids(points, mass, labels, x)  # eq. Lloyd: x(k+1) = c(V(x(k)))
-        move = float(np.sqrt(((c - x) ** 2).sum(axis=1)).max())
+        shift = ((c - x) ** 2).sum(axis=1)
+        move = float(np.sqrt(shift.max()))
         x = c
-        new_labels, d2 = nearest(points, x)
+        if few_pairs:
+            new_labels, d2 = nearest(points, x)
+        else:
+            new_labels, d2 = _relabel(points, x, labels, d2, np.flatnonzero(shift > 0.0))
         costs.append(float(mass @ d2))
         # Unchanged labels make x a fixed point: the next centroids would be x itself.
         if move < step_tol or np.array_equal(new_labels, labels):
@@ -237,18 +263,55 @@ def _iterate(
     )
 
 
-def _diameter(grid: QuadratureGrid) -> float:
+def _relabel(
+    points: NDArray[np.float64],
+    x: NDArray[np.float64],
+    labels: NDArray[np.intp],
+    d2: NDArray[np.float64],
+    moved: NDArray[np.intp],
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """:func:`~ecfleet.coverage.voronoi.nearest` after only the sites ``moved`` changed.
+
+    A site whose cell kept its points keeps its centroid exactly (the same sums in the same
+    order), so late in Lloyd's iteration few sites move. A point of a moved site's cell is
+    labelled afresh; any other point keeps its site unless a moved site is now nearer (or
+    as near with a lower index). Labels and distances equal :func:`nearest`'s bit for bit.
+    :func:`iterate` relabels every point instead on small problems, where that is faster.
+    """
+    if moved.size == x.shape[0]:
+        return nearest(points, x)
+    stale = np.zeros(x.shape[0], dtype=bool)
+    stale[moved] = True
+    in_moved_cell = stale[labels]
+    own, rest = np.flatnonzero(in_moved_cell), np.flatnonzero(~in_moved_cell)
+    labels, d2 = labels.copy(), d2.copy()
+    if own.size:
+        labels[own], d2[own] = nearest(points[own], x)
+    if rest.size and moved.size:
+        near, dist = nearest(points[rest], x[moved])
+        near = moved[near]
+        better = (dist < d2[rest]) | ((dist == d2[rest]) & (near < labels[rest]))
+        labels[rest[better]], d2[rest[better]] = near[better], dist[better]
+    return labels, d2
+
+
+def diameter(grid: QuadratureGrid) -> float:
+    """The grid's domain's diameter, else its points' bounding-box diagonal (1 if none)."""
     if grid.domain is not None:
         return grid.domain.diameter
     span = np.ptp(grid.points, axis=0) if len(grid) else np.zeros(2)
     return float(np.hypot(span[0], span[1])) or 1.0
 
 
-def _binned(
-    grid: QuadratureGrid, mass: NDArray[np.float64]
+def binned(
+    grid: QuadratureGrid, mass: NDArray[np.float64], target: int = _COARSE_TARGET
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The grid binned into blocks of ``f x f`` lattice cells: block mu-centroids and masses."""
-    f = max(2, math.ceil(math.sqrt(len(grid) / _COARSE_TARGET)))
+    """The grid binned into blocks of ``f x f`` lattice cells: block mu-centroids and masses.
+
+    ``f >= 2`` is the least block side that leaves at most about ``target`` blocks; blocks
+    without mass are dropped. Returns points (B, 2) and masses (B,).
+    """
+    f = max(2, math.ceil(math.sqrt(len(grid) / target)))
     block = grid.index // f
     key = block[:, 0] * (grid.shape[1] // f + 1) + block[:, 1]
     m = np.bincount(key, weights=mass).astype(np.float64)
@@ -268,7 +331,7 @@ def _seeds(
 ) -> list[NDArray[np.float64]]:
     """``ceil(starts / 2)`` k-means++ seeds on (points, mass), the rest uniform on the domain."""
     kpp = (starts + 1) // 2
-    seeds = [_kmeans_pp(points, mass, n_sites, rng) for _ in range(kpp)]
+    seeds = [kmeans_pp(points, mass, n_sites, rng) for _ in range(kpp)]
     for _ in range(starts - kpp):
         if grid.domain is not None:
             seeds.append(sample_uniform(grid.domain, n_sites, rng))
@@ -278,14 +341,36 @@ def _seeds(
     return seeds
 
 
-def _kmeans_pp(
-    points: NDArray[np.float64], mass: NDArray[np.float64], n_sites: int, rng: np.random.Generator
+def kmeans_pp(
+    points: NDArray[np.float64],
+    mass: NDArray[np.float64],
+    n_sites: int,
+    rng: np.random.Generator,
+    kept: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
-    """k-means++ seeding weighted by mass: P(next = q) proportional to mass(q) d(q, sites)^2."""
+    """k-means++ seeding weighted by mass: P(next = q) proportional to mass(q) d(q, sites)^2.
+
+    Parameters
+    ----------
+    points : array of shape (G, 2)
+    mass : array of shape (G,)
+    n_sites : int
+        Sites in the result.
+    rng : numpy.random.Generator
+    kept : array of shape (K, 2), optional
+        Sites already placed (K < ``n_sites``): the draws continue from them, and they come
+        first in the result. Without them the first site is drawn with P proportional to mass.
+
+    Returns
+    -------
+    sites : array of shape (N, 2)
+    """
     weight = mass if mass.sum() > 0.0 else np.ones_like(mass)
-    chosen = [int(rng.choice(points.shape[0], p=weight / weight.sum()))]
-    d2 = ((points - points[chosen[0]]) ** 2).sum(axis=1)
-    for _ in range(1, n_sites):  # one draw per site
+    if kept is None:
+        kept = points[[int(rng.choice(points.shape[0], p=weight / weight.sum()))]]
+    d2 = nearest(points, kept)[1]
+    chosen: list[int] = []
+    for _ in range(kept.shape[0], n_sites):  # one draw per site
         p = weight * d2
         total = p.sum()
         nxt = (
@@ -295,15 +380,15 @@ def _kmeans_pp(
         )
         chosen.append(nxt)
         d2 = np.minimum(d2, ((points - points[nxt]) ** 2).sum(axis=1))
-    return points[chosen].copy()
+    return np.concatenate([kept, points[chosen]])
 
 
-def _distinct_best(runs: list[LloydResult]) -> list[LloydResult]:
-    """The lowest-cost runs, at most one per local minimum (costs equal to 1e-9 relative)."""
+def distinct_best(runs: list[LloydResult], count: int) -> list[LloydResult]:
+    """The ``count`` lowest-cost runs, at most one per local minimum (costs equal to 1e-9 relative)."""
     out: list[LloydResult] = []
     for run in sorted(runs, key=lambda r: r.cost):
         if all(abs(run.cost - kept.cost) > 1e-9 * max(kept.cost, 1e-300) for kept in out):
             out.append(run)
-        if len(out) == _POLISHED:
+        if len(out) == count:
             break
     return out
