@@ -155,6 +155,8 @@ class KinematicFleet:
     def _readings(
         self, who: NDArray[np.intp], where: NDArray[np.float64], when: NDArray[np.float64]
     ) -> Readings:
+        if where.shape[0] == 0:  # nothing read: the field refuses an empty batch
+            return Readings(who, where, when, np.zeros(0))
         values = self.field(where) + self.noise_std * self.rng.standard_normal(where.shape[0])
         self.readings_taken += where.shape[0]
         return Readings(who, where, when, values)
