@@ -10,6 +10,8 @@ every ``plan_period`` seconds while the fleet flies; the synchronous planners (`
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -33,6 +35,9 @@ from ecfleet.missions.run.kinematic_fleet import SETPOINT_PERIOD, KinematicFleet
 # Seconds of flight a synchronous iteration waits for its vehicles at most (as step_timeout).
 _ROLLOUT_STEP = SETPOINT_PERIOD
 
+# ``trace(time, positions)``: mission seconds and the fleet's positions (N, 2), every planning round.
+TraceFn = Callable[[float, NDArray[np.float64]], None]
+
 
 def initial_positions(
     spec: MissionSpec, model: MissionModel, rng: np.random.Generator
@@ -41,6 +46,26 @@ def initial_positions(
     if spec.vehicles.random_starts:
         return sample_uniform(model.domain, spec.vehicles.count, rng)
     return np.asarray(spec.vehicles.starts, dtype=np.float64)
+
+
+def simulated_fleet(
+    spec: MissionSpec, starts: NDArray[np.float64], sensor: np.random.Generator
+) -> KinematicFleet:
+    """The mission's simulated vehicles at ``starts`` (N, 2): its [sim] limits, altitudes and [truth] sensor."""
+    if spec.truth is None:
+        raise ConfigError(
+            spec.source, "truth", "is missing; a simulation needs a [truth] field to measure"
+        )
+    s, truth = spec.sim, spec.truth
+    return KinematicFleet(
+        starts,
+        np.asarray(spec.altitudes, dtype=np.float64),
+        Limits(s.max_speed, s.max_accel, s.max_climb, s.max_descent, s.takeoff_altitude),
+        truth_field(truth),
+        truth.noise_std,
+        truth.sensor_rate_hz,
+        sensor,
+    )
 
 
 def motion_limits(spec: MissionSpec) -> MotionLimits:
@@ -55,6 +80,7 @@ def run_simulation(
     estimator_kind: str | None = None,
     log: LogSink | None = None,
     reference: ReferenceFn | None = best_known,
+    trace: TraceFn | None = None,
 ) -> ECSummary:
     """Fly the EC algorithm (paper, Algorithm EC) with simulated vehicles against ``spec.truth``.
 
@@ -75,6 +101,9 @@ def run_simulation(
         Receives every iteration (see :class:`~ecfleet.missions.ec.core.IterationLogger`).
     reference : callable or None
         Best-known coverage for the cost ratio; None skips it (the ratio is then None).
+    trace : callable, optional
+        ``trace(time, positions)`` at every planning round: mission seconds and where the
+        vehicles are, (N, 2) (the benchmarks' coverage-against-time curves).
     """
     if spec.truth is None:
         raise ConfigError(
@@ -84,17 +113,8 @@ def run_simulation(
     streams = run_streams(rng)
     truth = spec.truth
     x0 = initial_positions(spec, model, streams.starts)
-    s = spec.sim
-    fleet = KinematicFleet(
-        x0,
-        np.asarray(spec.altitudes, dtype=np.float64),
-        Limits(s.max_speed, s.max_accel, s.max_climb, s.max_descent, s.takeoff_altitude),
-        truth_field(truth),
-        truth.noise_std,
-        truth.sensor_rate_hz,
-        streams.sensor,
-    )
-    run = _Run(spec, model, fleet, streams.planner, log)
+    fleet = simulated_fleet(spec, x0, streams.sensor)
+    run = _Run(spec, model, fleet, streams.planner, log, trace)
     if model.planner.asynchronous:
         run.asynchronous()
     else:
@@ -118,8 +138,10 @@ class _Run:
         fleet: KinematicFleet,
         rng: np.random.Generator,
         log: LogSink | None,
+        trace: TraceFn | None = None,
     ) -> None:
         self.spec, self.model, self.fleet, self.rng = spec, model, fleet, rng
+        self.trace = trace
         self.core = ECCore(model)
         self.logger = IterationLogger(log, model) if log is not None else None
         self.vehicles = spec.vehicle_ids
@@ -135,6 +157,8 @@ class _Run:
     ) -> tuple[NDArray[np.float64], bool]:
         """Feed the readings, plan, log; return the targets and whether Phase II converged."""
         x = self.fleet.positions
+        if self.trace is not None:
+            self.trace(self.fleet.time, x)
         plan, record = self.core.iterate(
             x,
             self.vehicles,
