@@ -1,16 +1,14 @@
-"""EC quality: coverage cost ratio H/H*, Phase II timing and flight distance, per planner x start x estimator.
+"""EC quality: the product against GP-UCB coverage and true-field Lloyd, from the same starts and seeds.
 
-Runs SEEDS seeds (from --first-seed) of ``ecfleet sweep``'s runs, on a local Dask cluster, for
-every combination of planner (paper, maxvar), Phase II start (local, global) and estimator (exact, bounded) on the paper
-scenario, and planner x start with the bounded estimator on three more scenarios: a rectangle
-with a ramp, a hexagon with one narrow plume near an edge and nothing else, N = 16 on the paper
-field; a(t) from the maximum variance over X (``max_variance_over = "domain"``). H/H* is
-the final positions' cost on the independent 400x400 fine grid over the best-known cost
-(computed once per scenario and cached). "extra dist" is the median over seeds of
-(distance flown with the global start) - (with the local start), same seed, planner and
-estimator.
+For every bench scenario (:mod:`scenarios`) and seed, the product (``ecfleet simulate`` with the
+scenario's minimal mission and that seed), the GP-UCB coverage peer and true-field Lloyd
+(:mod:`peers`), all scored on the true field against the best-known cost H*. Per scenario and
+method: the median and worst H/H* over seeds, iterations to Phase II (GP-UCB: to plain Lloyd)
+and in all (true-field Lloyd: its updates), distance flown and mission time (medians), and on
+how many seeds the product's H/H* is below GP-UCB's.
 
-    python bench/ec_quality.py [--seeds 30] [--first-seed 1000] [--workers 2] [--quick] [--json]
+    python bench/ec_quality.py [--seeds 8] [--first-seed 1000] [--workers 2]
+                               [--scenarios paper-n8,strip] [--json]
 """
 
 from __future__ import annotations
@@ -21,99 +19,101 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
-import itertools
 import json
-import statistics
+import sys
 from typing import Any
 
-from ecfleet.estimation.factory import ESTIMATORS
-from ecfleet.missions.ec.planner import PHASE2_STARTS, PLANNERS
-from ecfleet.missions.files.config import preset_mission
-from ecfleet.missions.run.sweep import SweepJob, job_params, run_sweep, summarize
+import methods
+from scenarios import mission, scenario_names
 
-_HEXAGON = [[0.5, 1.0], [0.933, 0.75], [0.933, 0.25], [0.5, 0.0], [0.067, 0.25], [0.067, 0.75]]
-SCENARIOS: dict[str, dict[str, Any]] = {
-    "paper": {},
-    "ramp": {
-        "domain": {"vertices": [[0.0, 0.0], [1.5, 0.0], [1.5, 1.0], [0.0, 1.0]]},
-        "truth": {"bumps": [{"centre": [2.5, 0.5], "amplitude": 12.0, "width": 4.0}]},
-    },
-    "plume": {
-        "domain": {"vertices": _HEXAGON},
-        "truth": {"bumps": [{"centre": [0.85, 0.5], "amplitude": 20.0, "width": 0.006}]},
-    },
-    "n16": {"vehicles": {"count": 16}},
-}
+COMPARED = ("product", "gp-ucb", "true-lloyd")
 
 
-def _spec(scenario: str, planner: str, start: str, estimator: str) -> Any:
-    planner_table = {"name": planner, "phase2_start": start, "max_variance_over": "domain"}
-    overrides = SCENARIOS[scenario] | {"planner": planner_table, "estimator": {"kind": estimator}}
-    return preset_mission("paper", overrides)
+def _fmt(value: float | None, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def summarize(rows: list[dict[str, Any]], scenario: str) -> list[dict[str, Any]]:
+    """One summary per method of ``scenario`` (medians, worst H/H*, product-vs-GP-UCB count)."""
+    mine = [r for r in rows if r["scenario"] == scenario]
+    by = {
+        m: sorted((r for r in mine if r["method"] == m), key=lambda r: r["seed"]) for m in COMPARED
+    }
+    out = []
+    for m, runs in by.items():
+        ratio, worst, _ = methods.median_worst(r["coverage_cost_ratio"] for r in runs)
+        to_two, _, reached = methods.median_worst(r["iterations_to_phase2"] for r in runs)
+        summary: dict[str, Any] = {
+            "scenario": scenario,
+            "method": m,
+            "runs": len(runs),
+            "completed": sum(bool(r["completed"]) for r in runs),
+            "median_ratio": ratio,
+            "worst_ratio": worst,
+            "reached_phase2": reached,
+            "median_iterations_to_phase2": to_two,
+            "median_iterations": methods.median_worst(r["iterations"] for r in runs)[0],
+            "median_distance": methods.median_worst(r["distance_travelled"] for r in runs)[0],
+            "median_time_s": methods.median_worst(r["mission_time_s"] for r in runs)[0],
+        }
+        if m == "product":
+            pairs = list(zip(runs, by["gp-ucb"], strict=True))
+            summary["beats_gp_ucb"] = sum(
+                p["coverage_cost_ratio"] < g["coverage_cost_ratio"] for p, g in pairs
+            )
+        out.append(summary)
+    return out
 
 
 def main() -> None:
-    from distributed import Client, LocalCluster
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=30)
+    parser.add_argument("--seeds", type=int, default=8)
     parser.add_argument("--first-seed", type=int, default=1000)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    parser.add_argument("--quick", action="store_true", help="paper scenario only")
+    parser.add_argument("--scenarios", default=",".join(scenario_names()))
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
+    for n in names:
+        mission(n)  # unknown names fail here, before any run
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    tasks = [methods.Task(n, s, m) for n in names for s in seeds for m in COMPARED]
 
-    combos = [
-        ("paper", p, s, e) for p, s, e in itertools.product(PLANNERS, PHASE2_STARTS, ESTIMATORS)
-    ]
-    if not args.quick:
-        combos += [
-            (sc, p, s, "bounded")
-            for sc in SCENARIOS
-            if sc != "paper"
-            for p, s in itertools.product(PLANNERS, PHASE2_STARTS)
-        ]
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
-    jobs = []
-    for combo in combos:
-        spec = _spec(*combo)
-        jobs += [SweepJob(spec, s, job_params(spec, combo[0])) for s in seeds]
-    cluster = LocalCluster(
-        n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=None
-    )
-    with cluster, Client(cluster) as client:
-        results = run_sweep(jobs, client)
-    by_combo = {c: results[i * args.seeds : (i + 1) * args.seeds] for i, c in enumerate(combos)}
-    rows = []
-    for (scenario, planner, start, estimator), runs in by_combo.items():
-        extra = None
-        if start == "global":
-            local = by_combo[(scenario, planner, "local", estimator)]
-            extra = statistics.median(
-                g["distance_travelled"] - b["distance_travelled"]
-                for g, b in zip(runs, local, strict=True)
-            )
-        rows.append(
-            {"scenario": scenario, "planner": planner, "start": start, "estimator": estimator}
-            | summarize(runs)
-            | {"median_extra_distance": extra}
-        )
-    if args.json:
-        print(json.dumps({"seeds": list(seeds), "rows": rows}))
-        return
-    print(f"seeds {seeds.start}-{seeds.stop - 1}; H/H* on the 400x400 fine grid")
-    print(
-        "| scenario | planner | start | estimator | phase II | median H/H* | mean | max "
-        "| within 1 % | median it. to II | extra dist |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        extra = "" if r["median_extra_distance"] is None else f"{r['median_extra_distance']:+.2f}"
+    def progress(done: int, total: int, row: dict[str, Any]) -> None:
         print(
-            f"| {r['scenario']} | {r['planner']} | {r['start']} | {r['estimator']} "
-            f"| {r['reached_phase2']}/{r['runs']} | {r['median_ratio']:.4f} | {r['mean_ratio']:.4f} "
-            f"| {r['max_ratio']:.4f} | {100 * r['within_1pct']:.0f} % "
-            f"| {r['median_iterations_to_phase2']} | {extra} |"
+            f"\r{done}/{total} runs ({row['scenario']} {row['method']} seed {row['seed']}: "
+            f"{row['wall_s']:.0f} s)   ",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    rows = methods.run_all(tasks, args.workers, progress)
+    print(file=sys.stderr)
+    summaries = [s for n in names for s in summarize(rows, n)]
+    head = methods.stamp()
+    if args.json:
+        print(json.dumps({"stamp": head, "seeds": seeds, "summaries": summaries, "rows": rows}))
+        return
+    print(f"{head['command']}  (commit {head['commit']}; {head['machine']})")
+    print(
+        f"seeds {seeds[0]}-{seeds[-1]}; H/H* of the final formation on the true field (best_known H*)"
+    )
+    print(
+        "| scenario | method | median H/H* | worst | it. to II | it. total | distance m "
+        "| time s | completed | product < GP-UCB |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for s in summaries:
+        beats = f"{s['beats_gp_ucb']} of {s['runs']}" if "beats_gp_ucb" in s else ""
+        to_two = _fmt(s["median_iterations_to_phase2"], "g")
+        if s["method"] != "true-lloyd":
+            to_two += f" ({s['reached_phase2']}/{s['runs']})"
+        print(
+            f"| {s['scenario']} | {s['method']} | {_fmt(s['median_ratio'], '.4f')} "
+            f"| {_fmt(s['worst_ratio'], '.4f')} | {to_two} | {_fmt(s['median_iterations'], 'g')} "
+            f"| {_fmt(s['median_distance'], '.0f')} | {_fmt(s['median_time_s'], '.1f')} "
+            f"| {s['completed']}/{s['runs']} | {beats} |"
         )
 
 

@@ -1,0 +1,153 @@
+"""Time to coverage: the product, a lawnmower survey and GP-UCB coverage, flown under the same kinematics.
+
+For every bench scenario (:mod:`scenarios`) and seed, the product (``ecfleet simulate``), the
+lawnmower survey then Lloyd on its map, and the GP-UCB coverage controller (:mod:`peers`), from
+the same starts, with the same vehicles, limits and sensor. Per scenario and method: the
+median and worst over seeds of the mission time (first EC step to the final formation),
+the distance flown and H/H* of the final formation on the true field; for GP-UCB also where
+stopping on still vehicles alone would have ended it (time and H/H*). ``--plot DIR`` draws,
+one panel per scenario, the true-field H/H* of the current formation against mission time
+(every seed, one colour per method) to ``DIR/time_to_coverage.png``.
+
+    python bench/time_to_coverage.py [--seeds 8] [--first-seed 1000] [--workers 2]
+                                     [--scenarios paper-n8,plume] [--plot DIR] [--json]
+"""
+
+from __future__ import annotations
+
+import os
+
+# As the ecfleet command does: single-threaded BLAS on small matrices (set before numpy loads).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import methods
+from scenarios import mission, scenario_names
+
+COMPARED = ("product", "lawnmower", "gp-ucb")
+_COLOURS = {"product": "tab:blue", "lawnmower": "tab:orange", "gp-ucb": "tab:green"}
+
+
+def _fmt(pair: tuple[float | None, float | None, int], spec: str) -> str:
+    median, worst, _ = pair
+    if median is None or worst is None:
+        return "- | -"
+    return f"{format(median, spec)} | {format(worst, spec)}"
+
+
+def summarize(rows: list[dict[str, Any]], scenario: str, method: str) -> dict[str, Any]:
+    """Median and worst mission time, distance and H/H* of ``method`` on ``scenario``."""
+    runs = [r for r in rows if r["scenario"] == scenario and r["method"] == method]
+    out: dict[str, Any] = {
+        "scenario": scenario,
+        "method": method,
+        "runs": len(runs),
+        "completed": sum(bool(r["completed"]) for r in runs),
+        "time_s": methods.median_worst(r["mission_time_s"] for r in runs),
+        "distance": methods.median_worst(r["distance_travelled"] for r in runs),
+        "ratio": methods.median_worst(r["coverage_cost_ratio"] for r in runs),
+    }
+    still = [r["first_still"] for r in runs if r.get("first_still")]
+    if still:
+        out["still_time_s"] = methods.median_worst(s[1] for s in still)
+        out["still_ratio"] = methods.median_worst(s[2] for s in still)
+    return out
+
+
+def plot(rows: list[dict[str, Any]], names: list[str], out_dir: Path) -> Path:
+    """One panel per scenario: H/H* - 1 of the formation against mission time, every run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = min(3, len(names))
+    lines = math.ceil(len(names) / cols)
+    fig, axes = plt.subplots(lines, cols, figsize=(5 * cols, 3.6 * lines), squeeze=False)
+    for ax, name in zip(axes.flat, names, strict=False):
+        for method in COMPARED:
+            runs = [r for r in rows if r["scenario"] == name and r["method"] == method]
+            for k, r in enumerate(runs):
+                t = [p[0] for p in r["curve"]]
+                excess = [max(p[1] - 1.0, 1e-5) for p in r["curve"]]
+                label = method if k == 0 else None
+                ax.plot(t, excess, color=_COLOURS[method], lw=0.8, alpha=0.6, label=label)
+                ax.plot(t[-1:], excess[-1:], "o", color=_COLOURS[method], ms=3)
+        ax.set_yscale("log")
+        ax.set_title(name)
+        ax.set_xlabel("mission time, s")
+        ax.set_ylabel("H/H* - 1 (true field)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in axes.flat[len(names) :]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "time_to_coverage.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=8)
+    parser.add_argument("--first-seed", type=int, default=1000)
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--scenarios", default=",".join(scenario_names()))
+    parser.add_argument("--plot", metavar="DIR", type=Path)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
+    for n in names:
+        mission(n)  # unknown names fail here, before any run
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    curve = args.plot is not None
+    tasks = [methods.Task(n, s, m, curve) for n in names for s in seeds for m in COMPARED]
+
+    def progress(done: int, total: int, row: dict[str, Any]) -> None:
+        print(
+            f"\r{done}/{total} runs ({row['scenario']} {row['method']} seed {row['seed']}: "
+            f"{row['wall_s']:.0f} s)   ",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    rows = methods.run_all(tasks, args.workers, progress)
+    print(file=sys.stderr)
+    summaries = [summarize(rows, n, m) for n in names for m in COMPARED]
+    head = methods.stamp()
+    figure = plot(rows, names, args.plot) if curve else None
+    if args.json:
+        doc = {"stamp": head, "seeds": seeds, "summaries": summaries, "rows": rows}
+        print(json.dumps(doc | ({"plot": str(figure)} if figure else {})))
+        return
+    print(f"{head['command']}  (commit {head['commit']}; {head['machine']})")
+    print(f"seeds {seeds[0]}-{seeds[-1]}; median | worst over seeds; H/H* on the true field")
+    print(
+        "| scenario | method | time s | worst | distance m | worst | H/H* | worst | completed "
+        "| GP-UCB stopped when still: time s, H/H* (median) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for s in summaries:
+        still = ""
+        if "still_time_s" in s:
+            still = f"{s['still_time_s'][0]:.1f}, {s['still_ratio'][0]:.4f}"
+        print(
+            f"| {s['scenario']} | {s['method']} | {_fmt(s['time_s'], '.1f')} "
+            f"| {_fmt(s['distance'], '.0f')} | {_fmt(s['ratio'], '.4f')} "
+            f"| {s['completed']}/{s['runs']} | {still} |"
+        )
+    if figure is not None:
+        print(f"plot: {figure}")
+
+
+if __name__ == "__main__":
+    main()
