@@ -8,7 +8,7 @@ and in all (true-field Lloyd: its updates), distance flown and mission time (med
 how many seeds the product's H/H* is below GP-UCB's.
 
     python bench/ec_quality.py [--seeds 8] [--first-seed 1000] [--workers 2]
-                               [--scenarios paper-n8,strip] [--json]
+                               [--scenarios paper-n8,strip] [--json] [--save FILE]
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 import methods
@@ -71,7 +72,8 @@ def main() -> None:
     parser.add_argument("--first-seed", type=int, default=1000)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--scenarios", default=",".join(scenario_names()))
-    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--json", action="store_true", help="print the JSON document instead")
+    parser.add_argument("--save", metavar="FILE", type=Path, help="also write the JSON document")
     args = parser.parse_args()
     names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
     for n in names:
@@ -92,8 +94,11 @@ def main() -> None:
     print(file=sys.stderr)
     summaries = [s for n in names for s in summarize(rows, n)]
     head = methods.stamp()
+    doc = {"stamp": head, "seeds": seeds, "summaries": summaries, "rows": rows}
+    if args.save:
+        args.save.write_text(json.dumps(doc))
     if args.json:
-        print(json.dumps({"stamp": head, "seeds": seeds, "summaries": summaries, "rows": rows}))
+        print(json.dumps(doc))
         return
     print(f"{head['command']}  (commit {head['commit']}; {head['machine']})")
     print(

@@ -11,6 +11,7 @@ one panel per scenario, the true-field H/H* of the current formation against mis
 
     python bench/time_to_coverage.py [--seeds 8] [--first-seed 1000] [--workers 2]
                                      [--scenarios paper-n8,plume] [--plot DIR] [--json]
+                                     [--save FILE]
 """
 
 from __future__ import annotations
@@ -102,7 +103,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--scenarios", default=",".join(scenario_names()))
     parser.add_argument("--plot", metavar="DIR", type=Path)
-    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--json", action="store_true", help="print the JSON document instead")
+    parser.add_argument("--save", metavar="FILE", type=Path, help="also write the JSON document")
     args = parser.parse_args()
     names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
     for n in names:
@@ -125,9 +127,12 @@ def main() -> None:
     summaries = [summarize(rows, n, m) for n in names for m in COMPARED]
     head = methods.stamp()
     figure = plot(rows, names, args.plot) if curve else None
+    doc = {"stamp": head, "seeds": seeds, "summaries": summaries, "rows": rows}
+    doc |= {"plot": str(figure)} if figure else {}
+    if args.save:
+        args.save.write_text(json.dumps(doc))
     if args.json:
-        doc = {"stamp": head, "seeds": seeds, "summaries": summaries, "rows": rows}
-        print(json.dumps(doc | ({"plot": str(figure)} if figure else {})))
+        print(json.dumps(doc))
         return
     print(f"{head['command']}  (commit {head['commit']}; {head['machine']})")
     print(f"seeds {seeds[0]}-{seeds[-1]}; median | worst over seeds; H/H* on the true field")
