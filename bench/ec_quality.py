@@ -79,6 +79,7 @@ def main() -> None:
     for n in names:
         mission(n)  # unknown names fail here, before any run
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    head = methods.stamp()  # before the runs: the commit and the load they ran with
     tasks = [methods.Task(n, s, m) for n in names for s in seeds for m in COMPARED]
 
     def progress(done: int, total: int, row: dict[str, Any]) -> None:
@@ -93,7 +94,6 @@ def main() -> None:
     rows = methods.run_all(tasks, args.workers, progress)
     print(file=sys.stderr)
     summaries = [s for n in names for s in summarize(rows, n)]
-    head = methods.stamp()
     doc = {"stamp": head, "seeds": seeds, "summaries": summaries, "rows": rows}
     if args.save:
         args.save.write_text(json.dumps(doc))

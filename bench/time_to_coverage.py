@@ -111,6 +111,7 @@ def main() -> None:
         mission(n)  # unknown names fail here, before any run
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     curve = args.plot is not None
+    head = methods.stamp()  # before the runs: the commit and the load they ran with
     tasks = [methods.Task(n, s, m, curve) for n in names for s in seeds for m in COMPARED]
 
     def progress(done: int, total: int, row: dict[str, Any]) -> None:
@@ -125,7 +126,6 @@ def main() -> None:
     rows = methods.run_all(tasks, args.workers, progress)
     print(file=sys.stderr)
     summaries = [summarize(rows, n, m) for n in names for m in COMPARED]
-    head = methods.stamp()
     figure = plot(rows, names, args.plot) if curve else None
     doc = {"stamp": head, "seeds": seeds, "summaries": summaries, "rows": rows}
     doc |= {"plot": str(figure)} if figure else {}

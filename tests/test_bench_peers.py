@@ -182,8 +182,14 @@ def test_gp_ucb_readings_lie_on_each_vehicles_path(seed: int) -> None:
     assert result.completed and result.iterations >= result.iterations_to_lloyd
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("method", list(peers.PEERS))
+@pytest.mark.parametrize(
+    "method",
+    [
+        "true-lloyd",
+        pytest.param("lawnmower", marks=pytest.mark.slow),
+        pytest.param("gp-ucb", marks=pytest.mark.slow),
+    ],
+)
 def test_peers_are_deterministic_for_a_seed(method: str, seed: int) -> None:
     spec = small_mission(vehicles={"count": 3, "starts": "random"})
     a, b = (peers.PEERS[method](spec, np.random.default_rng(seed)) for _ in range(2))
@@ -201,9 +207,7 @@ def test_peers_start_where_the_product_starts(seed: int) -> None:
 
     run_simulation(spec, np.random.default_rng(seed), trace=trace, reference=None)
     assert len(rounds) == 1 and rounds[0][0] == 0.0
-    for method in peers.PEERS:
-        if method == "gp-ucb":
-            continue  # the slow test above flies it
+    for method in ("true-lloyd", "lawnmower"):  # GP-UCB's start: the slow tests above
         result = peers.PEERS[method](spec, np.random.default_rng(seed))
         np.testing.assert_array_equal(result.trace_positions[0], rounds[0][1])
 
