@@ -10,6 +10,8 @@ every ``plan_period`` seconds while the fleet flies; the synchronous planners (`
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -32,6 +34,9 @@ from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.config import MissionSpec, TruthSpec, truth_field
 from ecfleet.missions.run.kinematic_fleet import KinematicFleet, Readings
 
+# ``trace(time, positions)``: mission seconds and the fleet's positions (N, 2), every planning round.
+TraceFn = Callable[[float, NDArray[np.float64]], None]
+
 
 def initial_positions(
     spec: MissionSpec, model: MissionModel, rng: np.random.Generator
@@ -51,6 +56,23 @@ def require_truth(spec: MissionSpec) -> TruthSpec:
     return spec.truth
 
 
+def simulated_fleet(
+    spec: MissionSpec, starts: NDArray[np.float64], sensor: np.random.Generator
+) -> KinematicFleet:
+    """The mission's simulated vehicles at ``starts`` (N, 2): its [sim] limits, altitudes and [truth] sensor."""
+    truth, s = require_truth(spec), spec.sim
+    return KinematicFleet(
+        starts,
+        np.asarray(spec.altitudes, dtype=np.float64),
+        Limits(s.max_speed, s.max_accel, s.max_climb, s.max_descent, s.takeoff_altitude),
+        truth_field(truth),
+        truth.noise_std,
+        truth.sensor_rate_hz,
+        sensor,
+        spec.flight.separation,
+    )
+
+
 def run_simulation(
     spec: MissionSpec,
     rng: np.random.Generator,
@@ -58,6 +80,7 @@ def run_simulation(
     estimator_kind: str | None = None,
     log: LogSink | None = None,
     reference: ReferenceFn | None = best_known,
+    trace: TraceFn | None = None,
 ) -> ECSummary:
     """Fly the EC algorithm (paper, Algorithm EC) with simulated vehicles against ``spec.truth``.
 
@@ -78,23 +101,16 @@ def run_simulation(
         Receives every iteration (see :class:`~ecfleet.missions.ec.core.IterationLogger`).
     reference : callable or None
         Best-known coverage for the cost ratio; None skips it (the ratio is then None).
+    trace : callable, optional
+        ``trace(time, positions)`` at every planning round: mission seconds and where the
+        vehicles are, (N, 2) (the benchmarks' coverage-against-time curves).
     """
     truth = require_truth(spec)
     model = build_model(spec, estimator_kind)
     streams = run_streams(rng)
     x0 = initial_positions(spec, model, streams.starts)
-    s = spec.sim
-    fleet = KinematicFleet(
-        x0,
-        np.asarray(spec.altitudes, dtype=np.float64),
-        Limits(s.max_speed, s.max_accel, s.max_climb, s.max_descent, s.takeoff_altitude),
-        truth_field(truth),
-        truth.noise_std,
-        truth.sensor_rate_hz,
-        streams.sensor,
-        spec.flight.separation,
-    )
-    run = _Run(spec, model, fleet, streams.planner, log)
+    fleet = simulated_fleet(spec, x0, streams.sensor)
+    run = _Run(spec, model, fleet, streams.planner, log, trace)
     if model.planner.asynchronous:
         run.asynchronous()
     else:
@@ -118,8 +134,10 @@ class _Run:
         fleet: KinematicFleet,
         rng: np.random.Generator,
         log: LogSink | None,
+        trace: TraceFn | None = None,
     ) -> None:
         self.spec, self.model, self.fleet, self.rng = spec, model, fleet, rng
+        self.trace = trace
         self.core = ECCore(model)
         self.logger = IterationLogger(log, model) if log is not None else None
         self.vehicles = spec.vehicle_ids
@@ -164,6 +182,8 @@ class _Run:
         goals = fleet.positions
         readings = fleet.read()
         for _ in range(self.spec.planner.max_iterations):
+            if self.trace is not None:
+                self.trace(fleet.time, fleet.positions)
             plan, record, trajectory = self.core.fly(
                 fleet.positions,
                 fleet.velocities,
@@ -186,6 +206,8 @@ class _Run:
         readings = self.fleet.read()
         for _ in range(self.spec.planner.max_iterations):
             x = self.fleet.positions
+            if self.trace is not None:
+                self.trace(self.fleet.time, x)
             plan, record = self.core.iterate(
                 x, self.vehicles, readings.points, readings.values, self.rng
             )
