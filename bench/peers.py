@@ -31,12 +31,12 @@ from ecfleet.coverage.validation import ConfigError
 from ecfleet.coverage.voronoi import centroids, nearest
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.missions.ec.core import run_streams
-from ecfleet.missions.ec.model import MissionModel, build_model
+from ecfleet.missions.ec.model import MissionModel, build_model, motion_limits
 from ecfleet.missions.ec.phase2 import CoverageMap, fine_grid, global_start
 from ecfleet.missions.ec.reference import Reference, best_known
 from ecfleet.missions.files.config import MissionSpec, truth_field
 from ecfleet.missions.run.kinematic_fleet import Readings
-from ecfleet.missions.run.simulate import initial_positions, motion_limits, simulated_fleet
+from ecfleet.missions.run.simulate import initial_positions, simulated_fleet
 
 __all__ = [
     "BETA_DECAY",

@@ -32,7 +32,6 @@ import copy
 import math
 from typing import Any
 
-from ecfleet.coverage.validation import ConfigError
 from ecfleet.missions.files.config import MissionSpec, parse_mission
 
 __all__ = ["SCENARIOS", "mission", "scenario_names"]
@@ -135,23 +134,5 @@ def scenario_names() -> list[str]:
 
 
 def mission(name: str) -> MissionSpec:
-    """The validated mission of scenario ``name``.
-
-    A minimal file whose automatic estimator is refused by the parse-time memory check (on
-    this branch "auto" picks ``exact`` for N = 8 on 1,000 cells, then the check refuses it for
-    the 600 planning rounds' readings bound) gets ``kind = "local"``, the fix the error names
-    and the kind "auto" picks for larger fleets; :func:`estimator_note` says when.
-    """
-    data = copy.deepcopy(SCENARIOS[name])
-    try:
-        return parse_mission(data, f"<scenario {name}>")
-    except ConfigError as exc:
-        if "estimator.kind" not in str(exc) or "kind" in data.get("estimator", {}):
-            raise
-    data.setdefault("estimator", {})["kind"] = "local"
-    return parse_mission(data, f"<scenario {name}, estimator.kind = local>")
-
-
-def estimator_note(spec: MissionSpec) -> str:
-    """``""``, or why the scenario's estimator kind was set (see :func:`mission`)."""
-    return "kind = local: auto refused by the memory check" if "kind = local" in spec.source else ""
+    """The validated mission of scenario ``name`` (every unlisted value at its default)."""
+    return parse_mission(copy.deepcopy(SCENARIOS[name]), f"<scenario {name}>")

@@ -1,4 +1,4 @@
-"""Construct a field estimator by name ("exact", "bounded", "local"), and the rule behind "auto"."""
+"""Construct a field estimator by name ("exact", "bounded", "local", "switching"), and the rule behind "auto"."""
 
 from __future__ import annotations
 
@@ -12,15 +12,17 @@ from ecfleet.estimation.bounded import BoundedGP
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.estimation.local import MIN_NOISE_RATIO, LocalGP
+from ecfleet.estimation.switching import SwitchingGP
 
 # "auto" is resolved by choose_kind before an estimator is built.
-ESTIMATORS = ("auto", "exact", "bounded", "local")
+ESTIMATORS = ("auto", "exact", "bounded", "local", "switching")
 
 # Keyword options each kind accepts, beyond kernel, noise_variance and grid.
 _OPTIONS = {
     "exact": ("capacity",),
     "bounded": ("inducing", "rank_tolerance"),
     "local": ("step", "radius"),
+    "switching": ("switch_at", "step", "radius"),
 }
 
 # "auto" keeps the exact posterior while readings x cells stays at or below this: its state
@@ -31,12 +33,12 @@ AUTO_EXACT_WORK = 20_000_000
 
 
 def choose_kind(cells: int, readings: int, noise_ratio: float) -> str:
-    """The estimator "auto" stands for: ``local`` for large surveys, else ``exact``.
+    """The estimator "auto" stands for: ``local`` for large surveys, else ``switching``.
 
     ``local`` when ``readings * cells > 2e7`` (:data:`AUTO_EXACT_WORK`) and the noise is at
     least :data:`~ecfleet.estimation.local.MIN_NOISE_RATIO` of the prior variance (below it
-    the local band is not stable); ``exact`` otherwise (the parse-time memory check then
-    says whether it fits).
+    the local band is not stable); ``switching`` otherwise: the exact posterior, replaced by
+    the local one only if the mission takes more readings than its memory allows.
 
     Parameters
     ----------
@@ -50,13 +52,13 @@ def choose_kind(cells: int, readings: int, noise_ratio: float) -> str:
     Returns
     -------
     str
-        ``"exact"`` or ``"local"``.
+        ``"switching"`` or ``"local"``.
     """
     cells = check_int(cells, "cells", "choose_kind", minimum=1)
     readings = check_int(readings, "readings", "choose_kind", minimum=0)
     ratio = check_positive(noise_ratio, "noise_ratio", "choose_kind")
     large = readings * cells > AUTO_EXACT_WORK
-    return "local" if large and ratio >= MIN_NOISE_RATIO else "exact"
+    return "local" if large and ratio >= MIN_NOISE_RATIO else "switching"
 
 
 def make_estimator(
@@ -66,11 +68,13 @@ def make_estimator(
 
     Parameters
     ----------
-    kind : {"exact", "bounded", "local"}
+    kind : {"exact", "bounded", "local", "switching"}
         ``exact``: :class:`~ecfleet.estimation.exact.ExactGP` (options: ``capacity``).
         ``bounded``: :class:`~ecfleet.estimation.bounded.BoundedGP` (options: ``inducing``,
         ``rank_tolerance``).
         ``local``: :class:`~ecfleet.estimation.local.LocalGP` (options: ``step``, ``radius``).
+        ``switching``: :class:`~ecfleet.estimation.switching.SwitchingGP` (options:
+        ``switch_at``, required, ``step``, ``radius``).
         ``"auto"`` must be resolved first (:func:`choose_kind`).
     kernel : SquaredExponential
     noise_variance : float
@@ -105,4 +109,8 @@ def make_estimator(
         return ExactGP(kernel, noise_variance, grid, **options)
     if kind == "local":
         return LocalGP(kernel, noise_variance, grid, **options)
+    if kind == "switching":
+        if "switch_at" not in options:
+            raise ParameterError("switch_at", "make_estimator", "given for 'switching'", None)
+        return SwitchingGP(kernel, noise_variance, grid, **options)
     return BoundedGP(kernel, noise_variance, grid, **options)

@@ -40,7 +40,7 @@ OWNER = "LearningGP"
 # 1e4 times the readings within a length scale) for posterior variances to stay within the
 # round-off the estimators tolerate (1e-9 lam) with thousands of readings; a real sensor's
 # noise is far above it, so a fit below it is an interpolating fit, not a measurement.
-NOISE_FLOORS = {"exact": 1e-4, "bounded": 1e-4, "local": MIN_NOISE_RATIO}
+NOISE_FLOORS = {"exact": 1e-4, "bounded": 1e-4, "switching": 1e-4, "local": MIN_NOISE_RATIO}
 
 BoundsRule = HyperBounds | Callable[[NDArray[np.float64]], HyperBounds]
 

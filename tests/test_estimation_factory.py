@@ -11,12 +11,15 @@ from ecfleet.estimation.bounded import BoundedGP
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.factory import AUTO_EXACT_WORK, ESTIMATORS, choose_kind, make_estimator
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.estimation.local import LocalGP
+from ecfleet.estimation.local import MIN_NOISE_RATIO, LocalGP
+from ecfleet.estimation.switching import SwitchingGP
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.budget import resolve_kind
 from ecfleet.missions.files.config import check_memory, load_mission, preset_mission
 
-KINDS = {"exact": ExactGP, "bounded": BoundedGP, "local": LocalGP}
+KINDS = {"exact": ExactGP, "bounded": BoundedGP, "local": LocalGP, "switching": SwitchingGP}
+# switching: exact for three readings, so the tests below see it before and after its switch.
+OPTIONS: dict[str, dict[str, int]] = {"switching": {"switch_at": 3}}
 
 GRID = np.column_stack([np.repeat(np.linspace(0, 1, 6), 6), np.tile(np.linspace(0, 1, 6), 6)])
 
@@ -27,7 +30,7 @@ def test_every_listed_kind_is_built_or_is_auto() -> None:
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_each_kind_is_a_field_estimator(kind: str, rng: np.random.Generator) -> None:
-    est = make_estimator(kind, SquaredExponential(1.0, 0.05), 0.1, GRID)
+    est = make_estimator(kind, SquaredExponential(1.0, 0.05), 0.1, GRID, **OPTIONS.get(kind, {}))
     assert isinstance(est, FieldEstimator)
     assert isinstance(est, KINDS[kind])
     x = rng.uniform(0, 1, (5, 2))
@@ -51,12 +54,12 @@ def test_options_reach_the_estimator() -> None:
 @pytest.mark.parametrize(
     ("cells", "readings", "ratio", "kind"),
     [
-        (441, 4800, 0.25, "exact"),  # the paper's experiment
-        (1600, 960, 0.25, "exact"),  # 200 m at 5 m, 32 vehicles, 30 iterations
+        (441, 4800, 0.25, "switching"),  # the paper's experiment
+        (1600, 960, 0.25, "switching"),  # 200 m at 5 m, 32 vehicles, 30 iterations
         (40000, 12000, 0.25, "local"),  # 1 km at 5 m, 200 vehicles, 60 iterations
-        (40000, 12000, 0.01, "exact"),  # too little noise for the local band
+        (40000, 12000, 0.01, "switching"),  # too little noise for the local band
         (441, 10**6, 0.25, "local"),  # continuous sampling on a small grid
-        (AUTO_EXACT_WORK, 1, 0.25, "exact"),
+        (AUTO_EXACT_WORK, 1, 0.25, "switching"),
         (AUTO_EXACT_WORK, 2, 0.25, "local"),
     ],
 )
@@ -65,13 +68,14 @@ def test_auto_rule(cells: int, readings: int, ratio: float, kind: str) -> None:
 
 
 def test_auto_in_a_mission_file_is_resolved_by_size() -> None:
-    """A file without [estimator] kind gets "auto": exact on the paper grid, local at 1 km."""
+    """A file without [estimator] kind gets "auto": switching on the paper grid, local at 1 km."""
     paper = preset_mission("paper", {"estimator": {"kind": "auto"}})
-    assert resolve_kind(paper) == "exact"
+    assert resolve_kind(paper) == "switching"
     assert resolve_kind(paper, "bounded") == "bounded"  # a command-line override wins
     km = {
         "domain": {"vertices": [[0.0, 0.0], [1000.0, 0.0], [1000.0, 1000.0], [0.0, 1000.0]]},
         "vehicles": {"count": 200},
+        "mission": {"altitude_step": 0.0},
         "estimator": {"kind": "auto", "kernel_width": 200.0, "grid_step": 5.0},
         "planner": {"max_iterations": 60, "step_mean": 30.0, "step_std": 15.0},
         "truth": {"bumps": [{"centre": [300.0, 350.0], "amplitude": 20.0, "width": 8000.0}]},
@@ -81,7 +85,7 @@ def test_auto_in_a_mission_file_is_resolved_by_size() -> None:
     estimate = check_memory(spec)  # local: its band per node, not bounded's G x G
     assert estimate.cells == 40000 and estimate.estimator_bytes < 1 << 30
     hexagon = load_mission(example_path("hexagon.toml"), {"estimator": {"kind": "auto"}})
-    assert resolve_kind(hexagon) == "exact"
+    assert resolve_kind(hexagon) == "switching"
 
 
 def test_unknown_kind_message() -> None:
@@ -89,7 +93,7 @@ def test_unknown_kind_message() -> None:
         make_estimator("sparse", SquaredExponential(), 0.1, GRID)
     assert str(info.value) == (
         "The 'kind' parameter of make_estimator must be one of "
-        "'exact', 'bounded', 'local'. Got 'sparse' instead."
+        "'exact', 'bounded', 'local', 'switching'. Got 'sparse' instead."
     )
     assert info.value.exit_code == 2
 
@@ -108,7 +112,7 @@ def test_predict_mean_is_the_mean_of_predict(kind: str, rng: np.random.Generator
     s = np.arange(step / 2, 1.0, step)
     north, east = np.meshgrid(s, s, indexing="ij")
     grid = np.column_stack([north.ravel(), east.ravel()])
-    est = make_estimator(kind, SquaredExponential(1.0, 0.05), 0.2, grid)
+    est = make_estimator(kind, SquaredExponential(1.0, 0.05), 0.2, grid, **OPTIONS.get(kind, {}))
     fine = np.arange(-0.1, 1.1, step / 5)  # a quadrature grid 5x finer, clipped to a disc
     north, east = np.meshgrid(fine, fine, indexing="ij")
     lattice = np.column_stack([north.ravel(), east.ravel()])
@@ -124,3 +128,44 @@ def test_predict_mean_is_the_mean_of_predict(kind: str, rng: np.random.Generator
                 est.predict_mean(points), est.predict(points)[0], rtol=0, atol=1e-9
             )
     assert est.predict_mean(np.zeros((0, 2))).shape == (0,)
+
+
+def test_switching_is_exact_up_to_its_limit_then_local_from_every_reading(
+    rng: np.random.Generator,
+) -> None:
+    kernel, noise = SquaredExponential(2.0, 0.05), 0.02  # noise below the local band's floor
+    est = SwitchingGP(kernel, noise, GRID, switch_at=30)
+    exact = ExactGP(kernel, noise, GRID)
+    watched = rng.uniform(0, 1, (4, 2))
+    est.watch(watched)
+    exact.watch(watched)
+    batches = [rng.uniform(0, 1, (10, 2)) for _ in range(5)]
+    for x in batches[:3]:  # 30 readings: still exact
+        y = np.cos(3 * x[:, 1])
+        est.update(x, y)
+        exact.update(x, y)
+    np.testing.assert_array_equal(est.mean_, exact.mean_)
+    np.testing.assert_array_equal(est.watched_variance_, exact.watched_variance_)
+    weights = rng.uniform(0, 1, (GRID.shape[0], 2))
+    np.testing.assert_array_equal(
+        est.covariance_quadratic(weights), exact.covariance_quadratic(weights)
+    )
+    assert est.switched_after_ is None
+    for x in batches[3:]:
+        est.update(x, np.cos(3 * x[:, 1]))
+    assert est.switched_after_ == 40 and est.n_measurements_ == 50
+    local = LocalGP(kernel, MIN_NOISE_RATIO * kernel.variance, GRID)
+    local.watch(watched)
+    everything = np.concatenate(batches)
+    local.update(everything[:40], np.cos(3 * everything[:40, 1]))
+    local.update(everything[40:], np.cos(3 * everything[40:, 1]))
+    assert est.noise_variance == MIN_NOISE_RATIO * kernel.variance
+    np.testing.assert_allclose(est.mean_, local.mean_, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(est.watched_variance_, local.watched_variance_, rtol=0, atol=1e-12)
+    with pytest.raises(NotImplementedError):
+        est.covariance_quadratic(weights)
+
+
+def test_switching_needs_its_limit() -> None:
+    with pytest.raises(ParameterError, match="switch_at"):
+        make_estimator("switching", SquaredExponential(), 0.1, GRID)

@@ -341,3 +341,49 @@ def test_gcs_link_and_replies_to_any_peer_and_kill(rng: np.random.Generator) -> 
             gcs.close()
 
     asyncio.run(main())
+
+
+def test_two_airborne_vehicles_closer_than_the_separation_are_flagged(
+    rng: np.random.Generator,
+) -> None:
+    """Vehicles 3 m apart take off with a 5 m radius: both send STATUSTEXT, once, counted."""
+    port = free_port()
+    base = example_sim_config(n_vehicles=3, base_port=port)
+    spawns = [(0.0, 0.0), (0.0, 3.0), (30.0, 0.0)]  # 1 and 2 too close; 3 far from both
+    cfg = replace(
+        base,
+        separation=5.0,
+        vehicles=tuple(VehicleSpec(i + 1, port, n, e) for i, (n, e) in enumerate(spawns)),
+    )
+
+    async def main() -> None:
+        peer = Peer(port)
+        try:
+            async with FleetSimulator(cfg, clock=ScaledClock(2.0), rng=rng) as sim:
+                await sim.wait_ready()
+                assert sim.separation_breaches == 0  # on the ground: nothing flagged
+                for sysid in (1, 2, 3):
+                    await peer.wait_for(_heartbeat_from(sysid))
+                for sysid in (1, 2, 3):
+                    await _takeoff(peer, sysid)
+
+                def flags() -> dict[int, str]:
+                    peer.drain()
+                    return {
+                        m.get_srcSystem(): m.text
+                        for m in peer.seen
+                        if m.get_type() == "STATUSTEXT" and m.text.startswith("separation")
+                    }
+
+                while len(flags()) < 2:
+                    await peer.wait_for(lambda m: m.get_type() == "STATUSTEXT")
+                await asyncio.sleep(0.5)  # still too close: not flagged again
+                flagged = flags()
+                assert sorted(flagged) == [1, 2]
+                assert "vehicle 2" in flagged[1] and "vehicle 1" in flagged[2]
+                assert sim.separation_breaches == 1
+                assert 2.5 < sim.closest_approach < 3.5
+        finally:
+            peer.close()
+
+    asyncio.run(main())

@@ -79,6 +79,9 @@ class SimConfig:
         sends and, independently, to what it receives (default: none).
     fault_seed : int or None
         Seed of the faults; None derives them from the simulator's generator.
+    separation : float
+        Separation radius, m: two airborne vehicles within one altitude band closer than this
+        are flagged (STATUSTEXT from both, counted); 0 (default) flags nothing.
     signing_key : bytes or None
         32-byte MAVLink 2 signing key: every vehicle signs all it sends and obeys only
         correctly signed packets with fresh timestamps; None (default): no signing.
@@ -101,6 +104,7 @@ class SimConfig:
     battery: BatteryModel = BatteryModel()
     faults: Faults = Faults()
     fault_seed: int | None = None
+    separation: float = 0.0
     # Not in the repr: a configuration printed or logged must not show the key.
     signing_key: bytes | None = dataclasses.field(default=None, repr=False)
 

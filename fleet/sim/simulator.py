@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import socket
 import time
 from collections.abc import Callable
@@ -13,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pymap3d
 
+from ecfleet.coverage.separation import SeparationMonitor
 from ecfleet.coverage.validation import ParameterError
 from ecfleet.fleet.mavlink.clock import Clock, ScaledClock
-from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message
+from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message, mavlink
 from ecfleet.fleet.mavlink.errors import HostUnavailable
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.signing import LinkSigning, MessageSigning, SigningStats
@@ -181,6 +183,9 @@ class FleetSimulator:
         self._ready = asyncio.Event()
         self._ticked = asyncio.Condition()
         self.errors = 0
+        # Airborne vehicles closer than the separation radius (``config.separation``).
+        self._separation = SeparationMonitor(config.separation) if config.separation > 0 else None
+        self.separation_breaches = 0
 
     # ------------------------------------------------------------------ lifecycle
     async def __aenter__(self) -> FleetSimulator:
@@ -328,11 +333,42 @@ class FleetSimulator:
                 except Exception:  # one vehicle's bug must not stop the fleet
                     self.errors += 1
                     log.exception("vehicle %d: tick failed", unit.vehicle.system_id)
+            self._check_separation(now)
             self._ready.set()
             async with self._ticked:
                 self._ticked.notify_all()
             deadline = max(deadline + self.tick_interval, now)
             await self.clock.sleep(deadline - self.clock.now())
+
+    def _check_separation(self, now: float) -> None:
+        """Flag airborne vehicles newly closer than the separation radius: STATUSTEXT from both."""
+        monitor = self._separation
+        if monitor is None:
+            return
+        flying = [
+            (sid, t)
+            for sid, unit in self._units.items()
+            if not unit.dead and not (t := unit.vehicle.truth()).landed
+        ]
+        if len(flying) < 2:
+            return
+        ids = [sid for sid, _ in flying]
+        points = np.array([(t.north, t.east) for _, t in flying])
+        altitudes = np.array([t.up for _, t in flying])
+        for approach in monitor.update_all(now, ids, points, altitudes):
+            self.separation_breaches += 1
+            a, b = approach.vehicles
+            log.warning("vehicles %d and %d %.2f m apart", a, b, approach.distance)
+            for own, other in ((a, b), (b, a)):
+                self._units[own].vehicle.status(
+                    mavlink.MAV_SEVERITY_WARNING,
+                    f"separation: {approach.distance:.1f} m from vehicle {other}",
+                )
+
+    @property
+    def closest_approach(self) -> float:
+        """Closest horizontal approach of two airborne vehicles in one band so far, m (inf: none seen)."""
+        return self._separation.closest if self._separation is not None else math.inf
 
     async def _receive(self, unit: _Unit, index: int, link: DatagramLink) -> None:
         while True:

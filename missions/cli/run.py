@@ -11,6 +11,7 @@ from typing import Any
 
 from ecfleet.estimation.factory import ESTIMATORS
 from ecfleet.missions.cli import resume as resume_cli
+from ecfleet.missions.cli.figures import metres_text, prior_text, seconds_text
 from ecfleet.missions.cli.options import add_link_options, add_speedup_option, check_speedup
 from ecfleet.missions.examples import example_path
 
@@ -273,6 +274,11 @@ def _report(summary: dict[str, Any], args: argparse.Namespace) -> None:
         f"  vehicles dropped          {summary['vehicles_lost'] or 'none'}",
         f"  vehicles                  {_states(summary['vehicles'])}",
         f"  late setpoints            {100 * summary['late_setpoint_fraction']:.2f} %",
+        f"  mission time              {seconds_text(summary.get('mission_time_s'))}",
+        f"  distance travelled        {summary['distance_travelled']:.4g} m",
+        f"  readings                  {summary.get('readings', 0)}",
+        f"  closest approach          {metres_text(summary.get('min_separation_m'))}",
+        f"  GP prior at the end       {prior_text(summary.get('prior', {}))}",
         f"  wall time                 {summary['wall_s']:.1f} s",
         f"  log                       {summary['log_path']}",
     ]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import signal
 import sys
 from pathlib import Path
@@ -270,6 +271,11 @@ async def _serve(cfg: SimConfig, speedup: float, seed: int | None, state: Path) 
         print(
             f"physics skipped: {sim.physics_skipped:.1f} s over all vehicles (this host was "
             f"paused, or too slow for speed-up {speedup:g}: the vehicles stood still meanwhile)"
+        )
+    if cfg.separation > 0 and math.isfinite(sim.closest_approach):
+        print(
+            f"separation: closest approach {sim.closest_approach:.2f} m, "
+            f"{sim.separation_breaches} closer than {cfg.separation:g} m"
         )
     stats = sim.signing_stats
     if stats is not None:

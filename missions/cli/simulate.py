@@ -9,6 +9,7 @@ import time
 from typing import Any
 
 from ecfleet.estimation.factory import ESTIMATORS
+from ecfleet.missions.cli.figures import metres_text, prior_text, seconds_text
 from ecfleet.missions.ec.planner import PHASE2_STARTS, PLANNERS
 
 
@@ -178,20 +179,13 @@ def _print_summary(s: dict[str, Any]) -> None:
         f"best-known cost H*              {num('best_known_cost', '.6g')}",
         f"estimate RMSE                   {s['rmse']:.4g}",
         f"max posterior variance          {s['max_variance']:.4g}",
-        f"mission time                    {_seconds(s['mission_time_s'])}",
+        f"mission time                    {seconds_text(s['mission_time_s'])}",
         f"distance travelled              {s['distance_travelled']:.4g} m",
         f"readings                        {s['readings']}",
-        f"closest approach                {_metres(s['min_separation_m'])}",
+        f"closest approach                {metres_text(s['min_separation_m'])}",
+        f"GP prior at the end             {prior_text(s.get('prior', {}))}",
         f"wall time                       {s['wall_s']:.2f} s",
     ]
     if "log_path" in s:
         lines.append(f"log                             {s['log_path']}")
     print("\n".join(lines))
-
-
-def _seconds(value: float | None) -> str:
-    return "(not reached)" if value is None else f"{value:.1f} s (first EC step to final formation)"
-
-
-def _metres(value: float | None) -> str:
-    return "-" if value is None else f"{value:.2f} m (two vehicles at one altitude)"

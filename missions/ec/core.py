@@ -11,7 +11,7 @@ planner or estimator change is made once.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, NamedTuple, Protocol
 
 import numpy as np
@@ -175,6 +175,7 @@ class ECCore:
             best_known_cost=scored.best_known_cost,
             final_positions=np.array(positions, dtype=np.float64).reshape(-1, 2),
             completed=bool(plan is not None and plan.complete),
+            prior=prior_of(est),
         )
 
 
@@ -270,6 +271,8 @@ class ECSummary:
     min_separation_m : float or None
         Closest horizontal approach of two vehicles at the same altitude over the mission, m
         (None: fewer than two vehicles or not measured).
+    prior : dict
+        The GP prior in use at the end (:func:`prior_of`: learned values as last fitted).
     """
 
     iterations_to_phase2: int | None
@@ -286,6 +289,7 @@ class ECSummary:
     mission_time_s: float | None = None
     readings: int = 0
     min_separation_m: float | None = None
+    prior: dict[str, float] = field(default_factory=dict)
 
     def with_flight(
         self, *, mission_time: float | None, readings: int, min_separation: float | None

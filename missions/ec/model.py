@@ -16,7 +16,7 @@ from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.estimation.learning import LearningGP
 from ecfleet.missions.ec.motion import SAMPLE_STEP, FleetMotion, MotionLimits, fence_of
 from ecfleet.missions.ec.planner import ECPlanner
-from ecfleet.missions.files.budget import resolve_kind
+from ecfleet.missions.files.budget import resolve_kind, switch_at
 from ecfleet.missions.files.config import MissionSpec
 
 # [estimator] names of the learnable values -> LearningGP's parameter names.
@@ -96,9 +96,10 @@ def make_field_estimator(
     (:func:`~ecfleet.estimation.hyper.bounds_for`).
     """
     e = spec.estimator
+    options = {"switch_at": switch_at(spec)} if kind == "switching" else {}
     if not e.learn:
         kernel = SquaredExponential(e.kernel_variance, e.kernel_width)
-        return make_estimator(kind, kernel, e.noise_variance, grid.points)
+        return make_estimator(kind, kernel, e.noise_variance, grid.points, **options)
     values = {
         "variance": e.kernel_variance,
         "width": e.kernel_width,
@@ -113,4 +114,5 @@ def make_field_estimator(
         partial(bounds_for, domain.diameter, grid.step),
         rng if rng is not None else np.random.default_rng(0),
         fixed={name: values[name] for name in fixed},
+        **options,
     )

@@ -27,15 +27,25 @@ def resolve_kind(spec: MissionSpec, kind: str | None = None) -> str:
     return choose_kind(cells, readings, e.noise_variance / e.kernel_variance)
 
 
-def _size(spec: MissionSpec) -> tuple[float, float, int, int]:
-    """Bounding-box height and width, lattice cells and readings bound of ``spec``."""
+def switch_at(spec: MissionSpec) -> int:
+    """Readings a ``switching`` estimator of ``spec`` keeps exact (memory limit of this machine)."""
+    height, width, cells, _ = _size(spec)
+    local = state_bytes(spec.estimator.kernel_width, height, width, cells)
+    return lim.switch_readings(cells, local, lim.memory_limit(), spec.vehicles.count)
+
+
+def _size(spec: MissionSpec, iterations: int | None = None) -> tuple[float, float, int, int]:
+    """Bounding-box height and width, lattice cells and readings bound of ``spec``.
+
+    ``iterations`` replaces ``planner.max_iterations`` in the bound.
+    """
     v = np.asarray(spec.vertices)
     height, width = np.ptp(v, axis=0)
     cells = lim.lattice_cells(float(height), float(width), spec.estimator.grid_step)
     rate = spec.truth.sensor_rate_hz if spec.truth is not None else SENSOR_RATE_HZ
     readings = lim.readings_bound(
         spec.vehicles.count,
-        spec.planner.max_iterations,
+        spec.planner.max_iterations if iterations is None else iterations,
         spec.flight.sampling == "continuous",
         rate,
         spec.flight.step_timeout,
@@ -46,6 +56,9 @@ def _size(spec: MissionSpec) -> tuple[float, float, int, int]:
 
 def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstimate:
     """Estimate the grid and estimator memory of ``spec`` and refuse what would not fit.
+
+    A ``switching`` estimator (what "auto" picks below large surveys) is counted at the
+    readings it keeps exact (:func:`~ecfleet.missions.files.limits.switch_readings`).
 
     Parameters
     ----------
@@ -69,8 +82,10 @@ def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstima
     height, width, cells, readings = _size(spec)
     step = spec.estimator.grid_step
     local = state_bytes(spec.estimator.kernel_width, height, width, cells)
-    est = lim.estimate(kind, cells, readings, spec.vehicles.count, local)
     limit = lim.memory_limit()
+    if kind == "switching":  # exact up to what fits, then local: bounded by construction
+        readings = min(readings, lim.switch_readings(cells, local, limit, spec.vehicles.count))
+    est = lim.estimate(kind, cells, readings, spec.vehicles.count, local)
     if est.estimator_bytes <= limit:
         _check_global_starts(spec, cells)  # a grid that fits: then the work on it
         return est
@@ -80,20 +95,40 @@ def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstima
         + (f" and up to {readings} readings" if kind == "exact" else "")
         + f" (limit {lim.describe_bytes(limit)})"
     )
+    if kind == "exact":
+        most = _most_iterations(spec, cells, limit)
+        if most >= 1:
+            raise ConfigError(
+                spec.source,
+                "planner.max_iterations",
+                f"is too large for the exact estimator: {what}; use max_iterations <= {most}, "
+                'or estimator.kind = "auto" (exact while it fits, then local)',
+            )
     coarser = _coarsest_fit(kind, height, width, step, readings, spec, limit)
     if coarser is None:
         raise ConfigError(
             spec.source,
-            "estimator.kind",
-            f'is too large: {what}; use kind = "local" or "bounded" (their memory does not '
-            "grow with readings), fewer planner.max_iterations or arrival sampling",
+            "estimator.grid_step",
+            f"is too fine: {what}, and no coarser grid fits; use a smaller domain",
         )
     raise ConfigError(
         spec.source,
         "estimator.grid_step",
-        f"is too fine: {what}; use grid_step >= {coarser:.3g}, a smaller domain"
-        + (' or kind = "local" (memory in proportion to the area)' if kind != "local" else ""),
+        f"is too fine: {what}; use grid_step >= {coarser:.3g} or a smaller domain",
     )
+
+
+def _most_iterations(spec: MissionSpec, cells: int, limit: int) -> int:
+    """The largest ``planner.max_iterations`` whose readings bound fits the exact estimator (0: none)."""
+    lo, hi = 0, spec.planner.max_iterations
+    while lo < hi:  # bisection on the (monotone) readings bound
+        mid = (lo + hi + 1) // 2
+        _, _, _, readings = _size(spec, mid)
+        if lim.estimate("exact", cells, readings, spec.vehicles.count).estimator_bytes <= limit:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
 
 
 def _check_global_starts(spec: MissionSpec, cells: int) -> None:

@@ -107,7 +107,9 @@ def _put(d: DerivedDefaults, key: str, value: float, reason: str) -> None:
     d.reasons[key] = reason
 
 
-def explain(data: dict[str, Any], derived: DerivedDefaults, notes: dict[str, str]) -> tuple[str, ...]:
+def explain(
+    data: dict[str, Any], derived: DerivedDefaults, notes: dict[str, str]
+) -> tuple[str, ...]:
     """Lines for the derived values the mission file ``data`` does not set, plus ``notes``.
 
     ``notes`` maps further dotted names (learned values, the start formation) to their line.

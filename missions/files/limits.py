@@ -11,6 +11,7 @@ import math
 import os
 from dataclasses import dataclass
 
+from ecfleet.estimation.factory import AUTO_EXACT_WORK
 from ecfleet.fleet.gcs.readings import MAX_READING as FLEET_MAX_READING
 
 # -- file ----------------------------------------------------------------------------------
@@ -149,14 +150,35 @@ def estimate(
     planner's per-cell arrays (distances to every vehicle, gradients) add ``(count + 32) G``.
     """
     if kind == "exact":
-        cap = 2 * readings
-        state = 5 * (cap * cap + cap * cells) // 4
+        state = exact_state(cells, readings)
+    elif kind == "switching":  # the exact state at the switch, the local one built beside it
+        state = exact_state(cells, readings) + local_state // BYTES
     elif kind == "local":
         state = local_state // BYTES
     else:
         state = 4 * cells * cells
     total = BYTES * (state + (count + 32) * cells)
     return MemoryEstimate(cells=cells, readings=readings, estimator_bytes=total)
+
+
+def exact_state(cells: int, readings: int) -> int:
+    """Doubles the exact estimator keeps for ``readings`` on ``cells`` (see :func:`estimate`)."""
+    cap = 2 * readings
+    return 5 * (cap * cap + cap * cells) // 4
+
+
+def switch_readings(cells: int, local_state: int, limit: int, count: int) -> int:
+    """Readings a ``switching`` estimator keeps exact: the most whose :func:`estimate` fits ``limit``.
+
+    At most ``AUTO_EXACT_WORK / cells`` (past it the exact update costs more than the local
+    one), at least 1; ``limit`` and ``local_state`` in bytes, ``count`` vehicles.
+    """
+    room = limit // BYTES - local_state // BYTES - (count + 32) * cells
+    # exact_state: 1.25 (4 n^2 + 2 n G) = room, the positive root in n.
+    n = int((-2.5 * cells + math.sqrt(6.25 * cells * cells + 20.0 * max(room, 0))) / 10.0)
+    while n > 1 and exact_state(cells, n) > room:
+        n -= 1
+    return max(1, min(n, AUTO_EXACT_WORK // cells))
 
 
 def describe_bytes(n: float) -> str:

@@ -135,6 +135,7 @@ def sim_config(
         gcs_port=gcs,
         source=spec.source,
         battery=s.battery.model,
+        separation=spec.flight.separation,
     )
 
 
