@@ -6,15 +6,15 @@ from typing import Any
 
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import ParameterError, check_int, check_positive
+from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.bounded import BoundedGP
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
-from ecfleet.estimation.local import MIN_NOISE_RATIO, LocalGP
+from ecfleet.estimation.local import LocalGP
 from ecfleet.estimation.switching import SwitchingGP
 
-# "auto" is resolved by choose_kind before an estimator is built.
+# "auto" is "switching" (the mission sets its switch point from its memory and work limits).
 ESTIMATORS = ("auto", "exact", "bounded", "local", "switching")
 
 # Keyword options each kind accepts, beyond kernel, noise_variance and grid.
@@ -25,40 +25,14 @@ _OPTIONS = {
     "switching": ("switch_at", "step", "radius"),
 }
 
-# "auto" keeps the exact posterior while readings x cells stays at or below this: its state
-# (the n x G solve, stored at up to twice n) is then <= 0.4 GB and its last update with a
-# fleet's batch of b readings costs ~2 b n G <= 4e7 b flops (~0.05 s at b = 32); past it the
-# local estimator's per-reading cost and per-area memory win.
+# A switching estimator keeps the exact posterior while readings x cells stays at or below
+# this: its state (the n x G solve, stored at up to twice n) is then <= 0.4 GB and the grid
+# part of an update with a batch of b readings costs ~2 b n G <= 4e7 b flops (~0.05 s at
+# b = 32); past it the local estimator's per-reading cost and per-area memory win.
 AUTO_EXACT_WORK = 20_000_000
-
-
-def choose_kind(cells: int, readings: int, noise_ratio: float) -> str:
-    """The estimator "auto" stands for: ``local`` for large surveys, else ``switching``.
-
-    ``local`` when ``readings * cells > 2e7`` (:data:`AUTO_EXACT_WORK`) and the noise is at
-    least :data:`~ecfleet.estimation.local.MIN_NOISE_RATIO` of the prior variance (below it
-    the local band is not stable); ``switching`` otherwise: the exact posterior, replaced by
-    the local one only if the mission takes more readings than its memory allows.
-
-    Parameters
-    ----------
-    cells : int
-        Grid points (or an upper bound of them), >= 1.
-    readings : int
-        Most readings the estimator will absorb, >= 0.
-    noise_ratio : float
-        ``noise_variance / kernel_variance``, > 0.
-
-    Returns
-    -------
-    str
-        ``"switching"`` or ``"local"``.
-    """
-    cells = check_int(cells, "cells", "choose_kind", minimum=1)
-    readings = check_int(readings, "readings", "choose_kind", minimum=0)
-    ratio = check_positive(noise_ratio, "noise_ratio", "choose_kind")
-    large = readings * cells > AUTO_EXACT_WORK
-    return "local" if large and ratio >= MIN_NOISE_RATIO else "switching"
+# ... and while n^2 b, the Cholesky extension of one planning round's batch of b readings,
+# stays at or below this (~0.2 s a round).
+EXACT_ROUND_WORK = 4_000_000_000
 
 
 def make_estimator(
@@ -75,7 +49,7 @@ def make_estimator(
         ``local``: :class:`~ecfleet.estimation.local.LocalGP` (options: ``step``, ``radius``).
         ``switching``: :class:`~ecfleet.estimation.switching.SwitchingGP` (options:
         ``switch_at``, required, ``step``, ``radius``).
-        ``"auto"`` must be resolved first (:func:`choose_kind`).
+        ``"auto"`` must be resolved first (it stands for ``switching``).
     kernel : SquaredExponential
     noise_variance : float
         ``sigma^2`` > 0, field units squared.

@@ -25,8 +25,8 @@ The error is the band's truncation: the posterior covariance reaches further tha
 ``exp(-D^2 / (2 w))``, 6e-3 at ``D = 45 m``), and the dropped entries perturb every later
 update. It grows as ``radius`` or the noise variance shrinks; below a noise variance of about
 0.1 ``lam`` the truncated band can lose positive definiteness (an :class:`EstimationError`),
-so :func:`~ecfleet.estimation.factory.choose_kind` only picks this estimator above
-:data:`MIN_NOISE_RATIO`.
+so :class:`~ecfleet.estimation.switching.SwitchingGP` builds this estimator with at least
+:data:`MIN_NOISE_RATIO` of the prior variance.
 
 Measured error against the exact posterior (:class:`~ecfleet.estimation.exact.ExactGP`) on the
 grid, mid-size survey: 200 m x 200 m, 5 m cells (1600, on nodes), ``lam = 1``,
@@ -81,7 +81,7 @@ _CHUNK = 1024
 ERROR_BOUNDS = ((2.5e-1, 0.5, 1e-3), (1e-1, 1.0, 3e-3))
 
 # Smallest noise_variance / lam for which the band stays positive definite in the measured
-# surveys (see the module docstring); factory.choose_kind picks this estimator only above it.
+# surveys (see the module docstring); SwitchingGP floors its local estimator's noise here.
 MIN_NOISE_RATIO = 0.1
 
 

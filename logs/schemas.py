@@ -231,9 +231,7 @@ ITERATION = _obj(
         "positions": _arr(POINT_NE),
         "targets": _arr(POINT_NE),
         "measurements": _INT,
-        "velocities": _arr(
-            _obj({"vehicle": _INT, "v_north": _NUM, "v_east": _NUM}, title="")
-        ),
+        "velocities": _arr(_obj({"vehicle": _INT, "v_north": _NUM, "v_east": _NUM}, title="")),
         "goals": _arr(POINT_NE),
         "flight_time": _NUM,
         "prior": _obj(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -9,13 +11,19 @@ from ecfleet.coverage.validation import ParameterError
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.bounded import BoundedGP
 from ecfleet.estimation.exact import ExactGP
-from ecfleet.estimation.factory import AUTO_EXACT_WORK, ESTIMATORS, choose_kind, make_estimator
+from ecfleet.estimation.factory import (
+    AUTO_EXACT_WORK,
+    ESTIMATORS,
+    EXACT_ROUND_WORK,
+    make_estimator,
+)
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.estimation.local import MIN_NOISE_RATIO, LocalGP
 from ecfleet.estimation.switching import SwitchingGP
 from ecfleet.missions.examples import example_path
-from ecfleet.missions.files.budget import resolve_kind
+from ecfleet.missions.files.budget import resolve_kind, switch_at
 from ecfleet.missions.files.config import check_memory, load_mission, preset_mission
+from ecfleet.missions.files.limits import memory_limit
 
 KINDS = {"exact": ExactGP, "bounded": BoundedGP, "local": LocalGP, "switching": SwitchingGP}
 # switching: exact for three readings, so the tests below see it before and after its switch.
@@ -51,24 +59,8 @@ def test_options_reach_the_estimator() -> None:
     assert isinstance(local, LocalGP) and local.lattice.step == 0.1
 
 
-@pytest.mark.parametrize(
-    ("cells", "readings", "ratio", "kind"),
-    [
-        (441, 4800, 0.25, "switching"),  # the paper's experiment
-        (1600, 960, 0.25, "switching"),  # 200 m at 5 m, 32 vehicles, 30 iterations
-        (40000, 12000, 0.25, "local"),  # 1 km at 5 m, 200 vehicles, 60 iterations
-        (40000, 12000, 0.01, "switching"),  # too little noise for the local band
-        (441, 10**6, 0.25, "local"),  # continuous sampling on a small grid
-        (AUTO_EXACT_WORK, 1, 0.25, "switching"),
-        (AUTO_EXACT_WORK, 2, 0.25, "local"),
-    ],
-)
-def test_auto_rule(cells: int, readings: int, ratio: float, kind: str) -> None:
-    assert choose_kind(cells, readings, ratio) == kind
-
-
 def test_auto_in_a_mission_file_is_resolved_by_size() -> None:
-    """A file without [estimator] kind gets "auto": switching on the paper grid, local at 1 km."""
+    """A file without [estimator] kind gets "auto": switching, its exact part sized to fit."""
     paper = preset_mission("paper", {"estimator": {"kind": "auto"}})
     assert resolve_kind(paper) == "switching"
     assert resolve_kind(paper, "bounded") == "bounded"  # a command-line override wins
@@ -81,9 +73,12 @@ def test_auto_in_a_mission_file_is_resolved_by_size() -> None:
         "truth": {"bumps": [{"centre": [300.0, 350.0], "amplitude": 20.0, "width": 8000.0}]},
     }
     spec = preset_mission("paper", km)
-    assert resolve_kind(spec) == "local"
-    estimate = check_memory(spec)  # local: its band per node, not bounded's G x G
-    assert estimate.cells == 40000 and estimate.estimator_bytes < 1 << 30
+    assert resolve_kind(spec) == "switching"
+    estimate = check_memory(spec)  # exact until a round's update gets slow, then local
+    assert estimate.cells == 40000 and estimate.estimator_bytes <= memory_limit()
+    # 200 vehicles read 200 readings a round: exact while n^2 x 200 <= EXACT_ROUND_WORK.
+    assert switch_at(spec) == min(math.isqrt(EXACT_ROUND_WORK // 200), AUTO_EXACT_WORK // 40000)
+    assert estimate.readings == switch_at(spec)
     hexagon = load_mission(example_path("hexagon.toml"), {"estimator": {"kind": "auto"}})
     assert resolve_kind(hexagon) == "switching"
 

@@ -18,10 +18,9 @@ import pytest
 
 from ecfleet.coverage.validation import ConfigError
 from ecfleet.missions.cli import main
-from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
 
-PAPER = example_path("paper.toml").read_text()
+PAPER = (Path(__file__).parent / "data" / "every-table.toml").read_text()
 SQUARE = "vertices = [[0.0, 0.0], [100.0, 0.0], [100.0, 100.0], [0.0, 100.0]]"
 
 

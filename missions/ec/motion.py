@@ -342,12 +342,13 @@ def _yield(
     ``turn``: a vehicle held head-on by a neighbour slides to its right (the right-hand rule).
     """
     owner, normal, offset, brake = planes
-    # Yield to a buffer one step wider than the cell's, so the hard constraint seldom acts.
-    margin = limits.max_speed * dt
+    # Yield to a buffer one step (at the speed wanted) wider than the cell's, so the hard
+    # constraint seldom acts; a slow vehicle may come closer than a fast one.
+    free_speed = np.sqrt(np.einsum("ij,ij->i", wanted, wanted))
+    margin = free_speed[owner] * dt
     gap = np.maximum(offset - margin - np.einsum("ij,ij->i", normal, p[owner]), 0.0)
     allowed = np.sqrt(brake * gap)
     out = wanted.copy()
-    free_speed = np.sqrt(np.einsum("ij,ij->i", wanted, wanted))
     active = np.einsum("ij,ij->i", normal, wanted[owner]) > allowed
     for k in np.flatnonzero(active)[np.argsort(-gap[active])]:  # the tightest last
         i = owner[k]

@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 
 from ecfleet.coverage.validation import ConfigError
-from ecfleet.estimation.factory import choose_kind
 from ecfleet.estimation.local import state_bytes
 from ecfleet.missions.ec.planner import ASYNCHRONOUS
 from ecfleet.missions.files import limits as lim
@@ -16,22 +15,20 @@ from ecfleet.missions.files.specs import SENSOR_RATE_HZ, MissionSpec
 def resolve_kind(spec: MissionSpec, kind: str | None = None) -> str:
     """The estimator that runs: ``kind`` (a command-line override) or the file's.
 
-    ``"auto"`` becomes :func:`~ecfleet.estimation.factory.choose_kind` of the grid's lattice
-    cells, the readings bound (the figures :func:`check_memory` uses) and the noise ratio.
+    ``"auto"`` is ``"switching"``: the exact posterior while the mission's memory and work
+    limits allow (:func:`switch_at`), then the local estimator.
     """
     kind = kind or spec.estimator.kind
-    if kind != "auto":
-        return kind
-    _, _, cells, readings = _size(spec)
-    e = spec.estimator
-    return choose_kind(cells, readings, e.noise_variance / e.kernel_variance)
+    return "switching" if kind == "auto" else kind
 
 
 def switch_at(spec: MissionSpec) -> int:
     """Readings a ``switching`` estimator of ``spec`` keeps exact (memory limit of this machine)."""
     height, width, cells, _ = _size(spec)
     local = state_bytes(spec.estimator.kernel_width, height, width, cells)
-    return lim.switch_readings(cells, local, lim.memory_limit(), spec.vehicles.count)
+    count = spec.vehicles.count
+    _, _, _, batch = _size(spec, 1)  # the readings of one planning round
+    return lim.switch_readings(cells, local, lim.memory_limit(), count, batch)
 
 
 def _size(spec: MissionSpec, iterations: int | None = None) -> tuple[float, float, int, int]:
@@ -84,7 +81,7 @@ def check_memory(spec: MissionSpec, kind: str | None = None) -> lim.MemoryEstima
     local = state_bytes(spec.estimator.kernel_width, height, width, cells)
     limit = lim.memory_limit()
     if kind == "switching":  # exact up to what fits, then local: bounded by construction
-        readings = min(readings, lim.switch_readings(cells, local, limit, spec.vehicles.count))
+        readings = min(readings, switch_at(spec))
     est = lim.estimate(kind, cells, readings, spec.vehicles.count, local)
     if est.estimator_bytes <= limit:
         _check_global_starts(spec, cells)  # a grid that fits: then the work on it

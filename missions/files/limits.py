@@ -11,7 +11,7 @@ import math
 import os
 from dataclasses import dataclass
 
-from ecfleet.estimation.factory import AUTO_EXACT_WORK
+from ecfleet.estimation.factory import AUTO_EXACT_WORK, EXACT_ROUND_WORK
 from ecfleet.fleet.gcs.readings import MAX_READING as FLEET_MAX_READING
 
 # -- file ----------------------------------------------------------------------------------
@@ -167,18 +167,20 @@ def exact_state(cells: int, readings: int) -> int:
     return 5 * (cap * cap + cap * cells) // 4
 
 
-def switch_readings(cells: int, local_state: int, limit: int, count: int) -> int:
+def switch_readings(cells: int, local_state: int, limit: int, count: int, batch: int) -> int:
     """Readings a ``switching`` estimator keeps exact: the most whose :func:`estimate` fits ``limit``.
 
-    At most ``AUTO_EXACT_WORK / cells`` (past it the exact update costs more than the local
-    one), at least 1; ``limit`` and ``local_state`` in bytes, ``count`` vehicles.
+    At most ``AUTO_EXACT_WORK / cells`` and ``sqrt(EXACT_ROUND_WORK / batch)`` (past them an
+    exact update of a round's ``batch`` readings costs more than the local one), at least 1;
+    ``limit`` and ``local_state`` in bytes, ``count`` vehicles.
     """
     room = limit // BYTES - local_state // BYTES - (count + 32) * cells
     # exact_state: 1.25 (4 n^2 + 2 n G) = room, the positive root in n.
     n = int((-2.5 * cells + math.sqrt(6.25 * cells * cells + 20.0 * max(room, 0))) / 10.0)
     while n > 1 and exact_state(cells, n) > room:
         n -= 1
-    return max(1, min(n, AUTO_EXACT_WORK // cells))
+    work = min(AUTO_EXACT_WORK // cells, math.isqrt(EXACT_ROUND_WORK // max(batch, 1)))
+    return max(1, min(n, work))
 
 
 def describe_bytes(n: float) -> str:

@@ -250,8 +250,13 @@ class MissionSpec:
                     else [list(s) for s in self.vehicles.starts]
                 ),
             },
-            "estimator": asdict(self.estimator),
-            "planner": asdict(self.planner),
+            "estimator": asdict(self.estimator) | {"learn": list(self.estimator.learn)},
+            # length_scale and the speeds are derived from [estimator] and [sim] at parse.
+            "planner": {
+                k: v
+                for k, v in asdict(self.planner).items()
+                if k not in ("length_scale", "max_speed", "max_accel")
+            },
             "sim": asdict(self.sim),
             "log": dict(self.log),
             "sensor": {"range": list(self.sensor.range)},
