@@ -272,23 +272,32 @@ class LocalGP(GridPosterior):
         side = _Q + 2 * rho  # nodes within the band of some block node
         block = self._S[ci : ci + _Q, cj : cj + _Q]  # (q, q, w1, w1)
         # u = Cov(f_k, y) = (S h)_k + Cov(f_k, e) for the window nodes k. The residual's
-        # covariance with the nodes is taken at its prior value K(k, x) - h^T K(N, k) (zero on
-        # the block): the readings inform e only at second order (its variance r <= 8e-6 lam).
-        # Both terms factorise: lam (k1(x_n) (x) k1(x_e) - (K1 h1_n) (x) (K1 h1_e)) on the window.
-        rel = (x - self.lattice.origin) / self.lattice.step - corner  # steps from the corner
-        direct = np.exp(
-            -((self._win - rel[:, None]) ** 2) * (self.lattice.step**2 / self._kernel.width)
-        )
-        kriged = h1 @ self._k_win.T  # (2, q + 2R)
-        u = self._kernel.variance * (
-            direct[0][:, None] * direct[1] - kriged[0][:, None] * kriged[1]
-        )
+        # covariance with the nodes is its prior value c = K(k, x) - h^T K(N, k) (zero on the
+        # block; the readings inform e only at second order, its variance r <= 8e-6 lam),
+        # scaled by sqrt(alpha), alpha = h^T S h / h^T K h the shrinkage of the block's
+        # posterior. At the prior alpha = 1 (the first reading is the exact one); as readings
+        # pile up at one place alpha -> 0: unscaled, each of them would still take c c^T / s
+        # off the band, without bound (thousands of readings of a hovering vehicle drove the
+        # variance below zero). Scaled, under S = alpha K the joint covariance of the window
+        # and the reading stays valid (u^T S^-1 u <= h^T S h + r < s), so the band cannot lose
+        # positive definiteness this way; dropping c is conservative (less information).
+        # Both terms of c factorise: lam (k1(x_n) (x) k1(x_e) - (K1 h1_n) (x) (K1 h1_e)).
         h = h_flat.reshape(_Q, _Q)
         # (S h)_k = sum_n h_n S[n, k - n + R]: every (n, offset) pair adds to one window node.
         weighted = block * h[:, :, None, None]
-        u += np.bincount(self._overlap, weights=weighted.ravel(), minlength=side * side).reshape(
+        u = np.bincount(self._overlap, weights=weighted.ravel(), minlength=side * side).reshape(
             side, side
         )
+        if r > 0.0:  # off the nodes: the residual's covariance
+            lam = self._kernel.variance
+            rel = (x - self.lattice.origin) / self.lattice.step - corner  # steps from the corner
+            direct = np.exp(
+                -((self._win - rel[:, None]) ** 2) * (self.lattice.step**2 / self._kernel.width)
+            )
+            kriged = h1 @ self._k_win.T  # (2, q + 2R)
+            alpha = float(np.sum(h * u[rho : rho + _Q, rho : rho + _Q])) / (lam - r)
+            scale = lam * math.sqrt(min(1.0, max(alpha, 0.0)))
+            u += scale * (direct[0][:, None] * direct[1] - kriged[0][:, None] * kriged[1])
         s = float(np.sum(h * u[rho : rho + _Q, rho : rho + _Q])) + r + self._s2
         if not s > 0.0:
             raise EstimationError(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -25,20 +26,40 @@ def test_shipped_examples_load(name: str) -> None:
 
 
 def test_paper_example_is_the_paper_scaled_by_100() -> None:
+    """The example flies the paper's field and area scaled by L = 100; the preset is the paper's.
+
+    The example says only what an operator knows (the kernel is learned, the grid and the
+    planner are derived from the area), so its estimator and planner are not the paper's.
+    """
     spec = load_mission(example_path("paper.toml"))
     paper = preset_mission("paper")
     L = 100.0
-    assert spec.estimator.kernel_width == pytest.approx(paper.estimator.kernel_width * L**2)
-    assert spec.estimator.grid_step == pytest.approx(paper.estimator.grid_step * L)
-    assert spec.planner.step_mean == pytest.approx(paper.planner.step_mean * L)
+    np.testing.assert_allclose(np.array(spec.vertices), np.array(paper.vertices) * L)
+    assert spec.vehicles.count == paper.vehicles.count == 8
+    assert spec.truth is not None and paper.truth is not None
     assert [b.width for b in spec.truth.bumps] == pytest.approx(
         [b.width * L**2 for b in paper.truth.bumps]
     )
     np.testing.assert_allclose(
         [b.centre for b in spec.truth.bumps], np.array([b.centre for b in paper.truth.bumps]) * L
     )
-    assert spec.planner.sigma_c2 == paper.planner.sigma_c2 == 0.1
-    assert spec.planner.threshold == paper.planner.threshold == 0.3
+    assert [b.amplitude for b in spec.truth.bumps] == [b.amplitude for b in paper.truth.bumps]
+    assert spec.truth.noise_std == paper.truth.noise_std == 0.5
+    assert spec.estimator.learn  # the example learns its kernel
+    # The preset keeps the paper's literal settings (Example 1 on the unit square).
+    e, p = paper.estimator, paper.planner
+    assert (e.kind, e.learn) == ("exact", ())
+    assert (e.kernel_variance, e.kernel_width, e.noise_variance, e.grid_step) == (
+        1.0,
+        0.02,
+        0.25,
+        0.05,
+    )
+    assert (p.name, p.phase2_start, p.max_variance_over) == ("paper", "local", "grid")
+    assert (p.step_mean, p.step_std, p.phase2_tolerance) == (0.1, 0.05, 1e-3)
+    assert paper.flight.sampling == "arrival"
+    assert spec.planner.sigma_c2 == p.sigma_c2 == p.sigma_delta2 == 0.1
+    assert spec.planner.threshold == p.threshold == 0.3
 
 
 BAD = [
@@ -60,7 +81,10 @@ BAD = [
         "[vehicles]\ncount = 2\nstarts = [[5, 5], [500, 5]]\n",
         "vehicles.starts[1] [500, 5] lies outside the domain",
     ),
-    ('[planner]\nname = "greedy"\n', "planner.name must be one of paper, maxvar; got 'greedy'"),
+    (
+        '[planner]\nname = "greedy"\n',
+        "planner.name must be one of info, paper, maxvar; got 'greedy'",
+    ),
     ('[mission]\nsampling = "sometimes"\n', "mission.sampling must be one of arrival, continuous"),
     ("[mission]\naltitud = 3\n", "mission.altitud is not a known field"),
     ("[truth]\nnoise_std = 1\n", "truth.bumps must be a non-empty list"),
@@ -126,8 +150,9 @@ def test_sensor_range_defaults_from_the_truth_or_the_prior_and_reaches_the_link(
     assert fleet_config(paper).reading_range == (-10.0, 60.0)
     text = example_path("paper.toml").read_text()
     no_truth = tmp_path / "no-truth.toml"
-    no_truth.write_text(text[: text.index("[truth]")] + text[text.index("[sim]") :])
-    # kernel_variance 1 + noise_variance 0.25: 1000 prior standard deviations.
+    no_truth.write_text(text[: text.index("\n[truth]\n")])  # [truth] and its bumps end the file
+    assert "truth" not in tomllib.loads(no_truth.read_text())
+    # The default prior, kernel_variance 1 + noise_variance 0.25: 1000 prior standard deviations.
     low, high = load_mission(no_truth).sensor.range
     assert high == -low == pytest.approx(1000 * 1.25**0.5)
     explicit = tmp_path / "explicit.toml"

@@ -134,9 +134,24 @@ def logged_iterations(summary: dict[str, Any]) -> list[dict[str, Any]]:
         return [m.data for m in reader.messages("/ec/iteration")]
 
 
-def test_simulate_and_mission_run_share_the_first_iterations(tmp_path: Path, seed: int) -> None:
+# The default asynchronous planner, and a synchronous one that reads on arrival.
+SHARED = {
+    "info": ({"max_iterations": 3}, {"arrival_tolerance": 0.05}),
+    "maxvar": (
+        {"max_iterations": 3, "name": "maxvar"},
+        {"arrival_tolerance": 0.05, "sampling": "arrival"},
+    ),
+}
+
+
+@pytest.mark.parametrize("planner", list(SHARED))
+def test_simulate_and_mission_run_share_the_first_iterations(
+    tmp_path: Path, seed: int, planner: str
+) -> None:
     rng = np.random.default_rng(seed)
-    spec = mission(tmp_path, 4, planner={"max_iterations": 3}, mission={"arrival_tolerance": 0.05})
+    planner_table, mission_table = SHARED[planner]
+    spec = mission(tmp_path, 4, planner=planner_table, mission=mission_table)
+    assert spec.planner.name == planner
     starts = starts_of(spec, rng)
     spec = dataclasses.replace(
         spec, vehicles=dataclasses.replace(spec.vehicles, starts=tuple(map(tuple, starts)))
@@ -149,28 +164,66 @@ def test_simulate_and_mission_run_share_the_first_iterations(tmp_path: Path, see
     assert error is None and not summary["completed"]  # stopped at max_iterations = 3
     flown = logged_iterations(summary)
     assert [it["k"] for it in flown] == [r.k for r in ideal.iterations] == [1, 2, 3]
+    # Both start from one reading per vehicle at the start formation.
+    assert flown[0]["measurements"] == ideal.iterations[0].measurements == 4
     for it, ref in zip(flown, ideal.iterations, strict=True):
         assert it["phase"] == ref.phase and it["vehicles"] == list(ref.vehicles)
         assert it["a"] == pytest.approx(ref.a, abs=0.02)
         pos = np.array([(p["north"], p["east"]) for p in it["positions"]])
         tgt = np.array([(p["north"], p["east"]) for p in it["targets"]])
-        # Vehicles stop within arrival_tolerance of the ideal agents' points; the planner draws
-        # the same random numbers, so its targets differ only by that offset carried through.
+        # The vehicles fly within a few centimetres of the ideal agents (at rest within
+        # arrival_tolerance, or on the same reference tracks); the planner draws the same
+        # random numbers, so its targets differ only by that offset carried through.
         assert np.abs(pos - ref.positions).max() < 0.2
         assert np.abs(tgt - ref.targets).max() < 1.0
+    if planner == "info":  # planned in flight, a plan_period apart from the first round
+        t0 = flown[0]["flight_time"]
+        for it, ref in zip(flown, ideal.iterations, strict=True):
+            assert ref.flight_time is not None
+            assert it["flight_time"] - t0 == pytest.approx(ref.flight_time, abs=1e-3)
+            goals = np.array([(p["north"], p["east"]) for p in it["goals"]])
+            assert np.abs(goals - ref.goals).max() < 1.0
+    else:
+        assert all("flight_time" not in it for it in flown)
 
 
-def test_same_seed_same_mission(tmp_path: Path, seed: int) -> None:
-    spec = mission(tmp_path, 3, planner={"max_iterations": 2, "name": "maxvar"})
+def logged_measurements(summary: dict[str, Any]) -> list[tuple[Any, ...]]:
+    with MissionLogReader(Path(summary["log_path"])) as reader:
+        return [
+            (m.data["k"], m.data["vehicle"], m.data["north"], m.data["east"], m.data["value"])
+            for m in reader.messages("/ec/measurements")
+        ]
+
+
+@pytest.mark.parametrize("planner", ["info", "maxvar"])
+def test_same_seed_same_mission(tmp_path: Path, seed: int, planner: str) -> None:
+    if planner == "info":  # the default: planned in flight, every reading on the way
+        spec = mission(tmp_path, 3, planner={"max_iterations": 4})
+    else:  # synchronous, the paper's one reading per vehicle on arrival
+        spec = mission(
+            tmp_path,
+            3,
+            planner={"max_iterations": 2, "name": planner},
+            mission={"sampling": "arrival"},
+        )
+    assert spec.planner.name == planner
     starts = starts_of(spec, np.random.default_rng(seed))
     runs = [
         fly(spec, sim_config(spec, starts, 0.5), tmp_path / f"run{i}", seed)[0] for i in range(2)
     ]
     a, b = (logged_iterations(s) for s in runs)
-    assert [(x["positions"], x["targets"], x["a"]) for x in a] == [
-        (x["positions"], x["targets"], x["a"]) for x in b
-    ]
-    assert runs[0]["measurements"] == runs[1]["measurements"] == 6
+    keys = ("k", "positions", "targets", "a", "measurements", "velocities", "goals", "flight_time")
+    assert [[x.get(key) for key in keys] for x in a] == [[x.get(key) for key in keys] for x in b]
+    assert len(a) == spec.planner.max_iterations
+    readings = [logged_measurements(s) for s in runs]
+    assert readings[0] == readings[1]
+    assert runs[0]["measurements"] == runs[1]["measurements"] == len(readings[0])
+    assert a[-1]["measurements"] == len(readings[0])
+    if planner == "maxvar":
+        assert len(readings[0]) == 6  # 3 vehicles x 2 iterations
+    else:  # one per vehicle at the start, then what the sensors read in flight
+        assert [m[0] for m in readings[0]].count(1) == 3 and len(readings[0]) > 6
+        assert all("flight_time" in x for x in a)
 
 
 def test_vehicle_silenced_past_the_loss_timeout_is_readopted_and_every_vehicle_lands(

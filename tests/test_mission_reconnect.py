@@ -5,8 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ecfleet.fleet.mavlink.transport import Faults
 from ecfleet.fleet.sim.simulator import FleetSimulator
+from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import MissionSpec, load_mission
 from ecfleet.missions.run.inmemory import MemoryFlight, fly_in_memory
@@ -33,12 +36,22 @@ def all_down(flight: MemoryFlight) -> bool:
 
 
 def test_a_mission_through_20_percent_loss_each_way_completes(tmp_path: Path, seed: int) -> None:
-    flight = fly_in_memory(mission(3), tmp_path, seed, Faults(loss=0.2))
+    # The default planner: replanned every plan_period while the vehicles fly the streamed
+    # reference tracks, so a lost setpoint or telemetry message never stalls an iteration.
+    spec = mission(3, name="info", max_iterations=600)
+    flight = fly_in_memory(spec, tmp_path, seed, Faults(loss=0.2))
     assert flight.error is None, flight.error
     assert flight.summary["completed"] and flight.summary["vehicles_lost"] == []
     assert all_down(flight)
-    # The loss was real, both ways, and commands got through by retransmission.
-    assert flight.sent["dropped"] > 1000 and flight.received["dropped"] > 100
+    # Every round planned in flight, a plan_period apart (flight_time is logged only then).
+    with MissionLogReader(Path(flight.summary["log_path"])) as reader:
+        times = [m.data["flight_time"] for m in reader.messages("/ec/iteration")]
+    assert len(times) == flight.summary["iterations_total"] > 1
+    assert min(np.diff(times)) >= spec.planner.plan_period - 1e-3
+    # The loss was real, both ways: about a fifth of each direction's datagrams dropped.
+    for direction in (flight.sent, flight.received):
+        assert direction["seen"] > 1000
+        assert 0.15 < direction["dropped"] / direction["seen"] < 0.25, direction
     assert "vehicle_lost" not in flight.events
 
 

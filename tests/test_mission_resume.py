@@ -79,24 +79,25 @@ def wait_for(predicate: Callable[[], bool], what: str, timeout: float = 90.0) ->
 
 
 def fast_mission(tmp_path: Path, base_port: int, extra: str = "") -> Path:
-    """The paper example with 3 vehicles, Phase II in about a dozen iterations, quick flights."""
+    """The paper example with 3 vehicles, quick flights and a quick Phase II start.
+
+    The example says only what an operator knows; the tables appended here are what makes it
+    fast (the planner, estimator and sampling stay the derived defaults: ``info``, learned,
+    continuous). ``extra`` is appended to the last table, [log].
+    """
     text = example_path("paper.toml").read_text()
     for old, new in (
         ("count = 8", "count = 3"),
         ("base_port = 14540", f"base_port = {base_port}"),
-        ("min_vehicles = 2", "min_vehicles = 1"),
-        ("kernel_width = 200.0", "kernel_width = 1200.0"),
-        ("grid_step = 5.0", "grid_step = 10.0"),
-        ('max_variance_over = "domain"', 'max_variance_over = "grid"'),
-        ('phase2_start = "global"', 'phase2_start = "global"\nglobal_starts = 8'),
-        ("altitude = 10.0", "altitude = 4.0"),
-        ("altitude_step = 2.0", "altitude_step = 1.0"),
-        ("max_speed = 10.0", "max_speed = 20.0"),
-        ("max_accel = 4.0", "max_accel = 8.0"),
-        ("max_descent = 2.0", "max_descent = 3.0"),
+        ("altitude = 10.0 ", "altitude = 4.0 "),
     ):
         assert text.count(old) == 1, old
         text = text.replace(old, new)
+    text += (
+        "\n[planner]\nglobal_starts = 8\n"  # the multi-start Lloyd at the Phase II switch
+        "\n[sim]\nmax_speed = 20.0\nmax_accel = 8.0\nmax_descent = 3.0\n"
+        "\n[log]\n"
+    )
     path = tmp_path / "mission.toml"
     path.write_text(text + extra)
     return path
@@ -165,7 +166,9 @@ def test_sigkilled_mission_is_resumed_from_its_part_log(tmp_path: Path, seed: in
     new = measurements(log)
     assert set(old) <= set(new)  # every measurement logged before the kill, at its time
     assert len(new) == summary["measurements"] > len(old)
-    assert [it["k"] for it in iterations(log)] == list(range(1, summary["iterations_total"] + 1))
+    flown = iterations(log)
+    assert [it["k"] for it in flown] == list(range(1, summary["iterations_total"] + 1))
+    assert all("flight_time" in it for it in flown)  # the default planner, planned in flight
 
 
 # ---------------------------------------------------------------------------------------------
@@ -286,6 +289,8 @@ def test_interrupted_mission_resumes_and_the_new_log_continues_the_old(
     old_iterations = iterations(old_log)
     k = resumed_at["k"]
     assert k == len(old_iterations) == 3 and not cont.complete
+    # The default planner planned in flight: the resume replays those rounds (ECCore.fly).
+    assert spec.planner.name == "info" and all("flight_time" in it for it in old_iterations)
     # Measurements of an iteration whose record was lost enter the estimator all the same.
     cut = load_continuation(without_last_iteration(old_log, tmp_path / "cut.mcap"), 1.0)
     last_batch = sum(1 for m in measurements(old_log) if m[1] == 3)
@@ -297,9 +302,11 @@ def test_interrupted_mission_resumes_and_the_new_log_continues_the_old(
     assert summary["iterations_total"] > k
     assert set(measurements(old_log)) <= set(measurements(new_log))
     new_iterations = iterations(new_log)
+    assert all("flight_time" in it for it in new_iterations)
     for a, b in zip(old_iterations, new_iterations[:k], strict=True):
         assert a["timestamp"] == b["timestamp"] and a["phase"] == b["phase"]
         assert a["positions"] == b["positions"]
+        assert a["flight_time"] == b["flight_time"] and a["goals"] == b["goals"]
         for p, q in zip(a["targets"], b["targets"], strict=True):
             assert p["north"] == pytest.approx(q["north"], abs=1e-6)
             assert p["east"] == pytest.approx(q["east"], abs=1e-6)

@@ -37,6 +37,10 @@ def test_activation_rejects_unknown_shape() -> None:
 
 
 def _setup(planner: str = "paper", side: float = 1.0, **options):
+    # The paper's settings unless a test asks otherwise (the defaults are the info planner's:
+    # global Phase II start, a(t) over the whole domain).
+    options.setdefault("phase2_start", "local")
+    options.setdefault("max_variance_over", "grid")
     domain = Domain.square(side)
     grid = QuadratureGrid.from_domain(domain, 0.05 * side)
     gp = ExactGP(SquaredExponential(1.0, 0.02 * side**2), 0.25, grid.points)
@@ -74,7 +78,8 @@ def test_phase_one_never_leaves_the_domain(planner: str, rng: np.random.Generato
 
 def test_moves_leaving_the_domain_are_refused(rng: np.random.Generator) -> None:
     domain, grid, gp, _ = _setup()
-    cfg = PlannerConfig(step_mean=5.0, step_std=0.1)  # every step is longer than the square
+    # every step is longer than the square
+    cfg = PlannerConfig(name="paper", step_mean=5.0, step_std=0.1)
     pl = ECPlanner(cfg, domain, grid, gp)
     x = sample_uniform(domain, 8, rng)
     gp.update(x, np.ones(8))
@@ -125,7 +130,7 @@ def test_direction_floor_spreads_directions(rng: np.random.Generator) -> None:
     gp.update(np.array([[0.45, 0.5]]), np.array([1.0]))  # the variance rises along +col0 at x
     angles = {}
     for floor in (0.0, 0.3):
-        cfg = PlannerConfig(step_mean=0.01, step_std=0.001, direction_floor=floor)
+        cfg = PlannerConfig(name="paper", step_mean=0.01, step_std=0.001, direction_floor=floor)
         planner = ECPlanner(cfg, domain, grid, gp)
         d = np.array([planner.plan(x, rng).targets[0] - x[0] for _ in range(1500)])
         angles[floor] = np.mod(np.arctan2(d[:, 1], d[:, 0]), 2 * np.pi)
@@ -178,11 +183,22 @@ def test_global_start_reassigns_once_inside_the_domain(rng: np.random.Generator)
     plan = pl.plan(x, rng)
     assert plan.phase == 2 and plan.reassigned
     assert np.all(domain.contains(plan.targets))
-    # The targets are a centroidal configuration of the Phase II density.
-    c = pl.density()
+    # The targets are a centroidal configuration of the Phase II density, which the global
+    # start evaluates on the fine quadrature (the coverage map), not on the estimation grid.
+    cmap = pl.coverage_map()
+    assert len(cmap.grid) > len(grid)
     from ecfleet.coverage.voronoi import centroids
 
-    np.testing.assert_allclose(centroids(grid, c, plan.targets), plan.targets, atol=1e-4)
+    np.testing.assert_allclose(
+        centroids(cmap.grid, cmap.density, plan.targets), plan.targets, atol=1e-4
+    )
+    # The current positions are one of the starts: never worse than Lloyd from them.
+    from ecfleet.missions.ec.phase2 import settle
+
+    from_here = settle(cmap, domain, x, pl.config.phase2_tolerance)[0]
+    assert coverage_cost(cmap.grid, cmap.density, plan.targets) <= coverage_cost(
+        cmap.grid, cmap.density, from_here
+    ) * (1 + 1e-9)
     reassigned = [plan.reassigned]
     for _ in range(30):
         plan = pl.plan(plan.targets, rng)
@@ -214,8 +230,12 @@ def test_global_start_is_deterministic_for_a_seed(seed: int) -> None:
 
 
 def test_global_start_is_not_worse_than_local_on_a_trap(rng: np.random.Generator) -> None:
-    """All agents crowded on the weak bumps' diagonal: local Lloyd stays in a poor basin."""
-    runs = {}
+    """All agents crowded on the weak bumps' diagonal: local Lloyd stays in a poor basin.
+
+    The local start runs Lloyd on the estimation grid, the global start on the fine quadrature
+    of the same estimate: both end configurations are scored on the latter, the finer of the two.
+    """
+    runs, positions = {}, {}
     for start in ("local", "global"):
         domain, grid, gp, pl = _setup(phase2_start=start, global_starts=16, significance=0.0)
         gp.update(grid.points, paper_field()(grid.points))  # noiseless: same estimate both times
@@ -226,7 +246,11 @@ def test_global_start_is_not_worse_than_local_on_a_trap(rng: np.random.Generator
                 break
             x = plan.targets
             plan = pl.plan(x, rng)
-        runs[start] = coverage_cost(grid, pl.density(), x)
+        assert plan.complete
+        positions[start] = x
+    cmap = pl.coverage_map()  # the global planner's: significance 0, the estimate clipped at 0
+    for start, x in positions.items():
+        runs[start] = coverage_cost(cmap.grid, cmap.density, x)
     assert runs["global"] <= runs["local"] * (1 + 1e-9)
 
 
@@ -245,7 +269,7 @@ def test_a_of_t_sees_the_boundary(rng: np.random.Generator) -> None:
     domain, grid, gp, pl = _setup(max_variance_over="domain")
     inner = grid.points[np.all((grid.points > 0.1) & (grid.points < 0.9), axis=1)]
     gp.update(inner, np.zeros(len(inner)))
-    on_grid = ECPlanner(PlannerConfig(), domain, grid, gp).max_variance()
+    on_grid = ECPlanner(PlannerConfig(max_variance_over="grid"), domain, grid, gp).max_variance()
     assert on_grid == gp.variance_.max() < pl.max_variance()
     assert pl.max_variance() == pytest.approx(
         max(gp.variance_.max(), gp.predict(np.array([[0.0, 0.0], [1.0, 1.0]]))[1].max()), rel=0.2

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from ecfleet.coverage.separation import SeparationMonitor, close_pairs
 
@@ -41,10 +42,15 @@ def test_monitor_ignores_stale_positions_and_other_altitudes() -> None:
 
 def test_update_all_agrees_with_pairwise_updates(rng: np.random.Generator) -> None:
     a, b = SeparationMonitor(radius=6.0), SeparationMonitor(radius=6.0)
+    seen_a, seen_b = [], []
     for t in range(20):
         pts = rng.uniform(0, 30, (6, 2))
         alt = np.full(6, 10.0)
-        a.update_all(float(t), list(range(6)), pts, alt)
+        seen_a += a.update_all(float(t), list(range(6)), pts, alt)
         for i in range(6):
-            b.update(i, float(t), pts[i, 0], pts[i, 1], 10.0)
-    assert a.closest == b.closest
+            seen_b += b.update(i, float(t), pts[i, 0], pts[i, 1], 10.0)
+    # One distance, two roundings (a vector norm against math.hypot): equal to the last bits.
+    assert a.closest == pytest.approx(b.closest, rel=1e-12, abs=0.0)
+    assert a.closest_at is not None and b.closest_at is not None
+    assert (a.closest_at.time, a.closest_at.vehicles) == (b.closest_at.time, b.closest_at.vehicles)
+    assert {(x.time, x.vehicles) for x in seen_a} == {(x.time, x.vehicles) for x in seen_b}

@@ -111,7 +111,12 @@ def test_sim_without_config_is_the_shipped_paper_example() -> None:
     assert cfg.system_ids == spec.vehicle_ids == list(range(1, 9))
     assert [v.port for v in cfg.vehicles] == spec.ports
     starts = np.array([[v.start_north, v.start_east] for v in cfg.vehicles])
-    np.testing.assert_allclose(starts, default_starts(spec.vertices, 8))
+    # The mission's start formation: an east-west line through the centroid, 1.2 x the 5 m
+    # mission.separation apart.
+    assert spec.flight.separation == 5.0
+    line = np.column_stack([np.full(8, 50.0), 50.0 + 6.0 * (np.arange(8) - 3.5)])
+    np.testing.assert_allclose(starts, line)
+    np.testing.assert_allclose(starts, spec.vehicles.starts)
     points = np.array([[20.0, 20.0], [50.0, 50.0], [80.0, 20.0]])
     np.testing.assert_allclose(cfg.field(points), paper_field()(points / 100.0))
     assert cfg.origin == Geodetic(45.4064, 11.8768, 30.0)
@@ -144,8 +149,9 @@ def test_mission_file_sections(tmp_path: Path) -> None:
     cfg = _sim("--config", str(_write(tmp_path, MISSION)))
     assert cfg.origin == Geodetic(45.5, 11.9, 42.0)
     assert [v.port for v in cfg.vehicles] == [15000, 15001, 15002]
+    # No starts in the file: the start formation, 1.2 x the default 5 m separation apart.
     assert np.allclose(
-        [[v.start_north, v.start_east] for v in cfg.vehicles], [[100, 47], [100, 50], [100, 53]]
+        [[v.start_north, v.start_east] for v in cfg.vehicles], [[100, 44], [100, 50], [100, 56]]
     )
     assert np.allclose(cfg.field(np.array([[20.0, 30.0], [150.0, 60.0]])), [20.0, 5.0], atol=1e-3)
     assert (cfg.noise_std, cfg.sensor_rate_hz, cfg.gcs_port) == (0.25, 2.0, 14550)
@@ -243,7 +249,11 @@ def test_home_is_the_origin_displaced_by_the_spawn() -> None:
     assert a.altitude == b.altitude == cfg.origin.altitude
     assert a.latitude == pytest.approx(b.latitude, abs=1e-9)  # same north
     metres_per_deg_lon = 111_320 * np.cos(np.radians(cfg.origin.latitude))
-    assert (b.longitude - a.longitude) * metres_per_deg_lon == pytest.approx(3.0, rel=1e-2)
+    # The paper example's two starts: 1.2 x its 5 m separation apart, east-west.
+    first, second = cfg.vehicles
+    assert first.start_north == second.start_north
+    assert second.start_east - first.start_east == pytest.approx(6.0)
+    assert (b.longitude - a.longitude) * metres_per_deg_lon == pytest.approx(6.0, rel=1e-2)
 
 
 def test_taken_local_port_raises_port_in_use_and_releases_the_others(

@@ -119,7 +119,10 @@ def test_lattice_sites_log_a_partition_that_tiles_the_square(tmp_path: Path) -> 
 
 def test_custom_config_file(tmp_path: Path, seed: int) -> None:
     path = tmp_path / "tri.toml"
+    # A 2 m triangle: the default 5 m separation does not fit four vehicles; fly it off, as
+    # the paper preset does on its unit square.
     path.write_text(
+        "[mission]\nseparation = 0.0\n"
         "[domain]\nvertices = [[0,0],[2,0],[1,1.7]]\n[vehicles]\ncount = 4\n"
         "[estimator]\nkernel_width = 0.05\ngrid_step = 0.1\n[planner]\nstep_mean = 0.2\nstep_std = 0.1\n"
         "[truth]\nbumps = [{centre = [1.0, 0.6], amplitude = 10.0, width = 0.1}]\n"

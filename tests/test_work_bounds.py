@@ -7,6 +7,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -48,17 +49,20 @@ def test_a_speedup_out_of_bounds_is_one_line_naming_the_option(
     ("starts", "message"),
     [
         ("100000000", "planner.global_starts must be <= 10000, got 100000000"),
-        # The 1 km survey's grid has 40,000 cells: 9000 starts are 3.6e8 cells of descents.
+        # The 1 km survey on a 5 m grid has 40,000 cells: 9000 starts are 3.6e8 cells of descents.
         ("9000", "planner.global_starts must be <= 500 on this grid of 40000 cells"),
     ],
 )
 def test_global_starts_are_bounded_at_parse(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], starts: str, message: str
 ) -> None:
-    survey = example_path("survey-1km.toml").read_text()
+    # The examples have no [planner] table (the global start is the default): add one. The
+    # survey's derived grid is 32 x 32 cells; its former 5 m grid has 40,000.
+    survey = example_path("survey-1km.toml").read_text() + "\n[estimator]\ngrid_step = 5.0\n"
     text = survey if starts == "9000" else PAPER
+    assert "[planner]" not in text
     path = tmp_path / "m.toml"
-    path.write_text(text.replace("[planner]\n", f"[planner]\nglobal_starts = {starts}\n", 1))
+    path.write_text(text + f"\n[planner]\nglobal_starts = {starts}\n")
     for argv in (
         ["simulate", "--config", str(path)],
         ["sweep", "--config", str(path), "--seeds", "0-3", "--out", str(tmp_path / "s")],
@@ -72,7 +76,10 @@ def test_a_sweep_without_truth_is_one_line_before_any_worker_starts(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path = tmp_path / "no-truth.toml"
-    path.write_text(PAPER[: PAPER.index("[truth]")] + PAPER[PAPER.index("[sim]") :])
+    text = PAPER[: PAPER.index("\n[truth]\n")]  # [truth] and its bumps end the example
+    full = tomllib.loads(PAPER)
+    assert tomllib.loads(text) == {k: v for k, v in full.items() if k != "truth"}
+    path.write_text(text)
     assert main(["sweep", "--config", str(path), "--seeds", "0-9", "--out", str(tmp_path)]) == 2
     assert one_error_line(capsys).endswith(
         "truth is missing; a simulation needs a [truth] field to measure"

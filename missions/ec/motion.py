@@ -200,6 +200,10 @@ def step(
     if pairs is not None and pairs.size:
         # Snap only where no neighbour constrains: the goal may sit inside a buffer.
         snap &= ~np.isin(np.arange(p.shape[0]), pairs)
+    if fence is not None:
+        # Nor onto a goal beyond the fence (the stopping tail's, of a reference braking along
+        # an edge, lies just outside it).
+        snap &= np.all(goals @ fence.normals.T <= fence.offsets, axis=1)
     new_p[snap], new_v[snap] = goals[snap], 0.0
     return new_p, new_v
 
@@ -342,24 +346,29 @@ def _yield(
     ``turn``: a vehicle held head-on by a neighbour slides to its right (the right-hand rule).
     """
     owner, normal, offset, brake = planes
-    # Yield to a buffer one step (at the speed wanted) wider than the cell's, so the hard
-    # constraint seldom acts; a slow vehicle may come closer than a fast one.
+    # Yield to a buffer one step wider than the cell's, so the hard constraint seldom acts:
+    # a step at full speed for a neighbour's (it moves too), the step wanted for the fence's.
     free_speed = np.sqrt(np.einsum("ij,ij->i", wanted, wanted))
-    margin = free_speed[owner] * dt
+    neighbour = brake < 1.5 * limits.accel  # the fence's planes stand still
+    margin = np.where(neighbour, limits.max_speed * dt, free_speed[owner] * dt)
     gap = np.maximum(offset - margin - np.einsum("ij,ij->i", normal, p[owner]), 0.0)
     allowed = np.sqrt(brake * gap)
     out = wanted.copy()
-    active = np.einsum("ij,ij->i", normal, wanted[owner]) > allowed
-    for k in np.flatnonzero(active)[np.argsort(-gap[active])]:  # the tightest last
-        i = owner[k]
-        excess = float(out[i] @ normal[k]) - allowed[k]
-        if excess > 0.0:
-            out[i] -= excess * normal[k]
+    # Removing the excess along one normal can add to another's (planes at an obtuse angle):
+    # a few passes until every cap holds.
+    for _ in range(4):
+        active = np.einsum("ij,ij->i", normal, out[owner]) > allowed + 1e-12
+        if not np.any(active):
+            break
+        for k in np.flatnonzero(active)[np.argsort(-gap[active])]:  # the tightest last
+            i = owner[k]
+            excess = float(out[i] @ normal[k]) - allowed[k]
+            if excess > 0.0:
+                out[i] -= excess * normal[k]
     if not turn:
         return out
     speed = np.sqrt(np.einsum("ij,ij->i", out, out))
     blocked = (speed < _BLOCKED * free_speed) & (free_speed > 0.0)
-    neighbour = brake < 1.5 * limits.accel  # the fence's planes stand still: no deadlock there
     if np.any(blocked):
         # Right-hand rule: slide to the right of the tightest neighbour's direction.
         for i in np.flatnonzero(blocked):

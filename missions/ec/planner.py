@@ -406,7 +406,10 @@ class ECPlanner:
         elif switching and self.config.phase2_start == "global":
             cmap = self.coverage_map()
             tol = self.config.phase2_tolerance
-            targets = global_start(cmap, self.domain, x, self.config.global_starts, tol, rng)[0]
+            # The current positions are one of the starts (as in the asynchronous planner), so
+            # the result is never worse on the density than continuing Lloyd from them.
+            starts = self.config.global_starts
+            targets = global_start(cmap, self.domain, x, starts, tol, rng, initial=x[None])[0]
             reassigned = True
         elif self.phase == 2:
             if self.config.phase2_start == "global":

@@ -401,8 +401,8 @@ class ECMission:
             return
         x = self.positions()
         # A resumed mission continues the count (k iterations already flown).
-        for _ in range(self.spec.planner.max_iterations - self.model.planner.k):
-            batch = await self.collect()
+        for i in range(self.spec.planner.max_iterations - self.model.planner.k):
+            batch = await self.collect(at_start=i == 0)
             points = np.array([(r.north, r.east) for r in batch], dtype=np.float64).reshape(-1, 2)
             values = np.array([r.value for r in batch], dtype=np.float64)
             vehicles = list(self.active)
@@ -431,7 +431,8 @@ class ECMission:
     async def ec_rounds(self) -> None:
         """Asynchronous EC (the ``info`` planner): a planning round every ``plan_period``.
 
-        Each round feeds the readings taken since the last one, plans with the fleet in
+        Each round feeds the readings taken since the last one (the first: one per vehicle at
+        the start formation, see :meth:`collect`), plans with the fleet in
         flight (telemetry positions and velocities, the goals flown to) and streams the
         fleet's new reference trajectories, without waiting for any vehicle to arrive. The
         partition's bookkeeping (batteries, restarts, lost vehicles) runs between rounds; a
@@ -441,9 +442,13 @@ class ECMission:
         goals = dict(zip(self.active, self.positions().tolist(), strict=True))
         x_before, v_before = self.positions(), list(self.active)
         next_round = self.clock.now()
-        for _ in range(self.spec.planner.max_iterations - self.model.planner.k):
+        for i in range(self.spec.planner.max_iterations - self.model.planner.k):
             await self.clock.sleep_until(next_round)
-            batch = self.drain()
+            if i == 0:  # one reading per vehicle at the start formation; the rounds start then
+                batch = await self.collect(at_start=True)
+                next_round = self.clock.now()
+            else:
+                batch = self.drain()
             points = np.array([(r.north, r.east) for r in batch], dtype=np.float64).reshape(-1, 2)
             values = np.array([r.value for r in batch], dtype=np.float64)
             vehicles = list(self.active)
@@ -486,13 +491,16 @@ class ECMission:
             self.pending[v] = []
         return batch
 
-    async def collect(self) -> list[Reading]:
+    async def collect(self, *, at_start: bool = False) -> list[Reading]:
         """This iteration's readings, each tagged with the telemetry position it was taken at.
 
         ``arrival``: per vehicle, the first reading received after it arrived (the paper's
         measurement at the reached point). ``continuous``: every reading since the last call.
+        ``at_start`` (the first EC iteration, either sampling): one reading per vehicle at the
+        start formation, as ``ecfleet simulate`` starts; the readings taken on the ground, in
+        the climb and on the way to the formation are not the mission's.
         """
-        continuous = self.spec.flight.sampling == "continuous"
+        continuous = self.spec.flight.sampling == "continuous" and not at_start
         rate = self.spec.truth.sensor_rate_hz if self.spec.truth else SENSOR_RATE_HZ
         deadline = self.clock.now() + 3.0 / rate + 2.0
         chosen: dict[int, Reading] = {}
