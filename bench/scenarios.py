@@ -19,6 +19,9 @@ has length scale ``sqrt(w / 2)``, a bump ``sqrt(width / 2)``.
                    plume (25, length scale 5 m) off its centre, N = 8
 ``plume``          a regular pentagon 180 m across with one narrow plume and nothing else,
                    N = 6
+``paper-nN-``      N = 16, 32 on the paper field from uniform random starts (``starts =
+``scattered``      "random"``): a start line through the centroid is a fixed point of any
+                   Lloyd step by symmetry, which stalls Lloyd-type peers such as GP-UCB
 ``miskernel``      the paper's field, N = 8, the model's kernel_width 1600 m^2: 4 x the true
                    bumps' width (twice their length scale)
 ``noise3x``        the paper's field, N = 8, sensor noise 1.5 (3 x the default; the model's
@@ -123,6 +126,8 @@ SCENARIOS: dict[str, dict[str, Any]] = {
         "vehicles": {"count": 6},
         "truth": {"bumps": [_bump(35.0, -40.0, 20.0, 80.0)]},
     },
+    "paper-n16-scattered": _paper(16, vehicles={"count": 16, "starts": "random"}),
+    "paper-n32-scattered": _paper(32, vehicles={"count": 32, "starts": "random"}),
     "miskernel": _paper(8, estimator={"kernel_width": 1600.0}),
     "noise3x": _paper(8, truth={"bumps": _PAPER_FIELD, "noise_std": 1.5}),
 }

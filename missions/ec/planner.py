@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,6 +41,8 @@ VARIANCE_MAXIMA = ("grid", "domain")
 GLOBAL_SIGNIFICANCE = 3.0
 # Phase II rounds of the asynchronous planner between two re-placement searches.
 REPLACE_EVERY = 4
+# A learned prior is settled when its latest fit moved variance and width by at most this factor.
+SETTLED = 1.25
 
 
 @dataclass(frozen=True)
@@ -302,6 +305,31 @@ class ECPlanner:
             return float(self.config.significance)
         return GLOBAL_SIGNIFICANCE if self.config.phase2_start == "global" else 0.0
 
+    def prior_settled(self) -> bool:
+        """Whether the prior a(t) is measured against can be trusted: fixed, or confirmed.
+
+        A learned prior is confirmed once its latest fit left every kernel parameter within
+        :data:`SETTLED` (a factor) of the prior in use before it. A fit on the first readings
+        can call the field far smoother and stronger than it is (a trend over a small
+        explored area: lam 670 where later fits give 40), which would put a(t) = max V / lam
+        below the threshold and switch to Phase II before the field is known; the switch
+        waits for the next fit, on ``growth`` times the readings, to agree.
+        """
+        history = getattr(self.estimator, "history_", None)
+        if history is None:
+            return True  # a fixed prior
+        if not history:
+            return False  # not fitted yet: still the first guess
+        fitted = [r for r in history if r.fit is not None]
+        if not fitted:
+            return True  # every fit skipped (readings without spread): nothing to learn
+        last = fitted[-1]
+        return all(
+            abs(math.log(getattr(last.after, name) / getattr(last.before, name)))
+            <= math.log(SETTLED)
+            for name in ("variance", "width")
+        )
+
     def a_of_t(self, max_variance: float) -> float:
         """a(t) of ``max_variance``, relative to the estimator's current prior variance lam."""
         lam = self.estimator.kernel.variance  # a learned kernel's current one
@@ -382,7 +410,7 @@ class ECPlanner:
         variance = self.estimator.variance_
         max_var = self.max_variance()
         a = self.a_of_t(max_var)
-        switching = self.phase == 1 and a < self.config.threshold
+        switching = self.phase == 1 and a < self.config.threshold and self.prior_settled()
         if switching:
             # Phase II: Lloyd with mu set to the estimate (paper, eq. phaseII).
             self.phase, self.switched_at = 2, self.k
@@ -495,35 +523,6 @@ class ECPlanner:
         )
         moved = np.linalg.norm(targets - goals, axis=1) > 0.0
         return (goals if settled else targets), moved, bool(settled), reassigned
-
-    def expected_regret(self, sites: NDArray[np.float64]) -> float:
-        """Relative coverage cost the remaining uncertainty is expected to add at ``sites`` (N, 2).
-
-        For the coverage density mu of the estimate (clipped at 0) and the Voronoi cells of
-        ``sites``, the centroid of cell i moves, to first order, by
-        ``delta c_i = sum_{q in V_i} w_q (q - c_i) delta mu(q) / M_i`` when the field differs
-        from the estimate by ``delta mu``, and a site left at c_i then costs ``M_i |delta c_i|^2``
-        more. Under the posterior (paper eq. Varmu, the full covariance C on the grid) the
-        expected excess is ``sum_i M_i E|delta c_i|^2 = sum_i M_i tr(A_i^T C A_i)``, returned
-        relative to H(sites). An unexplored region inside a cell counts through its
-        covariance even where its estimated mass is zero.
-        """
-        density = np.maximum(self.estimator.mean_, 0.0)
-        labels, d2 = nearest(self.grid.points, sites)
-        n = sites.shape[0]
-        mass = np.bincount(labels, weights=self.grid.weights * density, minlength=n)
-        cost = float((self.grid.weights * density) @ d2)
-        if cost <= 0.0 or np.any(mass <= 0.0):
-            return float("inf")
-        c = centroids(self.grid, density, sites, labels=labels)
-        offset = self.grid.points - c[labels]  # (G, 2)
-        weights = np.zeros((len(self.grid), 2 * n))
-        rows = np.arange(len(self.grid))
-        scale = self.grid.weights / mass[labels]
-        weights[rows, 2 * labels] = scale * offset[:, 0]
-        weights[rows, 2 * labels + 1] = scale * offset[:, 1]
-        spread = self.estimator.covariance_quadratic(weights).reshape(n, 2).sum(axis=1)
-        return float(mass @ np.maximum(spread, 0.0)) / cost
 
     def _sites_of(self, x: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.float64]:
         """Each vehicle's site in the best coverage of the current estimate, refreshed every few rounds.
