@@ -274,3 +274,37 @@ def test_a_of_t_sees_the_boundary(rng: np.random.Generator) -> None:
     assert pl.max_variance() == pytest.approx(
         max(gp.variance_.max(), gp.predict(np.array([[0.0, 0.0], [1.0, 1.0]]))[1].max()), rel=0.2
     )
+
+
+def test_the_switch_waits_for_a_learned_prior_to_settle(rng: np.random.Generator) -> None:
+    """A fit that moves the prior far (an early over-smooth fit) holds Phase II back; a fixed
+    prior never does; later, the latest fit's move decides."""
+    from ecfleet.estimation.hyper import HyperBounds, Hyperparameters
+    from ecfleet.estimation.learning import LearningGP
+
+    domain = Domain.square(1.0)
+    grid = QuadratureGrid.from_domain(domain, 0.05)
+    exact = ExactGP(SquaredExponential(), 0.1, grid.points)
+    assert ECPlanner(PlannerConfig(name="paper"), domain, grid, exact).prior_settled()
+    gp = LearningGP(
+        "exact",
+        grid.points,
+        Hyperparameters(variance=1.0, width=0.02, noise_variance=0.01, mean=0.0),
+        HyperBounds((1e-3, 1e4), (1e-4, 10.0), (1e-6, 10.0)),
+        rng,
+        first_fit=20,
+    )
+    planner = ECPlanner(PlannerConfig(name="paper"), domain, grid, gp)
+    assert not planner.prior_settled()  # the first guess, not fitted yet
+    field = paper_field()
+    x = sample_uniform(domain, 20, rng)
+    gp.update(x, 30.0 * field(x))  # 30 x the first guess's scale: the variance moves far
+    last = gp.history_[-1]
+    assert last.fit is not None and last.after.variance > 1.25 * last.before.variance
+    assert not planner.prior_settled()
+    for _ in range(3):  # later fits on more readings of the same field
+        x = sample_uniform(domain, 2 * gp.n_measurements_, rng)
+        gp.update(x, 30.0 * field(x))
+    last = gp.history_[-1]
+    moves = [getattr(last.after, n) / getattr(last.before, n) for n in ("variance", "width")]
+    assert planner.prior_settled() == all(1 / 1.25 <= r <= 1.25 for r in moves)
