@@ -39,7 +39,14 @@ async def _inline(fn: Callable[[], Any]) -> Any:
 def _scenario(tmp_path: Path, seed: int, signed: bool) -> dict[str, Any]:
     overrides: dict[str, Any] = {
         "vehicles": {"count": 2},
-        "planner": {"threshold": 0.9999999999, "max_iterations": 30},
+        # A fixed prior and a threshold that switches at once: a short mission.
+        "estimator": {
+            "kernel_variance": 1.0,
+            "kernel_width": 200.0,
+            "noise_variance": 0.25,
+            "prior_mean": 0.0,
+        },
+        "planner": {"threshold": 0.9999999999, "max_iterations": 400},
     }
     key = None
     if signed:

@@ -526,8 +526,14 @@ def test_signed_mission_against_a_signed_simulator_completes(tmp_path: Path, see
         example_path("paper.toml"),
         {
             "vehicles": {"count": 2},
-            # Phase II almost at once, so the mission ends (converged, landed) within seconds.
-            "planner": {"threshold": 0.9999999999, "max_iterations": 30},
+            # A fixed prior and a threshold that switches at once: a short mission.
+            "estimator": {
+                "kernel_variance": 1.0,
+                "kernel_width": 200.0,
+                "noise_variance": 0.25,
+                "prior_mean": 0.0,
+            },
+            "planner": {"threshold": 0.9999999999, "max_iterations": 400},
             "link": {"signing_key": str(key_path)},
         },
     )
