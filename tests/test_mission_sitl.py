@@ -28,14 +28,52 @@ SPEEDUP = 10.0
 CLI = [sys.executable, "-m", "ecfleet.missions.cli"]
 
 
+def with_fields(text: str, table: str, **fields: object) -> str:
+    """``text`` (a mission file) with ``key = value`` set in ``[table]``.
+
+    A key the table has is replaced, another is added at the top of the table, and a table
+    the file lacks is appended: the example files say only what an operator knows, so a test
+    sets what it needs rather than editing text that may not be there.
+    """
+    lines = text.splitlines()
+    header = f"[{table}]"
+    if header not in lines:
+        lines += ["", header]
+    start = lines.index(header) + 1
+    end = next((i for i in range(start, len(lines)) if lines[i].startswith("[")), len(lines))
+    for key, value in fields.items():
+        line = f"{key} = {json.dumps(value)}"  # str, int, float, bool: TOML as JSON writes them
+        found = [i for i in range(start, end) if re.match(rf"{key}\s*=", lines[i])]
+        if found:
+            lines[found[0]] = line
+        else:
+            lines.insert(start, line)
+            end += 1
+    return "\n".join(lines) + "\n"
+
+
 def mission_file(
-    tmp_path: Path, base_port: int, count: int, extra: str = "", planner: str = "maxvar"
+    tmp_path: Path,
+    base_port: int,
+    count: int,
+    extra: str = "",
+    planner: str | None = None,
+    fields: dict[str, dict[str, object]] | None = None,
 ) -> Path:
+    """The paper example for ``count`` vehicles from ``base_port``.
+
+    ``planner`` names the planner (default: the example's own, ``info``); ``fields`` sets
+    values by table (``{"mission": {"sampling": "arrival"}}``).
+    """
     text = example_path("paper.toml").read_text()
     text = text.replace("count = 8", f"count = {count}").replace(
         "base_port = 14540", f"base_port = {base_port}"
     )
-    text = re.sub(r'(?m)^name = "maxvar"(.*)$', f'name = "{planner}"', text, count=1)
+    tables = dict(fields or {})
+    if planner is not None:
+        tables["planner"] = {"name": planner} | tables.get("planner", {})
+    for table, values in tables.items():
+        text = with_fields(text, table, **values)
     path = tmp_path / "mission.toml"
     path.write_text(text + extra)
     return path
@@ -66,17 +104,19 @@ class Sim:
         return self.proc.wait(10)
 
 
-def mission_command(path: Path, out: Path, seed: int, *extra: str) -> list[str]:
+def mission_command(
+    path: Path, out: Path, seed: int, *extra: str, speedup: float = SPEEDUP
+) -> list[str]:
     """`ecfleet mission run` of ``path`` at the tests' speed-up, with the JSON summary on stdout."""
-    run = ["mission", "run", str(path), "--speedup", str(SPEEDUP), "--out", str(out)]
+    run = ["mission", "run", str(path), "--speedup", str(speedup), "--out", str(out)]
     return [*CLI, *run, "--json", "--seed", str(seed), *extra]
 
 
 def run_mission(
-    path: Path, out: Path, seed: int, timeout: float = 400
+    path: Path, out: Path, seed: int, timeout: float = 400, speedup: float = SPEEDUP
 ) -> tuple[dict, subprocess.CompletedProcess[str]]:
     proc = subprocess.run(
-        mission_command(path, out, seed, "--quiet"),
+        mission_command(path, out, seed, "--quiet", speedup=speedup),
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -143,7 +183,13 @@ def _check_log(summary: dict, vehicles: list[int]) -> None:
 def test_paper_example_mission_over_mavlink(
     tmp_path: Path, rng: np.random.Generator, seed: int
 ) -> None:
-    """The paper example with 4 vehicles, flown to completion (the maxvar planner keeps it short)."""
+    """The paper example with 4 vehicles flown to completion by the synchronous maxvar planner.
+
+    Everything else is the example's: learned prior, continuous sampling, one altitude. The
+    closest approach is not asserted here: maxvar's steps are not kept mission.separation
+    apart (two vehicles sent to neighbouring grid points of adjacent cells came 3.1 m apart);
+    the demo checks it for the example as shipped (the info planner).
+    """
     base = free_udp_base(4, rng)
     path = mission_file(tmp_path, base, 4, planner="maxvar")
     sim = Sim(
@@ -157,7 +203,8 @@ def test_paper_example_mission_over_mavlink(
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert summary["completed"] and summary["iterations_to_phase2"] is not None
     assert summary["coverage_cost_ratio"] < 1.2
-    assert summary["vehicles_lost"] == []
+    assert summary["vehicles_lost"] == [] and summary["vehicles_not_down"] == []
+    assert summary["mission_time_s"] > 0 and summary["readings"] == summary["measurements"]
     _check_log(summary, [1, 2, 3, 4])
 
 
@@ -165,17 +212,26 @@ def test_paper_example_mission_over_mavlink(
 def test_paper_planner_over_mavlink(
     tmp_path: Path, rng: np.random.Generator, seed: int, sampling: str
 ) -> None:
-    """The paper's Phase I over MAVLink for a bounded number of iterations, then the end action."""
+    """The paper planner's Phase I over MAVLink for a bounded number of iterations, then the end action."""
     base = free_udp_base(4, rng)
-    path = mission_file(tmp_path, base, 4)
-    text = path.read_text().replace("max_iterations = 600", "max_iterations = 12")
-    path.write_text(text.replace('sampling = "arrival"', f'sampling = "{sampling}"'))
+    path = mission_file(
+        tmp_path,
+        base,
+        4,
+        planner="paper",
+        fields={"planner": {"max_iterations": 12}, "mission": {"sampling": sampling}},
+    )
+    # Continuous sampling reads while the ground station thinks (the vehicles hover between
+    # steps), and at speed-up 10 a slow iteration on a loaded machine is ten times as many
+    # readings for the next one: 6,000 readings in 8 iterations under two busy processes,
+    # against 1,700 in 12 on an idle machine. Half the speed-up halves that feedback.
+    speedup = SPEEDUP if sampling == "arrival" else SPEEDUP / 2
     sim = Sim(
-        ["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)],
+        ["--config", str(path), "--speedup", str(speedup), "--seed", str(seed)],
         tmp_path / "sim.log",
     )
     try:
-        summary, proc = run_mission(path, tmp_path / "out", seed)
+        summary, proc = run_mission(path, tmp_path / "out", seed, speedup=speedup)
     finally:
         assert sim.stop() == 0
     assert proc.returncode == 1  # stopped at max_iterations: not complete
@@ -256,13 +312,12 @@ def test_vehicle_lost_mid_mission(tmp_path: Path, rng: np.random.Generator, seed
     )
     lone = tmp_path / "lone.toml"
     lone.write_text(
-        path.read_text()
-        .replace(
+        path.read_text().replace(
             "count = 4",
             f"count = 1\nports = [{base + 3}]\nsystem_ids = [4]\nstarts = [[50.0, 60.0]]",
         )
-        .replace("min_vehicles = 2", "min_vehicles = 1")
     )
+    lone.write_text(with_fields(lone.read_text(), "mission", min_vehicles=1))
     lone_sim = Sim(
         ["--config", str(lone), "--speedup", str(SPEEDUP), "--seed", str(seed + 1)],
         tmp_path / "sim_b.log",
@@ -316,7 +371,7 @@ def test_bad_mission_files(
     if body is None:
         body = {
             "type": good.replace("count = 8", 'count = "8"'),
-            "negative-noise": good.replace("noise_variance = 0.25", "noise_variance = -0.25"),
+            "negative-noise": with_fields(good, "estimator", noise_variance=-0.25),
             "start-outside": good.replace("count = 8", "count = 1\nstarts = [[150.0, 5.0]]"),
         }[case]
     path = tmp_path / "bad.toml"
@@ -387,8 +442,15 @@ def test_demo_end_to_end(tmp_path: Path, rng: np.random.Generator, seed: int) ->
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    # The example as shipped: the info planner, learned prior, 8 vehicles at one altitude kept
+    # mission.separation = 5 m apart.
     assert summary["completed"] and summary["vehicles_lost"] == []
+    assert summary["vehicles_not_down"] == []
+    assert {st["state"] for st in summary["vehicles"].values()} == {"landed"}
+    assert len(summary["vehicles"]) == 8
     assert summary["coverage_cost_ratio"] < 1.2
+    assert summary["mission_time_s"] > 0 and summary["readings"] == summary["measurements"] > 0
+    assert summary["min_separation_m"] >= 4.0, summary["min_separation_m"]
     assert len(summary["plots"]) == 4 and all(
         Path(p).stat().st_size > 10_000 for p in summary["plots"]
     )
