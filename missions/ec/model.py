@@ -14,7 +14,13 @@ from ecfleet.estimation.factory import make_estimator
 from ecfleet.estimation.hyper import Hyperparameters, bounds_for
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.estimation.learning import LearningGP
-from ecfleet.missions.ec.motion import SAMPLE_STEP, FleetMotion, MotionLimits, fence_of
+from ecfleet.missions.ec.motion import (
+    SAMPLE_STEP,
+    TRACKING_MARGIN,
+    FleetMotion,
+    MotionLimits,
+    fence_of,
+)
 from ecfleet.missions.ec.planner import ECPlanner
 from ecfleet.missions.files.budget import resolve_kind, switch_at
 from ecfleet.missions.files.config import MissionSpec
@@ -41,8 +47,13 @@ class MissionModel:
 
 
 def motion_limits(spec: MissionSpec) -> MotionLimits:
-    """The reference motion of a mission: its [sim] speed and acceleration, its separation."""
-    return MotionLimits(spec.sim.max_speed, spec.sim.max_accel, spec.flight.separation)
+    """The reference motion of a mission: its [sim] speed and acceleration, its separation.
+
+    References keep ``TRACKING_MARGIN`` (1.2) x ``mission.separation`` apart, so vehicles that
+    track them within a metre keep the separation itself.
+    """
+    separation = TRACKING_MARGIN * spec.flight.separation
+    return MotionLimits(spec.sim.max_speed, spec.sim.max_accel, separation)
 
 
 def fleet_motion(spec: MissionSpec, domain: Domain) -> FleetMotion:

@@ -48,6 +48,9 @@ SAMPLE_STEP = 0.05
 # the rest to correct its tracking error.
 _ACCEL_MARGIN = 0.9
 # A reference this close to its goal (m), and slow enough to stop in one step, is put on it.
+# References keep this multiple of the separation apart: the margin covers the vehicles'
+# tracking error (a vehicle may lag or lead its reference by a metre in a turn at 10 m/s).
+TRACKING_MARGIN = 1.2
 _SNAP_DISTANCE = 0.05
 # Below this fraction of its unconstrained speed a vehicle held by a neighbour turns right.
 _BLOCKED = 0.2

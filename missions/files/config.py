@@ -14,6 +14,7 @@ import numpy as np
 from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.validation import ConfigError, ParameterError
 from ecfleet.missions.ec.activation import ACTIVATIONS
+from ecfleet.missions.ec.motion import TRACKING_MARGIN
 from ecfleet.missions.ec.planner import (
     GRADIENTS,
     PHASE2_DENSITIES,
@@ -211,7 +212,7 @@ def _notes(data: dict[str, Any], spec: MissionSpec) -> dict[str, str]:
         notes["vehicles.starts"] = (
             f"{spec.vehicles.count} start points around the domain's centroid, "
             f"{_start_spacing(spec.flight.separation, _scale(spec)):.3g} m apart "
-            "(1.2 x mission.separation)"
+            f"({TRACKING_MARGIN:g} x mission.separation)"
         )
     planner = data.get("planner", {})
     if not (isinstance(planner, dict) and "name" in planner):
@@ -227,8 +228,8 @@ def _scale(spec: MissionSpec) -> float:
 
 
 def _start_spacing(separation: float, scale: float) -> float:
-    """Distance between default start points: the separation with a 20 % margin (L / 50 if off)."""
-    return 1.2 * separation if separation > 0.0 else scale / 50.0
+    """Distance between default start points: the references' separation (L / 50 if off)."""
+    return TRACKING_MARGIN * separation if separation > 0.0 else scale / 50.0
 
 
 def _check_ceiling(source: str, flight: FlightSpec, count: int) -> None:
