@@ -15,7 +15,13 @@ from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.missions.ec.activation import ACTIVATIONS, make_activation
 from ecfleet.missions.ec.draws import truncated_normal
-from ecfleet.missions.ec.planner import GLOBAL_SIGNIFICANCE, ECPlanner, PlannerConfig
+from ecfleet.missions.ec.planner import (
+    GLOBAL_SIGNIFICANCE,
+    SETTLED,
+    SETTLED_AFTER,
+    ECPlanner,
+    PlannerConfig,
+)
 
 
 @pytest.mark.parametrize("name", ACTIVATIONS)
@@ -307,4 +313,6 @@ def test_the_switch_waits_for_a_learned_prior_to_settle(rng: np.random.Generator
         gp.update(x, 30.0 * field(x))
     last = gp.history_[-1]
     moves = [getattr(last.after, n) / getattr(last.before, n) for n in ("variance", "width")]
-    assert planner.prior_settled() == all(1 / 1.25 <= r <= 1.25 for r in moves)
+    fits = sum(r.fit is not None for r in gp.history_)
+    within = all(1 / SETTLED <= r <= SETTLED for r in moves)
+    assert planner.prior_settled() == (fits >= SETTLED_AFTER or within)

@@ -43,6 +43,8 @@ GLOBAL_SIGNIFICANCE = 3.0
 REPLACE_EVERY = 4
 # A learned prior is settled when its latest fit moved variance and width by at most this factor.
 SETTLED = 1.25
+# ... or after this many fits (about 170 readings with the learning estimator's schedule).
+SETTLED_AFTER = 4
 
 
 @dataclass(frozen=True)
@@ -313,7 +315,9 @@ class ECPlanner:
         can call the field far smoother and stronger than it is (a trend over a small
         explored area: lam 670 where later fits give 40), which would put a(t) = max V / lam
         below the threshold and switch to Phase II before the field is known; the switch
-        waits for the next fit, on ``growth`` times the readings, to agree.
+        waits for the next fit, on ``growth`` times the readings, to agree, or for
+        :data:`SETTLED_AFTER` fits (a field the kernel does not describe, a lone narrow plume,
+        keeps moving the fit whatever the readings).
         """
         history = getattr(self.estimator, "history_", None)
         if history is None:
@@ -323,6 +327,8 @@ class ECPlanner:
         fitted = [r for r in history if r.fit is not None]
         if not fitted:
             return True  # every fit skipped (readings without spread): nothing to learn
+        if len(fitted) >= SETTLED_AFTER:
+            return True  # enough readings behind the fit: its moves are the model's, not noise
         last = fitted[-1]
         return all(
             abs(math.log(getattr(last.after, name) / getattr(last.before, name)))
