@@ -35,12 +35,24 @@ class Progress:
         total: int,
         readings: int,
         battery: tuple[int, float] | None = None,
+        mission_time: float | None = None,
+        prior: dict[str, float] | None = None,
     ) -> None:
-        """Report one EC iteration; ``battery`` is ``(vehicle, remaining)`` of the emptiest one."""
-        line = (
-            f"k={k:4d}  phase {'I ' if phase == 1 else 'II'}  a={a:5.3f}  max var={max_variance:6.4f}  "
+        """Report one EC iteration.
+
+        ``battery`` is ``(vehicle, remaining)`` of the emptiest one; ``mission_time`` the
+        mission seconds since the first EC step; ``prior`` the GP prior in use (learned or
+        given: ``kernel_variance``, ``kernel_width``, ...).
+        """
+        line = f"k={k:4d}"
+        if mission_time is not None:
+            line += f"  t={mission_time:6.1f} s"
+        line += (
+            f"  phase {'I ' if phase == 1 else 'II'}  a={a:5.3f}  max var={max_variance:6.4f}  "
             f"est. cost={estimated_cost:9.4g}  vehicles {healthy}/{total}  readings {readings}"
         )
+        if prior:
+            line += f"  lam {prior['kernel_variance']:.3g} w {prior['kernel_width']:.3g}"
         if battery is not None:
             line += f"  battery min {100.0 * battery[1]:3.0f} % (vehicle {battery[0]})"
         self._emit(line, transient=True)

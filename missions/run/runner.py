@@ -590,6 +590,10 @@ class ECMission:
             total=len(self.spec.vehicle_ids),
             readings=record.measurements,
             battery=self.battery.lowest(self.active),
+            mission_time=(
+                self.clock.now() - self.started_at if self.started_at is not None else None
+            ),
+            prior=record.prior,
         )
 
     # -- the end ---------------------------------------------------------------------------
