@@ -95,7 +95,9 @@ class LearningGP:
 
     Robustness of the rebuilt estimators: the noise variance they are built with is at least
     ``NOISE_FLOORS[kind]`` times the variance (with an :class:`EstimationWarning` when that
-    lifts a fitted or fixed value; ``local``: its band's stability limit ``MIN_NOISE_RATIO``).
+    lifts a fitted or fixed value; ``local``: its band's stability limit ``MIN_NOISE_RATIO``;
+    ``switching``: its local part at least ``MIN_NOISE_RATIO``, doubled whenever its band fails,
+    see :mod:`~ecfleet.estimation.switching`).
     ``bounded``: the rank tolerance is relative to the largest eigenvalue of ``Kuu``, so it
     holds for any ``lam`` and ``w``; a longer length scale drops more eigen-directions (a
     cheaper basis), and :func:`bounds_for`'s shortest one, a grid step, keeps the inducing

@@ -26,7 +26,10 @@ The error is the band's truncation: the posterior covariance reaches further tha
 update. It grows as ``radius`` or the noise variance shrinks; below a noise variance of about
 0.1 ``lam`` the truncated band can lose positive definiteness (an :class:`EstimationError`),
 so :class:`~ecfleet.estimation.switching.SwitchingGP` builds this estimator with at least
-:data:`MIN_NOISE_RATIO` of the prior variance.
+:data:`MIN_NOISE_RATIO` of the prior variance. The error also grows with the readings per node
+cell: with many of them (a learned width far above the grid step makes the cells large) the
+band fails at that floor too, and SwitchingGP rebuilds it with more noise (its module
+docstring has the measurements).
 
 Measured error against the exact posterior (:class:`~ecfleet.estimation.exact.ExactGP`) on the
 grid, mid-size survey: 200 m x 200 m, 5 m cells (1600, on nodes), ``lam = 1``,
@@ -81,7 +84,8 @@ _CHUNK = 1024
 ERROR_BOUNDS = ((2.5e-1, 0.5, 1e-3), (1e-1, 1.0, 3e-3))
 
 # Smallest noise_variance / lam for which the band stays positive definite in the measured
-# surveys (see the module docstring); SwitchingGP floors its local estimator's noise here.
+# surveys (see the module docstring); SwitchingGP floors its local estimator's noise here (and
+# inflates it when dense readings break the band even so).
 MIN_NOISE_RATIO = 0.1
 
 

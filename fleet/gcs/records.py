@@ -75,7 +75,8 @@ class Track:
 
     def sample(self, t: float) -> Setpoint:
         """The setpoint at controller time ``t``: interpolated, the first before, the end after."""
-        return Setpoint(self.vehicle, *interpolate(self.times, self.points, t), track=self.ident)
+        n, e, d, vn, ve, vd = interpolate(self.times, self.points, t)
+        return Setpoint(self.vehicle, n, e, d, vn, ve, vd, track=self.ident)
 
 
 def interpolate(

@@ -38,7 +38,7 @@ def local_track(track: Track, transform: LocalTransform) -> LocalTrack:
     position = transform.to_local(mission[:, :3])
     velocity = mission[:, 3:] @ transform.rotation  # the inverse of velocity_to_mission
     points = np.column_stack([position, velocity]).tolist()
-    return track.times, tuple(tuple(p) for p in points)  # type: ignore[misc]
+    return track.times, tuple(tuple(p) for p in points)
 
 
 def setpoint_message(

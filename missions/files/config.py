@@ -253,17 +253,16 @@ def _check_ceiling(source: str, flight: FlightSpec, count: int) -> None:
     )
 
 
-# Planner fields whose default is the mission's own (see missions/files/derived.py and [sim]).
-_DERIVED_PLANNER = ("step_mean", "step_std", "horizon", "phase2_tolerance")
-
-
 def _parse_planner(
     t: Table, derived: DerivedDefaults, estimator: EstimatorSpec, sim: SimSpec
 ) -> PlannerConfig:
     known = {f for f in PlannerConfig.__dataclass_fields__} | {"seed"}
     t.unknown_keys(known - {"length_scale", "max_speed", "max_accel"})
     d = PlannerConfig(
-        **{k: derived[f"planner.{k}"] for k in _DERIVED_PLANNER},
+        step_mean=derived["planner.step_mean"],
+        step_std=derived["planner.step_std"],
+        horizon=derived["planner.horizon"],
+        phase2_tolerance=derived["planner.phase2_tolerance"],
         length_scale=math.sqrt(estimator.kernel_width / 2.0),
         max_speed=sim.max_speed,
         max_accel=sim.max_accel,

@@ -65,6 +65,8 @@ class DerivedDefaults:
 def narrowest_width(vertices: tuple[tuple[float, float], ...]) -> float:
     """Smallest width of the convex hull of ``vertices`` over all directions (rotating calipers)."""
     hull = shapely.Polygon(vertices).convex_hull
+    if not isinstance(hull, shapely.Polygon):  # a degenerate outline: no width
+        return 0.0
     pts = np.asarray(hull.exterior.coords)[:-1]
     best = math.inf
     for k in range(pts.shape[0]):  # a hull edge is flush with one side of the narrowest strip

@@ -174,7 +174,7 @@ def parse_vehicles(
                 f"does not fit the domain with the start points {spacing:g} m apart "
                 f"({exc.expected}); give vehicles.starts or a smaller mission.separation",
             ) from None
-        starts = [(float(a), float(b)) for a, b in formation]
+        starts = [[float(a), float(b)] for a, b in formation]
     elif starts is not None:
         if len(starts) != count:
             raise t.fail("starts", f"must have {count} points (one per vehicle), got {len(starts)}")

@@ -58,7 +58,7 @@ class LoggingObserver:
         new = last is None or (
             last[1].track != setpoint.track if setpoint.track else last[1] != setpoint
         )
-        if new or late or time - last[0] >= SETPOINT_KEEPALIVE:
+        if new or late or (last is not None and time - last[0] >= SETPOINT_KEEPALIVE):
             self._logged[setpoint.vehicle] = (time, setpoint)
             self.log.setpoint(time, setpoint, late)
 
