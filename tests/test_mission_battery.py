@@ -120,8 +120,13 @@ def test_battery_reserve_sends_a_vehicle_home_before_the_failsafe(
     tmp_path: Path, seed: int
 ) -> None:
     # Eight iterations (about a minute of flight) are enough: the reserve is reached in the fourth.
+    # A threshold four vehicles cannot reach in eight iterations: the mission stops short.
     summary, error, truth = _fly_low(
-        tmp_path, seed, charge=0.3, planner={"max_iterations": 8}, battery_reserve=0.28
+        tmp_path,
+        seed,
+        charge=0.3,
+        planner={"max_iterations": 8, "threshold": 0.02},
+        battery_reserve=0.28,
     )
     log = _assert_left_and_recovered(summary, error, truth, "battery_reserve", completed=False)
     # It went home on the controller's RTL, long before PX4's thresholds.
