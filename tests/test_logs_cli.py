@@ -235,6 +235,7 @@ def test_plot_writes_pngs(mission_log: Path, tmp_path: Path) -> None:
         "variance_history.png",
         "voronoi.png",
         "trajectories.png",
+        "cost_and_distance.png",
     }
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)
     rc, _, err = _run(
@@ -393,3 +394,24 @@ def test_a_closed_stdout_keeps_the_verdict(mission_log: Path, tmp_path: Path) ->
     finally:
         os.close(write_end)
     assert done.stderr == "" and done.returncode == 1, done.stderr[-2000:]
+
+
+def test_flight_history_is_the_logged_cost_and_the_legs_between_iterations(
+    mission_log: Path,
+) -> None:
+    from ecfleet.logs import topics as tp
+    from ecfleet.logs.reader import MissionLogReader
+    from ecfleet.missions.review.plots import flight_history
+
+    with MissionLogReader(mission_log) as reader:
+        iterations = sorted(reader.messages(tp.ITERATION), key=lambda m: m.log_time)
+        t, cost, flown = flight_history(reader, iterations)
+    assert t[0] == 0.0 and np.all(np.diff(t) >= 0.0)
+    assert cost.tolist() == [m.data["estimated_cost"] for m in iterations]
+    assert flown[0] == 0.0 and np.all(np.diff(flown) >= 0.0) and flown[-1] > 0.0
+    first, second = (
+        {p["vehicle"]: np.array([p["north"], p["east"]]) for p in m.data["positions"]}
+        for m in iterations[:2]
+    )
+    legs = sum(float(np.hypot(*(second[v] - first[v]))) for v in second if v in first)
+    assert flown[1] == pytest.approx(legs, rel=1e-12)

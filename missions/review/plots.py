@@ -155,6 +155,44 @@ def plot_history(ax: Any, iterations: list[LogMessage]) -> None:
     ax.set_title("posterior variance over the iterations")
 
 
+def flight_history(
+    reader: MissionLogReader, iterations: list[LogMessage]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Mission seconds, estimated cost and distance flown so far (m) at every logged iteration.
+
+    The distance sums, per vehicle, the straight legs between its positions at consecutive
+    iterations (a vehicle missing from an iteration adds nothing); at the asynchronous
+    planner's 0.25 s rounds that is the path flown to within centimetres.
+    """
+    times, costs, flown = [], [], []
+    last: dict[int, NDArray[np.float64]] = {}
+    total = 0.0
+    for m in sorted(iterations, key=lambda m: m.log_time):
+        for p in m.data["positions"]:
+            here = np.array([p["north"], p["east"]], dtype=np.float64)
+            before = last.get(int(p["vehicle"]))
+            if before is not None:
+                total += float(np.hypot(*(here - before)))
+            last[int(p["vehicle"])] = here
+        times.append(reader.seconds(m.log_time))
+        costs.append(float(m.data["estimated_cost"]))
+        flown.append(total)
+    t = np.array(times)
+    return t - (t[0] if t.size else 0.0), np.array(costs), np.array(flown)
+
+
+def plot_flight(ax: Any, reader: MissionLogReader, iterations: list[LogMessage]) -> None:
+    """Estimated coverage cost and distance flown against mission time (two y axes)."""
+    t, cost, flown = flight_history(reader, iterations)
+    ax.plot(t, cost, "b-", label="estimated cost H(x; mu_hat)")
+    ax.set_xlabel("mission time, s from the first EC step")
+    ax.set_ylabel("estimated coverage cost", color="b")
+    other = ax.twinx()
+    other.plot(t, flown, "k--", label="distance flown")
+    other.set_ylabel("distance flown by the fleet, m")
+    ax.set_title("estimated cost and distance flown over the mission")
+
+
 def plot_voronoi(
     ax: Any,
     est: LogMessage,
@@ -228,7 +266,7 @@ def _tracks(
 def plot_log(
     reader: MissionLogReader, out_dir: str | Path, iteration: int | None = None
 ) -> list[Path]:
-    """Write the four review figures as PNG files into ``out_dir``; return their paths."""
+    """Write the five review figures as PNG files into ``out_dir``; return their paths."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -256,10 +294,11 @@ def plot_log(
             lambda ax: plot_voronoi(ax, estimates[-1], final[0], cells, iterations, spec),
         ),
         ("trajectories.png", lambda ax: plot_tracks(ax, tracks, ring)),
+        ("cost_and_distance.png", lambda ax: plot_flight(ax, reader, iterations)),
     ]
     paths = []
     for name, draw in jobs:
-        if name == "variance_history.png" and not iterations:
+        if name in ("variance_history.png", "cost_and_distance.png") and not iterations:
             continue
         fig, ax = plt.subplots(figsize=(7, 6))
         try:
