@@ -451,7 +451,7 @@ def test_demo_end_to_end(tmp_path: Path, rng: np.random.Generator, seed: int) ->
     assert summary["coverage_cost_ratio"] < 1.2
     assert summary["mission_time_s"] > 0 and summary["readings"] == summary["measurements"] > 0
     assert summary["min_separation_m"] >= 4.0, summary["min_separation_m"]
-    assert len(summary["plots"]) == 4 and all(
+    assert len(summary["plots"]) == 5 and all(
         Path(p).stat().st_size > 10_000 for p in summary["plots"]
     )
     assert Path(summary["log_path"]) == tmp_path / "mission.mcap"
