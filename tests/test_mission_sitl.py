@@ -466,7 +466,9 @@ def test_ctrl_c_at_any_moment_of_start_up_gives_no_traceback_and_a_summary(
 ) -> None:
     """Ctrl-C to the whole group while modules load, at pre-flight, at launch, in flight."""
     base = free_udp_base(2, rng)
-    path = mission_file(tmp_path, base, 2)
+    # A threshold two vehicles cannot reach in the test's 7 s (70 s of mission): every
+    # interrupt lands before the mission could complete.
+    path = mission_file(tmp_path, base, 2, fields={"planner": {"threshold": 0.01}})
     sim = Sim(
         ["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)], tmp_path / "s.log"
     )
