@@ -18,14 +18,12 @@ import os
 # As the ecfleet command does: single-threaded BLAS on small matrices (set before numpy loads).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import argparse
 import json
 import sys
-from pathlib import Path
 from typing import Any
 
 import methods
-from scenarios import mission, scenario_names
+from scenarios import mission
 
 COMPARED = ("product", "gp-ucb", "true-lloyd")
 
@@ -67,13 +65,7 @@ def summarize(rows: list[dict[str, Any]], scenario: str) -> list[dict[str, Any]]
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=8)
-    parser.add_argument("--first-seed", type=int, default=1000)
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    parser.add_argument("--scenarios", default=",".join(scenario_names()))
-    parser.add_argument("--json", action="store_true", help="print the JSON document instead")
-    parser.add_argument("--save", metavar="FILE", type=Path, help="also write the JSON document")
+    parser = methods.bench_arguments(__doc__.splitlines()[0])
     args = parser.parse_args()
     names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
     for n in names:

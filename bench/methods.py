@@ -18,6 +18,7 @@ import os
 # Single-threaded BLAS in this process and the spawned workers (set before numpy loads).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import argparse
 import multiprocessing
 import platform
 import statistics
@@ -27,12 +28,13 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from peers import PEERS
-from scenarios import mission
+from scenarios import mission, scenario_names
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.missions.ec.reference import Reference, best_known
@@ -166,3 +168,15 @@ def stamp() -> dict[str, Any]:
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}",
         "load_average": [round(x, 2) for x in os.getloadavg()],
     }
+
+
+def bench_arguments(description: str) -> argparse.ArgumentParser:
+    """The options every scenario benchmark takes: seeds, workers, scenarios, --json, --save."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--seeds", type=int, default=8)
+    parser.add_argument("--first-seed", type=int, default=1000)
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--scenarios", default=",".join(scenario_names()))
+    parser.add_argument("--json", action="store_true", help="print the JSON document instead")
+    parser.add_argument("--save", metavar="FILE", type=Path, help="also write the JSON document")
+    return parser

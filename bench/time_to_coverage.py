@@ -21,7 +21,6 @@ import os
 # As the ecfleet command does: single-threaded BLAS on small matrices (set before numpy loads).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import argparse
 import json
 import math
 import sys
@@ -29,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import methods
-from scenarios import mission, scenario_names
+from scenarios import mission
 
 COMPARED = ("product", "lawnmower", "gp-ucb")
 _COLOURS = {"product": "tab:blue", "lawnmower": "tab:orange", "gp-ucb": "tab:green"}
@@ -97,14 +96,8 @@ def plot(rows: list[dict[str, Any]], names: list[str], out_dir: Path) -> Path:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=8)
-    parser.add_argument("--first-seed", type=int, default=1000)
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    parser.add_argument("--scenarios", default=",".join(scenario_names()))
+    parser = methods.bench_arguments(__doc__.splitlines()[0])
     parser.add_argument("--plot", metavar="DIR", type=Path)
-    parser.add_argument("--json", action="store_true", help="print the JSON document instead")
-    parser.add_argument("--save", metavar="FILE", type=Path, help="also write the JSON document")
     args = parser.parse_args()
     names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
     for n in names:
