@@ -29,6 +29,7 @@ from ecfleet.missions.files.config import MissionSpec, load_mission
 from ecfleet.missions.run import sim_setup
 from ecfleet.missions.run.outcome import MissionAborted
 from ecfleet.missions.run.progress import Progress
+from ecfleet.missions.run.resume import load_continuation
 from ecfleet.missions.run.runner import run_mission
 from ecfleet.missions.run.simulate import run_simulation
 
@@ -162,29 +163,41 @@ def test_simulate_and_mission_run_share_the_first_iterations(
     run_simulation(ideal_spec, np.random.default_rng(seed), log=ideal, reference=None)
     summary, error, _ = fly(spec, sim_config(spec, starts, noise_std=0.0), tmp_path / "out", seed)
     assert error is None and not summary["completed"]  # stopped at max_iterations = 3
+    # The runner's decisions are the EC core's on the runner's inputs: the log replays
+    # (every replayed target within 1e-6 m of the logged one, or the log is refused).
+    assert load_continuation(summary["log_path"], 1.0).k == 3
     flown = logged_iterations(summary)
     assert [it["k"] for it in flown] == [r.k for r in ideal.iterations] == [1, 2, 3]
     # Both start from one reading per vehicle at the start formation.
     assert flown[0]["measurements"] == ideal.iterations[0].measurements == 4
+    t0 = flown[0].get("flight_time")
+    parted = False
     for it, ref in zip(flown, ideal.iterations, strict=True):
         assert it["phase"] == ref.phase and it["vehicles"] == list(ref.vehicles)
         assert it["a"] == pytest.approx(ref.a, abs=0.02)
-        pos = np.array([(p["north"], p["east"]) for p in it["positions"]])
-        tgt = np.array([(p["north"], p["east"]) for p in it["targets"]])
-        # The vehicles fly within a few centimetres of the ideal agents (at rest within
-        # arrival_tolerance, or on the same reference tracks); the planner draws the same
-        # random numbers, so its targets differ only by that offset carried through.
-        assert np.abs(pos - ref.positions).max() < 0.2
-        assert np.abs(tgt - ref.targets).max() < 1.0
-    if planner == "info":  # planned in flight, a plan_period apart from the first round
-        t0 = flown[0]["flight_time"]
-        for it, ref in zip(flown, ideal.iterations, strict=True):
-            assert ref.flight_time is not None
+        if planner == "info":  # planned in flight, a plan_period apart from the first round
+            assert ref.flight_time is not None and t0 is not None
             assert it["flight_time"] - t0 == pytest.approx(ref.flight_time, abs=1e-3)
+        else:
+            assert "flight_time" not in it
+        if parted:
+            continue
+        # The inputs: the vehicles fly within a few centimetres of the ideal agents (at rest
+        # within arrival_tolerance, or on the same reference tracks) and, asynchronously, to
+        # the same goals at nearly the same velocities.
+        pos = np.array([(p["north"], p["east"]) for p in it["positions"]])
+        assert np.abs(pos - ref.positions).max() < 0.2
+        if planner == "info":
+            assert ref.goals is not None and ref.velocities is not None
             goals = np.array([(p["north"], p["east"]) for p in it["goals"]])
-            assert np.abs(goals - ref.goals).max() < 1.0
-    else:
-        assert all("flight_time" not in it for it in flown)
+            assert np.abs(goals - ref.goals).max() < 0.2
+            vel = np.array([(p["v_north"], p["v_east"]) for p in it["velocities"]])
+            assert np.abs(vel - ref.velocities).max() < 0.5
+        # The decisions: the same targets, as the planner draws the same random numbers,
+        # unless those centimetres tip a discontinuous choice (two goals that score alike,
+        # the maximum of a flat variance): from there on the runs part ways.
+        tgt = np.array([(p["north"], p["east"]) for p in it["targets"]])
+        parted = bool(np.abs(tgt - ref.targets).max() >= 1.0)
 
 
 def logged_measurements(summary: dict[str, Any]) -> list[tuple[Any, ...]]:
