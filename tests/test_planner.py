@@ -271,6 +271,36 @@ def test_significance_removes_noise_level_estimates(rng: np.random.Generator) ->
     assert share < 0.5 * clipped
 
 
+def test_noise_blobs_of_a_wide_domain_carry_no_mass_a_weak_bump_keeps_its_own(
+    rng: np.random.Generator,
+) -> None:
+    """Some 50 noise blobs each exceed one sd by construction; only the real bump's region counts."""
+    from scipy import ndimage
+
+    from ecfleet.missions.ec.phase2 import coverage_map, fine_grid
+
+    domain = Domain.square(1.0)
+    grid = QuadratureGrid.from_domain(domain, 0.02)
+    gp = ExactGP(SquaredExponential(1.0, 0.003), 0.25, grid.points)  # 25 x 25 length scales
+    centre = np.array([0.7, 0.3])
+
+    def bump(x: np.ndarray) -> np.ndarray:  # 1.5: three noise sd, six posterior sd
+        return 1.5 * np.exp(-np.sum((x - centre) ** 2, axis=1) / 0.006)
+
+    x = sample_uniform(domain, 1500, rng)
+    gp.update(x, bump(x) + 0.5 * rng.standard_normal(len(x)))
+    fine = fine_grid(domain, grid)
+    cmap = coverage_map(gp, grid, fine, GLOBAL_SIGNIFICANCE)
+    lattice = np.zeros(fine.shape, dtype=bool)
+    lattice[fine.index[:, 0], fine.index[:, 1]] = cmap.density > 0
+    labels, count = ndimage.label(lattice, structure=np.ones((3, 3), dtype=bool))
+    assert count == 1
+    at_centre = fine.index[np.argmin(np.linalg.norm(fine.points - centre, axis=1))]
+    assert labels[at_centre[0], at_centre[1]] == 1
+    kept = fine.integrate(cmap.density) / fine.integrate(bump(fine.points))
+    assert kept > 0.5
+
+
 def test_a_of_t_sees_the_boundary(rng: np.random.Generator) -> None:
     domain, grid, gp, pl = _setup(max_variance_over="domain")
     inner = grid.points[np.all((grid.points > 0.1) & (grid.points < 0.9), axis=1)]

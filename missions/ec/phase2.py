@@ -9,11 +9,14 @@ make it robust on fields unlike the paper's:
   the Bayes decision for a linear cost, whose optimiser then chases the noise) it pulls a
   plume's fleet apart. Weak real bumps, on the other hand, must keep their weight. So the
   density is the estimate on the regions where it exceeds one posterior standard deviation
-  that are *significant as a whole*: each connected region counts if its mass exceeds
-  ``significance`` standard deviations of that mass (the posterior covariance of the region's
-  integral, exact for the exact estimator), and is 0 elsewhere. A noise blob is a length
-  scale across and insignificant; a weak bump is hundreds of square metres of consistent
-  excess and highly significant; its values are kept whole (no shrinking).
+  that are *significant as a whole*: each connected region counts if its mass above that
+  one-sd level exceeds ``significance`` standard deviations of the region's mass (the
+  posterior covariance of the region's integral, exact for the exact estimator), and is 0
+  elsewhere. Measuring above the level that selected the region removes the selection's
+  bias: a noise blob holds more than one sd everywhere by construction, and over a wide
+  domain of dozens of blobs some would pass a test of their whole mass, but what they hold
+  beyond the level is small. A weak bump is hundreds of square metres of consistent excess
+  and highly significant; its values are kept whole (no shrinking).
 * **Quadrature.** Centroids are integrals of the density; on the estimation grid (a few cells
   per kernel length scale) they are off by a fraction of a cell, which costs a narrow plume
   several percent. The mean is evaluated on a grid :data:`FINE_FACTOR` times finer per side
@@ -84,8 +87,8 @@ def coverage_map(
     fine : QuadratureGrid
         Where the density is evaluated (a lattice: regions are its 8-connected components).
     significance : float
-        z >= 0: a region counts when its mass exceeds z standard deviations of its mass;
-        0 keeps the estimate clipped at 0 everywhere.
+        z >= 0: a region counts when its mass above one sd exceeds z standard deviations of
+        its mass; 0 keeps the estimate clipped at 0 everywhere.
     """
     mean = estimator.predict_mean(fine.points)
     if significance <= 0.0:
@@ -108,8 +111,8 @@ def significant_regions(
 ) -> NDArray[np.float64]:
     """``mean`` (F,) on the regions above one ``sd`` whose mass is significant, 0 elsewhere.
 
-    ``coarse`` (F,) maps each fine point to its estimation-grid point. A region's mass
-    ``sum w mean`` is compared with the posterior standard deviation of that integral,
+    ``coarse`` (F,) maps each fine point to its estimation-grid point. A region's mass above
+    the one-sd level, ``sum w (mean - sd)``, is compared with the posterior standard deviation of that integral,
     ``sqrt(a^T C a)`` with ``a`` the region's fine weights gathered on the estimation grid:
     the estimator's :meth:`covariance_quadratic` when it has one, else the bound of a region
     correlated over one kernel area (``sum w sd`` times ``sqrt(min(1, pi l^2 / area))``).
@@ -122,7 +125,9 @@ def significant_regions(
     out = np.zeros_like(mean)
     if count == 0:
         return out
-    mass = np.bincount(region, weights=fine.weights * mean, minlength=count + 1)[1:]
+    # The mass above the one-sd level that selected the region: a noise blob is selected for
+    # exceeding it, so its whole mass is biased upward, but what it holds beyond it is not.
+    mass = np.bincount(region, weights=fine.weights * (mean - sd), minlength=count + 1)[1:]
     # a (G, R): each region's fine weights summed onto the estimation grid.
     inside = region > 0
     weights = np.zeros((len(grid), count))
