@@ -113,8 +113,8 @@ class PlannerConfig:
         posterior standard deviation whose mass above that level exceeds ``significance``
         standard deviations of the region's mass, 0 elsewhere, so that noise carries no mass
         while a weak real bump keeps its whole weight (:mod:`~ecfleet.missions.ec.phase2`).
-        None: 3 with the global start,
-        0 (the estimate clipped at 0, the paper's density) with the local start.
+        None: 3 with the global start, 0 (the estimate clipped at 0, the paper's density)
+        with the local start.
     phase2_tolerance : float
         Phase II ends (mission complete) when every agent is within it of its centroid.
     max_iterations : int
