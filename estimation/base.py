@@ -215,3 +215,99 @@ class GridPosterior:
     def max_variance_(self) -> float:
         """``max(variance_)``."""
         return float(self._var.max())
+
+
+class WrappingEstimator:
+    """A field estimator that holds every reading and answers through the estimator it wraps.
+
+    :class:`~ecfleet.estimation.learning.LearningGP` (which rebuilds its inner estimator when
+    the prior changes) and :class:`~ecfleet.estimation.switching.SwitchingGP` (which replaces
+    it at the switch) share this: the readings they rebuild from, and the posterior of the
+    estimator in use. Subclasses set ``_inner`` and start the store with :meth:`_start_store`;
+    they override what they change (e.g. a prior mean added to the inner posterior mean).
+    """
+
+    _inner: FieldEstimator
+    _X: NDArray[np.float64]
+    _y: NDArray[np.float64]
+    _n: int
+
+    def _start_store(self) -> None:
+        """No readings held yet."""
+        self._X = np.zeros((0, 2))  # capacity doubles when full
+        self._y = np.zeros(0)
+        self._n = 0
+
+    def _store(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> None:
+        """Append readings ``y`` (b,) at ``x`` (b, 2) to the held ones."""
+        need = self._n + x.shape[0]
+        if need > self._y.shape[0]:
+            cap = max(need, 2 * self._y.shape[0], 64)
+            self._X = np.concatenate([self._X[: self._n], np.zeros((cap - self._n, 2))])
+            self._y = np.concatenate([self._y[: self._n], np.zeros(cap - self._n)])
+        self._X[self._n : need] = x
+        self._y[self._n : need] = y
+        self._n = need
+
+    def _held(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Every reading held: points (n, 2) and values (n,), views of the store."""
+        return self._X[: self._n], self._y[: self._n]
+
+    @property
+    def inner_(self) -> FieldEstimator:
+        """The estimator in use."""
+        return self._inner
+
+    @property
+    def kernel(self) -> SquaredExponential:
+        """The prior covariance in use."""
+        return self._inner.kernel
+
+    @property
+    def noise_variance(self) -> float:
+        """The inner estimator's noise variance (it may be floored or inflated)."""
+        return self._inner.noise_variance
+
+    @property
+    def grid(self) -> NDArray[np.float64]:
+        """Evaluation points, shape (G, 2), read-only."""
+        return self._inner.grid
+
+    @property
+    def mean_(self) -> NDArray[np.float64]:
+        """Posterior mean on the grid, shape (G,), read-only."""
+        return self._inner.mean_
+
+    @property
+    def variance_(self) -> NDArray[np.float64]:
+        """Posterior variance on the grid, shape (G,), read-only."""
+        return self._inner.variance_
+
+    @property
+    def n_measurements_(self) -> int:
+        """Readings absorbed (all are held)."""
+        return self._n
+
+    @property
+    def max_variance_(self) -> float:
+        """``max(variance_)``."""
+        return self._inner.max_variance_
+
+    @property
+    def watched_variance_(self) -> NDArray[np.float64]:
+        """Posterior variance at the watched points, shape (P,)."""
+        return self._inner.watched_variance_
+
+    def predict(
+        self, points: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Posterior mean and variance at ``points`` (P, 2): two arrays of shape (P,)."""
+        return self._inner.predict(points)
+
+    def predict_mean(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Posterior mean at ``points`` (P, 2), shape (P,)."""
+        return self._inner.predict_mean(points)
+
+    def variance_gradient(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Gradient of the posterior variance at ``points`` (P, 2), shape (P, 2), per length unit."""
+        return self._inner.variance_gradient(points)

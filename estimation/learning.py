@@ -19,7 +19,12 @@ from ecfleet.coverage.validation import (
     check_positive,
     check_values,
 )
-from ecfleet.estimation.base import EstimationWarning, FieldEstimator, read_only
+from ecfleet.estimation.base import (
+    EstimationWarning,
+    FieldEstimator,
+    WrappingEstimator,
+    read_only,
+)
 from ecfleet.estimation.factory import make_estimator
 from ecfleet.estimation.hyper import (
     HyperBounds,
@@ -29,7 +34,6 @@ from ecfleet.estimation.hyper import (
     fit_hyperparameters,
     spread,
 )
-from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.estimation.likelihood import KERNEL_PARAMETERS
 from ecfleet.estimation.local import MIN_NOISE_RATIO
 
@@ -74,7 +78,7 @@ class HyperRefit:
     noise_floored: bool
 
 
-class LearningGP:
+class LearningGP(WrappingEstimator):
     """A :class:`~ecfleet.estimation.base.FieldEstimator` whose prior is fitted to its readings.
 
     Wraps an inner estimator of any kind (:func:`~ecfleet.estimation.factory.make_estimator`)
@@ -169,9 +173,7 @@ class LearningGP:
         self._hyper = replace(initial, **self._fixed)
         self._grid = grid
         self._watch = np.zeros((0, 2))
-        self._X = np.zeros((0, 2))
-        self._y = np.zeros(0)
-        self._n = 0
+        self._start_store()
         self._next = self._first
         self._history: list[HyperRefit] = []
         self._inner, self._floored = self._build(self._hyper)
@@ -195,51 +197,9 @@ class LearningGP:
         return self._next
 
     @property
-    def inner_(self) -> FieldEstimator:
-        """The wrapped estimator (prior mean 0: it sees the readings minus ``hyper_.mean``)."""
-        return self._inner
-
-    # -- the FieldEstimator contract --------------------------------------------------------
-
-    @property
-    def kernel(self) -> SquaredExponential:
-        """The prior covariance in use, ``hyper_.kernel``."""
-        return self._inner.kernel
-
-    @property
-    def noise_variance(self) -> float:
-        """The inner estimator's noise variance: ``hyper_``'s, or its floor (``NOISE_FLOORS``)."""
-        return self._inner.noise_variance
-
-    @property
-    def grid(self) -> NDArray[np.float64]:
-        """Evaluation points, shape (G, 2), read-only."""
-        return self._inner.grid
-
-    @property
     def mean_(self) -> NDArray[np.float64]:
         """Posterior mean on the grid, shape (G,), read-only (prior: ``hyper_.mean``)."""
         return read_only(self._inner.mean_ + self._hyper.mean)
-
-    @property
-    def variance_(self) -> NDArray[np.float64]:
-        """Posterior variance on the grid, shape (G,), read-only."""
-        return self._inner.variance_
-
-    @property
-    def n_measurements_(self) -> int:
-        """Readings absorbed (all are held)."""
-        return self._n
-
-    @property
-    def max_variance_(self) -> float:
-        """``max(variance_)``."""
-        return self._inner.max_variance_
-
-    @property
-    def watched_variance_(self) -> NDArray[np.float64]:
-        """Posterior variance at the watched points, shape (P,)."""
-        return self._inner.watched_variance_
 
     def watch(self, points: NDArray[np.float64]) -> None:
         """Keep the variance at ``points`` (P, 2) current, also across rebuilds."""
@@ -313,26 +273,11 @@ class LearningGP:
         """Posterior mean (p,) at ``points`` (p, 2), the inner estimator's fast path."""
         return self._inner.predict_mean(points) + self._hyper.mean
 
-    def variance_gradient(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Gradient (p, 2) of the posterior variance at ``points`` (p, 2), per length unit."""
-        return self._inner.variance_gradient(points)
-
     # -- internals ----------------------------------------------------------------------------
-
-    def _store(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> None:
-        """Append readings to the held ones (storage at least doubles when full)."""
-        need = self._n + x.shape[0]
-        if need > self._y.shape[0]:
-            cap = max(need, 2 * self._y.shape[0], 64)
-            self._X = np.concatenate([self._X[: self._n], np.zeros((cap - self._n, 2))])
-            self._y = np.concatenate([self._y[: self._n], np.zeros(cap - self._n)])
-        self._X[self._n : need] = x
-        self._y[self._n : need] = y
-        self._n = need
 
     def _run_fit(self, rng: np.random.Generator) -> HyperRefit:
         """Fit on the held readings, adopt and rebuild if it changed, record, reschedule."""
-        x, y = self._X[: self._n], self._y[: self._n]
+        x, y = self._held()
         self._next = max(self._n + 1, math.ceil(self._growth * self._n))
         before, fit = self._hyper, None
         if isinstance(self._bounds, HyperBounds) or spread(y) > 0.0:

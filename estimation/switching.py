@@ -59,6 +59,7 @@ from ecfleet.estimation.base import (
     EstimationError,
     EstimationWarning,
     FieldEstimator,
+    WrappingEstimator,
     check_setup,
 )
 from ecfleet.estimation.exact import ExactGP
@@ -76,7 +77,7 @@ NOISE_GROWTH = 2.0
 MAX_REBUILDS = 24
 
 
-class SwitchingGP:
+class SwitchingGP(WrappingEstimator):
     """:class:`~ecfleet.estimation.exact.ExactGP`, replaced by a ``LocalGP`` past ``switch_at`` readings.
 
     The local estimator uses at least ``MIN_NOISE_RATIO * kernel.variance``, and is rebuilt
@@ -127,9 +128,7 @@ class SwitchingGP:
         self._switch_at = check_int(switch_at, "switch_at", OWNER, minimum=1)
         self._local_options = {"step": step, "radius": radius}
         self._inner: FieldEstimator = ExactGP(kernel, noise_variance, grid)
-        self._X = np.zeros((0, 2))  # every reading (capacity doubles), for the local builds
-        self._y = np.zeros(0)
-        self._n = 0
+        self._start_store()  # every reading, for the local builds
         self._watch = np.zeros((0, 2))
         self.switched_after_: int | None = None  # readings held when it switched, or None
         self.rebuilds_ = 0
@@ -138,51 +137,6 @@ class SwitchingGP:
     def switch_at(self) -> int:
         """Most readings the exact posterior holds."""
         return self._switch_at
-
-    @property
-    def inner_(self) -> FieldEstimator:
-        """The estimator in use: the exact one, or the local one after the switch."""
-        return self._inner
-
-    @property
-    def kernel(self) -> SquaredExponential:
-        """The prior covariance."""
-        return self._inner.kernel
-
-    @property
-    def noise_variance(self) -> float:
-        """The noise variance in use (the local estimator's may be floored or inflated)."""
-        return self._inner.noise_variance
-
-    @property
-    def grid(self) -> NDArray[np.float64]:
-        """Evaluation points, shape (G, 2), read-only."""
-        return self._inner.grid
-
-    @property
-    def mean_(self) -> NDArray[np.float64]:
-        """Posterior mean on the grid, shape (G,), read-only."""
-        return self._inner.mean_
-
-    @property
-    def variance_(self) -> NDArray[np.float64]:
-        """Posterior variance on the grid, shape (G,), read-only."""
-        return self._inner.variance_
-
-    @property
-    def n_measurements_(self) -> int:
-        """Readings absorbed."""
-        return self._inner.n_measurements_
-
-    @property
-    def max_variance_(self) -> float:
-        """``max(variance_)``."""
-        return self._inner.max_variance_
-
-    @property
-    def watched_variance_(self) -> NDArray[np.float64]:
-        """Posterior variance at the watched points, shape (P,)."""
-        return self._inner.watched_variance_
 
     def watch(self, points: NDArray[np.float64]) -> None:
         """Keep the variance at ``points`` (P, 2) current, also across the switch and rebuilds."""
@@ -222,20 +176,6 @@ class SwitchingGP:
         self._inner = self._build_local(noise)
         self.switched_after_ = self._n
 
-    def predict(
-        self, points: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Posterior mean and variance at ``points`` (P, 2): two arrays of shape (P,)."""
-        return self._inner.predict(points)
-
-    def predict_mean(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Posterior mean at ``points`` (P, 2), shape (P,)."""
-        return self._inner.predict_mean(points)
-
-    def variance_gradient(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Gradient of the posterior variance at ``points`` (P, 2), shape (P, 2)."""
-        return self._inner.variance_gradient(points)
-
     def covariance_quadratic(self, weights: NDArray[np.float64]) -> NDArray[np.float64]:
         """The exact estimator's ``covariance_quadratic``; NotImplementedError after the switch."""
         inner = self._inner
@@ -244,17 +184,6 @@ class SwitchingGP:
         return inner.covariance_quadratic(weights)
 
     # -- internals ----------------------------------------------------------------------------
-
-    def _store(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> None:
-        """Append readings to the held ones (storage at least doubles when full)."""
-        need = self._n + x.shape[0]
-        if need > self._y.shape[0]:
-            cap = max(need, 2 * self._y.shape[0], 64)
-            self._X = np.concatenate([self._X[: self._n], np.zeros((cap - self._n, 2))])
-            self._y = np.concatenate([self._y[: self._n], np.zeros(cap - self._n)])
-        self._X[self._n : need] = x
-        self._y[self._n : need] = y
-        self._n = need
 
     def _build_local(self, noise: float, failure: EstimationError | None = None) -> LocalGP:
         """A local estimator from every reading at ``noise``, inflated while it fails.
@@ -268,7 +197,7 @@ class SwitchingGP:
             The last failure, once ``MAX_REBUILDS`` rebuilds in a row have failed.
         """
         kernel, grid = self._inner.kernel, self._inner.grid
-        x, y = self._X[: self._n], self._y[: self._n]
+        x, y = self._held()
         streak = 0
         while True:
             if failure is not None:
