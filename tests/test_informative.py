@@ -38,6 +38,46 @@ def test_a_vehicle_heads_for_the_unexplored_half() -> None:
     assert goals[0, 1] > 50.0
 
 
+def test_vehicles_with_nothing_within_the_horizon_head_for_the_variance_beyond_it() -> None:
+    """Two vehicles in a read-out corner; the only unread ground is the far corner, 130 m away."""
+    grid = _grid()
+    far = np.linalg.norm(grid.points - 100.0, axis=1) < 15.0
+    variance = np.where(far, 1.0, 0.0)
+    x = np.array([[5.0, 5.0], [5.0, 15.0]])
+    goals = choose_goals(
+        np.array([0, 1]),
+        x,
+        np.zeros((2, 2)),
+        x.copy(),
+        grid.points,
+        variance,
+        np.zeros((0, 2)),
+        np.zeros(0),
+        1.0,
+        x.copy(),
+        1.0,
+        SETTINGS,
+    )
+    assert np.all(np.linalg.norm(goals - 100.0, axis=1) < 15.0)
+    # Nothing unread anywhere: each vehicle goes to its coverage site.
+    sites = np.array([[30.0, 30.0], [60.0, 60.0]])
+    done = choose_goals(
+        np.array([0, 1]),
+        x,
+        np.zeros((2, 2)),
+        x.copy(),
+        grid.points,
+        np.zeros(len(grid)),
+        np.zeros((0, 2)),
+        np.zeros(0),
+        1.0,
+        sites,
+        1.0,
+        SETTINGS,
+    )
+    assert np.array_equal(done, sites)
+
+
 def test_two_vehicles_spread_instead_of_sharing_one_region() -> None:
     grid = _grid()
     variance = np.ones(len(grid))

@@ -22,6 +22,9 @@ time from the candidate to the vehicle's coverage site of the current estimate i
 when a(t) reaches the switch threshold. The fleet therefore ends exploration near its coverage
 positions instead of far from them, and Phase II starts with short legs.
 
+A vehicle with no gain within ``horizon`` (its surroundings read out) heads for the grid point
+nearest the most unclaimed variance anywhere, and for its coverage site once none is left.
+
 Everything is pure and vectorised over candidates and path points.
 """
 
@@ -191,7 +194,7 @@ def _best_goal(
     length = np.sqrt(np.einsum("ij,ij->i", delta, delta))
     ok = (length >= ds) & (length <= settings.horizon)
     if not np.any(ok):
-        return centroid.copy()
+        return _beyond_horizon(grid_points, known, excess, claimed, centroid, settings)
     cand, length, delta = grid_points[ok], length[ok], delta[ok]
     n_pts = np.maximum(1, np.ceil(length / ds).astype(np.intp))
     steps = np.arange(1, int(n_pts.max()) + 1)
@@ -212,4 +215,31 @@ def _best_goal(
     gamma = min(1.0, max(0.0, (1.0 - a) / (1.0 - settings.threshold))) ** 2
     time = length / settings.max_speed + turn + gamma * home
     score = gain / (prior_variance * time)
+    if not score.max() > 0.0:  # nothing left to read within reach: go where there is
+        return _beyond_horizon(grid_points, known, excess, claimed, centroid, settings)
     return cand[int(np.argmax(score))].copy()
+
+
+def _beyond_horizon(
+    grid_points: NDArray[np.float64],
+    known: NDArray[np.float64],
+    excess: NDArray[np.float64],
+    claimed: NDArray[np.float64],
+    centroid: NDArray[np.float64],
+    settings: ExplorationSettings,
+) -> NDArray[np.float64]:
+    """The goal of a vehicle with no gain within ``horizon``: the grid point nearest the most
+    unclaimed variance anywhere, or its coverage site when none is left.
+
+    Without it such a vehicle would pick among equal zero scores, and vehicles in a read-out
+    corner could circle each other there while an unread corner beyond their horizon holds
+    Phase II back.
+    """
+    gain = excess
+    if claimed.shape[0]:
+        d2 = nearest(known, claimed)[1]
+        gain = excess * (1.0 - settings.redundancy * np.exp(-d2 / settings.length_scale**2))
+    if not gain.max(initial=0.0) > 0.0:
+        return centroid.copy()
+    target = known[int(np.argmax(gain))]
+    return grid_points[int(nearest(target[None, :], grid_points)[0][0])].copy()
