@@ -403,3 +403,18 @@ def test_a_second_source_for_one_system_id_stops_preflight(tmp_path: Path, seed:
     assert "system id 1" in str(error) or "system id 1" in summary["error"]
     assert summary["iterations_total"] == 0 and summary["vehicles_not_down"] == []
     assert not any(t.armed for t in truth.values())
+
+
+@pytest.mark.parametrize("planner", ["paper", "maxvar"])
+def test_synchronous_planners_keep_the_vehicles_apart(
+    tmp_path: Path, seed: int, planner: str
+) -> None:
+    """Each leg to the targets is flown on references kept 1.2 x mission.separation apart."""
+    spec = mission(tmp_path, 8, planner={"name": planner, "max_iterations": 12})
+    assert spec.flight.separation == 5.0
+    starts = starts_of(spec, np.random.default_rng(seed))
+    summary, error, _ = fly(spec, sim_config(spec, starts, noise_std=0.5), tmp_path / "out", seed)
+    assert error is None
+    assert summary["iterations_total"] >= 5
+    # Vehicles lag their references by up to a metre in a turn (the demo test allows as much).
+    assert summary["min_separation_m"] >= 0.8 * spec.flight.separation, summary["min_separation_m"]

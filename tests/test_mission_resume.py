@@ -298,7 +298,8 @@ def test_interrupted_mission_resumes_and_the_new_log_continues_the_old(
     assert cut.measurements == len(measurements(old_log))
     # The vehicles were on the ground: the resumed mission armed and launched them again.
     assert event_kinds(new_log).count("takeoff") >= 1 and "resume" in event_kinds(new_log)
-    assert summary["completed"] and summary["vehicles_not_down"] == []
+    outcome = {key: summary.get(key) for key in ("error", "iterations_total", "vehicles_lost")}
+    assert summary["completed"] and summary["vehicles_not_down"] == [], outcome
     assert summary["iterations_total"] > k
     assert set(measurements(old_log)) <= set(measurements(new_log))
     new_iterations = iterations(new_log)

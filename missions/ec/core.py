@@ -23,7 +23,7 @@ from ecfleet.coverage.polygons import voronoi_cells
 from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.model import MissionModel
-from ecfleet.missions.ec.motion import Trajectory
+from ecfleet.missions.ec.motion import Trajectory, rollout
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import Reference, best_known
 from ecfleet.missions.files.budget import resolve_kind
@@ -149,6 +149,39 @@ class ECCore:
             list(vehicles), plan.targets, time, positions, velocities
         )
         return plan, replace(record, flight_time=float(time)), trajectory
+
+    def leg(
+        self,
+        positions: NDArray[np.float64],
+        targets: NDArray[np.float64],
+        time: float,
+        timeout: float,
+    ) -> Trajectory:
+        """A synchronous planner's flight to its targets: the references from rest at ``positions``.
+
+        Each reference flies toward its target under the mission's speed, acceleration, fence
+        and separation (:func:`~ecfleet.missions.ec.motion.rollout`) until every reference is
+        at rest, on its target or held by a neighbour, for at most ``timeout`` seconds from
+        ``time`` (s): what ``simulate`` flies and ``mission run`` streams.
+
+        Parameters
+        ----------
+        positions, targets : arrays of shape (N, 2)
+        time, timeout : float
+            Start time and the longest leg, s.
+        """
+        motion = self.model.motion
+        return rollout(
+            positions,
+            np.zeros_like(positions),
+            targets,
+            time,
+            timeout,
+            motion.dt,
+            motion.limits,
+            fence=motion.fence,
+            until_rest=True,
+        )
 
     def travelled(self, before: NDArray[np.float64], after: NDArray[np.float64]) -> None:
         """Add the straight-line distance from ``before`` to ``after`` (both (N, 2)) to the total."""

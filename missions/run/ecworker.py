@@ -31,7 +31,7 @@ from ecfleet.missions.ec.core import ECCore, estimate_logged, partition_of
 from ecfleet.missions.ec.motion import Trajectory
 from ecfleet.missions.ec.planner import Plan
 
-__all__ = ["ECWorker", "InFlight", "Thought", "WorkerFailed", "think"]
+__all__ = ["ECWorker", "InFlight", "Leg", "Thought", "WorkerFailed", "think"]
 
 # One iteration's results: plan, record, Voronoi cells, posterior (mean, variance) on the grid
 # (None when this iteration's grid is not logged), reference trajectories (None: synchronous).
@@ -39,6 +39,8 @@ Posterior = tuple[NDArray[np.float64], NDArray[np.float64]]
 Thought = tuple[Plan, IterationRecord, list[Any], Posterior | None, Trajectory | None]
 # The fleet in flight, for an asynchronous planner: velocities (N, 2), goals (N, 2), time (s).
 InFlight = tuple[NDArray[np.float64], NDArray[np.float64], float]
+# A synchronous planner's leg to its targets: start time and the longest leg, s.
+Leg = tuple[float, float]
 
 
 class WorkerFailed(RuntimeError):
@@ -55,17 +57,21 @@ def think(
     points: NDArray[np.float64],
     values: NDArray[np.float64],
     flight: InFlight | None = None,
+    leg: Leg | None = None,
 ) -> Thought:
     """One EC iteration, its Voronoi cells, the posterior on the grid and the new trajectories.
 
-    Synchronous planners: :meth:`ECCore.iterate`. With ``flight`` (asynchronous planners):
-    :meth:`ECCore.fly`, which also replans the reference motion. The posterior (two copies of
+    Synchronous planners: :meth:`ECCore.iterate`, then with ``leg`` the flight to the targets
+    (:meth:`ECCore.leg`, none once the mission is complete). With ``flight`` (asynchronous
+    planners): :meth:`ECCore.fly`, which also replans the reference motion. The posterior (two copies of
     shape (G,), 640 KB at 1 km) is returned only for the iterations whose grid is logged
     (:func:`~ecfleet.missions.ec.core.estimate_logged`).
     """
     trajectory = None
     if flight is None:
         plan, record = core.iterate(x, vehicles, points, values, rng)
+        if leg is not None and not plan.complete:
+            trajectory = core.leg(x, plan.targets, *leg)
     else:
         v, goals, time = flight
         plan, record, trajectory = core.fly(x, v, goals, vehicles, points, values, rng, time)
@@ -167,9 +173,10 @@ class ECWorker:
         points: NDArray[np.float64],
         values: NDArray[np.float64],
         flight: InFlight | None = None,
+        leg: Leg | None = None,
     ) -> Thought:
         """One iteration in the child (see :func:`think`); the loop keeps running meanwhile."""
-        request = ("iterate", x, list(vehicles), points, values, flight)
+        request = ("iterate", x, list(vehicles), points, values, flight, leg)
         thought: Thought = await asyncio.to_thread(self._call, request, "iterating")
         return thought
 

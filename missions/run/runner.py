@@ -33,7 +33,7 @@ from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.config import MissionSpec
 from ecfleet.missions.files.specs import SENSOR_RATE_HZ
 from ecfleet.missions.run.battery import BatteryGuard
-from ecfleet.missions.run.ecworker import ECWorker, InFlight, Thought, WorkerFailed, think
+from ecfleet.missions.run.ecworker import ECWorker, InFlight, Leg, Thought, WorkerFailed, think
 from ecfleet.missions.run.fleetlog import LoggingObserver
 from ecfleet.missions.run.flight import FlightOps
 from ecfleet.missions.run.outcome import (
@@ -406,16 +406,23 @@ class ECMission:
             points = np.array([(r.north, r.east) for r in batch], dtype=np.float64).reshape(-1, 2)
             values = np.array([r.value for r in batch], dtype=np.float64)
             vehicles = list(self.active)
-            # Estimation, planning and the partition to log run off the event loop so setpoints
-            # and heartbeats keep flowing.
-            plan, record, cells, posterior, _ = await self.think(x, vehicles, points, values)
+            # Estimation, planning, the leg to the targets and the partition to log run off the
+            # event loop so setpoints and heartbeats keep flowing.
+            timeout = self.spec.flight.step_timeout
+            plan, record, cells, posterior, leg = await self.think(
+                x, vehicles, points, values, leg=(self.clock.now(), timeout)
+            )
             self.record(plan, record, batch, cells, posterior)
             if plan.complete:
                 self.finished_at = self.clock.now()
                 return
-            self.send_targets(plan.targets)
+            assert leg is not None
+            # The vehicles fly the leg's references (kept apart as in simulate) and arrive
+            # where they come to rest: on their targets, or held short by a neighbour.
+            self.send_tracks(leg, vehicles)
+            duration = float(leg.times[-1] - leg.times[0])
             self.arrival = await self.ops.wait_arrival(
-                self.active, plan.targets, self.spec.flight.step_timeout
+                vehicles, leg.positions[-1], max(timeout, duration + 1.0)
             )
             await self.partition.review()
             new_x = self.positions()
@@ -551,14 +558,15 @@ class ECMission:
         points: NDArray[np.float64],
         values: NDArray[np.float64],
         flight: InFlight | None = None,
+        leg: Leg | None = None,
     ) -> Thought:
         """One EC iteration (see :func:`ecworker.think`) off the event loop: in the worker or offloaded."""
         self.readings += points.shape[0]
         if self.worker is not None:
-            return await self.worker.iterate(x, vehicles, points, values, flight)
+            return await self.worker.iterate(x, vehicles, points, values, flight, leg)
         assert self.offload is not None
         thought: Thought = await self.offload(
-            partial(think, self.core, self.rng, x, vehicles, points, values, flight)
+            partial(think, self.core, self.rng, x, vehicles, points, values, flight, leg)
         )
         return thought
 

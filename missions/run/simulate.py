@@ -27,8 +27,7 @@ from ecfleet.missions.ec.core import (
     ReferenceFn,
     run_streams,
 )
-from ecfleet.missions.ec.model import MissionModel, build_model, motion_limits
-from ecfleet.missions.ec.motion import SAMPLE_STEP, fence_of, rollout
+from ecfleet.missions.ec.model import MissionModel, build_model
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.config import MissionSpec, TruthSpec, truth_field
@@ -141,8 +140,6 @@ class _Run:
         self.core = ECCore(model)
         self.logger = IterationLogger(log, model) if log is not None else None
         self.vehicles = spec.vehicle_ids
-        self.limits = motion_limits(spec)
-        self.fence = fence_of(model.domain.vertices)
         self.continuous = spec.flight.sampling == "continuous"
         self.finished_at: float | None = None
         self._reported = 0  # separation approaches logged so far
@@ -214,17 +211,7 @@ class _Run:
             self._log(plan, record, readings)
             if plan.complete:
                 return
-            trajectory = rollout(
-                x,
-                np.zeros_like(x),
-                plan.targets,
-                self.fleet.time,
-                timeout,
-                SAMPLE_STEP,
-                self.limits,
-                fence=self.fence,
-                until_rest=True,
-            )
+            trajectory = self.core.leg(x, plan.targets, self.fleet.time, timeout)
             # A second after its reference stops, a vehicle has settled on it.
             flown = self.fleet.fly(trajectory, trajectory.times[-1] + 1.0, sensing=self.continuous)
             readings = flown if self.continuous else self.fleet.read()
