@@ -76,7 +76,14 @@ def test_takeoff_from_ground_climbs_within_limits(rng: np.random.Generator) -> N
 
 def test_landing_ends_on_the_ground_at_rest(rng: np.random.Generator) -> None:
     limits = _random_limits(rng)
-    moving = KinematicState(5.0, -3.0, -float(rng.uniform(3, 40)), 1.0, -0.5, 0.0, on_ground=False)
+    # Drifting at 1.1 m/s (north and a little west), or 0.9 x a lower drawn speed limit: a
+    # state within the limits, slow enough to stop before it touches down from 3 m.
+    speed = min(math.sqrt(1.25), 0.9 * limits.max_speed)
+    v_north, v_east = np.array([2.0, -1.0]) / math.sqrt(5.0) * speed
+    altitude = float(rng.uniform(3, 40))
+    moving = KinematicState(
+        5.0, -3.0, -altitude, float(v_north), float(v_east), 0.0, on_ground=False
+    )
     stop = stopping_point(moving, limits)
     states = _fly(moving, KinematicCommand("land", stop[0], stop[1]), limits, 120.0)
     _assert_within_limits(states, limits)
