@@ -17,24 +17,36 @@ def _grid() -> QuadratureGrid:
     return QuadratureGrid.from_domain(Domain.square(100.0), 5.0)
 
 
-def test_a_vehicle_heads_for_the_unexplored_half() -> None:
-    grid = _grid()
-    variance = np.where(grid.points[:, 1] > 50.0, 1.0, 0.0)  # east half unexplored
-    x = np.array([[50.0, 40.0]])
-    goals = choose_goals(
-        np.array([0]),
+def _choose(
+    x: np.ndarray,
+    variance: np.ndarray,
+    *,
+    v: np.ndarray | None = None,
+    sites: np.ndarray | None = None,
+    a: float = 1.0,
+) -> np.ndarray:
+    """New goals for every vehicle at rest (or at ``v``) at ``x``, the goals where they are."""
+    return choose_goals(
+        np.arange(x.shape[0]),
         x,
-        np.zeros((1, 2)),
+        np.zeros_like(x) if v is None else v,
         x.copy(),
-        grid.points,
+        _grid().points,
         variance,
         np.zeros((0, 2)),
         np.zeros(0),
         1.0,
-        x.copy(),
-        1.0,
+        x.copy() if sites is None else sites,
+        a,
         SETTINGS,
     )
+
+
+def test_a_vehicle_heads_for_the_unexplored_half() -> None:
+    grid = _grid()
+    variance = np.where(grid.points[:, 1] > 50.0, 1.0, 0.0)  # east half unexplored
+    x = np.array([[50.0, 40.0]])
+    goals = _choose(x, variance)
     assert goals[0, 1] > 50.0
 
 
@@ -44,37 +56,11 @@ def test_vehicles_with_nothing_within_the_horizon_head_for_the_variance_beyond_i
     far = np.linalg.norm(grid.points - 100.0, axis=1) < 15.0
     variance = np.where(far, 1.0, 0.0)
     x = np.array([[5.0, 5.0], [5.0, 15.0]])
-    goals = choose_goals(
-        np.array([0, 1]),
-        x,
-        np.zeros((2, 2)),
-        x.copy(),
-        grid.points,
-        variance,
-        np.zeros((0, 2)),
-        np.zeros(0),
-        1.0,
-        x.copy(),
-        1.0,
-        SETTINGS,
-    )
+    goals = _choose(x, variance)
     assert np.all(np.linalg.norm(goals - 100.0, axis=1) < 15.0)
     # Nothing unread anywhere: each vehicle goes to its coverage site.
     sites = np.array([[30.0, 30.0], [60.0, 60.0]])
-    done = choose_goals(
-        np.array([0, 1]),
-        x,
-        np.zeros((2, 2)),
-        x.copy(),
-        grid.points,
-        np.zeros(len(grid)),
-        np.zeros((0, 2)),
-        np.zeros(0),
-        1.0,
-        sites,
-        1.0,
-        SETTINGS,
-    )
+    done = _choose(x, np.zeros(len(grid)), sites=sites)
     assert np.array_equal(done, sites)
 
 
@@ -82,20 +68,7 @@ def test_two_vehicles_spread_instead_of_sharing_one_region() -> None:
     grid = _grid()
     variance = np.ones(len(grid))
     x = np.array([[50.0, 48.0], [50.0, 52.0]])
-    goals = choose_goals(
-        np.array([0, 1]),
-        x,
-        np.zeros((2, 2)),
-        x.copy(),
-        grid.points,
-        variance,
-        np.zeros((0, 2)),
-        np.zeros(0),
-        1.0,
-        x.copy(),
-        1.0,
-        SETTINGS,
-    )
+    goals = _choose(x, variance)
     # The second sees the first's path as claimed: their legs point apart.
     legs = goals - x
     cos = legs[0] @ legs[1] / (np.linalg.norm(legs[0]) * np.linalg.norm(legs[1]))
@@ -107,20 +80,7 @@ def test_goals_stay_within_the_horizon_and_on_grid_points(rng: np.random.Generat
     variance = rng.random(len(grid))
     x = rng.uniform(10, 90, (5, 2))
     v = rng.normal(0, 5, (5, 2))
-    goals = choose_goals(
-        np.arange(5),
-        x,
-        v,
-        x.copy(),
-        grid.points,
-        variance,
-        np.zeros((0, 2)),
-        np.zeros(0),
-        1.0,
-        x.copy(),
-        0.8,
-        SETTINGS,
-    )
+    goals = _choose(x, variance, v=v, a=0.8)
     assert np.all(np.linalg.norm(goals - x, axis=1) <= SETTINGS.horizon + 1e-9)
     assert all(np.any(np.all(grid.points == g, axis=1)) for g in goals)
 
