@@ -79,8 +79,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if signal.getsignal(signal.SIGINT) is _interrupted_on_start:
             signal.signal(signal.SIGINT, signal.default_int_handler)
         # Inside the try: the sub-commands' modules import numpy and the rest, which takes long
-        # enough for a Ctrl-C to land there.
-        parser = build_parser()
+        # enough for a Ctrl-C to land there; held until they have (see interrupts_deferred).
+        from ecfleet.missions.cli.interrupts import interrupts_deferred
+
+        with interrupts_deferred():
+            parser = build_parser()
         args = parser.parse_args(argv)
         if not getattr(args, "func", None):
             parser.print_help(sys.stderr)

@@ -136,14 +136,17 @@ def _fly_mission(
     stopped_by: list[str],
 ) -> dict[str, Any]:
     """The mission itself: ``outcome["summary"]`` is set whenever it got as far as a log."""
-    import asyncio
+    from ecfleet.missions.cli.interrupts import interrupts_deferred
 
-    import numpy as np
+    with interrupts_deferred():  # a Ctrl-C in these imports is raised here, not lost in them
+        import asyncio
 
-    from ecfleet.fleet.mavlink.clock import ScaledClock
-    from ecfleet.logs.live import serving
-    from ecfleet.missions.run.progress import Progress
-    from ecfleet.missions.run.runner import run_mission
+        import numpy as np
+
+        from ecfleet.fleet.mavlink.clock import ScaledClock
+        from ecfleet.logs.live import serving
+        from ecfleet.missions.run.progress import Progress
+        from ecfleet.missions.run.runner import run_mission
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
