@@ -155,8 +155,14 @@ async def _fly_eight(seed: int) -> dict:
                 )
 
             assert await fleet.wait_until(down_and_disarmed, 40.0)
-            # Sends are counted by their time: the stream process reports them in batches.
+            down_at = clock.now()
+            # Sends are counted by their time: the stream process reports them in batches. The
+            # stop reaches that process through a pipe, so a loaded machine may see a few more
+            # setpoints after the last land command returned; none once the fleet is down
+            # (seconds of descent later).
             result["streamed_after_land"] = sum(t > landed_at for t in observer.setpoint_times)
+            result["streamed_after_down"] = sum(t > down_at for t in observer.setpoint_times)
+            result["landing_s"] = down_at - landed_at
             result["stream_events"] = [e for e in observer.events if e.kind == "stream_process"]
             result["final"] = {
                 v: (fleet.state(v).armed, fleet.state(v).landed_state, sim.truth(v)) for v in ids
@@ -200,7 +206,11 @@ def test_eight_vehicles_reach_distinct_targets_and_land(flight: dict) -> None:
         ), v
     for v, (armed, landed_state, truth) in flight["final"].items():
         assert not armed and landed_state == "ON_GROUND" and truth.landed and not truth.armed, v
-    assert flight["streamed_after_land"] == 0  # land stops the offboard stream
+    # Land stops the offboard stream: at most a tick or two of each vehicle's 20 Hz stream
+    # while the stop crosses to the stream process, nothing once the fleet is down.
+    assert flight["landing_s"] > 1.0
+    assert flight["streamed_after_down"] == 0
+    assert flight["streamed_after_land"] <= 2 * len(flight["arrived"])
     # Over UDP the stream is sent by its own process.
     assert [e.level for e in flight["stream_events"]] == ["info"]
     stats = flight["stats"]
