@@ -202,10 +202,7 @@ def _best_goal(
     valid = steps[None, :] <= n_pts[:, None]
     path = p + frac[:, :, None] * delta[:, None, :]
     flat = path.reshape(-1, 2)
-    var_at = excess[nearest(flat, known)[0]]
-    if claimed.shape[0]:
-        d2 = nearest(flat, claimed)[1]
-        var_at = var_at * (1.0 - settings.redundancy * np.exp(-d2 / settings.length_scale**2))
+    var_at = _unclaimed(excess[nearest(flat, known)[0]], flat, claimed, settings)
     gain = (var_at.reshape(path.shape[:2]) * valid).sum(axis=1) * (length / n_pts)
     # Flight time: cruise the leg, plus the time to turn the current velocity into it, plus
     # (weighted by the exploitation weight) the flight on to the vehicle's coverage site.
@@ -235,11 +232,25 @@ def _beyond_horizon(
     corner could circle each other there while an unread corner beyond their horizon holds
     Phase II back.
     """
-    gain = excess
-    if claimed.shape[0]:
-        d2 = nearest(known, claimed)[1]
-        gain = excess * (1.0 - settings.redundancy * np.exp(-d2 / settings.length_scale**2))
+    gain = _unclaimed(excess, known, claimed, settings)
     if not gain.max(initial=0.0) > 0.0:
         return centroid.copy()
     target = known[int(np.argmax(gain))]
     return grid_points[int(nearest(target[None, :], grid_points)[0][0])].copy()
+
+
+def _unclaimed(
+    variance: NDArray[np.float64],
+    points: NDArray[np.float64],
+    claimed: NDArray[np.float64],
+    settings: ExplorationSettings,
+) -> NDArray[np.float64]:
+    """``variance`` (P,) at ``points`` (P, 2) less what the other vehicles' paths will read.
+
+    A point loses ``redundancy`` of its variance to a claimed path point on it, less with the
+    squared-exponential fall-off over a length scale.
+    """
+    if claimed.shape[0] == 0:
+        return variance
+    d2 = nearest(points, claimed)[1]
+    return variance * (1.0 - settings.redundancy * np.exp(-d2 / settings.length_scale**2))
