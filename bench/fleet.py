@@ -29,10 +29,10 @@ from multiprocessing.connection import Connection
 import numpy as np
 
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
-from ecfleet.fleet.gcs.records import Setpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
 from ecfleet.missions.run.sim_setup import example_sim_config
+from ecfleet.records import Setpoint
 
 TICKS = os.sysconf("SC_CLK_TCK")
 

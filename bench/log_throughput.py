@@ -20,8 +20,8 @@ import numpy as np
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.fleet.gcs.records import Reading
 from ecfleet.logs.writer import MissionLog
+from ecfleet.records import Reading
 
 START = 1_700_000_000_000_000_000
 

@@ -27,8 +27,8 @@ from ecfleet.coverage.assignment import match_sites
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid, pull_inside
 from ecfleet.coverage.lloyd import lloyd
-from ecfleet.coverage.validation import ConfigError
 from ecfleet.coverage.voronoi import centroids, nearest
+from ecfleet.errors import ConfigError
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.missions.ec.core import run_streams
 from ecfleet.missions.ec.model import MissionModel, build_model, motion_limits

@@ -6,7 +6,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 
-from ecfleet.coverage.validation import ParameterError, check_points
+from ecfleet.checks import check_points
+from ecfleet.errors import ParameterError
 
 
 def match_sites(positions: ArrayLike, sites: ArrayLike) -> NDArray[np.intp]:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ecfleet.checks import check_points
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.coverage.validation import check_points
 from ecfleet.coverage.voronoi import check_density, nearest
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
+from ecfleet.checks import check_points, check_positive
 from ecfleet.coverage.errors import GeometryError
-from ecfleet.coverage.validation import check_points, check_positive
 
 _EXPECTED = "a convex polygon with >= 3 vertices"
 # A turn (cross product of consecutive edges) below this fraction of the product of the two

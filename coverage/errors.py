@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 
 
 class GeometryError(ParameterError):

@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import ParameterError, check_points
+from ecfleet.checks import check_points
+from ecfleet.errors import ParameterError
 
 
 @dataclass(frozen=True)

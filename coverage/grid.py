@@ -9,8 +9,9 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
+from ecfleet.checks import check_positive, check_values
 from ecfleet.coverage.domain import Domain
-from ecfleet.coverage.validation import ParameterError, check_positive, check_values
+from ecfleet.errors import ParameterError
 
 # 2000 x 2000 lattice cells (the fine reference grid is 400 x 400): a guard against a step
 # given in the wrong units, which would otherwise exhaust memory.

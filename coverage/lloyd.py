@@ -10,10 +10,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ecfleet.checks import check_int, check_points, check_positive
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.sampling import sample_uniform
-from ecfleet.coverage.validation import ParameterError, check_int, check_points, check_positive
 from ecfleet.coverage.voronoi import check_density, nearest, weighted_centroids
+from ecfleet.errors import ParameterError
 
 # Above this many grid points, best_coverage runs its starts on a lattice-binned copy of the
 # problem and polishes only the best few on the full grid.

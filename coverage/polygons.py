@@ -22,8 +22,9 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
+from ecfleet.checks import check_points
 from ecfleet.coverage.domain import Domain
-from ecfleet.coverage.validation import ParameterError, check_points
+from ecfleet.errors import ParameterError
 
 # Vertex slots (rings x vertices) handled at once: a domain with many vertices is clipped in
 # batches of cells so the padded rings stay within 2**20 slots (16 MiB of coordinate pairs).

@@ -7,9 +7,10 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.checks import check_int, check_positive
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import pull_inside
-from ecfleet.coverage.validation import ParameterError, check_int, check_positive
+from ecfleet.errors import ParameterError
 
 
 def sample_uniform(domain: Domain, n: int, rng: np.random.Generator) -> NDArray[np.float64]:

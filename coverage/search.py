@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from ecfleet.checks import check_int, check_positive
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.lloyd import (
     LloydResult,
@@ -19,8 +20,8 @@ from ecfleet.coverage.lloyd import (
     iterate,
     kmeans_pp,
 )
-from ecfleet.coverage.validation import ParameterError, check_int, check_positive
 from ecfleet.coverage.voronoi import check_density
+from ecfleet.errors import ParameterError
 
 # A chain's swap move must lower the cost by this fraction to count as progress: smaller gains
 # are one basin's discrete minima (grid points trading cells), not a better basin.

@@ -6,8 +6,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from ecfleet.checks import check_int, check_points, check_values
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.coverage.validation import ParameterError, check_int, check_points, check_values
+from ecfleet.errors import ParameterError
 
 # Largest (points x sites) block of squared distances held at once (32 MiB of float64).
 _BLOCK = 1 << 22

@@ -8,19 +8,32 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import ParameterError, check_points, check_positive
+from ecfleet.checks import check_points, check_positive
+from ecfleet.errors import ParameterError, RunFailure, parameter_message
 from ecfleet.estimation.kernels import SquaredExponential
 
 # A posterior variance below -ROUNDOFF * lam is not round-off: the factorisation has failed.
 ROUNDOFF = 1e-9
 
 
-class EstimationError(ParameterError):
+class EstimationError(RunFailure):
     """An estimator cannot continue: lost positive definiteness or a non-round-off negative variance.
 
-    Carries the shared one-line message shape and ``exit_code = 2`` (from
-    :class:`~ecfleet.coverage.validation.ParameterError`).
+    A failure at run time, not bad input, although its message has the shared shape and names
+    the parameter whose value would avoid it (usually ``noise_variance``).
+
+    Attributes
+    ----------
+    parameter : str
+        The parameter whose value would avoid the failure.
+    owner : str
+        The estimator that failed.
     """
+
+    def __init__(self, parameter: str, owner: str, expected: str, got: Any) -> None:
+        self.parameter = parameter
+        self.owner = owner
+        super().__init__(parameter_message(parameter, owner, expected, got))
 
 
 class EstimationWarning(RuntimeWarning):

@@ -52,7 +52,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import ParameterError, check_points, check_positive, check_values
+from ecfleet.checks import check_points, check_positive, check_values
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.base import (
     EstimationError,
     GridPosterior,

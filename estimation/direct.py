@@ -6,7 +6,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import check_points, check_positive, check_values
+from ecfleet.checks import check_points, check_positive, check_values
 from ecfleet.estimation.base import EstimationError, check_kernel, clip_variance
 from ecfleet.estimation.kernels import SquaredExponential
 

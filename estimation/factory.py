@@ -6,7 +6,7 @@ from typing import Any
 
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.bounded import BoundedGP
 from ecfleet.estimation.exact import ExactGP

@@ -41,13 +41,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import (
-    ParameterError,
-    check_int,
-    check_points,
-    check_positive,
-    check_values,
-)
+from ecfleet.checks import check_int, check_points, check_positive, check_values
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.estimation.likelihood import KERNEL_PARAMETERS
 from ecfleet.estimation.search import LogObjective, multistart

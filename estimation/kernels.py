@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import check_points, check_positive
+from ecfleet.checks import check_points, check_positive
 
 # weighted_sum: rows of K per chunk on scattered points (a 1024 x m block at a time).
 _CHUNK = 1024

@@ -11,14 +11,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import (
-    ParameterError,
-    check_int,
-    check_nonnegative,
-    check_points,
-    check_positive,
-    check_values,
-)
+from ecfleet.checks import check_int, check_nonnegative, check_points, check_positive, check_values
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.base import (
     EstimationWarning,
     FieldEstimator,

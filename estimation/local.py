@@ -61,7 +61,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import check_int, check_points, check_positive, check_values
+from ecfleet.checks import check_int, check_points, check_positive, check_values
 from ecfleet.estimation.base import (
     EstimationError,
     GridPosterior,

@@ -7,7 +7,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import ParameterError, check_int, check_points, check_positive
+from ecfleet.checks import check_int, check_points, check_positive
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.hyper import Hyperparameters
 
 OWNER = "sample_readings"

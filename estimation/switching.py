@@ -54,7 +54,7 @@ import warnings
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.coverage.validation import check_int, check_points, check_values
+from ecfleet.checks import check_int, check_points, check_values
 from ecfleet.estimation.base import (
     EstimationError,
     EstimationWarning,

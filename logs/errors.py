@@ -2,17 +2,18 @@
 
 from __future__ import annotations
 
+from ecfleet.errors import EcfleetError, InputError, RunFailure
 
-class LogError(Exception):
+
+class LogError(EcfleetError):
     """Base class of every error raised while reading, reviewing or recovering a mission log.
 
-    The command line prints the message as one line and exits with :attr:`exit_code`.
+    The command line prints the message as one line (exit 2 for an :class:`~ecfleet.errors.InputError`,
+    else 1).
     """
 
-    exit_code = 1
 
-
-class LogFileError(LogError):
+class LogFileError(LogError, RunFailure):
     """The file is truncated, corrupted or not a mission log (missing or foreign: :class:`LogInputError`).
 
     Attributes
@@ -29,17 +30,13 @@ class LogFileError(LogError):
         super().__init__(f"{self.path}: {problem}")
 
 
-class LogInputError(LogFileError):
+class LogInputError(LogFileError, InputError):
     """The path names no MCAP file at all: missing, not a regular file, unreadable, empty or
     foreign (neither the MCAP magic nor a single MCAP record in it).
 
     Bad input, so the exit code is 2; a damaged MCAP file is a :class:`LogFileError` (1).
     """
 
-    exit_code = 2
 
-
-class LogUsageError(LogError):
+class LogUsageError(LogError, InputError):
     """The request does not fit the file: an unknown topic, an iteration not in the log, ..."""
-
-    exit_code = 2

@@ -12,7 +12,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
-from ecfleet.coverage.validation import ParameterError, check_int
+from ecfleet.checks import check_int
+from ecfleet.errors import InputError, ParameterError
 
 if TYPE_CHECKING:  # imported where used, so that `ecfleet --help` does not load the SDK
     import foxglove
@@ -28,10 +29,8 @@ _ACTIVE: contextvars.ContextVar[LiveView | None] = contextvars.ContextVar(
 )
 
 
-class LivePortInUse(Exception):
+class LivePortInUse(InputError):
     """The live view's TCP port cannot be bound (taken by another process, or not permitted)."""
-
-    exit_code = 2
 
     def __init__(self, host: str, port: int, cause: str) -> None:
         self.host, self.port = host, port

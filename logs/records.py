@@ -1,4 +1,4 @@
-"""Records the EC loop hands to the mission log (the fleet link's records are in ecfleet.fleet.gcs.records)."""
+"""Records the EC loop hands to the mission log (the fleet link's records are in ecfleet.records)."""
 
 from __future__ import annotations
 

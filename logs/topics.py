@@ -45,7 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from ecfleet.fleet.gcs.records import (
+from ecfleet.logs.records import IterationRecord
+from ecfleet.records import (
     Battery,
     CommandRecord,
     FleetEvent,
@@ -53,7 +54,6 @@ from ecfleet.fleet.gcs.records import (
     Setpoint,
     Telemetry,
 )
-from ecfleet.logs.records import IterationRecord
 
 READINGS = "/readings"
 SETPOINTS = "/setpoints"

@@ -16,8 +16,15 @@ import numpy as np
 import orjson
 from mcap.writer import CompressionType, Writer
 
-from ecfleet.coverage.validation import ParameterError, check_int, check_positive
-from ecfleet.fleet.gcs.records import (
+from ecfleet.checks import check_int, check_positive
+from ecfleet.errors import ParameterError
+from ecfleet.logs import live as lv
+from ecfleet.logs import metadata as md
+from ecfleet.logs import scenes as sc
+from ecfleet.logs import topics as tp
+from ecfleet.logs.records import IterationRecord
+from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
+from ecfleet.records import (
     Battery,
     CommandRecord,
     FleetEvent,
@@ -25,12 +32,6 @@ from ecfleet.fleet.gcs.records import (
     Setpoint,
     Telemetry,
 )
-from ecfleet.logs import live as lv
-from ecfleet.logs import metadata as md
-from ecfleet.logs import scenes as sc
-from ecfleet.logs import topics as tp
-from ecfleet.logs.records import IterationRecord
-from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
 
 PART_SUFFIX = ".part"
 _STOP = object()

@@ -8,7 +8,8 @@ import shapely
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.errors import GeometryError
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
+from ecfleet.missions.cli.exits import exit_code
 
 PREFIX = "The 'vertices' parameter of Domain must be a convex polygon with >= 3 vertices. Got "
 
@@ -65,7 +66,7 @@ def test_refusals_name_the_problem_in_one_line(vertices: object, words: str) -> 
     assert message == PREFIX + words + " instead."
     assert "\n" not in message
     assert isinstance(info.value, ParameterError)
-    assert info.value.exit_code == 2
+    assert exit_code(info.value) == 2
 
 
 def test_polygon_with_hole_and_multipolygon_are_refused() -> None:

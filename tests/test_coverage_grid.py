@@ -7,7 +7,7 @@ import pytest
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 
 DOMAINS = {
     "square": Domain.square(),

@@ -13,8 +13,8 @@ from ecfleet.coverage.fields import paper_field
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.lloyd import LloydResult, best_coverage, iterate, lloyd
 from ecfleet.coverage.sampling import sample_uniform
-from ecfleet.coverage.validation import ParameterError
 from ecfleet.coverage.voronoi import centroids, nearest, weighted_centroids
+from ecfleet.errors import ParameterError
 
 # Independently computed on a 400 x 400 cell-centred grid of the unit square, N = 8.
 H_STAR = 0.078321

@@ -7,7 +7,7 @@ import pytest
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.sampling import sample_uniform
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 
 SLIVER = Domain.from_vertices([[0, 0], [1, 0], [0.5, 1e-3]])
 TRIANGLE = Domain.from_vertices([[0, 0], [100, 0], [30, 90]])

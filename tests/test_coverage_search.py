@@ -14,8 +14,8 @@ from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.lloyd import iterate
 from ecfleet.coverage.sampling import sample_uniform
 from ecfleet.coverage.search import _descend, _kick, search_basins
-from ecfleet.coverage.validation import ParameterError
 from ecfleet.coverage.voronoi import centroids
+from ecfleet.errors import ParameterError
 
 SQUARE = Domain.square()
 GRID = QuadratureGrid.from_domain(SQUARE, 1 / 60)

@@ -11,8 +11,8 @@ from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.fields import paper_field
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.sampling import sample_uniform
-from ecfleet.coverage.validation import ParameterError
 from ecfleet.coverage.voronoi import assign, cell_masses, centroids
+from ecfleet.errors import ParameterError
 
 SQUARE = Domain.square()
 GRID = QuadratureGrid.from_domain(SQUARE, 0.05)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ecfleet.coverage.fields import paper_field
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.bounded import ERROR_BOUNDS, BoundedGP
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential

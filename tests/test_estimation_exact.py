@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from ecfleet.coverage.fields import paper_field
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.base import EstimationError, FieldEstimator
 from ecfleet.estimation.direct import posterior_direct
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
+from ecfleet.missions.cli.exits import exit_code
 
 KERNEL = SquaredExponential(1.0, 0.02)
 
@@ -161,7 +162,7 @@ def test_lost_positive_definiteness_is_an_estimation_error() -> None:
     est = ExactGP(KERNEL, 1e-300, unit_grid(0.5))
     with pytest.raises(EstimationError) as info:
         est.update(np.full((3, 2), 0.5), np.ones(3))
-    assert info.value.exit_code == 2
+    assert exit_code(info.value) == 1  # a failure at run time, not bad input
     assert str(info.value).startswith("The 'noise_variance' parameter of ExactGP must be ")
     assert est.n_measurements_ == 0
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.bounded import BoundedGP
 from ecfleet.estimation.exact import ExactGP
@@ -20,6 +20,7 @@ from ecfleet.estimation.factory import (
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.estimation.local import MIN_NOISE_RATIO, LocalGP
 from ecfleet.estimation.switching import SwitchingGP
+from ecfleet.missions.cli.exits import exit_code
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.budget import resolve_kind, switch_at
 from ecfleet.missions.files.config import check_memory, load_mission, preset_mission
@@ -90,7 +91,7 @@ def test_unknown_kind_message() -> None:
         "The 'kind' parameter of make_estimator must be one of "
         "'exact', 'bounded', 'local', 'switching'. Got 'sparse' instead."
     )
-    assert info.value.exit_code == 2
+    assert exit_code(info.value) == 2
 
 
 def test_option_of_another_kind_is_rejected() -> None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.base import EstimationError
 from ecfleet.estimation.hyper import (
     PARAMETERS,

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.kernels import SquaredExponential
+from ecfleet.missions.cli.exits import exit_code
 
 
 def test_kernel_matches_formula(rng: np.random.Generator) -> None:
@@ -54,7 +55,7 @@ def test_kernel_validation_message(kwargs: dict[str, float], message: str) -> No
     with pytest.raises(ParameterError) as info:
         SquaredExponential(**kwargs)
     assert str(info.value) == message
-    assert info.value.exit_code == 2
+    assert exit_code(info.value) == 2
 
 
 def test_kernel_rejects_bad_points() -> None:

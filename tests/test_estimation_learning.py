@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.base import EstimationWarning, FieldEstimator
 from ecfleet.estimation.factory import make_estimator
 from ecfleet.estimation.hyper import HyperBounds, Hyperparameters, bounds_for

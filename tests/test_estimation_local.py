@@ -7,7 +7,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.estimation.local import ERROR_BOUNDS, LocalGP, state_bytes

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.fleet.mavlink import virtual_time
 from ecfleet.fleet.mavlink.memnet import MemoryNetwork
 from ecfleet.fleet.mavlink.transport import Faults, FaultyLink, UdpLink

@@ -14,6 +14,7 @@ from ecfleet.fleet.mavlink.errors import FleetError, HostUnavailable
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.simulator import FleetSimulator
+from ecfleet.missions.cli.exits import exit_code
 from ecfleet.missions.run.sim_setup import example_sim_config
 
 ORIGIN = Geodetic(45.4064, 11.8768, 30.0)
@@ -26,7 +27,7 @@ BAD_HOSTS = {
 
 def _check(exc: FleetError, host: str, problem: str) -> None:
     message = str(exc)
-    assert "\n" not in message and exc.exit_code == 2
+    assert "\n" not in message and exit_code(exc) == 2
     assert message.startswith(f"vehicles.host {host!r} ") and problem in message
     assert "127.0.0.1" in message  # the fix
 

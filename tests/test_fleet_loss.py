@@ -8,13 +8,13 @@ import numpy as np
 
 from ecfleet.fleet.gcs.config import MIN_LOSS_REAL
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
-from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.fleet.mavlink import virtual_time
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.memnet import MemoryNetwork
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
+from ecfleet.records import FleetEvent
 
 HEARTBEAT_TIMEOUT = 3.0
 

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
-from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 from ecfleet.fleet.mavlink import virtual_time
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.errors import PortInUse
@@ -19,6 +18,7 @@ from ecfleet.fleet.mavlink.memnet import LinkFaults, MemoryNetwork
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
+from ecfleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 
 SPEEDUP = 5.0  # only sets the simulator's tick (0.1 s); virtual time costs no real time anyway
 

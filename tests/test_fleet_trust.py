@@ -11,7 +11,6 @@ import pytest
 
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
 from ecfleet.fleet.gcs.peers import MAX_OFFENDERS, OFFENDER_TTL, PeerTable
-from ecfleet.fleet.gcs.records import FleetEvent, Setpoint, Telemetry
 from ecfleet.fleet.mavlink import virtual_time
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
@@ -20,7 +19,9 @@ from ecfleet.fleet.mavlink.memnet import MemoryNetwork
 from ecfleet.fleet.mavlink.transport import DatagramLink, UdpLink, free_udp_base
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
+from ecfleet.missions.cli.exits import exit_code
 from ecfleet.missions.run.sim_setup import example_sim_config
+from ecfleet.records import FleetEvent, Setpoint, Telemetry
 
 FAR = 5000.0  # m: a position no vehicle of these tests ever reports
 
@@ -172,7 +173,7 @@ def test_second_simulator_with_the_same_ids_fails_preflight(seed: int) -> None:
             with pytest.raises(DuplicateSystemId) as info:
                 await fleet.wait_connected(timeout=20.0)
             message = str(info.value)
-            assert "\n" not in message and info.value.exit_code == 2
+            assert "\n" not in message and exit_code(info.value) == 2
             assert f"system id {info.value.system_id} heartbeats from both" in message
             first, second = info.value.first, info.value.second
             assert first != second and f"{first[0]}:{first[1]}" in message

@@ -6,7 +6,7 @@ import numpy as np
 import pymap3d
 import pytest
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
 
 ORIGIN = Geodetic(45.4064, 11.8768, 30.0)

@@ -17,12 +17,12 @@ import pytest
 
 from ecfleet.fleet.gcs import scheduling, stream_process
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
-from ecfleet.fleet.gcs.records import FleetEvent, Setpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
+from ecfleet.records import FleetEvent, Setpoint
 
 SPEEDUP = 5.0
 WAIT = 60.0  # clock seconds, bound of every wait (never reached when things work)

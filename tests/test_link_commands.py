@@ -9,12 +9,12 @@ from collections.abc import Callable
 import pytest
 
 from ecfleet.fleet.gcs.commands import CommandSender, command_long
-from ecfleet.fleet.gcs.records import CommandRecord
 from ecfleet.fleet.gcs.router import Endpoint, Router
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.errors import CommandRejected, LinkTimeout
 from ecfleet.fleet.mavlink.memnet import MemoryLink, MemoryNetwork
+from ecfleet.records import CommandRecord
 
 GCS = (245, 190)
 SPEEDUP = 20.0  # 2 s command timeouts take 100 ms of real time

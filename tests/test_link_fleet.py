@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
-from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.errors import LinkTimeout, PortInUse
 from ecfleet.fleet.mavlink.frames import Geodetic
@@ -18,6 +17,7 @@ from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
+from ecfleet.records import FleetEvent, Reading, Setpoint
 
 SPEEDUP = 10.0
 # Tag error bound, per reading. LOCAL_POSITION_NED reaches us once per simulator tick (gap T, 0.1 s

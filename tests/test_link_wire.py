@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
-from ecfleet.fleet.gcs.records import Setpoint
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.errors import ProtocolViolation
 from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
 from ecfleet.fleet.mavlink.transport import UdpLink
+from ecfleet.records import Setpoint
 
 ORIGIN = Geodetic(45.4064, 11.8768, 30.0)
 SPEEDUP = 10.0

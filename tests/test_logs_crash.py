@@ -19,7 +19,7 @@ from ecfleet.logs.recover import recover
 CHILD = textwrap.dedent(
     """
     import sys, time
-    from ecfleet.fleet.gcs.records import Reading
+    from ecfleet.records import Reading
     from ecfleet.logs.writer import MissionLog
 
     path, interval = sys.argv[1], float(sys.argv[2])

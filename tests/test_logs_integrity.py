@@ -12,12 +12,12 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from ecfleet.fleet.gcs.records import Reading
 from ecfleet.logs import metadata as md
 from ecfleet.logs.integrity import doctor
 from ecfleet.logs.recover import recover
 from ecfleet.logs.scan import zero_tail
 from ecfleet.logs.writer import MissionLog
+from ecfleet.records import Reading
 
 START = 1_700_000_000_000_000_000
 

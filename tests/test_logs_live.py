@@ -15,8 +15,7 @@ from mcap.reader import make_reader
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from ecfleet.coverage.validation import ParameterError
-from ecfleet.fleet.gcs.records import Reading
+from ecfleet.errors import ParameterError
 from ecfleet.logs.live import DEFAULT_PORT, LAYOUT_PATH, LivePortInUse, LiveView
 from ecfleet.logs.schemas import SCHEMAS
 from ecfleet.logs.topics import ESTIMATE, ITERATION, expected_schema
@@ -26,6 +25,7 @@ from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
 from ecfleet.missions.run import inmemory
+from ecfleet.records import Reading
 
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 START = 1_700_000_000_000_000_000

@@ -14,12 +14,12 @@ from mcap.reader import make_reader
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.coverage.validation import ParameterError
-from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.errors import ParameterError
 from ecfleet.logs import topics as tp
 from ecfleet.logs.records import IterationRecord
 from ecfleet.logs.schemas import validate
 from ecfleet.logs.writer import MissionLog
+from ecfleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 
 START = 1_750_000_000_123_456_789
 CONFIG = {

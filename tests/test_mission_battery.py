@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ecfleet.coverage.validation import ConfigError
+from ecfleet.errors import ConfigError
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.examples import example_path

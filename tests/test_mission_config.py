@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecfleet.coverage.validation import ConfigError
+from ecfleet.errors import ConfigError
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission, parse_mission, preset_mission
 

@@ -12,7 +12,7 @@ import pytest
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.sampling import sample_uniform
-from ecfleet.coverage.validation import ConfigError
+from ecfleet.errors import ConfigError
 from ecfleet.estimation.factory import make_estimator
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.missions.examples import example_path

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from ecfleet.fleet.gcs.records import Setpoint
 from ecfleet.missions.run.fleetlog import SETPOINT_KEEPALIVE, LoggingObserver
+from ecfleet.records import Setpoint
 
 
 class _Sink:

@@ -24,6 +24,7 @@ from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.logs.records import IterationRecord
+from ecfleet.missions.cli.exits import exit_code
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import MissionSpec, load_mission
 from ecfleet.missions.run import sim_setup
@@ -399,7 +400,7 @@ def test_a_second_source_for_one_system_id_stops_preflight(tmp_path: Path, seed:
             await sim.clock.sleep(0.2)
 
     summary, error, truth = fly(spec, cfg, tmp_path / "out", seed, impostor)
-    assert error is not None and getattr(error, "exit_code", None) == 2
+    assert error is not None and exit_code(error) == 2
     assert "system id 1" in str(error) or "system id 1" in summary["error"]
     assert summary["iterations_total"] == 0 and summary["vehicles_not_down"] == []
     assert not any(t.armed for t in truth.values())

@@ -24,8 +24,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from ecfleet.coverage.validation import ConfigError
-from ecfleet.fleet.gcs.records import Reading
+from ecfleet.errors import ConfigError
 from ecfleet.fleet.mavlink import virtual_time
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.memnet import MemoryNetwork
@@ -45,6 +44,7 @@ from ecfleet.missions.run import sim_setup
 from ecfleet.missions.run.progress import Progress
 from ecfleet.missions.run.resume import load_continuation
 from ecfleet.missions.run.runner import run_mission
+from ecfleet.records import Reading
 
 CLI = [sys.executable, "-m", "ecfleet.missions.cli"]
 SPEEDUP = 4.0

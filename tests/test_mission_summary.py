@@ -145,9 +145,9 @@ def test_a_dropped_vehicle_already_landed_and_disarmed_is_not_sent_home() -> Non
     """An RTL to a vehicle on the ground would take it up again: it is only accounted as home."""
     import asyncio
 
-    from ecfleet.fleet.gcs.records import Telemetry
     from ecfleet.missions.run.outcome import VehicleAccount
     from ecfleet.missions.run.partition import Partition
+    from ecfleet.records import Telemetry
 
     def snapshot(v: int, armed: bool, landed: str) -> Telemetry:
         return Telemetry(v, 0.0, 0, 0, 0, 0, 0, 0, 0, 45.0, 11.0, 30.0, "HOLD", armed, landed, True)

@@ -10,7 +10,7 @@ from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.fields import paper_field
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.sampling import sample_uniform
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.exact import ExactGP
 from ecfleet.estimation.kernels import SquaredExponential
 from ecfleet.missions.ec.activation import ACTIVATIONS, make_activation

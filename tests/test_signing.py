@@ -41,6 +41,7 @@ from ecfleet.fleet.mavlink.signing import (
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.cli import main
+from ecfleet.missions.cli.exits import exit_code
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
 from ecfleet.missions.run import sim_setup
@@ -249,7 +250,7 @@ def test_bad_key_files_are_one_line_errors(
         load_signing_key(path)
     message = str(info.value)
     assert expected in message and str(path) in message and "\n" not in message
-    assert info.value.exit_code == 2
+    assert exit_code(info.value) == 2
 
 
 def test_missing_key_file_and_directory_are_one_line_errors(tmp_path: Path) -> None:

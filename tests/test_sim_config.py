@@ -12,12 +12,13 @@ import pytest
 import shapely
 
 from ecfleet.coverage.fields import paper_field
-from ecfleet.coverage.validation import ConfigError
+from ecfleet.errors import ConfigError
 from ecfleet.fleet.mavlink.errors import PortInUse
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
 from ecfleet.fleet.sim.simulator import FleetSimulator, home_of
 from ecfleet.missions.cli import build_parser
+from ecfleet.missions.cli.exits import exit_code
 from ecfleet.missions.cli.sim import PX4_GCS_PORT, sim_config_from_args
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
@@ -281,7 +282,7 @@ def test_taken_local_port_raises_port_in_use_and_releases_the_others(
         try:
             asyncio.run(main())
         except PortInUse as exc:
-            assert exc.port == busy and exc.exit_code == 2
+            assert exc.port == busy and exit_code(exc) == 2
         else:
             raise AssertionError("PortInUse not raised")
     # The first vehicle's port was released again.

@@ -102,7 +102,7 @@ def test_a_vehicle_far_behind_steps_at_most_max_span_of_physics() -> None:
 
 PROBE = """
 import json, multiprocessing, os, signal
-from ecfleet.fleet.gcs.stream_process import ignore_shutdown_signals, start_child
+from ecfleet.processes import ignore_shutdown_signals, start_child
 
 
 def probe(conn):

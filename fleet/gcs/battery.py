@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
-from ecfleet.fleet.gcs.records import Battery
 from ecfleet.fleet.mavlink.codec import Message, mavlink
+from ecfleet.records import Battery
 
 __all__ = ["BatteryBook", "from_battery_status", "from_sys_status"]
 

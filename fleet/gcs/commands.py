@@ -8,10 +8,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from ecfleet.fleet.gcs.records import CommandRecord
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.errors import CommandRejected, LinkTimeout, ProtocolViolation
+from ecfleet.records import CommandRecord
 
 __all__ = ["CommandSender", "command_long", "command_name"]
 

@@ -6,12 +6,13 @@ import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from ecfleet.coverage.validation import ParameterError, check_int, check_positive
+from ecfleet.checks import check_int, check_positive
+from ecfleet.errors import ParameterError
 from ecfleet.fleet.gcs.rates import DEFAULT_POSITION_RATE_HZ
 from ecfleet.fleet.gcs.readings import MAX_READING
-from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 from ecfleet.fleet.gcs.state import IMPLAUSIBLE_KINDS
 from ecfleet.fleet.mavlink.frames import Geodetic
+from ecfleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 
 __all__ = [
     "IMPLAUSIBLE_DROPS",

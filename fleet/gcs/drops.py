@@ -7,8 +7,8 @@ from collections.abc import Callable, Mapping
 
 from ecfleet.fleet.gcs.config import IMPLAUSIBLE_DROPS
 from ecfleet.fleet.gcs.readings import ReadingTagger
-from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.fleet.gcs.state import VehicleState
+from ecfleet.records import FleetEvent
 
 __all__ = [
     "REPORT_INTERVAL",

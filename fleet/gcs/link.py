@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from types import TracebackType
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.fleet.gcs.commands import CommandSender
 from ecfleet.fleet.gcs.config import (
     FleetConfig,
@@ -29,7 +29,6 @@ from ecfleet.fleet.gcs.drops import (
 )
 from ecfleet.fleet.gcs.peers import DROP_REASONS
 from ecfleet.fleet.gcs.readings import ReadingTagger
-from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint, Telemetry, Track
 from ecfleet.fleet.gcs.router import Endpoint, Router
 from ecfleet.fleet.gcs.scheduling import SCHEDULING_NAMES
 from ecfleet.fleet.gcs.session import FleetCommands
@@ -49,6 +48,7 @@ from ecfleet.fleet.mavlink.frames import MissionFrame
 from ecfleet.fleet.mavlink.signing import MessageSigning
 from ecfleet.fleet.mavlink.transport import LinkFactory, UdpLink
 from ecfleet.fleet.mavlink.virtual_time import VirtualTimeLoop
+from ecfleet.records import FleetEvent, Reading, Setpoint, Telemetry, Track
 
 __all__ = ["Fleet", "FleetConfig", "FleetObserver", "FleetStats", "NullObserver", "VehicleEndpoint"]
 

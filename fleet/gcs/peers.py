@@ -5,9 +5,9 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.transport import Address
+from ecfleet.records import FleetEvent
 
 __all__ = ["DROP_REASONS", "Admission", "PeerTable"]
 

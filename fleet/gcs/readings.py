@@ -38,11 +38,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.fleet.gcs.records import Reading
 from ecfleet.fleet.gcs.state import VehicleState
 from ecfleet.fleet.gcs.timeline import CANDIDATE_TTL, JUMP_MS
 from ecfleet.fleet.mavlink.codec import Message
 from ecfleet.fleet.mavlink.frames import LocalTransform
+from ecfleet.records import Reading
 
 __all__ = ["MAX_READING", "ReadingTagger", "TaggerStats"]
 

@@ -8,11 +8,11 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from ecfleet.fleet.gcs.peers import PeerTable
-from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.fleet.mavlink.clock import Clock
 from ecfleet.fleet.mavlink.codec import CodecStats, MavlinkCodec, Message, mavlink
 from ecfleet.fleet.mavlink.signing import LinkSigning
 from ecfleet.fleet.mavlink.transport import Address, DatagramLink
+from ecfleet.records import FleetEvent
 
 __all__ = ["Endpoint", "Handler", "Router", "RouterStats"]
 

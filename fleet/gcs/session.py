@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING
 from ecfleet.fleet.gcs.commands import CommandSender, command_long
 from ecfleet.fleet.gcs.config import FleetConfig
 from ecfleet.fleet.gcs.rates import stream_requests
-from ecfleet.fleet.gcs.records import Setpoint
 from ecfleet.fleet.gcs.router import Endpoint
 from ecfleet.fleet.gcs.state import VehicleState
 from ecfleet.fleet.gcs.streaming import SetpointStreams
@@ -24,6 +23,7 @@ from ecfleet.fleet.mavlink.errors import (
 )
 from ecfleet.fleet.mavlink.px4 import MODES
 from ecfleet.fleet.mavlink.signing import MessageSigning
+from ecfleet.records import Setpoint
 
 __all__ = ["FleetCommands"]
 

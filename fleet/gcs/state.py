@@ -8,11 +8,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.fleet.gcs.timeline import CONFIRM_SAMPLES, BootTimeline, Jump
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic, LocalTransform, MissionFrame
+from ecfleet.records import FleetEvent
 
 __all__ = ["IMPLAUSIBLE_KINDS", "LANDED_STATES", "PositionHistory", "VehicleState"]
 

@@ -41,7 +41,6 @@ import multiprocessing.connection
 import multiprocessing.process
 import multiprocessing.resource_tracker
 import select
-import signal
 import socket
 import struct
 import time
@@ -49,19 +48,18 @@ from dataclasses import dataclass
 from typing import Any
 
 from ecfleet.fleet.gcs import scheduling
-from ecfleet.fleet.gcs.records import Setpoint
 from ecfleet.fleet.gcs.streaming import LocalTrack, SetpointStreams, setpoint_message
 from ecfleet.fleet.mavlink.codec import CodecStats, MavlinkCodec
 from ecfleet.fleet.mavlink.signing import MessageSigning
 from ecfleet.fleet.mavlink.transport import Address
+from ecfleet.processes import ignore_shutdown_signals, start_child
+from ecfleet.records import Setpoint
 
 __all__ = [
     "REPORT_INTERVAL",
     "SendReport",
     "SetpointProcess",
     "StreamSetup",
-    "ignore_shutdown_signals",
-    "start_child",
     "stream_link_id",
 ]
 
@@ -89,38 +87,6 @@ _MAX_REPORT_BYTES = _HEAD.size + REPORT_MAX * _RECORD.size
 # One setpoint sent by the child: vehicle, generation of its target, clock time, gap to the
 # previous send to that vehicle (NaN for a stream's first), late.
 SendReport = tuple[int, int, float, float, bool]
-
-
-SHUTDOWN_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
-
-
-def ignore_shutdown_signals() -> None:
-    """Leave Ctrl-C and SIGTERM to the mission's process (a terminal sends them to the whole group).
-
-    The mission's process answers both with a safe stop, during which the stream must go on
-    until it stops each vehicle's; it then ends this child, whose pipe also closes if it dies.
-    The child was started with both blocked (:func:`start_child`), so one sent while it
-    imported its modules is pending: ignored now, it is dropped when they are unblocked.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, SHUTDOWN_SIGNALS)
-
-
-def start_child(process: multiprocessing.process.BaseProcess) -> None:
-    """Start a spawned child with Ctrl-C and SIGTERM blocked until its first instruction.
-
-    A spawned child imports its modules before its target runs; the signal mask survives
-    fork and exec, so a Ctrl-C in that second cannot raise KeyboardInterrupt there (the target
-    calls :func:`ignore_shutdown_signals` first). As CPython's own resource tracker does; that
-    tracker is started first, since starting it unblocks both signals in this thread.
-    """
-    multiprocessing.resource_tracker.ensure_running()
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, SHUTDOWN_SIGNALS)
-    try:
-        process.start()
-    finally:  # a signal that came meanwhile is delivered to this process now
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def silence_of(setup: StreamSetup) -> float:

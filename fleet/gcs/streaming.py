@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ecfleet.fleet.gcs.records import Setpoint, Track, interpolate
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.frames import LocalTransform
+from ecfleet.records import Setpoint, Track, interpolate
 
 __all__ = [
     "POSITION_VELOCITY_YAW_MASK",

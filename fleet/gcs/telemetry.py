@@ -6,9 +6,9 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from ecfleet.fleet.gcs.records import Telemetry
 from ecfleet.fleet.gcs.state import VehicleState
 from ecfleet.fleet.mavlink.frames import LocalTransform, MissionFrame
+from ecfleet.records import Telemetry
 
 __all__ = ["TelemetryBuilder"]
 

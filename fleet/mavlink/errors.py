@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from ecfleet.errors import InputError, RunFailure
 
-class FleetError(Exception):
-    """Base class of every error raised by the fleet link or the simulator."""
 
-    exit_code = 1
+class FleetError(RunFailure):
+    """Base class of every error raised by the fleet link or the simulator.
+
+    The ones caused by the input (a port taken, a host or an id misconfigured, a key file) are
+    also :class:`~ecfleet.errors.InputError`.
+    """
 
 
 class LinkTimeout(FleetError):
@@ -55,10 +59,8 @@ class ProtocolViolation(FleetError):
     """We were asked to send something that breaks the protocol (a bug on our side)."""
 
 
-class PortInUse(FleetError):
+class PortInUse(FleetError, InputError):
     """A UDP port needed by the simulator or the controller is already bound by another process."""
-
-    exit_code = 2
 
     def __init__(self, host: str, port: int) -> None:
         self.host = host
@@ -68,7 +70,7 @@ class PortInUse(FleetError):
         )
 
 
-class HostUnavailable(FleetError):
+class HostUnavailable(FleetError, InputError):
     """A host to bind does not resolve or is not an address of this machine.
 
     Attributes
@@ -81,8 +83,6 @@ class HostUnavailable(FleetError):
         The configuration field that named it.
     """
 
-    exit_code = 2
-
     def __init__(self, host: str, problem: str, field: str = "host") -> None:
         self.host = host
         self.problem = problem
@@ -92,7 +92,7 @@ class HostUnavailable(FleetError):
         )
 
 
-class DuplicateSystemId(FleetError):
+class DuplicateSystemId(FleetError, InputError):
     """Two addresses heartbeat with one vehicle's system id (two simulators or vehicles alike).
 
     Attributes
@@ -102,8 +102,6 @@ class DuplicateSystemId(FleetError):
     first, second : tuple of (str, int)
         The address the vehicle was discovered at, and the other one.
     """
-
-    exit_code = 2
 
     def __init__(self, system_id: int, first: tuple[str, int], second: tuple[str, int]) -> None:
         self.system_id = system_id

@@ -11,7 +11,7 @@ import numpy as np
 import pymap3d
 from numpy.typing import ArrayLike, NDArray
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 
 __all__ = ["Geodetic", "LocalTransform", "MissionFrame"]
 

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
+from ecfleet.errors import InputError
 from ecfleet.fleet.mavlink.errors import FleetError, ProtocolViolation
 
 __all__ = [
@@ -72,10 +73,8 @@ _KEY_FILE_LIMIT = 4096  # bytes read from a key file: a key is 64 characters
 SIGNING_DROP_REASONS = ("unsigned", "bad_signature", "replayed", "stale_stream")
 
 
-class SigningKeyError(FleetError):
+class SigningKeyError(FleetError, InputError):
     """A signing key file is missing, unsafe or malformed (one line naming the file and the fix)."""
-
-    exit_code = 2
 
     def __init__(self, path: str | Path, problem: str) -> None:
         self.path = str(path)

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ecfleet.errors import InputError
 from ecfleet.fleet.mavlink.errors import FleetError
 from ecfleet.fleet.mavlink.signing import MAX_TIMESTAMP, SigningSnapshot, timestamp_of
 
@@ -32,10 +33,8 @@ _VERSION = 1
 WRITE_WARNING_INTERVAL = 60.0  # real seconds between two warnings about a file not written
 
 
-class SigningStateError(FleetError):
+class SigningStateError(FleetError, InputError):
     """The folder of the signing state cannot be used (one line naming it and the fix)."""
-
-    exit_code = 2
 
     def __init__(self, path: str | Path, problem: str) -> None:
         self.path = str(path)

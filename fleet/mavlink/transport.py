@@ -13,7 +13,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.fleet.mavlink.errors import HostUnavailable, PortInUse
 
 Address = tuple[str, int]

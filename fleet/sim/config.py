@@ -13,7 +13,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from ecfleet.coverage.fields import GaussianBumps
-from ecfleet.coverage.validation import ConfigError
+from ecfleet.errors import ConfigError
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.transport import Faults
 from ecfleet.fleet.sim.battery import BatteryModel

@@ -15,7 +15,7 @@ import numpy as np
 import pymap3d
 
 from ecfleet.coverage.separation import SeparationMonitor
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.fleet.mavlink.clock import Clock, ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message, mavlink
 from ecfleet.fleet.mavlink.errors import HostUnavailable

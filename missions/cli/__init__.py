@@ -97,7 +97,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if user is None:
             raise
         print(f"ecfleet: error: {user}", file=sys.stderr)
-        return int(type(user).exit_code)  # type: ignore[attr-defined]
+        code = user_exit_code(user)
+        assert code is not None  # _user_error keeps ecfleet errors only
+        return code
 
 
 def _user_error(exc: BaseException) -> BaseException | None:
@@ -105,4 +107,11 @@ def _user_error(exc: BaseException) -> BaseException | None:
     if isinstance(exc, BaseExceptionGroup):
         leaves = [_user_error(e) for e in exc.exceptions]
         return leaves[0] if leaves and all(leaf is not None for leaf in leaves) else None
-    return exc if getattr(type(exc), "exit_code", None) is not None else None
+    return exc if user_exit_code(exc) is not None else None
+
+
+def user_exit_code(exc: BaseException) -> int | None:
+    """The exit code of an ecfleet error (:mod:`~ecfleet.missions.cli.exits`), None for a bug."""
+    from ecfleet.missions.cli.exits import exit_code
+
+    return exit_code(exc)

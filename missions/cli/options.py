@@ -32,7 +32,7 @@ def add_link_options(p: argparse.ArgumentParser, key_source: str, note: str = ""
 
 def check_speedup(value: float, command: str) -> float:
     """``value`` if it is a speed-up in (0, :data:`MAX_SPEEDUP`]; else one-line ParameterError (exit 2)."""
-    from ecfleet.coverage.validation import ParameterError
+    from ecfleet.errors import ParameterError
 
     if not 0.0 < value <= MAX_SPEEDUP:  # NaN fails too
         raise ParameterError("--speedup", command, f"a float in (0, {MAX_SPEEDUP:g}]", value)

@@ -228,7 +228,7 @@ def _demo_signed(args: argparse.Namespace, key_file: Path, state: Path | None = 
     from ecfleet.missions.run.demo import SimulatorProcess, check_ports_free, write_plots
 
     if args.vehicles < 1:
-        from ecfleet.coverage.validation import ParameterError
+        from ecfleet.errors import ParameterError
 
         raise ParameterError("--vehicles", "ecfleet demo", "an int >= 1", args.vehicles)
     path = example_path("paper.toml")

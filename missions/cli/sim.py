@@ -160,7 +160,7 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
     import dataclasses
     from pathlib import Path
 
-    from ecfleet.coverage.validation import ConfigError, ParameterError
+    from ecfleet.errors import ConfigError, ParameterError
     from ecfleet.missions.cli.options import check_speedup
     from ecfleet.missions.examples import example_path
     from ecfleet.missions.files.config import load_mission
@@ -201,7 +201,7 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
 
 def _faults(args: argparse.Namespace) -> Faults:
     """The link faults of ``--loss``, ``--duplicate`` and ``--latency`` (one line naming a bad one)."""
-    from ecfleet.coverage.validation import ParameterError
+    from ecfleet.errors import ParameterError
     from ecfleet.fleet.mavlink.transport import Faults
 
     for flag, value in (("--loss", args.loss), ("--duplicate", args.duplicate)):

@@ -99,7 +99,7 @@ def _client(args: argparse.Namespace) -> Any:
 
     from distributed import Client, LocalCluster
 
-    from ecfleet.coverage.validation import ConfigError
+    from ecfleet.errors import ConfigError
 
     logging.getLogger("distributed").setLevel(logging.ERROR)
     if args.scheduler:

@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ecfleet.coverage.validation import ParameterError, check_positive
+from ecfleet.checks import check_positive
+from ecfleet.errors import ParameterError
 
 ACTIVATIONS = ("linear", "power", "smoothstep")
 

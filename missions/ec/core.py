@@ -20,7 +20,6 @@ from numpy.typing import NDArray
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.polygons import voronoi_cells
-from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.model import MissionModel
 from ecfleet.missions.ec.motion import Trajectory, rollout
@@ -28,6 +27,7 @@ from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import Reference, best_known
 from ecfleet.missions.files.budget import resolve_kind
 from ecfleet.missions.files.config import MissionSpec, TruthSpec, truth_field
+from ecfleet.records import FleetEvent
 
 # ``reference(domain, field, n_agents)``: the best-known coverage of ``field`` with n agents.
 ReferenceFn = Callable[[Domain, GaussianBumps, int], Reference]

@@ -8,12 +8,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.checks import check_int, check_points, check_positive
 from ecfleet.coverage.cost import cost_of_partition
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.sampling import boundary_points
-from ecfleet.coverage.validation import ParameterError, check_int, check_points, check_positive
 from ecfleet.coverage.voronoi import centroids, nearest
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.missions.ec.activation import ACTIVATIONS, make_activation
 from ecfleet.missions.ec.informative import ExplorationSettings, choose_goals, due

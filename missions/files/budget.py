@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ecfleet.coverage.validation import ConfigError
+from ecfleet.errors import ConfigError
 from ecfleet.estimation.local import state_bytes
 from ecfleet.missions.ec.planner import ASYNCHRONOUS
 from ecfleet.missions.files import limits as lim

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from ecfleet.coverage.fields import GaussianBumps
-from ecfleet.coverage.validation import ConfigError, ParameterError
+from ecfleet.errors import ConfigError, ParameterError
 from ecfleet.missions.ec.activation import ACTIVATIONS
 from ecfleet.missions.ec.motion import TRACKING_MARGIN
 from ecfleet.missions.ec.planner import (

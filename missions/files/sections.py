@@ -11,7 +11,7 @@ import shapely
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.errors import GeometryError
 from ecfleet.coverage.sampling import start_formation
-from ecfleet.coverage.validation import ParameterError
+from ecfleet.errors import ParameterError
 from ecfleet.estimation.factory import ESTIMATORS
 from ecfleet.missions.files import limits as lim
 from ecfleet.missions.files.battery import parse_battery

@@ -7,7 +7,7 @@ import math
 import re
 from typing import Any
 
-from ecfleet.coverage.validation import ConfigError
+from ecfleet.errors import ConfigError
 from ecfleet.missions.files.limits import MAX_TEXT
 
 # RFC 1123 host names: dot-separated labels of letters, digits and inner hyphens.

@@ -25,11 +25,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.fleet.gcs.stream_process import ignore_shutdown_signals, start_child
+from ecfleet.errors import RunFailure
 from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.core import ECCore, estimate_logged, partition_of
 from ecfleet.missions.ec.motion import Trajectory
 from ecfleet.missions.ec.planner import Plan
+from ecfleet.processes import ignore_shutdown_signals, start_child
 
 __all__ = ["ECWorker", "InFlight", "Leg", "Thought", "WorkerFailed", "think"]
 
@@ -43,10 +44,8 @@ InFlight = tuple[NDArray[np.float64], NDArray[np.float64], float]
 Leg = tuple[float, float]
 
 
-class WorkerFailed(RuntimeError):
-    """The EC worker process died or raised; the message names what it was doing."""
-
-    exit_code = 3
+class WorkerFailed(RunFailure):
+    """The EC worker process died or raised; the message names what it was doing (exit 3)."""
 
 
 def think(

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from ecfleet.coverage.separation import SeparationMonitor
-from ecfleet.fleet.gcs.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
 
 if TYPE_CHECKING:
     from ecfleet.logs.writer import MissionLog

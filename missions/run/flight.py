@@ -9,9 +9,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecfleet.fleet.gcs.link import Fleet
-from ecfleet.fleet.gcs.records import Setpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.errors import FleetError, LinkTimeout
+from ecfleet.records import Setpoint
 
 EventSink = Callable[..., None]
 

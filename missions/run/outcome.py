@@ -7,21 +7,18 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
+from ecfleet.errors import RunFailure
 from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.missions.ec.core import ECSummary
 from ecfleet.missions.files.config import MissionSpec
 
 
-class MissionAborted(Exception):
+class MissionAborted(RunFailure):
     """The mission stopped early for a reason the operator must know (too few vehicles left, ...)."""
 
-    exit_code = 1
 
-
-class VehiclesNotDown(Exception):
-    """The mission ended with vehicles it armed not confirmed on the ground and disarmed."""
-
-    exit_code = 4
+class VehiclesNotDown(RunFailure):
+    """The mission ended with vehicles it armed not confirmed on the ground and disarmed (exit 4)."""
 
     def __init__(self, vehicles: list[int], action: str, stopped: str | None = None) -> None:
         self.vehicles = vehicles

@@ -34,7 +34,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.fleet.gcs.records import FleetEvent
 from ecfleet.logs import topics as tp
 from ecfleet.logs.errors import LogFileError
 from ecfleet.logs.metadata import LOG, is_mission_log
@@ -44,6 +43,7 @@ from ecfleet.missions.ec.core import ECCore, IterationLogger
 from ecfleet.missions.ec.model import build_model
 from ecfleet.missions.files.config import MissionSpec
 from ecfleet.missions.review.logged import logged_spec
+from ecfleet.records import FleetEvent
 
 # The replayed targets must equal the logged ones (the same arithmetic on the same inputs);
 # the logged floats round-trip exactly through JSON, so anything above round-off is a mismatch.

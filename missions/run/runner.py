@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.errors import RunFailure
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
-from ecfleet.fleet.gcs.records import FleetEvent, Reading, Setpoint, Track
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.transport import LinkFactory
@@ -44,6 +44,7 @@ from ecfleet.missions.run.outcome import (
 from ecfleet.missions.run.partition import Partition
 from ecfleet.missions.run.progress import Progress
 from ecfleet.missions.run.resume import Continuation
+from ecfleet.records import FleetEvent, Reading, Setpoint, Track
 
 if TYPE_CHECKING:
     from ecfleet.logs.writer import MissionLog
@@ -54,10 +55,8 @@ T = TypeVar("T")
 Offload = Callable[[Callable[[], T]], Awaitable[T]]
 
 
-class GeofenceViolation(Exception):
-    """The planner produced a target outside the domain: a bug. The mission stops safely."""
-
-    exit_code = 3
+class GeofenceViolation(RunFailure):
+    """The planner produced a target outside the domain: a bug. The mission stops safely (exit 3)."""
 
 
 def fleet_config(spec: MissionSpec) -> FleetConfig:

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecfleet.coverage.sampling import sample_uniform
-from ecfleet.coverage.validation import ConfigError
+from ecfleet.errors import ConfigError
 from ecfleet.fleet.sim.physics import Limits
 from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.core import (

@@ -21,7 +21,7 @@ import numpy as np
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.fields import GaussianBumps
-from ecfleet.coverage.validation import ConfigError
+from ecfleet.errors import ConfigError
 from ecfleet.missions.ec.reference import Reference, best_known
 from ecfleet.missions.files.config import MissionSpec, truth_field
 from ecfleet.missions.run.simulate import run_simulation

@@ -1,4 +1,4 @@
-"""Boundary validation shared by the pure packages: one error type, one message shape."""
+"""Argument checks at the boundary of the pure packages: one message shape, :class:`ParameterError`."""
 
 from __future__ import annotations
 
@@ -8,36 +8,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.errors import ParameterError
 
-class ParameterError(ValueError):
-    """A public function or config received a value it cannot use.
-
-    The message always has the shape
-    ``The 'step' parameter of MissionConfig must be a float > 0. Got -1 instead.``
-
-    Attributes
-    ----------
-    parameter : str
-        Name of the offending parameter (or config field).
-    owner : str
-        The function, class or file that received it.
-    """
-
-    exit_code = 2
-
-    def __init__(self, parameter: str, owner: str, expected: str, got: Any) -> None:
-        self.parameter = parameter
-        self.owner = owner
-        self.expected = expected
-        self.got = got
-        super().__init__(
-            f"The '{parameter}' parameter of {owner} must be {expected}. Got {_short(got)} instead."
-        )
-
-
-def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
+__all__ = ["check_int", "check_nonnegative", "check_points", "check_positive", "check_values"]
 
 
 def check_positive(value: Any, parameter: str, owner: str) -> float:
@@ -98,26 +71,3 @@ def check_values(value: Any, n: int, parameter: str, owner: str) -> NDArray[np.f
     if not np.all(np.isfinite(arr)):
         raise ParameterError(parameter, owner, "finite (no NaN or inf)", "non-finite values")
     return arr
-
-
-class ConfigError(ValueError):
-    """A mission or simulator file is invalid.
-
-    The message names the file and the field and says what would fix it:
-    ``missions/paper.toml: domain.vertices must have at least 3 points, got 2``.
-
-    Attributes
-    ----------
-    source : str
-        The file (or ``"<preset>"``) the value came from.
-    field : str
-        Dotted path of the field, e.g. ``"vehicles.count"``.
-    """
-
-    exit_code = 2
-
-    def __init__(self, source: str, field: str, problem: str) -> None:
-        self.source = source
-        self.field = field
-        self.problem = problem
-        super().__init__(f"{source}: {field} {problem}")

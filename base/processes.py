@@ -1,0 +1,46 @@
+"""Starting the child processes a mission runs beside its own (the setpoint stream, the EC worker).
+
+A terminal sends Ctrl-C and SIGTERM to the whole process group; the mission's own process answers
+both with a safe stop, during which its children must go on. Both children therefore start with
+the two signals blocked and ignore them once they run.
+"""
+
+from __future__ import annotations
+
+import multiprocessing.process
+import multiprocessing.resource_tracker
+import signal
+
+__all__ = ["SHUTDOWN_SIGNALS", "ignore_shutdown_signals", "start_child"]
+
+
+SHUTDOWN_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
+
+
+def ignore_shutdown_signals() -> None:
+    """Leave Ctrl-C and SIGTERM to the mission's process (a terminal sends them to the whole group).
+
+    The mission's process answers both with a safe stop, during which the stream must go on
+    until it stops each vehicle's; it then ends this child, whose pipe also closes if it dies.
+    The child was started with both blocked (:func:`start_child`), so one sent while it
+    imported its modules is pending: ignored now, it is dropped when they are unblocked.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, SHUTDOWN_SIGNALS)
+
+
+def start_child(process: multiprocessing.process.BaseProcess) -> None:
+    """Start a spawned child with Ctrl-C and SIGTERM blocked until its first instruction.
+
+    A spawned child imports its modules before its target runs; the signal mask survives
+    fork and exec, so a Ctrl-C in that second cannot raise KeyboardInterrupt there (the target
+    calls :func:`ignore_shutdown_signals` first). As CPython's own resource tracker does; that
+    tracker is started first, since starting it unblocks both signals in this thread.
+    """
+    multiprocessing.resource_tracker.ensure_running()
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, SHUTDOWN_SIGNALS)
+    try:
+        process.start()
+    finally:  # a signal that came meanwhile is delivered to this process now
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
