@@ -31,9 +31,10 @@ from ecfleet.coverage.voronoi import centroids, nearest
 from ecfleet.errors import ConfigError
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.missions.ec.core import run_streams
-from ecfleet.missions.ec.model import MissionModel, build_model, motion_limits
+from ecfleet.missions.ec.model import MissionModel
 from ecfleet.missions.ec.phase2 import CoverageMap, fine_grid, global_start
 from ecfleet.missions.ec.reference import Reference, best_known
+from ecfleet.missions.files.build import build_model, motion_limits
 from ecfleet.missions.files.config import MissionSpec, truth_field
 from ecfleet.missions.run.kinematic_fleet import Readings
 from ecfleet.missions.run.simulate import initial_positions, simulated_fleet

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from ecfleet.missions.ec.core import ECCore, partition_of, run_streams
-from ecfleet.missions.ec.model import build_model
 from ecfleet.missions.examples import example_path
+from ecfleet.missions.files.build import build_model
 from ecfleet.missions.files.config import load_mission
 from ecfleet.missions.run.ecworker import ECWorker, InFlight, WorkerFailed, think
 

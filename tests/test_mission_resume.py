@@ -36,8 +36,8 @@ from ecfleet.logs.reader import MissionLogReader
 from ecfleet.logs.recover import recover
 from ecfleet.logs.writer import MissionLog
 from ecfleet.missions.cli import main
-from ecfleet.missions.ec.core import log_config
 from ecfleet.missions.examples import example_path
+from ecfleet.missions.files.build import log_config
 from ecfleet.missions.files.config import MissionSpec, load_mission
 from ecfleet.missions.review.replay import replay
 from ecfleet.missions.run import sim_setup

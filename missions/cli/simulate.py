@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     if args.log:
         from ecfleet.logs.writer import MissionLog
-        from ecfleet.missions.ec.core import log_config
+        from ecfleet.missions.files.build import log_config
 
         config = log_config(spec, None, {"kind": "simulate", "seed": args.seed})
         with MissionLog(args.log, config, start_time_ns=time.time_ns()) as log:

@@ -25,8 +25,6 @@ from ecfleet.missions.ec.model import MissionModel
 from ecfleet.missions.ec.motion import Trajectory, rollout
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import Reference, best_known
-from ecfleet.missions.files.budget import resolve_kind
-from ecfleet.missions.files.config import MissionSpec, TruthSpec, truth_field
 from ecfleet.records import FleetEvent
 
 # ``reference(domain, field, n_agents)``: the best-known coverage of ``field`` with n agents.
@@ -190,10 +188,10 @@ class ECCore:
     def summary(
         self,
         positions: NDArray[np.float64],
-        truth: TruthSpec | None,
+        truth: GaussianBumps | None,
         reference: ReferenceFn | None = best_known,
     ) -> ECSummary:
-        """The run's outcome with the vehicles at ``positions`` (M, 2), scored against ``truth`` if known."""
+        """The run's outcome with the vehicles at ``positions`` (M, 2), scored against the ``truth`` field if known."""
         est, plan = self.model.estimator, self.last
         scored = score(self.model, truth, positions, reference)
         return ECSummary(
@@ -251,7 +249,7 @@ class Score(NamedTuple):
 
 def score(
     model: MissionModel,
-    truth: TruthSpec | None,
+    truth: GaussianBumps | None,
     positions: NDArray[np.float64],
     reference: ReferenceFn | None = best_known,
 ) -> Score:
@@ -262,7 +260,7 @@ def score(
     """
     if truth is None:
         return Score(None, None, None, None)
-    field = truth_field(truth)
+    field = truth
     on_grid = field(model.grid.points)
     err2 = model.grid.integrate((model.estimator.mean_ - on_grid) ** 2) / model.domain.area
     rmse = float(np.sqrt(err2))
@@ -433,19 +431,9 @@ def estimate_logged(model: MissionModel, record: IterationRecord) -> bool:
     It is logged at the first and the last iteration and every ``[log] estimate_interval``.
     """
     k = record.k
-    return k == 1 or k % int(model.spec.log.get("estimate_interval", 1)) == 0 or record.complete
+    return k == 1 or k % model.estimate_interval == 0 or record.complete
 
 
 def partition_of(model: MissionModel, record: IterationRecord) -> list[Any]:
     """The Voronoi cells (shapely polygons) of ``record.positions`` in the mission's domain."""
     return voronoi_cells(model.domain, record.positions)
-
-
-def log_config(
-    spec: MissionSpec, estimator_kind: str | None, run: dict[str, Any]
-) -> dict[str, Any]:
-    """The mission config stored in a log: the expanded spec, the estimator used, how it was run."""
-    config = spec.to_dict()
-    config["estimator"]["kind"] = resolve_kind(spec, estimator_kind)  # "auto" as decided
-    config["run"] = dict(run)
-    return config

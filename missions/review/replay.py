@@ -9,7 +9,7 @@ import numpy as np
 from ecfleet.logs import topics as tp
 from ecfleet.logs.errors import LogFileError
 from ecfleet.logs.reader import LogMessage, MissionLogReader
-from ecfleet.missions.ec.model import build_model
+from ecfleet.missions.files.build import build_model
 from ecfleet.missions.review.logged import logged_spec
 
 
@@ -39,7 +39,7 @@ def replay(reader: MissionLogReader) -> dict[str, Any]:
 
     The estimator is built from the logged config by the mission-file reader
     (:func:`~ecfleet.missions.files.config.parse_mission` and
-    :func:`~ecfleet.missions.ec.model.build_model`), so the same validation applies.
+    :func:`~ecfleet.missions.files.build.build_model`), so the same validation applies.
     Measurements are fed in iteration order, one ``update`` per iteration ``k``, up to and
     including the ``k`` of the last logged estimate.
 

@@ -40,7 +40,7 @@ from ecfleet.logs.metadata import LOG, is_mission_log
 from ecfleet.logs.reader import LogMessage, MissionLogReader
 from ecfleet.logs.recover import recover
 from ecfleet.missions.ec.core import ECCore, IterationLogger
-from ecfleet.missions.ec.model import build_model
+from ecfleet.missions.files.build import build_model
 from ecfleet.missions.files.config import MissionSpec
 from ecfleet.missions.review.logged import logged_spec
 from ecfleet.records import FleetEvent

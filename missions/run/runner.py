@@ -23,14 +23,14 @@ from ecfleet.missions.ec.core import (
     ECCore,
     IterationLogger,
     ReferenceFn,
-    log_config,
     run_streams,
 )
-from ecfleet.missions.ec.model import MissionModel, build_model
+from ecfleet.missions.ec.model import MissionModel
 from ecfleet.missions.ec.motion import Trajectory
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import best_known
-from ecfleet.missions.files.config import MissionSpec
+from ecfleet.missions.files.build import build_model, log_config
+from ecfleet.missions.files.config import MissionSpec, truth_field
 from ecfleet.missions.files.specs import SENSOR_RATE_HZ
 from ecfleet.missions.run.battery import BatteryGuard
 from ecfleet.missions.run.ecworker import ECWorker, InFlight, Leg, Thought, WorkerFailed, think
@@ -647,7 +647,7 @@ class ECMission:
         x = self.positions() if known == self.active and known else np.zeros((0, 2))
         # Without one iteration there is no estimate and no coverage to score: none is given.
         flown = self.core.last is not None
-        truth = self.spec.truth if flown else None
+        truth = truth_field(self.spec.truth) if flown and self.spec.truth is not None else None
         finished = self.finished_at is not None and self.started_at is not None
         monitor = self.observer.separation if self.observer is not None else None
         scored = await asyncio.to_thread(self.core.summary, x, truth, reference if flown else None)

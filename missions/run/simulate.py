@@ -27,9 +27,10 @@ from ecfleet.missions.ec.core import (
     ReferenceFn,
     run_streams,
 )
-from ecfleet.missions.ec.model import MissionModel, build_model
+from ecfleet.missions.ec.model import MissionModel
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import best_known
+from ecfleet.missions.files.build import build_model
 from ecfleet.missions.files.config import MissionSpec, TruthSpec, truth_field
 from ecfleet.missions.run.kinematic_fleet import KinematicFleet, Readings
 
@@ -116,7 +117,7 @@ def run_simulation(
         run.synchronous()
     core = run.core
     core.distance = float(fleet.distance.sum())
-    return core.summary(fleet.positions, truth, reference).with_flight(
+    return core.summary(fleet.positions, truth_field(truth), reference).with_flight(
         mission_time=run.finished_at,
         readings=fleet.readings_taken,
         min_separation=fleet.monitor.closest,
