@@ -45,11 +45,11 @@ from typing import Any
 
 import numpy as np
 
-from ecfleet.logs.records import IterationRecord
 from ecfleet.records import (
     Battery,
     CommandRecord,
     FleetEvent,
+    IterationRecord,
     Reading,
     Setpoint,
     Telemetry,
@@ -281,7 +281,7 @@ def _points(vehicles: list[int], xy: Any) -> list[dict[str, Any]]:
 
 
 def iteration_payload(ns: int, record: IterationRecord) -> dict[str, Any]:
-    """Payload of ``/ec/iteration`` for one :class:`~ecfleet.logs.records.IterationRecord`."""
+    """Payload of ``/ec/iteration`` for one :class:`~ecfleet.records.IterationRecord`."""
     vehicles = [int(v) for v in record.vehicles]
     return {
         "timestamp": stamp(ns),

@@ -22,12 +22,12 @@ from ecfleet.logs import live as lv
 from ecfleet.logs import metadata as md
 from ecfleet.logs import scenes as sc
 from ecfleet.logs import topics as tp
-from ecfleet.logs.records import IterationRecord
 from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
 from ecfleet.records import (
     Battery,
     CommandRecord,
     FleetEvent,
+    IterationRecord,
     Reading,
     Setpoint,
     Telemetry,

@@ -18,9 +18,8 @@ from mcap.reader import make_reader
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.logs.records import IterationRecord
 from ecfleet.logs.writer import MissionLog
-from ecfleet.records import FleetEvent, Reading, Telemetry
+from ecfleet.records import FleetEvent, IterationRecord, Reading, Telemetry
 
 LAM, WIDTH, NOISE, STEP = 1.0, 200.0, 0.25, 10.0
 VERTICES = [[0.0, 0.0], [60.0, 0.0], [60.0, 80.0], [0.0, 80.0]]

@@ -23,10 +23,9 @@ from mcap.stream_reader import breakup_chunk
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.logs.integrity import doctor
-from ecfleet.logs.records import IterationRecord
 from ecfleet.logs.recover import recover
 from ecfleet.logs.writer import MissionLog
-from ecfleet.records import FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.records import FleetEvent, IterationRecord, Reading, Setpoint, Telemetry
 
 START = 1_700_000_000_000_000_000
 VEHICLES = (1, 2, 3, 4, 5, 6, 7, 8)

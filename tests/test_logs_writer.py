@@ -16,10 +16,9 @@ from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.errors import ParameterError
 from ecfleet.logs import topics as tp
-from ecfleet.logs.records import IterationRecord
 from ecfleet.logs.schemas import validate
 from ecfleet.logs.writer import MissionLog
-from ecfleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.records import CommandRecord, FleetEvent, IterationRecord, Reading, Setpoint, Telemetry
 
 START = 1_750_000_000_123_456_789
 CONFIG = {

@@ -23,7 +23,6 @@ from ecfleet.fleet.mavlink.memnet import MemoryNetwork
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.logs.reader import MissionLogReader
-from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.cli.exits import exit_code
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import MissionSpec, load_mission
@@ -33,6 +32,7 @@ from ecfleet.missions.run.progress import Progress
 from ecfleet.missions.run.resume import load_continuation
 from ecfleet.missions.run.runner import run_mission
 from ecfleet.missions.run.simulate import run_simulation
+from ecfleet.records import IterationRecord
 
 TICK = 0.1  # s between simulator steps (physics runs at 50 Hz in between)
 

@@ -20,12 +20,11 @@ from numpy.typing import NDArray
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.coverage.polygons import voronoi_cells
-from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.model import MissionModel
 from ecfleet.missions.ec.motion import Trajectory, rollout
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import Reference, best_known
-from ecfleet.records import FleetEvent
+from ecfleet.records import FleetEvent, IterationRecord
 
 # ``reference(domain, field, n_agents)``: the best-known coverage of ``field`` with n agents.
 ReferenceFn = Callable[[Domain, GaussianBumps, int], Reference]

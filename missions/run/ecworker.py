@@ -26,11 +26,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecfleet.errors import RunFailure
-from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.core import ECCore, estimate_logged, partition_of
 from ecfleet.missions.ec.motion import Trajectory
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.processes import ignore_shutdown_signals, start_child
+from ecfleet.records import IterationRecord
 
 __all__ = ["ECWorker", "InFlight", "Leg", "Thought", "WorkerFailed", "think"]
 

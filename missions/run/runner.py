@@ -18,7 +18,6 @@ from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.mavlink.transport import LinkFactory
-from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.core import (
     ECCore,
     IterationLogger,
@@ -44,7 +43,7 @@ from ecfleet.missions.run.outcome import (
 from ecfleet.missions.run.partition import Partition
 from ecfleet.missions.run.progress import Progress
 from ecfleet.missions.run.resume import Continuation
-from ecfleet.records import FleetEvent, Reading, Setpoint, Track
+from ecfleet.records import FleetEvent, IterationRecord, Reading, Setpoint, Track
 
 if TYPE_CHECKING:
     from ecfleet.logs.writer import MissionLog

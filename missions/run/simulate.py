@@ -18,7 +18,6 @@ from numpy.typing import NDArray
 from ecfleet.coverage.sampling import sample_uniform
 from ecfleet.errors import ConfigError
 from ecfleet.fleet.sim.physics import Limits
-from ecfleet.logs.records import IterationRecord
 from ecfleet.missions.ec.core import (
     ECCore,
     ECSummary,
@@ -33,6 +32,7 @@ from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.build import build_model
 from ecfleet.missions.files.config import MissionSpec, TruthSpec, truth_field
 from ecfleet.missions.run.kinematic_fleet import KinematicFleet, Readings
+from ecfleet.records import IterationRecord
 
 # ``trace(time, positions)``: mission seconds and the fleet's positions (N, 2), every planning round.
 TraceFn = Callable[[float, NDArray[np.float64]], None]
