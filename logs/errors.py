@@ -13,8 +13,8 @@ class LogError(EcfleetError):
     """
 
 
-class LogFileError(LogError, RunFailure):
-    """The file is truncated, corrupted or not a mission log (missing or foreign: :class:`LogInputError`).
+class LogFileProblem(LogError):
+    """Something is wrong with a log file: damaged (:class:`LogFileError`) or no log at all (:class:`LogInputError`).
 
     Attributes
     ----------
@@ -30,7 +30,11 @@ class LogFileError(LogError, RunFailure):
         super().__init__(f"{self.path}: {problem}")
 
 
-class LogInputError(LogFileError, InputError):
+class LogFileError(LogFileProblem, RunFailure):
+    """The file is a mission log, but truncated or corrupted (exit 1)."""
+
+
+class LogInputError(LogFileProblem, InputError):
     """The path names no MCAP file at all: missing, not a regular file, unreadable, empty or
     foreign (neither the MCAP magic nor a single MCAP record in it).
 

@@ -15,7 +15,7 @@ from mcap.records import Channel, Schema, Statistics
 from ecfleet.logs import metadata as md
 from ecfleet.logs import scenes as sc
 from ecfleet.logs import topics as tp
-from ecfleet.logs.errors import LogFileError, LogInputError, LogUsageError
+from ecfleet.logs.errors import LogError, LogFileError, LogInputError, LogUsageError
 from ecfleet.logs.framing import MAGIC
 from ecfleet.logs.scan import Found, RecordScan
 from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMAS, validate
@@ -315,7 +315,7 @@ class MissionLogReader:
                     message.sequence,
                     self._decode(channel, message.data, message.sequence, validated),
                 )
-        except LogFileError:
+        except LogError:
             raise
         except Exception as exc:  # the mcap reader raises McapError, struct.error, zstd errors, ...
             raise LogFileError(self.path, f"corrupt data ({type(exc).__name__}: {exc})") from None

@@ -6,6 +6,8 @@ import asyncio
 import time
 from typing import Protocol
 
+from ecfleet.checks import check_positive
+
 
 class Clock(Protocol):
     """A monotonic clock in (sim) seconds that can also sleep in its own seconds."""
@@ -55,11 +57,7 @@ class ScaledClock:
     """
 
     def __init__(self, speedup: float = 1.0) -> None:
-        if not speedup > 0:
-            raise ValueError(
-                f"The 'speedup' parameter of ScaledClock must be a float > 0. Got {speedup!r} instead."
-            )
-        self._speedup = float(speedup)
+        self._speedup = check_positive(speedup, "speedup", "ScaledClock")
         self._t0: float | None = None
 
     @property

@@ -2,18 +2,19 @@
 
 from __future__ import annotations
 
-from ecfleet.errors import InputError, RunFailure
+from ecfleet.errors import EcfleetError, InputError, RunFailure
 
 
-class FleetError(RunFailure):
+class FleetError(EcfleetError):
     """Base class of every error raised by the fleet link or the simulator.
 
-    The ones caused by the input (a port taken, a host or an id misconfigured, a key file) are
-    also :class:`~ecfleet.errors.InputError`.
+    Each one is also either a :class:`~ecfleet.errors.RunFailure` (a timeout, a rejected
+    command) or an :class:`~ecfleet.errors.InputError` (a port taken, a host or an id
+    misconfigured, a key file).
     """
 
 
-class LinkTimeout(FleetError):
+class LinkTimeout(FleetError, RunFailure):
     """A bounded wait ran out: no reply, no heartbeat or no confirming telemetry in time.
 
     Attributes
@@ -34,7 +35,7 @@ class LinkTimeout(FleetError):
         super().__init__(f"{who}timed out after {timeout:g} s waiting for {what}")
 
 
-class CommandRejected(FleetError):
+class CommandRejected(FleetError, RunFailure):
     """The vehicle answered a command with a COMMAND_ACK result other than ACCEPTED.
 
     Attributes
@@ -55,7 +56,7 @@ class CommandRejected(FleetError):
         super().__init__(f"vehicle {vehicle}: command {label} rejected with MAV_RESULT {result}")
 
 
-class ProtocolViolation(FleetError):
+class ProtocolViolation(FleetError, RunFailure):
     """We were asked to send something that breaks the protocol (a bug on our side)."""
 
 

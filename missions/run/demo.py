@@ -9,13 +9,14 @@ import time
 from pathlib import Path
 from types import TracebackType
 
+from ecfleet.errors import RunFailure
 from ecfleet.fleet.mavlink.errors import FleetError, PortInUse
 from ecfleet.fleet.mavlink.transport import first_busy_udp_port
 
 READY_TIMEOUT_S = 30.0
 
 
-class SimulatorFailed(FleetError):
+class SimulatorFailed(FleetError, RunFailure):
     """The simulator child process did not start."""
 
 
