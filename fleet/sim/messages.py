@@ -125,7 +125,8 @@ class VehicleMessageBuilder:
     """Builds the vehicle's outgoing messages from plain values and the vehicle's home.
 
     Geodetic positions go through :class:`~ecfleet.fleet.mavlink.frames.MissionFrame` at the
-    local origin, the one conversion between NED metres and WGS84 of the whole fleet.
+    vehicle's home (its local NED origin), the conversion between NED metres and WGS84 that the
+    ground station and the simulator's spawn points also use.
 
     Parameters
     ----------
@@ -172,7 +173,7 @@ class VehicleMessageBuilder:
 
     @staticmethod
     def heartbeat(mode: str, armed: bool, failsafe: bool) -> Message:
-        """HEARTBEAT with PX4's base_mode flags and packed custom_mode (reference 1.6)."""
+        """HEARTBEAT with PX4's base_mode flags and packed custom_mode (PX4 src/modules/commander/px4_custom_mode.h)."""
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if mode in _AUTO_MODES or mode == "OFFBOARD":
             base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED

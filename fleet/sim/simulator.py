@@ -12,14 +12,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pymap3d
 
 from ecfleet.coverage.separation import SeparationMonitor
 from ecfleet.errors import ParameterError
 from ecfleet.fleet.mavlink.clock import Clock, ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message, mavlink
 from ecfleet.fleet.mavlink.errors import HostUnavailable
-from ecfleet.fleet.mavlink.frames import Geodetic
+from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
 from ecfleet.fleet.mavlink.signing import LinkSigning, MessageSigning, SigningStats
 from ecfleet.fleet.mavlink.signing_state import SigningStateFile
 from ecfleet.fleet.mavlink.transport import (
@@ -50,10 +49,8 @@ COMPONENT_ID = 1
 def home_of(config: SimConfig, spec: VehicleSpec) -> Geodetic:
     """Geodetic home of a vehicle: the mission origin displaced by its spawn point, at the origin's altitude."""
     o = config.origin
-    lat, lon, _ = pymap3d.ned2geodetic(
-        spec.start_north, spec.start_east, 0.0, o.latitude, o.longitude, o.altitude
-    )
-    return Geodetic(float(lat), float(lon), o.altitude)
+    g = MissionFrame(o).to_geodetic(spec.start_north, spec.start_east, 0.0)
+    return Geodetic(g.latitude, g.longitude, o.altitude)
 
 
 @dataclass(eq=False)

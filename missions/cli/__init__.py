@@ -1,4 +1,7 @@
-"""The `ecfleet` command line: one parser, sub-commands registered by the packages that own them."""
+"""The `ecfleet` command line: one parser, one module per command group in this package.
+
+Exit codes by error class are in :mod:`~ecfleet.missions.cli.exits`.
+"""
 
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ def _interrupted_on_start(signum: int, frame: object) -> None:
     os._exit(130)
 
 
-# Run as the `ecfleet` command (or `python -m ecfleet.missions.cli`): a Ctrl-C while this
+# Run as the `ecfleet` command (or `python -m ecfleet`): a Ctrl-C while this
 # module and argparse load ends the command without a traceback; main() takes over from there.
 _main = sys.modules.get("__main__")
 if sys.argv[:1] == ["-m"] or os.path.basename(getattr(_main, "__file__", "") or "") == "ecfleet":

@@ -1,4 +1,9 @@
-"""The validated contents of a mission file: one frozen dataclass per TOML table."""
+"""The validated contents of a mission file (:class:`MissionSpec`).
+
+Most TOML tables have a frozen dataclass here; [domain] and [origin] are plain tuples on
+:class:`MissionSpec`, [log] is a dict and [planner] is the EC planner's own
+:class:`~ecfleet.missions.ec.planner.PlannerConfig`.
+"""
 
 from __future__ import annotations
 
