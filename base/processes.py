@@ -11,7 +11,7 @@ import multiprocessing.process
 import multiprocessing.resource_tracker
 import signal
 
-__all__ = ["SHUTDOWN_SIGNALS", "ignore_shutdown_signals", "start_child"]
+__all__ = ["SHUTDOWN_SIGNALS", "end_child", "ignore_shutdown_signals", "start_child"]
 
 
 SHUTDOWN_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
@@ -44,3 +44,15 @@ def start_child(process: multiprocessing.process.BaseProcess) -> None:
         process.start()
     finally:  # a signal that came meanwhile is delivered to this process now
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def end_child(process: multiprocessing.process.BaseProcess, timeout: float) -> None:
+    """Wait up to ``timeout`` real seconds for a child told to stop, then kill it.
+
+    The child was asked to end (its pipe closed, or a stop request); one that does not within
+    ``timeout`` is hung, and a mission must end whatever its children do.
+    """
+    process.join(timeout)
+    if process.is_alive():
+        process.kill()
+        process.join()

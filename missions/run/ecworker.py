@@ -29,7 +29,7 @@ from ecfleet.errors import RunFailure
 from ecfleet.missions.ec.core import ECCore, estimate_logged, partition_of
 from ecfleet.missions.ec.motion import Trajectory
 from ecfleet.missions.ec.planner import Plan
-from ecfleet.processes import ignore_shutdown_signals, start_child
+from ecfleet.processes import end_child, ignore_shutdown_signals, start_child
 from ecfleet.records import IterationRecord
 
 __all__ = ["ECWorker", "InFlight", "Leg", "Thought", "WorkerFailed", "think"]
@@ -145,10 +145,7 @@ class ECWorker:
                     self._conn.send(("stop",))
         except OSError:
             pass
-        self._process.join(timeout=10)
-        if self._process.is_alive():
-            self._process.kill()
-            self._process.join()
+        end_child(self._process, timeout=10)
         self._conn.close()
 
     def _call(self, request: tuple[Any, ...], what: str) -> Any:
