@@ -1,4 +1,8 @@
-"""Crash-safe MCAP mission log: a bounded queue feeding one writer thread that flushes every second."""
+"""Crash-safe MCAP mission log: a bounded queue feeding one writer thread that flushes every second.
+
+This module decides when records are written; what each becomes in the file is
+:mod:`~ecfleet.logs.encoder`.
+"""
 
 from __future__ import annotations
 
@@ -13,16 +17,13 @@ from types import TracebackType
 from typing import Any, BinaryIO
 
 import numpy as np
-import orjson
 from mcap.writer import CompressionType, Writer
 
 from ecfleet.checks import check_int, check_positive
 from ecfleet.errors import ParameterError
 from ecfleet.logs import live as lv
 from ecfleet.logs import metadata as md
-from ecfleet.logs import scenes as sc
-from ecfleet.logs import topics as tp
-from ecfleet.logs.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
+from ecfleet.logs.encoder import RecordEncoder
 from ecfleet.records import (
     Battery,
     CommandRecord,
@@ -47,16 +48,6 @@ def _sanitise(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [_sanitise(v) for v in value]
     return value
-
-
-# orjson writes non-finite floats as null (as _sanitise does for the metadata) and is ~5x faster
-# than json: at 200 vehicles the log takes ~10,000 messages a second.
-_JSON_OPTIONS = orjson.OPT_NON_STR_KEYS | orjson.OPT_SERIALIZE_NUMPY
-
-
-def _dumps(payload: Any) -> bytes:
-    """Compact JSON of one message payload (non-finite floats as null)."""
-    return orjson.dumps(payload, option=_JSON_OPTIONS)
 
 
 # Record kinds that take a pump turn of their own (see MissionLog._drain).
@@ -131,14 +122,9 @@ class MissionLog:
         self._reported_drops = 0
         self._held: tuple[Any, ...] | None = None  # a large record kept for the next pump turn
         self._writer: Writer | None = None
-        self._channels: dict[str, int] = {}
-        self._schemas: dict[str, int] = {}
-        self._sequence: dict[int, int] = {}
-        self._boot_map = tp.BootClockMap()
-        self._latest_time = 0.0
+        self._encoder: RecordEncoder | None = None
         self._fsync, self._fsyncs = bool(fsync), 0
         self._file: BinaryIO | None = None
-        self._live: lv.LiveView | None = None
 
     # ----------------------------------------------------------------- lifecycle
     @property
@@ -175,7 +161,8 @@ class MissionLog:
         )
         writer.flush()
         self._writer = writer
-        self._live = lv.active()  # the live Foxglove view this mission feeds, if any
+        # The live Foxglove view this mission feeds, if any, gets every message as written.
+        self._encoder = RecordEncoder(writer, self._start, lv.active())
         self._next_flush = time.monotonic() + self._flush_interval
         self._open = True
         if self._threaded:
@@ -222,8 +209,9 @@ class MissionLog:
             stats["first_failure"] = self._first_failure
         if self._fsync:
             stats["fsyncs"] = str(self._fsyncs)
-        if self._live is not None:
-            stats["live_dropped"] = str(self._live.dropped)
+        assert self._encoder is not None
+        if self._encoder.live is not None:
+            stats["live_dropped"] = str(self._encoder.live.dropped)
         writer.add_metadata("writer", stats)
         writer.finish()
         self._sync()
@@ -310,101 +298,6 @@ class MissionLog:
         self._put(("summary", json.dumps(_sanitise(summary), sort_keys=True, allow_nan=False)))
 
     # ----------------------------------------------------------------- writer thread
-    def _ns(self, t: float) -> int:
-        return self._start + round(t * 1e9)
-
-    def _channel(self, topic: str) -> int:
-        cid = self._channels.get(topic)
-        if cid is None:
-            assert self._writer is not None
-            name = tp.schema_of(topic)
-            sid = self._schemas.get(name)
-            if sid is None:
-                sid = self._schemas[name] = self._writer.register_schema(
-                    name, SCHEMA_ENCODING, schema_bytes(name)
-                )
-            cid = self._channels[topic] = self._writer.register_channel(
-                topic, MESSAGE_ENCODING, sid
-            )
-            self._sequence[cid] = 0
-            if self._live is not None:
-                self._live.add_channel(
-                    topic, name, SCHEMA_ENCODING, MESSAGE_ENCODING, schema_bytes(name)
-                )
-        return cid
-
-    def _emit(
-        self, topic: str, payload: dict[str, Any], log_ns: int, publish_ns: int | None = None
-    ) -> None:
-        cid = self._channel(topic)
-        seq = self._sequence[cid] = self._sequence[cid] + 1
-        assert self._writer is not None
-        data = _dumps(payload)
-        self._writer.add_message(
-            cid, log_ns, data, log_ns if publish_ns is None else publish_ns, seq
-        )
-        if self._live is not None:
-            self._live.publish(topic, data, log_ns)
-
-    def _handle(self, item: tuple[Any, ...]) -> None:
-        kind = item[0]
-        if kind == "reading":
-            r: Reading = item[1]
-            ns = self._ns(r.received)
-            pub = self._ns(
-                min(r.received, self._boot_map.to_controller(r.vehicle, r.time_boot_ms, r.received))
-            )
-            self._emit(tp.READINGS, tp.reading_payload(r, ns), ns, pub)
-            self._latest_time = max(self._latest_time, r.received)
-        elif kind == "telemetry":
-            t: Telemetry = item[1]
-            ns = self._ns(t.time)
-            pub = self._ns(
-                min(t.time, self._boot_map.to_controller(t.vehicle, t.time_boot_ms, t.time))
-            )
-            self._emit(tp.telemetry_topic(t.vehicle), tp.telemetry_payload(t, ns), ns, pub)
-            self._emit(tp.fix_topic(t.vehicle), tp.fix_payload(t, ns), ns, pub)
-            self._latest_time = max(self._latest_time, t.time)
-        elif kind == "closing":  # stamped here, after every message queued before it
-            self._handle(
-                ("event", FleetEvent(self._latest_time, "error", "log_closed_after_error", item[1]))
-            )
-        elif kind == "summary":
-            assert self._writer is not None
-            self._writer.add_metadata("summary", {"json": item[1]})
-        else:
-            self._handle_other(kind, item)
-
-    def _handle_other(self, kind: str, item: tuple[Any, ...]) -> None:
-        if kind in ("command", "event", "battery"):
-            rec = item[1]
-            ns = self._ns(rec.time)
-            self._latest_time = max(self._latest_time, rec.time)
-            if kind == "command":
-                self._emit(tp.COMMANDS, tp.command_payload(rec, ns), ns)
-            elif kind == "event":
-                self._emit(tp.EVENTS, tp.event_payload(rec, ns), ns)
-            else:
-                self._emit(tp.battery_topic(rec.vehicle), tp.battery_payload(rec, ns), ns)
-            return
-        t = item[1]
-        ns = self._ns(t)
-        self._latest_time = max(self._latest_time, t)
-        if kind == "setpoint":
-            self._emit(tp.SETPOINTS, tp.setpoint_payload(item[2], item[3], ns), ns)
-        elif kind == "measurement":
-            k, vehicle, point, value = item[2:6]
-            self._emit(tp.MEASUREMENTS, tp.measurement_payload(k, vehicle, point, value, ns), ns)
-        elif kind == "iteration":
-            self._emit(tp.ITERATION, tp.iteration_payload(ns, item[2]), ns)
-        elif kind == "estimate":
-            k, grid, mean, variance = item[2:6]
-            self._emit(tp.ESTIMATE, sc.grid_payload(k, grid, mean, variance, ns), ns)
-        elif kind == "partition":
-            self._emit(tp.PARTITION, sc.partition_payload(item[2], item[3], item[4], ns), ns)
-        else:  # pragma: no cover - the producer methods above are the only sources
-            raise ValueError(f"unknown log item {kind!r}")
-
     def _drain(self, until: float) -> bool:
         """Encode queued items until the queue is empty or ``until`` (monotonic s); flush on cadence.
 
@@ -431,7 +324,7 @@ class MissionLog:
                 return True
             if item is not None:
                 try:
-                    self._handle(item)
+                    self._encoder.handle(item)  # type: ignore[union-attr]
                 except (
                     Exception
                 ) as exc:  # one bad record must not stop the log; counted and reported
@@ -490,11 +383,15 @@ class MissionLog:
     def _drop_notice(self, reported: int) -> int:
         dropped = self._dropped
         text = f"log queue full: {dropped - reported} messages dropped ({dropped} in total)"
-        self._handle(
+        assert self._encoder is not None
+        self._encoder.handle(
             (
                 "event",
                 FleetEvent(
-                    time=self._latest_time, level="warning", kind="log_dropped", message=text
+                    time=self._encoder.latest_time,
+                    level="warning",
+                    kind="log_dropped",
+                    message=text,
                 ),
             )
         )
