@@ -1,1 +1,1 @@
-"""Gaussian-process estimation of the unknown field, plus the boundary validation every package shares."""
+"""Gaussian-process estimation of the unknown field: estimators, kernels, the marginal likelihood and the learned prior."""
