@@ -28,6 +28,7 @@ from multiprocessing.connection import Connection
 
 import numpy as np
 
+from ecfleet.fleet.gcs.child_setpoints import ChildSetpoints
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
@@ -80,7 +81,8 @@ def _proc_cpu(pid: int) -> float:
 def _fleet_cpu(fleet: Fleet) -> float:
     """CPU seconds of this process and of the fleet link's setpoint stream process, if any."""
     r = resource.getrusage(resource.RUSAGE_SELF)
-    process = fleet._process
+    driver = fleet.setpoints
+    process = driver.process if isinstance(driver, ChildSetpoints) else None
     stream = _proc_cpu(process.pid) if process is not None and process.pid else 0.0
     return r.ru_utime + r.ru_stime + stream
 

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from ecfleet.fleet.gcs import scheduling, stream_process
+from ecfleet.fleet.gcs.child_setpoints import ChildSetpoints
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.transport import free_udp_base
@@ -167,8 +168,9 @@ async def _fly_and_kill_the_stream(seed: int) -> dict:
         first = {v: Setpoint(v, 10.0 * i, 5.0, -6.0 - 2 * i) for i, v in enumerate(ids)}
         await asyncio.gather(*(fleet.start_offboard(first[v]) for v in ids))
         out["reached_first"] = await reach(first)
-        process = fleet._process
-        assert process is not None
+        driver = fleet.setpoints
+        assert isinstance(driver, ChildSetpoints) and driver.process is not None
+        process = driver.process
         out["events_before"] = [e.kind for e in observer.events if "stream" in e.kind]
         os.kill(process.pid, signal.SIGKILL)
         killed_at = clock.now()
@@ -229,8 +231,9 @@ async def _block_the_mission(seed: int) -> dict:
             await fleet.arm(v)
             await fleet.takeoff(v, 2.5)
             await fleet.start_offboard(Setpoint(v, 5.0, 5.0, -6.0))
-            process = fleet._process
-            assert process is not None
+            driver = fleet.setpoints
+            assert isinstance(driver, ChildSetpoints) and driver.process is not None
+            process = driver.process
             out["silence"] = process.silence
 
             # Blocking the loop is the point: longer than the vehicle's offboard-loss timeout,

@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from ecfleet.fleet.gcs.commands import CommandSender, command_long
 from ecfleet.fleet.gcs.config import FleetConfig
+from ecfleet.fleet.gcs.endpoints import FleetEndpoints
 from ecfleet.fleet.gcs.rates import stream_requests
-from ecfleet.fleet.gcs.router import Endpoint
+from ecfleet.fleet.gcs.setpoint_driver import SetpointDriver
 from ecfleet.fleet.gcs.state import VehicleState
-from ecfleet.fleet.gcs.streaming import SetpointStreams
 from ecfleet.fleet.mavlink.clock import ScaledClock
-from ecfleet.fleet.mavlink.codec import Message, mavlink
+from ecfleet.fleet.mavlink.codec import mavlink
 from ecfleet.fleet.mavlink.errors import (
     CommandRejected,
     DuplicateSystemId,
@@ -22,10 +22,9 @@ from ecfleet.fleet.mavlink.errors import (
     ProtocolViolation,
 )
 from ecfleet.fleet.mavlink.px4 import MODES
-from ecfleet.fleet.mavlink.signing import MessageSigning
-from ecfleet.records import Setpoint
+from ecfleet.records import CommandRecord, Setpoint
 
-__all__ = ["FleetCommands"]
+__all__ = ["CommandCore", "FleetCommands"]
 
 FORCE_DISARM = 21196.0
 # PX4 asks for a stream of at least a second before it accepts OFFBOARD (reference 1.1).
@@ -35,35 +34,68 @@ OFFBOARD_BACKOFF = 0.5
 REQUEST_INTERVAL = 1.0
 
 
-class FleetCommands:
-    """The command verbs of :class:`ecfleet.fleet.gcs.link.Fleet` (a mixin; the link supplies the state).
+class CommandCore(Protocol):
+    """What the command verbs need of the fleet link (:class:`~ecfleet.fleet.gcs.link.Fleet` is one)."""
 
-    Every verb sends through the command protocol (ACK matched on (vehicle, command),
-    bounded retries) and then confirms its effect from a newer heartbeat.
+    @property
+    def config(self) -> FleetConfig: ...
+    @property
+    def clock(self) -> ScaledClock: ...
+    @property
+    def vehicle_ids(self) -> list[int]: ...
+    def state(self, vehicle: int) -> VehicleState: ...
+    def set_target(self, setpoint: Setpoint) -> None: ...
+    def signing_hint(self) -> str: ...
+    async def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool: ...
+
+
+class FleetCommands:
+    """The command verbs of a fleet link: pre-flight wait, arm, take off, offboard, hold, land, return.
+
+    Every verb sends through the command protocol (:class:`CommandSender`: ACK matched on
+    (vehicle, command), bounded retries) and then confirms its effect from a newer heartbeat.
+
+    Parameters
+    ----------
+    fleet : CommandCore
+        Vehicle state, waits, targets and the clock.
+    endpoints : FleetEndpoints
+        Sends to the vehicles and routes their COMMAND_ACKs here.
+    setpoints : SetpointDriver
+        The offboard setpoint stream (OFFBOARD needs one first; HOLD, LAND and RTL stop it).
+    on_record : callable
+        Receives a :class:`CommandRecord` for every transmission and every matched ACK.
     """
 
-    config: FleetConfig
-    clock: ScaledClock
-    _commands: CommandSender
-    _streams: SetpointStreams
-    _endpoint_of: dict[int, Endpoint]
-    _signing: MessageSigning | None
-    vehicle_ids: list[int]
-
-    if TYPE_CHECKING:  # provided by Fleet
-
-        def _state(self, vehicle: int) -> VehicleState: ...
-        def _send(self, vehicle: int, msg: Message) -> bool: ...
-        def set_target(self, setpoint: Setpoint) -> None: ...
-        def _stop_stream(self, vehicle: int) -> None: ...
-        async def _stream_ready(self) -> None: ...
-        async def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool: ...
+    def __init__(
+        self,
+        fleet: CommandCore,
+        endpoints: FleetEndpoints,
+        setpoints: SetpointDriver,
+        on_record: Callable[[CommandRecord], None],
+    ) -> None:
+        self._fleet = fleet
+        self._endpoints = endpoints
+        self._setpoints = setpoints
+        self._clock = clock = fleet.clock
+        self._config = config = fleet.config
+        self._sender = CommandSender(
+            clock,
+            endpoints.send,
+            config.system_id,
+            config.component_id,
+            config.command_timeout,
+            config.command_retries,
+            on_record=on_record,
+        )
+        for v in fleet.vehicle_ids:
+            endpoints.subscribe(v, "COMMAND_ACK", self._sender.handle_ack)
 
     async def _confirm(
         self, vehicle: int, predicate: Callable[[VehicleState], bool], what: str, since: float
     ) -> None:
         """Wait for a heartbeat newer than ``since`` whose state satisfies ``predicate``."""
-        state = self._state(vehicle)
+        state = self._fleet.state(vehicle)
 
         def ok() -> bool:
             return (
@@ -73,8 +105,8 @@ class FleetCommands:
             )
 
         # Under heavy loss several heartbeats in a row can be missing: wait as long as for the ACK.
-        timeout = self.config.command_deadline(self.clock.speedup)
-        if not await self.wait_until(ok, timeout):
+        timeout = self._config.command_deadline(self._clock.speedup)
+        if not await self._fleet.wait_until(ok, timeout):
             raise LinkTimeout(
                 f"{what} (heartbeat shows mode {state.mode}, armed={state.armed})", timeout, vehicle
             )
@@ -95,55 +127,32 @@ class FleetCommands:
         DuplicateSystemId
             If two addresses heartbeat as one of the vehicles.
         """
-        ids = list(self.vehicle_ids if vehicles is None else vehicles)
-        states = [self._state(v) for v in ids]
-        deadline = self.clock.now() + timeout
+        ids = list(self._fleet.vehicle_ids if vehicles is None else vehicles)
+        states = [self._fleet.state(v) for v in ids]
+        deadline = self._clock.now() + timeout
         while True:
             self._check_duplicates(ids)
             missing = {s.system_id: s.missing() for s in states if s.missing()}
             if not missing:
                 for v in ids:
-                    self._endpoint_of[v].peers.settle([v])
+                    self._endpoints.settle(v)
                 return
-            remaining = deadline - self.clock.now()
+            remaining = deadline - self._clock.now()
             if remaining <= 0:
                 detail = "; ".join(f"vehicle {v} lacks {', '.join(m)}" for v, m in missing.items())
-                raise LinkTimeout(f"pre-flight state ({detail}){self.signing_hint()}", timeout)
+                raise LinkTimeout(
+                    f"pre-flight state ({detail}){self._fleet.signing_hint()}", timeout
+                )
             self._request_missing(missing)
-            await self.wait_until(
+            await self._fleet.wait_until(
                 lambda: not any(s.missing() for s in states), min(REQUEST_INTERVAL, remaining)
             )
 
-    def signing_hint(self) -> str:
-        """Why a link may hear nothing or be ignored: signing problems seen so far ("" if none).
-
-        On a signed link: packets that failed the signature checks. On an unsigned one: signed
-        packets from the vehicles, which then ignore our unsigned commands.
-        """
-        stats = self._signing.stats if self._signing is not None else None
-        if stats is None:
-            signed = sum(e.stats.signed_unverified for e in set(self._endpoint_of.values()))
-            if not signed:
-                return ""
-            return (
-                f"; {signed} packets from the vehicles were signed (MAVLink 2 signing) and this "
-                "link is not: signed vehicles ignore unsigned commands; give the mission their "
-                "key ([link] signing_key or --signing-key)"
-            )
-        if not (stats.drops["bad_signature"] or stats.drops["unsigned"]):
-            return ""
-        return (
-            f"; {stats.drops['bad_signature']} packets failed the signature check and "
-            f"{stats.drops['unsigned']} were unsigned: check that the vehicles use the same "
-            "signing key"
-        )
-
     def _check_duplicates(self, ids: list[int]) -> None:
         for v in ids:
-            peers = self._endpoint_of[v].peers
-            other = peers.duplicates.get(v)
-            if other is not None:
-                raise DuplicateSystemId(v, peers.address_of[v], other)
+            duplicate = self._endpoints.duplicate(v)
+            if duplicate is not None:
+                raise DuplicateSystemId(v, *duplicate)
 
     def _request_missing(self, missing: dict[int, list[str]]) -> None:
         wanted = {
@@ -152,9 +161,11 @@ class FleetCommands:
         }
         for v, items in missing.items():
             for item in items:
-                if item in wanted and self._endpoint_of[v].knows(v):
+                if item in wanted and self._endpoints.knows(v):
                     # Fire-and-forget on purpose: the answer is the message itself, not the ACK.
-                    self._send(v, command_long(v, mavlink.MAV_CMD_REQUEST_MESSAGE, [wanted[item]]))
+                    self._endpoints.send(
+                        v, command_long(v, mavlink.MAV_CMD_REQUEST_MESSAGE, [wanted[item]])
+                    )
 
     async def configure_telemetry(self, vehicle: int) -> list[str]:
         """Ask ``vehicle`` for the telemetry the link reads (:mod:`ecfleet.fleet.gcs.rates`).
@@ -168,15 +179,14 @@ class FleetCommands:
         list of str
             ``"<MESSAGE>: <why>"`` for each stream the vehicle did not accept (empty if all).
         """
-        endpoint = self._endpoint_of[vehicle]
-        deadline = self.config.command_deadline(self.clock.speedup)
-        if not await self.wait_until(lambda: endpoint.knows(vehicle), deadline):
+        deadline = self._config.command_deadline(self._clock.speedup)
+        if not await self._fleet.wait_until(lambda: self._endpoints.knows(vehicle), deadline):
             return [f"no heartbeat within {deadline:g} s"]
         problems = []
-        for msg_id, interval in stream_requests(self.config.position_rate_hz):
+        for msg_id, interval in stream_requests(self._config.position_rate_hz):
             name = mavlink.mavlink_map[msg_id].msgname
             try:
-                result = await self._commands.request(
+                result = await self._sender.request(
                     vehicle, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [float(msg_id), interval]
                 )
             except FleetError as exc:
@@ -189,15 +199,15 @@ class FleetCommands:
 
     async def arm(self, vehicle: int) -> None:
         """Arm ``vehicle``; returns once its heartbeat shows it armed."""
-        since = self.clock.now()
-        await self._commands.send(vehicle, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
+        since = self._clock.now()
+        await self._sender.send(vehicle, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
         await self._confirm(vehicle, lambda s: s.armed, "armed", since)
 
     async def disarm(self, vehicle: int, force: bool = False) -> None:
         """Disarm ``vehicle`` (``force`` also in the air); returns once its heartbeat shows it disarmed."""
-        since = self.clock.now()
+        since = self._clock.now()
         params = [0.0, FORCE_DISARM] if force else [0.0]
-        await self._commands.send(vehicle, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, params)
+        await self._sender.send(vehicle, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, params)
         await self._confirm(vehicle, lambda s: not s.armed, "disarmed", since)
 
     async def takeoff(self, vehicle: int, altitude: float) -> None:
@@ -207,14 +217,14 @@ class FleetCommands:
         (not when the altitude is reached). NAV_TAKEOFF param7 is an AMSL altitude
         (PX4), computed from the vehicle's HOME_POSITION.
         """
-        state = self._state(vehicle)
+        state = self._fleet.state(vehicle)
         if state.home is None:
             raise ProtocolViolation(
                 f"vehicle {vehicle}: home position unknown; call wait_connected first"
             )
         amsl = state.home.geodetic.altitude + float(altitude)
-        since = self.clock.now()
-        await self._commands.send(vehicle, mavlink.MAV_CMD_NAV_TAKEOFF, [math.nan] * 6 + [amsl])
+        since = self._clock.now()
+        await self._sender.send(vehicle, mavlink.MAV_CMD_NAV_TAKEOFF, [math.nan] * 6 + [amsl])
         await self._confirm(
             vehicle, lambda s: s.mode in ("TAKEOFF", "HOLD"), "TAKEOFF or HOLD mode", since
         )
@@ -222,9 +232,9 @@ class FleetCommands:
     async def _set_mode(self, vehicle: int, mode: str) -> int:
         main, sub = MODES[mode]
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if self._state(vehicle).armed:
+        if self._fleet.state(vehicle).armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        return await self._commands.request(
+        return await self._sender.request(
             vehicle, mavlink.MAV_CMD_DO_SET_MODE, [float(base), float(main), float(sub)]
         )
 
@@ -235,20 +245,20 @@ class FleetCommands:
         TEMPORARILY_REJECTED; returns once the heartbeat shows OFFBOARD.
         """
         vehicle = setpoint.vehicle
-        await self._stream_ready()
-        self.set_target(setpoint)
-        started = self._streams.started(vehicle)
+        await self._setpoints.ready()
+        self._fleet.set_target(setpoint)
+        started = self._setpoints.started(vehicle)
         assert started is not None
-        await self.clock.sleep_until(started + OFFBOARD_PRESTREAM + self._streams.period)
+        await self._clock.sleep_until(started + OFFBOARD_PRESTREAM + self._setpoints.period)
         for attempt in range(1, OFFBOARD_ATTEMPTS + 1):
-            since = self.clock.now()
+            since = self._clock.now()
             result = await self._set_mode(vehicle, "OFFBOARD")
             if result == mavlink.MAV_RESULT_ACCEPTED:
                 await self._confirm(vehicle, lambda s: s.mode == "OFFBOARD", "OFFBOARD mode", since)
                 return
             if result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED or attempt == OFFBOARD_ATTEMPTS:
                 raise CommandRejected(vehicle, mavlink.MAV_CMD_DO_SET_MODE, result, "DO_SET_MODE")
-            await self.clock.sleep(OFFBOARD_BACKOFF * attempt)
+            await self._clock.sleep(OFFBOARD_BACKOFF * attempt)
 
     async def hold(self, vehicle: int) -> None:
         """Switch ``vehicle`` to HOLD and stop its setpoint stream."""
@@ -263,12 +273,12 @@ class FleetCommands:
         await self._mode_command(vehicle, "RTL", mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 
     async def _mode_command(self, vehicle: int, mode: str, command: int | None) -> None:
-        since = self.clock.now()
+        since = self._clock.now()
         if command is None:
             result = await self._set_mode(vehicle, mode)
             if result != mavlink.MAV_RESULT_ACCEPTED:
                 raise CommandRejected(vehicle, mavlink.MAV_CMD_DO_SET_MODE, result, "DO_SET_MODE")
         else:
-            await self._commands.send(vehicle, command, [])
-        self._stop_stream(vehicle)
+            await self._sender.send(vehicle, command, [])
+        self._setpoints.stop(vehicle)
         await self._confirm(vehicle, lambda s: s.mode == mode, f"{mode} mode", since)
