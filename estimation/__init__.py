@@ -1,1 +1,4 @@
-"""Gaussian-process estimation of the unknown field: estimators, kernels, the marginal likelihood and the learned prior."""
+"""Gaussian-process estimation of the unknown field.
+
+Estimators, kernels, the marginal likelihood and the learned prior.
+"""

@@ -27,7 +27,8 @@ from ecfleet.records import CommandRecord, Setpoint
 __all__ = ["CommandCore", "FleetCommands"]
 
 FORCE_DISARM = 21196.0
-# PX4 asks for a stream of at least a second before it accepts OFFBOARD (reference 1.1).
+# PX4 enables OFFBOARD only after the setpoint stream has run for more than a second (PX4 user
+# guide, Offboard Mode: the 2 Hz "proof of life" signal).
 OFFBOARD_PRESTREAM = 1.0
 OFFBOARD_ATTEMPTS = 5
 OFFBOARD_BACKOFF = 0.5

@@ -52,7 +52,7 @@ from ecfleet.fleet.gcs.streaming import LocalTrack, SetpointStreams, setpoint_me
 from ecfleet.fleet.mavlink.codec import CodecStats, MavlinkCodec
 from ecfleet.fleet.mavlink.signing import MessageSigning
 from ecfleet.fleet.mavlink.transport import Address
-from ecfleet.processes import ignore_shutdown_signals, start_child
+from ecfleet.processes import end_child, ignore_shutdown_signals, start_child
 from ecfleet.records import Setpoint
 
 __all__ = [
@@ -416,9 +416,6 @@ class SetpointProcess:
         """Tell the child to stop, wait up to ``timeout`` real seconds, then kill it."""
         with contextlib.suppress(OSError):
             self._conn.send(("close",))
-        self._process.join(timeout)
-        if self._process.is_alive():
-            self._process.kill()
-            self._process.join()
+        end_child(self._process, timeout)
         self._conn.close()
         self._reports.close()
