@@ -11,9 +11,22 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import secrets
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+
+# The shared helpers live in tests/support/ and are imported as `support`. Under
+# --import-mode=importlib (pyproject) pytest puts no test folder on sys.path, and tests/ is no
+# package (an `import tests.support` would depend on the working directory being on sys.path and on
+# no installed distribution shipping a top-level `tests`). So this conftest, which pytest loads
+# before it collects any test module here however it is started (any working directory, `pytest`
+# or `python -m pytest`, one file or all), puts tests/ first on sys.path: `support` then always
+# resolves to this folder, never to an installed module of that name.
+_TESTS = str(Path(__file__).resolve().parent)
+if _TESTS not in sys.path:
+    sys.path.insert(0, _TESTS)
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

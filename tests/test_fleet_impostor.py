@@ -10,14 +10,9 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from ecfleet.fleet.mavlink import virtual_time
-from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.errors import DuplicateSystemId
 from ecfleet.fleet.mavlink.memnet import MemoryNetwork
@@ -26,40 +21,24 @@ from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
 from ecfleet.missions.run import sim_setup
-from ecfleet.missions.run.progress import Progress
-from ecfleet.missions.run.runner import run_mission
+
+from support.harness import fly, short_mission
 
 IMPOSTOR_LEAD = 5.0  # s the impostor heartbeats before the simulator starts
 
 
-async def _inline(fn: Callable[[], Any]) -> Any:
-    return fn()
-
-
 def _scenario(tmp_path: Path, seed: int, signed: bool) -> dict[str, Any]:
-    overrides: dict[str, Any] = {
-        "vehicles": {"count": 2},
-        # A fixed prior and a threshold that switches at once: a short mission.
-        "estimator": {
-            "kernel_variance": 1.0,
-            "kernel_width": 200.0,
-            "noise_variance": 0.25,
-            "prior_mean": 0.0,
-        },
-        "planner": {"threshold": 0.9999999999, "max_iterations": 400},
-    }
+    overrides = short_mission()
     key = None
     if signed:
         key = create_key_file(tmp_path / "fleet.key")
         overrides["link"] = {"signing_key": str(tmp_path / "fleet.key")}
     spec = load_mission(example_path("paper.toml"), overrides)
     cfg = dataclasses.replace(sim_setup.sim_config(spec), signing_key=key)
-    net = MemoryNetwork()
-    out = tmp_path / "out"
-    out.mkdir()
     got: list[mavlink.MAVLink_message] = []
 
-    async def impostor(link: Any) -> None:
+    async def impostor(sim: FleetSimulator, net: MemoryNetwork) -> None:
+        link = await net.bind(spec.vehicles.host, 0)
         codec, reader = MavlinkCodec(1, 1), MavlinkCodec(1, 1)
         beat = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)
 
@@ -76,43 +55,19 @@ def _scenario(tmp_path: Path, seed: int, signed: bool) -> dict[str, Any]:
         finally:
             listener.cancel()
 
-    async def main_() -> dict[str, Any]:
-        clock = ScaledClock(1.0)
-        link = await net.bind(spec.vehicles.host, 0)
-        stop = asyncio.Event()
-        armed: dict[int, bool] = {}
-
-        async def simulator_later() -> None:
-            await asyncio.sleep(IMPOSTOR_LEAD)
-            rng = np.random.default_rng(seed)
-            async with FleetSimulator(cfg, clock=clock, rng=rng, bind=net.bind) as sim:
-                await stop.wait()
-                armed.update({v: sim.truth(v).armed for v in sim.vehicle_ids})
-
-        error: BaseException | None = None
-        outcome: dict[str, Any] = {}
-        async with asyncio.TaskGroup() as tg:
-            side = tg.create_task(impostor(link))
-            tg.create_task(simulator_later())
-            try:
-                await run_mission(
-                    spec,
-                    out_dir=out,
-                    clock=clock,
-                    rng=np.random.default_rng(seed),
-                    progress=Progress(quiet=True),
-                    bind=net.bind,
-                    offload=_inline,
-                    reference=None,
-                    outcome=outcome,
-                )
-            except Exception as exc:  # the outcome under test
-                error = exc
-            stop.set()
-            side.cancel()
-        return {"error": error, "summary": outcome["summary"], "armed": armed, "got": got}
-
-    return virtual_time.run(main_())
+    flight = fly(
+        spec,
+        tmp_path / "out",
+        seed,
+        cfg=cfg,
+        side=impostor,
+        tick=None,
+        sim_seed=seed,
+        sim_delay=IMPOSTOR_LEAD,
+        reference=None,
+    )
+    armed = {v: t.armed for v, t in flight.truth.items()}
+    return {"error": flight.error, "summary": flight.summary, "armed": armed, "got": got}
 
 
 def test_on_a_signed_link_an_unsigned_impostor_heartbeating_first_is_never_adopted(

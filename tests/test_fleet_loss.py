@@ -7,50 +7,37 @@ from collections.abc import Awaitable, Callable
 import numpy as np
 
 from ecfleet.fleet.gcs.config import MIN_LOSS_REAL
-from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
+from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.mavlink import virtual_time
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.memnet import MemoryNetwork
-from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
-from ecfleet.records import FleetEvent
+
+from support.fleet import fleet_config
+from support.recorder import Recorder
 
 HEARTBEAT_TIMEOUT = 3.0
-
-
-class Events(NullObserver):
-    def __init__(self) -> None:
-        self.events: list[FleetEvent] = []
-
-    def on_event(self, event: FleetEvent) -> None:
-        self.events.append(event)
-
-    def of(self, kind: str) -> list[FleetEvent]:
-        return [e for e in self.events if e.kind == kind]
-
-
-def fleet_config(cfg: SimConfig) -> FleetConfig:
-    endpoints = tuple(VehicleEndpoint(v.system_id, cfg.host, v.port) for v in cfg.vehicles)
-    return FleetConfig(endpoints, cfg.origin, heartbeat_timeout=HEARTBEAT_TIMEOUT)
 
 
 Body = Callable[[Fleet, FleetSimulator, MemoryNetwork, ScaledClock], Awaitable[object]]
 
 
-def run(seed: int, speedup: float, body: Body) -> tuple[object, Events]:
+def run(seed: int, speedup: float, body: Body) -> tuple[object, Recorder]:
     async def scenario() -> object:
         net = MemoryNetwork()
         cfg = example_sim_config(n_vehicles=2)
         clock = ScaledClock(speedup)
         async with (
-            Fleet(fleet_config(cfg), clock, events, bind=net.bind) as fleet,
+            Fleet(
+                fleet_config(cfg, heartbeat_timeout=HEARTBEAT_TIMEOUT), clock, events, bind=net.bind
+            ) as fleet,
             FleetSimulator(cfg, clock=clock, rng=np.random.default_rng(seed), bind=net.bind) as sim,
         ):
             await fleet.wait_connected(timeout=30.0)
             return await body(fleet, sim, net, clock)
 
-    events = Events()
+    events = Recorder()
     return virtual_time.run(scenario()), events
 
 
@@ -79,10 +66,12 @@ def test_silence_shorter_than_the_real_time_floor_is_not_a_loss(seed: int) -> No
     assert short is False
     assert floor <= silent_for <= floor + 1.5  # heartbeats are 1 s apart, ticks 0.1 s
     assert lost == set()
-    [lost_event] = events.of("vehicle_lost")
-    [back] = events.of("vehicle_recovered")
+    [lost_event] = events.kinds("vehicle_lost")
+    [back] = events.kinds("vehicle_recovered")
     assert lost_event.vehicle == back.vehicle == 2 and back.time > lost_event.time
-    assert all(e.vehicle == 2 for e in events.of("vehicle_lost") + events.of("vehicle_recovered"))
+    assert all(
+        e.vehicle == 2 for e in events.kinds("vehicle_lost") + events.kinds("vehicle_recovered")
+    )
 
 
 def test_silenced_vehicle_is_lost_after_the_timeout_and_recovers(seed: int) -> None:
@@ -105,5 +94,5 @@ def test_silenced_vehicle_is_lost_after_the_timeout_and_recovers(seed: int) -> N
     (silent_for, moved_on, other_lost), events = run(seed, speedup, body)
     assert HEARTBEAT_TIMEOUT <= silent_for <= HEARTBEAT_TIMEOUT + 1.5
     assert moved_on >= 1000 * (HEARTBEAT_TIMEOUT + 2.0) and other_lost is False
-    assert [e.vehicle for e in events.of("vehicle_lost")] == [1]
-    assert [e.vehicle for e in events.of("vehicle_recovered")] == [1]
+    assert [e.vehicle for e in events.kinds("vehicle_lost")] == [1]
+    assert [e.vehicle for e in events.kinds("vehicle_recovered")] == [1]

@@ -10,42 +10,19 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
+from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.mavlink import virtual_time
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.errors import PortInUse
 from ecfleet.fleet.mavlink.memnet import LinkFaults, MemoryNetwork
-from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
-from ecfleet.records import CommandRecord, FleetEvent, Reading, Setpoint, Telemetry
+from ecfleet.records import Setpoint
+
+from support.fleet import fleet_config
+from support.recorder import Recorder
 
 SPEEDUP = 5.0  # only sets the simulator's tick (0.1 s); virtual time costs no real time anyway
-
-
-class Recorder(NullObserver):
-    def __init__(self) -> None:
-        self.telemetry: list[Telemetry] = []
-        self.events: list[FleetEvent] = []
-        self.commands: list[CommandRecord] = []
-        self.readings: list[Reading] = []
-
-    def on_telemetry(self, t: Telemetry) -> None:
-        self.telemetry.append(t)
-
-    def on_event(self, event: FleetEvent) -> None:
-        self.events.append(event)
-
-    def on_command(self, record: CommandRecord) -> None:
-        self.commands.append(record)
-
-    def on_reading(self, reading: Reading) -> None:
-        self.readings.append(reading)
-
-
-def fleet_config(cfg: SimConfig, **kwargs: float) -> FleetConfig:
-    endpoints = tuple(VehicleEndpoint(v.system_id, cfg.host, v.port) for v in cfg.vehicles)
-    return FleetConfig(endpoints, cfg.origin, **kwargs)  # type: ignore[arg-type]
 
 
 @dataclass

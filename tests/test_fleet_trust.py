@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
+from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.gcs.peers import MAX_OFFENDERS, OFFENDER_TTL, PeerTable
 from ecfleet.fleet.mavlink import virtual_time
 from ecfleet.fleet.mavlink.clock import ScaledClock
@@ -17,33 +17,15 @@ from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.errors import DuplicateSystemId
 from ecfleet.fleet.mavlink.memnet import MemoryNetwork
 from ecfleet.fleet.mavlink.transport import DatagramLink, UdpLink, free_udp_base
-from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.cli.exits import exit_code
 from ecfleet.missions.run.sim_setup import example_sim_config
-from ecfleet.records import FleetEvent, Setpoint, Telemetry
+from ecfleet.records import Setpoint
+
+from support.fleet import fleet_config
+from support.recorder import Recorder
 
 FAR = 5000.0  # m: a position no vehicle of these tests ever reports
-
-
-class Recorder(NullObserver):
-    def __init__(self) -> None:
-        self.telemetry: list[Telemetry] = []
-        self.events: list[FleetEvent] = []
-
-    def on_telemetry(self, t: Telemetry) -> None:
-        self.telemetry.append(t)
-
-    def on_event(self, event: FleetEvent) -> None:
-        self.events.append(event)
-
-    def kinds(self, kind: str) -> list[FleetEvent]:
-        return [e for e in self.events if e.kind == kind]
-
-
-def fleet_config(cfg: SimConfig, **kwargs: float) -> FleetConfig:
-    endpoints = tuple(VehicleEndpoint(v.system_id, cfg.host, v.port) for v in cfg.vehicles)
-    return FleetConfig(endpoints, cfg.origin, **kwargs)  # type: ignore[arg-type]
 
 
 def _heartbeat() -> mavlink.MAVLink_message:

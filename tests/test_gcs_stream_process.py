@@ -16,13 +16,16 @@ import numpy as np
 import pytest
 
 from ecfleet.fleet.gcs import scheduling, stream_process
-from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
+from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
-from ecfleet.records import FleetEvent, Setpoint
+from ecfleet.records import Setpoint
+
+from support.fleet import fleet_config
+from support.recorder import Recorder
 
 SPEEDUP = 5.0
 WAIT = 60.0  # clock seconds, bound of every wait (never reached when things work)
@@ -108,18 +111,6 @@ def test_scheduling_is_what_was_granted_and_can_be_left(realtime: bool) -> None:
     assert other_after
 
 
-class _Events(NullObserver):
-    def __init__(self) -> None:
-        self.events: list[FleetEvent] = []
-        self.sends: list[tuple[float, int, bool]] = []
-
-    def on_event(self, event: FleetEvent) -> None:
-        self.events.append(event)
-
-    def on_setpoint(self, time: float, setpoint: Setpoint, late: bool) -> None:
-        self.sends.append((time, setpoint.vehicle, late))
-
-
 async def _fly_and_kill_the_stream(seed: int) -> dict:
     rng = np.random.default_rng(seed)
     cfg = dataclasses.replace(
@@ -127,16 +118,14 @@ async def _fly_and_kill_the_stream(seed: int) -> dict:
         noise_std=0.0,
         signing_key=rng.bytes(32),
     )
-    endpoints = tuple(VehicleEndpoint(v.system_id, cfg.host, v.port) for v in cfg.vehicles)
-    config = FleetConfig(
-        endpoints,
-        cfg.origin,
+    config = fleet_config(
+        cfg,
         heartbeat_timeout=10.0,
         command_timeout=1.5,
         signing_key=cfg.signing_key,
     )
     clock = ScaledClock(SPEEDUP)
-    observer = _Events()
+    observer = Recorder()
     out: dict = {}
     async with (
         Fleet(config, clock, observer) as fleet,
@@ -175,7 +164,7 @@ async def _fly_and_kill_the_stream(seed: int) -> dict:
         second = {v: Setpoint(v, 20.0 - 10.0 * i, -5.0, -8.0) for i, v in enumerate(ids)}
         out["reached_second"] = await reach(second)
         out["modes"] = {v: fleet.state(v).mode for v in ids}
-        out["sent_after_kill"] = sum(t > killed_at for t, _, _ in observer.sends)
+        out["sent_after_kill"] = sum(t > killed_at for t in observer.setpoint_times)
         out["ended"] = [e for e in observer.events if e.kind == "stream_process_ended"]
         out["sim_drops"] = dict(sim.signing_stats.drops) if sim.signing_stats else None
         await asyncio.gather(*(fleet.land(v) for v in ids))
@@ -213,10 +202,9 @@ async def _block_the_mission(seed: int) -> dict:
     cfg = dataclasses.replace(
         example_sim_config(n_vehicles=1, base_port=free_udp_base(1, rng)), noise_std=0.0
     )
-    endpoints = tuple(VehicleEndpoint(v.system_id, cfg.host, v.port) for v in cfg.vehicles)
-    config = FleetConfig(endpoints, cfg.origin, heartbeat_timeout=10.0, command_timeout=1.5)
+    config = fleet_config(cfg, heartbeat_timeout=10.0, command_timeout=1.5)
     clock = ScaledClock(BLOCK_SPEEDUP)
-    observer = _Events()
+    observer = Recorder()
     out: dict = {}
     box: dict = {}
     stop = threading.Event()

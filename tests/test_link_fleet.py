@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
+from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.errors import LinkTimeout, PortInUse
 from ecfleet.fleet.mavlink.frames import Geodetic
@@ -18,6 +18,9 @@ from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
 from ecfleet.records import FleetEvent, Reading, Setpoint
+
+from support.fleet import fleet_config
+from support.recorder import Recorder
 
 SPEEDUP = 10.0
 # Tag error bound, per reading. LOCAL_POSITION_NED reaches us once per simulator tick (gap T, 0.1 s
@@ -31,27 +34,6 @@ SPEEDUP = 10.0
 A_MAX = 4.0
 V_KINK = 0.7
 TAG_SLACK = 0.01
-
-
-def fleet_config(cfg: SimConfig, **kwargs: float) -> FleetConfig:
-    endpoints = tuple(VehicleEndpoint(v.system_id, cfg.host, v.port) for v in cfg.vehicles)
-    return FleetConfig(endpoints, cfg.origin, **kwargs)  # type: ignore[arg-type]
-
-
-class Recorder(NullObserver):
-    def __init__(self) -> None:
-        self.events: list[FleetEvent] = []
-        self.readings: list[Reading] = []
-        self.setpoint_times: list[float] = []
-
-    def on_setpoint(self, time: float, setpoint: Setpoint, late: bool) -> None:
-        self.setpoint_times.append(time)
-
-    def on_event(self, event: FleetEvent) -> None:
-        self.events.append(event)
-
-    def on_reading(self, reading: Reading) -> None:
-        self.readings.append(reading)
 
 
 async def _record_truth(

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from ecfleet.fleet.gcs.link import Fleet, FleetConfig, NullObserver, VehicleEndpoint
+from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
@@ -19,16 +19,10 @@ from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
 from ecfleet.fleet.mavlink.transport import UdpLink
 from ecfleet.records import Setpoint
 
+from support.recorder import Recorder
+
 ORIGIN = Geodetic(45.4064, 11.8768, 30.0)
 SPEEDUP = 10.0
-
-
-class SetpointLog(NullObserver):
-    def __init__(self) -> None:
-        self.setpoints: list[tuple[float, Setpoint, bool]] = []
-
-    def on_setpoint(self, time: float, setpoint: Setpoint, late: bool) -> None:
-        self.setpoints.append((time, setpoint, late))
 
 
 async def _peer_session(rng: np.random.Generator) -> dict:
@@ -41,7 +35,7 @@ async def _peer_session(rng: np.random.Generator) -> dict:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     clock = ScaledClock(SPEEDUP)
-    log = SetpointLog()
+    log = Recorder()
     config = FleetConfig((VehicleEndpoint(7, "127.0.0.1", port),), ORIGIN)
     out: dict = {"frame": frame, "vehicle_origin": vehicle_origin, "log": log}
     try:
@@ -127,7 +121,7 @@ def test_setpoints_in_the_vehicles_local_frame(session: dict) -> None:
 
 
 def test_setpoint_stream_is_observed_and_counted(session: dict) -> None:
-    log: SetpointLog = session["log"]
+    log: Recorder = session["log"]
     stats = session["stats"]
     assert len(log.setpoints) == stats.setpoints_sent >= 40
     assert stats.late_setpoints == sum(late for _, _, late in log.setpoints)
@@ -163,17 +157,12 @@ def test_own_stall_is_reported_and_not_taken_for_link_loss() -> None:
             probe.bind(("127.0.0.1", 0))
             port = probe.getsockname()[1]
         clock = ScaledClock(SPEEDUP)
-        events = []
-
-        class Events(NullObserver):
-            def on_event(self, event) -> None:  # type: ignore[no-untyped-def]
-                events.append(event.kind)
-
+        observer = Recorder()
         config = FleetConfig(
             (VehicleEndpoint(9, "127.0.0.1", port),), ORIGIN, heartbeat_timeout=3.0
         )
         stop = threading.Event()
-        async with Fleet(config, clock, Events()) as fleet:
+        async with Fleet(config, clock, observer) as fleet:
             # 1 Hz heartbeats in clock time, 60 messages per second, like the simulator.
             peer = threading.Thread(
                 target=_heartbeat_peer, args=(port, stop, clock.real_seconds(1.0))
@@ -189,6 +178,7 @@ def test_own_stall_is_reported_and_not_taken_for_link_loss() -> None:
             finally:
                 stop.set()
                 await asyncio.to_thread(peer.join)
+            events = [e.kind for e in observer.events]
             return events, lost, fleet.stats.max_loop_gap, fleet.stats.loop_stalls
 
     events, lost, max_gap, stalls = asyncio.run(scenario())

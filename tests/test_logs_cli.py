@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
@@ -21,6 +20,8 @@ from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.logs.records import IterationRecord
 from ecfleet.logs.writer import MissionLog
 from ecfleet.records import FleetEvent, Reading, Telemetry
+
+from support.cli import run_cli
 
 LAM, WIDTH, NOISE, STEP = 1.0, 200.0, 0.25, 10.0
 VERTICES = [[0.0, 0.0], [60.0, 0.0], [60.0, 80.0], [0.0, 80.0]]
@@ -154,7 +155,7 @@ def _synthetic_log(path: Path, rng: np.random.Generator) -> None:
 def mission_log(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Path:
     path = tmp_path_factory.mktemp("log") / "mission.mcap"
     seed = int(request.config.ecfleet_seed)  # type: ignore[attr-defined]
-    assert _run("simulate", "--preset", "paper", "--seed", str(seed), "--log", str(path))[0] == 0
+    assert run_cli("simulate", "--preset", "paper", "--seed", str(seed), "--log", str(path))[0] == 0
     return path
 
 
@@ -166,21 +167,8 @@ def synthetic_log(tmp_path_factory: pytest.TempPathFactory, request: pytest.Fixt
     return path
 
 
-def _run(*argv: str) -> tuple[int, str, str]:
-    """Run the real `ecfleet` command line in-process: exit code, stdout, stderr.
-
-    Any exception without an ``exit_code`` (a traceback for the user) propagates and fails the test.
-    """
-    from ecfleet.missions.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main(list(argv))
-    return rc, out.getvalue(), err.getvalue()
-
-
 def test_info_json(mission_log: Path) -> None:
-    rc, out, err = _run("log", "info", str(mission_log), "--json")
+    rc, out, err = run_cli("log", "info", str(mission_log), "--json")
     assert rc == 0, err
     d = json.loads(out)
     topics = {row["topic"]: row for row in d["topics"]}
@@ -189,26 +177,26 @@ def test_info_json(mission_log: Path) -> None:
     assert d["iterations"] == topics["/ec/iteration"]["count"] > 0
     assert d["dropped"] == 0 and d["closed_cleanly"] is True and d["summary"]
     assert [p["phase"] for p in d["phases"]] == sorted(p["phase"] for p in d["phases"])
-    rc, text, _ = _run("log", "info", str(mission_log))
+    rc, text, _ = run_cli("log", "info", str(mission_log))
     assert rc == 0 and "/ec/iteration" in text
 
 
 def test_info_reports_telemetry_gaps(synthetic_log: Path) -> None:
-    rc, out, err = _run("log", "info", str(synthetic_log), "--json")
+    rc, out, err = run_cli("log", "info", str(synthetic_log), "--json")
     assert rc == 0, err
     d = json.loads(out)
     assert d["vehicle_gaps"]["2"]["gaps"] >= 1 and d["vehicle_gaps"]["1"]["gaps"] == 0
 
 
 def test_export_csv_and_ndjson(mission_log: Path, tmp_path: Path) -> None:
-    rc, out, err = _run(
+    rc, out, err = run_cli(
         "log", "export", str(mission_log), "--topic", "/ec/iteration", "--format", "csv"
     )
     assert rc == 0, err
     rows = list(csv.DictReader(io.StringIO(out)))
     assert rows and {"k", "positions.0.north", "timestamp.sec", "log_time"} <= rows[0].keys()
     target = tmp_path / "est.ndjson"
-    rc, _, err = _run(
+    rc, _, err = run_cli(
         "log",
         "export",
         str(mission_log),
@@ -222,12 +210,12 @@ def test_export_csv_and_ndjson(mission_log: Path, tmp_path: Path) -> None:
     assert rc == 0, err
     lines = [json.loads(line) for line in target.read_text().splitlines()]
     assert lines and isinstance(lines[0]["data"]["data"], str)
-    rc, _, err = _run("log", "export", str(mission_log), "--topic", "/nope")
+    rc, _, err = run_cli("log", "export", str(mission_log), "--topic", "/nope")
     assert rc == 2 and err.count("\n") == 1 and "no topic" in err
 
 
 def test_plot_writes_pngs(mission_log: Path, tmp_path: Path) -> None:
-    rc, out, err = _run("log", "plot", str(mission_log), "--out", str(tmp_path / "fig"))
+    rc, out, err = run_cli("log", "plot", str(mission_log), "--out", str(tmp_path / "fig"))
     assert rc == 0, err
     paths = [Path(p) for p in out.split()]
     assert {p.name for p in paths} == {
@@ -238,17 +226,17 @@ def test_plot_writes_pngs(mission_log: Path, tmp_path: Path) -> None:
         "cost_and_distance.png",
     }
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)
-    rc, _, err = _run(
+    rc, _, err = run_cli(
         "log", "plot", str(mission_log), "--out", str(tmp_path / "f2"), "--iteration", "100000"
     )
     assert rc == 2 and "no estimate logged at iteration 100000" in err
 
 
 def test_doctor_and_recover_on_complete_log(mission_log: Path, tmp_path: Path) -> None:
-    rc, out, err = _run("log", "doctor", str(mission_log), "--json")
+    rc, out, err = run_cli("log", "doctor", str(mission_log), "--json")
     assert rc == 0, out + err
     assert json.loads(out)["ok"] is True
-    rc, out, _ = _run("log", "recover", str(mission_log), "-o", str(tmp_path / "copy.mcap"))
+    rc, out, _ = run_cli("log", "recover", str(mission_log), "-o", str(tmp_path / "copy.mcap"))
     assert rc == 0 and "complete" in out
 
 
@@ -258,16 +246,16 @@ def test_doctor_warns_on_out_of_order_log_times(tmp_path: Path) -> None:
     with MissionLog(path, _config(), 1_700_000_000_000_000_000) as log:
         for received in (1.0, 2.0, 1.5, 3.0):
             log.reading(Reading(1, 5.0, int(received * 1000), received, 10.0, 20.0, -10.0))
-    rc, out, err = _run("log", "doctor", str(path), "--json")
+    rc, out, err = run_cli("log", "doctor", str(path), "--json")
     report = json.loads(out)
     assert rc == 0 and report["ok"] is True, out + err
     assert any("/readings: log_time goes backwards 1 times" in w for w in report["warnings"])
-    rc, out, _ = _run("log", "doctor", str(path), "--strict-message-order", "--json")
+    rc, out, _ = run_cli("log", "doctor", str(path), "--strict-message-order", "--json")
     assert rc == 1 and any("goes backwards" in p for p in json.loads(out)["problems"])
 
 
 def test_replay_matches_logged_estimate(mission_log: Path) -> None:
-    rc, out, err = _run("log", "replay", str(mission_log), "--json")
+    rc, out, err = run_cli("log", "replay", str(mission_log), "--json")
     assert rc == 0, err
     r = json.loads(out)
     assert r["measurements"] > 0
@@ -312,7 +300,7 @@ def test_broken_files_give_one_line_errors(
         ["doctor"],
         ["recover"],
     ):
-        rc, out, err = _run("log", cmd[0], str(path), *cmd[1:])
+        rc, out, err = run_cli("log", cmd[0], str(path), *cmd[1:])
         assert "Traceback" not in err
         if kind != "truncated":
             assert rc == 2 and not out, (cmd, rc, out)
@@ -329,7 +317,7 @@ def test_broken_files_give_one_line_errors(
 
 def test_recover_refuses_a_bad_output_path(mission_log: Path, tmp_path: Path) -> None:
     for out in (str(mission_log), str(tmp_path / "no" / "such" / "dir.mcap")):
-        rc, _, err = _run("log", "recover", str(mission_log), "-o", out)
+        rc, _, err = run_cli("log", "recover", str(mission_log), "-o", out)
         assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, err
     assert not list(tmp_path.iterdir())
 

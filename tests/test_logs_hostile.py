@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import time
 from collections.abc import Callable
@@ -16,6 +14,8 @@ from mcap.writer import Writer
 
 from ecfleet.logs import metadata as md
 from ecfleet.logs import topics as tp
+
+from support.cli import run_cli
 
 COMMANDS = ("info", "plot", "export", "replay", "doctor", "recover")
 # Generous: a command on a small damaged file takes well under a second on an idle machine.
@@ -30,22 +30,12 @@ Meta = dict[str, dict[str, str]]
 Payload = Callable[[str, int, bytes], bytes]
 
 
-def _run(*argv: str) -> tuple[int, str, str]:
-    """The real command line in-process; an exception without ``exit_code`` fails the test."""
-    from ecfleet.missions.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main(list(argv))
-    return rc, out.getvalue(), err.getvalue()
-
-
 @pytest.fixture(scope="module")
 def base(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Path:
     path = tmp_path_factory.mktemp("base") / "mission.mcap"
     seed = str(request.config.ecfleet_seed)  # type: ignore[attr-defined]
     argv = ["simulate", "--planner", "maxvar", "--no-reference", "--seed", seed, "--log", str(path)]
-    assert _run(*argv)[0] == 0
+    assert run_cli(*argv)[0] == 0
     return path
 
 
@@ -224,7 +214,7 @@ def _check_all_commands(path: Path, tmp: Path, draw: bool = False) -> None:
             "export": ["--topic", tp.ESTIMATE, "--out", str(tmp / "est.csv")],
             "recover": ["-o", str(tmp / "recovered.mcap")],
         }.get(cmd, [])
-        rc, out, err = _run("log", cmd, str(path), *extra)
+        rc, out, err = run_cli("log", cmd, str(path), *extra)
         assert "Traceback" not in err and "Traceback" not in out, (cmd, err)
         report = (cmd == "doctor" and rc == 1) or (cmd == "recover" and rc == 3)  # on stdout
         if rc != 0 and not (report and not err):
@@ -263,5 +253,5 @@ def test_the_fuzz_sees_errors(base: Path, tmp_path: Path) -> None:
         _rewrite(base, path, **FOREIGN[case])
         extra = ["--out", str(tmp_path / "f")] if cmd == "plot" else []
         extra += ["--topic", tp.ESTIMATE] if cmd == "export" else []
-        rc, _, err = _run("log", cmd, str(path), *extra)
+        rc, _, err = run_cli("log", cmd, str(path), *extra)
         assert rc != 0 and needle in err, (case, err)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 from pathlib import Path
 
@@ -19,16 +17,9 @@ from ecfleet.logs.scan import zero_tail
 from ecfleet.logs.writer import MissionLog
 from ecfleet.records import Reading
 
+from support.cli import run_cli
+
 START = 1_700_000_000_000_000_000
-
-
-def _run(*argv: str) -> tuple[int, str, str]:
-    from ecfleet.missions.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main(list(argv))
-    return rc, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture
@@ -66,7 +57,7 @@ def test_zero_tail_is_skipped_and_reported(crashed: Path, tmp_path: Path) -> Non
 def test_all_zero_file_after_the_magic(tmp_path: Path) -> None:
     path = tmp_path / "zeros.mcap"
     path.write_bytes(b"\x89MCAP0\r\n" + bytes(3 * 2**20))
-    rc, out, err = _run("log", "recover", str(path))
+    rc, out, err = run_cli("log", "recover", str(path))
     assert rc == 1 and err.startswith("ecfleet: error: ") and "nothing to recover" in err
     assert not doctor(path).ok
 
@@ -83,7 +74,7 @@ def mission(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureReq
     path = tmp_path_factory.mktemp("log") / "mission.mcap"
     seed = str(request.config.ecfleet_seed)  # type: ignore[attr-defined]
     argv = ["simulate", "--planner", "maxvar", "--no-reference", "--seed", seed, "--log", str(path)]
-    assert _run(*argv)[0] == 0
+    assert run_cli(*argv)[0] == 0
     return path
 
 
@@ -95,7 +86,7 @@ def test_config_bit_flip_is_a_damaged_log(mission: Path, tmp_path: Path) -> None
     assert not report.ok and any("SHA-256" in p for p in report.problems)
     for cmd in ("replay", "plot"):
         extra = ["--out", str(tmp_path / "fig")] if cmd == "plot" else []
-        rc, _, err = _run("log", cmd, str(bad), *extra)
+        rc, _, err = run_cli("log", cmd, str(bad), *extra)
         assert rc == 1 and err.count("\n") == 1, err
         assert "damaged log" in err and str(bad) in err
 
@@ -104,7 +95,7 @@ def test_config_without_its_checksum_in_a_version_2_log(mission: Path, tmp_path:
     bad = tmp_path / "nosum.mcap"
     _flip_config(mission, bad, b"sha256", b"sha25X")
     assert any("lost its 'sha256'" in p for p in doctor(bad).problems)
-    rc, _, err = _run("log", "replay", str(bad))
+    rc, _, err = run_cli("log", "replay", str(bad))
     assert rc == 1 and "damaged log" in err
 
 
@@ -137,6 +128,6 @@ def test_version_1_log_without_checksum_is_read(mission: Path, tmp_path: Path) -
             w.finish()
     report = doctor(old)
     assert report.ok and any("no checksum" in w for w in report.warnings)
-    rc, out, err = _run("log", "replay", str(old), "--json")
+    rc, out, err = run_cli("log", "replay", str(old), "--json")
     assert rc == 0, err
     assert json.loads(out)["max_rel_mean_diff"] < 1e-5

@@ -7,7 +7,6 @@ library, independently of the scan under test.
 
 from __future__ import annotations
 
-import contextlib
 import io
 import struct
 import zlib
@@ -28,18 +27,11 @@ from ecfleet.logs.recover import recover
 from ecfleet.logs.writer import MissionLog
 from ecfleet.records import FleetEvent, Reading, Setpoint, Telemetry
 
+from support.cli import run_cli
+
 START = 1_700_000_000_000_000_000
 VEHICLES = (1, 2, 3, 4, 5, 6, 7, 8)
 Key = tuple[str, int, int, bytes]  # topic, sequence, log_time, payload
-
-
-def _run(*argv: str) -> tuple[int, str, str]:
-    from ecfleet.missions.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main(list(argv))
-    return rc, out.getvalue(), err.getvalue()
 
 
 def _write_mission(path: Path, ticks: int, name: str = "resync") -> Path:
@@ -175,7 +167,7 @@ def test_a_flipped_bit_in_the_second_of_seven_chunks_costs_that_chunk_only(
     bad = tmp_path / "flipped.mcap"
     bad.write_bytes(_flip(seven.read_bytes(), at, int(rng.integers(8))))
 
-    rc, out, err = _run("log", "recover", str(bad), "-o", str(tmp_path / "out.mcap"))
+    rc, out, err = run_cli("log", "recover", str(bad), "-o", str(tmp_path / "out.mcap"))
     assert rc in (0, 3) and not err, err
     got = _check_recovered(tmp_path / "out.mcap", chunks, {0, 2, 3, 4, 5, 6})
     assert got >= 0.8 * total
@@ -183,7 +175,7 @@ def test_a_flipped_bit_in_the_second_of_seven_chunks_costs_that_chunk_only(
         assert rc == 3 and f"of {total} messages" in out
         assert f"skipped bytes {start}-{end} ({end - start} B)" in out
 
-    rc, out, err = _run("log", "doctor", str(bad))
+    rc, out, err = run_cli("log", "doctor", str(bad))
     assert "cut short" not in out and not err
     report = doctor(bad)
     assert all(start <= s.start < s.end <= end for s in report.skipped)
@@ -231,7 +223,7 @@ def test_missing_or_damaged_magic_loses_nothing(small: Path, tmp_path: Path, dam
     assert _check_recovered(result.out, _chunks(small), set(range(3))) == result.expected
     report = doctor(bad)
     assert not report.ok and any("MCAP magic" in p for p in report.problems)
-    rc, _, err = _run("log", "info", str(bad))
+    rc, _, err = run_cli("log", "info", str(bad))
     assert rc == 1 and err.count("\n") == 1 and "log recover" in err, err
 
 
@@ -308,7 +300,7 @@ def test_two_concatenated_logs_fail_doctor(seven: Path, small: Path, tmp_path: P
     first = seven.read_bytes()
     both = tmp_path / "both.mcap"
     both.write_bytes(first + small.read_bytes())
-    rc, _, _ = _run("log", "info", str(both))
+    rc, _, _ = run_cli("log", "info", str(both))
     assert rc == 1  # what doctor must catch: an indexed reader cannot read the pair
     report = doctor(both)
     assert not report.ok
@@ -349,7 +341,7 @@ def test_shifted_chunk_index_fails_doctor(seven: Path, tmp_path: Path, crc: str)
         )
     bad = tmp_path / "shifted.mcap"
     bad.write_bytes(bytes(data))
-    rc, _, _ = _run("log", "info", str(bad))
+    rc, _, _ = run_cli("log", "info", str(bad))
     assert rc == 1  # what doctor must catch
     report = doctor(bad)
     assert not report.ok
@@ -357,4 +349,4 @@ def test_shifted_chunk_index_fails_doctor(seven: Path, tmp_path: Path, crc: str)
     assert any("fails its CRC" in p for p in report.problems) == (crc == "stale")
     result = recover(bad, tmp_path / "out.mcap")
     assert not result.lossy and result.messages == result.expected
-    assert _run("log", "info", str(result.out))[0] == 0
+    assert run_cli("log", "info", str(result.out))[0] == 0

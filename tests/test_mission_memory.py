@@ -9,15 +9,12 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import math
-from collections.abc import Callable, Coroutine
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from ecfleet.fleet.mavlink import virtual_time
-from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.memnet import MemoryNetwork
 from ecfleet.fleet.sim.config import SimConfig
@@ -29,12 +26,10 @@ from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import MissionSpec, load_mission
 from ecfleet.missions.run import sim_setup
 from ecfleet.missions.run.outcome import MissionAborted
-from ecfleet.missions.run.progress import Progress
 from ecfleet.missions.run.resume import load_continuation
-from ecfleet.missions.run.runner import run_mission
 from ecfleet.missions.run.simulate import run_simulation
 
-TICK = 0.1  # s between simulator steps (physics runs at 50 Hz in between)
+from support.harness import fly
 
 
 def mission(tmp_path: Path, count: int, **tables: dict[str, Any]) -> MissionSpec:
@@ -53,57 +48,6 @@ def sim_config(spec: MissionSpec, starts: np.ndarray, noise_std: float) -> SimCo
         for v, (n, e) in zip(cfg.vehicles, starts, strict=True)
     )
     return dataclasses.replace(cfg, vehicles=vehicles, noise_std=noise_std)
-
-
-async def _inline(fn: Callable[[], Any]) -> Any:
-    return fn()
-
-
-Scenario = Callable[[FleetSimulator, MemoryNetwork], Coroutine[Any, Any, None]]
-
-
-def fly(
-    spec: MissionSpec,
-    cfg: SimConfig,
-    out: Path,
-    seed: int,
-    scenario: Scenario | None = None,
-    net: MemoryNetwork | None = None,
-) -> tuple[dict[str, Any], BaseException | None, dict[int, Any]]:
-    """Fly ``spec`` against ``cfg`` in memory; returns (summary, error, final truth per vehicle)."""
-    net = net or MemoryNetwork()
-    out.mkdir(parents=True, exist_ok=True)
-
-    async def main() -> tuple[dict[str, Any], BaseException | None, dict[int, Any]]:
-        clock = ScaledClock(1.0)  # virtual: real-time floors (loss, replies) are loop seconds
-        clock.now()
-        outcome: dict[str, Any] = {}
-        error: BaseException | None = None
-        sim = FleetSimulator(
-            cfg, clock=clock, rng=np.random.default_rng(seed + 1), tick_interval=TICK, bind=net.bind
-        )
-        async with sim:
-            await sim.wait_ready()
-            side = asyncio.create_task(scenario(sim, net)) if scenario is not None else None
-            try:
-                await run_mission(
-                    spec,
-                    out_dir=out,
-                    clock=clock,
-                    rng=np.random.default_rng(seed),
-                    progress=Progress(quiet=True),
-                    bind=net.bind,
-                    offload=_inline,
-                    outcome=outcome,
-                )
-            except Exception as exc:  # the test inspects it
-                error = exc
-            if side is not None:
-                side.cancel()
-            truth = {v: sim.truth(v) for v in sim.vehicle_ids}
-        return outcome["summary"], error, truth
-
-    return virtual_time.run(main())
 
 
 def starts_of(spec: MissionSpec, rng: np.random.Generator) -> np.ndarray:
@@ -162,7 +106,8 @@ def test_simulate_and_mission_run_share_the_first_iterations(
     ideal_spec = dataclasses.replace(spec, truth=dataclasses.replace(spec.truth, noise_std=0.0))
     ideal = Records()
     run_simulation(ideal_spec, np.random.default_rng(seed), log=ideal, reference=None)
-    summary, error, _ = fly(spec, sim_config(spec, starts, noise_std=0.0), tmp_path / "out", seed)
+    flight = fly(spec, tmp_path / "out", seed, cfg=sim_config(spec, starts, noise_std=0.0))
+    summary, error = flight.summary, flight.error
     assert error is None and not summary["completed"]  # stopped at max_iterations = 3
     # The runner's decisions are the EC core's on the runner's inputs: the log replays
     # (every replayed target within 1e-6 m of the logged one, or the log is refused).
@@ -223,7 +168,8 @@ def test_same_seed_same_mission(tmp_path: Path, seed: int, planner: str) -> None
     assert spec.planner.name == planner
     starts = starts_of(spec, np.random.default_rng(seed))
     runs = [
-        fly(spec, sim_config(spec, starts, 0.5), tmp_path / f"run{i}", seed)[0] for i in range(2)
+        fly(spec, tmp_path / f"run{i}", seed, cfg=sim_config(spec, starts, 0.5)).summary
+        for i in range(2)
     ]
     a, b = (logged_iterations(s) for s in runs)
     keys = ("k", "positions", "targets", "a", "measurements", "velocities", "goals", "flight_time")
@@ -260,7 +206,8 @@ def test_vehicle_silenced_past_the_loss_timeout_is_readopted_and_every_vehicle_l
         await sim.clock.sleep(10.0)
         net.unblock(address)
 
-    summary, error, truth = fly(spec, cfg, tmp_path / "out", seed, silence_vehicle_4)
+    flight = fly(spec, tmp_path / "out", seed, cfg=cfg, side=silence_vehicle_4)
+    summary, error, truth = flight.summary, flight.error, flight.truth
     assert "at" in silenced
     assert error is None, error
     assert summary["completed"]
@@ -293,7 +240,8 @@ def test_abort_below_min_vehicles_names_the_cause_and_lands_the_rest(
         await sim.clock.sleep(20.0)
         sim.kill(2)
 
-    summary, error, truth = fly(spec, cfg, tmp_path / "out", seed, kill_vehicle_2)
+    flight = fly(spec, tmp_path / "out", seed, cfg=cfg, side=kill_vehicle_2)
+    summary, error, truth = flight.summary, flight.error, flight.truth
     assert isinstance(error, MissionAborted)
     assert "only 2 vehicles left, below mission.min_vehicles = 3" in str(error)
     assert summary["error"] == str(error) and not summary["completed"]
@@ -307,7 +255,8 @@ def test_spawn_outside_the_domain_is_flown_into_it(tmp_path: Path, seed: int) ->
     spec = mission(tmp_path, 2, planner={"name": "maxvar", "max_iterations": 2})
     starts = starts_of(spec, np.random.default_rng(seed))
     starts[0] = (-6.0, 50.0)  # 6 m south of the domain's edge
-    summary, error, _ = fly(spec, sim_config(spec, starts, 0.5), tmp_path / "out", seed)
+    flight = fly(spec, tmp_path / "out", seed, cfg=sim_config(spec, starts, 0.5))
+    summary, error = flight.summary, flight.error
     assert error is None
     first = logged_iterations(summary)[0]
     p = first["positions"][0]
@@ -326,7 +275,8 @@ def test_lossy_links_still_fly_the_mission(tmp_path: Path, seed: int) -> None:
         for v in sim.vehicle_ids:
             faults.append(net.faults(sim.local_address(v), rng, loss=0.1, corruption=0.02))
 
-    summary, error, truth = fly(spec, cfg, tmp_path / "out", seed, lossy, net)
+    flight = fly(spec, tmp_path / "out", seed, cfg=cfg, side=lossy, net=net)
+    summary, error, truth = flight.summary, flight.error, flight.truth
     assert error is None
     assert summary["iterations_total"] == 3 and summary["vehicles_not_down"] == []
     assert sum(f.dropped for f in faults) > 0 and sum(f.corrupted for f in faults) > 0
@@ -371,7 +321,8 @@ def test_packets_forged_with_a_vehicles_id_reach_nothing_and_every_vehicle_lands
         finally:
             listener.cancel()
 
-    summary, error, truth = fly(spec, cfg, tmp_path / "out", seed, inject, net)
+    flight = fly(spec, tmp_path / "out", seed, cfg=cfg, side=inject, net=net)
+    summary, error, truth = flight.summary, flight.error, flight.truth
     assert error is None, error
     assert sent[0] > 50 and heard == []  # no setpoint, command or heartbeat went to the injector
     assert summary["vehicles_not_down"] == [] and summary["vehicles_lost"] == []
@@ -399,7 +350,8 @@ def test_a_second_source_for_one_system_id_stops_preflight(tmp_path: Path, seed:
             link.send(codec.encode(heartbeat), (spec.vehicles.host, spec.ports[0]))
             await sim.clock.sleep(0.2)
 
-    summary, error, truth = fly(spec, cfg, tmp_path / "out", seed, impostor)
+    flight = fly(spec, tmp_path / "out", seed, cfg=cfg, side=impostor)
+    summary, error, truth = flight.summary, flight.error, flight.truth
     assert error is not None and exit_code(error) == 2
     assert "system id 1" in str(error) or "system id 1" in summary["error"]
     assert summary["iterations_total"] == 0 and summary["vehicles_not_down"] == []
@@ -414,7 +366,8 @@ def test_synchronous_planners_keep_the_vehicles_apart(
     spec = mission(tmp_path, 8, planner={"name": planner, "max_iterations": 12})
     assert spec.flight.separation == 5.0
     starts = starts_of(spec, np.random.default_rng(seed))
-    summary, error, _ = fly(spec, sim_config(spec, starts, noise_std=0.5), tmp_path / "out", seed)
+    flight = fly(spec, tmp_path / "out", seed, cfg=sim_config(spec, starts, noise_std=0.5))
+    summary, error = flight.summary, flight.error
     assert error is None
     assert summary["iterations_total"] >= 5
     # Vehicles lag their references by up to a metre in a turn (the demo test allows as much).

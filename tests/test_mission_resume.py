@@ -26,10 +26,7 @@ from mcap.writer import Writer
 
 from ecfleet.errors import ConfigError
 from ecfleet.fleet.mavlink import virtual_time
-from ecfleet.fleet.mavlink.clock import ScaledClock
-from ecfleet.fleet.mavlink.memnet import MemoryNetwork
 from ecfleet.fleet.mavlink.transport import free_udp_base
-from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.logs.errors import LogFileError
 from ecfleet.logs.integrity import doctor
 from ecfleet.logs.reader import MissionLogReader
@@ -43,8 +40,9 @@ from ecfleet.missions.review.replay import replay
 from ecfleet.missions.run import sim_setup
 from ecfleet.missions.run.progress import Progress
 from ecfleet.missions.run.resume import load_continuation
-from ecfleet.missions.run.runner import run_mission
 from ecfleet.records import Reading
+
+from support.harness import airfield
 
 CLI = [sys.executable, "-m", "ecfleet.missions.cli"]
 SPEEDUP = 4.0
@@ -172,13 +170,6 @@ def test_sigkilled_mission_is_resumed_from_its_part_log(tmp_path: Path, seed: in
 
 
 # ---------------------------------------------------------------------------------------------
-TICK = 0.1
-
-
-async def _inline(fn: Callable[[], Any]) -> Any:
-    return fn()
-
-
 class StopAfter(Progress):
     """Progress that cancels ``task`` (like Ctrl-C) once iteration ``k`` has been logged."""
 
@@ -232,54 +223,25 @@ def test_interrupted_mission_resumes_and_the_new_log_continues_the_old(
     path = fast_mission(tmp_path, 14540, "fsync = true\n")  # appended to the last table, [log]
     spec = spread_starts(load_mission(path), np.random.default_rng(seed))
     assert spec.log["fsync"]
-    net = MemoryNetwork()
     resumed_at: dict[str, int] = {}
     first, second = tmp_path / "first", tmp_path / "second"
     first.mkdir()
     second.mkdir()
 
     async def scenario() -> tuple[dict[str, Any], dict[str, Any], Any]:
-        clock = ScaledClock(1.0)
-        clock.now()
-        sim = FleetSimulator(
-            sim_setup.sim_config(spec),
-            clock=clock,
-            rng=np.random.default_rng(seed + 1),
-            tick_interval=TICK,
-            bind=net.bind,
-        )
         interrupted: dict[str, Any] = {}
-        async with sim:
-            await sim.wait_ready()
+        async with airfield(sim_setup.sim_config(spec), seed) as here:
             # Stopped like Ctrl-C after iteration 3: every vehicle holds, lands and disarms.
             stop = StopAfter(3)
             stop.task = asyncio.create_task(
-                run_mission(
-                    spec,
-                    out_dir=first,
-                    clock=clock,
-                    rng=np.random.default_rng(seed),
-                    progress=stop,
-                    bind=net.bind,
-                    offload=_inline,
-                    reference=None,
-                    outcome=interrupted,
-                )
+                here.mission(spec, first, progress=stop, reference=None, outcome=interrupted)
             )
             with pytest.raises(asyncio.CancelledError):
                 await stop.task
             cont = load_continuation(first / "mission.mcap", speedup=1.0)
             resumed_at["k"] = cont.k
-            summary = await run_mission(
-                cont.spec,
-                out_dir=second,
-                clock=clock,
-                rng=np.random.default_rng(),
-                progress=Progress(quiet=True),
-                bind=net.bind,
-                offload=_inline,
-                reference=None,
-                resume=cont,
+            summary = await here.mission(
+                cont.spec, second, rng=np.random.default_rng(), reference=None, resume=cont
             )
         return interrupted["summary"], summary, cont
 

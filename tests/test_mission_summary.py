@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,9 +18,7 @@ from ecfleet.missions.files.config import load_mission
 from ecfleet.missions.run.progress import Progress
 from ecfleet.missions.run.runner import run_mission
 
-
-async def _inline(fn: Callable[[], Any]) -> Any:
-    return fn()
+from support.harness import inline
 
 
 def _fly(tmp_path: Path, seed: int, bind: Any, reference: Any) -> tuple[BaseException, dict]:
@@ -38,7 +35,7 @@ def _fly(tmp_path: Path, seed: int, bind: Any, reference: Any) -> tuple[BaseExce
                 progress=Progress(quiet=True),
                 connect_timeout=2.0,
                 bind=bind,
-                offload=_inline,
+                offload=inline,
                 reference=reference,
                 outcome=outcome,
             )
@@ -122,7 +119,7 @@ def test_ctrl_c_at_preflight_leaves_a_summary(tmp_path: Path, seed: int) -> None
                 progress=Progress(quiet=True),
                 connect_timeout=60.0,
                 bind=MemoryNetwork().bind,
-                offload=_inline,
+                offload=inline,
                 reference=None,
                 outcome=outcome,
             )

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
+from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.mavlink import virtual_time
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, Message, mavlink
@@ -45,8 +45,9 @@ from ecfleet.missions.cli.exits import exit_code
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
 from ecfleet.missions.run import sim_setup
-from ecfleet.missions.run.progress import Progress
-from ecfleet.missions.run.runner import run_mission
+
+from support.fleet import fleet_config
+from support.harness import fly, short_mission
 
 WAIT = 20.0  # real seconds, bound of every UDP wait (never reached when things work)
 NOW = 1.8e9  # a fixed Unix time for the frame tests (2027)
@@ -478,11 +479,10 @@ def test_a_fleet_with_another_key_or_none_is_not_obeyed_and_counts_why(seed: int
     cfg = dataclasses.replace(
         sim_setup.example_sim_config(n_vehicles=2), signing_key=rng.bytes(KEY_BYTES)
     )
-    endpoints = tuple(VehicleEndpoint(v.system_id, cfg.host, v.port) for v in cfg.vehicles)
 
     async def scenario(fleet_key: bytes | None) -> dict[str, object]:
         net = MemoryNetwork()
-        config = FleetConfig(endpoints, cfg.origin, command_retries=2, signing_key=fleet_key)
+        config = fleet_config(cfg, command_retries=2, signing_key=fleet_key)
         clock = ScaledClock(1.0)
         out: dict[str, object] = {}
         async with (
@@ -524,29 +524,11 @@ def test_signed_mission_against_a_signed_simulator_completes(tmp_path: Path, see
     key_path = tmp_path / "fleet.key"
     key = create_key_file(key_path)
     spec = load_mission(
-        example_path("paper.toml"),
-        {
-            "vehicles": {"count": 2},
-            # A fixed prior and a threshold that switches at once: a short mission.
-            "estimator": {
-                "kernel_variance": 1.0,
-                "kernel_width": 200.0,
-                "noise_variance": 0.25,
-                "prior_mean": 0.0,
-            },
-            "planner": {"threshold": 0.9999999999, "max_iterations": 400},
-            "link": {"signing_key": str(key_path)},
-        },
+        example_path("paper.toml"), short_mission() | {"link": {"signing_key": str(key_path)}}
     )
     cfg = dataclasses.replace(sim_setup.sim_config(spec), signing_key=key)
-    net = MemoryNetwork()
-    out = tmp_path / "out"
-    out.mkdir()
 
-    async def inline(fn: Callable[[], object]) -> object:
-        return fn()
-
-    async def intruder() -> None:
+    async def intruder(sim: FleetSimulator, net: MemoryNetwork) -> None:
         """Unsigned heartbeats and readings claiming vehicle 1, to the fleet's port, every second."""
         link = await net.bind(cfg.host, 0)
         codec = MavlinkCodec(1, 1)
@@ -556,28 +538,13 @@ def test_signed_mission_against_a_signed_simulator_completes(tmp_path: Path, see
                 link.send(codec.encode(msg), (cfg.host, cfg.vehicles[0].port))
             await asyncio.sleep(1.0)
 
-    async def main_() -> tuple[dict[str, object], dict[str, int], int]:
-        clock = ScaledClock(1.0)
-        sim = FleetSimulator(
-            cfg, clock=clock, rng=np.random.default_rng(seed), tick_interval=0.1, bind=net.bind
-        )
-        async with sim, asyncio.TaskGroup() as tg:
-            side = tg.create_task(intruder())
-            summary = await run_mission(
-                spec,
-                out_dir=out,
-                clock=clock,
-                rng=np.random.default_rng(seed),
-                progress=Progress(quiet=True),
-                bind=net.bind,
-                offload=inline,
-                reference=None,
-            )
-            side.cancel()
-            assert sim.signing_stats is not None
-            return summary, dict(sim.signing_stats.drops), sim.signing_stats.accepted
-
-    summary, sim_drops, accepted = virtual_time.run(main_())
+    flight = fly(
+        spec, tmp_path / "out", seed, cfg=cfg, side=intruder, sim_seed=seed, reference=None
+    )
+    assert flight.error is None, flight.error
+    summary, stats = flight.summary, flight.sim.signing_stats
+    assert stats is not None
+    sim_drops, accepted = dict(stats.drops), stats.accepted
     assert summary["completed"] and summary["error"] is None
     assert not summary["vehicles_lost"] and not summary["vehicles_not_down"]
     assert sum(sim_drops.values()) == 0 and accepted > 100  # the mission's commands, all signed
@@ -595,39 +562,12 @@ def test_an_unsigned_mission_against_a_signed_simulator_says_why_and_launched_no
     cfg = dataclasses.replace(
         sim_setup.sim_config(spec), signing_key=np.random.default_rng(seed).bytes(KEY_BYTES)
     )
-    net = MemoryNetwork()
-    out = tmp_path / "out"
-    out.mkdir()
-    outcome: dict[str, object] = {}
-
-    async def inline(fn: Callable[[], object]) -> object:
-        return fn()
-
-    async def main_() -> BaseException | None:
-        clock = ScaledClock(1.0)
-        sim = FleetSimulator(cfg, clock=clock, rng=np.random.default_rng(seed), bind=net.bind)
-        async with sim:
-            try:
-                await run_mission(
-                    spec,
-                    out_dir=out,
-                    clock=clock,
-                    rng=np.random.default_rng(seed),
-                    progress=Progress(quiet=True),
-                    bind=net.bind,
-                    offload=inline,
-                    reference=None,
-                    outcome=outcome,
-                )
-            except Exception as exc:  # the abort is the outcome under test
-                return exc
-        return None
-
-    error = virtual_time.run(main_())
+    flight = fly(spec, tmp_path / "out", seed, cfg=cfg, tick=None, sim_seed=seed, reference=None)
+    error = flight.error
     assert error is not None and "only 0 vehicles left" in str(error)
     assert "were signed (MAVLink 2 signing) and this link is not" in str(error)
     assert "--signing-key" in str(error)
-    summary = outcome["summary"]
+    summary = flight.summary
     assert isinstance(summary, dict)
     assert all(st["launched"] is False for st in summary["vehicles"].values())
     assert summary["vehicles_not_down"] == []  # never armed: nothing to bring down
