@@ -1,4 +1,8 @@
-"""Command protocol against a fake vehicle on an in-memory link: retries, timeouts, ACK matching."""
+"""Command protocol against a fake vehicle on an in-memory link: retries, timeouts, ACK matching.
+
+Every exchange runs on a virtual-time event loop: the ACK delays and timeouts below are exact,
+however busy the machine is.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,7 @@ import pytest
 
 from ecfleet.fleet.gcs.commands import CommandSender, command_long
 from ecfleet.fleet.gcs.router import Endpoint, Router
+from ecfleet.fleet.mavlink import virtual_time
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.errors import CommandRejected, LinkTimeout
@@ -17,7 +22,7 @@ from ecfleet.fleet.mavlink.memnet import MemoryLink, MemoryNetwork
 from ecfleet.records import CommandRecord
 
 GCS = (245, 190)
-SPEEDUP = 20.0  # 2 s command timeouts take 100 ms of real time
+SPEEDUP = 20.0  # clock seconds per loop second (the loop's seconds are virtual)
 
 # A responder maps a received COMMAND_LONG to the ACKs to send: (delay s, source sysid, result, target sysid).
 Responder = Callable[[mavlink.MAVLink_message], list[tuple[float, int, int, int]]]
@@ -114,7 +119,7 @@ def test_accepted_on_first_attempt() -> None:
     async def body(sender: CommandSender, vehicle: FakeVehicle) -> None:
         await sender.send(1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
 
-    vehicle, records = asyncio.run(_with_sender(lambda m: [(0.01, 1, 0, GCS[0])], body))
+    vehicle, records = virtual_time.run(_with_sender(lambda m: [(0.01, 1, 0, GCS[0])], body))
     assert len(vehicle.received) == 1
     assert [(r.attempt, r.result) for r in records] == [(1, None), (1, mavlink.MAV_RESULT_ACCEPTED)]
 
@@ -126,7 +131,9 @@ def test_link_timeout_after_retries(retries: int) -> None:
             await sender.send(1, mavlink.MAV_CMD_NAV_TAKEOFF, [])
         assert info.value.vehicle == 1
 
-    vehicle, records = asyncio.run(_with_sender(lambda m: [], body, retries=retries, timeout=0.5))
+    vehicle, records = virtual_time.run(
+        _with_sender(lambda m: [], body, retries=retries, timeout=0.5)
+    )
     assert len(vehicle.received) == retries + 1  # the same command, counted by confirmation
     assert [r.attempt for r in records] == list(range(1, retries + 2))
     assert [m.confirmation for m in vehicle.received] == list(range(retries + 1))
@@ -142,7 +149,7 @@ def test_denied_raises_command_rejected() -> None:
             mavlink.MAV_RESULT_DENIED,
         )
 
-    vehicle, _ = asyncio.run(
+    vehicle, _ = virtual_time.run(
         _with_sender(lambda m: [(0.01, 1, mavlink.MAV_RESULT_DENIED, GCS[0])], body)
     )
     assert len(vehicle.received) == 1
@@ -162,7 +169,7 @@ def test_ack_from_wrong_vehicle_or_to_another_gcs_is_ignored() -> None:
     async def body(sender: CommandSender, vehicle: FakeVehicle) -> None:
         await sender.send(1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
 
-    vehicle, records = asyncio.run(_with_sender(responder, body))
+    vehicle, records = virtual_time.run(_with_sender(responder, body))
     assert len(vehicle.received) == 2
     sends = [r.attempt for r in records if r.result is None]
     assert sends == [1, 2]
@@ -178,7 +185,7 @@ def test_in_progress_extends_the_timeout() -> None:
     async def body(sender: CommandSender, vehicle: FakeVehicle) -> None:
         await sender.send(1, mavlink.MAV_CMD_NAV_TAKEOFF, [], retries=0)
 
-    vehicle, _ = asyncio.run(_with_sender(responder, body))
+    vehicle, _ = virtual_time.run(_with_sender(responder, body))
     assert len(vehicle.received) == 1
 
 
@@ -193,14 +200,14 @@ def test_one_outstanding_per_vehicle_and_command() -> None:
             first = tg.create_task(sender.send(1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0]))
             second = tg.create_task(sender.send(1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [0.0]))
             other = tg.create_task(sender.send(1, mavlink.MAV_CMD_NAV_LAND, []))
-            await asyncio.sleep(ScaledClock(SPEEDUP).real_seconds(0.2))
+            await vehicle.clock.sleep(0.2)
             # While the first ARM waits for its ACK, the LAND went out but the second ARM did not.
             assert [m.command for m in vehicle.received] == [400, 21] or [
                 m.command for m in vehicle.received
             ] == [21, 400]
         assert first.done() and second.done() and other.done()
 
-    vehicle, records = asyncio.run(_with_sender(responder, body))
+    vehicle, records = virtual_time.run(_with_sender(responder, body))
     arms = [m.param1 for m in vehicle.received if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
     assert arms == [1.0, 0.0]
     assert all(r.attempt <= 1 for r in records)
