@@ -9,8 +9,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
@@ -196,6 +194,10 @@ def test_a_level_reached_before_arming_does_not_trigger() -> None:
 
 
 def test_mavsdk_reads_the_battery_status(rng: np.random.Generator) -> None:
+    pytest.importorskip("mavsdk")
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
     port = free_udp_base(1, rng)
     cfg = example_sim_config(n_vehicles=1, base_port=port, gcs_port=0)
     cfg = dataclasses.replace(cfg, vehicles=(dataclasses.replace(cfg.vehicles[0], charge=0.42),))

@@ -5,19 +5,18 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
-from mavsdk.asyncio.plugins.param import ParamAsync
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
+
+if TYPE_CHECKING:
+    from mavsdk.asyncio import Mavsdk
 
 WAIT = 30.0  # real seconds, bound of each phase (never reached when things work)
 
@@ -29,6 +28,8 @@ def free_port() -> int:
 
 
 def _ground_station() -> Mavsdk:
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
     return Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
 
 
@@ -41,6 +42,11 @@ async def _first(stream, predicate, timeout: float = WAIT):
 
 
 def test_mavsdk_flies_one_vehicle_through_offboard(rng: np.random.Generator) -> None:
+    pytest.importorskip("mavsdk")
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
     port = free_port()
     cfg = example_sim_config(n_vehicles=1, base_port=port)
     spawn = cfg.vehicles[0]
@@ -98,6 +104,11 @@ def test_mavsdk_flies_one_vehicle_through_offboard(rng: np.random.Generator) -> 
 
 
 def test_mavsdk_sees_three_vehicles_at_once(rng: np.random.Generator) -> None:
+    pytest.importorskip("mavsdk")
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
     cfg = example_sim_config(n_vehicles=3, base_port=free_udp_base(3, rng))
     ports = [v.port for v in cfg.vehicles]
 

@@ -8,11 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
-from mavsdk.asyncio.plugins.param import ParamAsync
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from pymavlink import mavwp
 
 from ecfleet.fleet.mavlink import px4
@@ -354,6 +349,13 @@ async def _first(stream, predicate, timeout: float = WAIT):
 def test_mavsdk_uploads_downloads_and_flies_a_mission_then_returns_to_launch(
     rng: np.random.Generator,
 ) -> None:
+    pytest.importorskip("mavsdk")
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
     port = free_udp_base(1, rng)
     cfg = example_sim_config(n_vehicles=1, base_port=port)
     legs = [(6.0, 0.0), (6.0, 6.0), (0.0, 6.0)]  # local metres from home

@@ -14,8 +14,6 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from pymavlink import mavutil
 from pymavlink.generator.mavcrc import x25crc
 from pymavlink.mavftp import MAVFTP, FtpError
@@ -194,6 +192,10 @@ def test_plain_ecfleet_sim_reaches_a_listener_on_14550_and_refuses_mavftp_at_onc
 def test_mavsdk_telemetry_altitude_raw_gps_and_fixedwing_metrics_arrive(
     rng: np.random.Generator,
 ) -> None:
+    pytest.importorskip("mavsdk")
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
