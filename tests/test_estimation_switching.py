@@ -18,6 +18,7 @@ from ecfleet.estimation.switching import MAX_REBUILDS, NOISE_GROWTH, SwitchingGP
 GRID = np.column_stack([np.repeat(np.linspace(0, 1, 6), 6), np.tile(np.linspace(0, 1, 6), 6)])
 
 
+@pytest.mark.slow  # a 1 km survey
 def test_learned_kernel_of_the_1km_survey_never_fails() -> None:
     # The 1 km survey example (200 vehicles, grid step 31.25 m, switch at 3162 readings) with
     # the prior of its failing rebuild: variance 88.06, noise 0.2437 (0.0028 x variance, floored

@@ -13,6 +13,8 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.errors import DuplicateSystemId
 from ecfleet.fleet.mavlink.memnet import MemoryNetwork
@@ -70,6 +72,7 @@ def _scenario(tmp_path: Path, seed: int, signed: bool) -> dict[str, Any]:
     return {"error": flight.error, "summary": flight.summary, "armed": armed, "got": got}
 
 
+@pytest.mark.slow  # a whole signed mission
 def test_on_a_signed_link_an_unsigned_impostor_heartbeating_first_is_never_adopted(
     tmp_path: Path, seed: int
 ) -> None:

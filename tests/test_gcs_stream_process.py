@@ -171,6 +171,7 @@ async def _fly_and_kill_the_stream(seed: int) -> dict:
     return out
 
 
+@pytest.mark.slow  # a signed flight over UDP with the stream's child process
 def test_a_signed_flight_goes_on_when_the_stream_process_dies(seed: int) -> None:
     out = asyncio.run(_fly_and_kill_the_stream(seed))
     # The child's stream (its own signing link id) is accepted: nothing dropped by the vehicles.
@@ -253,6 +254,7 @@ SHORT_BLOCK = 0.6
 LONG_BLOCK = 2.5
 
 
+@pytest.mark.slow  # a signed flight over UDP with the stream's child process
 def test_the_stream_outlives_short_stalls_but_not_a_hung_mission(seed: int) -> None:
     out = asyncio.run(_block_the_mission(seed))
     assert out["silence"] == pytest.approx(1.0)

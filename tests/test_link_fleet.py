@@ -22,6 +22,9 @@ from ecfleet.records import FleetEvent, Reading, Setpoint
 from support.fleet import fleet_config
 from support.recorder import Recorder
 
+# Slow: real UDP sockets and real (scaled) time; the same flights on virtual time are in test_fleet_memory.
+pytestmark = pytest.mark.slow
+
 SPEEDUP = 10.0
 # Tag error bound, per reading. LOCAL_POSITION_NED reaches us once per simulator tick (gap T, 0.1 s
 # sim at speed-up 10, longer when the machine is busy). Between two samples linear interpolation is off

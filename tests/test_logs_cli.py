@@ -322,6 +322,7 @@ def test_recover_refuses_a_bad_output_path(mission_log: Path, tmp_path: Path) ->
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.slow  # a child process per case
 @pytest.mark.parametrize(
     ("cmd", "code"),
     [
@@ -365,6 +366,7 @@ def test_a_closed_stdout_ends_quietly(
         assert (tmp_path / "copy.mcap").stat().st_size > 0
 
 
+@pytest.mark.slow  # a child process per case
 def test_a_closed_stdout_keeps_the_verdict(mission_log: Path, tmp_path: Path) -> None:
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(mission_log.read_bytes()[: _first_chunk_end(mission_log) + 1])

@@ -11,6 +11,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 
 from ecfleet.logs.integrity import doctor
@@ -36,6 +37,7 @@ CHILD = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # a writer process, SIGKILLed
 def test_sigkill_loses_at_most_the_last_second(tmp_path: Path) -> None:
     path = tmp_path / "crash.mcap"
     # The child flushes every 0.5 s, so the 1 s bound holds with room for scheduler delays.

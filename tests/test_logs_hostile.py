@@ -222,16 +222,40 @@ def _check_all_commands(path: Path, tmp: Path, draw: bool = False) -> None:
     assert time.monotonic() - t0 < PER_FILE_S
 
 
-@pytest.mark.parametrize("case", sorted(FOREIGN))
+# The fast loop runs one case of each kind (a payload, a schema, an encoding, the metadata, the
+# channels, one drawn); the slow tests all of them.
+QUICK = {
+    "ec_iteration_payload_list",
+    "ec_estimate_not_json",
+    "ec_measurements_schema_name",
+    "ec_partition_protobuf",
+    "grid_columns_prime",
+    "deeply_nested",
+    "start_time_text",
+    "config_huge_grid",
+    "no_channels",
+    "no_config",
+}
+
+
+@pytest.mark.parametrize(
+    "case", [c if c in QUICK else pytest.param(c, marks=pytest.mark.slow) for c in sorted(FOREIGN)]
+)
 def test_foreign_log(base: Path, tmp_path: Path, case: str) -> None:
     path = tmp_path / f"{case}.mcap"
     _rewrite(base, path, **FOREIGN[case])
     _check_all_commands(path, tmp_path, draw=case in DRAWN)
 
 
-def test_damaged_logs(base: Path, tmp_path: Path, rng: np.random.Generator) -> None:
+@pytest.mark.parametrize("sample", [6, pytest.param(None, marks=pytest.mark.slow)])
+def test_damaged_logs(
+    base: Path, tmp_path: Path, rng: np.random.Generator, sample: int | None
+) -> None:
+    """Every damaged case (slow), or ``sample`` of them drawn at random (the fast loop)."""
     cases = _damaged(base.read_bytes(), rng)
     assert len(cases) + len(FOREIGN) >= 70
+    if sample is not None:
+        cases = {k: cases[k] for k in rng.choice(sorted(cases), size=sample, replace=False)}
     for name, data in cases.items():
         path = tmp_path / f"{name}.mcap"
         path.write_bytes(data)

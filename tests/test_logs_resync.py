@@ -266,16 +266,13 @@ def _fuzz(path: Path, tmp_path: Path, rng: np.random.Generator, cases: int) -> N
             assert not report.ok, (at, bit)
 
 
+# A few flips in the fast loop, the full fuzz among the slow tests.
+@pytest.mark.parametrize("cases", [4, pytest.param(40, marks=pytest.mark.slow)])
 def test_random_bit_flips_never_cost_an_intact_chunk(
-    small: Path, tmp_path: Path, rng: np.random.Generator
+    small: Path, tmp_path: Path, rng: np.random.Generator, cases: int
 ) -> None:
     """One flipped bit anywhere: no traceback, only original messages, every intact chunk back."""
-    _fuzz(small, tmp_path, rng, cases=12)
-
-
-@pytest.mark.slow
-def test_random_bit_flips_fuzz(small: Path, tmp_path: Path, rng: np.random.Generator) -> None:
-    _fuzz(small, tmp_path, rng, cases=40)
+    _fuzz(small, tmp_path, rng, cases=cases)
 
 
 def test_several_damaged_ranges_are_each_skipped(

@@ -13,6 +13,9 @@ from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
 from ecfleet.missions.run.ecworker import ECWorker, InFlight, WorkerFailed, think
 
+# Slow: every test starts the EC worker as a child process.
+pytestmark = pytest.mark.slow
+
 ITERATIONS = 6
 
 

@@ -238,6 +238,7 @@ print(json.dumps(failures))
 """
 
 
+@pytest.mark.slow  # a child process
 def test_all_hostile_files_stay_under_1_gb_in_one_process(tmp_path: Path) -> None:
     paths = []
     for name, body in CASES.items():

@@ -358,6 +358,7 @@ def test_a_second_source_for_one_system_id_stops_preflight(tmp_path: Path, seed:
     assert not any(t.armed for t in truth.values())
 
 
+@pytest.mark.slow  # eight vehicles, twelve iterations
 @pytest.mark.parametrize("planner", ["paper", "maxvar"])
 def test_synchronous_planners_keep_the_vehicles_apart(
     tmp_path: Path, seed: int, planner: str

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from ecfleet.fleet.mavlink.transport import Faults
 from ecfleet.fleet.sim.simulator import FleetSimulator
@@ -35,6 +36,7 @@ def all_down(flight: MemoryFlight) -> bool:
     )
 
 
+@pytest.mark.slow  # a whole mission through heavy loss
 def test_a_mission_through_20_percent_loss_each_way_completes(tmp_path: Path, seed: int) -> None:
     # The default planner: replanned every plan_period while the vehicles fly the streamed
     # reference tracks, so a lost setpoint or telemetry message never stalls an iteration.

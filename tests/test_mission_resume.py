@@ -111,6 +111,7 @@ def logged_k(part: Path, probe: Path) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow  # a mission process, SIGKILLed, then resumed
 def test_sigkilled_mission_is_resumed_from_its_part_log(tmp_path: Path, seed: int) -> None:
     path = fast_mission(tmp_path, free_udp_base(3, np.random.default_rng(seed)))
     sim_log = tmp_path / "sim.log"
@@ -217,6 +218,7 @@ def without_last_iteration(src: Path, dst: Path) -> Path:
     return dst
 
 
+@pytest.mark.slow  # two whole missions in memory
 def test_interrupted_mission_resumes_and_the_new_log_continues_the_old(
     tmp_path: Path, seed: int, capsys: pytest.CaptureFixture[str]
 ) -> None:

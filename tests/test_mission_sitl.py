@@ -24,6 +24,8 @@ from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.cli import main
 from ecfleet.missions.examples import example_path
 
+# Every test that starts `ecfleet sim` or a mission over real UDP is marked slow (a SITL run in
+# real, scaled time); the mission-file checks before any socket stay in the fast loop.
 SPEEDUP = 10.0
 CLI = [sys.executable, "-m", "ecfleet.missions.cli"]
 
@@ -180,6 +182,7 @@ def _check_log(summary: dict, vehicles: list[int]) -> None:
             assert t["landed_state"] == "ON_GROUND" and t["armed"] is False, (v, t)
 
 
+@pytest.mark.slow
 def test_paper_example_mission_over_mavlink(
     tmp_path: Path, rng: np.random.Generator, seed: int
 ) -> None:
@@ -208,6 +211,7 @@ def test_paper_example_mission_over_mavlink(
     _check_log(summary, [1, 2, 3, 4])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sampling", ["arrival", "continuous"])
 def test_paper_planner_over_mavlink(
     tmp_path: Path, rng: np.random.Generator, seed: int, sampling: str
@@ -253,6 +257,7 @@ def test_paper_planner_over_mavlink(
             assert (m.data["vehicle"], round(m.data["north"], 6), round(m.data["east"], 6)) in tags
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("sig", "code", "times"),
     [(signal.SIGINT, 130, 1), (signal.SIGTERM, 143, 1), (signal.SIGINT, 130, 3)],
@@ -302,6 +307,7 @@ def test_ctrl_c_holds_lands_and_finishes_the_log(
             assert t["landed_state"] == "ON_GROUND" and t["armed"] is False, (v, t)
 
 
+@pytest.mark.slow
 def test_vehicle_lost_mid_mission(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
     base = free_udp_base(4, rng)
     path = mission_file(tmp_path, base, 4, planner="maxvar")
@@ -381,6 +387,7 @@ def test_bad_mission_files(
     assert err.count("\n") == 0 and message in err and str(path) in err
 
 
+@pytest.mark.slow
 def test_port_in_use_is_one_line_exit_2(tmp_path: Path, rng: np.random.Generator) -> None:
     base = free_udp_base(2, rng)
     path = mission_file(tmp_path, base, 2)
@@ -402,6 +409,7 @@ def test_port_in_use_is_one_line_exit_2(tmp_path: Path, rng: np.random.Generator
     )
 
 
+@pytest.mark.slow
 def test_demo_refuses_taken_ports(tmp_path: Path, rng: np.random.Generator) -> None:
     base = free_udp_base(2, rng)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -418,6 +426,7 @@ def test_demo_refuses_taken_ports(tmp_path: Path, rng: np.random.Generator) -> N
     assert "in use" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_demo_end_to_end(tmp_path: Path, rng: np.random.Generator, seed: int) -> None:
     """`ecfleet demo` as a user runs it: simulator child, mission, log, plots, and no leftover simulator."""
     base = free_udp_base(8, rng)

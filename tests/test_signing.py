@@ -440,6 +440,7 @@ print(json.dumps({"wire": conn.WIRE_PROTOCOL_VERSION, "signed": beat.get_signed(
 """
 
 
+@pytest.mark.slow  # a pymavlink child process over real UDP
 def test_a_mavutil_connection_with_setup_signing_arms_the_simulator(
     rng: np.random.Generator,
 ) -> None:
@@ -520,6 +521,7 @@ def test_a_fleet_with_another_key_or_none_is_not_obeyed_and_counts_why(seed: int
     assert isinstance(sim_drops, dict) and sim_drops["unsigned"] > 0
 
 
+@pytest.mark.slow  # a whole signed mission
 def test_signed_mission_against_a_signed_simulator_completes(tmp_path: Path, seed: int) -> None:
     key_path = tmp_path / "fleet.key"
     key = create_key_file(key_path)

@@ -193,6 +193,7 @@ def test_a_level_reached_before_arming_does_not_trigger() -> None:
     assert b.v.battery.level == LOW and not any(t.startswith("Low") for t in b.texts())
 
 
+@pytest.mark.slow  # MAVSDK over real UDP
 def test_mavsdk_reads_the_battery_status(rng: np.random.Generator) -> None:
     pytest.importorskip("mavsdk")
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk

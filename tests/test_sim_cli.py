@@ -9,7 +9,11 @@ import subprocess
 import sys
 import time
 
+import pytest
 from pymavlink import mavutil
+
+# Slow: each test starts `ecfleet sim` as a process and talks to it over UDP.
+pytestmark = pytest.mark.slow
 
 WAIT = 30.0  # real seconds, bound of each wait (never reached when things work)
 

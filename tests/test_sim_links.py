@@ -9,6 +9,7 @@ import time
 from collections import Counter
 
 import numpy as np
+import pytest
 from pymavlink import mavutil
 
 from ecfleet.fleet.mavlink import virtual_time
@@ -145,6 +146,7 @@ def _ack_then_count(
     return acked, count
 
 
+@pytest.mark.slow  # real UDP sockets, real time
 def test_attitude_off_on_one_real_udp_link_stays_on_the_other(seed: int) -> None:
     main_port, gcs_port = _free_port(), _free_port()
     cfg = example_sim_config(n_vehicles=1, base_port=main_port, gcs_port=gcs_port)

@@ -15,6 +15,9 @@ from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
 
+# Slow: MAVSDK's own server process, over real UDP, on real-time timers.
+pytestmark = pytest.mark.slow
+
 if TYPE_CHECKING:
     from mavsdk.asyncio import Mavsdk
 

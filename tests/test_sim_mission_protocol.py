@@ -346,6 +346,7 @@ async def _first(stream, predicate, timeout: float = WAIT):
     raise AssertionError("stream ended")
 
 
+@pytest.mark.slow  # MAVSDK over real UDP
 def test_mavsdk_uploads_downloads_and_flies_a_mission_then_returns_to_launch(
     rng: np.random.Generator,
 ) -> None:

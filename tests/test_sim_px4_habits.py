@@ -137,6 +137,7 @@ def _ready_lines(proc: subprocess.Popen[str]) -> list[str]:
     return lines
 
 
+@pytest.mark.slow  # ecfleet sim as a process, real UDP
 def test_plain_ecfleet_sim_reaches_a_listener_on_14550_and_refuses_mavftp_at_once() -> None:
     listener = _bind_gcs_port()
     proc = subprocess.Popen(
@@ -189,6 +190,7 @@ def test_plain_ecfleet_sim_reaches_a_listener_on_14550_and_refuses_mavftp_at_onc
     assert proc.returncode == 0
 
 
+@pytest.mark.slow  # MAVSDK over real UDP
 def test_mavsdk_telemetry_altitude_raw_gps_and_fixedwing_metrics_arrive(
     rng: np.random.Generator,
 ) -> None:

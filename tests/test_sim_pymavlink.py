@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pymap3d
+import pytest
 from pymavlink import mavutil
 
 from ecfleet.fleet.mavlink import px4
@@ -18,6 +19,9 @@ from ecfleet.fleet.mavlink.codec import mavlink
 from ecfleet.fleet.sim.config import VehicleSpec
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
+
+# Slow: pymavlink clients fly the simulator over real UDP sockets, in real time.
+pytestmark = pytest.mark.slow
 
 WAIT = 20.0  # real seconds, upper bound of every wait (never reached when things work)
 

@@ -40,7 +40,10 @@ KEYS = {
 RATIO_BOUND = {"paper": 1.3, "maxvar": 1.4}
 
 
-@pytest.mark.parametrize("planner", ["paper", "maxvar"])
+@pytest.mark.parametrize(
+    "planner",
+    [pytest.param("paper", marks=pytest.mark.slow), "maxvar"],  # paper: a long run
+)
 def test_paper_reproduction_over_seeds(planner: str, seed: int) -> None:
     spec = preset_mission("paper", {"planner": {"name": planner}})
     for s in range(seed, seed + 4):
@@ -54,6 +57,7 @@ def test_paper_reproduction_over_seeds(planner: str, seed: int) -> None:
         assert r.measurements == 8 * r.iterations_total
 
 
+@pytest.mark.slow  # long simulations
 def test_maxvar_reaches_phase_two_sooner(seed: int) -> None:
     its = {}
     for planner in ("paper", "maxvar"):
@@ -117,6 +121,7 @@ def test_lattice_sites_log_a_partition_that_tiles_the_square(tmp_path: Path) -> 
             assert area == pytest.approx(1.0, rel=1e-9)
 
 
+@pytest.mark.slow  # a child process
 def test_custom_config_file(tmp_path: Path, seed: int) -> None:
     path = tmp_path / "tri.toml"
     # A 2 m triangle: the default 5 m separation does not fit four vehicles; fly it off, as
@@ -150,6 +155,7 @@ def test_custom_config_file(tmp_path: Path, seed: int) -> None:
     assert out["coverage_cost_ratio"] >= 1.0 - 1e-3
 
 
+@pytest.mark.slow  # a child process
 def test_bad_config_is_one_line_exit_2(tmp_path: Path) -> None:
     path = tmp_path / "bad.toml"
     path.write_text("[domain]\nvertices = [[0,0],[1,1]]\n")

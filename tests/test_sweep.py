@@ -14,6 +14,7 @@ from ecfleet.missions.cli import main
 from ecfleet.missions.run.sweep import parse_seeds, summarize
 
 
+@pytest.mark.slow  # a local Dask cluster
 def test_sweep_rows_equal_simulate_on_a_local_cluster(
     tmp_path: Path, seed: int, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -128,6 +128,7 @@ if __name__ == "__main__":
 """
 
 
+@pytest.mark.slow  # a child process
 def test_a_child_starts_with_shutdown_signals_blocked_until_it_ignores_them(
     tmp_path: Path,
 ) -> None:
