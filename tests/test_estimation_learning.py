@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ecfleet.errors import ParameterError
-from ecfleet.estimation.base import EstimationWarning, FieldEstimator
+from ecfleet.estimation.base import EstimationError, EstimationWarning, FieldEstimator
 from ecfleet.estimation.factory import make_estimator
 from ecfleet.estimation.hyper import HyperBounds, Hyperparameters, bounds_for
 from ecfleet.estimation.learning import NOISE_FLOORS, LearningGP
@@ -180,7 +180,7 @@ def test_a_failed_fit_still_absorbs_the_readings(rng: np.random.Generator) -> No
         est = LearningGP(
             "exact", GRID, INITIAL, bounds, rng, fixed={"noise_variance": 1e-300}, first_fit=20
         )
-        with pytest.raises(ParameterError, match="'noise_variance' parameter of Marginal"):
+        with pytest.raises(EstimationError, match="'noise_variance' parameter of Marginal"):
             est.update(x, y)
     assert est.n_measurements_ == 20 and est.inner_.n_measurements_ == 20
 
