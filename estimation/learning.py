@@ -168,6 +168,7 @@ class LearningGP(WrappingEstimator):
         self._grid = grid
         self._watch = np.zeros((0, 2))
         self._start_store()
+        self._spread = _Spread()
         self._next = self._first
         self._history: list[HyperRefit] = []
         self._inner, self._floored = self._build(self._hyper)
@@ -179,6 +180,20 @@ class LearningGP(WrappingEstimator):
     def hyper_(self) -> Hyperparameters:
         """The prior in use: fixed values, the last adopted fit, or ``initial``."""
         return self._hyper
+
+    @property
+    def learns_variance_(self) -> bool:
+        """Whether the kernel variance lam is fitted (not fixed by the caller)."""
+        return "variance" not in self._fixed
+
+    @property
+    def readings_variance_(self) -> float:
+        """Sample variance of every reading held (field units squared; 0 with fewer than 2).
+
+        The spread the field and the noise actually show where the fleet has measured:
+        a kernel too smooth for the field is fitted with a variance lam well above it.
+        """
+        return self._spread.variance
 
     @property
     def history_(self) -> tuple[HyperRefit, ...]:
@@ -214,6 +229,7 @@ class LearningGP(WrappingEstimator):
         if x.shape[0] == 0:
             return
         self._store(x, y)
+        self._spread.add(y)
         record = None
         try:
             if self._n >= self._next:
@@ -321,3 +337,33 @@ class LearningGP(WrappingEstimator):
             )
         inner = make_estimator(self._kind, hyper.kernel, noise, self._grid, **self._options)
         return inner, noise > hyper.noise_variance
+
+
+class _Spread:
+    """Running sample variance of a stream of values (sums shifted by the first value, so exact
+    to round-off whatever the values' offset)."""
+
+    def __init__(self) -> None:
+        self._n = 0
+        self._shift = 0.0
+        self._sum = 0.0
+        self._sum2 = 0.0
+
+    def add(self, y: NDArray[np.float64]) -> None:
+        """Take in the values ``y`` (b,)."""
+        if y.shape[0] == 0:
+            return
+        if self._n == 0:
+            self._shift = float(y[0])
+        d = y - self._shift
+        self._n += y.shape[0]
+        self._sum += float(d.sum())
+        self._sum2 += float(d @ d)
+
+    @property
+    def variance(self) -> float:
+        """The sample variance so far (0 with fewer than 2 values)."""
+        if self._n < 2:
+            return 0.0
+        mean = self._sum / self._n
+        return max(0.0, (self._sum2 - self._n * mean * mean) / (self._n - 1))

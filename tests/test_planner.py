@@ -346,3 +346,44 @@ def test_the_switch_waits_for_a_learned_prior_to_settle(rng: np.random.Generator
     fits = sum(r.fit is not None for r in gp.history_)
     within = all(1 / SETTLED <= r <= SETTLED for r in moves)
     assert planner.prior_settled() == (fits >= SETTLED_AFTER or within)
+
+
+def test_a_learned_variance_is_capped_by_the_readings_spread_a_fixed_one_is_not(
+    rng: np.random.Generator,
+) -> None:
+    """a(t)'s lam: a fixed prior variance as given; a learned one at most the readings' variance
+    less the noise (and at least the noise), so a fit inflated by a too-smooth kernel cannot
+    switch the fleet to Phase II early."""
+    from ecfleet.estimation.hyper import HyperBounds, Hyperparameters
+    from ecfleet.estimation.learning import LearningGP
+
+    domain = Domain.square(1.0)
+    grid = QuadratureGrid.from_domain(domain, 0.05)
+    fixed = ExactGP(SquaredExponential(variance=50.0), 0.25, grid.points)
+    fixed.update(sample_uniform(domain, 30, rng), rng.normal(0.0, 1.0, 30))
+    assert ECPlanner(PlannerConfig(), domain, grid, fixed).variance_scale() == 50.0
+
+    def learning(**fixed_values: float) -> LearningGP:
+        prior = Hyperparameters(variance=50.0, width=0.02, noise_variance=0.25, mean=0.0)
+        bounds = HyperBounds((1e-3, 1e4), (1e-4, 10.0), (1e-6, 10.0))
+        # first_fit beyond the readings below: the prior stays the first guess, lam = 50
+        return LearningGP(
+            "exact", grid.points, prior, bounds, rng, fixed=fixed_values, first_fit=500
+        )
+
+    x = sample_uniform(domain, 200, rng)
+    y = rng.normal(3.0, 2.0, 200)  # spread 4: a field far weaker than lam = 50 says
+    gp = learning()
+    gp.update(x, y)
+    planner = ECPlanner(PlannerConfig(), domain, grid, gp)
+    assert gp.readings_variance_ == pytest.approx(np.var(y, ddof=1), rel=1e-9)
+    assert planner.variance_scale() == pytest.approx(np.var(y, ddof=1) - 0.25, rel=1e-9)
+    assert planner.a_of_t(1.0) == pytest.approx(1.0 / (np.var(y, ddof=1) - 0.25))
+
+    flat = learning()  # readings of pure noise: the scale is the noise variance, never below
+    flat.update(x, rng.normal(0.0, 0.1, 200))
+    assert ECPlanner(PlannerConfig(), domain, grid, flat).variance_scale() == 0.25
+
+    given = learning(variance=50.0)  # a variance given in the file is used as given
+    given.update(x, y)
+    assert ECPlanner(PlannerConfig(), domain, grid, given).variance_scale() == 50.0

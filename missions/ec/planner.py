@@ -16,6 +16,7 @@ from ecfleet.coverage.sampling import boundary_points
 from ecfleet.coverage.voronoi import centroids, nearest
 from ecfleet.errors import ParameterError
 from ecfleet.estimation.base import FieldEstimator
+from ecfleet.estimation.learning import LearningGP
 from ecfleet.missions.ec.activation import ACTIVATIONS, make_activation
 from ecfleet.missions.ec.informative import ExplorationSettings, choose_goals, due
 from ecfleet.missions.ec.phase2 import (
@@ -338,9 +339,27 @@ class ECPlanner:
             for name in ("variance", "width")
         )
 
+    def variance_scale(self) -> float:
+        """lam of a(t) = max V / lam: the prior variance, a learned one capped by the readings'.
+
+        A fixed prior variance is used as given (the paper's a(t)). A learned one is at most
+        the field's variance as the readings show it (their sample variance less the noise
+        variance, at least the noise variance): a kernel too smooth for the field, given in
+        the file, is fitted with a variance several times the field's (lam ~300 for a field
+        of variance ~30 with a width 4x too wide), which would put max V / lam below the
+        threshold, and the fleet in Phase II, while the map is still far from the field.
+        """
+        est = self.estimator
+        lam = float(est.kernel.variance)  # a learned kernel's current one
+        if not (isinstance(est, LearningGP) and est.learns_variance_):
+            return lam
+        noise = float(est.noise_variance)
+        spread = float(est.readings_variance_) - noise
+        return min(lam, max(spread, noise))
+
     def a_of_t(self, max_variance: float) -> float:
-        """a(t) of ``max_variance``, relative to the estimator's current prior variance lam."""
-        lam = self.estimator.kernel.variance  # a learned kernel's current one
+        """a(t) of ``max_variance``, relative to :meth:`variance_scale`."""
+        lam = self.variance_scale()
         return make_activation(self.config.activation, lam, self.config.activation_power)(
             max_variance
         )
