@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -18,8 +17,6 @@ from ecfleet.logs import topics as tp
 from support.cli import run_cli
 
 COMMANDS = ("info", "plot", "export", "replay", "doctor", "recover")
-# Generous: a command on a small damaged file takes well under a second on an idle machine.
-PER_FILE_S = 30.0
 # `plot` reads and checks every topic it draws before the first figure; drawing costs about a
 # second per figure, so most files ask for an iteration that is never logged (the command
 # then stops after reading) and these few draw all four figures.
@@ -207,7 +204,8 @@ def _damaged(base: bytes, rng: np.random.Generator) -> dict[str, bytes]:
 
 
 def _check_all_commands(path: Path, tmp: Path, draw: bool = False) -> None:
-    t0 = time.monotonic()
+    # A command that hangs on a hostile file is caught by pytest-timeout (pyproject), not by a
+    # timed assertion: durations are measured by benchmarks, never asserted.
     for cmd in COMMANDS:
         extra = {
             "plot": ["--out", str(tmp / "fig")] + ([] if draw else ["--iteration", NEVER_LOGGED]),
@@ -219,7 +217,6 @@ def _check_all_commands(path: Path, tmp: Path, draw: bool = False) -> None:
         report = (cmd == "doctor" and rc == 1) or (cmd == "recover" and rc == 3)  # on stdout
         if rc != 0 and not (report and not err):
             assert err.startswith("ecfleet: error: ") and err.count("\n") == 1, (cmd, rc, err)
-    assert time.monotonic() - t0 < PER_FILE_S
 
 
 # The fast loop runs one case of each kind (a payload, a schema, an encoding, the metadata, the
