@@ -187,6 +187,11 @@ class LearningGP(WrappingEstimator):
         return "variance" not in self._fixed
 
     @property
+    def learns_width_(self) -> bool:
+        """Whether the kernel width w is fitted (not fixed by the caller)."""
+        return "width" not in self._fixed
+
+    @property
     def readings_variance_(self) -> float:
         """Sample variance of every reading held (field units squared; 0 with fewer than 2).
 

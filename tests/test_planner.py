@@ -348,12 +348,13 @@ def test_the_switch_waits_for_a_learned_prior_to_settle(rng: np.random.Generator
     assert planner.prior_settled() == (fits >= SETTLED_AFTER or within)
 
 
-def test_a_learned_variance_is_capped_by_the_readings_spread_a_fixed_one_is_not(
+def test_a_variance_learned_under_a_given_width_is_capped_by_the_readings_spread(
     rng: np.random.Generator,
 ) -> None:
-    """a(t)'s lam: a fixed prior variance as given; a learned one at most the readings' variance
-    less the noise (and at least the noise), so a fit inflated by a too-smooth kernel cannot
-    switch the fleet to Phase II early."""
+    """a(t)'s lam: a fixed prior variance as given, a variance learned with the width as fitted;
+    one learned under a width given in the file at most the readings' variance less the noise
+    (and at least the noise), so a fit inflated by a too-wide width cannot switch the fleet to
+    Phase II early."""
     from ecfleet.estimation.hyper import HyperBounds, Hyperparameters
     from ecfleet.estimation.learning import LearningGP
 
@@ -373,17 +374,19 @@ def test_a_learned_variance_is_capped_by_the_readings_spread_a_fixed_one_is_not(
 
     x = sample_uniform(domain, 200, rng)
     y = rng.normal(3.0, 2.0, 200)  # spread 4: a field far weaker than lam = 50 says
-    gp = learning()
+    spread = np.var(y, ddof=1)
+
+    gp = learning(width=0.02)
     gp.update(x, y)
     planner = ECPlanner(PlannerConfig(), domain, grid, gp)
-    assert gp.readings_variance_ == pytest.approx(np.var(y, ddof=1), rel=1e-9)
-    assert planner.variance_scale() == pytest.approx(np.var(y, ddof=1) - 0.25, rel=1e-9)
-    assert planner.a_of_t(1.0) == pytest.approx(1.0 / (np.var(y, ddof=1) - 0.25))
+    assert gp.readings_variance_ == pytest.approx(spread, rel=1e-9)
+    assert planner.variance_scale() == pytest.approx(spread - 0.25, rel=1e-9)
+    assert planner.a_of_t(1.0) == pytest.approx(1.0 / (spread - 0.25))
 
-    flat = learning()  # readings of pure noise: the scale is the noise variance, never below
+    flat = learning(width=0.02)  # readings of pure noise: the scale is the noise variance
     flat.update(x, rng.normal(0.0, 0.1, 200))
     assert ECPlanner(PlannerConfig(), domain, grid, flat).variance_scale() == 0.25
 
-    given = learning(variance=50.0)  # a variance given in the file is used as given
-    given.update(x, y)
-    assert ECPlanner(PlannerConfig(), domain, grid, given).variance_scale() == 50.0
+    for kept in (learning(), learning(variance=50.0), learning(variance=50.0, width=0.02)):
+        kept.update(x, y)  # learned with the width, or given: lam as it is
+        assert ECPlanner(PlannerConfig(), domain, grid, kept).variance_scale() == 50.0

@@ -340,18 +340,20 @@ class ECPlanner:
         )
 
     def variance_scale(self) -> float:
-        """lam of a(t) = max V / lam: the prior variance, a learned one capped by the readings'.
+        """lam of a(t) = max V / lam: the prior variance, capped by the readings' when it compensates.
 
-        A fixed prior variance is used as given (the paper's a(t)). A learned one is at most
+        A fixed prior variance is used as given (the paper's a(t)), and so is a variance learned
+        together with the width. A variance learned under a width given in the file is at most
         the field's variance as the readings show it (their sample variance less the noise
-        variance, at least the noise variance): a kernel too smooth for the field, given in
-        the file, is fitted with a variance several times the field's (lam ~300 for a field
-        of variance ~30 with a width 4x too wide), which would put max V / lam below the
-        threshold, and the fleet in Phase II, while the map is still far from the field.
+        variance, at least the noise variance): a fixed width too wide for the field cannot
+        adapt, so the fit explains the field's variation with a variance several times the
+        field's (lam ~300 for a field of variance ~30 under a width 4x too wide), which would
+        put max V / lam below the threshold, and the fleet in Phase II, while the map is
+        still far from the field.
         """
         est = self.estimator
         lam = float(est.kernel.variance)  # a learned kernel's current one
-        if not (isinstance(est, LearningGP) and est.learns_variance_):
+        if not (isinstance(est, LearningGP) and est.learns_variance_ and not est.learns_width_):
             return lam
         noise = float(est.noise_variance)
         spread = float(est.readings_variance_) - noise
