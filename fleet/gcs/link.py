@@ -29,8 +29,7 @@ from ecfleet.fleet.gcs.vehicles import Vehicles
 from ecfleet.fleet.gcs.waiters import Waiters
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import Message
-from ecfleet.fleet.mavlink.errors import ProtocolViolation
-from ecfleet.fleet.mavlink.frames import LocalTransform, MissionFrame
+from ecfleet.fleet.mavlink.frames import MissionFrame
 from ecfleet.fleet.mavlink.transport import LinkFactory, UdpLink
 from ecfleet.records import Reading, Setpoint, Telemetry, Track
 
@@ -240,8 +239,7 @@ class Fleet:
         for name in ("north", "east", "down"):
             if not math.isfinite(getattr(setpoint, name)):
                 raise ParameterError(name, "Setpoint", "a finite float", getattr(setpoint, name))
-        transform = _transform(state)
-        self.setpoints.set_target(setpoint, transform, self.clock.now())
+        self.setpoints.set_target(setpoint, state.known_transform(), self.clock.now())
 
     def set_track(self, track: Track) -> Track:
         """Stream ``track`` to its vehicle (non-blocking): each tick sends its sample, then its end.
@@ -259,8 +257,7 @@ class Fleet:
             math.isfinite(t) for t in track.times
         ):
             raise ParameterError("points", "Track", "finite floats", "a non-finite value")
-        transform = _transform(state)
-        return self.setpoints.set_track(track, transform, self.clock.now())
+        return self.setpoints.set_track(track, state.known_transform(), self.clock.now())
 
     # ------------------------------------------------------------- commands
     async def wait_connected(self, timeout: float, vehicles: Iterable[int] | None = None) -> None:
@@ -298,13 +295,3 @@ class Fleet:
     async def rtl(self, vehicle: int) -> None:
         """Return ``vehicle`` to launch and stop its stream (:meth:`FleetCommands.rtl`)."""
         await self.commands.rtl(vehicle)
-
-
-def _transform(state: VehicleState) -> LocalTransform:
-    """``state``'s local-to-mission transform (raises ProtocolViolation while its origin is unknown)."""
-    transform = state.transform
-    if transform is None:
-        raise ProtocolViolation(
-            f"vehicle {state.system_id}: local origin unknown; call wait_connected first"
-        )
-    return transform

@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 from ecfleet.fleet.gcs.timeline import CONFIRM_SAMPLES, BootTimeline, Jump
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.codec import Message, mavlink
+from ecfleet.fleet.mavlink.errors import ProtocolViolation
 from ecfleet.fleet.mavlink.frames import Geodetic, LocalTransform, MissionFrame
 from ecfleet.records import FleetEvent
 
@@ -209,6 +210,15 @@ class VehicleState:
             if origin is not None:
                 self._transform = self.frame.transform(origin)
         return self._transform
+
+    def known_transform(self) -> LocalTransform:
+        """:attr:`transform`, which a setpoint needs: raises ProtocolViolation while the origin is unknown."""
+        transform = self.transform
+        if transform is None:
+            raise ProtocolViolation(
+                f"vehicle {self.system_id}: local origin unknown; call wait_connected first"
+            )
+        return transform
 
     @property
     def implausible(self) -> dict[str, int]:
