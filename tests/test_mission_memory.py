@@ -197,13 +197,15 @@ def test_vehicle_silenced_past_the_loss_timeout_is_readopted_and_every_vehicle_l
 
     async def silence_vehicle_4(sim: FleetSimulator, net: MemoryNetwork) -> None:
         address = sim.local_address(4)
-        # Wait until it flies in offboard, then cut its link for 10 s (loss timeout: 3 s).
+        # Wait until it flies in offboard, then cut its link for 6 s (loss timeout: 3 s). Early
+        # and short enough that it is back well before the shortest mission ends (one seed's
+        # ended 3 s after a silence that began 15 s into offboard, with vehicle 4 still out).
         while not (sim.truth(4).armed and sim.vehicle(4).mode == "OFFBOARD"):
             await sim.clock.sleep(0.5)
-        await sim.clock.sleep(15.0)
+        await sim.clock.sleep(5.0)
         net.block(address)
         silenced["at"] = sim.clock.now()
-        await sim.clock.sleep(10.0)
+        await sim.clock.sleep(6.0)
         net.unblock(address)
 
     flight = fly(spec, tmp_path / "out", seed, cfg=cfg, side=silence_vehicle_4)
