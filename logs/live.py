@@ -1,4 +1,10 @@
-"""Live Foxglove view of a flying mission: the mission log's channels served over the Foxglove WebSocket protocol."""
+"""Live Foxglove view of a flying mission: the mission log's channels served over the Foxglove WebSocket protocol.
+
+Both subprotocols are served on one port: ``foxglove.sdk.v1`` (the Foxglove app, relayed to an
+in-process foxglove-sdk server) and ``foxglove.websocket.v1`` (the public ws-protocol spec:
+``@foxglove/ws-protocol`` clients, Lichtblick, older Foxglove Studio), which foxglove-sdk 0.30
+refuses and :mod:`ecfleet.logs.live_front` serves itself; the module says why.
+"""
 
 from __future__ import annotations
 
@@ -17,6 +23,8 @@ from ecfleet.errors import InputError, ParameterError
 
 if TYPE_CHECKING:  # imported where used, so that `ecfleet --help` does not load the SDK
     import foxglove
+
+    from ecfleet.logs.live_front import LiveFront
 
 _LOG = logging.getLogger(__name__)
 DEFAULT_PORT = 8765  # the Foxglove app's default for "Foxglove WebSocket" connections
@@ -84,8 +92,10 @@ class LiveView:
     Notes
     -----
     A client that reads slower than the mission logs loses the oldest messages of its own
-    backlog in the server (the SDK's ``message_backlog_size``); other clients and the log
-    are not affected.
+    backlog in the server (the SDK's ``message_backlog_size`` for ``foxglove.sdk.v1``
+    clients, :class:`~ecfleet.logs.live_front.LiveFront`'s ``backlog`` for
+    ``foxglove.websocket.v1`` ones); other clients and the log are not affected. When the
+    block ends every client gets a close frame (1001, going away).
     """
 
     def __init__(
@@ -100,8 +110,9 @@ class LiveView:
         size = check_int(queue_size, "queue_size", "LiveView")
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=size)
         self._context = foxglove.Context()
-        self._channels: dict[str, foxglove.Channel] = {}
+        self._channels: dict[str, tuple[foxglove.Channel, int]] = {}  # topic -> SDK, v1 id
         self._server: foxglove.WebSocketServer | None = None
+        self._front: LiveFront | None = None
         self._thread: threading.Thread | None = None
         self._token: contextvars.Token[LiveView | None] | None = None
         self._dropped = 0  # written by the log's writer thread only
@@ -111,7 +122,7 @@ class LiveView:
     @property
     def port(self) -> int:
         """The TCP port served (the one chosen by the system when created with port 0)."""
-        return self._server.port if self._server is not None else self._port
+        return self._front.port if self._front is not None else self._port
 
     @property
     def url(self) -> str:
@@ -131,15 +142,22 @@ class LiveView:
     def __enter__(self) -> LiveView:
         import foxglove
 
+        from ecfleet.logs.live_front import LiveFront
+
         if self._server is not None:
             raise RuntimeError("LiveView is already open")
+        # The SDK serves foxglove.sdk.v1 behind the front, on a loopback port of its own.
+        self._server = foxglove.start_server(
+            name="ecfleet", host="127.0.0.1", port=0, context=self._context
+        )
+        self._front = LiveFront(self._host, self._port, self._server.port, name="ecfleet")
         try:
-            self._server = foxglove.start_server(
-                name="ecfleet", host=self._host, port=self._port, context=self._context
-            )
-        except RuntimeError as exc:  # the SDK reports bind failures as FoxgloveError text
-            cause = str(exc).removeprefix("FoxgloveError: ")
-            raise LivePortInUse(self._host, self._port, cause) from None
+            self._front.start()
+        except OSError as exc:
+            self._front = None
+            self._server.stop()
+            self._server = None
+            raise LivePortInUse(self._host, self._port, exc.strerror or str(exc)) from None
         self._thread = threading.Thread(target=self._run, name=f"live-view {self.port}")
         self._thread.start()
         self._token = _ACTIVE.set(self)
@@ -158,6 +176,9 @@ class LiveView:
             self._queue.put(_STOP)  # blocking put: the stop marker must not be dropped
             self._thread.join()
             self._thread = None
+        if self._front is not None:  # close frames first, then the SDK behind the front
+            self._front.stop()
+            self._front = None
         if self._server is not None:
             self._server.stop()
             self._server = None
@@ -174,14 +195,24 @@ class LiveView:
         """Advertise ``topic`` with the schema the log registers for it (idempotent per topic)."""
         import foxglove
 
+        from ecfleet.logs.live_front import Advertised
+
         if topic in self._channels:
             return
-        self._channels[topic] = foxglove.Channel(
+        channel = foxglove.Channel(
             topic,
             schema=foxglove.Schema(name=schema_name, encoding=schema_encoding, data=schema),
             message_encoding=message_encoding,
             context=self._context,
         )
+        channel_id = len(self._channels) + 1
+        self._channels[topic] = (channel, channel_id)
+        if self._front is not None:
+            self._front.advertise(
+                Advertised(
+                    channel_id, topic, message_encoding, schema_name, schema_encoding, schema
+                )
+            )
 
     def publish(self, topic: str, data: bytes, log_time_ns: int) -> None:
         """Serve one encoded message of ``topic`` (registered by :meth:`add_channel`); never blocks."""
@@ -197,9 +228,11 @@ class LiveView:
             item = get()
             if item is _STOP:
                 return
-            channel, data, log_time_ns = item
+            (channel, channel_id), data, log_time_ns = item
             try:
                 channel.log(data, log_time=log_time_ns)
+                if self._front is not None:
+                    self._front.deliver(channel_id, data, log_time_ns)
             except Exception:  # the view must outlive one bad message: counted and logged
                 self._failed += 1
                 _LOG.exception("live view: cannot serve a message on %s", channel.topic())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import socket
@@ -17,7 +18,7 @@ from websockets.sync.client import connect
 
 from ecfleet.errors import ParameterError
 from ecfleet.logs.live import DEFAULT_PORT, LAYOUT_PATH, LivePortInUse, LiveView
-from ecfleet.logs.schemas import SCHEMAS
+from ecfleet.logs.schemas import SCHEMAS, validate
 from ecfleet.logs.topics import ESTIMATE, ITERATION, expected_schema
 from ecfleet.logs.writer import MissionLog
 from ecfleet.missions.cli import build_parser, main
@@ -41,10 +42,13 @@ class FoxgloveClient(threading.Thread):
     log time uint64 LE, payload).
     """
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, subprotocols: list[str] = SUBPROTOCOLS) -> None:
         super().__init__(name="foxglove-test-client")
         self.url = url
+        self.offered = subprotocols
         self.subprotocol: str | None = None
+        self.server_info: dict[str, Any] | None = None
+        self.close_code: int | None = None
         self.channels: dict[int, dict[str, Any]] = {}  # channel id -> advertised channel
         self.received: dict[str, list[tuple[int, bytes]]] = {}  # topic -> (log time, payload)
         self.connected = threading.Event()
@@ -53,12 +57,17 @@ class FoxgloveClient(threading.Thread):
 
     def run(self) -> None:
         try:
-            with connect(self.url, subprotocols=SUBPROTOCOLS, open_timeout=WAIT_S) as ws:
+            with connect(
+                self.url, subprotocols=self.offered, open_timeout=WAIT_S, max_size=None
+            ) as ws:
                 self.subprotocol = ws.subprotocol
-                for frame in ws:
-                    self._handle(ws, frame)
+                try:
+                    for frame in ws:  # ends on the server's close frame
+                        self._handle(ws, frame)
+                finally:
+                    self.close_code = ws.close_code
         except ConnectionClosed:
-            pass  # the server stopped: the mission is over
+            pass  # the server dropped the connection: close_code says how
         except BaseException as exc:  # reported by the test
             self.error = exc
         finally:
@@ -68,6 +77,7 @@ class FoxgloveClient(threading.Thread):
         if isinstance(frame, str):
             op = json.loads(frame)
             if op["op"] == "serverInfo":
+                self.server_info = op
                 self.connected.set()
             elif op["op"] == "advertise":
                 for ch in op["channels"]:
@@ -230,3 +240,74 @@ def test_the_shipped_layout_shows_the_log_topics_in_map_3d_plot_and_log_panels()
     assert plotted == {f"{ITERATION}.max_variance", f"{ITERATION}.estimated_cost"}
     assert {v.split(".", 1)[1] for v in plotted} <= set(SCHEMAS["ecfleet.Iteration"]["properties"])
     assert expected_schema(by_type["RosOut"]["topicToRender"]) == "foxglove.Log"
+
+
+@pytest.mark.parametrize("offered", [["foxglove.websocket.v1"], ["foxglove.sdk.v1"]])
+def test_a_client_of_either_subprotocol_decodes_live_messages_and_gets_a_close_frame(
+    tmp_path: Path, seed: int, offered: list[str]
+) -> None:
+    # foxglove.websocket.v1 alone is what @foxglove/ws-protocol, Lichtblick and older
+    # Foxglove Studio offer; foxglove-sdk's own server refuses it with HTTP 400.
+    with LiveView(port=0) as view:
+        client = FoxgloveClient(view.url, offered)
+        client.start()
+        assert client.connected.wait(WAIT_S) and client.error is None
+        fly_in_memory(tmp_path / "out", seed)
+        wanted = ["/ec/iteration", "/vehicle/1/fix"]
+        client.wait_for(wanted)
+    client.join(WAIT_S)
+    assert client.error is None and not client.is_alive()
+    assert client.subprotocol == offered[0]
+    assert client.server_info is not None and client.server_info["name"] == "ecfleet"
+    assert client.close_code in (1000, 1001)  # a close frame, not a dropped connection
+    by_topic = {ch["topic"]: ch for ch in client.channels.values()}
+    for topic in wanted:
+        channel = by_topic[topic]
+        assert channel["encoding"] == "json" and channel["schemaEncoding"] == "jsonschema"
+        schema = json.loads(channel["schema"])
+        for _, payload in client.received[topic]:
+            assert validate(json.loads(payload), schema) == [], topic
+
+
+def test_a_v1_client_joining_mid_mission_gets_every_channel_and_can_unsubscribe(
+    tmp_path: Path,
+) -> None:
+    with (
+        LiveView(port=0) as view,
+        MissionLog(tmp_path / "m.mcap", {"test": "live"}, START) as log,
+    ):
+        log.reading(Reading(1, 0.0, 0, 0.0, 1.0, 2.0, -10.0))
+        with connect(view.url, subprotocols=["foxglove.websocket.v1"], open_timeout=WAIT_S) as ws:
+            assert ws.subprotocol == "foxglove.websocket.v1"
+            assert json.loads(ws.recv(WAIT_S))["op"] == "serverInfo"
+            advertise = json.loads(ws.recv(WAIT_S))
+            assert advertise["op"] == "advertise"
+            channel = next(c for c in advertise["channels"] if c["topic"] == "/readings")
+            ws.send(
+                json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": 99999}]})
+            )
+            status = json.loads(ws.recv(WAIT_S))
+            assert status["op"] == "status" and "99999" in status["message"]
+            sub = {"id": 7, "channelId": channel["id"]}
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
+            # messages logged after the subscription arrive with its id; wait on the data
+            # itself, not on a time: the subscribe may land after the first few readings
+            got: bytes | None = None
+            for i in range(1, 10_000):
+                log.reading(Reading(1, 0.01 * i, 10 * i, 0.1 * i, 1.0, 2.0, -10.0))
+                with contextlib.suppress(TimeoutError):
+                    frame = ws.recv(0.05)
+                    assert isinstance(frame, bytes)
+                    got = frame
+                    break
+            assert got is not None and got[0] == 0x01
+            sub_id, log_time = struct.unpack_from("<IQ", got, 1)
+            assert sub_id == 7 and log_time >= START
+            ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [7]}))
+            ws.send(json.dumps({"op": "bogus"}))  # answered after the unsubscribe is applied
+            while isinstance(frame := ws.recv(WAIT_S), bytes):
+                pass  # data sent before the unsubscribe was applied
+            assert json.loads(frame)["op"] == "status"
+            log.reading(Reading(1, 99.0, 10**6, 0.1, 1.0, 2.0, -10.0))
+            with pytest.raises(TimeoutError):
+                ws.recv(0.5)  # nothing after the unsubscribe (a bounded check of absence)
