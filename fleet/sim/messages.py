@@ -405,6 +405,7 @@ class ParamTable:
 
     def __init__(self, values: dict[str, tuple[float, int]]) -> None:
         self._names = list(values)
+        self._index = {name: i for i, name in enumerate(self._names)}
         self._values = {k: float(v) for k, (v, _) in values.items()}
         self._types = {k: t for k, (_, t) in values.items()}
         self.values: Mapping[str, float] = MappingProxyType(self._values)
@@ -437,7 +438,7 @@ class ParamTable:
             self.encode(self._values[name], t),
             t,
             len(self._names),
-            self._names.index(name),
+            self._index[name],
         )
 
     def all_messages(self) -> list[Message]:

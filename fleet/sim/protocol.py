@@ -225,6 +225,8 @@ def _cmd_change_speed(v: Vehicle, p: tuple[float, ...], now: float) -> CommandRe
     field, param = kind
     ceiling = max(0.1, v.params[param])
     v.limits = replace(v.limits, **{field: ceiling if speed == -2.0 else min(speed, ceiling)})
+    if field == "max_speed":  # PX4: the new cruise speed of the autonomous modes; -2 its default
+        v.cruise = max(0.1, v.params["MPC_XY_CRUISE"]) if speed == -2.0 else v.limits.max_speed
     return _ACCEPTED, []
 
 

@@ -29,6 +29,7 @@ from ecfleet.fleet.sim.mission import MissionServer
 from ecfleet.fleet.sim.mission_mode import MissionMode
 from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
 from ecfleet.fleet.sim.protocol import BROADCAST, REPLY, Outgoing, dispatch, run_command
+from ecfleet.fleet.sim.px4_params import px4_setup_params
 from ecfleet.fleet.sim.streams import StreamSchedule
 
 __all__ = ["BROADCAST", "PHYSICS_DT", "REPLY", "Vehicle", "VehicleTruth"]
@@ -140,6 +141,10 @@ class Vehicle:
     inbound_link : int or None
         The link of the message being handled; None outside :meth:`handle` (a mission's own
         command then applies to every link).
+    cruise : float
+        Horizontal speed of the autonomous modes (hold, go-to, takeoff, mission, return,
+        land), m/s: PX4's MPC_XY_CRUISE, or the speed of the last DO_CHANGE_SPEED; offboard
+        flies up to ``limits.max_speed`` (MPC_XY_VEL_MAX).
     """
 
     def __init__(
@@ -174,7 +179,12 @@ class Vehicle:
         self.build = VehicleMessageBuilder(system_id, home)
         self.mission = MissionServer()
         self.mission_mode = MissionMode(self.mission)
-        self.params = ParamTable(default_params(system_id, limits) | battery_params(battery))
+        self.params = ParamTable(
+            px4_setup_params(limits) | default_params(system_id, limits) | battery_params(battery)
+        )
+        # Horizontal speed of the autonomous modes (PX4 MPC_XY_CRUISE, or a DO_CHANGE_SPEED), m/s.
+        self.cruise = self.params["MPC_XY_CRUISE"]
+        self._cruise_limits: tuple[Limits, Limits] | None = None  # (limits, capped copy)
         self.battery = SimBattery(battery, charge)
         self.boot = now
         self.t = now  # time of self.state
@@ -301,6 +311,17 @@ class Vehicle:
             max_accel=max(0.1, p["MPC_ACC_HOR"]),
             takeoff_altitude=p["MIS_TAKEOFF_ALT"],
         )
+        self.cruise = max(0.1, p["MPC_XY_CRUISE"])
+
+    def _step_limits(self) -> Limits:
+        """The limits of this step: the autonomous modes fly at most the cruise speed (PX4)."""
+        limits = self.limits
+        if self.mode == "OFFBOARD" or self.cruise >= limits.max_speed:
+            return limits
+        cached = self._cruise_limits
+        if cached is None or cached[0] is not limits or cached[1].max_speed != self.cruise:
+            cached = self._cruise_limits = (limits, replace(limits, max_speed=self.cruise))
+        return cached[1]
 
     # ------------------------------------------------------------------ physics
     def _command(self) -> KinematicCommand:
@@ -437,7 +458,7 @@ class Vehicle:
         end = now + 1e-9
         sampling = self.field is not None
         while self.t + PHYSICS_DT <= end:
-            self.state = step(self.state, self._command(), PHYSICS_DT, self.limits)
+            self.state = step(self.state, self._command(), PHYSICS_DT, self._step_limits())
             self.t += PHYSICS_DT
             self._after_step()
             self.mission_mode.step(self)
