@@ -11,7 +11,9 @@ is LOW below ``BAT_LOW_THR`` (0.15), CRITICAL below ``BAT_CRIT_THR`` (0.07), EME
 ``BAT_EMERGEN_THR`` (0.05); ``COM_LOW_BAT_ACT`` picks the action at CRITICAL / EMERGENCY:
 0 warn / warn, 1 return / return, 2 land / land, 3 return / land. Only a level worse than
 the one at arming acts. PX4's own default is 0 (warnings only); this simulator defaults to 3
-so that a low battery brings the vehicle home, as a configured PX4 vehicle does.
+so that a low battery brings the vehicle home, as a configured PX4 vehicle does. At 0 %
+charge a flying vehicle lands whatever the action: PX4's failsafe only warns with action 0,
+but an empty pack cannot hold a real vehicle up.
 """
 
 from __future__ import annotations
@@ -192,6 +194,7 @@ def battery_params(model: BatteryModel) -> dict[str, tuple[float, int]]:
     }
 
 
+_DEPLETED = "Battery depleted! Landing"
 _TEXT = {
     LOW: "Low battery level! Return advised",
     CRITICAL: "Critical battery level!",
@@ -245,6 +248,11 @@ class SimBattery:
         self._armed = armed
         worse = level > self.level
         self.level = level
+        if flying and pack[0] <= 0.0 and self.action != "LAND":
+            # Whatever COM_LOW_BAT_ACT says (0 only warns, as PX4), an empty pack cannot hold
+            # the vehicle up: it comes down where it is.
+            self.action = "LAND"
+            return BatteryAlert(EMERGENCY, mavlink.MAV_SEVERITY_EMERGENCY, _DEPLETED, "LAND")
         if not (worse and flying and level > self.level_at_arming):
             return None
         mode = failsafe_mode(level, int(p["COM_LOW_BAT_ACT"]))

@@ -29,6 +29,9 @@ _SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_GPS
     | mavlink.MAV_SYS_STATUS_PREARM_CHECK
 )
+# The geofence is present and healthy (no breach: no fence is simulated) and not enabled.
+# PX4's SYS_STATUS stream leaves its bits clear, which MAVProxy reports as "fence breach".
+_PRESENT = _HEALTHY = _SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
 _CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
@@ -203,7 +206,7 @@ class VehicleMessageBuilder:
         """SYS_STATUS with every sensor present, enabled and healthy (MAVSDK health_all_ok)."""
         voltage = int(12600 - 20 * (100 - battery_remaining))
         return mavlink.MAVLink_sys_status_message(
-            _SENSORS, _SENSORS, _SENSORS, 150, voltage, 500, battery_remaining, 0, 0, 0, 0, 0, 0
+            _PRESENT, _SENSORS, _HEALTHY, 150, voltage, 500, battery_remaining, 0, 0, 0, 0, 0, 0
         )
 
     @staticmethod

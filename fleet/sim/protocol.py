@@ -14,7 +14,7 @@ from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.sim.messages import ProtocolVersionMessage, ftp_nak
 from ecfleet.fleet.sim.mission import MISSION_MESSAGES
 from ecfleet.fleet.sim.mission_mode import cmd_mission_start, cmd_set_mission_current
-from ecfleet.fleet.sim.physics import KinematicCommand
+from ecfleet.fleet.sim.physics import KinematicCommand, stopping_point
 
 if TYPE_CHECKING:
     from ecfleet.fleet.sim.vehicle import Vehicle
@@ -190,15 +190,35 @@ def _local_point(
 
 
 def _cmd_reposition(v: Vehicle, p: tuple[float, ...], now: float) -> CommandResult:
-    """DO_REPOSITION (MAVSDK goto_location): hold at p5/p6 degrees, p7 m AMSL; NaN keeps the axis."""
+    """DO_REPOSITION (MAVSDK goto_location, QGC's go-to and change altitude), as PX4's navigator.
+
+    Holds at p5/p6 degrees, p7 m AMSL, flying at p1 m/s when p1 > 0 (else the cruise speed;
+    entering from another mode resets it to MPC_XY_CRUISE). Without both p5 and p6 (NaN; in
+    COMMAND_INT, INT32_MAX) the horizontal target stays (the hold point in HOLD, else the
+    vehicle's position) and only the altitude changes; a NaN p7 keeps the present altitude;
+    all of p4..p7 NaN pauses at the stopping point.
+    """
     if not v.armed or v.state.on_ground:
         return _TEMP, []
-    point = _local_point(v, p[4], p[5], p[6])
+    s, (lat, lon, alt) = v.state, p[4:7]
+    if math.isfinite(lat) and math.isfinite(lon):
+        point = _local_point(v, lat, lon, alt)
+    elif math.isfinite(alt) or math.isfinite(p[3]):
+        n, e = v.target[:2] if v.mode == "HOLD" else (s.north, s.east)
+        g = v.build.to_geodetic(n, e, s.down)
+        point = _local_point(v, g.latitude, g.longitude, alt)
+    else:
+        point = stopping_point(s, v.limits)  # a pause (PX4 preproject_stop_point)
     if point is None:
         return _DENIED, []
     n, e, d = point
+    speed = p[0] if math.isfinite(p[0]) and p[0] > 0 else None
+    if speed is None and v.mode != "HOLD":
+        v.cruise = max(0.1, v.params["MPC_XY_CRUISE"])
     v.enter_mode("HOLD")
     v.target = (n, e, min(d, -0.5))  # never a target below half a metre above home
+    if speed is not None:
+        v.cruise = min(speed, v.limits.max_speed)
     return _ACCEPTED, []
 
 
@@ -295,12 +315,16 @@ _COMMANDS: dict[int, Callable[[Vehicle, tuple[float, ...], float], CommandResult
 
 
 def _command(
-    v: Vehicle, msg: Message, command: int, params: tuple[float, ...], now: float
+    v: Vehicle, msg: Message, command: int, params: tuple[float, ...] | None, now: float
 ) -> list[Outgoing]:
+    """Run ``command`` and ACK it; ``params`` None: DENIED without running it."""
     if not _targets(v, msg.target_system, msg.target_component):
         return []
     handler = _COMMANDS.get(command)
-    result, extra = handler(v, params, now) if handler else (_UNSUPPORTED, [])
+    if params is None:
+        result, extra = _DENIED, []
+    else:
+        result, extra = handler(v, params, now) if handler else (_UNSUPPORTED, [])
     ack = M.MAVLink_command_ack_message(
         command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
     )
@@ -328,8 +352,18 @@ _ABSOLUTE_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
 _POSITION_COMMANDS = (M.MAV_CMD_DO_REPOSITION, M.MAV_CMD_DO_SET_HOME)
 
 
+_INT32_MAX = 2**31 - 1  # x and y both INT32_MAX: no latitude / longitude given
+_NAN_AS_INT = 0x7FF80000  # a float NaN's bits sent as an int by mistake
+
+
 def _on_command_int(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
-    x, y, z = float(msg.x), float(msg.y), float(msg.z)
+    # As PX4's mavlink_receiver: x = y = INT32_MAX become NaN ("unchanged"), and a NaN sent
+    # as an integer is DENIED rather than read as 214 degrees.
+    if msg.x == _NAN_AS_INT and msg.y == _NAN_AS_INT:
+        return _command(v, msg, msg.command, None, now)
+    unset = msg.x == _INT32_MAX and msg.y == _INT32_MAX
+    x, y = (math.nan, math.nan) if unset else (float(msg.x), float(msg.y))
+    z = float(msg.z)
     if msg.command in _POSITION_COMMANDS:
         # Global frames carry degrees * 1e7 in x/y; make z AMSL like COMMAND_LONG's param7.
         x, y = x * 1e-7, y * 1e-7
