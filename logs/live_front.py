@@ -31,6 +31,7 @@ import json
 import logging
 import struct
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -46,7 +47,8 @@ MESSAGE_DATA = 0x01  # the spec's binary opcode for message data
 _DATA_HEADER = struct.Struct("<BIQ")  # opcode, subscription id, log time (ns)
 _BINARY_SCHEMAS = {"protobuf", "flatbuffer"}  # the spec sends these schemas base64-encoded
 _WARNING = 1  # status level
-START_TIMEOUT_S = 10.0  # bound of the wait for the front's event loop to bind
+START_TIMEOUT_S = 30.0  # bound of the wait for the front's event loop to bind
+DRAIN_S = 2.0  # at the end, bound of the wait for slow clients to receive their backlog
 
 
 @dataclass(frozen=True)
@@ -96,7 +98,7 @@ class _Client:
     control: collections.deque[str] = field(default_factory=collections.deque)
     data: collections.deque[bytes] = field(init=False)
     wake: asyncio.Event = field(default_factory=asyncio.Event)
-    dropped: int = 0
+    idle: asyncio.Event = field(default_factory=asyncio.Event)  # set: nothing left to send
     done: bool = False
 
     def __post_init__(self) -> None:
@@ -104,13 +106,16 @@ class _Client:
 
     def send_json(self, message: dict[str, Any]) -> None:
         self.control.append(json.dumps(message, separators=(",", ":")))
+        self.idle.clear()
         self.wake.set()
 
-    def send_data(self, frame: bytes) -> None:
-        if len(self.data) == self.backlog:
-            self.dropped += 1  # the deque drops its oldest frame
-        self.data.append(frame)
+    def send_data(self, frame: bytes) -> bool:
+        """Queue one message-data frame; True when the backlog was full (its oldest dropped)."""
+        full = len(self.data) == self.backlog
+        self.data.append(frame)  # a full deque drops its oldest frame
+        self.idle.clear()
         self.wake.set()
+        return full
 
 
 class LiveFront:
@@ -144,7 +149,9 @@ class LiveFront:
         self._thread: threading.Thread | None = None
         self._ready = threading.Event()
         self._error: BaseException | None = None
-        self._gone_dropped = 0
+        self._abandoned = False  # start() gave up waiting: the loop ends as soon as it runs
+        self._dropped = 0  # written by the event loop only
+        self._session = ""
 
     @property
     def port(self) -> int:
@@ -154,14 +161,17 @@ class LiveFront:
     @property
     def client_dropped(self) -> int:
         """Message-data frames dropped from slow ``foxglove.websocket.v1`` clients' backlogs."""
-        return self._gone_dropped + sum(c.dropped for c in list(self._clients))
+        return self._dropped
 
     # ------------------------------------------------------------------ any thread
     def start(self) -> None:
         """Bind and serve; raises the bind's ``OSError`` when the port cannot be had."""
+        self._session = str(time.time_ns())  # tells a client's reconnection from a new server
         self._thread = threading.Thread(target=self._run, name=f"live-front {self._port}")
         self._thread.start()
         if not self._ready.wait(START_TIMEOUT_S):
+            self._abandoned = True
+            self._thread = None
             raise OSError(f"the live view's server did not start within {START_TIMEOUT_S} s")
         if self._error is not None:
             self._thread.join()
@@ -173,7 +183,8 @@ class LiveFront:
         if self._thread is None:
             return
         if self._loop is not None and self._stopping is not None:
-            self._loop.call_soon_threadsafe(self._stopping.set)
+            with contextlib.suppress(RuntimeError):  # the loop already ended (it failed)
+                self._loop.call_soon_threadsafe(self._stopping.set)
         self._thread.join()
         self._thread = None
 
@@ -215,10 +226,20 @@ class LiveFront:
             self._port = server.sockets[0].getsockname()[1]
             self._loop = asyncio.get_running_loop()
             self._ready.set()
-            await self._stopping.wait()
+            if not self._abandoned:
+                await self._stopping.wait()
+                await self._drain()
             server.close(code=1001, reason="mission over")
             await server.wait_closed()
         self._loop = None
+
+    async def _drain(self) -> None:
+        """Let every ``foxglove.websocket.v1`` client receive what is queued for it (bounded)."""
+        waits = [c.idle.wait() for c in self._clients]
+        if waits:
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(DRAIN_S):
+                    await asyncio.gather(*waits)
 
     def _advertise(self, channel: Advertised) -> None:
         self._channels[channel.id] = channel
@@ -230,7 +251,8 @@ class LiveFront:
         for client in self._clients:
             for sub_id, subscribed in client.subscriptions.items():
                 if subscribed == channel_id:
-                    client.send_data(_DATA_HEADER.pack(MESSAGE_DATA, sub_id, log_time_ns) + data)
+                    frame = _DATA_HEADER.pack(MESSAGE_DATA, sub_id, log_time_ns) + data
+                    self._dropped += client.send_data(frame)
 
     async def _handle(self, ws: ServerConnection) -> None:
         try:
@@ -259,7 +281,7 @@ class LiveFront:
                 "capabilities": [],
                 "supportedEncodings": [],
                 "metadata": {},
-                "sessionId": f"{id(self):x}",
+                "sessionId": self._session,
             }
         )
         if self._channels:
@@ -278,7 +300,6 @@ class LiveFront:
                     client.wake.set()
         finally:
             self._clients.discard(client)
-            self._gone_dropped += client.dropped
 
     def _request(self, client: _Client, frame: str) -> None:
         try:
@@ -319,6 +340,7 @@ async def _send_loop(ws: ServerConnection, client: _Client) -> None:
                 await ws.send(queue.popleft())
         except ConnectionClosed:
             return
+        client.idle.set()
 
 
 async def _pump(src: Any, dst: Any) -> None:

@@ -311,3 +311,31 @@ def test_a_v1_client_joining_mid_mission_gets_every_channel_and_can_unsubscribe(
             log.reading(Reading(1, 99.0, 10**6, 0.1, 1.0, 2.0, -10.0))
             with pytest.raises(TimeoutError):
                 ws.recv(0.5)  # nothing after the unsubscribe (a bounded check of absence)
+
+
+def test_a_v1_client_receives_what_was_logged_before_the_end_then_a_close_frame(
+    tmp_path: Path,
+) -> None:
+    n = 200
+    client: FoxgloveClient | None = None
+    with (
+        LiveView(port=0) as view,
+        MissionLog(tmp_path / "m.mcap", {"test": "live"}, START) as log,
+    ):
+        log.reading(Reading(1, 0.0, 0, 0.0, 1.0, 2.0, -10.0))
+        client = FoxgloveClient(view.url, ["foxglove.websocket.v1"])
+        client.start()
+        assert client.connected.wait(WAIT_S) and client.error is None
+        for i in range(1, 10_000):  # until the client's subscription is in force
+            log.reading(Reading(1, 0.01 * i, i, 0.1 * i, 1.0, 2.0, -10.0))
+            with client.changed:
+                if client.changed.wait_for(lambda: "/readings" in client.received, 0.05):
+                    break
+        for k in range(n):  # logged last, as the mission ends
+            log.reading(Reading(1, 1.0, 10**6 + k, 1000.0 + k, 1.0, 2.0, -10.0))
+    client.join(WAIT_S)
+    assert client.error is None and not client.is_alive()
+    assert client.close_code in (1000, 1001)
+    _, payloads = logged(tmp_path / "m.mcap")
+    last = sorted(payloads["/readings"])[-n:]
+    assert set(last) <= set(client.received["/readings"])  # every one of them was served
