@@ -236,6 +236,11 @@ class HyperFit:
         Fitted parameters that ended at a bound (a bound, not the data, set their value).
     evaluations : int
         Likelihood evaluations of every optimiser run, coarse and polish.
+    evidence : float
+        ``log_likelihood`` less that of the same readings as noise about a constant alone
+        (``lam -> 0``, the mean and the noise variance at their maximum-likelihood values
+        unless fixed), nats: how much a field with structure explains the readings better
+        than no field at all. Near 0 the readings are noise, and the width is not identified.
     """
 
     hyper: Hyperparameters
@@ -243,6 +248,7 @@ class HyperFit:
     n_points: int
     at_bound: tuple[str, ...]
     evaluations: int
+    evidence: float = math.inf
 
 
 def fit_hyperparameters(
@@ -332,7 +338,23 @@ def fit_hyperparameters(
     lam, w, s2 = (fitted[name] for name in KERNEL_PARAMETERS)
     result = problem.likelihood(lam, w, s2, held.get("mean"), gradient=False)
     hyper = Hyperparameters(lam, w, s2, mean=result.mean)
-    return HyperFit(hyper, result.value, int(x.shape[0]), tuple(at_bound), evaluations)
+    evidence = result.value - _noise_only_log_likelihood(y, held)
+    return HyperFit(hyper, result.value, int(x.shape[0]), tuple(at_bound), evaluations, evidence)
+
+
+def _noise_only_log_likelihood(y: NDArray[np.float64], held: Mapping[str, float]) -> float:
+    """Log-likelihood, nats, of readings ``y`` (n,) as ``N(m, sigma^2)`` noise with no field.
+
+    ``m`` and ``sigma^2`` at their maximum-likelihood values (the sample mean, the mean squared
+    deviation), or as ``held`` fixes them.
+    """
+    n = y.shape[0]
+    mean = held.get("mean", float(np.mean(y)))
+    ss = float(np.sum((y - mean) ** 2))
+    s2 = held.get("noise_variance", ss / n)
+    if not s2 > 0.0:
+        return math.inf  # readings exactly constant: nothing a field could explain better
+    return -0.5 * (n * math.log(2.0 * math.pi * s2) + ss / s2)
 
 
 def check_fixed(fixed: Mapping[str, float] | None, owner: str) -> dict[str, float]:

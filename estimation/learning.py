@@ -40,6 +40,11 @@ OWNER = "LearningGP"
 # noise is far above it, so a fit below it is an interpolating fit, not a measurement.
 NOISE_FLOORS = {"exact": 1e-4, "bounded": 1e-4, "switching": 1e-4, "local": MIN_NOISE_RATIO}
 
+# Evidence (nats of log-likelihood over noise alone) below which a fit has identified no width:
+# twice the log-likelihood ratio of a field (lam and w: 2 more parameters) over noise alone
+# is chi-square with 2 degrees of freedom under noise; 7 nats is its 0.1 % tail (13.8 / 2).
+MIN_EVIDENCE = 7.0
+
 BoundsRule = HyperBounds | Callable[[NDArray[np.float64]], HyperBounds]
 
 
@@ -307,12 +312,13 @@ class LearningGP(WrappingEstimator):
                 max_points=self._max_points,
                 restarts=self._restarts,
             )
-        changed = () if fit is None else self._changes(before, fit.hyper)
-        if fit is not None and changed:
-            inner, floored = self._build(fit.hyper)
+        adopted = None if fit is None else _identified(fit, before)
+        changed = () if adopted is None else self._changes(before, adopted)
+        if adopted is not None and changed:
+            inner, floored = self._build(adopted)
             inner.watch(self._watch)
-            inner.update(x, y - fit.hyper.mean)
-            self._hyper, self._inner, self._floored = fit.hyper, inner, floored
+            inner.update(x, y - adopted.mean)
+            self._hyper, self._inner, self._floored = adopted, inner, floored
         record = HyperRefit(self._n, fit, before, self._hyper, changed, self._floored)
         self._history.append(record)
         return record
@@ -342,6 +348,21 @@ class LearningGP(WrappingEstimator):
             )
         inner = make_estimator(self._kind, hyper.kernel, noise, self._grid, **self._options)
         return inner, noise > hyper.noise_variance
+
+
+def _identified(fit: HyperFit, before: Hyperparameters) -> Hyperparameters:
+    """The fitted prior, keeping the width in use when the readings show no field to measure it.
+
+    With an :attr:`HyperFit.evidence` below :data:`MIN_EVIDENCE` the readings are noise about a
+    constant as far as the likelihood can tell (an empty-looking field, or the first readings
+    of a flat part of one): the likelihood is flat in the width, and the width the optimiser
+    returns (often a bound) describes nothing. The variance, noise and mean fitted are kept;
+    the width stays the one in use (the domain's first guess until a field is seen), so the
+    planner does not explore a blank map at the resolution of the grid.
+    """
+    if fit.evidence < MIN_EVIDENCE:
+        return replace(fit.hyper, width=before.width)
+    return fit.hyper
 
 
 class _Spread:

@@ -194,6 +194,23 @@ def test_readings_without_structure_go_to_the_bounds() -> None:
     assert set(fit.at_bound) == {"variance", "width", "noise_variance"}
 
 
+def test_evidence_separates_a_field_from_noise_alone(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    x, y = readings(rng, 300)
+    noise = rng.normal(3.0, 0.5, 300)  # the same places, read by a sensor seeing no field
+    field_fit = fit_hyperparameters(x, y, bounds_for(EXTENT, 2.5, y), rng)
+    noise_fit = fit_hyperparameters(x, noise, bounds_for(EXTENT, 2.5, noise), rng)
+    # A field of variance 2 over noise 0.2: hundreds of nats. Noise alone: about 0 (below 0
+    # when the variance's lower bound keeps the fit from lam = 0); 2 x evidence is at most
+    # chi-square with 2 degrees of freedom, above 24 nats with a probability of 6e-6.
+    assert field_fit.evidence > 100.0
+    assert noise_fit.evidence < 12.0
+    fixed = fit_hyperparameters(
+        x, noise, bounds_for(EXTENT, 2.5, noise), rng, fixed={"noise_variance": 0.25}
+    )
+    assert fixed.evidence < 12.0
+
+
 def test_equal_readings_have_no_bounds() -> None:
     with pytest.raises(ParameterError, match="must be readings with a spread"):
         bounds_for(100.0, 5.0, np.full(10, 1.0))

@@ -13,7 +13,7 @@ from ecfleet.errors import ParameterError
 from ecfleet.estimation.base import EstimationError, EstimationWarning, FieldEstimator
 from ecfleet.estimation.factory import make_estimator
 from ecfleet.estimation.hyper import HyperBounds, Hyperparameters, bounds_for
-from ecfleet.estimation.learning import NOISE_FLOORS, LearningGP
+from ecfleet.estimation.learning import MIN_EVIDENCE, NOISE_FLOORS, LearningGP
 from ecfleet.estimation.prior import sample_readings, track_points
 
 SIDE = (80.0, 60.0)
@@ -155,6 +155,27 @@ def test_readings_without_spread_skip_the_fit(rng: np.random.Generator) -> None:
     assert skipped.fit is None and skipped.changed == () and est.hyper_ == INITIAL
     est.update(x[12:], y[12:])
     assert est.history_[-1].fit is not None and est.n_measurements_ == 40
+
+
+def test_a_field_that_reads_as_noise_keeps_the_width_in_use(rng: np.random.Generator) -> None:
+    est = LearningGP("exact", GRID, INITIAL, BOUNDS, rng, first_fit=20, growth=1.2)
+    x, y = survey(rng, 280)
+    # A gas sensor over an empty part of the field: the sensor's noise about the mean.
+    feed(est, x[:80], rng.normal(TRUTH.mean, math.sqrt(TRUTH.noise_variance), 80))
+    noise_fits = list(est.history_)
+    feed(est, x[80:], y[80:])  # then the field shows
+    for r in est.history_:
+        assert r.fit is not None
+        if r.fit.evidence < MIN_EVIDENCE:  # the likelihood says nothing about the width
+            assert r.after.width == r.before.width
+        elif r.changed:
+            assert r.after == r.fit.hyper
+    # Seven fits on noise (20, 24, ..., 71 readings), each above the threshold with a
+    # probability of about 1e-3 (the chi-square tail): all but one of them almost surely.
+    assert sum(r.fit is not None and r.fit.evidence < MIN_EVIDENCE for r in noise_fits) >= 6
+    last = est.history_[-1]
+    assert last.fit is not None and last.fit.evidence >= MIN_EVIDENCE  # 200 readings of a field
+    assert est.hyper_.width == last.after.width != INITIAL.width
 
 
 def test_local_noise_floor_is_applied_with_a_warning(rng: np.random.Generator) -> None:
