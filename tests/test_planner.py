@@ -7,7 +7,7 @@ import pytest
 
 from ecfleet.coverage.cost import coverage_cost
 from ecfleet.coverage.domain import Domain
-from ecfleet.coverage.fields import paper_field
+from ecfleet.coverage.fields import GaussianBumps, paper_field
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.sampling import sample_uniform
 from ecfleet.errors import ParameterError
@@ -390,3 +390,47 @@ def test_a_variance_learned_under_a_given_width_is_capped_by_the_readings_spread
     for kept in (learning(), learning(variance=50.0), learning(variance=50.0, width=0.02)):
         kept.update(x, y)  # learned with the width, or given: lam as it is
         assert ECPlanner(PlannerConfig(), domain, grid, kept).variance_scale() == 50.0
+
+
+def test_an_asynchronous_formation_in_a_poor_basin_is_moved_before_it_is_final(
+    rng: np.random.Generator,
+) -> None:
+    """The info planner settled in a poor Lloyd basin: its last search moves it, then it ends."""
+    from ecfleet.missions.ec.phase2 import settle
+    from ecfleet.missions.ec.planner import REPLACE_EVERY
+
+    domain, grid, gp, pl = _setup(
+        "info", phase2_start="global", global_starts=16, significance=0.0, max_speed=1.0
+    )
+    # Two narrow bumps far apart, the far one three times the mass: with seven vehicles on the
+    # near one and one on the far one, no Lloyd step crosses the empty ground between them.
+    field = GaussianBumps(
+        centres=np.array([[0.2, 0.2], [0.8, 0.8]]),
+        amplitudes=np.array([1.0, 3.0]),
+        widths=np.array([0.01, 0.01]),
+    )
+    gp.update(grid.points, field(grid.points))  # noiseless: a fixed map
+    cmap = pl.coverage_map()
+    turn = 2.0 * np.pi * (np.arange(7) + rng.random()) / 7.0
+    crowded = np.vstack([0.2 + 0.05 * np.column_stack([np.cos(turn), np.sin(turn)]), [[0.8, 0.8]]])
+    trapped = crowded
+    for _ in range(50):  # to a fixed point of Lloyd on the map, within Phase II's tolerance
+        trapped, before = settle(cmap, domain, trapped, pl.config.phase2_tolerance)[0], trapped
+        if np.max(np.linalg.norm(trapped - before, axis=1)) < pl.config.phase2_tolerance:
+            break
+    # In Phase II between two periodic searches, at rest on the trapped formation.
+    pl.phase, pl.switched_at, pl.k = 2, 1, 2
+    assert (pl.k + 1 - pl.switched_at) % REPLACE_EVERY != 0
+    still = np.zeros_like(trapped)
+    plan = pl.plan(trapped, rng, velocities=still, goals=trapped)
+    assert plan.reassigned and not plan.complete
+    cost = lambda x: coverage_cost(cmap.grid, cmap.density, x)  # noqa: E731
+    assert cost(plan.targets) < cost(trapped) * (1.0 - 2e-3)
+    # Flown there (and settled): the search finds nothing better, and the formation is final.
+    x = settle(cmap, domain, plan.targets, pl.config.phase2_tolerance)[0]
+    for _ in range(REPLACE_EVERY):
+        plan = pl.plan(x, rng, velocities=still, goals=x)
+        if plan.complete:
+            break
+        x = plan.targets
+    assert plan.complete and cost(x) <= cost(trapped)

@@ -290,6 +290,7 @@ class ECPlanner:
     _fine: QuadratureGrid | None = field(default=None, repr=False)
     _frozen_map: CoverageMap | None = field(default=None, repr=False)
     _sites: NDArray[np.float64] | None = field(default=None, repr=False)
+    _final_search: NDArray[np.float64] | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self._watched = np.zeros((0, 2))
@@ -550,8 +551,28 @@ class ECPlanner:
             and np.max(np.linalg.norm(targets - x, axis=1)) < tol
             and float(speed.max()) < tol
         )
+        if settled and not self._searched(targets):
+            # Before the formation is final: the switch's full search for a better basin, on
+            # the map the fleet settled on (refined by every Phase II reading since the
+            # switch; a few starts every REPLACE_EVERY rounds can miss it).
+            better, new_cost = global_start(
+                cmap, self.domain, x, self.config.global_starts, tol, rng, initial=targets[None]
+            )
+            self._final_search = targets.copy()
+            if new_cost < cost * (1.0 - REPLACE_GAIN):
+                targets, reassigned, settled = better, True, False
         moved = np.linalg.norm(targets - goals, axis=1) > 0.0
         return (goals if settled else targets), moved, bool(settled), reassigned
+
+    def _searched(self, formation: NDArray[np.float64]) -> bool:
+        """Whether the final full search already ran on ``formation`` (N, 2), within tolerance."""
+        done = self._final_search
+        return (
+            done is not None
+            and done.shape == formation.shape
+            and float(np.max(np.linalg.norm(done - formation, axis=1)))
+            < self.config.phase2_tolerance
+        )
 
     def _sites_of(self, x: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.float64]:
         """Each vehicle's site in the best coverage of the current estimate, refreshed every few rounds.
