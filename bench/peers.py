@@ -32,7 +32,8 @@ from ecfleet.errors import ConfigError
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.missions.ec.core import run_streams
 from ecfleet.missions.ec.model import MissionModel
-from ecfleet.missions.ec.phase2 import CoverageMap, fine_grid, global_start
+from ecfleet.missions.ec.phase2 import coverage_map, fine_grid, global_start
+from ecfleet.missions.ec.planner import GLOBAL_SIGNIFICANCE
 from ecfleet.missions.ec.reference import Reference, best_known
 from ecfleet.missions.files.build import build_model, motion_limits
 from ecfleet.missions.files.config import MissionSpec, truth_field
@@ -285,8 +286,10 @@ def lawnmower(
     summed squared distance from their starts to the pieces' first points
     (:func:`~ecfleet.coverage.assignment.match_sites`); each vehicle flies from its start to its
     piece and along it, stopping at every track end, reading all along. Once the last vehicle
-    has finished: the GP posterior mean on every reading, the best of :data:`MAP_STARTS`
-    multi-start Lloyd runs on ``max(mean, 0)`` on the Phase II quadrature, the
+    has finished: the GP posterior on every reading, the best of :data:`MAP_STARTS`
+    multi-start Lloyd runs on its Phase II density (the product's: the mean on its
+    significant regions, :func:`~ecfleet.missions.ec.phase2.coverage_map`, on the Phase II
+    quadrature), the
     vehicles matched to its sites (:func:`~ecfleet.missions.ec.phase2.global_start`) and
     flown there to rest. Mission time: the last vehicle's end of survey plus that leg.
     """
@@ -297,8 +300,8 @@ def lawnmower(
     gp = estimator(spec, w.model)
     survey = w.flight.readings()
     gp.update(survey.points, survey.values)
-    fine = fine_grid(domain, w.model.grid)
-    cmap = CoverageMap(fine, np.maximum(gp.predict_mean(fine.points), 0.0))
+    # The map's density as the product's Phase II takes it: the mean on its significant regions.
+    cmap = coverage_map(gp, w.model.grid, fine_grid(domain, w.model.grid), GLOBAL_SIGNIFICANCE)
     x = w.flight.fleet.positions
     tol = spec.planner.phase2_tolerance
     sites, _ = global_start(cmap, domain, x, MAP_STARTS, tol, w.rng)

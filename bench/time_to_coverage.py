@@ -5,7 +5,10 @@ lawnmower survey then Lloyd on its map, and the GP-UCB coverage controller (:mod
 the same starts, with the same vehicles, limits and sensor. Per scenario and method: the
 median and worst over seeds of the mission time (first EC step to the final formation),
 the distance flown and H/H* of the final formation on the true field; for GP-UCB also where
-stopping on still vehicles alone would have ended it (time and H/H*). ``--plot DIR`` draws,
+stopping on still vehicles alone would have ended it (time and H/H*). Then the product beside
+the lawnmower seed by seed (at equal cost: less time; at equal time: lower cost): when the
+product's formation first reaches (and keeps) the lawnmower's final H/H* on that seed, and the
+product's H/H* at the lawnmower's mission time. ``--plot DIR`` draws,
 one panel per scenario, the true-field H/H* of the current formation against mission time
 (every seed, one colour per method) to ``DIR/time_to_coverage.png``.
 
@@ -23,6 +26,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import json
 import math
+import statistics
 import sys
 from pathlib import Path
 from typing import Any
@@ -58,6 +62,55 @@ def summarize(rows: list[dict[str, Any]], scenario: str, method: str) -> dict[st
         out["still_time_s"] = methods.median_worst(s[1] for s in still)
         out["still_ratio"] = methods.median_worst(s[2] for s in still)
     return out
+
+
+def _ratio_at(curve: list[list[float]], t: float) -> float:
+    """H/H* of the formation flown at mission time ``t`` (the last one once the run ended)."""
+    value = curve[0][1]
+    for time_s, ratio in curve:
+        if time_s > t:
+            break
+        value = ratio
+    return value
+
+
+def _time_to(curve: list[list[float]], target: float) -> float | None:
+    """First mission time from which the formation's H/H* stays at or below ``target``."""
+    since = None
+    for time_s, ratio in curve:
+        if ratio <= target:
+            since = time_s if since is None else since
+        else:
+            since = None
+    return since
+
+
+def against_lawnmower(rows: list[dict[str, Any]], scenario: str) -> dict[str, Any]:
+    """The product beside the lawnmower seed by seed: at equal cost (time), at equal time (cost).
+
+    Per seed: when the product's formation first reached, and kept, the lawnmower's final
+    H/H* on that seed (None: never), and the product's H/H* at the lawnmower's mission time.
+    Medians over seeds; the time's median counts a run that never reached it as infinite.
+    """
+    product = {r["seed"]: r for r in rows if r["scenario"] == scenario and r["method"] == "product"}
+    mower = {r["seed"]: r for r in rows if r["scenario"] == scenario and r["method"] == "lawnmower"}
+    times, ratios = [], []
+    for seed in sorted(product.keys() & mower.keys()):
+        p, m = product[seed], mower[seed]
+        if not p.get("curve") or m["mission_time_s"] is None:
+            continue
+        reached = _time_to(p["curve"], m["coverage_cost_ratio"])
+        times.append(math.inf if reached is None else reached)
+        ratios.append(_ratio_at(p["curve"], m["mission_time_s"]))
+    if not times:
+        return {}
+    time_median = statistics.median(times)
+    return {
+        "to_lawnmower_ratio_s": None if math.isinf(time_median) else time_median,
+        "reached": sum(not math.isinf(t) for t in times),
+        "ratio_at_lawnmower_time": statistics.median(ratios),
+        "seeds": len(times),
+    }
 
 
 def plot(rows: list[dict[str, Any]], names: list[str], out_dir: Path) -> Path:
@@ -103,9 +156,9 @@ def main() -> None:
     for n in names:
         mission(n)  # unknown names fail here, before any run
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    curve = args.plot is not None
     head = methods.stamp()  # before the runs: the commit and the load they ran with
-    tasks = [methods.Task(n, s, m, curve) for n in names for s in seeds for m in COMPARED]
+    # Every run keeps its curve: the comparison at equal cost and at equal time needs them.
+    tasks = [methods.Task(n, s, m, True) for n in names for s in seeds for m in COMPARED]
 
     def progress(done: int, total: int, row: dict[str, Any]) -> None:
         print(
@@ -119,8 +172,9 @@ def main() -> None:
     rows = methods.run_all(tasks, args.workers, progress)
     print(file=sys.stderr)
     summaries = [summarize(rows, n, m) for n in names for m in COMPARED]
-    figure = plot(rows, names, args.plot) if curve else None
-    doc = {"stamp": head, "seeds": seeds, "summaries": summaries, "rows": rows}
+    paired = {n: against_lawnmower(rows, n) for n in names}
+    figure = plot(rows, names, args.plot) if args.plot is not None else None
+    doc = {"stamp": head, "seeds": seeds, "summaries": summaries, "paired": paired, "rows": rows}
     doc |= {"plot": str(figure)} if figure else {}
     if args.save:
         args.save.write_text(json.dumps(doc))
@@ -142,6 +196,21 @@ def main() -> None:
             f"| {s['scenario']} | {s['method']} | {_fmt(s['time_s'], '.1f')} "
             f"| {_fmt(s['distance'], '.0f')} | {_fmt(s['ratio'], '.4f')} "
             f"| {s['completed']}/{s['runs']} | {still} |"
+        )
+    print()
+    print(
+        "| scenario | product reaches the lawnmower's H/H* at, s (median; seeds that do) "
+        "| product's H/H* at the lawnmower's time (median) |"
+    )
+    print("|---|---|---|")
+    for n in names:
+        p = paired[n]
+        if not p:
+            continue
+        reach = p["to_lawnmower_ratio_s"]
+        when = "never (median)" if reach is None else f"{reach:.1f}"
+        print(
+            f"| {n} | {when} ({p['reached']}/{p['seeds']}) | {p['ratio_at_lawnmower_time']:.4f} |"
         )
     if figure is not None:
         print(f"plot: {figure}")
