@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -11,9 +12,16 @@ from numpy.typing import NDArray
 from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.errors import FleetError, LinkTimeout
-from ecfleet.records import Setpoint
+from ecfleet.records import Setpoint, Telemetry
 
 EventSink = Callable[..., None]
+
+# A vehicle has arrived when it is at rest within the tolerance: no farther from its target,
+# and slower than the tolerance per REST_TIME. Position alone counts a vehicle that passes
+# through its target at speed (one that leads its reference in the braking, or overshoots):
+# at 10 Hz telemetry a pass at 3 m/s lands a sample inside a 5 cm tolerance one time in three,
+# and the reading taken after it is then a metre beyond the target.
+REST_TIME = 1.0  # s
 
 
 class FlightOps:
@@ -27,7 +35,8 @@ class FlightOps:
         Flight altitude of each vehicle, metres above the origin (distinct per vehicle, so
         crossing paths cannot collide).
     tolerance : float
-        Arrival tolerance, metres (3-D distance to the target).
+        Arrival tolerance, metres (3-D distance to the target): a vehicle has arrived when it
+        is within it and at rest (slower than ``tolerance / REST_TIME``).
     event : callable
         ``event(level, kind, message, vehicle=None)`` sink for the mission log.
     """
@@ -116,7 +125,7 @@ class FlightOps:
     async def wait_arrival(
         self, vehicles: list[int], targets: NDArray[np.float64], timeout: float
     ) -> dict[int, float]:
-        """Wait until every live vehicle is within tolerance of its target, or ``timeout``.
+        """Wait until every live vehicle is at rest within tolerance of its target, or ``timeout``.
 
         Returns
         -------
@@ -138,11 +147,7 @@ class FlightOps:
                 if t is None:
                     continue
                 # A vehicle that fell out of OFFBOARD holds where it is: stop waiting for it.
-                if (
-                    t.mode != "OFFBOARD"
-                    or np.linalg.norm(np.subtract((t.north, t.east, t.down), goal[v]))
-                    <= self.tolerance
-                ):
+                if t.mode != "OFFBOARD" or self._settled(t, goal[v]):
                     arrived[v] = now
             waiting = [v for v in vehicles if v not in arrived and not self.fleet.is_lost(v)]
             if not waiting:
@@ -158,6 +163,12 @@ class FlightOps:
                     )
                 return arrived
             await self.clock.sleep(self.poll_interval)
+
+    def _settled(self, t: Telemetry, goal: tuple[float, float, float]) -> bool:
+        """At rest within the tolerance of ``goal`` (see :data:`REST_TIME`), by telemetry ``t``."""
+        off = math.dist((t.north, t.east, t.down), goal)
+        speed = math.hypot(t.v_north, t.v_east, t.v_down)
+        return off <= self.tolerance and speed * REST_TIME <= self.tolerance
 
     async def reengage(self, vehicles: list[int]) -> list[int]:
         """Put vehicles that fell out of OFFBOARD (e.g. an offboard-loss failsafe) back in it.
