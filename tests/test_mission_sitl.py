@@ -24,6 +24,8 @@ from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.cli import main
 from ecfleet.missions.examples import example_path
 
+from support.simproc import Sim
+
 # Every test that starts `ecfleet sim` or a mission over real UDP is marked slow (a SITL run in
 # real, scaled time); the mission-file checks before any socket stay in the fast loop.
 SPEEDUP = 10.0
@@ -79,31 +81,6 @@ def mission_file(
     path = tmp_path / "mission.toml"
     path.write_text(text + extra)
     return path
-
-
-class Sim:
-    """`ecfleet sim` in a child process, waiting for its ready line."""
-
-    def __init__(self, args: list[str], log: Path) -> None:
-        self.log = log
-        with open(log, "wb") as out:
-            # No GCS link: several simulators at once would all send to 14550.
-            argv = CLI + ["sim", "--gcs-port", "0", *args]
-            self.proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + 30
-        while "ready" not in log.read_text():
-            assert self.proc.poll() is None, log.read_text()
-            assert time.monotonic() < deadline, "simulator did not start"
-            time.sleep(0.05)
-
-    def stop(self, sig: int = signal.SIGINT) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                return self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-        return self.proc.wait(10)
 
 
 def mission_command(

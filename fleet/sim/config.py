@@ -19,7 +19,10 @@ from ecfleet.fleet.mavlink.transport import Faults
 from ecfleet.fleet.sim.battery import BatteryModel
 from ecfleet.fleet.sim.physics import Limits
 
-__all__ = ["Limits", "SimConfig", "VehicleSpec"]
+__all__ = ["AUTOPILOTS", "Limits", "SimConfig", "VehicleSpec"]
+
+#: The autopilot flavours of a simulated vehicle (:mod:`ecfleet.fleet.sim.flavours`).
+AUTOPILOTS: tuple[str, ...] = ("px4", "ardupilot")
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,6 +41,9 @@ class VehicleSpec:
         UDP port the vehicle binds; 0 (default) picks an ephemeral port.
     charge : float
         Battery charge at boot, fraction 0..1.
+    autopilot : str
+        Autopilot flavour: ``"px4"`` (default) or ``"ardupilot"`` (ArduCopter; see
+        :mod:`ecfleet.fleet.sim.flavours`).
     """
 
     system_id: int
@@ -46,6 +52,7 @@ class VehicleSpec:
     start_east: float
     local_port: int = 0
     charge: float = 1.0
+    autopilot: str = "px4"
 
 
 @dataclass(frozen=True, eq=False)  # eq=False: the field holds arrays, equality would be ambiguous

@@ -19,7 +19,7 @@ from ecfleet.fleet.sim.physics import KinematicCommand
 if TYPE_CHECKING:
     from ecfleet.fleet.sim.vehicle import Vehicle
 
-__all__ = ["BROADCAST", "REPLY", "dispatch", "run_command"]
+__all__ = ["BROADCAST", "COMMANDS", "HANDLERS", "REPLY", "dispatch", "run_command"]
 
 M = mavlink
 REPLY = "reply"  # send to the address the handled message came from
@@ -297,7 +297,7 @@ def _command(
 ) -> list[Outgoing]:
     if not _targets(v, msg.target_system, msg.target_component):
         return []
-    handler = _COMMANDS.get(command)
+    handler = v.commands.get(command)
     result, extra = handler(v, params, now) if handler else (_UNSUPPORTED, [])
     ack = M.MAVLink_command_ack_message(
         command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
@@ -307,7 +307,7 @@ def _command(
 
 def run_command(v: Vehicle, command: int, params: tuple[float, ...], now: float) -> int:
     """Run one MAV_CMD for the vehicle itself (a mission's DO_ item); its MAV_RESULT."""
-    handler = _COMMANDS.get(command)
+    handler = v.commands.get(command)
     return handler(v, params, now)[0] if handler else _UNSUPPORTED
 
 
@@ -562,6 +562,15 @@ _HANDLERS: dict[str, Callable[[Vehicle, Message, float], list[Outgoing]]] = {
 
 
 def dispatch(v: Vehicle, msg: Message, now: float) -> list[Outgoing]:
-    """Handle one inbound message; return the replies (``REPLY``) and broadcasts (``BROADCAST``)."""
-    handler = _HANDLERS.get(msg.get_type())
+    """Handle one inbound message; return the replies (``REPLY``) and broadcasts (``BROADCAST``).
+
+    The vehicle's own tables (:attr:`Vehicle.handlers`, :attr:`Vehicle.commands`) say how:
+    an autopilot flavour brings its own.
+    """
+    handler = v.handlers.get(msg.get_type())
     return handler(v, msg, now) if handler else []
+
+
+#: The PX4 vehicle's command handlers by MAV_CMD, and message handlers by message type.
+COMMANDS = _COMMANDS
+HANDLERS = _HANDLERS

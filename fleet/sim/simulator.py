@@ -29,6 +29,7 @@ from ecfleet.fleet.mavlink.transport import (
     UdpLink,
 )
 from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
+from ecfleet.fleet.sim.flavours import vehicle_class
 from ecfleet.fleet.sim.vehicle import REPLY, Vehicle, VehicleTruth
 
 __all__ = ["FleetSimulator", "VehicleTruth", "home_of"]
@@ -252,7 +253,7 @@ class FleetSimulator:
                 if cfg.gcs_port:
                     links.append(await self._open(bind, host, 0))
                     fixed.append((1, (host, cfg.gcs_port)))
-                vehicle = Vehicle(
+                vehicle = vehicle_class(spec.autopilot)(
                     spec.system_id,
                     (spec.start_north, spec.start_east),
                     home_of(cfg, spec),
@@ -437,7 +438,7 @@ class FleetSimulator:
         """
         unit = self._unit(system_id, "FleetSimulator.restart")
         old = unit.vehicle
-        unit.vehicle = Vehicle(
+        unit.vehicle = type(old)(
             old.system_id,
             old.start,
             old.build.home,

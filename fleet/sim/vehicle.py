@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -28,7 +29,15 @@ from ecfleet.fleet.sim.messages import (
 from ecfleet.fleet.sim.mission import MissionServer
 from ecfleet.fleet.sim.mission_mode import MissionMode
 from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
-from ecfleet.fleet.sim.protocol import BROADCAST, REPLY, Outgoing, dispatch, run_command
+from ecfleet.fleet.sim.protocol import (
+    BROADCAST,
+    COMMANDS,
+    HANDLERS,
+    REPLY,
+    Outgoing,
+    dispatch,
+    run_command,
+)
 from ecfleet.fleet.sim.streams import StreamSchedule
 
 __all__ = ["BROADCAST", "PHYSICS_DT", "REPLY", "Vehicle", "VehicleTruth"]
@@ -140,7 +149,16 @@ class Vehicle:
     inbound_link : int or None
         The link of the message being handled; None outside :meth:`handle` (a mission's own
         command then applies to every link).
+    autopilot : str
+        The autopilot flavour (``"px4"``; see :mod:`ecfleet.fleet.sim.flavours`).
+    commands, handlers : Mapping
+        The flavour's command handlers by MAV_CMD and message handlers by message type
+        (:func:`ecfleet.fleet.sim.protocol.dispatch` reads them).
     """
+
+    autopilot: ClassVar[str] = "px4"
+    commands: ClassVar[Mapping[int, Callable[[Any, tuple[float, ...], float], Any]]] = COMMANDS
+    handlers: ClassVar[Mapping[str, Callable[[Any, Message, float], list[Outgoing]]]] = HANDLERS
 
     def __init__(
         self,

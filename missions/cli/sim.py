@@ -1,4 +1,4 @@
-"""The `ecfleet sim` command: run N simulated PX4-like vehicles on UDP until interrupted."""
+"""The `ecfleet sim` command: run N simulated PX4-like (or ArduCopter-like) vehicles on UDP until interrupted."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import signal
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from ecfleet.fleet.sim.config import AUTOPILOTS
 
 if TYPE_CHECKING:
     from ecfleet.fleet.mavlink.transport import Faults
@@ -23,6 +25,7 @@ _OPTION_OF_FIELD = {
     "vehicles.count": "--vehicles",
     "vehicles.base_port": "--base-port",
     "vehicles.host": "--host",
+    "vehicles.autopilots": "--autopilot",
     "sim.gcs_port": "--gcs-port",
 }
 
@@ -32,14 +35,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``sim`` sub-command to ``subparsers``."""
     p = subparsers.add_parser(
         "sim",
-        help="run simulated PX4-like quadrotors on UDP (like PX4 multi-vehicle SITL)",
+        help="run simulated PX4-like or ArduCopter-like quadrotors on UDP (like multi-vehicle SITL)",
         description=(
             "Run N kinematic quadrotors speaking MAVLink 2 like PX4 SITL: vehicle i (system id i+1) "
             "sends to HOST:BASE_PORT+i (the offboard/API link, PX4: 14540+i) and, from a second "
             f"socket, to HOST:{PX4_GCS_PORT} (the GCS link QGroundControl and MAVProxy listen on), "
             "and answers whoever talks to it on either. The offboard socket binds an ephemeral port "
             "unless --local-base-port is given (PX4 SITL binds 14580+i), the GCS socket an "
-            "ephemeral one (PX4: 18570+i). Runs until Ctrl-C or SIGTERM."
+            "ephemeral one (PX4: 18570+i). --autopilot ardupilot makes them behave as ArduCopter "
+            "does instead. Runs until Ctrl-C or SIGTERM."
         ),
     )
     p.add_argument(
@@ -48,6 +52,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="N",
         help="number of vehicles (default: the file's count; 8 in the paper example)",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=AUTOPILOTS,
+        default=None,
+        help="autopilot flavour of every vehicle: px4 (PX4-like) or ardupilot (ArduCopter-like) "
+        "(default: the file's vehicles.autopilots, px4)",
     )
     p.add_argument(
         "--base-port",
@@ -171,7 +182,11 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
     check_speedup(args.speedup, "ecfleet sim")
     path = args.config if args.config is not None else example_path("paper.toml")
     overrides = sim_overrides(
-        vehicles=args.vehicles, base_port=args.base_port, host=args.host, gcs_port=args.gcs_port
+        vehicles=args.vehicles,
+        base_port=args.base_port,
+        host=args.host,
+        gcs_port=args.gcs_port,
+        autopilot=args.autopilot,
     )
     if args.signing_key is not None:  # relative to where the command runs, not to the file
         overrides["link"] = {"signing_key": str(Path(args.signing_key).absolute())}

@@ -13,6 +13,7 @@ from ecfleet.coverage.errors import GeometryError
 from ecfleet.coverage.sampling import start_formation
 from ecfleet.errors import ParameterError
 from ecfleet.estimation.factory import ESTIMATORS
+from ecfleet.fleet.sim.config import AUTOPILOTS
 from ecfleet.missions.files import limits as lim
 from ecfleet.missions.files.battery import parse_battery
 from ecfleet.missions.files.derived import DerivedDefaults
@@ -195,6 +196,7 @@ def parse_vehicles(
             seen[n, e] = i
     return VehiclesSpec(
         count=count,
+        autopilots=parse_autopilots(t, count),
         host=t.host("host", d.host),
         base_port=base_port,
         ports=tuple(ports or ()),
@@ -202,6 +204,28 @@ def parse_vehicles(
         starts=tuple((a, b) for a, b in starts) if starts else (),
         random_starts=random_starts,
     )
+
+
+def parse_autopilots(t: Table, count: int) -> tuple[str, ...]:
+    """``vehicles.autopilots``: one flavour for all (a string) or one per vehicle (a list)."""
+    if not t.has("autopilots"):
+        return ()
+    value = t.data["autopilots"]
+    names = ", ".join(f'"{a}"' for a in AUTOPILOTS)
+    if isinstance(value, str):
+        value = [value] * count
+    elif not isinstance(value, list) or not all(isinstance(a, str) for a in value):
+        raise t.fail("autopilots", f"must be one of {names} or a list of them, got {short(value)}")
+    if len(value) != count:
+        raise t.fail(
+            "autopilots",
+            f"must have {count} entries (one per vehicle) or be one string for all, "
+            f"got {len(value)}",
+        )
+    bad = [a for a in value if a not in AUTOPILOTS]
+    if bad:
+        raise t.fail("autopilots", f"entries must be one of {names}, got {short(bad[0])}")
+    return tuple(value)
 
 
 def parse_estimator(t: Table, extent: float, derived: DerivedDefaults) -> EstimatorSpec:

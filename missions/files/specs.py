@@ -99,11 +99,17 @@ class VehiclesSpec:
     system_ids: tuple[int, ...] = ()
     starts: tuple[tuple[float, float], ...] = ()
     random_starts: bool = False  # ``starts = "random"``: uniform random points, drawn per run
+    autopilots: tuple[str, ...] = ()  # one flavour per vehicle; () all PX4
 
     @property
     def ids(self) -> list[int]:
         """System ids, default ``1 + i``."""
         return list(self.system_ids) or [1 + i for i in range(self.count)]
+
+    @property
+    def flavours(self) -> list[str]:
+        """The autopilot flavour of each vehicle, in order (default ``"px4"``)."""
+        return list(self.autopilots) or ["px4"] * self.count
 
 
 @dataclass(frozen=True)
@@ -249,6 +255,7 @@ class MissionSpec:
             | {
                 "ports": self.ports,
                 "system_ids": self.vehicle_ids,
+                "autopilots": self.vehicles.flavours,
                 "starts": (
                     "random"
                     if self.vehicles.random_starts

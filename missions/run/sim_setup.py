@@ -48,8 +48,11 @@ def sim_overrides(
     base_port: int | None = None,
     host: str | None = None,
     gcs_port: int | None = None,
+    autopilot: str | None = None,
 ) -> dict[str, Any]:
     """Command-line options of ``ecfleet sim`` as mission-table overrides for :func:`load_mission`.
+
+    ``autopilot`` is one flavour for every vehicle (``vehicles.autopilots`` as a string).
 
     A vehicle count also lowers ``mission.min_vehicles`` to 1: that is the controller's
     abort threshold, which the simulator does not use.
@@ -61,6 +64,8 @@ def sim_overrides(
         table["base_port"] = base_port
     if host is not None:
         table["host"] = host
+    if autopilot is not None:
+        table["autopilots"] = autopilot
     out: dict[str, Any] = {"vehicles": table} if table else {}
     if vehicles is not None:
         out["mission"] = {"min_vehicles": 1}
@@ -116,9 +121,10 @@ def sim_config(
             float(east),
             local_base_port + i if local_base_port else 0,
             spec.sim.battery.charge_of(sid),
+            autopilot,
         )
-        for i, (sid, port, (north, east)) in enumerate(
-            zip(spec.vehicle_ids, spec.ports, starts, strict=True)
+        for i, (sid, port, (north, east), autopilot) in enumerate(
+            zip(spec.vehicle_ids, spec.ports, starts, spec.vehicles.flavours, strict=True)
         )
     )
     s = spec.sim
