@@ -115,6 +115,8 @@ class RecordEncoder:
             )
         elif kind == "summary":
             self.writer.add_metadata("summary", {"json": item[1]})
+        elif kind == "autopilots":
+            self.writer.add_metadata("autopilots", item[1])
         else:
             self._handle_other(kind, item)
 

@@ -222,6 +222,11 @@ class MissionLogReader:
         """The metadata ``summary`` (final metrics), or None if the run never wrote it."""
         return self._json_metadata("summary")
 
+    def autopilots(self) -> dict[int, str]:
+        """Each vehicle's autopilot from the metadata ``autopilots`` (empty if the log has none)."""
+        record = self.metadata().get("autopilots", {})
+        return {int(v): name for v, name in record.items() if v.isdigit() and len(v) < 10}
+
     def writer_count(self, key: str) -> int | None:
         """An integer of the ``writer`` metadata (``dropped``, ``failed``), None if absent or not one."""
         value = self.metadata().get("writer", {}).get(key, "")

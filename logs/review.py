@@ -61,7 +61,8 @@ def _phases(reader: MissionLogReader) -> tuple[int, list[dict[str, Any]]]:
 def info(reader: MissionLogReader) -> dict[str, Any]:
     """Everything `ecfleet log info` shows, as a JSON-able dict.
 
-    Keys: ``path, start_time_ns, duration_s, messages, vehicles, topics`` (per topic: schema,
+    Keys: ``path, start_time_ns, duration_s, messages, vehicles, autopilots`` (metadata: each
+    vehicle's autopilot), ``topics`` (per topic: schema,
     count, rate_hz, sequence_gaps), ``iterations, phases`` (from /ec/iteration), ``summary``
     (metadata), ``dropped, failed, closed_cleanly`` (writer metadata) and ``vehicle_gaps``.
     Payloads are decoded only for ``/ec/iteration``, so foreign MCAP files can be summarised.
@@ -105,6 +106,7 @@ def info(reader: MissionLogReader) -> dict[str, Any]:
         "duration_s": duration,
         "messages": int(stats.message_count),
         "vehicles": vehicles,
+        "autopilots": {str(v): name for v, name in reader.autopilots().items()},
         "topics": topic_rows,
         "iterations": n_iterations,
         "phases": phases,
@@ -118,12 +120,21 @@ def info(reader: MissionLogReader) -> dict[str, Any]:
     }
 
 
+def _vehicles_line(d: dict[str, Any]) -> str:
+    """``1 (px4), 2 (ardupilot)``; bare ids for a log without autopilots."""
+    autopilots = d.get("autopilots") or {}
+    names = [
+        f"{v} ({autopilots[str(v)]})" if str(v) in autopilots else str(v) for v in d["vehicles"]
+    ]
+    return ", ".join(names) or "none"
+
+
 def format_info(d: dict[str, Any]) -> str:
     """Human-readable form of :func:`info`."""
     lines = [
         f"file       {d['path']}",
         f"duration   {d['duration_s']:.3f} s, {d['messages']} messages",
-        f"vehicles   {', '.join(map(str, d['vehicles'])) or 'none'}",
+        f"vehicles   {_vehicles_line(d)}",
         "dropped    "
         + (
             str(d["dropped"])

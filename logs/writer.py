@@ -293,6 +293,10 @@ class MissionLog:
         """Log the Voronoi cells (shapely Polygons, [north, east]) at iteration ``k`` (``/ec/partition``)."""
         self._put(("partition", time, k, list(vehicles), list(cells)))
 
+    def autopilots(self, autopilots: dict[int, str]) -> None:
+        """Record each vehicle's autopilot (``"px4"``, ``"ardupilot"``) as metadata ``autopilots``."""
+        self._put(("autopilots", {str(v): str(name) for v, name in sorted(autopilots.items())}))
+
     def summary(self, summary: dict) -> None:
         """Record the final metrics as metadata ``summary`` (written in order with the messages)."""
         self._put(("summary", json.dumps(_sanitise(summary), sort_keys=True, allow_nan=False)))

@@ -189,6 +189,45 @@ def test_paper_example_mission_over_mavlink(
 
 
 @pytest.mark.slow
+def test_a_mixed_px4_and_ardupilot_fleet_flies_one_mission_over_udp(
+    tmp_path: Path, rng: np.random.Generator, seed: int
+) -> None:
+    """Two PX4 and two ArduCopter vehicles in one `ecfleet sim`, one `ecfleet mission run`."""
+    base = free_udp_base(4, rng)
+    flavours = ["px4", "ardupilot", "px4", "ardupilot"]
+    path = mission_file(tmp_path, base, 4, fields={"planner": {"max_iterations": 8}}, extra="")
+    path.write_text(with_fields(path.read_text(), "vehicles", autopilots=flavours))
+    sim = Sim(
+        ["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)],
+        tmp_path / "sim.log",
+    )
+    try:
+        summary, proc = run_mission(path, tmp_path / "out", seed)
+    finally:
+        assert sim.stop() == 0, (tmp_path / "sim.log").read_text()[-2000:]
+    # Exit 1 when it stops at max_iterations before Phase II ends (not complete).
+    assert proc.returncode == (0 if summary["completed"] else 1), proc.stderr[-3000:]
+    assert summary["iterations_total"] >= 1 and summary["vehicles_lost"] == []
+    assert summary["vehicles_not_down"] == []
+    _check_log(summary, [1, 2, 3, 4])
+    with MissionLogReader(Path(summary["log_path"])) as reader:
+        assert reader.autopilots() == dict(enumerate(flavours, start=1))
+        modes = {
+            v: {m.data["mode"] for m in reader.messages(f"/vehicle/{v}/telemetry")} for v in (1, 2)
+        }
+    assert "OFFBOARD" in modes[1] and "GUIDED" in modes[2]
+    rc, out, _ = run_cli_info(Path(summary["log_path"]))
+    assert rc == 0 and "vehicles   1 (px4), 2 (ardupilot), 3 (px4), 4 (ardupilot)" in out
+
+
+def run_cli_info(log: Path) -> tuple[int, str, str]:
+    proc = subprocess.run(
+        [*CLI, "log", "info", str(log)], capture_output=True, text=True, check=False
+    )
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("sampling", ["arrival", "continuous"])
 def test_paper_planner_over_mavlink(
     tmp_path: Path, rng: np.random.Generator, seed: int, sampling: str

@@ -131,6 +131,9 @@ def test_only_heartbeats_until_streams_are_asked_for_and_no_position_before_the_
     assert {"SYS_STATUS", "ATTITUDE", "AHRS", "AHRS2", "BATTERY_STATUS", "MEMINFO"} <= kinds
     assert "LOCAL_POSITION_NED" not in kinds and "GLOBAL_POSITION_INT" not in kinds
     assert b.command(M.MAV_CMD_GET_HOME_POSITION) == FAILED
+    lpn = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    assert b.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, 1e5, math.nan) == M.MAV_RESULT_DENIED
+    assert b.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, 1e5, 0.0) == ACCEPTED
     b.advance(POSITION_DELAY)
     assert "EKF3 IMU0 is using GPS" in b.texts()
     assert {"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"} <= {m.get_type() for m in b.out}

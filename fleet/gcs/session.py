@@ -1,15 +1,17 @@
-"""Vehicle commands of the fleet link: pre-flight wait, arm, take off, offboard, hold, land, return."""
+"""Vehicle commands of the fleet link: pre-flight wait, arm, take off, offboard, hold, land, return.
+
+Each verb follows the vehicle's autopilot (:mod:`ecfleet.fleet.gcs.autopilot`, read from its
+heartbeat): PX4's OFFBOARD after a setpoint pre-stream, or ArduCopter's GUIDED.
+"""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterable
 from typing import Protocol
 
 from ecfleet.fleet.gcs.commands import CommandSender, command_long
 from ecfleet.fleet.gcs.config import FleetConfig
 from ecfleet.fleet.gcs.endpoints import FleetEndpoints
-from ecfleet.fleet.gcs.rates import stream_requests
 from ecfleet.fleet.gcs.setpoint_driver import SetpointDriver
 from ecfleet.fleet.gcs.state import VehicleState
 from ecfleet.fleet.mavlink.clock import ScaledClock
@@ -21,7 +23,6 @@ from ecfleet.fleet.mavlink.errors import (
     LinkTimeout,
     ProtocolViolation,
 )
-from ecfleet.fleet.mavlink.px4 import MODES
 from ecfleet.records import CommandRecord, Setpoint
 
 __all__ = ["CommandCore", "FleetCommands"]
@@ -184,11 +185,14 @@ class FleetCommands:
         if not await self._fleet.wait_until(lambda: self._endpoints.knows(vehicle), deadline):
             return [f"no heartbeat within {deadline:g} s"]
         problems = []
-        for msg_id, interval in stream_requests(self._config.position_rate_hz):
+        autopilot = self._fleet.state(vehicle).autopilot
+        for msg_id, interval in autopilot.stream_requests(self._config.position_rate_hz):
             name = mavlink.mavlink_map[msg_id].msgname
             try:
                 result = await self._sender.request(
-                    vehicle, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [float(msg_id), interval]
+                    vehicle,
+                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    autopilot.interval_params(msg_id, interval),
                 )
             except FleetError as exc:
                 problems.append(f"{name}: {exc}")
@@ -199,7 +203,15 @@ class FleetCommands:
         return problems
 
     async def arm(self, vehicle: int) -> None:
-        """Arm ``vehicle``; returns once its heartbeat shows it armed."""
+        """Arm ``vehicle``; returns once its heartbeat shows it armed.
+
+        An autopilot that takes off only from one mode (ArduCopter: GUIDED) is switched to it
+        first, so that the take-off follows the arming at once (ArduCopter disarms by itself
+        after DISARM_DELAY on the ground).
+        """
+        autopilot = self._fleet.state(vehicle).autopilot
+        if autopilot.arm_mode is not None and self._fleet.state(vehicle).mode != autopilot.arm_mode:
+            await self._switch(vehicle, autopilot.arm_mode)
         since = self._clock.now()
         await self._sender.send(vehicle, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
         await self._confirm(vehicle, lambda s: s.armed, "armed", since)
@@ -214,64 +226,77 @@ class FleetCommands:
     async def takeoff(self, vehicle: int, altitude: float) -> None:
         """Take off to ``altitude`` metres above home.
 
-        Returns once the command is accepted and the heartbeat shows TAKEOFF or HOLD
-        (not when the altitude is reached). NAV_TAKEOFF param7 is an AMSL altitude
-        (PX4), computed from the vehicle's HOME_POSITION.
+        Returns once the command is accepted and the heartbeat shows a take-off mode of the
+        autopilot (PX4: TAKEOFF or HOLD; ArduCopter: GUIDED), not when the altitude is
+        reached. NAV_TAKEOFF param7 is an AMSL altitude for PX4, computed from the vehicle's
+        HOME_POSITION, and the height above home for ArduCopter.
         """
         state = self._fleet.state(vehicle)
         if state.home is None:
             raise ProtocolViolation(
                 f"vehicle {vehicle}: home position unknown; call wait_connected first"
             )
-        amsl = state.home.geodetic.altitude + float(altitude)
+        autopilot = state.autopilot
+        params = autopilot.takeoff_params(state.home.geodetic.altitude, altitude)
+        modes = autopilot.takeoff_modes
         since = self._clock.now()
-        await self._sender.send(vehicle, mavlink.MAV_CMD_NAV_TAKEOFF, [math.nan] * 6 + [amsl])
-        await self._confirm(
-            vehicle, lambda s: s.mode in ("TAKEOFF", "HOLD"), "TAKEOFF or HOLD mode", since
-        )
+        await self._sender.send(vehicle, mavlink.MAV_CMD_NAV_TAKEOFF, params)
+        await self._confirm(vehicle, lambda s: s.mode in modes, " or ".join(modes) + " mode", since)
 
     async def _set_mode(self, vehicle: int, mode: str) -> int:
-        main, sub = MODES[mode]
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if self._fleet.state(vehicle).armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        return await self._sender.request(
-            vehicle, mavlink.MAV_CMD_DO_SET_MODE, [float(base), float(main), float(sub)]
-        )
+        state = self._fleet.state(vehicle)
+        params = state.autopilot.set_mode_params(mode, state.armed)
+        return await self._sender.request(vehicle, mavlink.MAV_CMD_DO_SET_MODE, params)
+
+    async def _switch(self, vehicle: int, mode: str) -> None:
+        """DO_SET_MODE to ``mode``; returns once the heartbeat shows it."""
+        since = self._clock.now()
+        result = await self._set_mode(vehicle, mode)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise CommandRejected(vehicle, mavlink.MAV_CMD_DO_SET_MODE, result, "DO_SET_MODE")
+        await self._confirm(vehicle, lambda s: s.mode == mode, f"{mode} mode", since)
 
     async def start_offboard(self, setpoint: Setpoint) -> None:
-        """Stream ``setpoint`` for at least a second, then switch its vehicle to OFFBOARD.
+        """Stream ``setpoint`` and switch its vehicle to position control (OFFBOARD / GUIDED).
 
-        DO_SET_MODE is retried with a back-off while the vehicle answers
-        TEMPORARILY_REJECTED; returns once the heartbeat shows OFFBOARD.
+        PX4 needs the stream for at least a second first; ArduCopter's GUIDED needs none (and
+        holds its last position target). DO_SET_MODE is retried with a back-off while the
+        vehicle answers TEMPORARILY_REJECTED; returns once the heartbeat shows the mode.
         """
         vehicle = setpoint.vehicle
+        autopilot = self._fleet.state(vehicle).autopilot
+        mode = autopilot.offboard
         await self._setpoints.ready()
         self._fleet.set_target(setpoint)
-        started = self._setpoints.started(vehicle)
-        assert started is not None
-        await self._clock.sleep_until(started + OFFBOARD_PRESTREAM + self._setpoints.period)
+        if autopilot.prestream:
+            started = self._setpoints.started(vehicle)
+            assert started is not None
+            await self._clock.sleep_until(started + OFFBOARD_PRESTREAM + self._setpoints.period)
         for attempt in range(1, OFFBOARD_ATTEMPTS + 1):
             since = self._clock.now()
-            result = await self._set_mode(vehicle, "OFFBOARD")
+            result = await self._set_mode(vehicle, mode)
             if result == mavlink.MAV_RESULT_ACCEPTED:
-                await self._confirm(vehicle, lambda s: s.mode == "OFFBOARD", "OFFBOARD mode", since)
+                await self._confirm(vehicle, lambda s: s.mode == mode, f"{mode} mode", since)
                 return
             if result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED or attempt == OFFBOARD_ATTEMPTS:
                 raise CommandRejected(vehicle, mavlink.MAV_CMD_DO_SET_MODE, result, "DO_SET_MODE")
             await self._clock.sleep(OFFBOARD_BACKOFF * attempt)
 
     async def hold(self, vehicle: int) -> None:
-        """Switch ``vehicle`` to HOLD and stop its setpoint stream."""
-        await self._mode_command(vehicle, "HOLD", None)
+        """Switch ``vehicle`` to its hold mode (PX4 HOLD, ArduCopter LOITER); stop its stream."""
+        await self._mode_command(vehicle, self._fleet.state(vehicle).autopilot.hold, None)
 
     async def land(self, vehicle: int) -> None:
-        """Command NAV_LAND and stop the stream; returns once the heartbeat shows LAND."""
-        await self._mode_command(vehicle, "LAND", mavlink.MAV_CMD_NAV_LAND)
+        """Land (PX4: NAV_LAND; ArduCopter: LAND mode), stop the stream; returns once the heartbeat shows it."""
+        autopilot = self._fleet.state(vehicle).autopilot
+        command = mavlink.MAV_CMD_NAV_LAND if autopilot.mode_commands else None
+        await self._mode_command(vehicle, autopilot.land, command)
 
     async def rtl(self, vehicle: int) -> None:
-        """Command NAV_RETURN_TO_LAUNCH and stop the stream; returns once the heartbeat shows RTL."""
-        await self._mode_command(vehicle, "RTL", mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+        """Return (PX4: NAV_RETURN_TO_LAUNCH; ArduCopter: RTL mode), stop the stream; confirmed from the heartbeat."""
+        autopilot = self._fleet.state(vehicle).autopilot
+        command = mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH if autopilot.mode_commands else None
+        await self._mode_command(vehicle, autopilot.rtl, command)
 
     async def _mode_command(self, vehicle: int, mode: str, command: int | None) -> None:
         since = self._clock.now()

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.fleet.gcs.autopilot import PX4, Autopilot, autopilot_of
 from ecfleet.fleet.gcs.timeline import CONFIRM_SAMPLES, BootTimeline, Jump
-from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.errors import ProtocolViolation
 from ecfleet.fleet.mavlink.frames import Geodetic, LocalTransform, MissionFrame
@@ -173,6 +173,8 @@ class VehicleState:
         self._jump_reported = -math.inf
         self._jumps_unreported = 0
         self.custom_mode: int | None = None
+        self.autopilot: Autopilot = PX4  # until the first heartbeat says which
+        self.autopilot_known = False
         self.mode = "UNKNOWN"
         self.armed = False
         self.landed_state = "UNDEFINED"
@@ -289,10 +291,14 @@ class VehicleState:
         events: list[FleetEvent] = []
         self.last_heartbeat = now
         self.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        autopilot = autopilot_of(msg.autopilot)
+        if autopilot is not self.autopilot or not self.autopilot_known:
+            self.autopilot, self.autopilot_known = autopilot, True
+            self.custom_mode = None  # the same number means another mode now
         if msg.custom_mode != self.custom_mode:
             old = self.mode
             self.custom_mode = msg.custom_mode
-            self.mode = px4.mode_name(msg.custom_mode)
+            self.mode = autopilot.mode_name(msg.custom_mode)
             events.append(
                 FleetEvent(
                     now,

@@ -141,7 +141,7 @@ def _cmd_change_speed(v: ArduCopterVehicle, p: tuple[float, ...], now: float) ->
 
 def _cmd_message_interval(v: ArduCopterVehicle, p: tuple[float, ...], now: float) -> CommandResult:
     """``handle_command_set_message_interval``: param3 must be 0; an unknown id is DENIED."""
-    if _i(p[2]) != 0:
+    if p[2] != 0:  # NaN too (not ``is_zero``, GCS_Common.cpp)
         return _DENIED, []
     micros = p[1] if math.isfinite(p[1]) else 0.0
     if micros < 0 and micros != -1:

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from functools import partial
 from typing import Any
 
+from ecfleet.fleet.gcs.autopilot import is_homing
 from ecfleet.fleet.gcs.battery import BatteryBook
 from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.mavlink.codec import Message
@@ -105,7 +106,7 @@ class BatteryGuard:
             record = self.book.latest.get(v)
             remaining = self.book.remaining(v)
             charge = _percent(remaining)
-            if t.mode in LEAVING_MODES:
+            if is_homing(t.mode):
                 if record is not None and record.charge_state in _FAILSAFE_STATES:
                     kind, why = "battery_failsafe", f"battery failsafe: {t.mode} at {charge}"
                 else:

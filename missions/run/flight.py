@@ -8,6 +8,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.fleet.gcs.autopilot import is_position_control
 from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.errors import FleetError, LinkTimeout
@@ -139,7 +140,7 @@ class FlightOps:
                     continue
                 # A vehicle that fell out of OFFBOARD holds where it is: stop waiting for it.
                 if (
-                    t.mode != "OFFBOARD"
+                    not is_position_control(t.mode)
                     or np.linalg.norm(np.subtract((t.north, t.east, t.down), goal[v]))
                     <= self.tolerance
                 ):
@@ -169,7 +170,7 @@ class FlightOps:
             for v in vehicles
             if not self.fleet.is_lost(v)
             and (t := self.fleet.telemetry(v)) is not None
-            and t.mode != "OFFBOARD"
+            and not is_position_control(t.mode)
         ]
         failed: list[int] = []
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 
+from ecfleet.fleet.gcs.autopilot import is_homing
 from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.missions.files.config import MissionSpec
@@ -141,7 +142,7 @@ class Partition:
         for v, why in out.items():
             t = self.fleet.telemetry(v)
             # Coming home by itself, or on the ground (disarming): a return would take it up.
-            homing = t is not None and (t.mode in ("RTL", "LAND") or t.landed_state == "ON_GROUND")
+            homing = t is not None and (is_homing(t.mode) or t.landed_state == "ON_GROUND")
             if self.account.down(v) or homing:  # nothing to send home
                 self.account.sent_home.add(v)
             self.event("warning", "vehicle_dropped", f"{why}; it stays out", vehicle=v)

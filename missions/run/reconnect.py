@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ecfleet.fleet.gcs.autopilot import is_homing, is_position_control
 from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.missions.run.flight import EventSink, FlightOps
 
@@ -173,9 +174,9 @@ class Returns:
             if self.readoptions[v] >= MAX_READOPTIONS:
                 out[v] = f"back after it was lost for the {MAX_READOPTIONS + 1}th time"
             elif t.armed and t.landed_state != "ON_GROUND":
-                if t.mode in HOMING_MODES:
+                if is_homing(t.mode):
                     out[v] = f"back after it was lost, coming home by itself ({t.mode})"
-                elif t.mode == "OFFBOARD":
+                elif is_position_control(t.mode):
                     rejoined.append(v)
                 else:
                     reengage.append(v)

@@ -322,6 +322,7 @@ class ECMission:
             configuring.cancel()
             raise
         self.event("info", "preflight", "all vehicles heartbeating with position, home and origin")
+        self.log.autopilots({v: self.fleet.state(v).autopilot.name for v in self.active})
         await configuring
         self.account.launched.update(self.active)
         # A resumed mission finds vehicles still flying (or holding after the offboard-loss
