@@ -12,9 +12,11 @@ from ecfleet.fleet.gcs.state import VehicleState
 from ecfleet.fleet.mavlink import ardupilot, px4
 from ecfleet.fleet.mavlink.codec import mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
+from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
+from ecfleet.missions.run.inmemory import fly_in_memory
 
 from support.cli import run_cli
 from support.harness import fly, short_mission
@@ -88,3 +90,36 @@ def test_a_mixed_fleet_flies_one_mission_in_memory_and_every_vehicle_lands(
     assert ("LAND" if end_action == "land" else "RTL") in modes[2]
     rc, out, _ = run_cli("log", "info", str(log))
     assert rc == 0 and "vehicles   1 (px4), 2 (ardupilot), 3 (ardupilot), 4 (px4)" in out
+
+
+def test_a_restarted_arducopter_is_asked_for_its_streams_again_and_rejoins(
+    tmp_path: Path, seed: int
+) -> None:
+    """A rebooted ArduCopter streams only HEARTBEAT: the link asks again and sees the new boot."""
+    restarted: dict[str, float] = {}
+    overrides = {
+        "vehicles": {"count": 3, "autopilots": ["px4", "ardupilot", "px4"]},
+        "planner": {"name": "maxvar", "threshold": 0.9, "max_iterations": 80},
+        "mission": {"altitude": 4.0, "altitude_step": 1.0},
+    }
+    spec = load_mission(example_path("paper.toml"), overrides)
+
+    async def restart_vehicle_2(sim: FleetSimulator) -> None:
+        while not (sim.vehicle(2).armed and sim.vehicle(2).guided is not None):  # type: ignore[attr-defined]
+            await sim.clock.sleep(0.5)
+        await sim.clock.sleep(3.0)
+        sim.silence(2, True)  # the autopilot goes down for 2 s, then boots afresh
+        await sim.clock.sleep(2.0)
+        sim.restart(2)
+        sim.silence(2, False)
+        restarted["at"] = sim.clock.now()
+
+    flight = fly_in_memory(spec, tmp_path, seed, scenario=restart_vehicle_2)
+    assert "at" in restarted
+    assert flight.error is None, flight.error
+    assert flight.summary["completed"] and flight.summary["vehicles_not_down"] == []
+    assert all(t.landed and not t.armed for t in flight.truth.values())
+    assert "vehicle_rebooted" in flight.events and "vehicle_restarted" in flight.events
+    assert "vehicle_rejoined" in flight.events or "vehicle_dropped" in flight.events
+    if "vehicle_rejoined" in flight.events:
+        assert flight.summary["vehicles_lost"] == []

@@ -254,6 +254,28 @@ def test_global_target_above_home_in_guided() -> None:
     )
 
 
+def test_a_mission_item_with_current_2_is_a_guided_fly_to() -> None:
+    b = Bench()
+    b.airborne()
+    g = b.v.build.to_geodetic(b.v.state.north - 15.0, b.v.state.east + 5.0, 0.0)
+    lat, lon = round(g.latitude * 1e7), round(g.longitude * 1e7)
+
+    def fly_to() -> int:
+        frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+        item = M.MAVLink_mission_item_int_message(
+            1, 1, 0, frame, 16, 2, 1, 0, 0, 0, 0, lat, lon, 8.0, 0
+        )
+        (ack,) = b.send(item)
+        return int(ack.type)
+
+    north = b.v.state.north
+    assert fly_to() == M.MAV_MISSION_ACCEPTED
+    b.until(
+        lambda: abs(b.v.state.north - north + 15.0) < 0.1 and abs(b.v.truth().up - 8.0) < 0.1, 60.0
+    )
+    assert b.mode(LOITER) == ACCEPTED and fly_to() == M.MAV_MISSION_ERROR  # GUIDED only
+
+
 def test_land_disarms_at_touchdown_and_set_mode_message_needs_no_ack() -> None:
     b = Bench()
     b.airborne()

@@ -85,6 +85,8 @@ class Autopilot:
         Setpoints must stream before the position-control mode is accepted (PX4).
     mode_commands : bool
         Land and return by NAV_LAND / NAV_RETURN_TO_LAUNCH (PX4); else by DO_SET_MODE.
+    streams_by_default : bool
+        The vehicle streams its telemetry from boot (PX4); else only once asked.
     """
 
     name: str = "px4"
@@ -97,6 +99,7 @@ class Autopilot:
     arm_mode: str | None = None
     prestream: bool = True
     mode_commands: bool = True
+    streams_by_default: bool = True
 
     def mode_name(self, custom_mode: int) -> str:
         """The mode name in a HEARTBEAT.custom_mode (PX4: main and sub mode packed)."""
@@ -150,6 +153,7 @@ class ArduPilot(Autopilot):
     arm_mode: str | None = "GUIDED"
     prestream: bool = False
     mode_commands: bool = False  # LAND and RTL by DO_SET_MODE, as MAVProxy's "mode land"
+    streams_by_default: bool = False  # SRn_* default 0
 
     def mode_name(self, custom_mode: int) -> str:
         """The mode name in a HEARTBEAT.custom_mode (ArduCopter: the mode number)."""

@@ -163,6 +163,7 @@ class Fleet:
         self.setpoints.tick(now)
         if self._ticks.heartbeat_due(now):
             self.health.stats.heartbeats_sent += self._links.heartbeat()
+            self.commands.ask_again(now)
         self._vehicles.housekeeping(now, self.health.listening_since)
         self.health.update(now, now - self._t0, self.setpoints.sent_elsewhere)
         self.setpoints.keep_alive()

@@ -34,6 +34,9 @@ OFFBOARD_PRESTREAM = 1.0
 OFFBOARD_ATTEMPTS = 5
 OFFBOARD_BACKOFF = 0.5
 REQUEST_INTERVAL = 1.0
+# Clock s without a position from a vehicle that heartbeats before its streams are asked for
+# again, when its autopilot streams only on request (ArduCopter: a reboot resets its streams).
+RESTREAM_AFTER = 2.0
 
 
 class CommandCore(Protocol):
@@ -92,6 +95,7 @@ class FleetCommands:
         )
         for v in fleet.vehicle_ids:
             endpoints.subscribe(v, "COMMAND_ACK", self._sender.handle_ack)
+        self._asked: dict[int, float] = {}  # vehicle -> clock s its telemetry was last asked for
 
     async def _confirm(
         self, vehicle: int, predicate: Callable[[VehicleState], bool], what: str, since: float
@@ -185,6 +189,7 @@ class FleetCommands:
         if not await self._fleet.wait_until(lambda: self._endpoints.knows(vehicle), deadline):
             return [f"no heartbeat within {deadline:g} s"]
         problems = []
+        self._asked[vehicle] = self._clock.now()
         autopilot = self._fleet.state(vehicle).autopilot
         for msg_id, interval in autopilot.stream_requests(self._config.position_rate_hz):
             name = mavlink.mavlink_map[msg_id].msgname
@@ -201,6 +206,27 @@ class FleetCommands:
                 entry = mavlink.enums["MAV_RESULT"].get(result)
                 problems.append(f"{name}: {entry.name if entry is not None else result}")
         return problems
+
+    def ask_again(self, now: float) -> None:
+        """Ask again for the telemetry of a vehicle that heartbeats but sends no position.
+
+        Only for an autopilot that streams nothing until asked (ArduCopter: after a reboot
+        only HEARTBEAT flows, so without this its new boot would never show); at most every
+        :data:`RESTREAM_AFTER` s, without waiting for the ACKs (MAVProxy re-asks every 15 s).
+        """
+        for v, asked in self._asked.items():
+            state = self._fleet.state(v)
+            if state.autopilot.streams_by_default or state.lost or now - asked < RESTREAM_AFTER:
+                continue
+            if state.position_time is not None and now - state.position_time < RESTREAM_AFTER:
+                continue
+            self._asked[v] = now
+            autopilot = state.autopilot
+            for msg_id, interval in autopilot.stream_requests(self._config.position_rate_hz):
+                params = autopilot.interval_params(msg_id, interval)
+                self._endpoints.send(
+                    v, command_long(v, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, params)
+                )
 
     async def arm(self, vehicle: int) -> None:
         """Arm ``vehicle``; returns once its heartbeat shows it armed.

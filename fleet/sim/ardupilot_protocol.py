@@ -349,6 +349,33 @@ def _on_setpoint_global(v: ArduCopterVehicle, msg: Message, now: float) -> list[
     return []
 
 
+def _on_mission_item(v: ArduCopterVehicle, msg: Message, now: float) -> list[Outgoing]:
+    """MISSION_ITEM(_INT) with ``current`` 2 is a guided fly-to (MAVProxy ``guided``), else an upload item.
+
+    ``handle_mission_item`` -> ``handle_guided_request`` -> ``ModeAuto::do_guided``: accepted
+    only in GUIDED, answered with MISSION_ACK ACCEPTED or ERROR; the altitude is AMSL
+    (GLOBAL frames) or above home (the relative and terrain frames).
+    """
+    if msg.current != 2:
+        return HANDLERS[msg.get_type()](v, msg, now)
+    if not _targets(v, msg.target_system, msg.target_component):
+        return []
+    scale = 1e-7 if msg.get_type() == "MISSION_ITEM_INT" else 1.0
+    frame, alt = msg.frame, float(msg.z)
+    point = None
+    if frame in _AMSL_FRAMES + _HOME_FRAMES and v.mode == "GUIDED":
+        alt += v.build.home_altitude() if frame in _HOME_FRAMES else 0.0
+        point = _local_point(v, msg.x * scale, msg.y * scale, alt)
+    result = M.MAV_MISSION_ERROR
+    if point is not None:
+        v.set_guided(KinematicCommand("position", *point), velocity=False, now=now)
+        result = M.MAV_MISSION_ACCEPTED
+    ack = M.MAVLink_mission_ack_message(
+        msg.get_srcSystem(), msg.get_srcComponent(), result, msg.mission_type
+    )
+    return [(ack, REPLY)]
+
+
 def _on_request_data_stream(v: ArduCopterVehicle, msg: Message, now: float) -> list[Outgoing]:
     """REQUEST_DATA_STREAM (``handle_request_data_stream``): a group's rate in Hz, 0 or stop: off."""
     if not _targets(v, msg.target_system, msg.target_component):
@@ -403,6 +430,8 @@ ARDUPILOT_HANDLERS = {
     "SET_POSITION_TARGET_LOCAL_NED": _on_setpoint_local,
     "SET_POSITION_TARGET_GLOBAL_INT": _on_setpoint_global,
     "REQUEST_DATA_STREAM": _on_request_data_stream,
+    "MISSION_ITEM_INT": _on_mission_item,
+    "MISSION_ITEM": _on_mission_item,
     "PARAM_REQUEST_LIST": _on_param_list,
     "PARAM_SET": _on_param_set,
 }

@@ -262,7 +262,8 @@ async def _serve(cfg: SimConfig, speedup: float, seed: int | None, state: Path) 
                 print(
                     f"vehicle sysid {sid}: sends to {cfg.host}:{spec.port} from {local[0]}:{local[1]}"
                     f"{gcs_link} home lat {home.latitude:.7f} lon {home.longitude:.7f}"
-                    f" alt {home.altitude:.1f}",
+                    f" alt {home.altitude:.1f}"
+                    f"{', ArduCopter' if spec.autopilot == 'ardupilot' else ''}",
                     flush=True,
                 )
             await sim.wait_ready()
