@@ -13,7 +13,8 @@ is here and in the modules it names:
 * Modes and arming: :mod:`ecfleet.fleet.sim.ardupilot_modes`; commands and targets:
   :mod:`ecfleet.fleet.sim.ardupilot_protocol`; parameters:
   :mod:`ecfleet.fleet.sim.ardupilot_params`; failsafes:
-  :mod:`ecfleet.fleet.sim.ardupilot_failsafe`; mission item 0:
+  :mod:`ecfleet.fleet.sim.ardupilot_failsafe`; streams and its own messages:
+  :mod:`ecfleet.fleet.sim.ardupilot_messages`; mission item 0:
   :mod:`ecfleet.fleet.sim.ardupilot_mission`.
 * Boot: STABILIZE (INITIAL_MODE 0); no position estimate for :data:`POSITION_DELAY` s (no
   LOCAL_POSITION_NED, GLOBAL_POSITION_INT or home until then, as ArduPilot sends none
@@ -31,12 +32,10 @@ is here and in the modules it names:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import replace
 from typing import Any, ClassVar
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega
 
 from ecfleet.coverage.fields import GaussianBumps
 from ecfleet.fleet.mavlink import ardupilot
@@ -48,6 +47,7 @@ from ecfleet.fleet.sim.ardupilot_failsafe import (
     BatteryFailsafe,
     gcs_failsafe_due,
 )
+from ecfleet.fleet.sim.ardupilot_messages import BANNER, BUILDERS, NEEDS_POSITION, boot_streams
 from ecfleet.fleet.sim.ardupilot_mission import ArduMissionMode, ArduMissionServer
 from ecfleet.fleet.sim.ardupilot_modes import (
     RULES,
@@ -64,7 +64,6 @@ from ecfleet.fleet.sim.battery import (
     power_draw,
 )
 from ecfleet.fleet.sim.physics import KinematicCommand, Limits, stopping_point
-from ecfleet.fleet.sim.streams import StreamSchedule
 from ecfleet.fleet.sim.vehicle import PHYSICS_DT, Vehicle
 
 __all__ = ["POSITION_DELAY", "ArduCopterVehicle"]
@@ -79,32 +78,6 @@ _BASE_MODE = (
     | M.MAV_MODE_FLAG_STABILIZE_ENABLED
     | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
 )
-_NEEDS_POSITION = (
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    M.MAVLINK_MSG_ID_HOME_POSITION,
-    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
-)
-# Stream intervals (sim s) a SET_MESSAGE_INTERVAL of 0 restores; at boot only HEARTBEAT is on.
-INTERVALS: dict[int, float] = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    ardupilotmega.MAVLINK_MSG_ID_MEMINFO: 1.0,
-    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
-    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.25,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.25,
-    M.MAVLINK_MSG_ID_ATTITUDE: 0.25,
-    ardupilotmega.MAVLINK_MSG_ID_AHRS2: 0.25,
-    M.MAVLINK_MSG_ID_VFR_HUD: 0.25,
-    ardupilotmega.MAVLINK_MSG_ID_AHRS: 1.0,
-    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
-    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-    M.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
-    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 2.0,
-}
-BANNER = ("ArduCopter V4.5.7 (ecfleet simulator)", "Frame: QUAD/X")
 
 
 class ArduCopterVehicle(Vehicle):
@@ -167,7 +140,7 @@ class ArduCopterVehicle(Vehicle):
         self.params = ArduParamTable(copter_params(system_id, limits, battery))
         self.apply_params()
         self.mode = ardupilot.mode_name(int(self.params["INITIAL_MODE"]))
-        self.streams = [self._boot_streams(now) for _ in range(links)]
+        self.streams = [boot_streams(now) for _ in range(links)]
         self.position_ok = False
         self.takeoff_alt: float | None = None
         self.auto_armed = False  # a takeoff was commanded since arming (ArduCopter's auto_armed)
@@ -177,14 +150,6 @@ class ArduCopterVehicle(Vehicle):
         self.rtl_until = math.inf
         self.failsafes: set[str] = set()
         self.batt_failsafe = BatteryFailsafe()
-
-    @staticmethod
-    def _boot_streams(now: float) -> StreamSchedule:
-        streams = StreamSchedule(INTERVALS, now)
-        for msg_id in INTERVALS:
-            if msg_id != M.MAVLINK_MSG_ID_HEARTBEAT:
-                streams.set_interval(msg_id, -1.0, now)
-        return streams
 
     # ------------------------------------------------------------------ views
     def _heartbeat(self) -> Message:
@@ -226,9 +191,9 @@ class ArduCopterVehicle(Vehicle):
 
     def message(self, msg_id: int) -> Message | None:
         """Build one message by id; None for one that needs a position before the estimate exists."""
-        if not self.position_ok and msg_id in _NEEDS_POSITION:
+        if not self.position_ok and msg_id in NEEDS_POSITION:
             return None
-        build = _ARDUPILOT_BUILDERS.get(msg_id)
+        build = BUILDERS.get(msg_id)
         if build is not None:
             return build(self)
         return super().message(msg_id)
@@ -500,26 +465,3 @@ class ArduCopterVehicle(Vehicle):
         else:
             self.failsafe_action(action)
         self._events.append(self._heartbeat())
-
-
-def _ahrs2(v: ArduCopterVehicle) -> Message:
-    s = v.state
-    g = v.build.to_geodetic(s.north, s.east, s.down)
-    yaw = (s.yaw + math.pi) % (2.0 * math.pi) - math.pi
-    return ardupilotmega.MAVLink_ahrs2_message(
-        0.0, 0.0, yaw, g.altitude, round(g.latitude * 1e7), round(g.longitude * 1e7)
-    )
-
-
-# The messages this flavour builds itself (the rest are the PX4 vehicle's builders).
-_ARDUPILOT_BUILDERS: dict[int, Callable[[ArduCopterVehicle], Message]] = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: lambda v: v._heartbeat(),
-    M.MAVLINK_MSG_ID_MISSION_CURRENT: lambda v: v.mission_mode.current_message(v),
-    ardupilotmega.MAVLINK_MSG_ID_AHRS: lambda v: ardupilotmega.MAVLink_ahrs_message(
-        0.0, 0.0, 0.0, 0.0, 0.0, 0.001, 0.001
-    ),
-    ardupilotmega.MAVLINK_MSG_ID_AHRS2: _ahrs2,
-    ardupilotmega.MAVLINK_MSG_ID_MEMINFO: lambda v: ardupilotmega.MAVLink_meminfo_message(
-        0, 65535, 131072
-    ),
-}
