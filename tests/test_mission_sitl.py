@@ -24,6 +24,8 @@ from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.cli import main
 from ecfleet.missions.examples import example_path
 
+from support.simproc import Sim
+
 # Every test that starts `ecfleet sim` or a mission over real UDP is marked slow (a SITL run in
 # real, scaled time); the mission-file checks before any socket stay in the fast loop.
 SPEEDUP = 10.0
@@ -79,31 +81,6 @@ def mission_file(
     path = tmp_path / "mission.toml"
     path.write_text(text + extra)
     return path
-
-
-class Sim:
-    """`ecfleet sim` in a child process, waiting for its ready line."""
-
-    def __init__(self, args: list[str], log: Path) -> None:
-        self.log = log
-        with open(log, "wb") as out:
-            # No GCS link: several simulators at once would all send to 14550.
-            argv = CLI + ["sim", "--gcs-port", "0", *args]
-            self.proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + 30
-        while "ready" not in log.read_text():
-            assert self.proc.poll() is None, log.read_text()
-            assert time.monotonic() < deadline, "simulator did not start"
-            time.sleep(0.05)
-
-    def stop(self, sig: int = signal.SIGINT) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                return self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-        return self.proc.wait(10)
 
 
 def mission_command(
@@ -209,6 +186,45 @@ def test_paper_example_mission_over_mavlink(
     assert summary["vehicles_lost"] == [] and summary["vehicles_not_down"] == []
     assert summary["mission_time_s"] > 0 and summary["readings"] == summary["measurements"]
     _check_log(summary, [1, 2, 3, 4])
+
+
+@pytest.mark.slow
+def test_a_mixed_px4_and_ardupilot_fleet_flies_one_mission_over_udp(
+    tmp_path: Path, rng: np.random.Generator, seed: int
+) -> None:
+    """Two PX4 and two ArduCopter vehicles in one `ecfleet sim`, one `ecfleet mission run`."""
+    base = free_udp_base(4, rng)
+    flavours = ["px4", "ardupilot", "px4", "ardupilot"]
+    path = mission_file(tmp_path, base, 4, fields={"planner": {"max_iterations": 8}}, extra="")
+    path.write_text(with_fields(path.read_text(), "vehicles", autopilots=flavours))
+    sim = Sim(
+        ["--config", str(path), "--speedup", str(SPEEDUP), "--seed", str(seed)],
+        tmp_path / "sim.log",
+    )
+    try:
+        summary, proc = run_mission(path, tmp_path / "out", seed)
+    finally:
+        assert sim.stop() == 0, (tmp_path / "sim.log").read_text()[-2000:]
+    # Exit 1 when it stops at max_iterations before Phase II ends (not complete).
+    assert proc.returncode == (0 if summary["completed"] else 1), proc.stderr[-3000:]
+    assert summary["iterations_total"] >= 1 and summary["vehicles_lost"] == []
+    assert summary["vehicles_not_down"] == []
+    _check_log(summary, [1, 2, 3, 4])
+    with MissionLogReader(Path(summary["log_path"])) as reader:
+        assert reader.autopilots() == dict(enumerate(flavours, start=1))
+        modes = {
+            v: {m.data["mode"] for m in reader.messages(f"/vehicle/{v}/telemetry")} for v in (1, 2)
+        }
+    assert "OFFBOARD" in modes[1] and "GUIDED" in modes[2]
+    rc, out, _ = run_cli_info(Path(summary["log_path"]))
+    assert rc == 0 and "vehicles   1 (px4), 2 (ardupilot), 3 (px4), 4 (ardupilot)" in out
+
+
+def run_cli_info(log: Path) -> tuple[int, str, str]:
+    proc = subprocess.run(
+        [*CLI, "log", "info", str(log)], capture_output=True, text=True, check=False
+    )
+    return proc.returncode, proc.stdout, proc.stderr
 
 
 @pytest.mark.slow

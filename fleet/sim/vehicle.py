@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -28,7 +29,15 @@ from ecfleet.fleet.sim.messages import (
 from ecfleet.fleet.sim.mission import MissionServer
 from ecfleet.fleet.sim.mission_mode import MissionMode
 from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step, stopping_point
-from ecfleet.fleet.sim.protocol import BROADCAST, REPLY, Outgoing, dispatch, run_command
+from ecfleet.fleet.sim.protocol import (
+    BROADCAST,
+    COMMANDS,
+    HANDLERS,
+    REPLY,
+    Outgoing,
+    dispatch,
+    run_command,
+)
 from ecfleet.fleet.sim.px4_params import px4_setup_params
 from ecfleet.fleet.sim.streams import StreamSchedule
 
@@ -145,7 +154,16 @@ class Vehicle:
         Horizontal speed of the autonomous modes (hold, go-to, takeoff, mission, return,
         land), m/s: PX4's MPC_XY_CRUISE, or the speed of the last DO_CHANGE_SPEED; offboard
         flies up to ``limits.max_speed`` (MPC_XY_VEL_MAX).
+    autopilot : str
+        The autopilot flavour (``"px4"``; see :mod:`ecfleet.fleet.sim.flavours`).
+    commands, handlers : Mapping
+        The flavour's command handlers by MAV_CMD and message handlers by message type
+        (:func:`ecfleet.fleet.sim.protocol.dispatch` reads them).
     """
+
+    autopilot: ClassVar[str] = "px4"
+    commands: ClassVar[Mapping[int, Callable[[Any, tuple[float, ...], float], Any]]] = COMMANDS
+    handlers: ClassVar[Mapping[str, Callable[[Any, Message, float], list[Outgoing]]]] = HANDLERS
 
     def __init__(
         self,

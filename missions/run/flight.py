@@ -9,6 +9,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.fleet.gcs.autopilot import is_position_control
 from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.errors import FleetError, LinkTimeout
@@ -147,7 +148,7 @@ class FlightOps:
                 if t is None:
                     continue
                 # A vehicle that fell out of OFFBOARD holds where it is: stop waiting for it.
-                if t.mode != "OFFBOARD" or self._settled(t, goal[v]):
+                if not is_position_control(t.mode) or self._settled(t, goal[v]):
                     arrived[v] = now
             waiting = [v for v in vehicles if v not in arrived and not self.fleet.is_lost(v)]
             if not waiting:
@@ -180,7 +181,7 @@ class FlightOps:
             for v in vehicles
             if not self.fleet.is_lost(v)
             and (t := self.fleet.telemetry(v)) is not None
-            and t.mode != "OFFBOARD"
+            and not is_position_control(t.mode)
         ]
         failed: list[int] = []
 
