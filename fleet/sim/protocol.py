@@ -321,10 +321,13 @@ def _command(
     if not _targets(v, msg.target_system, msg.target_component):
         return []
     handler = v.commands.get(command)
+    extra: list[Outgoing] = []
     if params is None:
-        result, extra = _DENIED, []
+        result = _DENIED
+    elif handler is None:
+        result = _UNSUPPORTED
     else:
-        result, extra = handler(v, params, now) if handler else (_UNSUPPORTED, [])
+        result, extra = handler(v, params, now)
     ack = M.MAVLink_command_ack_message(
         command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
     )
