@@ -216,22 +216,20 @@ def test_clear_count_zero_set_current_and_start_without_a_mission() -> None:
     assert b.heard_of("MISSION_CURRENT")[-1].mission_state == M.MISSION_STATE_NO_MISSION
 
 
-def test_fence_and_rally_are_empty_and_not_advertised() -> None:
+def test_rally_is_empty_and_not_advertised_the_fence_is_advertised() -> None:
     b = Bench()
-    fence, rally = M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY
-    for kind in (fence, rally):
-        (ack,) = b.send(M.MAVLink_mission_clear_all_message(1, 1, kind))
-        assert (ack.type, ack.mission_type) == (M.MAV_MISSION_ACCEPTED, kind)
-        (count,) = b.send(M.MAVLink_mission_request_list_message(1, 1, kind))
-        assert (count.count, count.mission_type) == (0, kind)
-        assert b.upload([], kind) == M.MAV_MISSION_ACCEPTED
-        (ack,) = b.send(M.MAVLink_mission_count_message(1, 1, 4, kind))
-        assert (ack.type, ack.mission_type) == (M.MAV_MISSION_UNSUPPORTED, kind)
+    rally = M.MAV_MISSION_TYPE_RALLY
+    (ack,) = b.send(M.MAVLink_mission_clear_all_message(1, 1, rally))
+    assert (ack.type, ack.mission_type) == (M.MAV_MISSION_ACCEPTED, rally)
+    (count,) = b.send(M.MAVLink_mission_request_list_message(1, 1, rally))
+    assert (count.count, count.mission_type) == (0, rally)
+    assert b.upload([], rally) == M.MAV_MISSION_ACCEPTED
+    (ack,) = b.send(M.MAVLink_mission_count_message(1, 1, 4, rally))
+    assert (ack.type, ack.mission_type) == (M.MAV_MISSION_UNSUPPORTED, rally)
     caps = b.v.message(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION).capabilities
     assert caps & M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-    assert not caps & (
-        M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
-    )
+    assert caps & M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE  # stored: tests/test_sim_geofence.py
+    assert not caps & M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 
 
 def test_items_the_mission_mode_cannot_fly_are_refused_at_upload() -> None:

@@ -183,7 +183,7 @@ def test_sys_status_reports_a_present_healthy_fence_not_a_breach() -> None:
     (status, *_) = [m for m in b.out if m.get_type() == "SYS_STATUS"]
     assert status.onboard_control_sensors_present & GEOFENCE
     assert status.onboard_control_sensors_health & GEOFENCE
-    assert not status.onboard_control_sensors_enabled & GEOFENCE  # no fence is simulated
+    assert not status.onboard_control_sensors_enabled & GEOFENCE  # no fence stored yet
 
 
 @pytest.mark.slow  # pymavlink over real UDP

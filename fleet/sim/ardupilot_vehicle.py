@@ -98,6 +98,7 @@ class ArduCopterVehicle(Vehicle):
     """
 
     autopilot: ClassVar[str] = "ardupilot"
+    enforces_fence: ClassVar[bool] = False  # the fence list is stored, not enforced
     commands: ClassVar[Any] = ARDUPILOT_COMMANDS
     handlers: ClassVar[Any] = ARDUPILOT_HANDLERS
 

@@ -29,9 +29,10 @@ _SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_GPS
     | mavlink.MAV_SYS_STATUS_PREARM_CHECK
 )
-# The geofence is present and healthy (no breach: no fence is simulated) and not enabled.
+# The geofence is always present; enabled while a fence is stored, healthy unless breached.
 # PX4's SYS_STATUS stream leaves its bits clear, which MAVProxy reports as "fence breach".
-_PRESENT = _HEALTHY = _SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
+_GEOFENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
+_PRESENT = _HEALTHY = _SENSORS | _GEOFENCE
 _CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
@@ -39,6 +40,7 @@ _CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
 )
 _FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF  # "1.15.0 release", PX4 layout
 _AUTO_MODES = {"READY", "TAKEOFF", "HOLD", "MISSION", "RTL", "LAND"}
@@ -202,11 +204,19 @@ class VehicleMessageBuilder:
         )
 
     @staticmethod
-    def sys_status(battery_remaining: int) -> Message:
-        """SYS_STATUS with every sensor present, enabled and healthy (MAVSDK health_all_ok)."""
+    def sys_status(
+        battery_remaining: int, fence_enabled: bool = False, fence_breached: bool = False
+    ) -> Message:
+        """SYS_STATUS with every sensor present, enabled and healthy (MAVSDK health_all_ok).
+
+        The geofence bit is present always, enabled when ``fence_enabled`` (a fence is
+        stored) and healthy unless ``fence_breached``.
+        """
         voltage = int(12600 - 20 * (100 - battery_remaining))
+        enabled = _SENSORS | (_GEOFENCE if fence_enabled else 0)
+        healthy = _HEALTHY & ~_GEOFENCE if fence_breached else _HEALTHY
         return mavlink.MAVLink_sys_status_message(
-            _PRESENT, _SENSORS, _HEALTHY, 150, voltage, 500, battery_remaining, 0, 0, 0, 0, 0, 0
+            _PRESENT, enabled, healthy, 150, voltage, 500, battery_remaining, 0, 0, 0, 0, 0, 0
         )
 
     @staticmethod

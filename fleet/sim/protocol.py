@@ -321,6 +321,7 @@ def _command(
     if not _targets(v, msg.target_system, msg.target_component):
         return []
     handler = v.commands.get(command)
+    extra: list[Outgoing]
     if params is None:
         result, extra = _DENIED, []
     else:

@@ -478,6 +478,15 @@ class FleetSimulator:
         return self._unit(system_id, "FleetSimulator.local_address").links[0].local_address
 
     @property
+    def fence_breaches(self) -> int:
+        """Geofence breaches of all vehicles since they booted (:mod:`ecfleet.fleet.sim.fence_breach`)."""
+        return sum(unit.vehicle.geofence.breaches for unit in self._units.values())
+
+    def fence_breaches_of(self, system_id: int) -> int:
+        """Geofence breaches of one vehicle since it booted."""
+        return self._unit(system_id, "FleetSimulator.fence_breaches_of").vehicle.geofence.breaches
+
+    @property
     def physics_skipped(self) -> float:
         """Sim seconds of physics the vehicles skipped, summed (see :data:`MAX_TICK_SPAN`)."""
         return sum(unit.vehicle.skipped for unit in self._units.values())

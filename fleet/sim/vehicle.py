@@ -20,6 +20,7 @@ from ecfleet.fleet.sim.battery import (
     battery_params,
     power_draw,
 )
+from ecfleet.fleet.sim.fence_breach import FenceMonitor
 from ecfleet.fleet.sim.messages import (
     ParamTable,
     ProtocolVersionMessage,
@@ -159,7 +160,13 @@ class Vehicle:
     commands, handlers : Mapping
         The flavour's command handlers by MAV_CMD and message handlers by message type
         (:func:`ecfleet.fleet.sim.protocol.dispatch` reads them).
+    geofence : FenceMonitor
+        The stored fence's breach state and count (:mod:`ecfleet.fleet.sim.fence_breach`).
+    enforces_fence : bool
+        True if the flavour acts on a breach of the stored fence (PX4's GF_ACTION).
     """
+
+    enforces_fence: ClassVar[bool] = True
 
     autopilot: ClassVar[str] = "px4"
     commands: ClassVar[Mapping[int, Callable[[Any, tuple[float, ...], float], Any]]] = COMMANDS
@@ -197,6 +204,7 @@ class Vehicle:
         self.build = VehicleMessageBuilder(system_id, home)
         self.mission = MissionServer()
         self.mission_mode = MissionMode(self.mission)
+        self.geofence = FenceMonitor()
         self.params = ParamTable(
             px4_setup_params(limits) | default_params(system_id, limits) | battery_params(battery)
         )
@@ -480,6 +488,8 @@ class Vehicle:
             self.t += PHYSICS_DT
             self._after_step()
             self.mission_mode.step(self)
+            if self.enforces_fence:
+                self.geofence.step(self)
             self._battery_step()
             if sampling and self.t >= self.next_sample:
                 out.append(self._sample())
@@ -540,7 +550,9 @@ class Vehicle:
 _BUILDERS: dict[int, Callable[[Vehicle], Message]] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: lambda v: v._heartbeat(),
     M.MAVLINK_MSG_ID_SYS_STATUS: lambda v: v.battery.fill_sys_status(
-        v.build.sys_status(v.battery.percent())
+        v.build.sys_status(
+            v.battery.percent(), v.enforces_fence and bool(v.mission.fence), v.geofence.breached
+        )
     ),
     M.MAVLINK_MSG_ID_SYSTEM_TIME: lambda v: v.build.system_time(
         int((v.t + v.unix_offset) * 1e6), v.time_boot_ms()

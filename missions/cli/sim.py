@@ -288,6 +288,8 @@ async def _serve(cfg: SimConfig, speedup: float, seed: int | None, state: Path) 
             f"physics skipped: {sim.physics_skipped:.1f} s over all vehicles (this host was "
             f"paused, or too slow for speed-up {speedup:g}: the vehicles stood still meanwhile)"
         )
+    if sim.fence_breaches > 0:
+        print(f"geofence: {sim.fence_breaches} breaches of the vehicles' own fences")
     if cfg.separation > 0 and math.isfinite(sim.closest_approach):
         print(
             f"separation: closest approach {sim.closest_approach:.2f} m, "
