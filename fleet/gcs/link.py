@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import gc
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from types import TracebackType
 
 from ecfleet.errors import ParameterError
@@ -18,6 +18,7 @@ from ecfleet.fleet.gcs.config import (
     VehicleEndpoint,
 )
 from ecfleet.fleet.gcs.endpoints import FleetEndpoints
+from ecfleet.fleet.gcs.fence import FenceUploader, inclusion_polygon_items
 from ecfleet.fleet.gcs.health import LinkHealth
 from ecfleet.fleet.gcs.local_setpoints import LocalSetpoints
 from ecfleet.fleet.gcs.observing import GuardedObserver
@@ -119,6 +120,7 @@ class Fleet:
             )
         )
         self.commands = FleetCommands(self, self._links, self.setpoints, self._observe.on_command)
+        self.fences = FenceUploader(clock, self._links.send, self._links.subscribe)
         self._ticks = TickLoop(clock, config.setpoint_rate_hz, self._tick)
         self._tasks: asyncio.TaskGroup | None = None
         self._t0 = 0.0
@@ -296,3 +298,11 @@ class Fleet:
     async def rtl(self, vehicle: int) -> None:
         """Return ``vehicle`` to launch and stop its stream (:meth:`FleetCommands.rtl`)."""
         await self.commands.rtl(vehicle)
+
+    async def upload_fence(self, vehicle: int, vertices: Sequence[tuple[float, float]]) -> int:
+        """Upload one inclusion polygon as ``vehicle``'s geofence; the MAV_MISSION_RESULT.
+
+        ``vertices`` are ``(latitude, longitude)`` degrees (:class:`FenceUploader`; raises
+        :class:`~ecfleet.fleet.mavlink.errors.LinkTimeout` when the vehicle does not answer).
+        """
+        return await self.fences.upload(vehicle, inclusion_polygon_items(vehicle, vertices))

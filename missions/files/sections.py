@@ -132,6 +132,7 @@ def parse_flight(t: Table, derived: DerivedDefaults) -> FlightSpec:
             maximum=0.9,
             why="charge fraction at which the controller sends a vehicle home; 0 = never",
         ),
+        upload_fence=t.boolean("upload_fence", d.upload_fence),
     )
 
 

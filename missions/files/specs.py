@@ -127,6 +127,7 @@ class FlightSpec:
     end_action: str = "land"
     min_vehicles: int = 1
     battery_reserve: float = 0.0
+    upload_fence: bool = True
 
 
 @dataclass(frozen=True)

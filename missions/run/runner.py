@@ -33,6 +33,7 @@ from ecfleet.missions.files.config import MissionSpec, truth_field
 from ecfleet.missions.files.specs import SENSOR_RATE_HZ
 from ecfleet.missions.run.battery import BatteryGuard
 from ecfleet.missions.run.ecworker import ECWorker, InFlight, Leg, Thought, WorkerFailed, think
+from ecfleet.missions.run.fence import FENCE_MARGIN, area_fence, upload_area_fence
 from ecfleet.missions.run.fleetlog import LoggingObserver
 from ecfleet.missions.run.flight import FlightOps
 from ecfleet.missions.run.outcome import (
@@ -324,6 +325,10 @@ class ECMission:
         self.event("info", "preflight", "all vehicles heartbeating with position, home and origin")
         self.log.autopilots({v: self.fleet.state(v).autopilot.name for v in self.active})
         await configuring
+        if self.spec.flight.upload_fence:
+            margin = self.spec.flight.arrival_tolerance + FENCE_MARGIN
+            vertices = area_fence(self.model.domain.polygon, margin, self.fleet.frame)
+            await upload_area_fence(self.fleet, self.active, vertices, self.event)
         self.account.launched.update(self.active)
         # A resumed mission finds vehicles still flying (or holding after the offboard-loss
         # failsafe): those only go back into offboard.
