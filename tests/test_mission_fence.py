@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import pytest
-from shapely.geometry import Polygon
+from shapely.geometry import Point, Polygon
 
 from ecfleet.fleet.mavlink.codec import mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
@@ -37,6 +36,15 @@ def test_the_area_fence_is_the_domain_grown_by_the_margin() -> None:
     )
 
 
+def test_the_area_fence_contains_a_home_outside_the_domain() -> None:
+    frame = MissionFrame(Geodetic(45.4, 11.9, 20.0))
+    square = Polygon([(0, 0), (0, 100), (100, 100), (100, 0)])
+    vertices = area_fence(square, 4.0, frame, homes=[(-30.0, 50.0), (50.0, 50.0)])
+    local = Polygon([frame.from_geodetic(Geodetic(lat, lon, 20.0))[:2] for lat, lon in vertices])
+    assert local.contains(square) and local.contains(Point(-30.0, 50.0))
+    assert local.exterior.distance(Point(-30.0, 50.0)) == pytest.approx(4.0, abs=1e-3)
+
+
 def test_every_vehicle_stores_the_area_fence_and_the_mission_still_lands(
     tmp_path: Path, seed: int
 ) -> None:
@@ -64,7 +72,7 @@ def test_every_vehicle_stores_the_area_fence_and_the_mission_still_lands(
         fence_polygon = Polygon([(n, e) for n, e, _ in corners])
         assert fence_polygon.contains(domain)
         gap = domain.exterior.distance(fence_polygon.exterior)
-        assert math.isclose(gap, margin, abs_tol=0.02)  # the 1e-7 degree encoding
+        assert gap >= margin - 0.02  # the 1e-7 degree encoding; more where a home is outside
     stored = [e for e in _events(flight.summary) if e.get("name") == "geofence"]
     assert stored and "stored by 2 of 2 vehicles" in stored[-1]["message"]
 

@@ -13,7 +13,7 @@ from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
 from ecfleet.fleet.mavlink.transport import free_udp_base
-from ecfleet.fleet.sim.fence_breach import BREACH_TEXT
+from ecfleet.fleet.sim.fence_breach import BREACH_TEXT, HOME_OUTSIDE_TEXT
 from ecfleet.fleet.sim.geofence import FenceGeometry, check_fence
 from ecfleet.fleet.sim.messages import ParamTable
 from ecfleet.fleet.sim.mission import MissionItem, MissionServer
@@ -315,6 +315,20 @@ def test_the_fence_survives_mode_changes_and_missions() -> None:
     assert b.peer.upload([], M.MAV_MISSION_TYPE_MISSION) == M.MAV_MISSION_ACCEPTED
     assert len(b.v.mission.fence) == len(area_fence())
     b.fly_to(0.0, 40.0)
+    b.fly_until(lambda: b.v.geofence.breaches > 0)
+    assert b.v.mode == "HOLD"
+
+
+def test_an_area_without_home_is_discarded_as_px4_does() -> None:
+    b = Bench()
+    away = polygon(INC, [(100.0, 100.0), (100.0, 110.0), (110.0, 110.0)])
+    hole = [fence_item(3, CEXC, 0.0, 30.0, 3.0)]  # home is outside it: kept
+    assert b.peer.upload(away + hole) == M.MAV_MISSION_ACCEPTED  # stored as uploaded
+    assert len(b.v.mission.fence) == 4
+    b.take_off()
+    assert HOME_OUTSIDE_TEXT in b.texts() and b.v.geofence.breaches == 0
+    assert b.v.geofence.geometry is not None and len(b.v.geofence.geometry.areas) == 1
+    b.fly_to(0.0, 30.0)  # into the circle: still a breach
     b.fly_until(lambda: b.v.geofence.breaches > 0)
     assert b.v.mode == "HOLD"
 

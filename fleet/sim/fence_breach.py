@@ -6,6 +6,8 @@ navigator_main.cpp``, ``geofence_breach_check``: the warning is re-armed when th
 back inside); the commander then takes the ``GF_ACTION`` action (``src/modules/navigator/
 geofence_params.yaml``: 0 none, 1 warning, 2 hold mode (the default), 3 return mode,
 4 terminate, 5 land mode). The check runs while the vehicle is armed and in the air.
+An area that does not contain home is discarded when the fence is loaded, as PX4's
+``geofence.cpp`` does ("Geofence invalid, doesn't contain Home position").
 """
 
 from __future__ import annotations
@@ -19,10 +21,11 @@ from ecfleet.fleet.sim.geofence import FenceGeometry
 if TYPE_CHECKING:
     from ecfleet.fleet.sim.vehicle import Vehicle
 
-__all__ = ["BREACH_TEXT", "GF_ACTION_MODES", "FenceMonitor"]
+__all__ = ["BREACH_TEXT", "GF_ACTION_MODES", "HOME_OUTSIDE_TEXT", "FenceMonitor"]
 
 M = mavlink
 BREACH_TEXT = "Geofence violation"  # PX4 navigator's STATUSTEXT (critical)
+HOME_OUTSIDE_TEXT = "Geofence invalid, doesn't contain Home position"  # PX4 geofence.cpp
 # GF_ACTION -> the mode the vehicle switches to (1 warns only, 4 terminates: see FenceMonitor.step).
 GF_ACTION_MODES = {2: "HOLD", 3: "RTL", 5: "LAND"}
 _TERMINATE = 4
@@ -58,7 +61,11 @@ class FenceMonitor:
                 n, e, _ = frame.from_geodetic(Geodetic(latitude, longitude, frame.origin.altitude))
                 return n, e
 
-            self.geometry = FenceGeometry(server.fence, to_local)
+            geometry = FenceGeometry(server.fence, to_local)
+            hn, he, _ = v.build.home_local
+            if geometry.discard_excluding(hn, he):
+                v.status(M.MAV_SEVERITY_CRITICAL, HOME_OUTSIDE_TEXT)
+            self.geometry = geometry
             self._revision = server.fence_revision
         return self.geometry
 

@@ -149,6 +149,8 @@ class FenceGeometry:
     ----------
     areas : tuple of FenceArea
         The inclusion and exclusion areas; the return point is not an area.
+    discarded : int
+        Areas dropped by :meth:`discard_excluding`.
     """
 
     def __init__(
@@ -172,9 +174,22 @@ class FenceGeometry:
                 centre = shapely.Point(to_local(item.latitude, item.longitude))
                 areas.append(FenceArea(inclusion, centre.buffer(item.param1, quad_segs=32)))
             i += 1
-        self.areas = tuple(areas)
-        for area in self.areas:
+        for area in areas:
             shapely.prepare(area.shape)
+        self.areas = tuple(areas)
+        self.discarded = 0
+
+    def discard_excluding(self, north: float, east: float) -> int:
+        """Drop the areas that the local point ``(north, east)`` (m) breaches; how many.
+
+        PX4 discards an area that does not contain home (``Geofence::_updateFence``, with
+        ``checkHomeRequirementsForGeofence``: "Geofence invalid, doesn't contain Home
+        position"); the vehicle calls this with its home.
+        """
+        kept = tuple(a for a in self.areas if _allows(a, north, east))
+        dropped = len(self.areas) - len(kept)
+        self.areas, self.discarded = kept, self.discarded + dropped
+        return dropped
 
     @property
     def empty(self) -> bool:
@@ -187,10 +202,11 @@ class FenceGeometry:
         Inside every inclusion area and outside every exclusion area; a point on a boundary
         counts as inside an inclusion area and outside an exclusion area.
         """
-        for area in self.areas:
-            if area.inclusion:
-                if not shapely.intersects_xy(area.shape, north, east):
-                    return False
-            elif shapely.contains_xy(area.shape, north, east):
-                return False
-        return True
+        return all(_allows(area, north, east) for area in self.areas)
+
+
+def _allows(area: FenceArea, north: float, east: float) -> bool:
+    """True if the local point ``(north, east)`` (m) obeys ``area`` (inside it, or out of it)."""
+    if area.inclusion:
+        return bool(shapely.intersects_xy(area.shape, north, east))
+    return not shapely.contains_xy(area.shape, north, east)

@@ -1,8 +1,8 @@
 """The mission area as every vehicle's own geofence: its vertices, and the upload before take-off.
 
 The controller keeps its targets inside the domain (``GeofenceViolation``); the vehicle's own
-fence backs it up with the domain grown by a margin (the arrival tolerance plus
-:data:`FENCE_MARGIN` metres), so the controller's check trips first. The vertices go from the
+fence backs it up with the domain, and every vehicle's home, grown by a margin (the arrival
+tolerance plus :data:`FENCE_MARGIN` metres), so the controller's check trips first. The vertices go from the
 mission frame to latitude and longitude through the fleet link's
 :class:`~ecfleet.fleet.mavlink.frames.MissionFrame`, the conversion every setpoint and global
 position takes. A vehicle that refuses the fence, or does not answer, flies on without it
@@ -12,9 +12,9 @@ position takes. A vehicle that refuses the fence, or does not answer, flies on w
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
-from shapely.geometry import Polygon
+from shapely.geometry import MultiPoint, Polygon
 
 from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.mavlink.codec import mavlink
@@ -28,28 +28,40 @@ FENCE_MARGIN = 3.0  # m beyond the arrival tolerance between the domain and the 
 EventSink = Callable[..., None]
 
 
-def area_fence(domain: Polygon, margin: float, frame: MissionFrame) -> list[tuple[float, float]]:
-    """The fence polygon of a mission area: ``domain`` grown by ``margin``, as latitude/longitude.
+def area_fence(
+    domain: Polygon,
+    margin: float,
+    frame: MissionFrame,
+    homes: Sequence[tuple[float, float]] = (),
+) -> list[tuple[float, float]]:
+    """The fence polygon of a mission area: ``domain`` and the homes, grown by ``margin``.
+
+    PX4 discards a fence area that does not contain home ("Geofence invalid, doesn't
+    contain Home position"), and a vehicle spawned outside the area is flown into it: the
+    fence is the convex hull of the area and every vehicle's home, grown by ``margin``.
 
     Parameters
     ----------
     domain : shapely.Polygon
         The mission area, mission-frame ``(north, east)`` metres (convex).
     margin : float
-        Metres the fence lies outside the area (mitred corners: a convex area keeps its
-        vertex count).
+        Metres the fence lies outside the hull (mitred corners: the hull keeps its vertex
+        count).
     frame : MissionFrame
         The mission frame (origin).
+    homes : sequence of (float, float)
+        The vehicles' homes, mission-frame ``(north, east)`` metres.
 
     Returns
     -------
     list of (float, float)
         ``(latitude, longitude)`` degrees of the fence's vertices, in order, not closed.
     """
-    grown = domain.buffer(margin, join_style="mitre", mitre_limit=10.0)
+    points = [*domain.exterior.coords, *homes]
+    grown = MultiPoint(points).convex_hull.buffer(margin, join_style="mitre", mitre_limit=10.0)
     corners = list(grown.exterior.coords)[:-1]
-    points = (frame.to_geodetic(float(n), float(e), 0.0) for n, e in corners)
-    return [(g.latitude, g.longitude) for g in points]
+    geodetic = (frame.to_geodetic(float(n), float(e), 0.0) for n, e in corners)
+    return [(g.latitude, g.longitude) for g in geodetic]
 
 
 async def upload_area_fence(

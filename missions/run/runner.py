@@ -327,7 +327,12 @@ class ECMission:
         await configuring
         if self.spec.flight.upload_fence:
             margin = self.spec.flight.arrival_tolerance + FENCE_MARGIN
-            vertices = area_fence(self.model.domain.polygon, margin, self.fleet.frame)
+            homes = [
+                self.fleet.frame.from_geodetic(home.geodetic)[:2]
+                for home in (self.fleet.state(v).home for v in self.active)
+                if home is not None
+            ]
+            vertices = area_fence(self.model.domain.polygon, margin, self.fleet.frame, homes)
             await upload_area_fence(self.fleet, self.active, vertices, self.event)
         self.account.launched.update(self.active)
         # A resumed mission finds vehicles still flying (or holding after the offboard-loss
