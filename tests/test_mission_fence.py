@@ -13,7 +13,7 @@ from ecfleet.fleet.sim import mission as sim_mission
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
-from ecfleet.missions.run.fence import FENCE_MARGIN, area_fence
+from ecfleet.missions.run.fence import FENCE_MARGIN, area_fence, fence_margin
 
 from support.harness import fly, short_mission
 
@@ -55,7 +55,10 @@ def test_every_vehicle_stores_the_area_fence_and_the_mission_still_lands(
     assert flight.summary["completed"] and flight.summary["vehicles_not_down"] == []
     for v, t in flight.truth.items():
         assert t.landed and not t.armed, (v, t)
-    margin = spec.flight.arrival_tolerance + FENCE_MARGIN
+    margin = fence_margin(spec.flight.arrival_tolerance, spec.sim)
+    # A vehicle braking from full speed stops inside: v^2 / 2a beyond the tolerance, and more.
+    stopping = spec.sim.max_speed**2 / (2.0 * spec.sim.max_accel)
+    assert margin == pytest.approx(spec.flight.arrival_tolerance + stopping + FENCE_MARGIN)
     for v in flight.sim.vehicle_ids:
         vehicle = flight.sim.vehicle(v)
         fence = vehicle.mission.fence

@@ -288,6 +288,23 @@ def test_a_vehicle_flown_out_of_its_fence_reports_counts_and_acts(action: int, m
         assert b.sys_status().onboard_control_sensors_health & GEOFENCE
 
 
+@pytest.mark.parametrize("action", [2, 3])
+def test_a_vehicle_landing_across_its_fence_keeps_landing(action: int) -> None:
+    """Hold and return are less severe than land (PX4's ordering): the breach does not stop a landing."""
+    b = Bench()
+    b.set_param("GF_ACTION", action)
+    assert b.peer.upload(area_fence()) == M.MAV_MISSION_ACCEPTED
+    b.take_off()
+    b.fly_to(0.0, 60.0)  # toward the east edge at 20 m, fast
+    b.fly_until(lambda: b.v.state.east > 17.0)
+    assert b.v.geofence.breaches == 0 and math.hypot(b.v.state.v_north, b.v.state.v_east) > 2.0
+    assert b.command(M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED  # brakes across the edge
+    b.fly_until(lambda: b.v.geofence.breaches > 0)
+    assert b.v.mode == "LAND" and BREACH_TEXT in b.texts()
+    b.fly_until(lambda: not b.v.armed)
+    assert b.v.state.on_ground and b.v.geofence.breaches == 1
+
+
 def test_terminate_disarms_and_none_only_counts() -> None:
     b = Bench()
     b.set_param("GF_ACTION", 4)

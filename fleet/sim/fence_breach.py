@@ -28,6 +28,8 @@ BREACH_TEXT = "Geofence violation"  # PX4 navigator's STATUSTEXT (critical)
 HOME_OUTSIDE_TEXT = "Geofence invalid, doesn't contain Home position"  # PX4 geofence.cpp
 # GF_ACTION -> the mode the vehicle switches to (1 warns only, 4 terminates: see FenceMonitor.step).
 GF_ACTION_MODES = {2: "HOLD", 3: "RTL", 5: "LAND"}
+# Severity of the modes a breach may switch to; any other mode is 0.
+_SEVERITY = {"HOLD": 1, "RTL": 2, "LAND": 3}
 _TERMINATE = 4
 
 
@@ -93,7 +95,9 @@ class FenceMonitor:
             v.disarm("Flight termination active")
             return
         mode = GF_ACTION_MODES.get(action)
-        if mode is not None and mode != v.mode:
+        # PX4 orders its failsafe actions by severity (hold < return < land, docs/en/config/
+        # safety.md): a vehicle already in as severe a mode keeps it, so a landing lands.
+        if mode is not None and _SEVERITY[mode] > _SEVERITY.get(v.mode, 0):
             v.enter_mode(mode)
             v.failsafe = True
             v.emit(v.build.heartbeat(v.mode, v.armed, v.failsafe))

@@ -1,8 +1,10 @@
 """The mission area as every vehicle's own geofence: its vertices, and the upload before take-off.
 
 The controller keeps its targets inside the domain (``GeofenceViolation``); the vehicle's own
-fence backs it up with the domain, and every vehicle's home, grown by a margin (the arrival
-tolerance plus :data:`FENCE_MARGIN` metres), so the controller's check trips first. The vertices go from the
+fence backs it up with the domain, and every vehicle's home, grown by a margin
+(:func:`fence_margin`: the arrival tolerance, the braking distance from full speed and
+:data:`FENCE_MARGIN` metres), so the controller's check trips first and a vehicle told to
+land or hold at full speed stops inside its fence. The vertices go from the
 mission frame to latitude and longitude through the fleet link's
 :class:`~ecfleet.fleet.mavlink.frames.MissionFrame`, the conversion every setpoint and global
 position takes. A vehicle that refuses the fence, or does not answer, flies on without it
@@ -20,10 +22,22 @@ from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.mavlink.codec import mavlink
 from ecfleet.fleet.mavlink.errors import FleetError
 from ecfleet.fleet.mavlink.frames import MissionFrame
+from ecfleet.missions.files.specs import SimSpec
 
-__all__ = ["FENCE_MARGIN", "area_fence", "upload_area_fence"]
+__all__ = ["FENCE_MARGIN", "area_fence", "fence_margin", "upload_area_fence"]
 
-FENCE_MARGIN = 3.0  # m beyond the arrival tolerance between the domain and the vehicles' fence
+FENCE_MARGIN = 3.0  # m beyond the tolerance and the braking distance, domain to vehicles' fence
+
+
+def fence_margin(arrival_tolerance: float, sim: SimSpec) -> float:
+    """Distance from the domain to the vehicles' fence, m.
+
+    The arrival tolerance, plus the distance a vehicle at the mission's full speed needs to
+    stop at its acceleration (``v^2 / 2a``: a land or hold command mid-leg, at the end of the
+    mission or on a failsafe, brakes where the vehicle is), plus :data:`FENCE_MARGIN`.
+    """
+    return arrival_tolerance + sim.max_speed**2 / (2.0 * sim.max_accel) + FENCE_MARGIN
+
 
 EventSink = Callable[..., None]
 

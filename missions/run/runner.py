@@ -33,7 +33,7 @@ from ecfleet.missions.files.config import MissionSpec, truth_field
 from ecfleet.missions.files.specs import SENSOR_RATE_HZ
 from ecfleet.missions.run.battery import BatteryGuard
 from ecfleet.missions.run.ecworker import ECWorker, InFlight, Leg, Thought, WorkerFailed, think
-from ecfleet.missions.run.fence import FENCE_MARGIN, area_fence, upload_area_fence
+from ecfleet.missions.run.fence import area_fence, fence_margin, upload_area_fence
 from ecfleet.missions.run.fleetlog import LoggingObserver
 from ecfleet.missions.run.flight import FlightOps
 from ecfleet.missions.run.outcome import (
@@ -326,7 +326,7 @@ class ECMission:
         self.log.autopilots({v: self.fleet.state(v).autopilot.name for v in self.active})
         await configuring
         if self.spec.flight.upload_fence:
-            margin = self.spec.flight.arrival_tolerance + FENCE_MARGIN
+            margin = fence_margin(self.spec.flight.arrival_tolerance, self.spec.sim)
             homes = [
                 self.fleet.frame.from_geodetic(home.geodetic)[:2]
                 for home in (self.fleet.state(v).home for v in self.active)
