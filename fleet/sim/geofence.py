@@ -27,7 +27,7 @@ from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from ecfleet.fleet.mavlink.codec import mavlink
-from ecfleet.fleet.sim.mission_items import GLOBAL_FRAMES, MissionItem
+from ecfleet.fleet.sim.mission_items import MissionItem, check_position
 
 __all__ = [
     "CIRCLE_COMMANDS",
@@ -78,12 +78,9 @@ def check_fence_item(item: MissionItem) -> int:
     """
     if item.command not in FENCE_COMMANDS:
         return M.MAV_MISSION_UNSUPPORTED
-    if item.frame not in GLOBAL_FRAMES:
-        return M.MAV_MISSION_UNSUPPORTED_FRAME
-    if not -90e7 <= item.x <= 90e7:
-        return M.MAV_MISSION_INVALID_PARAM5_X
-    if not -180e7 <= item.y <= 180e7:
-        return M.MAV_MISSION_INVALID_PARAM6_Y
+    refused = check_position(item)
+    if refused != M.MAV_MISSION_ACCEPTED:
+        return refused
     if item.command in POLYGON_COMMANDS and _vertex_count(item) < 3:
         return M.MAV_MISSION_ERROR
     if item.command in CIRCLE_COMMANDS and not (math.isfinite(item.param1) and item.param1 > 0):

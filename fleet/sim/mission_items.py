@@ -14,6 +14,7 @@ __all__ = [
     "RELATIVE_FRAMES",
     "MissionItem",
     "check_item",
+    "check_position",
 ]
 
 M = mavlink
@@ -146,12 +147,25 @@ def check_item(item: MissionItem) -> int:
         return M.MAV_MISSION_UNSUPPORTED
     if item.command not in NAV_POSITION:
         return M.MAV_MISSION_ACCEPTED
+    refused = check_position(item)
+    if refused != M.MAV_MISSION_ACCEPTED:
+        return refused
+    if not math.isfinite(item.z):
+        return M.MAV_MISSION_INVALID_PARAM7
+    return M.MAV_MISSION_ACCEPTED
+
+
+def check_position(item: MissionItem) -> int:
+    """MAV_MISSION_RESULT of an item's horizontal position: a global frame, latitude, longitude.
+
+    ``MAV_MISSION_UNSUPPORTED_FRAME`` outside :data:`GLOBAL_FRAMES`,
+    ``MAV_MISSION_INVALID_PARAM5_X`` / ``_PARAM6_Y`` for a latitude / longitude (degE7) out of
+    range, else ``MAV_MISSION_ACCEPTED``.
+    """
     if item.frame not in GLOBAL_FRAMES:
         return M.MAV_MISSION_UNSUPPORTED_FRAME
     if not -90e7 <= item.x <= 90e7:
         return M.MAV_MISSION_INVALID_PARAM5_X
     if not -180e7 <= item.y <= 180e7:
         return M.MAV_MISSION_INVALID_PARAM6_Y
-    if not math.isfinite(item.z):
-        return M.MAV_MISSION_INVALID_PARAM7
     return M.MAV_MISSION_ACCEPTED
