@@ -12,8 +12,8 @@ class GeometryError(ParameterError):
 
     The message has the shared shape, with the problem spelled out in words
     rather than as a ``repr``:
-    ``The 'vertices' parameter of Domain must be a convex polygon with >= 3 vertices.
-    Got a non-convex polygon (vertex 3 is a reflex vertex) instead.``
+    ``The 'vertices' parameter of Domain must be a simple polygon with >= 3 vertices.
+    Got a self-intersecting polygon (self-intersection at (0.5, 0.5)) instead.``
 
     Parameters
     ----------

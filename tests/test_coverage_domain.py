@@ -1,4 +1,4 @@
-"""Domain: validation of convex polygons, normalisation, containment and distance."""
+"""Domain: validation of polygons with holes, normalisation, containment and distance."""
 
 from __future__ import annotations
 
@@ -11,10 +11,11 @@ from ecfleet.coverage.errors import GeometryError
 from ecfleet.errors import ParameterError
 from ecfleet.missions.cli.exits import exit_code
 
-PREFIX = "The 'vertices' parameter of Domain must be a convex polygon with >= 3 vertices. Got "
+PREFIX = "The 'vertices' parameter of Domain must be a simple polygon with >= 3 vertices. Got "
 
 L_SHAPE = [[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]]
 BOW_TIE = [[0, 0], [1, 1], [1, 0], [0, 1]]
+SQUARE4 = [[0, 0], [4, 0], [4, 4], [0, 4]]
 HEXAGON = np.c_[np.cos(np.arange(6) * np.pi / 3), np.sin(np.arange(6) * np.pi / 3)]
 
 
@@ -48,7 +49,6 @@ def test_thin_sliver_and_hexagon_are_accepted() -> None:
 @pytest.mark.parametrize(
     ("vertices", "words"),
     [
-        (L_SHAPE, "a non-convex polygon (vertex 3 at (1, 1) is a reflex vertex)"),
         (BOW_TIE, "a self-intersecting polygon (self-intersection at (0.5, 0.5))"),
         ([[0, 0], [1, 1]], "2 distinct vertices"),
         ([[0, 0], [1, 1], [0, 0], [1, 1]], "2 distinct vertices"),
@@ -57,7 +57,7 @@ def test_thin_sliver_and_hexagon_are_accepted() -> None:
         ([[0, 0], [1, 0], [np.inf, 1]], "non-finite coordinates"),
         ([[0, 0, 0], [1, 0, 0], [0, 1, 0]], "an array of shape (3, 3)"),
     ],
-    ids=["L-shape", "bow-tie", "two-points", "two-distinct", "collinear", "nan", "inf", "3-d"],
+    ids=["bow-tie", "two-points", "two-distinct", "collinear", "nan", "inf", "3-d"],
 )
 def test_refusals_name_the_problem_in_one_line(vertices: object, words: str) -> None:
     with pytest.raises(GeometryError) as info:
@@ -69,18 +69,65 @@ def test_refusals_name_the_problem_in_one_line(vertices: object, words: str) -> 
     assert exit_code(info.value) == 2
 
 
-def test_polygon_with_hole_and_multipolygon_are_refused() -> None:
-    holed = shapely.Polygon([(0, 0), (4, 0), (4, 4), (0, 4)], [[(1, 1), (2, 1), (2, 2)]])
-    with pytest.raises(
-        GeometryError,
-        match=r"^The 'polygon' parameter of Domain .* Got a polygon with 1 hole instead\.$",
-    ):
-        Domain(holed)
+def test_a_multipolygon_and_an_empty_polygon_are_refused() -> None:
     two = shapely.box(0, 0, 1, 1).union(shapely.box(2, 2, 3, 3))
     with pytest.raises(GeometryError, match="Got a MultiPolygon instead"):
         Domain(two)
     with pytest.raises(GeometryError, match="Got an empty polygon instead"):
         Domain(shapely.Polygon())
+
+
+def test_an_l_shape_and_a_holed_square_are_domains_that_are_not_convex() -> None:
+    l_shape = Domain.from_vertices(L_SHAPE)
+    assert not l_shape.is_convex
+    assert l_shape.area == pytest.approx(3.0)
+    assert l_shape.diameter == pytest.approx(np.hypot(2.0, 2.0))
+    holed = Domain.from_vertices(SQUARE4, holes=[[[1, 1], [2, 1], [2, 2], [1, 2]]])
+    assert not holed.is_convex
+    assert holed.area == pytest.approx(15.0)
+    assert not holed.polygon.interiors[0].is_ccw
+    np.testing.assert_array_equal(holed.holes[0], [[1, 1], [1, 2], [2, 2], [2, 1]])
+    assert not holed.holes[0].flags.writeable
+    assert holed.contains([[1.5, 1.5], [0.5, 0.5], [1.0, 1.5]]).tolist() == [False, True, True]
+    same = Domain(holed.polygon)
+    np.testing.assert_array_equal(same.holes[0], holed.holes[0])
+    assert Domain.square(1.0).is_convex and Domain.square(1.0).holes == ()
+
+
+def test_segments_that_cut_a_corner_or_cross_a_hole_are_not_covered() -> None:
+    l_shape = Domain.from_vertices(L_SHAPE)
+    starts = [[1.8, 0.5], [1.5, 0.5], [0.5, 0.5], [1.5, 0.5]]
+    ends = [[0.5, 1.8], [0.5, 0.5], [0.5, 1.5], [1.5, 0.5]]
+    assert l_shape.covers_segments(starts, ends).tolist() == [False, True, True, True]
+    holed = Domain.from_vertices(SQUARE4, holes=[[[1, 1], [2, 1], [2, 2], [1, 2]]])
+    covered = holed.covers_segments([[0.5, 1.5], [0.5, 0.5]], [[2.5, 1.5], [3.5, 0.5]])
+    assert covered.tolist() == [False, True]
+    assert Domain.square(1.0).covers_segments([[0.2, 0.2]], [[1.2, 0.2]]).tolist() == [False]
+
+
+def test_nearest_moves_a_point_in_a_hole_onto_the_hole_boundary() -> None:
+    holed = Domain.from_vertices(SQUARE4, holes=[[[1, 1], [2, 1], [2, 2], [1, 2]]])
+    np.testing.assert_allclose(holed.nearest([[1.2, 1.5], [0.5, 0.5]]), [[1.0, 1.5], [0.5, 0.5]])
+
+
+@pytest.mark.parametrize(
+    ("holes", "words"),
+    [
+        ([[[5, 5], [6, 5], [6, 6]]], "a hole outside the outline"),
+        ([[[0, 2], [2, 1], [4, 2], [2, 3]]], "a hole that splits the area in two"),
+        ([[[-1, 1], [5, 1], [5, 2], [-1, 2]]], "a hole crossing the outline or another hole"),
+        ([[[1, 1], [2, 2], [2, 1], [1, 2]]], "a self-intersecting hole"),
+        ([[[1, 1], [2, 2]]], "hole 0 with fewer than 3 distinct vertices"),
+    ],
+    ids=["outside", "splits", "crosses", "bow-tie", "two-points"],
+)
+def test_bad_holes_are_refused_in_one_line_naming_holes(holes: object, words: str) -> None:
+    with pytest.raises(GeometryError) as info:
+        Domain.from_vertices(SQUARE4, holes=holes)  # type: ignore[arg-type]
+    message = str(info.value)
+    assert message.startswith("The 'holes' parameter of Domain must be a simple polygon")
+    assert words in message
+    assert "\n" not in message
 
 
 def test_square_refuses_bad_side() -> None:
