@@ -164,7 +164,7 @@ def _full_relabel(
 
 def _global_start(spec: Any) -> tuple[int, Callable[[], Any]]:
     """Grid size and a call of ``best_coverage`` as the planner's global Phase II start makes it."""
-    domain = Domain.from_vertices(np.asarray(spec.vertices, dtype=np.float64))
+    domain = spec.domain()
     grid = QuadratureGrid.from_domain(domain, spec.estimator.grid_step)
     mu = truth_field(spec.truth)(grid.points)
     n = spec.vehicles.count

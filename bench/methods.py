@@ -36,7 +36,6 @@ from numpy.typing import NDArray
 from peers import PEERS
 from scenarios import mission, scenario_names
 
-from ecfleet.coverage.domain import Domain
 from ecfleet.missions.ec.reference import Reference, best_known
 from ecfleet.missions.files.config import MissionSpec, truth_field
 from ecfleet.missions.run.simulate import run_simulation
@@ -61,7 +60,7 @@ class Task:
 def reference_of(spec: MissionSpec) -> Reference:
     """The best-known coverage that scores ``spec`` (disk-cached; what the product scores with)."""
     assert spec.truth is not None
-    domain = Domain.from_vertices(np.asarray(spec.vertices, dtype=np.float64))
+    domain = spec.domain()
     return best_known(domain, truth_field(spec.truth), spec.vehicles.count)
 
 

@@ -77,7 +77,7 @@ def build_model(
         The learned prior's stream (subsamples and restarts of its fits); unused when every
         value is fixed. Default: seeded with 0.
     """
-    domain = Domain.from_vertices(np.asarray(spec.vertices, dtype=np.float64))
+    domain = spec.domain()
     grid = QuadratureGrid.from_domain(domain, spec.estimator.grid_step)
     kind = resolve_kind(spec, estimator_kind)
     estimator = make_field_estimator(spec, kind, domain, grid, rng)

@@ -10,6 +10,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import numpy as np
+
+from ecfleet.coverage.domain import Domain
 from ecfleet.fleet.gcs.rates import DEFAULT_POSITION_RATE_HZ
 from ecfleet.fleet.gcs.readings import MAX_READING
 from ecfleet.fleet.sim.physics import Limits
@@ -188,7 +191,10 @@ class MissionSpec:
     origin : tuple[float, float, float]
         Geodetic mission origin (latitude deg, longitude deg, altitude m AMSL).
     vertices : tuple[tuple[float, float], ...]
-        Domain polygon, mission frame [north, east].
+        Domain outline, mission frame [north, east], metres.
+    holes : tuple[tuple[tuple[float, float], ...], ...]
+        No-fly zones inside the outline, each a polygon in the mission frame; empty when the
+        area has none.
     planner : PlannerConfig
     sim : SimSpec
     log : dict
@@ -212,6 +218,14 @@ class MissionSpec:
     link: LinkSpec = field(default_factory=LinkSpec)
     sensor: SensorSpec = field(default_factory=SensorSpec)
     notes: tuple[str, ...] = ()
+    holes: tuple[tuple[tuple[float, float], ...], ...] = ()
+
+    def domain(self) -> Domain:
+        """The survey area as a :class:`~ecfleet.coverage.domain.Domain` (outline and holes)."""
+        return Domain.from_vertices(
+            np.asarray(self.vertices, dtype=np.float64),
+            holes=[np.asarray(h, dtype=np.float64) for h in self.holes],
+        )
 
     def explain(self) -> tuple[str, ...]:
         """One line per value the reader derived rather than read (``simulate --explain``)."""
@@ -247,7 +261,8 @@ class MissionSpec:
         out: dict[str, Any] = {
             "mission": asdict(self.flight),
             "origin": dict(zip(("latitude", "longitude", "altitude"), self.origin, strict=True)),
-            "domain": {"vertices": [list(v) for v in self.vertices]},
+            "domain": {"vertices": [list(v) for v in self.vertices]}
+            | ({"holes": [[list(v) for v in h] for h in self.holes]} if self.holes else {}),
             "vehicles": {
                 k: v
                 for k, v in asdict(self.vehicles).items()

@@ -8,7 +8,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.lloyd import lloyd
 from ecfleet.logs import topics as tp
 from ecfleet.logs.errors import LogUsageError
@@ -65,7 +64,7 @@ def true_centroids(spec: MissionSpec, start: NDArray[np.float64]) -> NDArray[np.
     """
     if spec.truth is None or start.shape[0] == 0:
         return None
-    grid = fine_grid(Domain.from_vertices(np.asarray(spec.vertices, dtype=np.float64)), FINE_CELLS)
+    grid = fine_grid(spec.domain(), FINE_CELLS)
     density = truth_field(spec.truth)(grid.points)
     return lloyd(grid, density, start).sites
 

@@ -104,7 +104,7 @@ def reference_for(job: SweepJob) -> Reference | None:
     spec = job.spec
     if spec.truth is None:
         return None
-    domain = Domain.from_vertices(np.asarray(spec.vertices, dtype=np.float64))  # no estimator
+    domain = spec.domain()  # no estimator
     return best_known(domain, truth_field(spec.truth), spec.vehicles.count)
 
 
