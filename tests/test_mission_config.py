@@ -12,7 +12,7 @@ from ecfleet.errors import ConfigError
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission, parse_mission, preset_mission
 
-EXAMPLES = ["paper.toml", "hexagon.toml"]
+EXAMPLES = ["paper.toml", "hexagon.toml", "l-field.toml"]
 
 
 @pytest.mark.parametrize("name", EXAMPLES)
@@ -69,8 +69,10 @@ BAD = [
         "domain.vertices must describe a simple polygon",
     ),
     (
-        "[domain]\nvertices = [[0,0],[10,0],[10,10],[5,2],[0,10]]\n",
-        "domain.vertices must describe a convex polygon",
+        "[domain]\nvertices = [[0,0],[100,0],[100,100],[0,100]]\n"
+        "holes = [[[200,200],[210,200],[210,210]]]\n",
+        "domain.holes must describe a simple polygon with >= 3 vertices, got a hole outside the "
+        "outline",
     ),
     (
         "[estimator]\ngrid_step = 5.0\nnoise_variance = -0.25\n",

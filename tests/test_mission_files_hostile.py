@@ -107,7 +107,13 @@ CASES: dict[str, bytes] = {
     "domain-missing": sub("[domain]\n" + SQUARE, ""),
     "two-vertices": sub(SQUARE, "vertices = [[0, 0], [1, 1]]"),
     "bow-tie": sub(SQUARE, "vertices = [[0, 0], [100, 100], [100, 0], [0, 100]]"),
-    "non-convex": sub(SQUARE, "vertices = [[0, 0], [100, 0], [100, 100], [50, 20], [0, 100]]"),
+    "hole-outside": sub(SQUARE, SQUARE + "\nholes = [[[200, 200], [210, 200], [210, 210]]]"),
+    "hole-splits-area": sub(
+        SQUARE, SQUARE + "\nholes = [[[50, 0], [100, 50], [50, 100], [0, 50]]]"
+    ),
+    "holes-not-a-list": sub(SQUARE, SQUARE + '\nholes = "pond"'),
+    "domain-file-missing": sub(SQUARE, 'file = "nowhere.geojson"'),
+    "domain-file-and-vertices": sub(SQUARE, SQUARE + '\nfile = "area.geojson"'),
     "zero-area": sub(SQUARE, "vertices = [[0, 0], [50, 50], [100, 100]]"),
     "all-same-point": sub(SQUARE, "vertices = [[1, 1], [1, 1], [1, 1], [1, 1]]"),
     "vertices-1e300": sub(SQUARE, "vertices = [[0, 0], [1e300, 0], [1e300, 1e300], [0, 1e300]]"),

@@ -34,7 +34,6 @@ from ecfleet.missions.files.sections import (
     parse_estimator,
     parse_flight,
     parse_link,
-    parse_origin,
     parse_sensor,
     parse_sim,
     parse_truth,
@@ -152,13 +151,13 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
     """
     root = Table(data, source, "")
     root.unknown_keys(_TOP)
-    vertices = parse_domain(root.table("domain"))
+    area = parse_domain(root.table("domain"), root.table("origin"))
+    vertices = area.vertices
     extent = extent_of(vertices)
     derived = derive(vertices)
     flight = parse_flight(root.table("mission"), derived)
-    origin = parse_origin(root.table("origin"))
     spacing = _start_spacing(flight.separation, derived.scale)
-    vehicles = parse_vehicles(root.table("vehicles"), vertices, spacing)
+    vehicles = parse_vehicles(root.table("vehicles"), area.domain, spacing)
     _check_ceiling(source, flight, vehicles.count)
     if flight.min_vehicles > vehicles.count:
         raise ConfigError(
@@ -181,7 +180,7 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
     spec = MissionSpec(
         source,
         flight,
-        origin,
+        area.origin,
         vertices,
         vehicles,
         estimator,
@@ -191,6 +190,7 @@ def parse_mission(data: dict[str, Any], source: str) -> MissionSpec:
         {"estimate_interval": interval, "fsync": fsync},
         parse_link(root.table("link")),
         parse_sensor(root.table("sensor"), truth, estimator),
+        holes=area.holes,
     )
     check_memory(spec)
     return replace(spec, notes=explain(data, derived, _notes(data, spec)))

@@ -31,9 +31,14 @@ MAX_TAKEOFF_ALTITUDE = MAX_ALTITUDE
 
 # -- geometry ([origin], [domain], [vehicles].starts, [truth] centres) -----------------------
 ORIGIN_ALTITUDE = (-500.0, 10_000.0)  # m AMSL: Dead Sea shore to above the highest airfields
-MAX_VERTICES = 1000
+MAX_VERTICES = 1000  # over the outline and the holes together (a plan's circle counts 32)
+MAX_HOLES = 100
 MAX_COORDINATE = 1e5  # m from the origin (100 km): the flat mission frame stops being useful
 MIN_EXTENT = 1e-3  # domain width, in its units (the unit square is 1)
+# An area drawn in latitude and longitude narrower than this, m, is a line: vertices on one
+# line of the map are not on one line of the mission frame (by millimetres), so Domain's own
+# collinearity test would let such a sliver through.
+MIN_DRAWN_WIDTH = 0.1
 
 # -- estimator and grid ----------------------------------------------------------------------
 MIN_CELLS_ACROSS = 4  # grid_step <= extent / 4: fewer cells cannot show a field

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -13,10 +14,13 @@ from ecfleet.coverage.errors import GeometryError
 from ecfleet.coverage.sampling import start_formation
 from ecfleet.errors import ParameterError
 from ecfleet.estimation.factory import ESTIMATORS
+from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.sim.config import AUTOPILOTS
 from ecfleet.missions.files import limits as lim
+from ecfleet.missions.files.area_file import load_area
 from ecfleet.missions.files.battery import parse_battery
-from ecfleet.missions.files.derived import DerivedDefaults
+from ecfleet.missions.files.derived import DerivedDefaults, narrowest_width
+from ecfleet.missions.files.geo_area import AreaFileError
 from ecfleet.missions.files.specs import (
     LEARNABLE,
     SENSOR_RATE_HZ,
@@ -32,7 +36,12 @@ from ecfleet.missions.files.specs import (
 from ecfleet.missions.files.tables import Table, short
 
 SAMPLING_MODES = ("arrival", "continuous")
+#: The mission origin when [origin] gives none and the area is not drawn on a map (Padova).
+DEFAULT_ORIGIN = (45.4064, 11.8768, 30.0)
 END_ACTIONS = ("land", "hold", "rtl")
+
+
+Ring = tuple[tuple[float, float], ...]
 
 
 def extent_of(vertices: tuple[tuple[float, float], ...]) -> float:
@@ -41,37 +50,131 @@ def extent_of(vertices: tuple[tuple[float, float], ...]) -> float:
     return float(np.ptp(v, axis=0).max())
 
 
-def parse_domain(t: Table) -> tuple[tuple[float, float], ...]:
-    t.unknown_keys({"vertices"})
-    pts = t.points(
-        "vertices", min_count=3, max_count=lim.MAX_VERTICES, magnitude=lim.MAX_COORDINATE
-    )
-    assert pts is not None
-    poly = shapely.Polygon(pts)
-    if poly.convex_hull.area <= 0:
-        raise t.fail("vertices", "must enclose a non-zero area; the vertices are collinear")
-    if not poly.is_valid:
-        raise t.fail(
-            "vertices",
-            "must describe a simple polygon; the edges cross each other (self-intersecting)",
+@dataclass(frozen=True)
+class Area:
+    """The survey area and the mission frame it is given in ([domain] with [origin]).
+
+    Attributes
+    ----------
+    origin : tuple of 3 floats
+        Latitude, longitude (degrees) and altitude (m AMSL) of the mission frame's origin.
+    vertices : tuple of (north, east)
+        The outline, metres in the mission frame.
+    holes : tuple of tuples of (north, east)
+        The no-fly zones, metres in the mission frame.
+    domain : Domain
+        The validated area (outline and holes).
+    """
+
+    origin: tuple[float, float, float]
+    vertices: Ring
+    holes: tuple[Ring, ...]
+    domain: Domain
+
+
+def parse_domain(t: Table, origin: Table) -> Area:
+    """The [domain] table, with [origin]: inline ``vertices`` and ``holes`` or an area ``file``.
+
+    ``vertices`` and ``holes`` are ``[north, east]`` metres in the mission frame of
+    [origin]. ``file`` names a GeoJSON or QGroundControl plan file (relative to the mission
+    file) drawn in latitude and longitude (:func:`~ecfleet.missions.files.area_file.load_area`);
+    it is converted to the mission frame of [origin], or of the outline's centroid when
+    [origin] gives no latitude and longitude. Non-convex outlines and holes are accepted; the
+    geometry is checked by :class:`~ecfleet.coverage.domain.Domain`.
+    """
+    t.unknown_keys({"vertices", "holes", "file"})
+    if t.has("file"):
+        for key in ("vertices", "holes"):
+            if t.has(key):
+                raise t.fail(
+                    key,
+                    "cannot be given with domain.file (the file holds the outline and the "
+                    "holes); give one or the other",
+                )
+        path = t.path("file", what="a .geojson or .plan file")
+        try:
+            geo = load_area(path, lim.MAX_COORDINATE)
+        except AreaFileError as exc:
+            raise t.fail("file", exc.problem) from None
+        place = parse_origin(origin, centre=geo.centroid)
+        vertices, holes = geo.to_mission(Geodetic(*place))
+        _check_counts(t, "file", vertices, holes)
+        for ring in (vertices, *holes):
+            far = max(max(abs(n), abs(e)) for n, e in ring)
+            if far > lim.MAX_COORDINATE:
+                raise t.fail(
+                    "file",
+                    f"reaches {far / 1000:.4g} km from the origin (at most "
+                    f"{lim.MAX_COORDINATE / 1000:g} km); move [origin] nearer the area or drop "
+                    "it to use the area's centroid",
+                )
+        width = narrowest_width(vertices)
+        if width < lim.MIN_DRAWN_WIDTH:
+            raise t.fail(
+                "file",
+                f"must enclose a non-zero area; the outline is {width:.3g} m wide (its "
+                "vertices lie on one line)",
+            )
+        field = "file"
+    else:
+        pts = t.points(
+            "vertices", min_count=3, max_count=lim.MAX_VERTICES, magnitude=lim.MAX_COORDINATE
         )
-    if poly.area <= 0:
-        raise t.fail("vertices", "must enclose a non-zero area")
-    hull = poly.convex_hull
-    if abs(hull.area - poly.area) > 1e-9 * hull.area:
-        raise t.fail(
-            "vertices", "must describe a convex polygon (the EC algorithm assumes a convex domain)"
-        )
-    extent = float(np.ptp(np.asarray(pts), axis=0).max())
+        assert pts is not None
+        vertices = tuple((a, b) for a, b in pts)
+        holes = _parse_holes(t)
+        _check_counts(t, "holes", vertices, holes)
+        place = parse_origin(origin)
+        field = ""
+    extent = extent_of(vertices)
     if extent < lim.MIN_EXTENT:
         raise t.fail(
-            "vertices", f"must span at least {lim.MIN_EXTENT:g} m, the polygon spans {extent:g} m"
+            field or "vertices",
+            f"must span at least {lim.MIN_EXTENT:g} m, the polygon spans {extent:g} m",
         )
     try:
-        Domain.from_vertices(np.asarray(pts))
+        domain = Domain.from_vertices(np.asarray(vertices), holes=[np.asarray(h) for h in holes])
     except GeometryError as exc:
-        raise t.fail("vertices", f"must describe {exc.expected}, got {exc.got}") from None
-    return tuple((a, b) for a, b in pts)
+        raise t.fail(
+            field or exc.parameter, f"must describe {exc.expected}, got {exc.got}"
+        ) from None
+    return Area(place, vertices, holes, domain)
+
+
+def _parse_holes(t: Table) -> tuple[Ring, ...]:
+    """``domain.holes``: a list of polygons, each a list of ``[north, east]`` pairs."""
+    if not t.has("holes"):
+        return ()
+    raw = t.data["holes"]
+    if not isinstance(raw, list):
+        raise t.fail(
+            "holes",
+            f"must be a list of polygons, each a list of [north, east] pairs, got {short(raw)}",
+        )
+    if len(raw) > lim.MAX_HOLES:
+        raise t.fail("holes", f"must have at most {lim.MAX_HOLES} holes, got {len(raw)}")
+    holes = []
+    for i, ring in enumerate(raw):
+        key = f"holes[{i}]"  # a table of one key, so that its messages name domain.holes[i]
+        pts = Table({key: ring}, t.source, t.name).points(
+            key, min_count=3, max_count=lim.MAX_VERTICES, magnitude=lim.MAX_COORDINATE
+        )
+        assert pts is not None
+        holes.append(tuple((a, b) for a, b in pts))
+    return tuple(holes)
+
+
+def _check_counts(t: Table, field: str, vertices: Ring, holes: tuple[Ring, ...]) -> None:
+    """At most ``MAX_HOLES`` holes and ``MAX_VERTICES`` vertices over the outline and holes."""
+    if len(holes) > lim.MAX_HOLES:
+        raise t.fail(field, f"must have at most {lim.MAX_HOLES} holes, got {len(holes)}")
+    total = len(vertices) + sum(len(h) for h in holes)
+    if total > lim.MAX_VERTICES:
+        raise t.fail(
+            field,
+            f"must have at most {lim.MAX_VERTICES} vertices over the outline and the holes, "
+            f"got {total}",
+        )
 
 
 def parse_flight(t: Table, derived: DerivedDefaults) -> FlightSpec:
@@ -136,20 +239,40 @@ def parse_flight(t: Table, derived: DerivedDefaults) -> FlightSpec:
     )
 
 
-def parse_origin(t: Table) -> tuple[float, float, float]:
+def parse_origin(
+    t: Table, centre: Callable[[float], tuple[float, float]] | None = None
+) -> tuple[float, float, float]:
+    """The [origin] table: latitude, longitude (degrees) and altitude (m AMSL).
+
+    ``centre`` maps the altitude to the latitude and longitude used when the table gives
+    neither (the centroid of an area drawn on a map); without it they default to
+    :data:`DEFAULT_ORIGIN`'s.
+    """
     t.unknown_keys({"latitude", "longitude", "altitude"})
     low, high = lim.ORIGIN_ALTITUDE
+    lat0, lon0, alt0 = DEFAULT_ORIGIN
+    altitude = t.number("altitude", alt0, minimum=low, maximum=high, unit="m AMSL")
+    given = [key for key in ("latitude", "longitude") if t.has(key)]
+    if centre is not None and len(given) == 1:
+        missing = ({"latitude", "longitude"} - set(given)).pop()
+        raise t.fail(
+            missing,
+            "is missing; give both origin.latitude and origin.longitude, or neither to put "
+            "the origin at the centroid of domain.file's area",
+        )
+    if centre is not None and not given:
+        lat0, lon0 = centre(altitude)
     return (
-        t.number("latitude", 45.4064, minimum=-90, maximum=90, unit="deg"),
-        t.number("longitude", 11.8768, minimum=-180, maximum=180, unit="deg"),
-        t.number("altitude", 30.0, minimum=low, maximum=high, unit="m AMSL"),
+        t.number("latitude", lat0, minimum=-90, maximum=90, unit="deg"),
+        t.number("longitude", lon0, minimum=-180, maximum=180, unit="deg"),
+        altitude,
     )
 
 
-def parse_vehicles(
-    t: Table, vertices: tuple[tuple[float, float], ...], spacing: float
-) -> VehiclesSpec:
+def parse_vehicles(t: Table, domain: Domain, spacing: float) -> VehiclesSpec:
     """The [vehicles] table; without ``starts`` the fleet starts in :func:`start_formation`.
+
+    ``domain`` is the survey area: start points must lie in it, outside its holes.
 
     ``spacing`` is the distance between default start points (a margin over the separation).
     ``starts = "random"`` draws uniform random start points for each run (the paper's choice).
@@ -169,7 +292,7 @@ def parse_vehicles(
     )
     if starts is None and not random_starts:
         try:
-            formation = start_formation(Domain.from_vertices(np.asarray(vertices)), count, spacing)
+            formation = start_formation(domain, count, spacing)
         except ParameterError as exc:
             raise t.fail(
                 "count",
@@ -180,13 +303,16 @@ def parse_vehicles(
     elif starts is not None:
         if len(starts) != count:
             raise t.fail("starts", f"must have {count} points (one per vehicle), got {len(starts)}")
-        poly = shapely.Polygon(vertices)
         seen: dict[tuple[float, float], int] = {}
         for i, (n, e) in enumerate(starts):
-            if not poly.covers(shapely.Point(n, e)):
+            if not domain.contains([n, e])[0]:
+                holes = [shapely.Polygon(h) for h in domain.holes]
+                hole = next((j for j, h in enumerate(holes) if h.covers(shapely.Point(n, e))), None)
+                where = "outside the domain" if hole is None else f"in hole {hole} of the domain"
                 raise t.fail(
                     f"starts[{i}]",
-                    f"[{n:g}, {e:g}] lies outside the domain; move it inside domain.vertices",
+                    f"[{n:g}, {e:g}] lies {where}; move it inside domain.vertices, outside "
+                    "the holes",
                 )
             if (n, e) in seen:
                 raise t.fail(
@@ -404,16 +530,8 @@ def parse_link(t: Table) -> LinkSpec:
     realtime = t.boolean("realtime_stream", d.realtime_stream)
     if not t.has("signing_key"):
         return LinkSpec(position_rate_hz=rate, realtime_stream=realtime)
-    value = t.text("signing_key", max_length=4096)
-    if not value.strip():
-        raise t.fail("signing_key", "must be the path of a key file, got an empty string")
-    path = Path(value).expanduser()
-    if not path.is_absolute():
-        folder = Path(t.source).parent if not t.source.startswith("<") else Path.cwd()
-        path = folder / path
-    return LinkSpec(
-        signing_key=str(path.absolute()), position_rate_hz=rate, realtime_stream=realtime
-    )
+    path = t.path("signing_key", what="a key file")
+    return LinkSpec(signing_key=str(path), position_rate_hz=rate, realtime_stream=realtime)
 
 
 def parse_sim(t: Table, vehicles: VehiclesSpec) -> SimSpec:

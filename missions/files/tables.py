@@ -5,6 +5,7 @@ from __future__ import annotations
 import ipaddress
 import math
 import re
+from pathlib import Path
 from typing import Any
 
 from ecfleet.errors import ConfigError
@@ -153,6 +154,21 @@ class Table:
                 key, f"must be an IP address or a host name such as localhost, got {short(value)}"
             )
         return value
+
+    def path(self, key: str, *, what: str = "a file") -> Path:
+        """A required file path, absolute; a relative one is taken from the mission file's folder.
+
+        A source that is not a file (``"<preset paper>"``) resolves against the working
+        directory. The file itself is not opened here.
+        """
+        value = self.text(key, max_length=4096)
+        if not value.strip():
+            raise self.fail(key, f"must be the path of {what}, got an empty string")
+        path = Path(value).expanduser()
+        if not path.is_absolute():
+            folder = Path(self.source).parent if not self.source.startswith("<") else Path.cwd()
+            path = folder / path
+        return path.absolute()
 
     def points(
         self,

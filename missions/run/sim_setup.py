@@ -7,8 +7,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from shapely.geometry import Polygon
 
+from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.sampling import start_formation
 from ecfleet.errors import ConfigError
 from ecfleet.fleet.mavlink.frames import Geodetic
 from ecfleet.fleet.sim.config import SimConfig, VehicleSpec
@@ -22,24 +23,27 @@ __all__ = ["SPAWN_SPACING", "default_starts", "example_sim_config", "sim_config"
 SPAWN_SPACING = 3.0  # m between default spawn points
 
 
-def default_starts(vertices: ArrayLike, count: int) -> NDArray[np.float64]:
-    """Default spawn points: ``count`` points 3 m apart on the east-west line through the centroid.
+def default_starts(area: Domain | ArrayLike, count: int) -> NDArray[np.float64]:
+    """Default spawn points: ``count`` points 3 m apart around the area's centroid, in the area.
+
+    The east-west line through the centroid when it lies in the area (outside its holes),
+    else the lattice points nearest the centroid that do
+    (:func:`~ecfleet.coverage.sampling.start_formation`).
 
     Parameters
     ----------
-    vertices : array_like of shape (k, 2)
-        Domain polygon, [north, east] m.
+    area : Domain or array_like of shape (k, 2)
+        The survey area, or its outline polygon, [north, east] m.
     count : int
         Number of vehicles.
 
     Returns
     -------
     starts : array of shape (count, 2)
-        ``[centroid_north, centroid_east + 3 (i - (count - 1) / 2)]``.
+        Typically ``[centroid_north, centroid_east + 3 (i - (count - 1) / 2)]``.
     """
-    c = Polygon(np.asarray(vertices, dtype=np.float64)).centroid
-    offsets = SPAWN_SPACING * (np.arange(count) - (count - 1) / 2.0)
-    return np.column_stack([np.full(count, c.x), c.y + offsets])
+    domain = area if isinstance(area, Domain) else Domain.from_vertices(area)
+    return start_formation(domain, count, SPAWN_SPACING)
 
 
 def sim_overrides(
@@ -112,7 +116,7 @@ def sim_config(
     gcs = spec.sim.gcs_port if gcs_port is None else gcs_port
     if local_base_port:
         _check_local_ports(spec, local_base_port, gcs)
-    starts = spec.vehicles.starts or default_starts(spec.vertices, count)
+    starts = spec.vehicles.starts or default_starts(spec.domain(), count)
     vehicles = tuple(
         VehicleSpec(
             sid,

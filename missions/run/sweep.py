@@ -55,7 +55,7 @@ class SweepJob:
         """Key of the best-known coverage this run is scored against: (domain, field, N)."""
         truth = self.spec.truth
         bumps = None if truth is None else truth.bumps
-        return (self.spec.vertices, bumps, self.spec.vehicles.count)
+        return (self.spec.vertices, self.spec.holes, bumps, self.spec.vehicles.count)
 
 
 def parse_seeds(text: str) -> list[int]:
