@@ -57,7 +57,8 @@ def boundary_points(domain: Domain, spacing: float) -> NDArray[np.float64]:
     """Points along the boundary of ``domain``, every vertex included, at most ``spacing`` apart.
 
     Each edge is split into ``ceil(length / spacing)`` equal pieces; the points are the
-    vertices and the interior split points, edge by edge in the domain's vertex order.
+    vertices and the interior split points, edge by edge in the domain's vertex order: the
+    outline first, then each hole's ring (a hole's edge is boundary too).
 
     Parameters
     ----------
@@ -74,12 +75,14 @@ def boundary_points(domain: Domain, spacing: float) -> NDArray[np.float64]:
     if not isinstance(domain, Domain):
         raise ParameterError("domain", owner, "a Domain", domain)
     h = check_positive(spacing, "spacing", owner)
-    start = domain.vertices
-    end = np.roll(start, -1, axis=0)
-    pieces = np.maximum(1, np.ceil(np.linalg.norm(end - start, axis=1) / h - 1e-9)).astype(int)
-    edges = [
-        a + np.arange(m)[:, None] / m * (b - a) for a, b, m in zip(start, end, pieces, strict=True)
-    ]
+    edges = []
+    for start in (domain.vertices, *domain.holes):
+        end = np.roll(start, -1, axis=0)
+        pieces = np.maximum(1, np.ceil(np.linalg.norm(end - start, axis=1) / h - 1e-9))
+        edges += [
+            a + np.arange(m)[:, None] / m * (b - a)
+            for a, b, m in zip(start, end, pieces.astype(int), strict=True)
+        ]
     return pull_inside(domain, np.concatenate(edges))  # split points may round off outside
 
 

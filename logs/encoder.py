@@ -147,5 +147,10 @@ class RecordEncoder:
             self._emit(tp.ESTIMATE, sc.grid_payload(k, grid, mean, variance, ns), ns)
         elif kind == "partition":
             self._emit(tp.PARTITION, sc.partition_payload(item[2], item[3], item[4], ns), ns)
+        elif kind == "area":
+            vertices, holes, origin = item[2]
+            self._emit(tp.AREA, sc.area_payload(vertices, holes, ns), ns)
+            if origin is not None:
+                self._emit(tp.AREA_GEOJSON, sc.area_geojson_payload(vertices, holes, origin), ns)
         else:  # pragma: no cover - the producer methods above are the only sources
             raise ValueError(f"unknown log item {kind!r}")

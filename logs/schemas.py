@@ -129,6 +129,8 @@ SCENE_UPDATE = _obj(
     title="foxglove.SceneUpdate",
 )
 
+GEOJSON = _obj({"geojson": _STR}, title="foxglove.GeoJSON")
+
 READING = _obj(
     {
         "timestamp": TIME,
@@ -253,6 +255,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "foxglove.Log": LOG,
     "foxglove.Grid": GRID,
     "foxglove.SceneUpdate": SCENE_UPDATE,
+    "foxglove.GeoJSON": GEOJSON,
     "ecfleet.Reading": READING,
     "ecfleet.Telemetry": TELEMETRY,
     "ecfleet.Battery": BATTERY,

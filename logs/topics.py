@@ -25,6 +25,9 @@ topic                       schema                  one message per
 ``/ec/iteration``           ``ecfleet.Iteration``   EC iteration: phase, a(t), variance stats, cost
 ``/ec/estimate``            ``foxglove.Grid``       posterior mean and variance (FLOAT32) on the grid
 ``/ec/partition``           ``foxglove.SceneUpdate`` Voronoi cells, entity ``cell-<vehicle>``
+``/ec/area``                ``foxglove.SceneUpdate`` the survey area (once, at open): entity
+                                                    ``area``, the outline then each hole
+``/ec/area/geojson``        ``foxglove.GeoJSON``    the same area in WGS84 for the Map panel
 =========================== ======================= ==============================================
 
 Metadata records: ``log`` (format, version, ``start_time_ns``; written at open), ``config`` (key
@@ -63,6 +66,8 @@ MEASUREMENTS = "/ec/measurements"
 ITERATION = "/ec/iteration"
 ESTIMATE = "/ec/estimate"
 PARTITION = "/ec/partition"
+AREA = "/ec/area"
+AREA_GEOJSON = "/ec/area/geojson"
 MAP_FRAME = "map"
 
 #: Fixed topic -> schema name (per-vehicle topics are in :func:`vehicle_topics`).
@@ -75,6 +80,8 @@ TOPIC_SCHEMAS = {
     ITERATION: "ecfleet.Iteration",
     ESTIMATE: "foxglove.Grid",
     PARTITION: "foxglove.SceneUpdate",
+    AREA: "foxglove.SceneUpdate",
+    AREA_GEOJSON: "foxglove.GeoJSON",
 }
 
 LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}

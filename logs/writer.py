@@ -24,6 +24,7 @@ from ecfleet.errors import ParameterError
 from ecfleet.logs import live as lv
 from ecfleet.logs import metadata as md
 from ecfleet.logs.encoder import RecordEncoder
+from ecfleet.logs.scenes import config_area
 from ecfleet.records import (
     Battery,
     CommandRecord,
@@ -66,7 +67,10 @@ class MissionLog:
     config : dict
         The fully expanded mission configuration (JSON-able). Written at open as metadata
         ``config`` (canonical JSON text with its SHA-256, as MCAP metadata has no CRC) and
-        attachment ``mission.json``, so even a crashed log is self-describing.
+        attachment ``mission.json``, so even a crashed log is self-describing. Its area
+        (``domain.vertices``, ``domain.holes``) is also written once at open as ``/ec/area``
+        and, with an ``origin``, ``/ec/area/geojson`` (the outline and the no-fly zones in
+        Foxglove's 3D and Map panels).
     start_time_ns : int
         Unix time in ns of controller time 0: ``log_time = start_time_ns + round(t * 1e9)``.
     flush_interval : float
@@ -104,6 +108,7 @@ class MissionLog:
         if not isinstance(config, dict):
             raise ParameterError("config", owner, "a dict", config)
         self._config_json = json.dumps(_sanitise(config), sort_keys=True, allow_nan=False)
+        self._area = config_area(config)
         self._start = check_int(start_time_ns, "start_time_ns", owner, minimum=0)
         self._flush_interval = check_positive(flush_interval, "flush_interval", owner)
         self._queue_size = check_int(queue_size, "queue_size", owner)
@@ -165,6 +170,8 @@ class MissionLog:
         self._encoder = RecordEncoder(writer, self._start, lv.active())
         self._next_flush = time.monotonic() + self._flush_interval
         self._open = True
+        if self._area is not None:  # the survey area, for Foxglove's 3D and Map panels
+            self._put(("area", 0.0, self._area))
         if self._threaded:
             self._thread = threading.Thread(target=self._run, name=f"mcap-writer {self._path.name}")
             self._thread.start()

@@ -130,6 +130,7 @@ def test_every_topic_round_trips_with_schemas(
         "/ec/iteration",
         "/ec/estimate",
         "/ec/partition",
+        "/ec/area",  # from the config's domain (no origin: no /ec/area/geojson)
         "/vehicle/1/telemetry",
         "/vehicle/2/telemetry",
         "/vehicle/1/fix",

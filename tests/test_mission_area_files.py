@@ -421,3 +421,15 @@ def test_the_shipped_example_parses_with_its_area_file_beside_it(tmp_path: Path)
     assert spec.truth is not None
     assert np.all(spec.domain().contains([b.centre for b in spec.truth.bumps]))
     assert np.all(spec.domain().contains(np.asarray(spec.vehicles.starts)))
+
+
+def test_boundary_points_walk_the_holes_too() -> None:
+    from ecfleet.coverage.domain import Domain
+    from ecfleet.coverage.sampling import boundary_points
+
+    square = [[0, 0], [10, 0], [10, 10], [0, 10]]
+    holed = Domain.from_vertices(square, holes=[[[4, 4], [6, 4], [6, 6], [4, 6]]])
+    points = boundary_points(holed, 1.0)
+    assert points.shape == (40 + 8, 2) and np.all(holed.contains(points))
+    on_hole = shapely.Polygon(holed.holes[0]).exterior.distance(shapely.points(points)) < 1e-9
+    assert int(on_hole.sum()) == 8

@@ -30,11 +30,21 @@ def _lattice_axes(
     return north, east
 
 
-def _domain_ring(spec: MissionSpec | None) -> NDArray[np.float64] | None:
+Rings = list[NDArray[np.float64]]
+
+
+def domain_rings(spec: MissionSpec | None) -> Rings:
+    """The area's closed rings, (k + 1, 2) [north, east] m each: the outline, then each hole.
+
+    Empty without a spec (a log with no config).
+    """
     if spec is None:
-        return None
-    v = np.asarray(spec.vertices, dtype=np.float64)
-    return np.vstack([v, v[:1]])
+        return []
+    rings = []
+    for ring in (spec.vertices, *spec.holes):
+        v = np.asarray(ring, dtype=np.float64)
+        rings.append(np.vstack([v, v[:1]]))
+    return rings
 
 
 def _iteration_positions(iterations: list[LogMessage], k: int) -> NDArray[np.float64]:
@@ -90,9 +100,13 @@ def _draw_field(
     ax.figure.colorbar(art, ax=ax, label=label)
 
 
-def _setup_axes(ax: Any, ring: NDArray[np.float64] | None, title: str) -> None:
-    if ring is not None:
-        ax.plot(ring[:, 1], ring[:, 0], color="k", lw=1)
+def _setup_axes(ax: Any, rings: Rings, title: str) -> None:
+    """Equal axes east/north with the area: its outline, and each hole hatched (no-fly)."""
+    if rings:
+        outline, *holes = rings
+        ax.plot(outline[:, 1], outline[:, 0], color="k", lw=1)
+        for hole in holes:
+            ax.fill(hole[:, 1], hole[:, 0], facecolor="0.85", edgecolor="k", lw=1, hatch="//")
     ax.set_aspect("equal")
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")
@@ -118,7 +132,7 @@ def plot_gradient(
     est: LogMessage,
     lattices: tuple[NDArray[np.float32], NDArray[np.float32]],
     iterations: list[LogMessage],
-    ring: NDArray[np.float64] | None,
+    rings: Rings,
 ) -> None:
     """Posterior-variance contour with the gradient quiver and the agents (paper, first figure).
 
@@ -139,7 +153,7 @@ def plot_gradient(
     k = int(est.data.get("k", -1))
     pos = _iteration_positions(iterations, k)
     ax.plot(pos[:, 1], pos[:, 0], "rD", label="agents")
-    _setup_axes(ax, ring, f"posterior variance and gradient, iteration {k}")
+    _setup_axes(ax, rings, f"posterior variance and gradient, iteration {k}")
 
 
 def plot_history(ax: Any, iterations: list[LogMessage]) -> None:
@@ -230,12 +244,10 @@ def plot_voronoi(
             label="centroids of the true field",
         )
     ax.legend(loc="upper right", fontsize="small")
-    _setup_axes(ax, _domain_ring(spec), "Voronoi regions on the final estimate")
+    _setup_axes(ax, domain_rings(spec), "Voronoi regions on the final estimate")
 
 
-def plot_tracks(
-    ax: Any, tracks: dict[int, NDArray[np.float64]], ring: NDArray[np.float64] | None
-) -> None:
+def plot_tracks(ax: Any, tracks: dict[int, NDArray[np.float64]], rings: Rings) -> None:
     """Agent trajectories (start: square, end: circle)."""
     for v, xy in sorted(tracks.items()):
         (line,) = ax.plot(xy[:, 1], xy[:, 0], lw=1, label=f"vehicle {v}")
@@ -243,7 +255,7 @@ def plot_tracks(
         ax.plot(xy[-1:, 1], xy[-1:, 0], "o", color=line.get_color())
     if len(tracks) <= 10:
         ax.legend(fontsize="small")
-    _setup_axes(ax, ring, "agent trajectories")
+    _setup_axes(ax, rings, "agent trajectories")
 
 
 def _tracks(
@@ -273,7 +285,7 @@ def plot_log(
 
     out = Path(out_dir)
     spec = logged_spec(reader)
-    ring = _domain_ring(spec)
+    rings = domain_rings(spec)
     estimates = list(reader.messages(tp.ESTIMATE)) if tp.ESTIMATE in reader.topics else []
     iterations = list(reader.messages(tp.ITERATION)) if tp.ITERATION in reader.topics else []
     partitions = list(reader.messages(tp.PARTITION)) if tp.PARTITION in reader.topics else []
@@ -286,13 +298,13 @@ def plot_log(
     except OSError as exc:
         raise LogUsageError(f"cannot create the output directory {out} ({exc.strerror})") from None
     jobs = [
-        ("variance_gradient.png", lambda ax: plot_gradient(ax, est, lattices, iterations, ring)),
+        ("variance_gradient.png", lambda ax: plot_gradient(ax, est, lattices, iterations, rings)),
         ("variance_history.png", lambda ax: plot_history(ax, iterations)),
         (
             "voronoi.png",
             lambda ax: plot_voronoi(ax, estimates[-1], final[0], cells, iterations, spec),
         ),
-        ("trajectories.png", lambda ax: plot_tracks(ax, tracks, ring)),
+        ("trajectories.png", lambda ax: plot_tracks(ax, tracks, rings)),
         ("cost_and_distance.png", lambda ax: plot_flight(ax, reader, iterations)),
     ]
     paths = []
