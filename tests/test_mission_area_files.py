@@ -433,3 +433,24 @@ def test_boundary_points_walk_the_holes_too() -> None:
     assert points.shape == (40 + 8, 2) and np.all(holed.contains(points))
     on_hole = shapely.Polygon(holed.holes[0]).exterior.distance(shapely.points(points)) < 1e-9
     assert int(on_hole.sum()) == 8
+
+
+def test_an_area_far_from_the_given_origin_or_with_too_many_vertices_is_refused(
+    tmp_path: Path,
+) -> None:
+    far = "[origin]\nlatitude = 46.5\nlongitude = 11.96\n"  # 128 km north of the field
+    line = _one_line(_mission(tmp_path, _geometry(), extra=far))
+    assert line.startswith("domain.file reaches 12"), line
+    assert "km from the origin (at most 100 km)" in line
+    # 31 no-fly circles of 32 vertices each, with the 6-vertex outline: 998 vertices fit ...
+    ponds = [
+        {"inclusion": False, "circle": {"center": [45.3474 + 0.00005 * i, 11.9587], "radius": 1.0}}
+        for i in range(32)
+    ]
+    ok = _plan([_POLYGONS[0]], ponds[:31])
+    assert len(load_mission(_mission(tmp_path, ok, name="ok.plan")).holes) == 31
+    # ... 32 of them do not.
+    line = _one_line(_mission(tmp_path, _plan([_POLYGONS[0]], ponds), name="many.plan"))
+    assert line == (
+        "domain.file must have at most 1000 vertices over the outline and the holes, got 1030"
+    )
