@@ -17,7 +17,7 @@ from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import Message, mavlink
 from ecfleet.fleet.mavlink.errors import LinkTimeout
 
-__all__ = ["FENCE_REPLIES", "FenceUploader", "inclusion_polygon_items"]
+__all__ = ["FENCE_REPLIES", "FenceUploader", "fence_items", "inclusion_polygon_items"]
 
 M = mavlink
 FENCE = M.MAV_MISSION_TYPE_FENCE
@@ -41,8 +41,43 @@ def inclusion_polygon_items(vehicle: int, vertices: Sequence[tuple[float, float]
         ``MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION`` items in ``MAV_FRAME_GLOBAL_INT``,
         ``param1`` = the vertex count, ``mission_type`` = fence.
     """
+    return _polygon_items(vehicle, vertices, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 0)
+
+
+def fence_items(
+    vehicle: int,
+    inclusion: Sequence[tuple[float, float]],
+    exclusions: Sequence[Sequence[tuple[float, float]]] = (),
+) -> list[Message]:
+    """The fence list of an area with no-fly zones: one inclusion polygon, then exclusion polygons.
+
+    Parameters
+    ----------
+    vehicle : int
+        Target system id.
+    inclusion : sequence of (float, float)
+        The inclusion polygon's ``(latitude, longitude)`` degrees, at least 3, in order.
+    exclusions : sequence of sequences of (float, float)
+        Each exclusion polygon's vertices, the same way (PX4 keeps a vehicle out of each).
+
+    Returns
+    -------
+    list of Message
+        :func:`inclusion_polygon_items`, then per exclusion polygon its
+        ``MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION`` items, numbered on.
+    """
+    items = inclusion_polygon_items(vehicle, inclusion)
+    cmd = M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+    for polygon in exclusions:
+        items += _polygon_items(vehicle, polygon, cmd, len(items))
+    return items
+
+
+def _polygon_items(
+    vehicle: int, vertices: Sequence[tuple[float, float]], cmd: int, first: int
+) -> list[Message]:
+    """MISSION_ITEM_INT per vertex of one fence polygon of command ``cmd``, numbered from ``first``."""
     n = len(vertices)
-    cmd = M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
     frame = M.MAV_FRAME_GLOBAL_INT
     return [
         M.MAVLink_mission_item_int_message(
@@ -62,7 +97,7 @@ def inclusion_polygon_items(vehicle: int, vertices: Sequence[tuple[float, float]
             0.0,
             FENCE,
         )  # fmt: skip
-        for seq, (lat, lon) in enumerate(vertices)
+        for seq, (lat, lon) in enumerate(vertices, start=first)
     ]
 
 

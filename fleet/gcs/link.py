@@ -18,7 +18,7 @@ from ecfleet.fleet.gcs.config import (
     VehicleEndpoint,
 )
 from ecfleet.fleet.gcs.endpoints import FleetEndpoints
-from ecfleet.fleet.gcs.fence import FenceUploader, inclusion_polygon_items
+from ecfleet.fleet.gcs.fence import FenceUploader, fence_items
 from ecfleet.fleet.gcs.health import LinkHealth
 from ecfleet.fleet.gcs.local_setpoints import LocalSetpoints
 from ecfleet.fleet.gcs.observing import GuardedObserver
@@ -299,10 +299,17 @@ class Fleet:
         """Return ``vehicle`` to launch and stop its stream (:meth:`FleetCommands.rtl`)."""
         await self.commands.rtl(vehicle)
 
-    async def upload_fence(self, vehicle: int, vertices: Sequence[tuple[float, float]]) -> int:
-        """Upload one inclusion polygon as ``vehicle``'s geofence; the MAV_MISSION_RESULT.
+    async def upload_fence(
+        self,
+        vehicle: int,
+        vertices: Sequence[tuple[float, float]],
+        exclusions: Sequence[Sequence[tuple[float, float]]] = (),
+    ) -> int:
+        """Upload an inclusion polygon and exclusion polygons as ``vehicle``'s geofence.
 
-        ``vertices`` are ``(latitude, longitude)`` degrees (:class:`FenceUploader`; raises
+        ``vertices`` (and each exclusion polygon's) are ``(latitude, longitude)`` degrees
+        (:func:`~ecfleet.fleet.gcs.fence.fence_items`, :class:`FenceUploader`; raises
         :class:`~ecfleet.fleet.mavlink.errors.LinkTimeout` when the vehicle does not answer).
+        Returns the MAV_MISSION_RESULT.
         """
-        return await self.fences.upload(vehicle, inclusion_polygon_items(vehicle, vertices))
+        return await self.fences.upload(vehicle, fence_items(vehicle, vertices, exclusions))

@@ -177,6 +177,7 @@ class ECCore:
             motion.dt,
             motion.limits,
             fence=motion.fence,
+            paths=motion.paths,
             until_rest=True,
         )
 

@@ -24,10 +24,15 @@ simulate`` flies and what the mission streams, so both move the same way.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
+
+from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.paths import PathPlanner
 
 __all__ = [
     "SAMPLE_STEP",
@@ -35,6 +40,7 @@ __all__ = [
     "FleetMotion",
     "MotionLimits",
     "Trajectory",
+    "area_motion",
     "braking_distance",
     "fence_of",
     "rollout",
@@ -104,6 +110,10 @@ def fence_of(vertices: NDArray[np.float64]) -> Fence:
     return Fence(n, np.einsum("ij,ij->i", n, v))
 
 
+# Half-planes of single references: owner (C,), outward unit normal (C, 2), offset (C,).
+Walls = tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]]
+
+
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """Sampled reference trajectories of a fleet.
@@ -152,6 +162,8 @@ def step(
     dt: float,
     limits: MotionLimits,
     fence: Fence | None = None,
+    through: NDArray[np.float64] | None = None,
+    walls: Walls | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Advance every reference by ``dt`` seconds toward its goal.
 
@@ -167,6 +179,12 @@ def step(
     fence : Fence, optional
         A convex area every reference stays in (it brakes before an edge as before a
         neighbour's buffer).
+    through : array of shape (N,), optional
+        Speed each reference may still have on reaching its goal, m/s (a waypoint it turns
+        at, see :func:`rollout`'s ``paths``); None: every reference stops on its goal.
+    walls : (owner, normals, offsets), optional
+        Half-planes of single references (``normals[c] @ p[owner[c]] <= offsets[c]``, the
+        nearest wall of a non-convex area), braked for as the fence's.
 
     Returns
     -------
@@ -179,11 +197,15 @@ def step(
     # The braking profile of these steps (each moves by its new velocity times dt): the largest
     # speed from which braking by accel * dt per step stops on the goal, about sqrt(2 a d).
     half = 0.5 * accel * dt
-    speed = np.minimum(limits.max_speed, np.sqrt(half * half + 2.0 * accel * dist) - half)
+    if through is None:
+        speed = np.minimum(limits.max_speed, np.sqrt(half * half + 2.0 * accel * dist) - half)
+    else:
+        reach = half * half + 2.0 * accel * dist + through * through
+        speed = np.minimum(limits.max_speed, np.sqrt(reach) - half)
     unit = np.divide(delta, dist[:, None], out=np.zeros_like(delta), where=dist[:, None] > 0.0)
     wanted = unit * speed[:, None]
     pairs = _close_pairs(p, limits, dt) if limits.separation > 0.0 else None
-    planes = _constraints(p, pairs, limits, fence)
+    planes = _constraints(p, pairs, limits, fence, walls)
     if planes is not None:
         wanted = _yield(p, wanted, planes, limits, dt)
     change = wanted - v
@@ -207,6 +229,8 @@ def step(
         # Nor onto a goal beyond the fence (the stopping tail's, of a reference braking along
         # an edge, lies just outside it).
         snap &= np.all(goals @ fence.normals.T <= fence.offsets, axis=1)
+    if through is not None:
+        snap &= through == 0.0  # a waypoint turned at is passed, not stopped on
     new_p[snap], new_v[snap] = goals[snap], 0.0
     return new_p, new_v
 
@@ -221,6 +245,7 @@ def rollout(
     limits: MotionLimits,
     *,
     fence: Fence | None = None,
+    paths: PathPlanner | None = None,
     stop: bool = True,
     until_rest: bool = False,
 ) -> Trajectory:
@@ -228,6 +253,14 @@ def rollout(
 
     The stopping tail keeps the references apart too, so a trajectory that is not replaced in
     time ends with the fleet at rest, separated, wherever it was heading.
+
+    On a non-convex domain (``paths``) each reference follows its shortest in-area path to its
+    goal (:class:`~ecfleet.coverage.paths.PathPlanner`) from waypoint to waypoint: it turns at
+    a waypoint at the speed that keeps its corner cut within half the waypoint's clearance,
+    brakes for the turns ahead as for its goal, and moves on to the next waypoint once it is
+    within its turn's reach of the waypoint or has passed it. A step that would leave the
+    area (a reference pushed off its path by a neighbour) ends at the area instead, and the
+    reference's path is planned again from where it is.
 
     Parameters
     ----------
@@ -241,6 +274,9 @@ def rollout(
     limits : MotionLimits
     fence : Fence, optional
         The area the references stay in (see :func:`step`).
+    paths : PathPlanner, optional
+        The in-area paths of a non-convex domain, which every reference stays in (then
+        ``fence`` is not used); on a convex domain the legs are straight, as without it.
     stop : bool
         Append the braking tail (goals moved to each vehicle's stopping point).
     until_rest : bool
@@ -251,6 +287,8 @@ def rollout(
     Trajectory
         ``T = 1 + ceil(horizon / dt)`` samples, plus the tail's until every reference is at rest.
     """
+    if paths is not None and not paths.domain.is_convex:
+        return _rollout_paths(p, v, goals, t0, horizon, dt, limits, paths, stop, until_rest)
     times, ps, vs = [t0], [p.copy()], [v.copy()]
     t = t0
     for _ in range(int(np.ceil(horizon / dt - 1e-9))):
@@ -278,6 +316,266 @@ def rollout(
     return Trajectory(np.array(times), np.array(ps), np.array(vs))
 
 
+def _rollout_paths(
+    p: NDArray[np.float64],
+    v: NDArray[np.float64],
+    goals: NDArray[np.float64],
+    t0: float,
+    horizon: float,
+    dt: float,
+    limits: MotionLimits,
+    paths: PathPlanner,
+    stop: bool,
+    until_rest: bool,
+) -> Trajectory:
+    """:func:`rollout` along the in-area paths of a non-convex domain (see its ``paths``)."""
+    p, v = _into_area(p, v, paths)
+    routes = _Routes(paths, limits, p, np.asarray(goals, dtype=np.float64))
+    edges = _edges(paths.domain)
+    # A wall farther than this cannot cap the speed yet (see _yield): its plane would not bind.
+    reach = 2.0 * limits.max_speed * dt + limits.max_speed**2 / (1.6 * limits.accel)
+    times, ps, vs = [t0], [p.copy()], [v.copy()]
+    t = t0
+
+    def advance(p: NDArray[np.float64], v: NDArray[np.float64]) -> tuple[Any, Any]:
+        nonlocal t
+        waypoints, through = routes.targets()
+        walls = _nearest_walls(p, edges, reach)
+        new_p, new_v = step(p, v, waypoints, dt, limits, None, through, walls)
+        new_p, new_v, held = _kept_inside(paths, p, new_p, new_v, dt)
+        routes.advance(new_p, new_v, held)
+        t += dt
+        times.append(t)
+        ps.append(new_p)
+        vs.append(new_v)
+        return new_p, new_v
+
+    for _ in range(int(np.ceil(horizon / dt - 1e-9))):
+        p, v = advance(p, v)
+        if until_rest and not np.any(v):
+            break
+    if stop:
+        routes.stop_within(p, braking_distance(v, limits))
+        # Turns on the way may slow the braking: more steps than a straight stop needs.
+        for _ in range(2 * int(np.ceil(limits.max_speed / (limits.accel * dt))) + 2):
+            if not np.any(v):
+                break
+            p, v = advance(p, v)
+        if np.any(v):
+            times.append(t + dt)
+            ps.append(p)
+            vs.append(np.zeros_like(v))
+    return Trajectory(np.array(times), np.array(ps), np.array(vs))
+
+
+def _edges(domain: Domain) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Start and end points (E, 2) of every edge of the outline and the holes."""
+    starts, ends = [], []
+    for ring in (domain.vertices, *domain.holes):
+        starts.append(ring)
+        ends.append(np.roll(ring, -1, axis=0))
+    return np.vstack(starts), np.vstack(ends)
+
+
+def _nearest_walls(
+    p: NDArray[np.float64], edges: tuple[NDArray[np.float64], NDArray[np.float64]], reach: float
+) -> Walls:
+    """Each reference's nearest wall within ``reach``, as the half-plane tangent to it there.
+
+    The disk around a reference out to its nearest boundary point lies in the domain, so the
+    half-plane through that point facing the reference holds it and every point of the disk.
+    """
+    a, b = edges
+    ab = b - a  # (E, 2)
+    span = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    f = np.clip(np.einsum("nej,ej->ne", p[:, None, :] - a[None], ab) / span, 0.0, 1.0)
+    q = a[None] + f[..., None] * ab[None]  # (N, E, 2) nearest point of each edge
+    gap = q - p[:, None, :]
+    d2 = np.einsum("nej,nej->ne", gap, gap)
+    e = np.argmin(d2, axis=1)
+    rows = np.arange(p.shape[0])
+    dist = np.sqrt(d2[rows, e])
+    near = np.flatnonzero(dist <= reach)
+    e, dist = e[near], dist[near]
+    nearest = q[near, e]
+    outward = np.column_stack([ab[e, 1], -ab[e, 0]]) / np.sqrt(span[e])[:, None]
+    normal = np.where(
+        (dist > 0.0)[:, None], gap[near, e] / np.maximum(dist, 1e-300)[:, None], outward
+    )
+    return near.astype(np.intp), normal, np.einsum("ij,ij->i", normal, nearest)
+
+
+def _into_area(
+    p: NDArray[np.float64], v: NDArray[np.float64], paths: PathPlanner
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Start states moved onto the domain (a vehicle measured just outside), outward speed removed."""
+    q = paths.inside(p)
+    out = q - p
+    gap = np.sqrt(np.einsum("ij,ij->i", out, out))
+    v = v.copy()
+    moved = gap > 0.0
+    if np.any(moved):
+        n = -out[moved] / gap[moved, None]  # outward
+        v[moved] -= np.maximum(np.einsum("ij,ij->i", v[moved], n), 0.0)[:, None] * n
+    return q, v
+
+
+def _kept_inside(
+    paths: PathPlanner,
+    p: NDArray[np.float64],
+    new_p: NDArray[np.float64],
+    new_v: NDArray[np.float64],
+    dt: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Steps ``p -> new_p`` that would leave the domain end on it instead (or where they began).
+
+    The guarantee behind the paths' corner speeds (``p`` is on the domain, see
+    :meth:`PathPlanner.inside`); returns which references it held.
+    """
+    domain = paths.domain
+    held = ~domain.covers_segments(p, new_p)
+    if np.any(held):
+        new_p, new_v = new_p.copy(), new_v.copy()
+        q = paths.inside(new_p[held])
+        stuck = ~domain.covers_segments(p[held], q)
+        q[stuck] = p[held][stuck]
+        new_p[held] = q
+        new_v[held] = (q - p[held]) / dt
+    return new_p, new_v, held
+
+
+class _Routes:
+    """Each reference's path to its goal and the waypoint it flies to, as padded arrays.
+
+    Per waypoint ``j`` of a path: the speed the reference may have on reaching it
+    (``arrive``: the turn's speed, or less if the turns and the goal after it need braking),
+    the turn's planned radius and ``tan(turn / 2)``, and the direction of the segment that
+    ends on it.
+    """
+
+    def __init__(
+        self,
+        planner: PathPlanner,
+        limits: MotionLimits,
+        p: NDArray[np.float64],
+        goals: NDArray[np.float64],
+    ) -> None:
+        self.planner, self.accel = planner, limits.accel
+        self.goals = goals.copy()
+        self.paths = planner.paths(p, goals)
+        self.goals = np.array([r[-1] for r in self.paths]).reshape(-1, 2)
+        self.k = np.ones(len(self.paths), dtype=np.intp)
+        # A reference this far off its path's segment has been pushed: its path is planned again.
+        self.off_path = max(planner.clearance, 1e-6 * max(planner.domain.diameter, 1.0))
+        self._pack()
+
+    def _pack(self) -> None:
+        count = len(self.paths)
+        m = max(r.shape[0] for r in self.paths) if count else 2
+        self.waypoints = np.zeros((count, m, 2))
+        self.arrive = np.zeros((count, m))
+        self.radius = np.zeros((count, m))
+        self.tan_half = np.zeros((count, m))
+        self.incoming = np.zeros((count, m, 2))
+        self.last = np.array([r.shape[0] - 1 for r in self.paths], dtype=np.intp)
+        for i, route in enumerate(self.paths):
+            w, arrive, radius, tan_half, incoming = self._corners(route)
+            n = route.shape[0]
+            self.waypoints[i, :n], self.waypoints[i, n:] = w, w[-1]
+            self.arrive[i, :n], self.radius[i, :n], self.tan_half[i, :n] = arrive, radius, tan_half
+            self.incoming[i, :n] = incoming
+
+    def _corners(self, route: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+        """Waypoints (m, 2), arrival speeds, turn radii, tan(turn / 2) and incoming directions."""
+        m = route.shape[0]
+        seg = np.diff(route, axis=0)
+        length = np.sqrt(np.einsum("ij,ij->i", seg, seg))
+        unit = seg / np.maximum(length, 1e-300)[:, None]
+        incoming = np.vstack([unit[:1], unit])
+        radius, tan_half = np.zeros(m), np.zeros(m)
+        turn_speed = np.zeros(m)
+        if m > 2:
+            cos = np.clip(np.einsum("ij,ij->i", unit[:-1], unit[1:]), -1.0, 1.0)
+            half = 0.5 * np.arccos(cos)
+            tan_half[1:-1] = np.tan(half)
+            # The corner is cut by at most half the waypoint's room to the walls (a fillet of
+            # radius R cuts R (sec(half) - 1)), and the fillet fits in half of each segment.
+            boundary = self.planner.domain.polygon.boundary
+            walls = shapely.distance(boundary, shapely.points(route[1:-1]))
+            room = np.minimum(self.planner.clearance, walls)
+            secant = 1.0 / np.maximum(np.cos(half), 1e-12) - 1.0
+            cut = 0.5 * room / np.maximum(secant, 1e-12)
+            fit = 0.5 * np.minimum(length[:-1], length[1:]) / np.maximum(tan_half[1:-1], 1e-12)
+            radius[1:-1] = np.minimum(cut, fit)
+            turn_speed[1:-1] = np.sqrt(self.accel * radius[1:-1])
+        arrive = np.zeros(m)
+        for j in range(m - 2, 0, -1):  # brake for every turn ahead and for the goal
+            arrive[j] = min(turn_speed[j], np.sqrt(arrive[j + 1] ** 2 + 2 * self.accel * length[j]))
+        return route, arrive, radius, tan_half, incoming
+
+    def targets(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The waypoint (N, 2) each reference flies to and its speed on reaching it (N,)."""
+        rows = np.arange(self.k.size)
+        return self.waypoints[rows, self.k], self.arrive[rows, self.k]
+
+    def advance(
+        self, p: NDArray[np.float64], v: NDArray[np.float64], held: NDArray[np.bool_]
+    ) -> None:
+        """Move on past the waypoints reached or passed; plan again for the references pushed off."""
+        rows = np.arange(self.k.size)
+        speed2 = np.einsum("ij,ij->i", v, v)
+        for _ in range(4):  # short segments: several waypoints in one step
+            k = self.k
+            going = k < self.last
+            if not np.any(going):
+                break
+            w = self.waypoints[rows, k]
+            off = p - w
+            reach = np.minimum(speed2 / self.accel, self.radius[rows, k]) * self.tan_half[rows, k]
+            near = np.einsum("ij,ij->i", off, off) <= np.maximum(reach, _SNAP_DISTANCE) ** 2
+            passed = np.einsum("ij,ij->i", off, self.incoming[rows, k]) >= 0.0
+            turn = going & (near | passed)
+            if not np.any(turn):
+                break
+            self.k = k + turn
+        a = self.waypoints[rows, self.k - 1]
+        b = self.waypoints[rows, self.k]
+        pushed = held | (_segment_distance(p, a, b) > self.off_path)
+        if np.any(pushed):
+            for i in np.flatnonzero(pushed):
+                self.paths[i] = self.planner.path(p[i], self.goals[i])
+                self.k[i] = 1
+            self._pack()
+
+    def stop_within(self, p: NDArray[np.float64], distance: NDArray[np.float64]) -> None:
+        """End every path ``distance[i]`` along it from ``p[i]`` (the stopping tail's goals)."""
+        for i in range(self.k.size):
+            ahead = np.vstack([p[i], self.paths[i][self.k[i] :]])
+            seg = np.diff(ahead, axis=0)
+            length = np.sqrt(np.einsum("ij,ij->i", seg, seg))
+            along = np.concatenate([[0.0], np.cumsum(length)])
+            if distance[i] >= along[-1]:
+                continue  # the goal is within the braking distance: it stays the goal
+            j = int(np.searchsorted(along, distance[i], side="right"))  # along[j-1] <= d < along[j]
+            f = (distance[i] - along[j - 1]) / max(length[j - 1], 1e-300)
+            end = ahead[j - 1] + f * seg[j - 1]
+            self.paths[i] = np.vstack([ahead[:j], end])
+            self.k[i] = 1
+            self.goals[i] = end
+        self._pack()
+
+
+def _segment_distance(
+    p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Distance (N,) of each point ``p[i]`` to the segment ``a[i] -> b[i]`` (arrays (N, 2))."""
+    ab = b - a
+    span = np.einsum("ij,ij->i", ab, ab)
+    f = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(span, 1e-300), 0.0, 1.0)
+    gap = p - (a + f[:, None] * ab)
+    return np.sqrt(np.einsum("ij,ij->i", gap, gap))
+
+
 def _close_pairs(p: NDArray[np.float64], limits: MotionLimits, dt: float) -> NDArray[np.intp]:
     """Pairs (P, 2) of references that could come within the separation radius during a step."""
     # Each of the two may step max_speed * dt and needs its braking distance to yield in time.
@@ -298,6 +596,7 @@ def _constraints(
     pairs: NDArray[np.intp] | None,
     limits: MotionLimits,
     fence: Fence | None,
+    walls: Walls | None = None,
 ) -> _Planes | None:
     """Every half-plane that binds a reference this step (buffered cells, then the fence), or None.
 
@@ -326,6 +625,11 @@ def _constraints(
         normals.append(np.tile(fence.normals, (count, 1)))
         offsets.append(np.tile(fence.offsets, count))
         brakes.append(np.full(count * edges, 1.6 * limits.accel))  # a fence stands still
+    if walls is not None and walls[0].size:
+        owners.append(walls[0])
+        normals.append(walls[1])
+        offsets.append(walls[2])
+        brakes.append(np.full(walls[0].size, 1.6 * limits.accel))
     if not owners:
         return None
     return (
@@ -433,6 +737,9 @@ class FleetMotion:
         The area the references stay in.
     anchor_distance : float
         Tracking error beyond which a reference restarts at its vehicle, m.
+    paths : PathPlanner, optional
+        The in-area paths of a non-convex domain (see :func:`rollout`); :func:`area_motion`
+        picks the fence or the paths from the domain.
     """
 
     def __init__(
@@ -442,9 +749,10 @@ class FleetMotion:
         dt: float,
         fence: Fence | None = None,
         anchor_distance: float = 3.0,
+        paths: PathPlanner | None = None,
     ) -> None:
         self.limits, self.horizon, self.dt, self.fence = limits, horizon, dt, fence
-        self.anchor_distance = anchor_distance
+        self.anchor_distance, self.paths = anchor_distance, paths
         self.trajectory: Trajectory | None = None
         self.vehicles: list[int] = []
 
@@ -480,9 +788,33 @@ class FleetMotion:
             self.dt,
             self.limits,
             fence=self.fence,
+            paths=self.paths,
         )
         self.vehicles = list(vehicles)
         return self.trajectory
+
+
+def area_motion(
+    limits: MotionLimits, horizon: float, dt: float, domain: Domain, clearance: float
+) -> FleetMotion:
+    """The reference motion held inside ``domain``: by its half-planes, or along in-area paths.
+
+    A convex domain is a :class:`Fence` (the legs are straight); any other (a reflex corner,
+    a hole) gets a :class:`~ecfleet.coverage.paths.PathPlanner` that keeps the paths
+    ``clearance`` off its walls where it can, and no fence.
+
+    Parameters
+    ----------
+    limits : MotionLimits
+    horizon, dt : float
+        Seconds flown per replan and the sample step, s (see :class:`FleetMotion`).
+    domain : Domain
+    clearance : float
+        Distance the paths keep from the outline and the holes, in the domain's units.
+    """
+    if domain.is_convex:
+        return FleetMotion(limits, horizon, dt, fence_of(domain.vertices))
+    return FleetMotion(limits, horizon, dt, paths=PathPlanner(domain, clearance))
 
 
 def _into_fence(

@@ -24,7 +24,7 @@ from ecfleet.missions.ec.motion import (
     TRACKING_MARGIN,
     FleetMotion,
     MotionLimits,
-    fence_of,
+    area_motion,
 )
 from ecfleet.missions.ec.planner import ECPlanner
 from ecfleet.missions.files.budget import resolve_kind, switch_at
@@ -54,10 +54,12 @@ def fleet_motion(spec: MissionSpec, domain: Domain) -> FleetMotion:
 
     Each replan flies four planning periods (at least 2 s) toward the goals, then the
     stopping tail: a replan that comes late (a busy ground station) finds the fleet still
-    flying, not braking.
+    flying, not braking. On a non-convex domain the legs follow in-area paths kept twice the
+    arrival tolerance off the walls and the holes (:func:`~ecfleet.missions.ec.motion.area_motion`).
     """
     horizon = max(4.0 * spec.planner.plan_period, 2.0)
-    return FleetMotion(motion_limits(spec), horizon, SAMPLE_STEP, fence_of(domain.vertices))
+    clearance = 2.0 * spec.flight.arrival_tolerance
+    return area_motion(motion_limits(spec), horizon, SAMPLE_STEP, domain, clearance)
 
 
 def build_model(

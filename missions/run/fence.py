@@ -1,7 +1,8 @@
 """The mission area as every vehicle's own geofence: its vertices, and the upload before take-off.
 
 The controller keeps its targets inside the domain (``GeofenceViolation``); the vehicle's own
-fence backs it up with the domain, and every vehicle's home, grown by a margin
+fence backs it up with the domain, and every vehicle's home, grown by a margin, and each hole
+of the domain (a no-fly zone) shrunk by the same margin as an exclusion polygon
 (:func:`fence_margin`: the arrival tolerance, the braking distance from full speed and
 :data:`FENCE_MARGIN` metres), so the controller's check trips first and a vehicle told to
 land or hold at full speed stops inside its fence. The vertices go from the
@@ -16,6 +17,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Callable, Sequence
 
+import shapely
 from shapely.geometry import MultiPoint, Polygon
 
 from ecfleet.fleet.gcs.link import Fleet
@@ -24,7 +26,7 @@ from ecfleet.fleet.mavlink.errors import FleetError
 from ecfleet.fleet.mavlink.frames import MissionFrame
 from ecfleet.missions.files.specs import SimSpec
 
-__all__ = ["FENCE_MARGIN", "area_fence", "fence_margin", "upload_area_fence"]
+__all__ = ["FENCE_MARGIN", "area_fence", "fence_margin", "hole_fences", "upload_area_fence"]
 
 FENCE_MARGIN = 3.0  # m beyond the tolerance and the braking distance, domain to vehicles' fence
 
@@ -57,7 +59,8 @@ def area_fence(
     Parameters
     ----------
     domain : shapely.Polygon
-        The mission area, mission-frame ``(north, east)`` metres (convex).
+        The mission area, mission-frame ``(north, east)`` metres (its outline is used: the
+        holes are :func:`hole_fences`).
     margin : float
         Metres the fence lies outside the hull (mitred corners: the hull keeps its vertex
         count).
@@ -78,19 +81,72 @@ def area_fence(
     return [(g.latitude, g.longitude) for g in geodetic]
 
 
-async def upload_area_fence(
-    fleet: Fleet, vehicles: list[int], vertices: list[tuple[float, float]], event: EventSink
-) -> list[int]:
-    """Upload the fence polygon to every vehicle at once; the vehicles that stored it.
+def hole_fences(
+    domain: Polygon, margin: float, frame: MissionFrame
+) -> tuple[list[list[tuple[float, float]]], list[int]]:
+    """The exclusion polygons of a mission area's holes: each hole shrunk by ``margin``.
 
+    The vehicle's fence lies the margin beyond the area, so it keeps a vehicle the margin
+    inside each no-fly zone; a hole no wider than twice the margin vanishes (and one that
+    shrinks into pieces gives a polygon per piece).
+
+    Parameters
+    ----------
+    domain : shapely.Polygon
+        The mission area with its holes, mission-frame ``(north, east)`` metres.
+    margin : float
+        Metres each exclusion polygon lies inside its hole (mitred corners).
+    frame : MissionFrame
+
+    Returns
+    -------
+    exclusions : list of lists of (float, float)
+        ``(latitude, longitude)`` degrees of each exclusion polygon's vertices, not closed.
+    vanished : list of int
+        The holes (their index in ``domain.interiors``) that left no exclusion polygon.
+    """
+    exclusions, vanished = [], []
+    for i, ring in enumerate(domain.interiors):
+        shrunk = Polygon(ring).buffer(-margin, join_style="mitre", mitre_limit=10.0)
+        parts = [g for g in getattr(shrunk, "geoms", [shrunk]) if isinstance(g, Polygon)]
+        parts = [g for g in parts if not g.is_empty and g.area > 0.0]
+        if not parts:
+            vanished.append(i)
+        for part in parts:
+            corners = shapely.get_coordinates(part.exterior)[:-1]
+            geodetic = (frame.to_geodetic(float(n), float(e), 0.0) for n, e in corners)
+            exclusions.append([(g.latitude, g.longitude) for g in geodetic])
+    return exclusions, vanished
+
+
+async def upload_area_fence(
+    fleet: Fleet,
+    vehicles: list[int],
+    vertices: list[tuple[float, float]],
+    event: EventSink,
+    exclusions: Sequence[Sequence[tuple[float, float]]] = (),
+    vanished: Sequence[int] = (),
+) -> list[int]:
+    """Upload the fence to every vehicle at once; the vehicles that stored it.
+
+    The fence is the inclusion polygon ``vertices`` and the ``exclusions`` polygons (see
+    :func:`hole_fences`; ``vanished`` names the holes too small to leave one, a ``warning``).
     Each refusal (a MISSION_ACK other than ACCEPTED) or silence is a ``warning`` event naming
     the vehicle; one ``info`` event lists the fence's vertices and who stored it.
     """
     stored: list[int] = []
+    if vanished:
+        holes = ", ".join(str(i) for i in vanished)
+        event(
+            "warning",
+            "geofence",
+            f"holes {holes} are no wider than twice the fence margin: the vehicles' fence "
+            "has no exclusion polygon for them (the controller still keeps out of them)",
+        )
 
     async def one(v: int) -> None:
         try:
-            result = await fleet.upload_fence(v, vertices)
+            result = await fleet.upload_fence(v, vertices, exclusions)
         except FleetError as exc:
             event("warning", "geofence", f"fence not uploaded, flying without it: {exc}", v)
             return
@@ -102,10 +158,11 @@ async def upload_area_fence(
 
     await asyncio.gather(*(one(v) for v in vehicles))
     corners = ", ".join(f"({lat:.7f}, {lon:.7f})" for lat, lon in vertices)
+    excluded = f" and {len(exclusions)} exclusion polygons" if exclusions else ""
     event(
         "info",
         "geofence",
-        f"inclusion fence of {len(vertices)} vertices stored by {len(stored)} of "
+        f"inclusion fence of {len(vertices)} vertices{excluded} stored by {len(stored)} of "
         f"{len(vehicles)} vehicles: {corners}",
     )
     return sorted(stored)

@@ -11,8 +11,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
 
+from ecfleet.coverage.domain import Domain
 from ecfleet.errors import RunFailure
 from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
@@ -33,7 +35,7 @@ from ecfleet.missions.files.config import MissionSpec, truth_field
 from ecfleet.missions.files.specs import SENSOR_RATE_HZ
 from ecfleet.missions.run.battery import BatteryGuard
 from ecfleet.missions.run.ecworker import ECWorker, InFlight, Leg, Thought, WorkerFailed, think
-from ecfleet.missions.run.fence import area_fence, fence_margin, upload_area_fence
+from ecfleet.missions.run.fence import area_fence, fence_margin, hole_fences, upload_area_fence
 from ecfleet.missions.run.fleetlog import LoggingObserver
 from ecfleet.missions.run.flight import FlightOps
 from ecfleet.missions.run.outcome import (
@@ -57,6 +59,13 @@ Offload = Callable[[Callable[[], T]], Awaitable[T]]
 
 class GeofenceViolation(RunFailure):
     """The planner produced a target outside the domain: a bug. The mission stops safely (exit 3)."""
+
+
+def _grown(domain: Domain) -> Any:
+    """The domain grown by the geofence check's round-off tolerance (1e-6 m), prepared."""
+    grown = domain.polygon.buffer(1e-6, join_style="mitre")
+    shapely.prepare(grown)
+    return grown
 
 
 def fleet_config(spec: MissionSpec) -> FleetConfig:
@@ -332,8 +341,12 @@ class ECMission:
                 for home in (self.fleet.state(v).home for v in self.active)
                 if home is not None
             ]
-            vertices = area_fence(self.model.domain.polygon, margin, self.fleet.frame, homes)
-            await upload_area_fence(self.fleet, self.active, vertices, self.event)
+            area = self.model.domain.polygon
+            vertices = area_fence(area, margin, self.fleet.frame, homes)
+            exclusions, vanished = hole_fences(area, margin, self.fleet.frame)
+            await upload_area_fence(
+                self.fleet, self.active, vertices, self.event, exclusions, vanished
+            )
         self.account.launched.update(self.active)
         # A resumed mission finds vehicles still flying (or holding after the offboard-loss
         # failsafe): those only go back into offboard.
@@ -380,9 +393,12 @@ class ECMission:
         return np.asarray(rows, dtype=np.float64).reshape(-1, 2)
 
     def send_tracks(self, trajectory: Trajectory, vehicles: list[int]) -> None:
-        """Geofence-check every sample of the fleet's reference, then stream each vehicle's track."""
-        inside = self.model.domain.distance_outside(trajectory.positions.reshape(-1, 2))
-        # The references are held inside the domain's half-planes: beyond round-off, a bug.
+        """Geofence-check every sample of the fleet's reference and every leg between two
+        samples, then stream each vehicle's track."""
+        domain = self.model.domain
+        inside = domain.distance_outside(trajectory.positions.reshape(-1, 2))
+        # The references are held inside the domain (its half-planes, or its in-area paths
+        # around the holes): beyond round-off, a bug.
         if np.any(inside > 1e-6):
             k = int(np.argmax(inside))
             bad = trajectory.positions.reshape(-1, 2)[k]
@@ -390,6 +406,19 @@ class ECMission:
                 f"reference {bad.tolist()} for vehicle {vehicles[k % len(vehicles)]} "
                 "lies outside the domain"
             )
+        if not domain.is_convex:  # on a convex domain two inside samples bound an inside leg
+            a = trajectory.positions[:-1].reshape(-1, 2)
+            b = trajectory.positions[1:].reshape(-1, 2)
+            # A sample a round-off outside a wall is accepted above: judge its leg by the
+            # domain grown by the same tolerance.
+            legs = shapely.linestrings(np.stack([a, b], axis=1))
+            crossing = ~shapely.covers(_grown(domain), legs)
+            if np.any(crossing):
+                k = int(np.argmax(crossing))
+                raise GeofenceViolation(
+                    f"reference leg {a[k].tolist()} -> {b[k].tolist()} for vehicle "
+                    f"{vehicles[k % len(vehicles)]} leaves the domain"
+                )
         times = tuple(float(t) for t in trajectory.times)
         for i, v in enumerate(vehicles):
             if v not in self.active:
