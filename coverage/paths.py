@@ -28,6 +28,7 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
+from shapely.geometry.base import BaseGeometry
 
 from ecfleet.checks import check_points
 from ecfleet.coverage.domain import Domain
@@ -67,7 +68,7 @@ class _Graph:
     """
 
     clearance: float
-    region: shapely.Geometry
+    region: BaseGeometry
     nodes: NDArray[np.float64]
     distance: NDArray[np.float64]
     previous: NDArray[np.int32]
@@ -104,7 +105,7 @@ class PathPlanner:
         return {"domain": self.domain, "clearance": self.clearance}
 
     def __setstate__(self, state: dict[str, object]) -> None:
-        self.__init__(state["domain"], state["clearance"])  # type: ignore[misc, arg-type]
+        self.__init__(state["domain"], state["clearance"])  # type: ignore[misc]
 
     def inside(self, points: ArrayLike) -> NDArray[np.float64]:
         """Each point moved onto the closed domain, so :meth:`Domain.contains` holds for it.
@@ -261,7 +262,7 @@ class PathPlanner:
 
 def _build(domain: Domain, clearance: float) -> _Graph:
     """The visibility graph of ``domain`` eroded by ``clearance``."""
-    region: shapely.Geometry = domain.polygon
+    region: BaseGeometry = domain.polygon
     if clearance > 0.0:
         region = domain.polygon.buffer(-clearance, join_style="mitre", mitre_limit=_MITRE_LIMIT)
     region = shapely.orient_polygons(region) if not region.is_empty else region
@@ -282,7 +283,7 @@ def _build(domain: Domain, clearance: float) -> _Graph:
     return _Graph(clearance, region, nodes, distance, previous)
 
 
-def _reflex_vertices(region: shapely.Geometry) -> NDArray[np.float64]:
+def _reflex_vertices(region: BaseGeometry) -> NDArray[np.float64]:
     """Vertices (n, 2) of the oriented ``region`` where it turns right (reflex corners)."""
     parts = list(region.geoms) if hasattr(region, "geoms") else [region]
     found = []
@@ -300,7 +301,7 @@ def _reflex_vertices(region: shapely.Geometry) -> NDArray[np.float64]:
 
 
 def _covers(
-    region: shapely.Geometry, a: NDArray[np.float64], b: NDArray[np.float64]
+    region: BaseGeometry, a: NDArray[np.float64], b: NDArray[np.float64]
 ) -> NDArray[np.bool_]:
     """Whether ``region`` covers each segment ``a[i] -> b[i]`` (arrays (q, 2))."""
     if a.shape[0] == 0:

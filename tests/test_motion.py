@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import shapely
 
 from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.paths import PathPlanner, path_length
 from ecfleet.coverage.sampling import sample_separated, start_formation
 from ecfleet.fleet.sim.physics import KinematicCommand, KinematicState, Limits, step
-from ecfleet.missions.ec.motion import FleetMotion, MotionLimits, fence_of, rollout
+from ecfleet.missions.ec.motion import FleetMotion, MotionLimits, area_motion, fence_of, rollout
 
 LIMITS = MotionLimits(max_speed=10.0, max_accel=4.0, separation=5.0)
 DT = 0.05
@@ -112,3 +114,88 @@ def test_start_formation_is_separated_and_inside(rng: np.random.Generator) -> No
             if count > 1:
                 d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(count) * 1e9
                 assert d.min() >= 6.0 - 1e-9
+
+
+# --------------------------------------------------------------------------- non-convex areas
+def _l_with_two_holes() -> Domain:
+    outline = [[0, 0], [100, 0], [100, 50], [50, 50], [50, 100], [0, 100]]
+    holes = [[[10, 10], [25, 10], [25, 25], [10, 25]], [[20, 60], [30, 60], [30, 80], [20, 80]]]
+    return Domain.from_vertices(outline, holes=holes)
+
+
+def _assert_inside(domain: Domain, positions: np.ndarray) -> None:
+    """Every sample (T, N, 2) in the closed area, and every step between two samples too."""
+    flat = positions.reshape(-1, 2)
+    assert domain.distance_outside(flat).max() <= 1e-9
+    steps = domain.covers_segments(positions[:-1].reshape(-1, 2), positions[1:].reshape(-1, 2))
+    assert steps.all()
+
+
+@pytest.mark.parametrize("separation", [0.0, 5.0])
+def test_references_on_a_holed_area_follow_their_paths_and_never_leave_it(
+    separation: float, rng: np.random.Generator
+) -> None:
+    domain = _l_with_two_holes()
+    limits = MotionLimits(10.0, 4.0, separation)
+    motion = area_motion(limits, 60.0, DT, domain, clearance=2.0)
+    assert motion.fence is None and motion.paths is not None
+    start = sample_separated(domain, 12, rng, 8.0)
+    goals = sample_separated(domain, 12, rng, 8.0)
+    tr = rollout(start, np.zeros_like(start), goals, 0.0, 60.0, DT, limits, paths=motion.paths)
+    _assert_inside(domain, tr.positions)
+    speed = np.linalg.norm(tr.velocities, axis=2)
+    assert speed.max() <= limits.max_speed + 1e-9
+    assert np.all(tr.velocities[-1] == 0.0)
+    if separation:
+        assert _pairwise_min(tr.positions) >= separation - 1e-9
+    else:  # alone, each reference reaches its goal along its path
+        np.testing.assert_allclose(tr.positions[-1], goals, atol=1e-6)
+        flown = np.linalg.norm(np.diff(tr.positions, axis=0), axis=2).sum(axis=0)
+        shortest = [path_length(r) for r in motion.paths.paths(start, goals)]
+        # Corner cuts shorten a path by little; braking and turning never lengthen it much.
+        np.testing.assert_array_less(flown, np.array(shortest) * 1.02 + 0.5)
+
+
+def test_a_path_round_a_hole_is_flown_without_stopping_at_its_corners() -> None:
+    domain = Domain.from_vertices(
+        [[0, 0], [200, 0], [200, 200], [0, 200]],
+        holes=[[[80, 80], [120, 80], [120, 120], [80, 120]]],
+    )
+    limits = MotionLimits(10.0, 4.0)
+    planner = area_motion(limits, 60.0, DT, domain, clearance=4.0).paths
+    assert planner is not None
+    start, goal = np.array([[100.0, 20.0]]), np.array([[100.0, 180.0]])
+    (route,) = planner.paths(start, goal)
+    assert route.shape[0] == 4  # two corners of the hole
+    tr = rollout(start, np.zeros_like(start), goal, 0.0, 60.0, DT, limits, paths=planner)
+    _assert_inside(domain, tr.positions)
+    walls = shapely.distance(domain.polygon.boundary, shapely.points(tr.positions[:, 0]))
+    assert walls.min() >= 2.0 - 1e-6  # the corners are cut by at most half the clearance
+    near = np.linalg.norm(tr.positions[:, 0, None] - route[None, 1:3], axis=2).min(axis=1) < 5.0
+    assert np.linalg.norm(tr.velocities[near, 0], axis=1).min() > 1.0  # turned, not stopped
+    np.testing.assert_allclose(tr.positions[-1, 0], goal[0], atol=1e-6)
+
+
+def test_a_convex_area_flies_exactly_as_with_its_fence(rng: np.random.Generator) -> None:
+    domain = Domain.square(100.0)
+    motion = area_motion(LIMITS, 20.0, DT, domain, clearance=2.0)
+    assert motion.paths is None and motion.fence is not None
+    start = start_formation(domain, 6, 6.0)
+    goals = sample_separated(domain, 6, rng, 6.0)
+    fenced = rollout(start, np.zeros_like(start), goals, 0.0, 20.0, DT, LIMITS, fence=motion.fence)
+    planner = PathPlanner(domain, 2.0)
+    both = rollout(
+        start, np.zeros_like(start), goals, 0.0, 20.0, DT, LIMITS, fence=motion.fence, paths=planner
+    )
+    np.testing.assert_array_equal(fenced.positions, both.positions)
+
+
+def test_replans_on_a_holed_area_start_a_vehicle_measured_outside_on_the_area() -> None:
+    domain = _l_with_two_holes()
+    motion = area_motion(LIMITS, 30.0, DT, domain, clearance=2.0)
+    p = np.array([[5.0, 40.0], [15.0, 5.0]])
+    motion.replan([1, 2], np.array([[40.0, 90.0], [90.0, 40.0]]), 0.0, p, np.zeros_like(p))
+    measured = np.array([[12.0, 17.0], [60.0, 60.0]])  # in a hole; in the cut-away quarter
+    tr = motion.replan([1, 2], np.array([[5.0, 5.0], [5.0, 95.0]]), 5.0, measured, np.ones((2, 2)))
+    _assert_inside(domain, tr.positions)
+    np.testing.assert_allclose(tr.positions[0], domain.nearest(measured))

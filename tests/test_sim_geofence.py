@@ -305,6 +305,25 @@ def test_a_vehicle_landing_across_its_fence_keeps_landing(action: int) -> None:
     assert b.v.state.on_ground and b.v.geofence.breaches == 1
 
 
+def test_a_vehicle_flown_into_an_exclusion_polygon_breaches_and_holds() -> None:
+    """A no-fly zone inside the area: PX4's default action (hold) where the vehicle crosses in."""
+    b = Bench()
+    assert b.peer.upload(area_fence()) == M.MAV_MISSION_ACCEPTED
+    b.take_off()
+    b.fly_to(5.0, 10.0)  # beside the square hole (8..12, 8..12): nothing happens
+    b.fly_until(lambda: b.v.state.north > 4.5)
+    assert b.v.geofence.breaches == 0 and BREACH_TEXT not in b.texts()
+    b.fly_to(10.0, 10.0)  # north into the hole, its south edge at 8 m
+    b.fly_until(lambda: b.v.geofence.breaches > 0)
+    assert b.v.geofence.breaches == 1 and b.v.geofence.breached
+    assert b.texts().count(BREACH_TEXT) == 1
+    assert not b.sys_status().onboard_control_sensors_health & GEOFENCE
+    assert b.v.mode == "HOLD" and b.v.failsafe
+    assert 8.0 <= b.v.state.north < 9.0  # caught at the hole's edge
+    b.advance(2.0)
+    assert b.v.geofence.breaches == 1
+
+
 def test_terminate_disarms_and_none_only_counts() -> None:
     b = Bench()
     b.set_param("GF_ACTION", 4)
@@ -378,6 +397,13 @@ def test_mavsdk_geofence_plugin_uploads_a_fence_the_vehicle_keeps(
     (port,) = [v.port for v in cfg.vehicles]
     home = None
     corners = [(-20.0, -20.0), (-20.0, 20.0), (20.0, 20.0), (20.0, -20.0)]
+    hole = [(-15.0, -15.0), (-15.0, -8.0), (-8.0, -8.0)]  # a triangular no-fly zone
+    kept: list[FenceGeometry] = []  # the fence the vehicle stored
+
+    def local(latitude: float, longitude: float) -> tuple[float, float]:
+        assert home is not None
+        n, e, _ = MissionFrame(home).from_geodetic(Geodetic(latitude, longitude, home.altitude))
+        return n, e
 
     def point(frame: MissionFrame, north: float, east: float) -> Point:
         g = frame.to_geodetic(north, east, 0.0)
@@ -420,20 +446,27 @@ def test_mavsdk_geofence_plugin_uploads_a_fence_the_vehicle_keeps(
                 system = await gcs.first_autopilot(timeout_s=WAIT)
                 assert system is not None
                 inclusion = Polygon([point(frame, n, e) for n, e in corners], FenceType.INCLUSION)
+                no_fly = Polygon([point(frame, n, e) for n, e in hole], FenceType.EXCLUSION)
                 exclusion = Circle(point(frame, 5.0, 5.0), 4.0, FenceType.EXCLUSION)
                 async with asyncio.timeout(WAIT):
-                    data = GeofenceData([inclusion], [exclusion])
+                    data = GeofenceData([inclusion, no_fly], [exclusion])
                     await GeofenceAsync(system).upload_geofence(data)
-            await sim.wait_until(lambda: len(sim.vehicle(1).mission.fence) == 5)
+            await sim.wait_until(lambda: len(sim.vehicle(1).mission.fence) == 8)
+            kept.append(FenceGeometry(sim.vehicle(1).mission.fence, local))
             return await download()
 
     items = asyncio.run(main())
     assert home is not None
     frame = MissionFrame(home)
-    assert [(m.seq, m.mission_type) for m in items] == [(i, FENCE) for i in range(5)]
-    assert [m.command for m in items] == [INC] * 4 + [CEXC]
-    assert [m.param1 for m in items] == [4.0] * 4 + [4.0]  # vertex count; radius, m
-    wanted = [*corners, (5.0, 5.0)]
+    assert [(m.seq, m.mission_type) for m in items] == [(i, FENCE) for i in range(8)]
+    assert [m.command for m in items] == [INC] * 4 + [EXC] * 3 + [CEXC]
+    assert [m.param1 for m in items] == [4.0] * 4 + [3.0] * 3 + [4.0]  # counts; radius, m
+    wanted = [*corners, *hole, (5.0, 5.0)]
+    # The vehicle keeps all three areas: inside the square, out of the triangle and the circle.
+    (geometry,) = kept
+    assert [a.inclusion for a in geometry.areas] == [True, False, False]
+    probes = [(0.0, 10.0), (-13.0, -10.0), (5.0, 5.0), (25.0, 0.0)]
+    assert [geometry.contains(n, e) for n, e in probes] == [True, False, False, False]
     for m, (n, e) in zip(items, wanted, strict=True):
         assert m.frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
         got = frame.from_geodetic(Geodetic(m.x * 1e-7, m.y * 1e-7, home.altitude))

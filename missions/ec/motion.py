@@ -164,6 +164,7 @@ def step(
     fence: Fence | None = None,
     through: NDArray[np.float64] | None = None,
     walls: Walls | None = None,
+    lead: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Advance every reference by ``dt`` seconds toward its goal.
 
@@ -182,6 +183,8 @@ def step(
     through : array of shape (N,), optional
         Speed each reference may still have on reaching its goal, m/s (a waypoint it turns
         at, see :func:`rollout`'s ``paths``); None: every reference stops on its goal.
+        With ``lead`` (N,), m: the speed it may have ``lead`` short of its goal (where its
+        turn begins).
     walls : (owner, normals, offsets), optional
         Half-planes of single references (``normals[c] @ p[owner[c]] <= offsets[c]``, the
         nearest wall of a non-convex area), braked for as the fence's.
@@ -200,7 +203,8 @@ def step(
     if through is None:
         speed = np.minimum(limits.max_speed, np.sqrt(half * half + 2.0 * accel * dist) - half)
     else:
-        reach = half * half + 2.0 * accel * dist + through * through
+        ahead = dist if lead is None else np.maximum(dist - lead, 0.0)
+        reach = half * half + 2.0 * accel * ahead + through * through
         speed = np.minimum(limits.max_speed, np.sqrt(reach) - half)
     unit = np.divide(delta, dist[:, None], out=np.zeros_like(delta), where=dist[:, None] > 0.0)
     wanted = unit * speed[:, None]
@@ -209,9 +213,12 @@ def step(
     if planes is not None:
         wanted = _yield(p, wanted, planes, limits, dt)
     change = wanted - v
-    norm = np.sqrt(np.einsum("ij,ij->i", change, change))
-    scale = np.minimum(1.0, accel * dt / np.maximum(norm, 1e-300))
-    new_v = v + change * scale[:, None]
+    if through is None:
+        norm = np.sqrt(np.einsum("ij,ij->i", change, change))
+        scale = np.minimum(1.0, accel * dt / np.maximum(norm, 1e-300))
+        new_v = v + change * scale[:, None]
+    else:
+        new_v = v + _turn_first(change, unit, accel * dt)
     if planes is not None:
         # The acceleration limit shares the braking with the turn: the approach to a plane
         # must still stay on its braking profile, whatever the turn asks.
@@ -316,6 +323,28 @@ def rollout(
     return Trajectory(np.array(times), np.array(ps), np.array(vs))
 
 
+def _turn_first(
+    change: NDArray[np.float64], unit: NDArray[np.float64], budget: float
+) -> NDArray[np.float64]:
+    """Velocity changes (N, 2) within ``budget`` (m/s): braking, then the turn, then speeding up.
+
+    Past a waypoint the reference turns toward the new segment (``unit``, (N, 2)) before it
+    speeds up along it: scaling the whole change instead would spend most of the budget on
+    speeding up and carry the reference wide of the corner. Braking along ``unit`` (to stop
+    on the goal, or for the next turn) comes first of all. Where ``unit`` is zero (on the
+    goal) the whole change is scaled to the budget.
+    """
+    along = np.einsum("ij,ij->i", change, unit)
+    across = change - along[:, None] * unit
+    brake = np.maximum(np.minimum(along, 0.0), -budget)
+    left = np.sqrt(np.maximum(budget * budget - brake * brake, 0.0))
+    size = np.sqrt(np.einsum("ij,ij->i", across, across))
+    across *= np.minimum(1.0, left / np.maximum(size, 1e-300))[:, None]
+    left = np.sqrt(np.maximum(left * left - np.einsum("ij,ij->i", across, across), 0.0))
+    speed_up = np.clip(np.maximum(along, 0.0), 0.0, left)
+    return across + (brake + speed_up)[:, None] * unit
+
+
 def _rollout_paths(
     p: NDArray[np.float64],
     v: NDArray[np.float64],
@@ -339,9 +368,9 @@ def _rollout_paths(
 
     def advance(p: NDArray[np.float64], v: NDArray[np.float64]) -> tuple[Any, Any]:
         nonlocal t
-        waypoints, through = routes.targets()
+        waypoints, through, lead = routes.targets()
         walls = _nearest_walls(p, edges, reach)
-        new_p, new_v = step(p, v, waypoints, dt, limits, None, through, walls)
+        new_p, new_v = step(p, v, waypoints, dt, limits, None, through, walls, lead)
         new_p, new_v, held = _kept_inside(paths, p, new_p, new_v, dt)
         routes.advance(new_p, new_v, held)
         t += dt
@@ -467,21 +496,32 @@ class _Routes:
         self.k = np.ones(len(self.paths), dtype=np.intp)
         # A reference this far off its path's segment has been pushed: its path is planned again.
         self.off_path = max(planner.clearance, 1e-6 * max(planner.domain.diameter, 1.0))
+        self._data: list[tuple[NDArray[np.float64], ...]] = []
+        self.waypoints: NDArray[np.float64] = np.zeros((0, 0, 2))
         self._pack()
 
-    def _pack(self) -> None:
+    def _pack(self, rows: Any = None) -> None:
+        """The padded arrays of every path, the corners of ``rows`` (default all) worked out anew."""
         count = len(self.paths)
+        if rows is None:
+            self._data = [self._corners(r) for r in self.paths]
+        else:
+            for i in rows:
+                self._data[i] = self._corners(self.paths[i])
         m = max(r.shape[0] for r in self.paths) if count else 2
-        self.waypoints = np.zeros((count, m, 2))
-        self.arrive = np.zeros((count, m))
-        self.radius = np.zeros((count, m))
-        self.tan_half = np.zeros((count, m))
-        self.incoming = np.zeros((count, m, 2))
+        if rows is None or m > self.waypoints.shape[1]:
+            rows = range(count)
+            self.waypoints = np.zeros((count, m, 2))
+            self.arrive = np.zeros((count, m))
+            self.radius = np.zeros((count, m))
+            self.tan_half = np.zeros((count, m))
+            self.incoming = np.zeros((count, m, 2))
         self.last = np.array([r.shape[0] - 1 for r in self.paths], dtype=np.intp)
-        for i, route in enumerate(self.paths):
-            w, arrive, radius, tan_half, incoming = self._corners(route)
-            n = route.shape[0]
+        for i in rows:
+            w, arrive, radius, tan_half, incoming = self._data[i]
+            n = w.shape[0]
             self.waypoints[i, :n], self.waypoints[i, n:] = w, w[-1]
+            self.arrive[i], self.radius[i], self.tan_half[i] = 0.0, 0.0, 0.0
             self.arrive[i, :n], self.radius[i, :n], self.tan_half[i, :n] = arrive, radius, tan_half
             self.incoming[i, :n] = incoming
 
@@ -509,14 +549,19 @@ class _Routes:
             radius[1:-1] = np.minimum(cut, fit)
             turn_speed[1:-1] = np.sqrt(self.accel * radius[1:-1])
         arrive = np.zeros(m)
+        lead = radius * tan_half  # where each turn begins, short of its waypoint
         for j in range(m - 2, 0, -1):  # brake for every turn ahead and for the goal
-            arrive[j] = min(turn_speed[j], np.sqrt(arrive[j + 1] ** 2 + 2 * self.accel * length[j]))
+            gap = max(length[j] - lead[j + 1], 0.0)
+            arrive[j] = min(turn_speed[j], np.sqrt(arrive[j + 1] ** 2 + 2 * self.accel * gap))
         return route, arrive, radius, tan_half, incoming
 
-    def targets(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The waypoint (N, 2) each reference flies to and its speed on reaching it (N,)."""
+    def targets(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The waypoint (N, 2) each reference flies to, its speed where its turn there begins
+        (N,) and how far short of the waypoint that is (N,), m."""
         rows = np.arange(self.k.size)
-        return self.waypoints[rows, self.k], self.arrive[rows, self.k]
+        k = self.k
+        lead = self.radius[rows, k] * self.tan_half[rows, k]
+        return self.waypoints[rows, k], self.arrive[rows, k], lead
 
     def advance(
         self, p: NDArray[np.float64], v: NDArray[np.float64], held: NDArray[np.bool_]
@@ -538,14 +583,19 @@ class _Routes:
             if not np.any(turn):
                 break
             self.k = k + turn
+        # Off the path: far from the segment flown and from the one before (a turn begins
+        # short of its waypoint, on the segment before).
         a = self.waypoints[rows, self.k - 1]
         b = self.waypoints[rows, self.k]
-        pushed = held | (_segment_distance(p, a, b) > self.off_path)
+        before = self.waypoints[rows, np.maximum(self.k - 2, 0)]
+        off = np.minimum(_segment_distance(p, a, b), _segment_distance(p, before, a))
+        pushed = held | (off > self.off_path)
         if np.any(pushed):
-            for i in np.flatnonzero(pushed):
-                self.paths[i] = self.planner.path(p[i], self.goals[i])
+            rows = np.flatnonzero(pushed)
+            for i, route in zip(rows, self.planner.paths(p[rows], self.goals[rows]), strict=True):
+                self.paths[i] = route
                 self.k[i] = 1
-            self._pack()
+            self._pack(rows)
 
     def stop_within(self, p: NDArray[np.float64], distance: NDArray[np.float64]) -> None:
         """End every path ``distance[i]`` along it from ``p[i]`` (the stopping tail's goals)."""

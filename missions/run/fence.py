@@ -136,12 +136,13 @@ async def upload_area_fence(
     """
     stored: list[int] = []
     if vanished:
-        holes = ", ".join(str(i) for i in vanished)
+        which = ", ".join(str(i) for i in vanished)
+        holes = f"holes {which} are" if len(vanished) > 1 else f"hole {which} is"
         event(
             "warning",
             "geofence",
-            f"holes {holes} are no wider than twice the fence margin: the vehicles' fence "
-            "has no exclusion polygon for them (the controller still keeps out of them)",
+            f"{holes} no wider than twice the fence margin: no exclusion polygon in the "
+            "vehicles' fence (the controller's paths still keep out)",
         )
 
     async def one(v: int) -> None:

@@ -1,0 +1,110 @@
+"""A mission over MAVLink on a non-convex area with no-fly zones: it flies around them, fenced out of them."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import shapely
+
+from ecfleet.coverage.domain import Domain
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
+from ecfleet.logs.reader import MissionLogReader
+from ecfleet.missions.examples import example_path
+from ecfleet.missions.files.config import load_mission
+from ecfleet.missions.run.fence import fence_margin, hole_fences
+
+from support.harness import fly, short_mission
+
+M = mavlink
+# A 200 m L (its north-east quarter cut away), a 40 m no-fly zone in the east arm and a
+# 20 m x 30 m one in the north arm (too small to keep after the fence's 16 m margin).
+OUTLINE = ((0.0, 0.0), (200.0, 0.0), (200.0, 100.0), (100.0, 100.0), (100.0, 200.0), (0.0, 200.0))
+HOLES = (
+    ((20.0, 110.0), (60.0, 110.0), (60.0, 150.0), (20.0, 150.0)),
+    ((110.0, 30.0), (130.0, 30.0), (130.0, 60.0), (110.0, 60.0)),
+)
+
+
+def _events(summary: dict) -> list[dict]:
+    with MissionLogReader(Path(summary["log_path"])) as reader:
+        return [m.data for m in reader.messages("/events")]
+
+
+def test_hole_fences_shrink_each_hole_by_the_margin_and_drop_the_ones_that_vanish() -> None:
+    frame = MissionFrame(Geodetic(45.4, 11.9, 20.0))
+    area = Domain.from_vertices(OUTLINE, holes=HOLES).polygon
+    exclusions, vanished = hole_fences(area, 16.0, frame)
+    assert vanished == [1]
+    (polygon,) = exclusions
+    local = [frame.from_geodetic(Geodetic(lat, lon, 20.0))[:2] for lat, lon in polygon]
+    assert sorted((round(n, 3), round(e, 3)) for n, e in local) == sorted(
+        [(36.0, 126.0), (44.0, 126.0), (44.0, 134.0), (36.0, 134.0)]
+    )
+    assert hole_fences(shapely.Polygon(OUTLINE), 16.0, frame) == ([], [])
+
+
+def test_a_mission_on_an_l_with_two_holes_stays_inside_and_lands(tmp_path: Path, seed: int) -> None:
+    overrides = short_mission()
+    overrides["planner"]["max_iterations"] = 60  # a minute of flying: many legs, round the holes
+    spec = load_mission(example_path("paper.toml"), overrides)
+    # The file parser does not take holes yet: the spec is given them directly. The planner's
+    # targets are Euclidean (Voronoi on the plane); one in a hole is flown to its nearest
+    # point of the area.
+    spec = dataclasses.replace(spec, vertices=OUTLINE, holes=HOLES)
+    domain = spec.domain()
+    assert not domain.is_convex
+    flight = fly(spec, tmp_path / "out", seed)
+    assert flight.error is None, flight.error
+    assert flight.summary["vehicles_not_down"] == [] and flight.summary["iterations_total"] > 1
+    for v, t in flight.truth.items():
+        assert t.landed and not t.armed, (v, t)
+    tolerance = spec.flight.arrival_tolerance
+    with MissionLogReader(Path(flight.summary["log_path"])) as reader:
+        setpoints = [m.data for m in reader.messages("/setpoints")]
+        telemetry = [
+            m.data
+            for v in flight.sim.vehicle_ids
+            for m in reader.messages(f"/vehicle/{v}/telemetry")
+        ]
+    assert setpoints and telemetry
+    # Every setpoint in the area, and the way from each to the next one of its vehicle too.
+    points = np.array([(s["north"], s["east"]) for s in setpoints])
+    assert domain.distance_outside(points).max() <= 1e-6
+    grown = domain.polygon.buffer(1e-6)
+    for v in flight.sim.vehicle_ids:
+        mine = np.array([(s["north"], s["east"]) for s in setpoints if s["vehicle"] == v])
+        legs = shapely.linestrings(np.stack([mine[:-1], mine[1:]], axis=1))
+        assert shapely.covers(grown, legs).all()
+    # No position the vehicles reported lies in a no-fly zone beyond the arrival tolerance.
+    fixes = np.array([(t["north"], t["east"]) for t in telemetry])
+    holes = shapely.MultiPolygon([shapely.Polygon(h) for h in HOLES])
+    inside_holes = shapely.contains_xy(holes, fixes[:, 0], fixes[:, 1])
+    depth = np.where(inside_holes, shapely.distance(holes.boundary, shapely.points(fixes)), 0.0)
+    assert depth.max() <= tolerance
+    # Beyond the outline a vehicle overshoots a target on the outer wall as on a convex area
+    # (2.4 m on a 200 m square with this mission): the tracking error, not the path.
+    assert domain.distance_outside(fixes).max() <= 2.5
+    # The vehicles' own fence: the area grown by the margin, the big hole shrunk by it.
+    margin = fence_margin(tolerance, spec.sim)
+    origin = Geodetic(*spec.origin)
+    frame = MissionFrame(origin)
+    for v in flight.sim.vehicle_ids:
+        vehicle = flight.sim.vehicle(v)
+        assert vehicle.geofence.breaches == 0
+        fence = vehicle.mission.fence
+        excluded = [i for i in fence if i.command == M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION]
+        assert len(excluded) == 4
+        corners = [
+            frame.from_geodetic(Geodetic(i.latitude, i.longitude, origin.altitude))[:2]
+            for i in excluded
+        ]
+        hole = shapely.Polygon(HOLES[0])
+        no_fly = shapely.Polygon(corners)
+        assert hole.contains(no_fly)
+        assert hole.exterior.distance(no_fly.exterior) >= margin - 0.02
+    events = _events(flight.summary)
+    warned = [e["message"] for e in events if e.get("name") == "geofence" and e["level"] == 3]
+    assert len(warned) == 1 and warned[0].startswith("hole 1 is no wider than twice")
