@@ -6,15 +6,18 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+import pytest
 import shapely
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.fleet.mavlink.codec import mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
 from ecfleet.logs.reader import MissionLogReader
+from ecfleet.missions.ec.motion import Trajectory
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
 from ecfleet.missions.run.fence import fence_margin, hole_fences
+from ecfleet.missions.run.runner import ECMission, GeofenceViolation
 
 from support.harness import fly, short_mission
 
@@ -108,3 +111,15 @@ def test_a_mission_on_an_l_with_two_holes_stays_inside_and_lands(tmp_path: Path,
     events = _events(flight.summary)
     warned = [e["message"] for e in events if e.get("name") == "geofence" and e["level"] == 3]
     assert len(warned) == 1 and warned[0].startswith("hole 1 is no wider than twice")
+
+
+def test_the_track_check_refuses_a_reference_leg_across_a_hole() -> None:
+    domain = Domain.from_vertices(OUTLINE, holes=HOLES)
+    # Two samples on either side of the 40 m hole, both in the area: the leg between crosses it.
+    positions = np.array([[[15.0, 130.0]], [[65.0, 130.0]]])
+    track = Trajectory(np.array([0.0, 0.05]), positions, np.zeros_like(positions))
+    assert domain.contains(positions.reshape(-1, 2)).all()
+    with pytest.raises(GeofenceViolation, match="for vehicle 7 leaves the domain"):
+        ECMission._check_legs(domain, track, [7])
+    round_it = np.array([[[15.0, 130.0]], [[15.0, 160.0]]])  # beside the hole: fine
+    ECMission._check_legs(domain, Trajectory(track.times, round_it, round_it * 0.0), [7])

@@ -407,18 +407,7 @@ class ECMission:
                 "lies outside the domain"
             )
         if not domain.is_convex:  # on a convex domain two inside samples bound an inside leg
-            a = trajectory.positions[:-1].reshape(-1, 2)
-            b = trajectory.positions[1:].reshape(-1, 2)
-            # A sample a round-off outside a wall is accepted above: judge its leg by the
-            # domain grown by the same tolerance.
-            legs = shapely.linestrings(np.stack([a, b], axis=1))
-            crossing = ~shapely.covers(_grown(domain), legs)
-            if np.any(crossing):
-                k = int(np.argmax(crossing))
-                raise GeofenceViolation(
-                    f"reference leg {a[k].tolist()} -> {b[k].tolist()} for vehicle "
-                    f"{vehicles[k % len(vehicles)]} leaves the domain"
-                )
+            self._check_legs(domain, trajectory, vehicles)
         times = tuple(float(t) for t in trajectory.times)
         for i, v in enumerate(vehicles):
             if v not in self.active:
@@ -430,6 +419,32 @@ class ECMission:
                 for (n, e), (vn, ve) in zip(p.tolist(), vel.tolist(), strict=True)
             )
             self.fleet.set_track(Track(v, times, points))
+
+    @staticmethod
+    def _check_legs(domain: Domain, trajectory: Trajectory, vehicles: list[int]) -> None:
+        """GeofenceViolation if a leg between two samples of the reference leaves ``domain``.
+
+        Only a leg longer than its ends' distance to the walls can cross one: those few are
+        checked against the domain grown by the samples' round-off tolerance (1e-6 m).
+        """
+        a = trajectory.positions[:-1].reshape(-1, 2)
+        b = trajectory.positions[1:].reshape(-1, 2)
+        walls = domain.polygon.boundary
+        points = shapely.points(trajectory.positions.reshape(-1, 2))
+        near = np.asarray(shapely.distance(walls, points), dtype=np.float64)
+        count = trajectory.positions.shape[1]  # the samples of one time, one per vehicle
+        room = np.minimum(near[:-count], near[count:])
+        close = np.flatnonzero(np.hypot(*(b - a).T) >= room)
+        if not close.size:
+            return
+        legs = shapely.linestrings(np.stack([a[close], b[close]], axis=1))
+        crossing = ~shapely.covers(_grown(domain), legs)
+        if np.any(crossing):
+            k = int(close[np.argmax(crossing)])
+            raise GeofenceViolation(
+                f"reference leg {a[k].tolist()} -> {b[k].tolist()} for vehicle "
+                f"{vehicles[k % len(vehicles)]} leaves the domain"
+            )
 
     async def ec_loop(self) -> None:
         """EC iterations (paper, Algorithm EC) until Phase II converges or max_iterations."""
