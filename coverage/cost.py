@@ -7,7 +7,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ecfleet.checks import check_points
 from ecfleet.coverage.grid import QuadratureGrid
-from ecfleet.coverage.voronoi import check_density, nearest
+from ecfleet.coverage.voronoi import check_density, partition
 
 
 def coverage_cost(grid: QuadratureGrid, density: ArrayLike, sites: ArrayLike) -> float:
@@ -16,6 +16,12 @@ def coverage_cost(grid: QuadratureGrid, density: ArrayLike, sites: ArrayLike) ->
     The paper's coverage function measured from the sites rather than the centroids and
     without a factor 1/2; the two agree at a centroidal Voronoi configuration, and this form
     is the one Lloyd's iteration (eq. Lloyd) never increases.
+
+    On a non-convex domain (reflex corners, holes) the distance is geodesic, the shortest
+    path inside the area: ``H(x) = sum_g w_g mu_g min_i d_g(q_g, x_i)^2`` over the grid
+    points ``q_g`` with weights ``w_g`` (:mod:`~ecfleet.coverage.geodesic` gives ``d_g`` and
+    its lattice error), the cells ``V_i`` being geodesic Voronoi cells. On a convex domain
+    ``d_g`` is the Euclidean distance and the result is unchanged.
 
     Parameters
     ----------
@@ -31,13 +37,13 @@ def coverage_cost(grid: QuadratureGrid, density: ArrayLike, sites: ArrayLike) ->
     """
     mu = check_density(grid, density, "coverage_cost")
     x = check_points(sites, "sites", "coverage_cost")
-    return cost_of_partition(grid, mu, nearest(grid.points, x)[1])
+    return cost_of_partition(grid, mu, partition(grid, x)[1])
 
 
 def cost_of_partition(
     grid: QuadratureGrid, density: NDArray[np.float64], d2: NDArray[np.float64]
 ) -> float:
-    """H from each grid point's squared distance to its nearest site, ``d2`` (G,) (see :func:`nearest`).
+    """H from each grid point's squared distance to its nearest site, ``d2`` (G,) (see :func:`partition`).
 
     Each point belongs to its nearest site, so the integrand is min_i |q - x_i|^2 mu(q);
     ``density`` (G,) is assumed checked. For callers that already hold the partition.

@@ -1,9 +1,10 @@
-"""Quadrature on a convex domain: a cell-centred lattice with cells clipped exactly to the domain."""
+"""Quadrature on a domain: a cell-centred lattice with cells clipped exactly to the domain (holes too)."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import shapely
@@ -11,6 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ecfleet.checks import check_positive, check_values
 from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.geodesic import GeodesicMetric
 from ecfleet.errors import ParameterError
 
 # 2000 x 2000 lattice cells (the fine reference grid is 400 x 400): a guard against a step
@@ -25,7 +27,10 @@ class QuadratureGrid:
     The lattice has square cells of side ``step`` starting at the domain's lower corner;
     every cell that meets the domain in positive area contributes one point, the centroid
     of the cell clipped to the domain, weighted by the clipped area. The rule is exact for
-    affine integrands, and ``weights.sum()`` is the domain's area.
+    affine integrands, and ``weights.sum()`` is the domain's area. On a non-convex domain a
+    clipped cell can be non-convex (a reflex corner) or in pieces (a passage narrower than a
+    cell): its point is then its centroid if that lies in the area, else a point inside the
+    clipped cell (GEOS's point on surface), with the whole clipped area as its weight.
 
     Attributes
     ----------
@@ -43,6 +48,10 @@ class QuadratureGrid:
         ``(row, col)`` lattice index of each point.
     domain : Domain or None
         The domain the grid was built on.
+    metric : GeodesicMetric or None
+        The shortest in-area distance on the grid's points, built on first use, when the
+        domain is not convex; None on a convex domain (or without one), where distances are
+        Euclidean. Coverage (partition, cost, Lloyd) uses it whenever it is not None.
     """
 
     points: NDArray[np.float64]
@@ -71,7 +80,9 @@ class QuadratureGrid:
 
         Cells whose four corners lie in the (convex) domain are kept whole, cells beyond
         one of its edges are dropped, and the cells that straddle the boundary are
-        intersected with the domain polygon in one vectorised call.
+        intersected with the domain polygon in one vectorised call. On a non-convex domain a
+        cell is whole or missed when its centre is farther from the boundary (outline and
+        holes) than half its diagonal, inside or outside; the others are intersected.
 
         Parameters
         ----------
@@ -99,7 +110,10 @@ class QuadratureGrid:
         n1 = np.asarray(min1 + step * np.arange(cols + 1), dtype=np.float64)
         n0[-1], n1[-1] = max(n0[-1], max0), max(n1[-1], max1)
 
-        whole, missed = _classify_cells(domain, n0, n1)
+        if domain.is_convex:
+            whole, missed = _classify_cells(domain, n0, n1)
+        else:
+            whole, missed = _classify_by_clearance(domain, n0, n1)
         r, c = np.nonzero(whole)
         whole_points = np.column_stack([0.5 * (n0[r] + n0[r + 1]), 0.5 * (n1[c] + n1[c + 1])])
         whole_weights = (n0[r + 1] - n0[r]) * (n1[c + 1] - n1[c])
@@ -110,7 +124,7 @@ class QuadratureGrid:
         )
         area = shapely.area(clipped)
         keep = area > 0.0
-        clip_points = pull_inside(domain, shapely.get_coordinates(shapely.centroid(clipped[keep])))
+        clip_points = _clipped_points(domain, clipped[keep])
 
         index = np.concatenate([np.column_stack([r, c]), np.column_stack([br[keep], bc[keep]])])
         points = np.concatenate([whole_points, clip_points])
@@ -128,6 +142,22 @@ class QuadratureGrid:
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
+
+    @cached_property
+    def metric(self) -> GeodesicMetric | None:
+        if self.domain is None or self.domain.is_convex:
+            return None
+        return GeodesicMetric.build(self.domain, self.points, self.index, self.step)
+
+    def cell_boxes(self) -> NDArray[np.object_]:
+        """The lattice cell of each point, unclipped, as shapely boxes (G,) (as :meth:`from_domain` cut them)."""
+        rows, cols = self.shape
+        n0 = self.origin[0] + self.step * np.arange(rows + 1)
+        n1 = self.origin[1] + self.step * np.arange(cols + 1)
+        if self.domain is not None:
+            n0[-1], n1[-1] = max(n0[-1], self.domain.bounds[2]), max(n1[-1], self.domain.bounds[3])
+        r, c = self.index[:, 0], self.index[:, 1]
+        return np.asarray(shapely.box(n0[r], n1[c], n0[r + 1], n1[c + 1]), dtype=object)
 
     def integrate(self, values: ArrayLike) -> float:
         """``sum_g weights[g] values[g]``, the integral over the domain.
@@ -206,13 +236,55 @@ def _classify_cells(
     return whole, missed
 
 
-def pull_inside(domain: Domain, points: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Pull points that rounding put just outside the domain back in, in place; return ``points``.
+def _classify_by_clearance(
+    domain: Domain, n0: NDArray[np.float64], n1: NDArray[np.float64]
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Which lattice cells lie wholly in a (non-convex) domain, and which miss it.
 
-    Centroids of convex pieces of the domain (a clipped cell, a Voronoi cell) are inside in
-    exact arithmetic; floating point may put them ~1e-17 outside. Shrinking those towards the
-    domain centroid by a relative 1e-12 fixes that and moves no point that is inside. Meant
-    for round-off only: a point further out stays outside.
+    A cell whose centre is farther from the boundary than half the cell's diagonal lies on
+    one side of it: whole if the centre is inside, missed otherwise.
+
+    Returns
+    -------
+    whole, missed : bool arrays of shape (len(n0) - 1, len(n1) - 1)
+    """
+    c0, c1 = 0.5 * (n0[:-1] + n0[1:]), 0.5 * (n1[:-1] + n1[1:])
+    h0, h1 = np.diff(n0), np.diff(n1)
+    centres = np.stack(np.meshgrid(c0, c1, indexing="ij"), axis=-1).reshape(-1, 2)
+    half = 0.5 * np.hypot(h0[:, None], h1[None, :]).ravel()
+    clear = shapely.distance(domain.polygon.boundary, shapely.points(centres)) > half
+    inside = domain.contains(centres)
+    shape = (n0.size - 1, n1.size - 1)
+    return (clear & inside).reshape(shape), (clear & ~inside).reshape(shape)
+
+
+def _clipped_points(domain: Domain, pieces: NDArray[np.object_]) -> NDArray[np.float64]:
+    """The quadrature point of each clipped cell (P,): its centroid, or a point inside it.
+
+    On a convex domain the centroid (pulled in from round-off); on a non-convex one, a
+    piece's centroid outside the area (a cell around a reflex corner, a cell cut in two) is
+    replaced by GEOS's point on surface of the piece, which lies in it.
+    """
+    points = shapely.get_coordinates(shapely.centroid(pieces))
+    if domain.is_convex:
+        return pull_inside(domain, points)
+    out = np.flatnonzero(~domain.contains(points))
+    if out.size:
+        points[out] = shapely.get_coordinates(shapely.point_on_surface(pieces[out]))
+    return points
+
+
+def pull_inside(domain: Domain, points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Pull points outside the domain into it, in place; return ``points``.
+
+    Convex domain: centroids of convex pieces of the domain (a clipped cell, a Voronoi cell)
+    are inside in exact arithmetic; floating point may put them ~1e-17 outside. Shrinking
+    those towards the domain centroid by a relative 1e-12 fixes that and moves no point that
+    is inside. Meant for round-off only: a point further out stays outside.
+
+    Non-convex domain (the centroid may lie in a hole or outside a reflex corner): a point
+    outside goes to its nearest point of the closed area (onto the outline or a hole's
+    boundary), nudged in by about 1e-9 of the domain's diameter if round-off leaves it out.
 
     Parameters
     ----------
@@ -222,6 +294,27 @@ def pull_inside(domain: Domain, points: NDArray[np.float64]) -> NDArray[np.float
     """
     out = ~domain.contains(points)
     if np.any(out):
-        centre = domain.centroid
-        points[out] = centre + (points[out] - centre) * (1.0 - 1e-12)
+        if domain.is_convex:
+            centre = domain.centroid
+            points[out] = centre + (points[out] - centre) * (1.0 - 1e-12)
+        else:
+            points[out] = _into_area(domain, points[out])
     return points
+
+
+def _into_area(domain: Domain, points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Points (n, 2) outside a domain moved to its nearest point, then in if still out (n, 2)."""
+    moved = domain.nearest(points)
+    out = np.flatnonzero(~domain.contains(moved))
+    radius = 1e-9 * domain.diameter
+    angles = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False)
+    ring = np.column_stack([np.cos(angles), np.sin(angles)])
+    for _ in range(4):  # 1e-9, 1e-8, ... of the diameter around the boundary point
+        if out.size == 0:
+            break
+        trial = moved[out, None, :] + radius * ring[None, :, :]
+        inside = domain.contains(trial.reshape(-1, 2)).reshape(out.size, ring.shape[0])
+        hit = inside.any(axis=1)
+        moved[out[hit]] = trial[hit, np.argmax(inside[hit], axis=1)]
+        out, radius = out[~hit], radius * 10.0
+    return moved

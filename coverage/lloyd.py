@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ecfleet.checks import check_int, check_points, check_positive
+from ecfleet.coverage.geodesic import GeodesicMetric
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.sampling import sample_uniform
 from ecfleet.coverage.voronoi import check_density, nearest, weighted_centroids
@@ -61,6 +62,11 @@ def lloyd(
 ) -> LloydResult:
     """Run Lloyd's iteration ``x(k+1) = c(V(x(k)))`` (eq. Lloyd) on a quadrature grid.
 
+    On a non-convex domain the partition and the cost are geodesic (the grid's
+    :attr:`~ecfleet.coverage.grid.QuadratureGrid.metric`) and each site moves within its
+    own cell (:meth:`~ecfleet.coverage.geodesic.GeodesicMetric.centroids`), so the cost
+    still never increases.
+
     Parameters
     ----------
     grid : QuadratureGrid
@@ -82,7 +88,8 @@ def lloyd(
     x = check_points(sites, "sites", owner)
     tol = check_positive(tol, "tol", owner)
     max_iter = check_int(max_iter, "max_iter", owner, minimum=0)
-    return iterate(grid.points, grid.weights * mu, x, tol * diameter(grid), max_iter)
+    mass = grid.weights * mu
+    return iterate(grid.points, mass, x, tol * diameter(grid), max_iter, metric=grid.metric)
 
 
 # Over 60 lines: most of it is the docstring; the body is one multi-start loop that must draw its
@@ -108,7 +115,9 @@ def best_coverage(
     ``starts`` in all. On grids of more than :data:`COARSE_ABOVE` points every start first
     runs on the grid binned into blocks of lattice cells (each block a point mass at its
     mu-centroid), and the best few distinct results are then iterated to convergence on the
-    full grid.
+    full grid. On a non-convex domain every run is geodesic (see :func:`lloyd`), the
+    k-means++ draws weigh by squared geodesic distance, and the binned grid keeps every
+    block (massless ones too: paths run through them) at its point nearest the block's mean.
 
     Parameters
     ----------
@@ -150,9 +159,14 @@ def best_coverage(
 
     mass = grid.weights * mu
     step_tol = tol * diameter(grid)
-    points, coarse_mass = (grid.points, mass) if len(grid) <= COARSE_ABOVE else binned(grid, mass)
-    seeds = given + _seeds(grid, points, coarse_mass, n_sites, starts - len(given), rng)
-    polished = points is not grid.points
+    metric = explore = grid.metric
+    polished = len(grid) > COARSE_ABOVE
+    if metric is None:
+        points, coarse_mass = binned(grid, mass) if polished else (grid.points, mass)
+    else:
+        explore, coarse_mass = metric.binned(mass, _COARSE_TARGET) if polished else (metric, mass)
+        points = explore.points
+    seeds = given + _seeds(grid, points, coarse_mass, n_sites, starts - len(given), rng, explore)
     total = len(seeds) + (min(_POLISHED, len(seeds)) if polished else 0)
     run_all = map_fn if map_fn is not None else map
 
@@ -164,12 +178,13 @@ def best_coverage(
                 progress(done_before + len(out), total)
         return out
 
-    runs = tracked([_Job(points, coarse_mass, s, step_tol, max_iter) for s in seeds], 0)
+    runs = tracked([_Job(points, coarse_mass, s, step_tol, max_iter, explore) for s in seeds], 0)
     if polished:
         best = distinct_best(runs, _POLISHED)
         total = len(seeds) + len(best)  # fewer polishes when starts share a minimum
         runs = tracked(
-            [_Job(grid.points, mass, r.sites, step_tol, max_iter) for r in best], len(seeds)
+            [_Job(grid.points, mass, r.sites, step_tol, max_iter, metric) for r in best],
+            len(seeds),
         )
     return min(runs, key=lambda r: r.cost)
 
@@ -186,10 +201,11 @@ class _Job:
     sites: NDArray[np.float64]
     step_tol: float
     max_iter: int
+    metric: GeodesicMetric | None = None
 
 
 def _run_job(job: _Job) -> LloydResult:
-    return iterate(job.points, job.mass, job.sites, job.step_tol, job.max_iter)
+    return iterate(job.points, job.mass, job.sites, job.step_tol, job.max_iter, metric=job.metric)
 
 
 def _check_initial(
@@ -217,8 +233,13 @@ def iterate(
     x: NDArray[np.float64],
     step_tol: float,
     max_iter: int,
+    *,
+    metric: GeodesicMetric | None = None,
 ) -> LloydResult:
     """Lloyd on weighted points ``(points, mass)`` from sites ``x``, without validation.
+
+    With ``metric`` (whose points are ``points``) the partition, the cost and the centroids
+    are geodesic (:meth:`~ecfleet.coverage.geodesic.GeodesicMetric.centroids`).
 
     Parameters
     ----------
@@ -231,11 +252,15 @@ def iterate(
         Stop once no site moves by this much (in the units of the points).
     max_iter : int
         Largest number of updates.
+    metric : GeodesicMetric, optional
+        The in-area distance on ``points``; None: Euclidean.
 
     Returns
     -------
     LloydResult
     """
+    if metric is not None:
+        return _iterate_geodesic(metric, mass, x, step_tol, max_iter)
     labels, d2 = nearest(points, x)
     costs = [float(mass @ d2)]
     converged = False
@@ -251,6 +276,36 @@ def iterate(
             new_labels, d2 = _relabel(points, x, labels, d2, np.flatnonzero(shift > 0.0))
         costs.append(float(mass @ d2))
         # Unchanged labels make x a fixed point: the next centroids would be x itself.
+        if move < step_tol or np.array_equal(new_labels, labels):
+            converged = True
+            break
+        labels = new_labels
+    return LloydResult(
+        sites=x,
+        cost=costs[-1],
+        iterations=len(costs) - 1,
+        converged=converged,
+        costs=np.array(costs),
+    )
+
+
+def _iterate_geodesic(
+    metric: GeodesicMetric,
+    mass: NDArray[np.float64],
+    x: NDArray[np.float64],
+    step_tol: float,
+    max_iter: int,
+) -> LloydResult:
+    """:func:`iterate` with geodesic partitions and in-cell centroids (non-increasing cost)."""
+    labels, d2 = metric.nearest(x)
+    costs = [float(mass @ d2)]
+    converged = False
+    for _ in range(max_iter):
+        c = metric.centroids(mass, labels, x, d2)
+        move = float(np.sqrt(((c - x) ** 2).sum(axis=1).max()))
+        x = c
+        new_labels, d2 = metric.nearest(x)
+        costs.append(float(mass @ d2))
         if move < step_tol or np.array_equal(new_labels, labels):
             converged = True
             break
@@ -329,10 +384,11 @@ def _seeds(
     n_sites: int,
     starts: int,
     rng: np.random.Generator,
+    metric: GeodesicMetric | None = None,
 ) -> list[NDArray[np.float64]]:
     """``ceil(starts / 2)`` k-means++ seeds on (points, mass), the rest uniform on the domain."""
     kpp = (starts + 1) // 2
-    seeds = [kmeans_pp(points, mass, n_sites, rng) for _ in range(kpp)]
+    seeds = [kmeans_pp(points, mass, n_sites, rng, metric=metric) for _ in range(kpp)]
     for _ in range(starts - kpp):
         if grid.domain is not None:
             seeds.append(sample_uniform(grid.domain, n_sites, rng))
@@ -348,8 +404,13 @@ def kmeans_pp(
     n_sites: int,
     rng: np.random.Generator,
     kept: NDArray[np.float64] | None = None,
+    *,
+    metric: GeodesicMetric | None = None,
 ) -> NDArray[np.float64]:
     """k-means++ seeding weighted by mass: P(next = q) proportional to mass(q) d(q, sites)^2.
+
+    ``d`` is Euclidean, or geodesic with ``metric`` (whose points are ``points``); the seeds
+    are points, so they lie in the area.
 
     Parameters
     ----------
@@ -361,6 +422,8 @@ def kmeans_pp(
     kept : array of shape (K, 2), optional
         Sites already placed (K < ``n_sites``): the draws continue from them, and they come
         first in the result. Without them the first site is drawn with P proportional to mass.
+    metric : GeodesicMetric, optional
+        The in-area distance on ``points``; None: Euclidean.
 
     Returns
     -------
@@ -369,7 +432,7 @@ def kmeans_pp(
     weight = mass if mass.sum() > 0.0 else np.ones_like(mass)
     if kept is None:
         kept = points[[int(rng.choice(points.shape[0], p=weight / weight.sum()))]]
-    d2 = nearest(points, kept)[1]
+    d2 = nearest(points, kept)[1] if metric is None else metric.nearest(kept)[1]
     chosen: list[int] = []
     for _ in range(kept.shape[0], n_sites):  # one draw per site
         p = weight * d2
@@ -380,7 +443,10 @@ def kmeans_pp(
             else int(rng.integers(points.shape[0]))
         )
         chosen.append(nxt)
-        d2 = np.minimum(d2, ((points - points[nxt]) ** 2).sum(axis=1))
+        if metric is None:
+            d2 = np.minimum(d2, ((points - points[nxt]) ** 2).sum(axis=1))
+        else:
+            d2 = np.minimum(d2, metric.distances(points[nxt]) ** 2)
     return np.concatenate([kept, points[chosen]])
 
 

@@ -11,6 +11,10 @@ so the check is exact and short. The cells come from arithmetic on vertices alon
 GEOS's Voronoi builder followed by an overlay did on cocircular lattice sites. Sites too far
 out to own any of the domain are dropped first, and the rest are clipped in coordinates
 scaled by a power of two, so squared distances stay finite however far out a site is.
+
+On a non-convex domain (reflex corners, holes) the cells are geodesic (the nearest site along
+the shortest in-area path, :mod:`~ecfleet.coverage.geodesic`): each is the union of the lattice
+cells of a quadrature grid whose points the site owns, clipped to the area.
 """
 
 from __future__ import annotations
@@ -24,6 +28,8 @@ from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from ecfleet.checks import check_points
 from ecfleet.coverage.domain import Domain
+from ecfleet.coverage.grid import QuadratureGrid
+from ecfleet.coverage.voronoi import partition
 from ecfleet.errors import ParameterError
 
 # Vertex slots (rings x vertices) handled at once: a domain with many vertices is clipped in
@@ -35,10 +41,20 @@ _NEAREST = 6
 # The check asks for sites within (1 + this) x twice a cell's radius: asking for more is safe.
 _RADIUS_MARGIN = 1e-9
 _EMPTY = shapely.Polygon()  # immutable, so one for every empty cell
+# Lattice cells along the longer side of the grid a non-convex domain's cells are drawn on
+# when no grid is given.
+PARTITION_CELLS = 100
 
 
-def voronoi_cells(domain: Domain, sites: ArrayLike) -> list[shapely.Polygon]:
-    """The cells ``V_i(x) = {q in X : |q - x_i| <= |q - x_j| for all j}``, in site order.
+def voronoi_cells(
+    domain: Domain, sites: ArrayLike, grid: QuadratureGrid | None = None
+) -> list[shapely.Polygon]:
+    """The cells ``V_i(x) = {q in X : d(q, x_i) <= d(q, x_j) for all j}``, in site order.
+
+    ``d`` is the Euclidean distance on a convex domain (exact cells), the geodesic one
+    (shortest in-area path) on a non-convex domain, where each cell is the union of the
+    lattice cells of ``grid`` whose points the site owns (:func:`~ecfleet.coverage.voronoi.partition`),
+    clipped to the area.
 
     Parameters
     ----------
@@ -47,24 +63,65 @@ def voronoi_cells(domain: Domain, sites: ArrayLike) -> list[shapely.Polygon]:
         Any finite points, in the units of the domain: cocircular, collinear, lattice and
         near-duplicate sites and sites outside the domain are fine. Of several identical
         sites the first gets the cell and the later ones an empty polygon.
+    grid : QuadratureGrid, optional
+        Non-convex domain only: the grid on ``domain`` the cells are drawn on (e.g. the
+        mission's estimation grid); default :data:`PARTITION_CELLS` lattice cells along the
+        longer side of the bounding box.
 
     Returns
     -------
     cells : list of N shapely.Polygon
-        Valid convex cells (the domain is convex) that tile the domain: their union is the
-        domain and their interiors are disjoint, up to round-off of the vertices. A site
-        outside the domain may get an empty cell.
+        Convex domain: valid convex cells that tile the domain: their union is the domain and
+        their interiors are disjoint, up to round-off of the vertices. A site outside the
+        domain may get an empty cell. Non-convex domain: valid polygons (holes where the
+        cell surrounds one) that tile the area up to the lattice: a cell the lattice splits
+        in pieces is its largest piece.
     """
     owner = "voronoi_cells"
     if not isinstance(domain, Domain):
         raise ParameterError("domain", owner, "a Domain", domain)
     x = check_points(sites, "sites", owner)
+    if not domain.is_convex:
+        return _geodesic_cells(domain, x, grid, owner)
     # Partition the distinct sites: input index of each one's first copy, ascending.
     first = np.sort(np.unique(x, axis=0, return_index=True)[1])
     cells = [_EMPTY] * x.shape[0]
     for i, cell in zip(first.tolist(), clipped_cells(domain.vertices, x[first]), strict=True):
         cells[i] = cell
     return cells
+
+
+def _geodesic_cells(
+    domain: Domain, sites: NDArray[np.float64], grid: QuadratureGrid | None, owner: str
+) -> list[shapely.Polygon]:
+    """The geodesic cells of ``sites`` on a non-convex ``domain``, drawn on ``grid``'s lattice."""
+    if grid is None:
+        b = domain.bounds
+        grid = QuadratureGrid.from_domain(domain, max(b[2] - b[0], b[3] - b[1]) / PARTITION_CELLS)
+    elif grid.domain is not domain:
+        raise ParameterError("grid", owner, "a QuadratureGrid built on this domain", grid)
+    labels = partition(grid, sites)[0]
+    boxes = grid.cell_boxes()
+    order = np.argsort(labels, kind="stable")
+    bounds = np.searchsorted(labels[order], np.arange(sites.shape[0] + 1))
+    cells = [_EMPTY] * sites.shape[0]
+    for i in range(sites.shape[0]):
+        own = order[bounds[i] : bounds[i + 1]]
+        if own.size == 0:
+            continue
+        piece = shapely.intersection(shapely.union_all(boxes[own]), domain.polygon)
+        cells[i] = _largest_polygon(piece)
+    return cells
+
+
+def _largest_polygon(geometry: shapely.Geometry) -> shapely.Polygon:
+    """``geometry`` if a polygon, else its largest polygon part (empty if none), made valid."""
+    parts = [g for g in shapely.get_parts(geometry) if isinstance(g, shapely.Polygon)]
+    parts = [p for p in parts if p.area > 0.0]
+    if not parts:
+        return _EMPTY
+    best = max(parts, key=lambda p: p.area)
+    return best if best.is_valid else _largest_polygon(shapely.make_valid(best))
 
 
 def clipped_cells(

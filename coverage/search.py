@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from ecfleet.checks import check_int, check_positive
+from ecfleet.coverage.geodesic import GeodesicMetric
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.lloyd import (
     LloydResult,
@@ -74,6 +75,7 @@ class _Chain:
     step_tol: float
     incumbent: NDArray[np.float64] | None  # the best sites so far
     kicked: bool  # start from a kick of the incumbent instead of a k-means++ seed
+    metric: GeodesicMetric | None = None  # the in-area distance on ``points`` (non-convex)
 
 
 # Over 60 lines: most of it is the docstring; the body is one loop of rounds of chains that must
@@ -113,7 +115,9 @@ def search_basins(
     best cost by more than ``agree`` (further chains stopped improving), or after
     ``max_chains``. The ``polished`` best distinct chain results are then iterated to
     convergence on the full grid, and swap moves continue from the lowest there until
-    ``refine`` fail in a row.
+    ``refine`` fail in a row. On a non-convex domain every distance is geodesic (the grid's
+    :attr:`~ecfleet.coverage.grid.QuadratureGrid.metric`; see
+    :func:`~ecfleet.coverage.lloyd.best_coverage` for the binned grid).
 
     Parameters
     ----------
@@ -175,7 +179,12 @@ def search_basins(
     mass = grid.weights * mu
     span = diameter(grid)
     coarse = len(grid) > explore_points and mass.sum() > 0.0  # binning drops massless blocks
-    points, weights = binned(grid, mass, explore_points) if coarse else (grid.points, mass)
+    metric = explore = grid.metric
+    if metric is None:
+        points, weights = binned(grid, mass, explore_points) if coarse else (grid.points, mass)
+    else:
+        explore, weights = metric.binned(mass, explore_points) if coarse else (metric, mass)
+        points = explore.points
     run_all = map_fn if map_fn is not None else map
     step_tol = 100 * tol * span
     ends: list[LloydResult] = []
@@ -194,6 +203,7 @@ def search_basins(
                 step_tol,
                 incumbent,
                 i % 2 == 1,
+                explore,
             )
             for i, child in enumerate(rng.spawn(size))
         ]
@@ -209,11 +219,12 @@ def search_basins(
     # The exploration grid ranks basins closer than ~1e-4 apart unreliably: polish several,
     # then let swap moves on the full grid settle the best one's neighbourhood.
     finals = [
-        iterate(grid.points, mass, r.sites, tol * span, 1000) for r in distinct_best(ends, polished)
+        iterate(grid.points, mass, r.sites, tol * span, 1000, metric=metric)
+        for r in distinct_best(ends, polished)
     ]
     best = min(finals, key=lambda r: r.cost)
     (child,) = rng.spawn(1)
-    best = _descend(grid.points, mass, best, refine, candidates, tol * span, child)
+    best = _descend(grid.points, mass, best, refine, candidates, tol * span, child, metric)
     return BasinSearch(
         result=best,
         chains=len(ends),
@@ -227,13 +238,13 @@ def search_basins(
 
 def _run_chain(chain: _Chain) -> LloydResult:
     """Seed (or kick), Lloyd, then swap moves until ``patience`` fail in a row."""
-    p, m, rng = chain.points, chain.mass, chain.rng
+    p, m, rng, metric = chain.points, chain.mass, chain.rng, chain.metric
     if chain.kicked and chain.incumbent is not None:
-        seed = _kick(p, m, chain.incumbent, max(2, chain.n_sites // 8), rng)
+        seed = _kick(p, m, chain.incumbent, max(2, chain.n_sites // 8), rng, metric)
     else:
-        seed = kmeans_pp(p, m, chain.n_sites, rng)
-    start = iterate(p, m, seed, chain.step_tol, 1000)
-    return _descend(p, m, start, chain.patience, chain.candidates, chain.step_tol, rng)
+        seed = kmeans_pp(p, m, chain.n_sites, rng, metric=metric)
+    start = iterate(p, m, seed, chain.step_tol, 1000, metric=metric)
+    return _descend(p, m, start, chain.patience, chain.candidates, chain.step_tol, rng, metric)
 
 
 def _kick(
@@ -242,6 +253,7 @@ def _kick(
     sites: NDArray[np.float64],
     count: int,
     rng: np.random.Generator,
+    metric: GeodesicMetric | None = None,
 ) -> NDArray[np.float64]:
     """``sites`` (N, 2) with ``count`` of them, chosen at random, drawn again by k-means++.
 
@@ -249,7 +261,7 @@ def _kick(
     """
     n = sites.shape[0]
     kept = sites[np.sort(rng.choice(n, size=n - min(count, n - 1), replace=False))]
-    return kmeans_pp(points, mass, n, rng, kept)
+    return kmeans_pp(points, mass, n, rng, kept, metric=metric)
 
 
 def _descend(
@@ -260,13 +272,13 @@ def _descend(
     candidates: int,
     step_tol: float,
     rng: np.random.Generator,
+    metric: GeodesicMetric | None = None,
 ) -> LloydResult:
     """Swap moves from the centroidal ``best``, each followed by Lloyd, kept when they lower H."""
     failed = 0
     while failed < patience and best.sites.shape[0] > 1:
-        trial = iterate(
-            points, mass, _swap(points, mass, best.sites, candidates, rng), step_tol, 1000
-        )
+        swapped = _swap(points, mass, best.sites, candidates, rng, metric)
+        trial = iterate(points, mass, swapped, step_tol, 1000, metric=metric)
         if trial.cost < best.cost * (1.0 - _PROGRESS):
             best, failed = trial, 0
         else:
@@ -280,6 +292,7 @@ def _swap(
     sites: NDArray[np.float64],
     candidates: int,
     rng: np.random.Generator,
+    metric: GeodesicMetric | None = None,
 ) -> NDArray[np.float64]:
     """``sites`` (N, 2) with one site replaced by a candidate drawn where the cost is.
 
@@ -287,10 +300,14 @@ def _swap(
     ``sum_g m_g min(d_g', |q_g - c|^2)``, where ``d_g'`` is the squared distance to the
     nearest site, or to the second nearest for the points of j's cell: one pass over the
     points prices every removal at once. The site of c's own cell is never the one removed:
-    that swap only moves a site within its cell, which Lloyd undoes.
+    that swap only moves a site within its cell, which Lloyd undoes. With ``metric`` the
+    distances are geodesic.
     """
-    dist, near = (np.asarray(a) for a in cKDTree(sites).query(points, k=2))
-    label, d1, d2 = near[:, 0], dist[:, 0] ** 2, dist[:, 1] ** 2
+    if metric is None:
+        dist, near = (np.asarray(a) for a in cKDTree(sites).query(points, k=2))
+        label, d1, d2 = near[:, 0], dist[:, 0] ** 2, dist[:, 1] ** 2
+    else:
+        label, d1, d2 = metric.two_nearest(sites)
     weight = mass * d1
     total = weight.sum()
     if not total > 0.0:  # no cost left anywhere: nothing to gain
@@ -298,7 +315,10 @@ def _swap(
     draws = rng.choice(points.shape[0], size=candidates, p=weight / total)
     best_cost, best_site, best_point = np.inf, 0, draws[0]
     for g in draws:  # a handful of candidates, each priced against every removal at once
-        dc = ((points - points[g]) ** 2).sum(axis=1)
+        if metric is None:
+            dc = ((points - points[g]) ** 2).sum(axis=1)
+        else:
+            dc = metric.distances(points[g]) ** 2
         kept = np.minimum(d1, dc)
         extra = np.bincount(label, weights=mass * (np.minimum(d2, dc) - kept), minlength=len(sites))
         extra[label[g]] = np.inf  # replacing the candidate's own site only moves it

@@ -1,4 +1,9 @@
-"""Voronoi partition of a quadrature grid by nearest site, cell masses and density centroids."""
+"""Voronoi partition of a quadrature grid by nearest site, cell masses and density centroids.
+
+On a convex domain "nearest" is Euclidean; on a non-convex one (reflex corners, holes) it is
+the shortest in-area path, through the grid's :attr:`~ecfleet.coverage.grid.QuadratureGrid.metric`
+(:mod:`~ecfleet.coverage.geodesic`): :func:`partition` and :func:`centroids` dispatch on it.
+"""
 
 from __future__ import annotations
 
@@ -102,6 +107,28 @@ def _nearest_tree(
     return labels, d2
 
 
+def partition(
+    grid: QuadratureGrid, sites: NDArray[np.float64]
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """The Voronoi partition of the grid's points by ``sites`` (N, 2), without validation.
+
+    Euclidean on a convex domain (:func:`nearest`); geodesic on a non-convex one (the grid's
+    :attr:`~ecfleet.coverage.grid.QuadratureGrid.metric`: the nearest site along the shortest
+    path inside the area).
+
+    Returns
+    -------
+    labels : int array of shape (G,)
+        Nearest site of each grid point, ties to the lowest index.
+    d2 : array of shape (G,)
+        Squared (Euclidean or geodesic) distance to it.
+    """
+    metric = grid.metric
+    if metric is None:
+        return nearest(grid.points, sites)
+    return metric.nearest(sites)
+
+
 def cell_masses(
     grid: QuadratureGrid, density: ArrayLike, labels: ArrayLike, n_sites: int
 ) -> NDArray[np.float64]:
@@ -134,7 +161,10 @@ def centroids(
     """Centroids of the Voronoi cells of ``sites`` with respect to ``mu``.
 
     ``c_i = (int_{V_i} mu)^{-1} int_{V_i} q mu(q) dq`` (paper, Section "Mathematical
-    preliminaries"), by quadrature on ``grid``.
+    preliminaries"), by quadrature on ``grid``. On a non-convex domain the cells are geodesic
+    (:func:`partition`) and each centroid is kept in the area and in its own cell
+    (:meth:`~ecfleet.coverage.geodesic.GeodesicMetric.centroids`: the mass centroid where it
+    sees its whole cell, else a point of the cell that lowers the cell's geodesic cost).
 
     Parameters
     ----------
@@ -144,7 +174,7 @@ def centroids(
     sites : array_like of shape (N, 2)
         Generators x of the partition.
     labels : int array_like of shape (G,), optional
-        The partition, if already known (``assign(grid.points, sites)``).
+        The partition, if already known (:func:`partition`).
 
     Returns
     -------
@@ -155,9 +185,12 @@ def centroids(
     mu = check_density(grid, density, owner)
     x = check_points(sites, "sites", owner)
     if labels is None:
-        lab = nearest(grid.points, x)[0]
+        lab = partition(grid, x)[0]
     else:
         lab = _check_labels(labels, len(grid), x.shape[0], owner)
+    metric = grid.metric
+    if metric is not None:
+        return metric.centroids(grid.weights * mu, lab, x)
     return weighted_centroids(grid.points, grid.weights * mu, lab, x)
 
 

@@ -434,5 +434,8 @@ def estimate_logged(model: MissionModel, record: IterationRecord) -> bool:
 
 
 def partition_of(model: MissionModel, record: IterationRecord) -> list[Any]:
-    """The Voronoi cells (shapely polygons) of ``record.positions`` in the mission's domain."""
-    return voronoi_cells(model.domain, record.positions)
+    """The Voronoi cells (shapely polygons) of ``record.positions`` in the mission's domain.
+
+    On a non-convex domain the cells are geodesic, drawn on the estimation grid.
+    """
+    return voronoi_cells(model.domain, record.positions, model.grid)

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.voronoi import nearest
 
 __all__ = ["ExplorationSettings", "choose_goals", "due"]
@@ -110,6 +111,8 @@ def choose_goals(
     centroids: NDArray[np.float64],
     a: float,
     settings: ExplorationSettings,
+    *,
+    domain: Domain | None = None,
 ) -> NDArray[np.float64]:
     """New goals for ``vehicles``, one after the other, each seeing the paths chosen before it.
 
@@ -131,6 +134,9 @@ def choose_goals(
         Each vehicle's coverage site on the current estimate (the exploitation goal).
     a : float
         a(t) in [0, 1]: 1 explores only; the pull toward ``centroids`` grows as it falls.
+    domain : Domain, optional
+        On a non-convex domain, candidates whose straight path leaves the area (across a hole,
+        a reflex corner) are left out: the gain is read along that path.
 
     Returns
     -------
@@ -158,6 +164,7 @@ def choose_goals(
             centroids[i],
             a,
             settings,
+            domain,
         )
     return out
 
@@ -187,12 +194,16 @@ def _best_goal(
     centroid: NDArray[np.float64],
     a: float,
     settings: ExplorationSettings,
+    domain: Domain | None = None,
 ) -> NDArray[np.float64]:
     """The candidate with the highest claimed-variance removal per second (see the module)."""
     ds = 0.5 * settings.length_scale
     delta = grid_points - p
     length = np.sqrt(np.einsum("ij,ij->i", delta, delta))
     ok = (length >= ds) & (length <= settings.horizon)
+    if domain is not None and not domain.is_convex and np.any(ok):
+        reach = np.flatnonzero(ok)
+        ok[reach] = domain.covers_segments(np.broadcast_to(p, (reach.size, 2)), grid_points[reach])
     if not np.any(ok):
         return _beyond_horizon(grid_points, known, excess, claimed, centroid, settings)
     cand, length, delta = grid_points[ok], length[ok], delta[ok]

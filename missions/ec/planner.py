@@ -13,7 +13,7 @@ from ecfleet.coverage.cost import cost_of_partition
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
 from ecfleet.coverage.sampling import boundary_points
-from ecfleet.coverage.voronoi import centroids, nearest
+from ecfleet.coverage.voronoi import centroids, partition
 from ecfleet.errors import ParameterError
 from ecfleet.estimation.base import FieldEstimator
 from ecfleet.estimation.learning import LearningGP
@@ -449,7 +449,7 @@ class ECPlanner:
                 if self.config.phase2_start == "global" or self.asynchronous:
                     self._frozen_map = self.coverage_map()
         density = self.density()
-        labels, d2 = nearest(self.grid.points, x)
+        labels, d2 = partition(self.grid, x)  # geodesic on a non-convex domain
         c = centroids(self.grid, density, x, labels=labels)
         n = x.shape[0]
         refused = np.zeros(n, dtype=bool)
@@ -526,6 +526,7 @@ class ECPlanner:
                     self._sites_of(x, rng),
                     a,
                     settings,
+                    domain=self.domain,
                 )
             else:
                 targets = goals

@@ -1,4 +1,8 @@
-"""Best-known coverage of a true field: a best-basin search on a fine grid, cached on disk."""
+"""Best-known coverage of a true field: a best-basin search on a fine grid, cached on disk.
+
+On a non-convex domain the cost and the search are geodesic (shortest in-area distances,
+:mod:`~ecfleet.coverage.geodesic`), as the product's coverage is.
+"""
 
 from __future__ import annotations
 
@@ -169,8 +173,11 @@ def _runner(workers: int) -> Iterator[MapFn | None]:
 
 
 def _cache_key(domain: Domain, field: GaussianBumps, n_agents: int, cells: int) -> str:
+    # Holes enter only when there are some, so a convex domain keeps its key (and its cache).
+    holes = {"holes": [np.round(h, 12).tolist() for h in domain.holes]} if domain.holes else {}
     payload = json.dumps(
-        {
+        holes
+        | {
             "v": _CACHE_VERSION,
             "vertices": np.round(domain.vertices, 12).tolist(),
             "centres": np.round(field.centres, 12).tolist(),

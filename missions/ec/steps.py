@@ -32,6 +32,10 @@ def paper_step(
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Phase I of the paper's Example 1: u = rho e^{j theta}; moves leaving X are refused.
 
+    A move is refused when its straight path leaves X: on a non-convex domain a step whose end
+    is inside but that crosses a hole or cuts a reflex corner is refused too
+    (:meth:`~ecfleet.coverage.domain.Domain.covers_segments`).
+
     Parameters
     ----------
     x, c : arrays of shape (N, 2)
@@ -43,7 +47,7 @@ def paper_step(
     -------
     targets : array of shape (N, 2)
     refused : bool array of shape (N,)
-        Moves refused because they left the domain (the agent stays).
+        Moves refused because their path left the domain (the agent stays).
     """
     n = x.shape[0]
     theta_c = direction(c - x, rng)
@@ -62,7 +66,7 @@ def paper_step(
     theta = np.where(uniform, rng.random(n) * TWO_PI, theta)
     rho = truncated_normal(np.full(n, step_mean), np.full(n, step_std), 0.0, np.inf, rng)
     proposal = x + rho[:, None] * np.column_stack([np.cos(theta), np.sin(theta)])
-    inside = domain.contains(proposal)
+    inside = domain.contains(proposal) if domain.is_convex else domain.covers_segments(x, proposal)
     return np.where(inside[:, None], proposal, x), ~inside
 
 
@@ -77,6 +81,9 @@ def maxvar_step(
 ) -> NDArray[np.float64]:
     """Step toward the maximum-variance grid point of the agent's own cell, at most ``max_step``.
 
+    On a non-convex domain the goal is the maximum-variance point of the cell that the agent
+    sees (a straight path inside the area), and a step whose path leaves the area is refused.
+
     Parameters
     ----------
     x : array of shape (N, 2)
@@ -86,6 +93,8 @@ def maxvar_step(
         Posterior variance on the grid.
     """
     n = x.shape[0]
+    if not domain.is_convex:
+        variance = _seen_variance(x, labels, variance, grid)
     # Sort grid points by (label, variance) once; the last point of each label is its maximum.
     order = np.lexsort((variance, labels))
     last = np.searchsorted(labels[order], np.arange(n), side="right") - 1
@@ -96,5 +105,23 @@ def maxvar_step(
     scale = np.minimum(1.0, max_step / np.maximum(dist, 1e-300))
     targets = x + scale[:, None] * delta
     # Convex domain: the segment stays inside; guard anyway against round-off at the boundary.
-    inside = domain.contains(targets)
+    inside = domain.contains(targets) if domain.is_convex else domain.covers_segments(x, targets)
     return np.where(inside[:, None], targets, x)
+
+
+def _seen_variance(
+    x: NDArray[np.float64],
+    labels: NDArray[np.intp],
+    variance: NDArray[np.float64],
+    grid: QuadratureGrid,
+) -> NDArray[np.float64]:
+    """``variance`` (G,) with -inf at the points their cell's agent (x, (N, 2)) does not see."""
+    metric = grid.metric
+    assert metric is not None  # a non-convex domain's grid
+    out = np.array(variance, dtype=np.float64, copy=True)
+    for i in range(x.shape[0]):
+        own = np.flatnonzero(labels == i)
+        if own.size:
+            inside = metric.domain.nearest(x[i : i + 1])[0]
+            out[own[~metric.visible(inside, own)]] = -np.inf
+    return out
