@@ -49,8 +49,8 @@ __all__ = ["GeodesicMetric", "LATTICE_OFFSETS"]
 LATTICE_OFFSETS = np.array(
     [[1, 0], [0, 1], [1, 1], [1, -1], [1, 2], [2, 1], [1, -2], [2, -1]], dtype=np.int64
 )
-# Largest (edges x points) block of the visibility test (16 MiB of float64 per array).
-_BLOCK = 1 << 21
+# Largest (edges x pairs) block of the visibility test (512 KiB of float64 per array: in cache).
+_BLOCK = 1 << 16
 # Lattice points joined to a site that sees none of them (a site in a sliver of the area).
 _BLIND_SEEDS = 4
 
@@ -153,60 +153,64 @@ class GeodesicMetric:
         Returns
         -------
         visible : bool array of shape (G,) or (m,)
+        """
+        idx = np.arange(len(self)) if among is None else np.asarray(among, dtype=np.intp)
+        s = np.asarray(site, dtype=np.float64).reshape(1, 2)
+        return self._sees(np.zeros(idx.size, dtype=np.intp), s, idx)
 
-        Notes
-        -----
+    def _sees(
+        self, which: NDArray[np.intp], sites: NDArray[np.float64], among: NDArray[np.intp]
+    ) -> NDArray[np.bool_]:
+        """Whether ``sites[which[k]]`` sees point ``among[k]``, for every pair k (P,).
+
         A point within its own clearance (or the site's) of the site is visible (the disc of
         that radius lies in the area). Another is hidden when it lies strictly behind a
         boundary edge that faces the site, inside the cone the edge subtends: the segment then
-        crosses the edge. Points within round-off of a cone's side (a segment through a
-        vertex), and every point for a site on the boundary, are settled by
+        crosses the edge. Pairs within round-off of a cone's side (a segment through a
+        vertex), and every pair of a site on the boundary, are settled by
         :meth:`Domain.covers_segments`.
         """
-        pts = self.points if among is None else self.points[among]
-        clear = self.clearance if among is None else self.clearance[among]
-        gap = np.hypot(pts[:, 0] - site[0], pts[:, 1] - site[1])
-        site_clear = float(shapely.distance(self.domain.polygon.boundary, shapely.Point(site)))
-        vis = gap <= np.maximum(clear, site_clear)
+        site_clear = np.asarray(
+            shapely.distance(self.domain.polygon.boundary, shapely.points(sites)), dtype=np.float64
+        )
+        s, q = sites[which], self.points[among]
+        gap = np.hypot(q[:, 0] - s[:, 0], q[:, 1] - s[:, 1])
+        vis = gap <= np.maximum(self.clearance[among], site_clear[which])
         rest = np.flatnonzero(~vis)
         if rest.size == 0:
             return vis
-        if site_clear <= 1e-9 * self.domain.diameter:  # on the boundary: edges through it hide
-            ends = pts[rest]
-            vis[rest] = self.domain.covers_segments(np.broadcast_to(site, ends.shape), ends)
-            return vis
+        edge = site_clear[which[rest]] <= 1e-9 * self.domain.diameter  # on the boundary
+        exact = [rest[edge]]
+        rest = rest[~edge]
+        rest = rest[np.argsort(which[rest], kind="stable")]
+        starts = np.searchsorted(which[rest], np.arange(sites.shape[0] + 1))
         a, b = self._edges[:, 0], self._edges[:, 1]
         e = b - a
         length = np.hypot(e[:, 0], e[:, 1])
-        facing = e[:, 0] * (site[1] - a[:, 1]) - e[:, 1] * (site[0] - a[:, 0])
-        front = np.flatnonzero(facing > 1e-12 * length * (self.domain.diameter + 1.0))
-        hidden = np.zeros(rest.size, dtype=bool)
-        unsure = np.zeros(rest.size, dtype=bool)
-        q = pts[rest] - site
-        block = max(1, _BLOCK // max(rest.size, 1))
-        for lo in range(0, front.size, block):  # edges in blocks: (edges x points) in memory
-            f = front[lo : lo + block]
-            sa, sb = a[f] - site, b[f] - site
-            ef = e[f]
-            # Beyond the edge's line (the side away from the site), and inside its cone.
-            beyond = ef[:, 0, None] * (q[None, :, 1] - sa[:, 1, None]) - ef[:, 1, None] * (
-                q[None, :, 0] - sa[:, 0, None]
-            )
-            left = sa[:, 0, None] * q[None, :, 1] - sa[:, 1, None] * q[None, :, 0]
-            right = q[None, :, 0] * sb[:, 1, None] - q[None, :, 1] * sb[:, 0, None]
-            qn = np.hypot(q[:, 0], q[:, 1])[None, :]
-            far = beyond < -1e-12 * length[f, None] * qn
-            ra = 1e-9 * np.hypot(sa[:, 0], sa[:, 1])[:, None] * qn  # round-off of a cone's side
-            rb = 1e-9 * np.hypot(sb[:, 0], sb[:, 1])[:, None] * qn
-            hidden |= np.any(far & (left > ra) & (right > rb), axis=0)
-            unsure |= np.any(far & (left >= -ra) & (right >= -rb), axis=0)
-        unsure &= ~hidden
-        if np.any(unsure):
-            u = rest[unsure]
-            ends = pts[u]
-            hidden[unsure] = ~self.domain.covers_segments(np.broadcast_to(site, ends.shape), ends)
-        vis[rest] = ~hidden
+        scale = 1e-12 * length * (self.domain.diameter + 1.0)
+        for i in np.flatnonzero(np.diff(starts)).tolist():  # site by site: its facing edges
+            k = rest[starts[i] : starts[i + 1]]
+            site = sites[i]
+            sa, sb = a - site, b - site
+            # The area is on each edge's left: the edge faces the site if the site is too.
+            front = np.flatnonzero(e[:, 1] * sa[:, 0] - e[:, 0] * sa[:, 1] > scale)
+            if front.size == 0:  # nothing faces it: it sees everything
+                vis[k] = True
+                continue
+            hidden, unsure = _behind(q[k] - site, sa[front], sb[front], e[front], length[front])
+            vis[k] = ~hidden
+            exact.append(k[unsure & ~hidden])
+        check = np.concatenate(exact)
+        if check.size:
+            vis[check] = self.domain.covers_segments(s[check], q[check])
         return vis
+
+    def _visibility(self, sites: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Which points each site (N, 2) sees, (N, G)."""
+        n, g = sites.shape[0], len(self)
+        which = np.repeat(np.arange(n, dtype=np.intp), g)
+        among = np.tile(np.arange(g, dtype=np.intp), n)
+        return self._sees(which, sites, among).reshape(n, g)
 
     # ------------------------------------------------------------------ distances
     def _inside(self, sites: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -214,17 +218,21 @@ class GeodesicMetric:
         return self.domain.nearest(sites)
 
     def _seeds(
-        self, site: NDArray[np.float64], vis: NDArray[np.bool_]
-    ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
-        """Points the site's hidden points are reached through, and their distances (exact)."""
-        if not np.any(vis):  # a site in a sliver that sees no point: its nearest few
-            near = np.atleast_1d(self._tree.query(site, k=min(_BLIND_SEEDS, len(self)))[1])
-            seeds = np.asarray(near, dtype=np.intp)
-        else:
-            hidden = (~vis).astype(np.float64)
-            seeds = np.flatnonzero(vis & ((self.graph @ hidden) > 0.0))
-        gap = np.hypot(self.points[seeds, 0] - site[0], self.points[seeds, 1] - site[1])
-        return seeds, gap
+        self, sites: NDArray[np.float64], vis: NDArray[np.bool_]
+    ) -> list[tuple[NDArray[np.intp], NDArray[np.float64]]]:
+        """For each site (N, 2) with visibility ``vis`` (N, G): the points its hidden points are
+        reached through (visible, with a hidden lattice neighbour) and their exact distances."""
+        hidden_next = np.asarray(self.graph @ (~vis).T.astype(np.float64)).T > 0.0  # (N, G)
+        out = []
+        for site, v, h in zip(sites, vis, hidden_next, strict=True):
+            if not np.any(v):  # a site in a sliver that sees no point: its nearest few
+                near = self._tree.query(site, k=min(_BLIND_SEEDS, len(self)))[1]
+                seeds = np.atleast_1d(np.asarray(near, dtype=np.intp))
+            else:
+                seeds = np.flatnonzero(v & h)
+            gap = np.hypot(self.points[seeds, 0] - site[0], self.points[seeds, 1] - site[1])
+            out.append((seeds, gap))
+        return out
 
     def _lattice(
         self, seeds: list[tuple[NDArray[np.intp], NDArray[np.float64]]]
@@ -254,11 +262,11 @@ class GeodesicMetric:
 
     def distances(self, site: NDArray[np.float64]) -> NDArray[np.float64]:
         """``d(site, q)`` (G,) for every point ``q`` (see the module)."""
-        s = self._inside(np.asarray(site, dtype=np.float64).reshape(1, 2))[0]
-        vis = self.visible(s)
-        d, _ = self._lattice([self._seeds(s, vis)])
-        gap = np.hypot(self.points[:, 0] - s[0], self.points[:, 1] - s[1])
-        return np.where(vis, gap, d)
+        s = self._inside(np.asarray(site, dtype=np.float64).reshape(1, 2))
+        vis = self._visibility(s)
+        d, _ = self._lattice(self._seeds(s, vis))
+        gap = np.hypot(self.points[:, 0] - s[0, 0], self.points[:, 1] - s[0, 1])
+        return np.where(vis[0], gap, d)
 
     def nearest(self, sites: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
         """Nearest site of every point and the squared distance to it, geodesically.
@@ -278,8 +286,8 @@ class GeodesicMetric:
         x = self._inside(np.asarray(sites, dtype=np.float64).reshape(-1, 2))
         first = np.sort(np.unique(x, axis=0, return_index=True)[1])
         distinct = x[first]
-        vis = [self.visible(s) for s in distinct]
-        best, label = self._lattice([self._seeds(s, v) for s, v in zip(distinct, vis, strict=True)])
+        vis = self._visibility(distinct)
+        best, label = self._lattice(self._seeds(distinct, vis))
         for k, (s, v) in enumerate(zip(distinct, vis, strict=True)):
             gap = np.hypot(self.points[:, 0] - s[0], self.points[:, 1] - s[1])
             better = v & ((gap < best) | ((gap == best) & (k < label)))
@@ -352,16 +360,23 @@ class GeodesicMetric:
         bounds = np.searchsorted(labels[order], np.r_[full, full + 1].reshape(2, -1))
         inside = self.domain.contains(centre)
         near_label = labels[self._tree.query(centre)[1]]
+        cells = [order[bounds[0, j] : bounds[1, j]] for j in range(full.size)]
+        sizes = np.array([c.size for c in cells], dtype=np.intp)
+        which = np.repeat(np.arange(full.size, dtype=np.intp), sizes)
+        seen = self._sees(which, self._inside(centre), np.concatenate(cells))
+        seen_all = np.bincount(which, weights=~seen, minlength=full.size) == 0
         for j, i in enumerate(full.tolist()):
-            cell = order[bounds[0, j] : bounds[1, j]]
-            c = centre[j]
-            if inside[j] and near_label[j] == i and np.all(self.visible(c, cell)):
-                out[i] = c
+            if inside[j] and near_label[j] == i and seen_all[j]:
+                out[i] = centre[j]
                 continue
+            cell = cells[j]
             if d2 is None:
                 d2 = self.nearest(sites)[1]
+            c = centre[j]
             gap = (self.points[cell, 0] - c[0]) ** 2 + (self.points[cell, 1] - c[1]) ** 2
             candidate = self.points[cell[int(np.argmin(gap))]]
+            if np.array_equal(candidate, sites[i]):
+                continue  # already there
             cost = float(mass[cell] @ (self.distances(candidate)[cell] ** 2))
             if cost < float(mass[cell] @ d2[cell]):
                 out[i] = candidate
@@ -399,6 +414,40 @@ class GeodesicMetric:
             self._coarse[f] = (coarse, inverse.astype(np.intp))
         coarse, inverse = self._coarse[f]
         return coarse, np.bincount(inverse, weights=mass, minlength=len(coarse)).astype(np.float64)
+
+
+def _behind(
+    q: NDArray[np.float64],
+    sa: NDArray[np.float64],
+    sb: NDArray[np.float64],
+    e: NDArray[np.float64],
+    length: NDArray[np.float64],
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Which points ``q`` (P, 2) are strictly behind one of the edges ``a -> b``, seen from 0.
+
+    ``sa``, ``sb`` (E, 2) are the edges' ends and ``e`` (E, 2) their vectors, ``length`` (E,)
+    their lengths, every edge facing the origin. Returns ``hidden`` (P,) and ``unsure`` (P,):
+    behind an edge within round-off of its cone's side (to be checked exactly).
+    """
+    hidden = np.zeros(q.shape[0], dtype=bool)
+    unsure = np.zeros(q.shape[0], dtype=bool)
+    qn = np.hypot(q[:, 0], q[:, 1])
+    ra = 1e-9 * np.hypot(sa[:, 0], sa[:, 1])  # round-off of a cone's side, x |q|
+    rb = 1e-9 * np.hypot(sb[:, 0], sb[:, 1])
+    block = max(1, _BLOCK // e.shape[0])
+    for lo in range(0, q.shape[0], block):  # points in blocks: (edges x points) in memory
+        p, n = q[lo : lo + block], qn[None, lo : lo + block]
+        # Beyond the edge's line (the side away from the site), and inside its cone.
+        beyond = e[:, 0, None] * (p[None, :, 1] - sa[:, 1, None]) - e[:, 1, None] * (
+            p[None, :, 0] - sa[:, 0, None]
+        )
+        left = sa[:, 0, None] * p[None, :, 1] - sa[:, 1, None] * p[None, :, 0]
+        right = p[None, :, 0] * sb[:, 1, None] - p[None, :, 1] * sb[:, 0, None]
+        far = beyond < -1e-12 * length[:, None] * n
+        tol_a, tol_b = ra[:, None] * n, rb[:, None] * n
+        hidden[lo : lo + block] = np.any(far & (left > tol_a) & (right > tol_b), axis=0)
+        unsure[lo : lo + block] = np.any(far & (left >= -tol_a) & (right >= -tol_b), axis=0)
+    return hidden, unsure
 
 
 def _boundary_edges(domain: Domain) -> NDArray[np.float64]:

@@ -149,15 +149,19 @@ class QuadratureGrid:
             return None
         return GeodesicMetric.build(self.domain, self.points, self.index, self.step)
 
-    def cell_boxes(self) -> NDArray[np.object_]:
-        """The lattice cell of each point, unclipped, as shapely boxes (G,) (as :meth:`from_domain` cut them)."""
+    def cell_boxes(self, pad: float = 0.0) -> NDArray[np.object_]:
+        """The lattice cell of each point, unclipped, as shapely boxes (G,).
+
+        As :meth:`from_domain` cut them, each grown by ``pad`` on every side.
+        """
         rows, cols = self.shape
         n0 = self.origin[0] + self.step * np.arange(rows + 1)
         n1 = self.origin[1] + self.step * np.arange(cols + 1)
         if self.domain is not None:
             n0[-1], n1[-1] = max(n0[-1], self.domain.bounds[2]), max(n1[-1], self.domain.bounds[3])
         r, c = self.index[:, 0], self.index[:, 1]
-        return np.asarray(shapely.box(n0[r], n1[c], n0[r + 1], n1[c + 1]), dtype=object)
+        boxes = shapely.box(n0[r] - pad, n1[c] - pad, n0[r + 1] + pad, n1[c + 1] + pad)
+        return np.asarray(boxes, dtype=object)
 
     def integrate(self, values: ArrayLike) -> float:
         """``sum_g weights[g] values[g]``, the integral over the domain.

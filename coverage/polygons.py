@@ -41,6 +41,8 @@ _NEAREST = 6
 # The check asks for sites within (1 + this) x twice a cell's radius: asking for more is safe.
 _RADIUS_MARGIN = 1e-9
 _EMPTY = shapely.Polygon()  # immutable, so one for every empty cell
+# Growth of the lattice boxes a geodesic cell is the union of, relative to the lattice step.
+_PAD = 1e-9
 # Lattice cells along the longer side of the grid a non-convex domain's cells are drawn on
 # when no grid is given.
 PARTITION_CELLS = 100
@@ -74,8 +76,9 @@ def voronoi_cells(
         Convex domain: valid convex cells that tile the domain: their union is the domain and
         their interiors are disjoint, up to round-off of the vertices. A site outside the
         domain may get an empty cell. Non-convex domain: valid polygons (holes where the
-        cell surrounds one) that tile the area up to the lattice: a cell the lattice splits
-        in pieces is its largest piece.
+        cell surrounds one) that tile the area up to the lattice (overlapping by 1e-9 of a
+        lattice step). A cell that ties on the lattice cut in pieces (degenerate sites:
+        collinear on lattice points) is its largest piece.
     """
     owner = "voronoi_cells"
     if not isinstance(domain, Domain):
@@ -101,7 +104,8 @@ def _geodesic_cells(
     elif grid.domain is not domain:
         raise ParameterError("grid", owner, "a QuadratureGrid built on this domain", grid)
     labels = partition(grid, sites)[0]
-    boxes = grid.cell_boxes()
+    # Grown by a hair, so that boxes meeting at a corner (diagonal lattice neighbours) merge.
+    boxes = grid.cell_boxes(pad=_PAD * grid.step)
     order = np.argsort(labels, kind="stable")
     bounds = np.searchsorted(labels[order], np.arange(sites.shape[0] + 1))
     cells = [_EMPTY] * sites.shape[0]
