@@ -1,7 +1,9 @@
 """Best-known coverage: the best-basin search against the 24-start search it replaced and a much longer one.
 
 Per scenario (paper field at N = 8, 16, 32 on the unit square; a narrow plume in a hexagon; one
-strong bump and eight weak ones; a 200 m x 20 m strip; a triangle), on the 400 x 400 fine grid
+strong bump and eight weak ones; a 200 m x 20 m strip; a triangle; the two non-convex areas of
+the EC quality bench, an L with two holes and a U with one, where the cost is geodesic), on
+the 400 x 400 fine grid
 of :func:`~ecfleet.missions.ec.reference.fine_grid`, with ``--workers`` threads:
 
 * ``old``: the first version of ``best_known``: ``best_coverage`` with 24 starts from seed 0
@@ -42,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scenarios import mission
 
 import ecfleet.coverage.lloyd as lloyd_module
 from ecfleet.coverage.domain import Domain
@@ -88,6 +91,18 @@ SCENARIOS: dict[str, tuple[Domain, GaussianBumps, int]] = {
         _bumps([[30, 20], [60, 15], [32, 60]], [8.0, 5.0, 4.0], [200.0, 150.0, 300.0]),
         8,
     ),
+}
+
+
+def _from_mission(name: str) -> tuple[Domain, GaussianBumps, int]:
+    spec = mission(name)
+    assert spec.truth is not None
+    return spec.domain(), truth_field(spec.truth), spec.vehicles.count
+
+
+SCENARIOS |= {
+    "L two holes N=6 (geodesic)": _from_mission("l-holes"),
+    "U one hole N=6 (geodesic)": _from_mission("u-hole"),
 }
 # The 200-vehicle survey: old and new only (``--scenarios "survey 1 km N=200"``).
 SURVEY = {"survey 1 km N=200": (Domain.square(1000.0), paper_field().scaled(1000.0), 200)}

@@ -26,15 +26,25 @@ has length scale ``sqrt(w / 2)``, a bump ``sqrt(width / 2)``.
                    bumps' width (twice their length scale)
 ``noise3x``        the paper's field, N = 8, sensor noise 1.5 (3 x the default; the model's
                    noise variance left at its default)
+``l-holes``        non-convex: an L 120 m x 120 m (arms 50 m wide) with two square no-fly
+                   zones of 20 m, three bumps (the arm tips, the reflex corner), N = 6
+``u-hole``         non-convex: a U 150 m x 100 m (a 90 m x 30 m slot cut from the south
+                   side) with a 15 m x 20 m no-fly zone in its base, three bumps, N = 6
 =================  =======================================================================
+
+On the non-convex areas coverage is geodesic (distances along the shortest in-area path) and
+so is their best-known cost H*.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from typing import Any
 
+from ecfleet.coverage.sampling import start_formation
+from ecfleet.errors import ConfigError
 from ecfleet.missions.files.config import MissionSpec, parse_mission
 
 __all__ = ["SCENARIOS", "mission", "scenario_names"]
@@ -130,6 +140,46 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     "paper-n32-scattered": _paper(32, vehicles={"count": 32, "starts": "random"}),
     "miskernel": _paper(8, estimator={"kernel_width": 1600.0}),
     "noise3x": _paper(8, truth={"bumps": _PAPER_FIELD, "noise_std": 1.5}),
+    "l-holes": {
+        "domain": {
+            "vertices": [[0, 0], [120, 0], [120, 50], [50, 50], [50, 120], [0, 120]],
+            "holes": [
+                [[15, 15], [35, 15], [35, 35], [15, 35]],
+                [[75, 15], [95, 15], [95, 35], [75, 35]],
+            ],
+        },
+        "vehicles": {"count": 6},
+        "truth": {
+            "bumps": [
+                _bump(105.0, 25.0, 15.0, 300.0),
+                _bump(25.0, 100.0, 10.0, 400.0),
+                _bump(42.0, 45.0, 6.0, 200.0),
+            ]
+        },
+    },
+    "u-hole": {
+        "domain": {
+            "vertices": [
+                [0, 0],
+                [150, 0],
+                [150, 100],
+                [0, 100],
+                [0, 65],
+                [90, 65],
+                [90, 35],
+                [0, 35],
+            ],
+            "holes": [[[112, 40], [127, 40], [127, 60], [112, 60]]],
+        },
+        "vehicles": {"count": 6},
+        "truth": {
+            "bumps": [
+                _bump(40.0, 15.0, 12.0, 300.0),
+                _bump(50.0, 85.0, 10.0, 300.0),
+                _bump(130.0, 25.0, 6.0, 400.0),
+            ]
+        },
+    },
 }
 
 
@@ -140,4 +190,30 @@ def scenario_names() -> list[str]:
 
 def mission(name: str) -> MissionSpec:
     """The validated mission of scenario ``name`` (every unlisted value at its default)."""
-    return parse_mission(copy.deepcopy(SCENARIOS[name]), f"<scenario {name}>")
+    source = f"<scenario {name}>"
+    try:
+        return parse_mission(copy.deepcopy(SCENARIOS[name]), source)
+    except ConfigError:
+        if "holes" not in SCENARIOS[name]["domain"]:
+            raise
+    return _non_convex(SCENARIOS[name], source)
+
+
+def _non_convex(scenario: dict[str, Any], source: str) -> MissionSpec:
+    """A non-convex scenario, for mission files that refuse ``holes`` and non-convex outlines.
+
+    The mission is read on the outline's bounding box (the defaults derived from the area come
+    from it), then given its outline, holes and a start formation inside the area.
+    """
+    raw = copy.deepcopy(scenario)
+    area = raw["domain"]
+    outline = [tuple(map(float, p)) for p in area["vertices"]]
+    holes = tuple(tuple(tuple(map(float, p)) for p in h) for h in area["holes"])
+    north, east = [p[0] for p in outline], [p[1] for p in outline]
+    box = [[min(north), min(east)], [max(north), min(east)], [max(north), max(east)]]
+    raw["domain"] = {"vertices": [*box, [min(north), max(east)]]}
+    spec = parse_mission(raw, source)
+    spec = dataclasses.replace(spec, vertices=tuple(outline), holes=holes)
+    starts = start_formation(spec.domain(), spec.vehicles.count, spec.flight.separation)
+    vehicles = dataclasses.replace(spec.vehicles, starts=tuple(map(tuple, starts.tolist())))
+    return dataclasses.replace(spec, vehicles=vehicles)

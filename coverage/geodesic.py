@@ -23,8 +23,10 @@ widest angle between neighbouring lattice directions: 2.7 % with 16 neighbours (
 8.2 % with 8 (45 degrees); the path from the last visible point to a hidden one is at most that
 much longer than the straight line. ``d`` is never shorter than the Euclidean distance, and
 never shorter than the true geodesic (every edge is a segment in the area).
-Measured around a square hole (``tests/test_coverage_geodesic.py``): largest relative excess
-1.6 % with 16 neighbours, 6 % with 8.
+Measured around a 40 m square hole in a 100 m square against the exact shortest paths (a
+visibility graph of the corners), 300 points, lattice step 2 m and 1 m: largest excess 2.1 %
+and 2.0 % with 16 neighbours (mean 0.6 %, 0.5 %), 5.9 % and 5.8 % with 8 (mean 1.6 %, 1.5 %);
+16 neighbours cost about 1.5 x the Dijkstra time of 8, so they are the default.
 
 Points are rows ``[north, east]`` in the mission frame, lengths in its units.
 """
@@ -485,7 +487,8 @@ def _connected(
         if c == main:
             continue
         own = np.flatnonzero(comp == c)
-        dist, near = tree.query(points[own])
+        found = tree.query(points[own])
+        dist, near = np.atleast_1d(found[0]), np.atleast_1d(found[1])
         k = int(np.argmin(dist))
         extra_a.append(own[k])
         extra_b.append(members[int(near[k])])

@@ -119,7 +119,9 @@ def test_visibility_agrees_with_segment_covering(holed, holed_grid, rng):
         ]
     )
     for s in sites:
-        truth = holed.covers_segments(np.broadcast_to(s, holed_grid.points.shape), holed_grid.points)
+        truth = holed.covers_segments(
+            np.broadcast_to(s, holed_grid.points.shape), holed_grid.points
+        )
         assert np.array_equal(metric.visible(s), truth)
 
 
@@ -140,7 +142,9 @@ def test_the_partition_never_gives_a_site_points_behind_a_wall():
     # Euclidean labels would have split at the wall anyway; distances show the detour.
     sees = g.metric.visible(sites[0])
     assert not np.any(sees[north & low])
-    assert np.all(np.sqrt(d2) >= np.min(np.linalg.norm(g.points[:, None] - sites, axis=2), 1) - 1e-9)
+    assert np.all(
+        np.sqrt(d2) >= np.min(np.linalg.norm(g.points[:, None] - sites, axis=2), 1) - 1e-9
+    )
 
 
 def test_cost_and_partition_on_a_convex_domain_are_the_euclidean_ones(rng):
@@ -251,3 +255,29 @@ def test_pull_inside_moves_points_into_the_area_not_into_a_hole(holed):
     assert np.all(holed.contains(pulled))
     assert np.array_equal(pulled[-1], points[-1])  # inside: untouched
     assert np.linalg.norm(pulled[0] - [10.0, 17.5]) < 1e-6  # to the nearest side of the hole
+
+
+def test_a_passage_narrower_than_the_lattice_still_connects_every_point():
+    # Two rooms joined by a slot 0.2 m wide on a 2 m lattice: the lattice graph falls in
+    # pieces (its edges leave the slot), which are joined again.
+    rooms = Domain.from_vertices(
+        [
+            [0, 0],
+            [20, 0],
+            [20, 9.7],
+            [30, 9.7],
+            [30, 0],
+            [50, 0],
+            [50, 20],
+            [30, 20],
+            [30, 9.9],
+            [20, 9.9],
+            [20, 20],
+            [0, 20],
+        ]
+    )
+    g = QuadratureGrid.from_domain(rooms, 2.0)
+    d = g.metric.distances(np.array([5.0, 5.0]))
+    assert np.all(np.isfinite(d))
+    far_room = g.points[:, 0] > 32.0
+    assert np.all(d[far_room] >= 27.0 - 1e-9)  # at least the way through the slot
