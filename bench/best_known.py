@@ -37,6 +37,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse
 import json
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -44,7 +45,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scenarios import mission
 
 import ecfleet.coverage.lloyd as lloyd_module
 from ecfleet.coverage.domain import Domain
@@ -95,6 +95,12 @@ SCENARIOS: dict[str, tuple[Domain, GaussianBumps, int]] = {
 
 
 def _from_mission(name: str) -> tuple[Domain, GaussianBumps, int]:
+    """The domain, true field and N of the EC quality bench's scenario ``name``."""
+    here = str(Path(__file__).resolve().parent)
+    if here not in sys.path:  # the bench's modules, also when this file is loaded by path
+        sys.path.insert(0, here)
+    from scenarios import mission
+
     spec = mission(name)
     assert spec.truth is not None
     return spec.domain(), truth_field(spec.truth), spec.vehicles.count
