@@ -39,12 +39,9 @@ so is their best-known cost H*.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 from typing import Any
 
-from ecfleet.coverage.sampling import start_formation
-from ecfleet.errors import ConfigError
 from ecfleet.missions.files.config import MissionSpec, parse_mission
 
 __all__ = ["SCENARIOS", "mission", "scenario_names"]
@@ -190,30 +187,4 @@ def scenario_names() -> list[str]:
 
 def mission(name: str) -> MissionSpec:
     """The validated mission of scenario ``name`` (every unlisted value at its default)."""
-    source = f"<scenario {name}>"
-    try:
-        return parse_mission(copy.deepcopy(SCENARIOS[name]), source)
-    except ConfigError:
-        if "holes" not in SCENARIOS[name]["domain"]:
-            raise
-    return _non_convex(SCENARIOS[name], source)
-
-
-def _non_convex(scenario: dict[str, Any], source: str) -> MissionSpec:
-    """A non-convex scenario, for mission files that refuse ``holes`` and non-convex outlines.
-
-    The mission is read on the outline's bounding box (the defaults derived from the area come
-    from it), then given its outline, holes and a start formation inside the area.
-    """
-    raw = copy.deepcopy(scenario)
-    area = raw["domain"]
-    outline = [tuple(map(float, p)) for p in area["vertices"]]
-    holes = tuple(tuple(tuple(map(float, p)) for p in h) for h in area["holes"])
-    north, east = [p[0] for p in outline], [p[1] for p in outline]
-    box = [[min(north), min(east)], [max(north), min(east)], [max(north), max(east)]]
-    raw["domain"] = {"vertices": [*box, [min(north), max(east)]]}
-    spec = parse_mission(raw, source)
-    spec = dataclasses.replace(spec, vertices=tuple(outline), holes=holes)
-    starts = start_formation(spec.domain(), spec.vehicles.count, spec.flight.separation)
-    vehicles = dataclasses.replace(spec.vehicles, starts=tuple(map(tuple, starts.tolist())))
-    return dataclasses.replace(spec, vehicles=vehicles)
+    return parse_mission(copy.deepcopy(SCENARIOS[name]), f"<scenario {name}>")
