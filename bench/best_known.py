@@ -140,7 +140,9 @@ def scenario_row(
 ) -> dict[str, Any]:
     grid = fine_grid(domain)
     mu = field(grid.points)
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    # GEOS prepared geometries are not thread-safe (libgeos/geos#825): as best_known does, a
+    # non-convex area's search runs in one thread.
+    with ThreadPoolExecutor(max_workers=workers if domain.is_convex else 1) as pool:
         old, old_wall, old_cpu = _timed(
             lambda: best_coverage(grid, mu, n, np.random.default_rng(0), starts=24, map_fn=pool.map)
         )

@@ -12,6 +12,10 @@ buffered Voronoi separation). Two kinds of flight:
 * a **leg to rest** (:meth:`Flight.to_rest`): a route of one waypoint per vehicle, as a
   synchronous controller waits for its vehicles.
 
+On a non-convex area (``paths``) every leg of a route is first replaced by its shortest
+in-area path (:class:`~ecfleet.coverage.paths.PathPlanner`, the product's), so a peer flies
+around the holes as the product does and never across them.
+
 "At rest" is the motion module's own snap rule (within 5 cm of the goal, under 0.3 m/s), not
 a zero velocity: :func:`~ecfleet.missions.ec.motion.step` leaves a reference with a
 neighbour within its reach dithering a few millimetres around its goal at ~0.18 m/s instead
@@ -23,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ecfleet.coverage.paths import PathPlanner
 from ecfleet.missions.ec.motion import MotionLimits, Trajectory, step
 from ecfleet.missions.run.kinematic_fleet import SETPOINT_PERIOD, KinematicFleet, Readings
 
@@ -47,6 +52,8 @@ class Flight:
         The reference motion's limits (the mission's).
     timeout : float
         Longest leg, s (the mission's ``step_timeout``).
+    paths : PathPlanner, optional
+        The product's in-area paths on a non-convex area; None on a convex one (straight legs).
 
     Attributes
     ----------
@@ -58,8 +65,15 @@ class Flight:
         Every reading taken, in order.
     """
 
-    def __init__(self, fleet: KinematicFleet, limits: MotionLimits, timeout: float) -> None:
+    def __init__(
+        self,
+        fleet: KinematicFleet,
+        limits: MotionLimits,
+        timeout: float,
+        paths: PathPlanner | None = None,
+    ) -> None:
         self.fleet, self.limits, self.timeout = fleet, limits, timeout
+        self.paths = paths
         self.times: list[float] = []
         self.formations: list[NDArray[np.float64]] = []
         self.log: list[Readings] = []
@@ -103,10 +117,21 @@ class Flight:
             Mission time at which each vehicle came to rest on its last waypoint (inf: never).
         """
         fleet = self.fleet
+        if self.paths is not None:
+            routes = [self._in_area(a, r) for a, r in zip(fleet.positions, routes, strict=True)]
         trajectory, finished = route_trajectory(
             fleet.positions, fleet.velocities, routes, fleet.time, self.limits, self.timeout
         )
         return self.fly(trajectory, float(trajectory.times[-1]), sensing=sensing), finished
+
+    def _in_area(
+        self, start: NDArray[np.float64], route: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """``route`` (K, 2) from ``start`` (2,) with every leg along its in-area path."""
+        assert self.paths is not None
+        ends = np.vstack([start[None], route])
+        legs = self.paths.paths(ends[:-1], ends[1:])
+        return np.vstack([leg[1:] for leg in legs])
 
     def readings(self) -> Readings:
         """Every reading taken so far, as one batch."""

@@ -35,7 +35,7 @@ from ecfleet.missions.ec.model import MissionModel
 from ecfleet.missions.ec.phase2 import coverage_map, fine_grid, global_start
 from ecfleet.missions.ec.planner import GLOBAL_SIGNIFICANCE
 from ecfleet.missions.ec.reference import Reference, best_known
-from ecfleet.missions.files.build import build_model, motion_limits
+from ecfleet.missions.files.build import build_model, fleet_motion, motion_limits
 from ecfleet.missions.files.config import MissionSpec, truth_field
 from ecfleet.missions.run.kinematic_fleet import Readings
 from ecfleet.missions.run.simulate import initial_positions, simulated_fleet
@@ -169,7 +169,8 @@ class _World:
         fleet = simulated_fleet(
             spec, initial_positions(spec, model, streams.starts), streams.sensor
         )
-        flight = Flight(fleet, motion_limits(spec), spec.flight.step_timeout)
+        paths = None if model.domain.is_convex else fleet_motion(spec, model.domain).paths
+        flight = Flight(fleet, motion_limits(spec), spec.flight.step_timeout, paths)
         reference = best_known(model.domain, truth_field(spec.truth), spec.vehicles.count)
         return cls(spec, model, flight, streams.planner, reference)
 

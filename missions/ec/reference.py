@@ -95,8 +95,13 @@ def best_known(
         Called with a one-line message (``"best-known cost: chain 5 (at most 16), 2 without
         improvement"``) after each chain of a computation; never called on a cache hit.
     workers : int, optional
-        Worker threads; default one per CPU, 1 computes in the calling thread.
+        Worker threads; default one per CPU, 1 computes in the calling thread (always on a
+        non-convex domain: its geometry is not safe to share between threads).
     """
+    if not domain.is_convex:
+        # Its own prepared geometry: the caller may go on using ``domain`` in another thread
+        # (the mission runner scores in a worker thread while its loop checks the fence).
+        domain = Domain.from_vertices(domain.vertices, holes=domain.holes)
     grid = fine_grid(domain, cells)
     density = field(grid.points)
     key = _cache_key(domain, field, n_agents, cells)
@@ -115,7 +120,13 @@ def best_known(
         def report(done: int, total: int, quiet: int) -> None:
             sink(f"best-known cost: chain {done} (at most {total}), {quiet} without improvement")
 
-    with _runner((os.cpu_count() or 1) if workers is None else workers) as map_fn:
+    threads = (os.cpu_count() or 1) if workers is None else workers
+    if not domain.is_convex:
+        # The geodesic metric's exact visibility checks share the area's prepared GEOS
+        # polygon, and GEOS prepared geometries are not thread-safe (libgeos/geos#825: a
+        # segmentation fault under concurrent covers): such a search runs in this thread.
+        threads = 1
+    with _runner(threads) as map_fn:
         search = search_basins(
             grid,
             density,
