@@ -259,53 +259,29 @@ def iterate(
     -------
     LloydResult
     """
-    if metric is not None:
-        return _iterate_geodesic(metric, mass, x, step_tol, max_iter)
-    labels, d2 = nearest(points, x)
+    if metric is None:
+        labels, d2 = nearest(points, x)
+    else:
+        labels, d2 = metric.nearest(x)
     costs = [float(mass @ d2)]
     converged = False
     few_pairs = points.shape[0] * x.shape[0] < _RELABEL_ALL_BELOW
     for _ in range(max_iter):
-        c = weighted_centroids(points, mass, labels, x)  # eq. Lloyd: x(k+1) = c(V(x(k)))
+        if metric is None:
+            c = weighted_centroids(points, mass, labels, x)  # eq. Lloyd: x(k+1) = c(V(x(k)))
+        else:
+            c = metric.centroids(mass, labels, x, d2)  # in-cell centroids: H never increases
         shift = ((c - x) ** 2).sum(axis=1)
         move = float(np.sqrt(shift.max()))
         x = c
-        if few_pairs:
+        if metric is not None:
+            new_labels, d2 = metric.nearest(x)
+        elif few_pairs:
             new_labels, d2 = nearest(points, x)
         else:
             new_labels, d2 = _relabel(points, x, labels, d2, np.flatnonzero(shift > 0.0))
         costs.append(float(mass @ d2))
         # Unchanged labels make x a fixed point: the next centroids would be x itself.
-        if move < step_tol or np.array_equal(new_labels, labels):
-            converged = True
-            break
-        labels = new_labels
-    return LloydResult(
-        sites=x,
-        cost=costs[-1],
-        iterations=len(costs) - 1,
-        converged=converged,
-        costs=np.array(costs),
-    )
-
-
-def _iterate_geodesic(
-    metric: GeodesicMetric,
-    mass: NDArray[np.float64],
-    x: NDArray[np.float64],
-    step_tol: float,
-    max_iter: int,
-) -> LloydResult:
-    """:func:`iterate` with geodesic partitions and in-cell centroids (non-increasing cost)."""
-    labels, d2 = metric.nearest(x)
-    costs = [float(mass @ d2)]
-    converged = False
-    for _ in range(max_iter):
-        c = metric.centroids(mass, labels, x, d2)
-        move = float(np.sqrt(((c - x) ** 2).sum(axis=1).max()))
-        x = c
-        new_labels, d2 = metric.nearest(x)
-        costs.append(float(mass @ d2))
         if move < step_tol or np.array_equal(new_labels, labels):
             converged = True
             break

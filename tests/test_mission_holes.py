@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -52,12 +51,13 @@ def test_hole_fences_shrink_each_hole_by_the_margin_and_drop_the_ones_that_vanis
 def test_a_mission_on_an_l_with_two_holes_stays_inside_and_lands(tmp_path: Path, seed: int) -> None:
     overrides = short_mission()
     overrides["planner"]["max_iterations"] = 60  # a minute of flying: many legs, round the holes
+    overrides["domain"] = {
+        "vertices": [list(p) for p in OUTLINE],
+        "holes": [[list(p) for p in h] for h in HOLES],
+    }
     spec = load_mission(example_path("paper.toml"), overrides)
-    # The file parser does not take holes yet: the spec is given them directly. The planner's
-    # targets are Euclidean (Voronoi on the plane); one in a hole is flown to its nearest
-    # point of the area.
-    spec = dataclasses.replace(spec, vertices=OUTLINE, holes=HOLES)
     domain = spec.domain()
+    assert spec.holes == HOLES
     assert not domain.is_convex
     flight = fly(spec, tmp_path / "out", seed)
     assert flight.error is None, flight.error
