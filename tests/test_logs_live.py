@@ -19,7 +19,7 @@ from websockets.sync.client import connect
 from ecfleet.errors import ParameterError
 from ecfleet.logs.live import DEFAULT_PORT, LAYOUT_PATH, LivePortInUse, LiveView
 from ecfleet.logs.schemas import SCHEMAS, validate
-from ecfleet.logs.topics import ESTIMATE, ITERATION, expected_schema
+from ecfleet.logs.topics import AREA_GEOJSON, ESTIMATE, ITERATION, expected_schema
 from ecfleet.logs.writer import MissionLog
 from ecfleet.missions.cli import build_parser, main
 from ecfleet.missions.ec.reference import best_known
@@ -230,7 +230,10 @@ def test_the_shipped_layout_shows_the_log_topics_in_map_3d_plot_and_log_panels()
     assert sorted(_leaves(layout["layout"])) == sorted(panels)
     by_type = {key.split("!")[0]: cfg for key, cfg in panels.items()}
     assert set(by_type) == {"map", "3D", "Plot", "RosOut"}  # the app's panel type ids
-    assert all(expected_schema(t) == "foxglove.LocationFix" for t in by_type["map"]["topicColors"])
+    on_map = by_type["map"]["topicColors"]
+    fixes = [t for t in on_map if t != AREA_GEOJSON]
+    assert fixes and all(expected_schema(t) == "foxglove.LocationFix" for t in fixes)
+    assert AREA_GEOJSON in on_map and expected_schema(AREA_GEOJSON) == "foxglove.GeoJSON"
     assert {expected_schema(t) for t in by_type["3D"]["topics"]} == {
         "foxglove.Grid",
         "foxglove.SceneUpdate",
