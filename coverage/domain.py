@@ -152,6 +152,16 @@ class Domain:
         return self._convex
 
     @property
+    def edges(self) -> NDArray[np.float64]:
+        """Every edge of the outline and the holes, (E, 2, 2) ``[start, end]``, area on its left.
+
+        The outline runs counter-clockwise and each hole clockwise, so the area lies to the
+        left of every edge (in the (column 0, column 1) plane).
+        """
+        rings = (self._vertices, *self._holes)
+        return np.concatenate([np.stack([r, np.roll(r, -1, axis=0)], axis=1) for r in rings])
+
+    @property
     def bounds(self) -> tuple[float, float, float, float]:
         return self._bounds
 

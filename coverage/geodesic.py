@@ -133,7 +133,14 @@ class GeodesicMetric:
         for arr in (p, idx, clearance):
             arr.setflags(write=False)
         return cls(
-            domain, p, idx, float(step), graph, clearance, _boundary_edges(domain), cKDTree(p)
+            domain,
+            p,
+            idx,
+            float(step),
+            graph,
+            clearance,
+            np.ascontiguousarray(domain.edges),
+            cKDTree(p),
         )
 
     def __len__(self) -> int:
@@ -450,14 +457,6 @@ def _behind(
         hidden[lo : lo + block] = np.any(far & (left > tol_a) & (right > tol_b), axis=0)
         unsure[lo : lo + block] = np.any(far & (left >= -tol_a) & (right >= -tol_b), axis=0)
     return hidden, unsure
-
-
-def _boundary_edges(domain: Domain) -> NDArray[np.float64]:
-    """Every edge of the outline and the holes, (E, 2, 2), oriented with the area on its left."""
-    edges = []
-    for ring in (domain.vertices, *domain.holes):  # outline counter-clockwise, holes clockwise
-        edges.append(np.stack([ring, np.roll(ring, -1, axis=0)], axis=1))
-    return np.ascontiguousarray(np.concatenate(edges), dtype=np.float64)
 
 
 def _connected(

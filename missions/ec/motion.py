@@ -23,6 +23,7 @@ simulate`` flies and what the mission streams, so both move the same way.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -296,26 +297,57 @@ def rollout(
     """
     if paths is not None and not paths.domain.is_convex:
         return _rollout_paths(p, v, goals, t0, horizon, dt, limits, paths, stop, until_rest)
+    aims = [goals]
+
+    def advance(p: NDArray[np.float64], v: NDArray[np.float64]) -> tuple[Any, Any]:
+        return step(p, v, aims[0], dt, limits, fence)
+
+    def brake(p: NDArray[np.float64], v: NDArray[np.float64]) -> None:
+        aims[0] = p + v * (np.linalg.norm(v, axis=1) / (2.0 * limits.accel))[:, None]
+
+    tail = int(np.ceil(limits.max_speed / (limits.accel * dt))) + 2
+    return _flown(advance, p, v, t0, horizon, dt, brake if stop else None, tail, until_rest)
+
+
+def _flown(
+    advance: Callable[[NDArray[np.float64], NDArray[np.float64]], tuple[Any, Any]],
+    p: NDArray[np.float64],
+    v: NDArray[np.float64],
+    t0: float,
+    horizon: float,
+    dt: float,
+    brake: Callable[[NDArray[np.float64], NDArray[np.float64]], None] | None,
+    tail: int,
+    until_rest: bool,
+) -> Trajectory:
+    """The samples of ``advance`` (one ``dt`` step) over ``horizon``, then its braking tail.
+
+    ``brake(p, v)`` (None: no tail) turns ``advance`` toward stopping, for at most ``tail``
+    more steps; a reference still moving after them (sliding along a buffer) is stopped
+    where it is.
+    """
     times, ps, vs = [t0], [p.copy()], [v.copy()]
     t = t0
-    for _ in range(int(np.ceil(horizon / dt - 1e-9))):
-        p, v = step(p, v, goals, dt, limits, fence)
+
+    def sample(p: NDArray[np.float64], v: NDArray[np.float64]) -> None:
+        nonlocal t
         t += dt
         times.append(t)
         ps.append(p)
         vs.append(v)
+
+    for _ in range(int(np.ceil(horizon / dt - 1e-9))):
+        p, v = advance(p, v)
+        sample(p, v)
         if until_rest and not np.any(v):
             break
-    if stop:
-        tail_goal = p + v * (np.linalg.norm(v, axis=1) / (2.0 * limits.accel))[:, None]
-        for _ in range(int(np.ceil(limits.max_speed / (limits.accel * dt))) + 2):
+    if brake is not None:
+        brake(p, v)
+        for _ in range(tail):
             if not np.any(v):
                 break
-            p, v = step(p, v, tail_goal, dt, limits, fence)
-            t += dt
-            times.append(t)
-            ps.append(p)
-            vs.append(v)
+            p, v = advance(p, v)
+            sample(p, v)
         if np.any(v):  # a reference still sliding along a buffer: stop it where it is
             times.append(t + dt)
             ps.append(p)
@@ -360,50 +392,25 @@ def _rollout_paths(
     """:func:`rollout` along the in-area paths of a non-convex domain (see its ``paths``)."""
     p, v = _into_area(p, v, paths)
     routes = _Routes(paths, limits, p, np.asarray(goals, dtype=np.float64))
-    edges = _edges(paths.domain)
+    wall = paths.domain.edges
+    edges = wall[:, 0], wall[:, 1]
     # A wall farther than this cannot cap the speed yet (see _yield): its plane would not bind.
     reach = 2.0 * limits.max_speed * dt + limits.max_speed**2 / (1.6 * limits.accel)
-    times, ps, vs = [t0], [p.copy()], [v.copy()]
-    t = t0
 
     def advance(p: NDArray[np.float64], v: NDArray[np.float64]) -> tuple[Any, Any]:
-        nonlocal t
         waypoints, through, lead = routes.targets()
         walls = _nearest_walls(p, edges, reach)
         new_p, new_v = step(p, v, waypoints, dt, limits, None, through, walls, lead)
         new_p, new_v, held = _kept_inside(paths, p, new_p, new_v, dt)
         routes.advance(new_p, new_v, held)
-        t += dt
-        times.append(t)
-        ps.append(new_p)
-        vs.append(new_v)
         return new_p, new_v
 
-    for _ in range(int(np.ceil(horizon / dt - 1e-9))):
-        p, v = advance(p, v)
-        if until_rest and not np.any(v):
-            break
-    if stop:
+    def brake(p: NDArray[np.float64], v: NDArray[np.float64]) -> None:
         routes.stop_within(p, braking_distance(v, limits))
-        # Turns on the way may slow the braking: more steps than a straight stop needs.
-        for _ in range(2 * int(np.ceil(limits.max_speed / (limits.accel * dt))) + 2):
-            if not np.any(v):
-                break
-            p, v = advance(p, v)
-        if np.any(v):
-            times.append(t + dt)
-            ps.append(p)
-            vs.append(np.zeros_like(v))
-    return Trajectory(np.array(times), np.array(ps), np.array(vs))
 
-
-def _edges(domain: Domain) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Start and end points (E, 2) of every edge of the outline and the holes."""
-    starts, ends = [], []
-    for ring in (domain.vertices, *domain.holes):
-        starts.append(ring)
-        ends.append(np.roll(ring, -1, axis=0))
-    return np.vstack(starts), np.vstack(ends)
+    # Turns on the way may slow the braking: more steps than a straight stop needs.
+    tail = 2 * int(np.ceil(limits.max_speed / (limits.accel * dt))) + 2
+    return _flown(advance, p, v, t0, horizon, dt, brake if stop else None, tail, until_rest)
 
 
 def _nearest_walls(
