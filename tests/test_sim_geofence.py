@@ -17,17 +17,15 @@ from ecfleet.fleet.sim.fence_breach import BREACH_TEXT, HOME_OUTSIDE_TEXT
 from ecfleet.fleet.sim.geofence import FenceGeometry, check_fence
 from ecfleet.fleet.sim.messages import ParamTable
 from ecfleet.fleet.sim.mission import MissionItem, MissionServer
-from ecfleet.fleet.sim.physics import KinematicCommand, Limits
+from ecfleet.fleet.sim.physics import KinematicCommand
 from ecfleet.fleet.sim.simulator import FleetSimulator
-from ecfleet.fleet.sim.vehicle import Vehicle
 from ecfleet.missions.run.sim_setup import example_sim_config
 
+from support.vehicle_bench import GCS, HOME, VehicleBench
+
 M = mavlink
-NAN = math.nan
-HOME = Geodetic(45.4064, 11.8768, 30.0)
 FRAME = MissionFrame(HOME)
 FENCE = M.MAV_MISSION_TYPE_FENCE
-GCS = (255, 190)
 INC = M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
 EXC = M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
 CINC = M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION
@@ -196,40 +194,12 @@ def test_points_drawn_at_random_agree_with_the_distance_to_the_areas(
 
 
 # --------------------------------------------------------------------------- breach handling
-class Bench:
+class Bench(VehicleBench):
     """A vehicle with a fence, flown by an offboard-like position target, on a hand-driven clock."""
 
     def __init__(self) -> None:
-        self.now = 100.0
-        self.v = Vehicle(1, (0.0, 0.0), HOME, Limits(), self.now)
-        self.peer = Peer(self._handle)
-        self.heard: list[mavlink.MAVLink_message] = []
-
-    def _handle(self, msg: mavlink.MAVLink_message) -> list[mavlink.MAVLink_message]:
-        out = self.v.handle(msg, self.now)
-        self.heard.extend(m for m, _ in out)
-        return [m for m, where in out if where == "reply"]
-
-    def advance(self, seconds: float) -> None:
-        end = self.now + seconds
-        while self.now < end - 1e-9:
-            self.now = min(end, self.now + 0.1)
-            self.heard.extend(self.v.tick(self.now))
-
-    def fly_until(self, predicate, limit: float = 120.0) -> None:
-        start = self.now
-        while not predicate():
-            assert self.now - start < limit, "condition not reached"
-            self.advance(0.1)
-
-    def command(self, cmd: int, *params: float) -> int:
-        p = [*params, *([NAN] * (7 - len(params)))]
-        (ack,) = [
-            m
-            for m in self.peer.send(M.MAVLink_command_long_message(1, 1, cmd, 0, *p))
-            if m.get_type() == "COMMAND_ACK"
-        ]
-        return ack.result
+        super().__init__(limit=120.0)
+        self.peer = Peer(self.handle)
 
     def set_param(self, name: str, value: int) -> None:
         """PARAM_SET of an INT32 parameter as PX4's ground stations send it (bytewise)."""

@@ -12,62 +12,24 @@ from pymavlink import mavwp
 
 from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.clock import ScaledClock
-from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
-from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
+from ecfleet.fleet.mavlink.codec import mavlink
+from ecfleet.fleet.mavlink.frames import MissionFrame
 from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.mission import RETRY_INTERVAL, TRANSFER_TIMEOUT
 from ecfleet.fleet.sim.physics import Limits
 from ecfleet.fleet.sim.simulator import FleetSimulator
-from ecfleet.fleet.sim.vehicle import Vehicle
 from ecfleet.missions.run.sim_setup import example_sim_config
+
+from support.vehicle_bench import GCS, HOME, VehicleBench
 
 M = mavlink
 NAN = math.nan
-HOME = Geodetic(45.4064, 11.8768, 30.0)
 REL = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-GCS = (255, 190)
 WAIT = 30.0  # real seconds, bound of each MAVSDK phase (never reached when things work)
 
 
-class Bench:
-    """A vehicle, a GCS codec (255/190) and a sim clock advanced by hand."""
-
-    def __init__(self) -> None:
-        self.now = 100.0
-        self.v = Vehicle(1, (0.0, 0.0), HOME, Limits(), self.now)
-        self.gcs = MavlinkCodec(*GCS)
-        self.rx = MavlinkCodec(1, 1)
-        self.heard: list[mavlink.MAVLink_message] = []  # everything the vehicle sent
-
-    def send(self, msg: mavlink.MAVLink_message) -> list[mavlink.MAVLink_message]:
-        """Deliver one GCS frame; return the vehicle's direct replies (also kept in ``heard``)."""
-        (decoded,) = self.rx.feed(self.gcs.encode(msg))
-        out = self.v.handle(decoded, self.now)
-        self.heard.extend(m for m, _ in out)
-        return [m for m, where in out if where == "reply"]
-
-    def advance(self, seconds: float) -> list[mavlink.MAVLink_message]:
-        """Run the vehicle for ``seconds`` of sim time in 0.1 s ticks; return what it sent."""
-        out = []
-        end = self.now + seconds
-        while self.now < end - 1e-9:
-            self.now = min(end, self.now + 0.1)
-            out.extend(self.v.tick(self.now))
-        self.heard.extend(out)
-        return out
-
-    def fly_until(self, predicate, limit: float = 300.0) -> None:
-        """Advance until ``predicate()``; fail after ``limit`` sim seconds."""
-        start = self.now
-        while not predicate():
-            assert self.now - start < limit, "condition not reached"
-            self.advance(0.1)
-
-    def command(self, cmd: int, *params: float) -> int:
-        p = [*params, *([NAN] * (7 - len(params)))]
-        replies = self.send(M.MAVLink_command_long_message(1, 1, cmd, 0, *p))
-        (ack,) = [m for m in replies if m.get_type() == "COMMAND_ACK"]
-        return ack.result
+class Bench(VehicleBench):
+    """The shared vehicle bench, with a ground station's side of the mission protocol."""
 
     def upload(self, items: list[mavlink.MAVLink_message], mission_type: int = 0) -> int:
         """Upload the way a ground station does, answering each request; the MISSION_ACK result."""
@@ -88,9 +50,6 @@ class Bench:
             items.append(item)
         self.send(M.MAVLink_mission_ack_message(1, 1, M.MAV_MISSION_ACCEPTED, 0))
         return items
-
-    def heard_of(self, kind: str) -> list[mavlink.MAVLink_message]:
-        return [m for m in self.heard if m.get_type() == kind]
 
 
 def item(
