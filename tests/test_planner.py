@@ -301,6 +301,43 @@ def test_noise_blobs_of_a_wide_domain_carry_no_mass_a_weak_bump_keeps_its_own(
     assert kept > 0.5
 
 
+def test_a_noise_shelf_joined_to_a_plume_carries_no_mass_weak_structure_keeps_its_own() -> None:
+    """A shelf 1.5 sd high touching a plume's one-sd region would pass as part of it; tested
+    on its own beyond the plume's flank, it is removed. A weak bump (5 sd) keeps its flank
+    and a broad weak background that never reaches two sd keeps all of it."""
+    from ecfleet.estimation.local import LocalGP
+    from ecfleet.missions.ec.phase2 import significant_regions
+
+    domain = Domain.from_vertices(
+        np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 300.0], [0.0, 300.0]])
+    )
+    fine = QuadratureGrid.from_domain(domain, 1.0)
+    north, east = fine.points[:, 0], fine.points[:, 1]
+    width = 80.0  # l = 6.3 m
+    # Mean and sd as arguments; the estimator only lends its kernel (no covariance: the bound).
+    estimator = LocalGP(SquaredExponential(1.0, width), 0.25, fine.points)
+
+    def bump(centre: list[float], amplitude: float, w: float) -> np.ndarray:
+        return amplitude * np.exp(-np.sum((fine.points - centre) ** 2, axis=1) / w)
+
+    plume = bump([50.0, 50.0], 20.0, width)
+    weak = bump([50.0, 170.0], 1.0, 200.0)
+    shelf = np.where((np.abs(north - 50.0) < 10.0) & (east > 60.0) & (east < 130.0), 0.3, 0.0)
+    background = np.where(east > 230.0, 0.35, 0.0)
+    sd = np.full(len(fine), 0.2)
+    mean = plume + weak + shelf + background
+    density = significant_regions(
+        estimator, fine, fine, np.arange(len(fine)), mean, sd, GLOBAL_SIGNIFICANCE
+    )
+    from_plume = np.linalg.norm(fine.points - [50.0, 50.0], axis=1)
+    flank = np.sqrt(width * np.log(20.0 / 0.1))  # where plume + shelf fall to two sd
+    shelf_far = (shelf > 0) & (from_plume > flank + np.sqrt(width / 2.0) + 1.0)
+    assert shelf_far.any() and not density[shelf_far].any()
+    assert np.all(density[plume > 0.2] == mean[plume > 0.2])
+    assert np.all(density[weak > 0.2] == mean[weak > 0.2])
+    assert np.all(density[background > 0] == mean[background > 0])
+
+
 def test_a_of_t_sees_the_boundary(rng: np.random.Generator) -> None:
     domain, grid, gp, pl = _setup(max_variance_over="domain")
     inner = grid.points[np.all((grid.points > 0.1) & (grid.points < 0.9), axis=1)]
@@ -434,3 +471,45 @@ def test_an_asynchronous_formation_in_a_poor_basin_is_moved_before_it_is_final(
             break
         x = plan.targets
     assert plan.complete and cost(x) <= cost(trapped)
+
+
+def test_phase_two_goals_go_to_the_vehicles_nearest_them_not_across_a_ring(
+    rng: np.random.Generator,
+) -> None:
+    """A vehicle far outside a ring of settled neighbours, its goal the ring's centre: the
+    neighbour beside the centre takes it and the newcomer takes the neighbour's place
+    (separation cells would otherwise hold the newcomer outside the ring for good)."""
+    from ecfleet.coverage.assignment import match_sites
+    from ecfleet.missions.ec.phase2 import settle
+    from ecfleet.missions.ec.planner import REPLACE_EVERY
+
+    domain, grid, gp, pl = _setup(
+        "info", phase2_start="global", global_starts=16, significance=0.0, max_speed=1.0
+    )
+    field = GaussianBumps(
+        centres=np.array([[0.5, 0.5]]), amplitudes=np.array([1.0]), widths=np.array([0.02])
+    )
+    gp.update(grid.points, field(grid.points))  # noiseless: a fixed map
+    cmap = pl.coverage_map()
+    turn = 2.0 * np.pi * (np.arange(5) + rng.random()) / 5.0
+    start = np.vstack([[[0.5, 0.5]], 0.5 + 0.12 * np.column_stack([np.cos(turn), np.sin(turn)])])
+    formation = start
+    for _ in range(100):  # the ring-and-centre fixed point of Lloyd on the map
+        formation, before = (
+            settle(cmap, domain, formation, pl.config.phase2_tolerance)[0],
+            formation,
+        )
+        if np.max(np.linalg.norm(formation - before, axis=1)) < pl.config.phase2_tolerance:
+            break
+    centre, ring = formation[0], formation[1:]
+    # The newcomer is out beyond ring vehicle 0, flying to the centre; the ring is settled.
+    out = ring[0] + 2.5 * (ring[0] - centre)
+    x = np.vstack([out[None], ring])
+    goals = np.vstack([centre[None], ring])
+    pl.phase, pl.switched_at, pl.k = 2, 1, 2
+    assert (pl.k + 1 - pl.switched_at) % REPLACE_EVERY != 0
+    plan = pl.plan(x, rng, velocities=np.zeros_like(x), goals=goals)
+    # Vehicle 0 takes a place on the ring; a ring vehicle takes the centre.
+    assert np.linalg.norm(plan.targets[0] - centre) > 0.5 * np.linalg.norm(ring[0] - centre)
+    assert np.linalg.norm(plan.targets[1:] - centre, axis=1).min() < 5 * pl.config.phase2_tolerance
+    np.testing.assert_array_equal(match_sites(x, plan.targets), np.arange(len(x)))

@@ -8,15 +8,19 @@ make it robust on fields unlike the paper's:
   empty region is noise of about a standard deviation, and clipped at 0 (or even left signed,
   the Bayes decision for a linear cost, whose optimiser then chases the noise) it pulls a
   plume's fleet apart. Weak real bumps, on the other hand, must keep their weight. So the
-  density is the estimate on the regions where it exceeds one posterior standard deviation
-  that are *significant as a whole*: each connected region counts if its mass above that
-  one-sd level exceeds ``significance`` standard deviations of the region's mass (the
-  posterior covariance of the region's integral, exact for the exact estimator), and is 0
-  elsewhere. Measuring above the level that selected the region removes the selection's
-  bias: a noise blob holds more than one sd everywhere by construction, and over a wide
-  domain of dozens of blobs some would pass a test of their whole mass, but what they hold
-  beyond the level is small. A weak bump is hundreds of square metres of consistent excess
-  and highly significant; its values are kept whole (no shrinking).
+  density is the estimate where it is *significant as a region*, and 0 elsewhere: a
+  connected region counts if its mass above the level that selected it exceeds
+  ``significance`` standard deviations of that mass (the posterior covariance of the
+  region's integral, exact for the exact estimator). Regions above two posterior standard
+  deviations that pass anchor their flank (the points above one sd within one kernel length
+  scale); the rest above one sd is tested as regions of its own. Measuring above the
+  selecting level removes the selection's bias: a noise blob holds more than one sd
+  everywhere by construction, and over a wide domain of dozens of blobs some would pass a
+  test of their whole mass, but what they hold beyond the level is small. Testing the rest
+  apart from the anchors keeps out a shelf of noise that touches a plume at the one-sd
+  level (one run: a vehicle held 37 m from a plume, 1.23 H*). A weak bump is hundreds of
+  square metres of consistent excess and highly significant; its values are kept whole (no
+  shrinking).
 * **Quadrature.** Centroids are integrals of the density; on the estimation grid (a few cells
   per kernel length scale) they are off by a fraction of a cell, which costs a narrow plume
   several percent. The mean is evaluated on a grid :data:`FINE_FACTOR` times finer per side
@@ -44,10 +48,20 @@ from ecfleet.coverage.lloyd import best_coverage, lloyd
 from ecfleet.coverage.voronoi import nearest
 from ecfleet.estimation.base import FieldEstimator
 
-__all__ = ["FINE_FACTOR", "REPLACE_GAIN", "CoverageMap", "coverage_map", "global_start", "settle"]
+__all__ = [
+    "ANCHOR_LEVEL",
+    "FINE_FACTOR",
+    "REPLACE_GAIN",
+    "CoverageMap",
+    "coverage_map",
+    "global_start",
+    "settle",
+]
 
 # Fine quadrature cells per estimation-grid cell side.
 FINE_FACTOR = 2
+# Posterior standard deviations above which a significant region anchors its flank.
+ANCHOR_LEVEL = 2.0
 # Relative cost improvement that justifies re-placing the fleet during Phase II.
 REPLACE_GAIN = 2e-3
 
@@ -109,26 +123,83 @@ def significant_regions(
     sd: NDArray[np.float64],
     significance: float,
 ) -> NDArray[np.float64]:
-    """``mean`` (F,) on the regions above one ``sd`` whose mass is significant, 0 elsewhere.
+    """``mean`` (F,) where the estimate is significant (see the module and below), 0 elsewhere.
 
-    ``coarse`` (F,) maps each fine point to its estimation-grid point. A region's mass above
-    the one-sd level, ``sum w (mean - sd)``, is compared with the posterior standard deviation of that integral,
-    ``sqrt(a^T C a)`` with ``a`` the region's fine weights gathered on the estimation grid:
-    the estimator's :meth:`covariance_quadratic` when it has one, else the bound of a region
-    correlated over one kernel area (``sum w sd`` times ``sqrt(min(1, pi l^2 / area))``).
+    ``coarse`` (F,) maps each fine point to its estimation-grid point. The estimate counts
+    on two kinds of connected regions, each tested by :func:`significant_components`:
+
+    * **Anchors**: regions above :data:`ANCHOR_LEVEL` sd whose mass above that level is
+      significant, and the points above one sd within one kernel length scale of them (a
+      bump's flank, correlated with its core).
+    * **The rest** above one sd, as connected regions of their own, when their mass above
+      one sd is significant (a weak bump that never reaches the anchor level, a broad weak
+      background).
+
+    Testing the rest on its own is what keeps a shelf of noise out: the estimate of an
+    empty area a few tenths of a standard deviation high, joined to a plume by a thin
+    saddle at the one-sd level, would pass as part of the plume's region and hold a vehicle
+    tens of metres away; on its own it is insignificant.
     """
-    above = mean > sd
-    lattice = np.zeros(fine.shape, dtype=bool)
-    lattice[fine.index[:, 0], fine.index[:, 1]] = above
-    labels, count = ndimage.label(lattice, structure=np.ones((3, 3), dtype=bool))
-    region = labels[fine.index[:, 0], fine.index[:, 1]]  # 0: below one sd
     out = np.zeros_like(mean)
+    above = mean > sd
+    anchors = significant_components(
+        estimator,
+        grid,
+        fine,
+        coarse,
+        mean,
+        sd,
+        ANCHOR_LEVEL,
+        significance,
+        mean > ANCHOR_LEVEL * sd,
+    )
+    if anchors.any():
+        lattice = np.ones(fine.shape, dtype=bool)
+        lattice[fine.index[anchors, 0], fine.index[anchors, 1]] = False
+        distance = ndimage.distance_transform_edt(lattice)[fine.index[:, 0], fine.index[:, 1]]
+        ell = np.sqrt(estimator.kernel.width / 2.0)
+        near = above & (distance * fine.step <= ell)
+    else:
+        near = anchors
+    rest = significant_components(
+        estimator, grid, fine, coarse, mean, sd, 1.0, significance, above & ~near
+    )
+    take = near | rest
+    out[take] = mean[take]
+    return out
+
+
+def significant_components(
+    estimator: FieldEstimator,
+    grid: QuadratureGrid,
+    fine: QuadratureGrid,
+    coarse: NDArray[np.intp],
+    mean: NDArray[np.float64],
+    sd: NDArray[np.float64],
+    level: float,
+    significance: float,
+    candidates: NDArray[np.bool_],
+) -> NDArray[np.bool_]:
+    """The fine points (F,) of the connected ``candidates`` whose mass above ``level`` sd is significant.
+
+    A component's mass above the level, ``sum w (mean - level sd)``, is compared with
+    ``significance`` times the posterior standard deviation of that integral,
+    ``sqrt(a^T C a)`` with ``a`` the component's fine weights gathered on the estimation
+    grid: the estimator's :meth:`covariance_quadratic` when it has one, else the bound of
+    a region correlated over one kernel area (``sum w sd`` times
+    ``sqrt(min(1, pi l^2 / area))``). The mass is measured above the level that selected
+    the component: a noise blob is selected for exceeding it, so its whole mass is biased
+    upward, but what it holds beyond it is not.
+    """
+    lattice = np.zeros(fine.shape, dtype=bool)
+    lattice[fine.index[:, 0], fine.index[:, 1]] = candidates
+    labels, count = ndimage.label(lattice, structure=np.ones((3, 3), dtype=bool))
+    region = labels[fine.index[:, 0], fine.index[:, 1]]  # 0: not a candidate
     if count == 0:
-        return out
-    # The mass above the one-sd level that selected the region: a noise blob is selected for
-    # exceeding it, so its whole mass is biased upward, but what it holds beyond it is not.
-    mass = np.bincount(region, weights=fine.weights * (mean - sd), minlength=count + 1)[1:]
-    # a (G, R): each region's fine weights summed onto the estimation grid.
+        return np.zeros(len(mean), dtype=bool)
+    excess = fine.weights * (mean - level * sd)
+    mass = np.bincount(region, weights=excess, minlength=count + 1)[1:]
+    # a (G, R): each component's fine weights summed onto the estimation grid.
     inside = region > 0
     weights = np.zeros((len(grid), count))
     np.add.at(weights, (coarse[inside], region[inside] - 1), fine.weights[inside])
@@ -143,9 +214,7 @@ def significant_regions(
         spread = np.bincount(region, weights=fine.weights * sd, minlength=count + 1)[1:]
         spread = spread * np.sqrt(np.minimum(1.0, np.pi * ell2 / np.maximum(area, 1e-300)))
     keep = np.concatenate([[False], mass > significance * spread])
-    take = keep[region]
-    out[take] = mean[take]
-    return out
+    return np.asarray(keep[region], dtype=bool)
 
 
 def global_start(

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecfleet.checks import check_int, check_points, check_positive
+from ecfleet.coverage.assignment import match_sites
 from ecfleet.coverage.cost import cost_of_partition
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
@@ -537,6 +538,11 @@ class ECPlanner:
             targets = global_start(cmap, self.domain, x, starts, tol, rng, initial=goals[None])[0]
             return targets, np.ones(x.shape[0], dtype=bool), False, True
         targets, cost = settle(cmap, self.domain, goals, tol)
+        # Lloyd runs on the goals; who flies to which goal is decided again from where the
+        # vehicles are. A vehicle still far from a goal inside a ring of settled neighbours
+        # would otherwise be held outside the ring by their separation cells for good, while
+        # a neighbour beside the goal could take it and leave its own place to the newcomer.
+        targets = targets[match_sites(x, targets)]
         reassigned = False
         if (self.k - (self.switched_at or 0)) % REPLACE_EVERY == 0:
             # A cell emptied by the live estimate strands its vehicle: look for a better basin.
