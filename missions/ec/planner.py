@@ -112,10 +112,11 @@ class PlannerConfig:
     global_starts : int
         Number of multi-start Lloyd runs of the global start, the current positions included.
     significance : float or None
-        Phase II density with the global start: the estimate on the regions above one
-        posterior standard deviation whose mass above that level exceeds ``significance``
-        standard deviations of the region's mass, 0 elsewhere, so that noise carries no mass
-        while a weak real bump keeps its whole weight (:mod:`~ecfleet.missions.ec.phase2`).
+        Phase II density with the global start: the estimate on the regions whose mass
+        above the level that selected them exceeds ``significance`` standard deviations of
+        that mass (regions above two posterior standard deviations with their flank, and
+        the rest above one), 0 elsewhere, so that noise carries no mass while a weak real
+        bump keeps its whole weight (:mod:`~ecfleet.missions.ec.phase2`).
         None: 3 with the global start, 0 (the estimate clipped at 0, the paper's density)
         with the local start.
     phase2_tolerance : float
