@@ -142,16 +142,9 @@ def significant_regions(
     """
     out = np.zeros_like(mean)
     above = mean > sd
+    posterior = FinePosterior(estimator, grid, fine, coarse, mean, sd)
     anchors = significant_components(
-        estimator,
-        grid,
-        fine,
-        coarse,
-        mean,
-        sd,
-        ANCHOR_LEVEL,
-        significance,
-        mean > ANCHOR_LEVEL * sd,
+        posterior, ANCHOR_LEVEL, significance, mean > ANCHOR_LEVEL * sd
     )
     if anchors.any():
         lattice = np.ones(fine.shape, dtype=bool)
@@ -161,26 +154,43 @@ def significant_regions(
         near = above & (distance * fine.step <= ell)
     else:
         near = anchors
-    rest = significant_components(
-        estimator, grid, fine, coarse, mean, sd, 1.0, significance, above & ~near
-    )
+    rest = significant_components(posterior, 1.0, significance, above & ~near)
     take = near | rest
     out[take] = mean[take]
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class FinePosterior:
+    """The posterior as the significance tests read it: on the fine points, with its estimator.
+
+    Attributes
+    ----------
+    estimator : FieldEstimator
+        For the covariance of integrals (or, without one, the kernel's length scale).
+    grid, fine : QuadratureGrid
+        The estimation grid and the fine lattice.
+    coarse : int array of shape (F,)
+        Each fine point's estimation-grid point.
+    mean, sd : arrays of shape (F,)
+        Posterior mean and standard deviation at the fine points.
+    """
+
+    estimator: FieldEstimator
+    grid: QuadratureGrid
+    fine: QuadratureGrid
+    coarse: NDArray[np.intp]
+    mean: NDArray[np.float64]
+    sd: NDArray[np.float64]
+
+
 def significant_components(
-    estimator: FieldEstimator,
-    grid: QuadratureGrid,
-    fine: QuadratureGrid,
-    coarse: NDArray[np.intp],
-    mean: NDArray[np.float64],
-    sd: NDArray[np.float64],
+    posterior: FinePosterior,
     level: float,
     significance: float,
     candidates: NDArray[np.bool_],
 ) -> NDArray[np.bool_]:
-    """The fine points (F,) of the connected ``candidates`` whose mass above ``level`` sd is significant.
+    """The fine points (F,) of the connected ``candidates`` (F,) whose mass above ``level`` sd is significant.
 
     A component's mass above the level, ``sum w (mean - level sd)``, is compared with
     ``significance`` times the posterior standard deviation of that integral,
@@ -191,6 +201,13 @@ def significant_components(
     the component: a noise blob is selected for exceeding it, so its whole mass is biased
     upward, but what it holds beyond it is not.
     """
+    estimator, grid, fine, coarse = (
+        posterior.estimator,
+        posterior.grid,
+        posterior.fine,
+        posterior.coarse,
+    )
+    mean, sd = posterior.mean, posterior.sd
     lattice = np.zeros(fine.shape, dtype=bool)
     lattice[fine.index[:, 0], fine.index[:, 1]] = candidates
     labels, count = ndimage.label(lattice, structure=np.ones((3, 3), dtype=bool))
