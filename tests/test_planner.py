@@ -463,12 +463,15 @@ def test_an_asynchronous_formation_in_a_poor_basin_is_moved_before_it_is_final(
     assert plan.reassigned and not plan.complete
     cost = lambda x: coverage_cost(cmap.grid, cmap.density, x)  # noqa: E731
     assert cost(plan.targets) < cost(trapped) * (1.0 - 2e-3)
-    # Flown there (and settled): the search finds nothing better, and the formation is final.
+    # Flown there (and settled): the periodic and final searches may still find a better
+    # basin (16 starts at the switch need not find the best), each by at least REPLACE_GAIN,
+    # so the formation is final after a few rounds, never at a higher cost.
     x = settle(cmap, domain, plan.targets, pl.config.phase2_tolerance)[0]
-    for _ in range(REPLACE_EVERY):
+    for _ in range(8 * REPLACE_EVERY):
         plan = pl.plan(x, rng, velocities=still, goals=x)
         if plan.complete:
             break
+        assert cost(plan.targets) <= cost(x) * (1.0 + 1e-9)
         x = plan.targets
     assert plan.complete and cost(x) <= cost(trapped)
 
