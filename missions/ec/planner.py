@@ -539,11 +539,15 @@ class ECPlanner:
             targets = global_start(cmap, self.domain, x, starts, tol, rng, initial=goals[None])[0]
             return targets, np.ones(x.shape[0], dtype=bool), False, True
         targets, cost = settle(cmap, self.domain, goals, tol)
-        # Lloyd runs on the goals; who flies to which goal is decided again from where the
-        # vehicles are. A vehicle still far from a goal inside a ring of settled neighbours
-        # would otherwise be held outside the ring by their separation cells for good, while
-        # a neighbour beside the goal could take it and leave its own place to the newcomer.
-        targets = targets[match_sites(x, targets)]
+        speed = np.linalg.norm(v, axis=1)
+        # Lloyd runs on the goals; who flies to which goal is decided again, among the
+        # vehicles at rest, from where they are. A vehicle held far from its goal by the
+        # separation cells of a settled ring around it would otherwise stay there for good,
+        # while a neighbour beside the goal could take it and leave its own place to the
+        # newcomer. Vehicles in flight keep their goals: a swap would turn them around.
+        still = np.flatnonzero(speed < tol)
+        if still.size > 1:
+            targets[still] = targets[still][match_sites(x[still], targets[still])]
         reassigned = False
         if (self.k - (self.switched_at or 0)) % REPLACE_EVERY == 0:
             # A cell emptied by the live estimate strands its vehicle: look for a better basin.
@@ -553,7 +557,6 @@ class ECPlanner:
             )
             if new_cost < cost * (1.0 - REPLACE_GAIN):
                 targets, reassigned = better, True
-        speed = np.linalg.norm(v, axis=1)
         settled = (
             np.max(np.linalg.norm(targets - goals, axis=1)) < tol
             and np.max(np.linalg.norm(targets - x, axis=1)) < tol
