@@ -24,6 +24,7 @@ import itertools
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from ecfleet.checks import check_points
@@ -77,8 +78,8 @@ def voronoi_cells(
         their interiors are disjoint, up to round-off of the vertices. A site outside the
         domain may get an empty cell. Non-convex domain: valid polygons (holes where the
         cell surrounds one) that tile the area up to the lattice (overlapping by 1e-9 of a
-        lattice step). A cell that ties on the lattice cut in pieces (degenerate sites:
-        collinear on lattice points) is its largest piece.
+        lattice step). Each is connected: a piece the lattice metric cuts off a cell joins
+        the neighbour that borders it most.
     """
     owner = "voronoi_cells"
     if not isinstance(domain, Domain):
@@ -103,29 +104,96 @@ def _geodesic_cells(
         grid = QuadratureGrid.from_domain(domain, max(b[2] - b[0], b[3] - b[1]) / PARTITION_CELLS)
     elif grid.domain is not domain:
         raise ParameterError("grid", owner, "a QuadratureGrid built on this domain", grid)
-    labels = partition(grid, sites)[0]
+    labels = _connected_labels(grid, partition(grid, sites)[0])
     # Grown by a hair, so that boxes meeting at a corner (diagonal lattice neighbours) merge.
     boxes = grid.cell_boxes(pad=_PAD * grid.step)
     order = np.argsort(labels, kind="stable")
     bounds = np.searchsorted(labels[order], np.arange(sites.shape[0] + 1))
     cells = [_EMPTY] * sites.shape[0]
+    detached: list[shapely.Polygon] = []
     for i in range(sites.shape[0]):
         own = order[bounds[i] : bounds[i + 1]]
         if own.size == 0:
             continue
-        piece = shapely.intersection(shapely.union_all(boxes[own]), domain.polygon)
-        cells[i] = _largest_polygon(piece)
+        parts = _polygon_parts(shapely.intersection(shapely.union_all(boxes[own]), domain.polygon))
+        if parts:
+            cells[i] = parts[0]
+            detached.extend(parts[1:])
+    # A lattice cell a hole's slanted edge cuts can keep a sliver that meets the rest of its
+    # owner's cell only at a point inside the hole: it joins the cell it shares most edge with.
+    reach = 2.0 * _PAD * grid.step
+    for part in detached:
+        shared = [
+            shapely.length(shapely.intersection(part.boundary, c.buffer(reach))) for c in cells
+        ]
+        best = int(np.argmax(shared))
+        if shared[best] > 0.0:
+            cells[best] = _largest_polygon(shapely.union(cells[best], part))
     return cells
+
+
+def _connected_labels(grid: QuadratureGrid, labels: NDArray[np.int64]) -> NDArray[np.int64]:
+    """``labels`` with each site's detached lattice pieces handed to the neighbour they touch most.
+
+    A geodesic Voronoi cell is connected, but the lattice metric's direction-dependent error
+    can cut a thin piece off along a bisector far from the two sites (about 1 % of random
+    five-site sets on an L with two holes). Each site keeps its largest 8-connected piece; every
+    other piece goes to the label that borders it on most lattice cells, repeated until no
+    piece is left (a piece with no labelled neighbour, cut off by the area itself, stays).
+
+    Parameters
+    ----------
+    grid : QuadratureGrid
+    labels : array of shape (G,)
+        Owning site of each grid point.
+
+    Returns
+    -------
+    labels : array of shape (G,)
+    """
+    r, c = grid.index[:, 0], grid.index[:, 1]
+    image = np.full(grid.shape, -1, dtype=np.int64)
+    image[r, c] = labels
+    eight = np.ones((3, 3), dtype=bool)
+    for _ in range(labels.size):
+        moved = False
+        for site in np.unique(image[image >= 0]).tolist():
+            pieces, count = ndimage.label(image == site, structure=eight)
+            if count < 2:
+                continue
+            keep = 1 + int(np.argmax(np.bincount(pieces.ravel())[1:]))
+            for piece in range(1, count + 1):
+                if piece == keep:
+                    continue
+                mask = pieces == piece
+                ring = ndimage.binary_dilation(mask, structure=eight) & ~mask
+                around = image[ring]
+                around = around[(around >= 0) & (around != site)]
+                if around.size:
+                    image[mask] = np.bincount(around).argmax()
+                    moved = True
+        if not moved:
+            break
+    return image[r, c]
 
 
 def _largest_polygon(geometry: shapely.Geometry) -> shapely.Polygon:
     """``geometry`` if a polygon, else its largest polygon part (empty if none), made valid."""
-    parts = [g for g in shapely.get_parts(geometry) if isinstance(g, shapely.Polygon)]
-    parts = [p for p in parts if p.area > 0.0]
-    if not parts:
-        return _EMPTY
-    best = max(parts, key=lambda p: p.area)
-    return best if best.is_valid else _largest_polygon(shapely.make_valid(best))
+    parts = _polygon_parts(geometry)
+    return parts[0] if parts else _EMPTY
+
+
+def _polygon_parts(geometry: shapely.Geometry) -> list[shapely.Polygon]:
+    """The valid polygon parts of positive area of ``geometry``, largest first."""
+    parts: list[shapely.Polygon] = []
+    for g in shapely.get_parts(geometry):
+        if not isinstance(g, shapely.Polygon) or g.area <= 0.0:
+            continue
+        if g.is_valid:
+            parts.append(g)
+        else:
+            parts.extend(_polygon_parts(shapely.make_valid(g)))
+    return sorted(parts, key=lambda p: p.area, reverse=True)
 
 
 def clipped_cells(

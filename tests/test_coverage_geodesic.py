@@ -233,6 +233,22 @@ def test_the_partition_polygons_tile_the_area_and_hold_their_sites(holed, holed_
     assert sum(c.area for c in default) == pytest.approx(holed.area, rel=1e-9)
 
 
+# Sites whose lattice partition once cut a cell in pieces: a strip along the far bisector of two
+# close sites (first), and a sliver the triangle's slanted edge cut off a lattice cell (second).
+DETACHING_SITES = [
+    [[49.16, 23.44], [6.76, 71.29], [55.43, 17.58], [50.66, 34.20], [20.24, 25.73]],
+    [[14.27, 49.24], [96.18, 35.07], [47.14, 16.73], [26.00, 34.32], [53.11, 9.54]],
+]
+
+
+@pytest.mark.parametrize("sites", DETACHING_SITES)
+def test_no_piece_of_the_area_is_dropped_when_the_lattice_cuts_a_cell(holed, sites):
+    cells = voronoi_cells(holed, sites)
+    assert all(isinstance(c, shapely.Polygon) and c.is_valid for c in cells)
+    assert sum(c.area for c in cells) == pytest.approx(holed.area, rel=1e-9)
+    assert shapely.union_all(cells).area == pytest.approx(holed.area, rel=1e-9)
+
+
 def test_multi_start_and_basin_search_work_on_a_holed_area(holed, holed_grid, rng):
     g = holed_grid
     mu = _field()(g.points)
