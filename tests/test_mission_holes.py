@@ -87,9 +87,10 @@ def test_a_mission_on_an_l_with_two_holes_stays_inside_and_lands(tmp_path: Path,
     inside_holes = shapely.contains_xy(holes, fixes[:, 0], fixes[:, 1])
     depth = np.where(inside_holes, shapely.distance(holes.boundary, shapely.points(fixes)), 0.0)
     assert depth.max() <= tolerance
-    # Beyond the outline a vehicle overshoots a target on the outer wall as on a convex area
-    # (2.4 m on a 200 m square with this mission): the tracking error, not the path.
-    assert domain.distance_outside(fixes).max() <= 2.5
+    # Nor beyond the outline: the references brake for a wall within the acceleration the
+    # vehicles have, so they follow them to it (a reference that turned and braked at once
+    # asked for 1.25 x the limit, and a vehicle ran 1.6 m past the wall).
+    assert domain.distance_outside(fixes).max() <= tolerance
     # The vehicles' own fence: the area grown by the margin, the big hole shrunk by it.
     margin = fence_margin(tolerance, spec.sim)
     origin = Geodetic(*spec.origin)

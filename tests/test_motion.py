@@ -156,6 +156,20 @@ def test_references_on_a_holed_area_follow_their_paths_and_never_leave_it(
         np.testing.assert_array_less(flown, np.array(shortest) * 1.02 + 0.5)
 
 
+def test_a_reference_passing_beside_a_corner_is_not_braked_for_it() -> None:
+    """At 10 m/s 7 m below a hole's corner, heading past it: the corner is nearer than the wall
+    it flies along but no obstacle, so the reference keeps within its acceleration."""
+    domain = _l_with_two_holes()
+    limits = MotionLimits(10.0, 4.0)
+    motion = area_motion(limits, 20.0, DT, domain, clearance=2.0)
+    start, velocity = np.array([[7.26, 31.42]]), np.array([[0.32, -9.99]])
+    tr = rollout(start, velocity, np.array([[5.0, 5.0]]), 0.0, 20.0, DT, limits, paths=motion.paths)
+    _assert_inside(domain, tr.positions)
+    accel = np.linalg.norm(np.diff(tr.velocities, axis=0), axis=2) / DT
+    assert accel.max() <= limits.accel + 1e-9  # it was braked at 64 m/s^2 for one step
+    np.testing.assert_allclose(tr.positions[-1], [[5.0, 5.0]], atol=1e-6)
+
+
 def test_a_path_round_a_hole_is_flown_without_stopping_at_its_corners() -> None:
     domain = Domain.from_vertices(
         [[0, 0], [200, 0], [200, 200], [0, 200]],

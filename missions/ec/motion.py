@@ -188,7 +188,7 @@ def step(
         turn begins).
     walls : (owner, normals, offsets), optional
         Half-planes of single references (``normals[c] @ p[owner[c]] <= offsets[c]``, the
-        nearest wall of a non-convex area), braked for as the fence's.
+        walls of a non-convex area it heads for), braked for as the fence's.
 
     Returns
     -------
@@ -222,8 +222,10 @@ def step(
         new_v = v + _turn_first(change, unit, accel * dt)
     if planes is not None:
         # The acceleration limit shares the braking with the turn: the approach to a plane
-        # must still stay on its braking profile, whatever the turn asks.
-        new_v = _yield(p, new_v, planes, limits, dt, turn=False)
+        # must still stay on its braking profile, whatever the turn asks. Along the in-area
+        # paths of a non-convex area the braking comes first and the turn gets what is left.
+        held = _yield(p, new_v, planes, limits, dt, turn=False)
+        new_v = held if through is None else _braking_first(v, new_v, held, accel * dt, unit)
     new_p = p + new_v * dt
     if planes is not None:
         new_p, new_v = _inside(p, new_p, new_v, planes, dt)
@@ -241,6 +243,42 @@ def step(
         snap &= through == 0.0  # a waypoint turned at is passed, not stopped on
     new_p[snap], new_v[snap] = goals[snap], 0.0
     return new_p, new_v
+
+
+def _braking_first(
+    v: NDArray[np.float64],
+    free: NDArray[np.float64],
+    held: NDArray[np.float64],
+    budget: float,
+    unit: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """New velocities (N, 2) that keep the planes' braking and fit the rest in ``budget``.
+
+    ``free`` (N, 2) is the step's velocity within the acceleration limit from ``v``; ``held``
+    is ``free`` with its approach to the half-planes capped. Where the cap added braking, the
+    change ``held - v`` can exceed ``budget`` (m/s per step): a turn that spent the budget
+    and a wall's braking on top asked for up to 1.25 x the limit, more than the vehicle can
+    follow, so it ran past its reference at the wall. The braking (the change along the
+    direction the cap removed speed in) is kept whole and the rest of the change fitted in
+    what is left, braking for the turn ahead first (:func:`_turn_first`; ``unit`` (N, 2) is
+    the direction to each waypoint). Braking alone beyond the budget is kept too: the planes
+    come first.
+    """
+    extra = held - free
+    size = np.sqrt(np.einsum("ij,ij->i", extra, extra))
+    change = held - v
+    over = (size > 0.0) & (np.einsum("ij,ij->i", change, change) > budget * budget)
+    if not np.any(over):
+        return held
+    out = held.copy()
+    u = extra[over] / size[over, None]
+    c = change[over]
+    along = np.einsum("ij,ij->i", c, u)
+    keep = along[:, None] * u
+    rest = c - keep
+    left = np.sqrt(np.maximum(budget * budget - along * along, 0.0))
+    out[over] = v[over] + keep + _turn_first(rest, unit[over], left)
+    return out
 
 
 def rollout(
@@ -399,7 +437,7 @@ def _rollout_paths(
 
     def advance(p: NDArray[np.float64], v: NDArray[np.float64]) -> tuple[Any, Any]:
         waypoints, through, lead = routes.targets()
-        walls = _nearest_walls(p, edges, reach)
+        walls = _walls_ahead(p, v, edges, reach)
         new_p, new_v = step(p, v, waypoints, dt, limits, None, through, walls, lead)
         new_p, new_v, held = _kept_inside(paths, p, new_p, new_v, dt)
         routes.advance(new_p, new_v, held)
@@ -413,13 +451,24 @@ def _rollout_paths(
     return _flown(advance, p, v, t0, horizon, dt, brake if stop else None, tail, until_rest)
 
 
-def _nearest_walls(
-    p: NDArray[np.float64], edges: tuple[NDArray[np.float64], NDArray[np.float64]], reach: float
+def _walls_ahead(
+    p: NDArray[np.float64],
+    v: NDArray[np.float64],
+    edges: tuple[NDArray[np.float64], NDArray[np.float64]],
+    reach: float,
 ) -> Walls:
-    """Each reference's nearest wall within ``reach``, as the half-plane tangent to it there.
+    """The walls each reference heads across within ``reach``, as half-planes tangent to them.
 
-    The disk around a reference out to its nearest boundary point lies in the domain, so the
-    half-plane through that point facing the reference holds it and every point of the disk.
+    A wall counts when the ray of the reference's velocity ``v`` (N, 2) crosses it and its
+    nearest point is within ``reach``; the half-plane through that point facing the reference
+    holds the reference, and the wall's side of it is where the reference would meet the
+    wall. Every such wall counts, not only the nearest: a hole's edge the reference heads
+    for while a wall it flies along is nearer would otherwise appear only when it became the
+    nearest, too late to brake for within the acceleration limit. A wall it passes beside (a
+    hole's corner, a wall it flies along) does not: it is no obstacle, and its half-plane
+    would brake the reference hard for nothing (64 m/s^2 for one step, 7 m below a corner
+    at 10 m/s). A reference at rest heads for no wall; every step is still held in the area
+    (:func:`_kept_inside`).
     """
     a, b = edges
     ab = b - a  # (E, 2)
@@ -428,17 +477,26 @@ def _nearest_walls(
     q = a[None] + f[..., None] * ab[None]  # (N, E, 2) nearest point of each edge
     gap = q - p[:, None, :]
     d2 = np.einsum("nej,nej->ne", gap, gap)
-    e = np.argmin(d2, axis=1)
-    rows = np.arange(p.shape[0])
-    dist = np.sqrt(d2[rows, e])
-    near = np.flatnonzero(dist <= reach)
-    e, dist = e[near], dist[near]
-    nearest = q[near, e]
+    owner, e = np.nonzero(_heading_across(p, v, a, ab) & (d2 <= reach * reach))
+    dist = np.sqrt(d2[owner, e])
+    nearest = q[owner, e]
     outward = np.column_stack([ab[e, 1], -ab[e, 0]]) / np.sqrt(span[e])[:, None]
     normal = np.where(
-        (dist > 0.0)[:, None], gap[near, e] / np.maximum(dist, 1e-300)[:, None], outward
+        (dist > 0.0)[:, None], gap[owner, e] / np.maximum(dist, 1e-300)[:, None], outward
     )
-    return near.astype(np.intp), normal, np.einsum("ij,ij->i", normal, nearest)
+    return owner.astype(np.intp), normal, np.einsum("ij,ij->i", normal, nearest)
+
+
+def _heading_across(
+    p: NDArray[np.float64], v: NDArray[np.float64], a: NDArray[np.float64], ab: NDArray[np.float64]
+) -> NDArray[np.bool_]:
+    """(N, E): whether the ray ``p + t v`` (t >= 0) of each reference crosses each wall ``a + s ab``."""
+    cross = v[:, None, 0] * ab[None, :, 1] - v[:, None, 1] * ab[None, :, 0]  # v x ab
+    w = a[None] - p[:, None, :]  # (N, E, 2)
+    safe = np.where(np.abs(cross) > 1e-300, cross, np.inf)
+    t = (w[..., 0] * ab[None, :, 1] - w[..., 1] * ab[None, :, 0]) / safe  # w x ab / v x ab
+    s = (w[..., 0] * v[:, None, 1] - w[..., 1] * v[:, None, 0]) / safe  # w x v / v x ab
+    return (t >= 0.0) & (s >= 0.0) & (s <= 1.0) & np.isfinite(safe)
 
 
 def _into_area(
