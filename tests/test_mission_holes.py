@@ -15,10 +15,11 @@ from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.ec.motion import Trajectory
 from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
+from ecfleet.missions.files.specs import MissionSpec
 from ecfleet.missions.run.fence import fence_margin, hole_fences
 from ecfleet.missions.run.runner import ECMission, GeofenceViolation
 
-from support.harness import fly, short_mission
+from support.harness import Flight, fly, short_mission
 
 M = mavlink
 # A 200 m L (its north-east quarter cut away), a 40 m no-fly zone in the east arm and a
@@ -48,18 +49,10 @@ def test_hole_fences_shrink_each_hole_by_the_margin_and_drop_the_ones_that_vanis
     assert hole_fences(shapely.Polygon(OUTLINE), 16.0, frame) == ([], [])
 
 
-def test_a_mission_on_an_l_with_two_holes_stays_inside_and_lands(tmp_path: Path, seed: int) -> None:
-    overrides = short_mission()
-    overrides["planner"]["max_iterations"] = 60  # a minute of flying: many legs, round the holes
-    overrides["domain"] = {
-        "vertices": [list(p) for p in OUTLINE],
-        "holes": [[list(p) for p in h] for h in HOLES],
-    }
-    spec = load_mission(example_path("paper.toml"), overrides)
+def _assert_flown_inside(spec: MissionSpec, flight: Flight) -> None:
+    """The mission ended, every vehicle landed, and neither a setpoint nor a position the
+    vehicles reported left the area (positions within the arrival tolerance)."""
     domain = spec.domain()
-    assert spec.holes == HOLES
-    assert not domain.is_convex
-    flight = fly(spec, tmp_path / "out", seed)
     assert flight.error is None, flight.error
     assert flight.summary["vehicles_not_down"] == [] and flight.summary["iterations_total"] > 1
     for v, t in flight.truth.items():
@@ -83,7 +76,7 @@ def test_a_mission_on_an_l_with_two_holes_stays_inside_and_lands(tmp_path: Path,
         assert shapely.covers(grown, legs).all()
     # No position the vehicles reported lies in a no-fly zone beyond the arrival tolerance.
     fixes = np.array([(t["north"], t["east"]) for t in telemetry])
-    holes = shapely.MultiPolygon([shapely.Polygon(h) for h in HOLES])
+    holes = shapely.MultiPolygon([shapely.Polygon(h) for h in spec.holes])
     inside_holes = shapely.contains_xy(holes, fixes[:, 0], fixes[:, 1])
     depth = np.where(inside_holes, shapely.distance(holes.boundary, shapely.points(fixes)), 0.0)
     assert depth.max() <= tolerance
@@ -91,6 +84,22 @@ def test_a_mission_on_an_l_with_two_holes_stays_inside_and_lands(tmp_path: Path,
     # vehicles have, so they follow them to it (a reference that turned and braked at once
     # asked for 1.25 x the limit, and a vehicle ran 1.6 m past the wall).
     assert domain.distance_outside(fixes).max() <= tolerance
+
+
+def test_a_mission_on_an_l_with_two_holes_stays_inside_and_lands(tmp_path: Path, seed: int) -> None:
+    overrides = short_mission()
+    overrides["planner"]["max_iterations"] = 60  # a minute of flying: many legs, round the holes
+    overrides["domain"] = {
+        "vertices": [list(p) for p in OUTLINE],
+        "holes": [[list(p) for p in h] for h in HOLES],
+    }
+    spec = load_mission(example_path("paper.toml"), overrides)
+    domain = spec.domain()
+    assert spec.holes == HOLES
+    assert not domain.is_convex
+    flight = fly(spec, tmp_path / "out", seed)
+    _assert_flown_inside(spec, flight)
+    tolerance = spec.flight.arrival_tolerance
     # The vehicles' own fence: the area grown by the margin, the big hole shrunk by it.
     margin = fence_margin(tolerance, spec.sim)
     origin = Geodetic(*spec.origin)
@@ -112,6 +121,15 @@ def test_a_mission_on_an_l_with_two_holes_stays_inside_and_lands(tmp_path: Path,
     events = _events(flight.summary)
     warned = [e["message"] for e in events if e.get("name") == "geofence" and e["level"] == 3]
     assert len(warned) == 1 and warned[0].startswith("hole 1 is no wider than twice")
+
+
+def test_the_geojson_example_flies_inside_its_field_and_lands(tmp_path: Path, seed: int) -> None:
+    """``missions/examples/l-field.toml`` as shipped (its area a GeoJSON file: an L with a
+    farmhouse and a pond; the same area as a QGC plan is checked in test_mission_area_files),
+    over MAVLink for a minute of flying."""
+    spec = load_mission(example_path("l-field.toml"), {"planner": {"max_iterations": 240}})
+    assert len(spec.holes) == 2 and not spec.domain().is_convex
+    _assert_flown_inside(spec, fly(spec, tmp_path / "out", seed))
 
 
 def test_the_track_check_refuses_a_reference_leg_across_a_hole() -> None:
