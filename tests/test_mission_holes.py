@@ -82,7 +82,7 @@ def _assert_flown_inside(spec: MissionSpec, flight: Flight) -> None:
     assert depth.max() <= tolerance
     # Nor beyond the outline: the references brake for a wall within the acceleration the
     # vehicles have, so they follow them to it (a reference that turned and braked at once
-    # asked for 1.25 x the limit, and a vehicle ran 1.6 m past the wall).
+    # asked for 4.5 m/s^2 of vehicles that have 4, and one ran 1.6 m past the wall).
     assert domain.distance_outside(fixes).max() <= tolerance
 
 

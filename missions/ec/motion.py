@@ -257,12 +257,12 @@ def _braking_first(
     ``free`` (N, 2) is the step's velocity within the acceleration limit from ``v``; ``held``
     is ``free`` with its approach to the half-planes capped. Where the cap added braking, the
     change ``held - v`` can exceed ``budget`` (m/s per step): a turn that spent the budget
-    and a wall's braking on top asked for up to 1.25 x the limit, more than the vehicle can
-    follow, so it ran past its reference at the wall. The braking (the change along the
-    direction the cap removed speed in) is kept whole and the rest of the change fitted in
-    what is left, braking for the turn ahead first (:func:`_turn_first`; ``unit`` (N, 2) is
-    the direction to each waypoint). Braking alone beyond the budget is kept too: the planes
-    come first.
+    and a wall's braking on top asked for 4.5 m/s^2 (1.25 x the planned 0.9 x 4), more than
+    the vehicle's 4 m/s^2, so it ran past its reference at the wall. The braking (the change
+    along the direction the cap removed speed in) is kept whole and the rest of the change
+    fitted in what is left, braking for the turn ahead first (:func:`_turn_first`; ``unit``
+    (N, 2) is the direction to each waypoint). Braking alone beyond the budget is kept too:
+    the planes come first.
     """
     extra = held - free
     size = np.sqrt(np.einsum("ij,ij->i", extra, extra))
