@@ -437,7 +437,7 @@ def _rollout_paths(
 
     def advance(p: NDArray[np.float64], v: NDArray[np.float64]) -> tuple[Any, Any]:
         waypoints, through, lead = routes.targets()
-        walls = _walls_ahead(p, v, edges, reach)
+        walls = _walls_ahead(p, v, edges, np.minimum(reach, np.hypot(*(waypoints - p).T)))
         new_p, new_v = step(p, v, waypoints, dt, limits, None, through, walls, lead)
         new_p, new_v, held = _kept_inside(paths, p, new_p, new_v, dt)
         routes.advance(new_p, new_v, held)
@@ -455,14 +455,16 @@ def _walls_ahead(
     p: NDArray[np.float64],
     v: NDArray[np.float64],
     edges: tuple[NDArray[np.float64], NDArray[np.float64]],
-    reach: float,
+    reach: NDArray[np.float64],
 ) -> Walls:
-    """The walls each reference heads across within ``reach``, as half-planes tangent to them.
+    """The walls each reference heads across within ``reach`` (N,), as tangent half-planes.
 
-    A wall counts when the ray of the reference's velocity ``v`` (N, 2) crosses it and its
-    nearest point is within ``reach``; the half-plane through that point facing the reference
-    holds the reference, and the wall's side of it is where the reference would meet the
-    wall. Every such wall counts, not only the nearest: a hole's edge the reference heads
+    A wall counts when the ray of the reference's velocity ``v`` (N, 2) crosses it within
+    ``reach`` (m: the braking reach, and no farther than the waypoint the reference flies
+    to, where its path turns away with a corner cut kept within half the path's clearance)
+    and its nearest point is within ``reach`` too; the half-plane through that point facing
+    the reference holds the reference, and the wall's side of it is where the reference
+    would meet the wall. Every such wall counts, not only the nearest: a hole's edge the reference heads
     for while a wall it flies along is nearer would otherwise appear only when it became the
     nearest, too late to brake for within the acceleration limit. A wall it passes beside (a
     hole's corner, a wall it flies along) does not: it is no obstacle, and its half-plane
@@ -477,7 +479,8 @@ def _walls_ahead(
     q = a[None] + f[..., None] * ab[None]  # (N, E, 2) nearest point of each edge
     gap = q - p[:, None, :]
     d2 = np.einsum("nej,nej->ne", gap, gap)
-    owner, e = np.nonzero(_heading_across(p, v, a, ab) & (d2 <= reach * reach))
+    across = _heading_across(p, v, a, ab, reach)
+    owner, e = np.nonzero(across & (d2 <= (reach * reach)[:, None]))
     dist = np.sqrt(d2[owner, e])
     nearest = q[owner, e]
     outward = np.column_stack([ab[e, 1], -ab[e, 0]]) / np.sqrt(span[e])[:, None]
@@ -488,15 +491,20 @@ def _walls_ahead(
 
 
 def _heading_across(
-    p: NDArray[np.float64], v: NDArray[np.float64], a: NDArray[np.float64], ab: NDArray[np.float64]
+    p: NDArray[np.float64],
+    v: NDArray[np.float64],
+    a: NDArray[np.float64],
+    ab: NDArray[np.float64],
+    reach: NDArray[np.float64],
 ) -> NDArray[np.bool_]:
-    """(N, E): whether the ray ``p + t v`` (t >= 0) of each reference crosses each wall ``a + s ab``."""
+    """(N, E): whether the ray ``p + t v`` of each reference crosses wall ``a + s ab`` within ``reach`` (N,), m."""
     cross = v[:, None, 0] * ab[None, :, 1] - v[:, None, 1] * ab[None, :, 0]  # v x ab
     w = a[None] - p[:, None, :]  # (N, E, 2)
     safe = np.where(np.abs(cross) > 1e-300, cross, np.inf)
     t = (w[..., 0] * ab[None, :, 1] - w[..., 1] * ab[None, :, 0]) / safe  # w x ab / v x ab
     s = (w[..., 0] * v[:, None, 1] - w[..., 1] * v[:, None, 0]) / safe  # w x v / v x ab
-    return (t >= 0.0) & (s >= 0.0) & (s <= 1.0) & np.isfinite(safe)
+    ahead = t * np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]  # distance to the crossing, m
+    return (t >= 0.0) & (ahead <= reach[:, None]) & (s >= 0.0) & (s <= 1.0) & np.isfinite(safe)
 
 
 def _into_area(
