@@ -151,9 +151,7 @@ def _connected_labels(grid: QuadratureGrid, labels: NDArray[np.int64]) -> NDArra
     -------
     labels : array of shape (G,)
     """
-    r, c = grid.index[:, 0], grid.index[:, 1]
-    image = np.full(grid.shape, -1, dtype=np.int64)
-    image[r, c] = labels
+    image = grid.to_lattice(labels, fill=-1.0).astype(np.int64)
     eight = np.ones((3, 3), dtype=bool)
     for _ in range(labels.size):
         moved = False
@@ -174,7 +172,7 @@ def _connected_labels(grid: QuadratureGrid, labels: NDArray[np.int64]) -> NDArra
                     moved = True
         if not moved:
             break
-    return image[r, c]
+    return image[grid.index[:, 0], grid.index[:, 1]]
 
 
 def _largest_polygon(geometry: shapely.Geometry) -> shapely.Polygon:
