@@ -439,7 +439,7 @@ def _rollout_paths(
         waypoints, through, lead = routes.targets()
         walls = _walls_ahead(p, v, edges, np.minimum(reach, np.hypot(*(waypoints - p).T)))
         new_p, new_v = step(p, v, waypoints, dt, limits, None, through, walls, lead)
-        new_p, new_v, held = _kept_inside(paths, p, new_p, new_v, dt)
+        new_p, new_v, held = _kept_inside(paths, p, new_p, new_v, dt, limits.separation)
         routes.advance(new_p, new_v, held)
         return new_p, new_v
 
@@ -461,16 +461,16 @@ def _walls_ahead(
 
     A wall counts when the ray of the reference's velocity ``v`` (N, 2) crosses it within
     ``reach`` (m: the braking reach, and no farther than the waypoint the reference flies
-    to, where its path turns away with a corner cut kept within half the path's clearance)
-    and its nearest point is within ``reach`` too; the half-plane through that point facing
+    to, where its path turns away with a corner cut kept within half the path's clearance);
+    its nearest point is then within ``reach`` too. The half-plane through that point facing
     the reference holds the reference, and the wall's side of it is where the reference
-    would meet the wall. Every such wall counts, not only the nearest: a hole's edge the reference heads
-    for while a wall it flies along is nearer would otherwise appear only when it became the
-    nearest, too late to brake for within the acceleration limit. A wall it passes beside (a
-    hole's corner, a wall it flies along) does not: it is no obstacle, and its half-plane
-    would brake the reference hard for nothing (64 m/s^2 for one step, 7 m below a corner
-    at 10 m/s). A reference at rest heads for no wall; every step is still held in the area
-    (:func:`_kept_inside`).
+    would meet the wall. Every such wall counts, not only the nearest: a hole's edge the
+    reference heads for while a wall it flies along is nearer would otherwise appear only
+    when it became the nearest, too late to brake for within the acceleration limit. A wall
+    it passes beside (a hole's corner, a wall it flies along) does not: it is no obstacle,
+    and its half-plane would brake the reference hard for nothing (64 m/s^2 for one step,
+    7 m below a corner at 10 m/s). A reference at rest heads for no wall; every step is
+    still held in the area (:func:`_kept_inside`).
     """
     a, b = edges
     ab = b - a  # (E, 2)
@@ -479,8 +479,7 @@ def _walls_ahead(
     q = a[None] + f[..., None] * ab[None]  # (N, E, 2) nearest point of each edge
     gap = q - p[:, None, :]
     d2 = np.einsum("nej,nej->ne", gap, gap)
-    across = _heading_across(p, v, a, ab, reach)
-    owner, e = np.nonzero(across & (d2 <= (reach * reach)[:, None]))
+    owner, e = np.nonzero(_heading_across(p, v, a, ab, reach))
     dist = np.sqrt(d2[owner, e])
     nearest = q[owner, e]
     outward = np.column_stack([ab[e, 1], -ab[e, 0]]) / np.sqrt(span[e])[:, None]
@@ -497,7 +496,10 @@ def _heading_across(
     ab: NDArray[np.float64],
     reach: NDArray[np.float64],
 ) -> NDArray[np.bool_]:
-    """(N, E): whether the ray ``p + t v`` of each reference crosses wall ``a + s ab`` within ``reach`` (N,), m."""
+    """(N, E): whether the ray ``p + t v`` of each reference crosses wall ``a + s ab``.
+
+    Only a crossing within ``reach`` (N,), m, along the ray counts.
+    """
     cross = v[:, None, 0] * ab[None, :, 1] - v[:, None, 1] * ab[None, :, 0]  # v x ab
     w = a[None] - p[:, None, :]  # (N, E, 2)
     safe = np.where(np.abs(cross) > 1e-300, cross, np.inf)
@@ -528,11 +530,14 @@ def _kept_inside(
     new_p: NDArray[np.float64],
     new_v: NDArray[np.float64],
     dt: float,
+    separation: float = 0.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
     """Steps ``p -> new_p`` that would leave the domain end on it instead (or where they began).
 
     The guarantee behind the paths' corner speeds (``p`` is on the domain, see
-    :meth:`PathPlanner.inside`); returns which references it held.
+    :meth:`PathPlanner.inside`); returns which references it held. A step moved onto the
+    domain may leave the reference's buffered cell: one that comes closer than
+    ``separation`` (m) to another reference ends where it began, inside its cell.
     """
     domain = paths.domain
     held = ~domain.covers_segments(p, new_p)
@@ -542,7 +547,13 @@ def _kept_inside(
         stuck = ~domain.covers_segments(p[held], q)
         q[stuck] = p[held][stuck]
         new_p[held] = q
-        new_v[held] = (q - p[held]) / dt
+        if separation > 0.0:
+            for i in np.flatnonzero(held):
+                gap = np.hypot(*(new_p - new_p[i]).T)
+                gap[i] = np.inf
+                if gap.min() < separation:
+                    new_p[i] = p[i]
+        new_v[held] = (new_p[held] - p[held]) / dt
     return new_p, new_v, held
 
 
