@@ -516,3 +516,68 @@ def test_phase_two_goals_go_to_the_vehicles_nearest_them_not_across_a_ring(
     assert np.linalg.norm(plan.targets[0] - centre) > 0.5 * np.linalg.norm(ring[0] - centre)
     assert np.linalg.norm(plan.targets[1:] - centre, axis=1).min() < 5 * pl.config.phase2_tolerance
     np.testing.assert_array_equal(match_sites(x, plan.targets), np.arange(len(x)))
+
+
+@pytest.mark.parametrize("planner", ["info", "maxvar"])
+def test_a_formation_is_final_only_on_a_prior_fitted_to_the_readings_it_settled_on(
+    planner: str, rng: np.random.Generator
+) -> None:
+    """Settled on a prior last fitted on 40 of 55 readings: the planner fits it again on all
+    55 and settles on the new map before the formation is final; a prior fitted on the
+    readings held is not fitted again."""
+    from ecfleet.estimation.hyper import HyperBounds, Hyperparameters
+    from ecfleet.estimation.learning import LearningGP
+    from ecfleet.missions.ec.phase2 import settle
+
+    domain = Domain.square(1.0)
+    grid = QuadratureGrid.from_domain(domain, 0.05)
+    gp = LearningGP(
+        "exact",
+        grid.points,
+        Hyperparameters(variance=1.0, width=0.02, noise_variance=0.01, mean=0.0),
+        HyperBounds((1e-3, 1e2), (1e-3, 1.0), (1e-6, 1.0)),
+        rng,
+        first_fit=40,
+        tolerance=0.0,  # any move of the fit is adopted
+    )
+    cfg = PlannerConfig(
+        name=planner,
+        phase2_start="global",
+        global_starts=8,
+        significance=0.0,
+        max_speed=1.0,
+        phase2_tolerance=1e-3,
+        step_mean=0.1,
+        step_std=0.05,
+    )
+    pl = ECPlanner(cfg, domain, grid, gp)
+    field = GaussianBumps(
+        centres=np.array([[0.3, 0.6], [0.7, 0.3]]),
+        amplitudes=np.array([2.0, 1.0]),
+        widths=np.array([0.02, 0.05]),
+    )
+    first = sample_uniform(domain, 40, rng)
+    gp.update(first, field(first) + 0.05 * rng.standard_normal(40))
+    later = sample_uniform(domain, 15, rng)  # 55 readings: short of the next scheduled fit, 60
+    gp.update(later, field(later) + 0.05 * rng.standard_normal(15))
+    assert [r.readings for r in gp.history_] == [40]
+    formation = sample_uniform(domain, 6, rng)
+    for _ in range(200):  # to Lloyd's fixed point on the map of the prior fitted on 40
+        formation, before = settle(pl.coverage_map(), domain, formation, 1e-3)[0], formation
+        if np.max(np.linalg.norm(formation - before, axis=1)) < 1e-4:
+            break
+    pl.phase, pl.switched_at, pl.k = 2, 1, 2
+    still = np.zeros_like(formation)
+    plan = pl.plan(formation, rng, velocities=still, goals=formation)
+    assert [r.readings for r in gp.history_] == [40, 55]
+    assert gp.history_[-1].changed and not plan.complete
+    x = plan.targets
+    for _ in range(50):
+        plan = pl.plan(x, rng, velocities=still, goals=x)
+        if plan.complete:
+            break
+        x = plan.targets
+    assert plan.complete and len(gp.history_) == 2
+    # Final on the refitted map: Lloyd's fixed point there.
+    settled = settle(pl.coverage_map(), domain, x, 1e-3)[0]
+    assert np.max(np.linalg.norm(settled - x, axis=1)) < 1e-2

@@ -48,6 +48,8 @@ REPLACE_EVERY = 4
 SETTLED = 1.25
 # ... or after this many fits (about 170 readings with the learning estimator's schedule).
 SETTLED_AFTER = 4
+# A formation is final only on a prior fitted to within this factor of the readings held.
+FINAL_REFIT_GROWTH = 1.1
 
 
 @dataclass(frozen=True)
@@ -472,9 +474,12 @@ class ECPlanner:
             targets = global_start(cmap, self.domain, x, starts, tol, rng, initial=x[None])[0]
             reassigned = True
         elif self.phase == 2:
-            if self.config.phase2_start == "global":
-                c = settle(self.coverage_map(), self.domain, x, self.config.phase2_tolerance)[0]
+            c = self._lloyd_step(x, c)
             complete = bool(np.max(np.linalg.norm(c - x, axis=1)) < self.config.phase2_tolerance)
+            if complete and self._refitted():
+                # As in the asynchronous planner: not final on a prior fitted before Phase II.
+                c = self._lloyd_step(x, centroids(self.grid, self.density(), x, labels=labels))
+                complete = False
             targets = x.copy() if complete else c
         elif self.config.name == "paper":
             targets, refused = self._paper_step(x, c, a, rng)
@@ -562,6 +567,13 @@ class ECPlanner:
             and np.max(np.linalg.norm(targets - x, axis=1)) < tol
             and float(speed.max()) < tol
         )
+        # The prior the formation settled on was fitted before most Phase II readings, which
+        # gather on the mass the fleet covers: fit it again on them, and settle again on the
+        # map it gives before the formation is final.
+        if settled and self._refitted():
+            cmap = self.coverage_map()
+            targets, cost = settle(cmap, self.domain, goals, tol)
+            settled = False
         if settled and not self._searched(targets):
             # Before the formation is final: the switch's full search for a better basin, on
             # the map the fleet settled on (refined by every Phase II reading since the
@@ -574,6 +586,22 @@ class ECPlanner:
                 targets, reassigned, settled = better, True, False
         moved = np.linalg.norm(targets - goals, axis=1) > 0.0
         return (goals if settled else targets), moved, bool(settled), reassigned
+
+    def _lloyd_step(self, x: NDArray[np.float64], c: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Phase II's next sites from ``x`` (N, 2): ``c`` (N, 2), the estimation grid's centroids,
+        or with the global start Lloyd's fixed point on the fine map."""
+        if self.config.phase2_start == "global":
+            return settle(self.coverage_map(), self.domain, x, self.config.phase2_tolerance)[0]
+        return c
+
+    def _refitted(self) -> bool:
+        """Refit a learned prior last fitted on under 1 / FINAL_REFIT_GROWTH of the readings; if it moved."""
+        est = self.estimator
+        if self._frozen_density is not None or not isinstance(est, LearningGP) or not est.history_:
+            return False  # a frozen map does not follow the prior; a fixed prior has no fit
+        if est.n_measurements_ < FINAL_REFIT_GROWTH * est.history_[-1].readings:
+            return False
+        return bool(est.refit().changed)
 
     def _searched(self, formation: NDArray[np.float64]) -> bool:
         """Whether the final full search already ran on ``formation`` (N, 2), within tolerance."""
