@@ -55,6 +55,16 @@ def _setup(planner: str = "paper", side: float = 1.0, **options):
     return domain, grid, gp, ECPlanner(cfg, domain, grid, gp)
 
 
+def _learning(grid: QuadratureGrid, rng: np.random.Generator, widest: float, **options):
+    """An exact LearningGP on ``grid`` from the first guess lam 1, w 0.02, sigma^2 0.01."""
+    from ecfleet.estimation.hyper import HyperBounds, Hyperparameters
+    from ecfleet.estimation.learning import LearningGP
+
+    first = Hyperparameters(variance=1.0, width=0.02, noise_variance=0.01, mean=0.0)
+    bounds = HyperBounds((1e-3, 1e4), (1e-4, widest), (1e-6, 10.0))
+    return LearningGP("exact", grid.points, first, bounds, rng, **options)
+
+
 def test_truncated_normal_stays_in_bounds_and_matches_its_mean(rng: np.random.Generator) -> None:
     mean = np.full(20000, 0.3)
     std = np.full(20000, 0.2)
@@ -352,21 +362,12 @@ def test_a_of_t_sees_the_boundary(rng: np.random.Generator) -> None:
 def test_the_switch_waits_for_a_learned_prior_to_settle(rng: np.random.Generator) -> None:
     """A fit that moves the prior far (an early over-smooth fit) holds Phase II back; a fixed
     prior never does; later, the latest fit's move decides."""
-    from ecfleet.estimation.hyper import HyperBounds, Hyperparameters
-    from ecfleet.estimation.learning import LearningGP
 
     domain = Domain.square(1.0)
     grid = QuadratureGrid.from_domain(domain, 0.05)
     exact = ExactGP(SquaredExponential(), 0.1, grid.points)
     assert ECPlanner(PlannerConfig(name="paper"), domain, grid, exact).prior_settled()
-    gp = LearningGP(
-        "exact",
-        grid.points,
-        Hyperparameters(variance=1.0, width=0.02, noise_variance=0.01, mean=0.0),
-        HyperBounds((1e-3, 1e4), (1e-4, 10.0), (1e-6, 10.0)),
-        rng,
-        first_fit=20,
-    )
+    gp = _learning(grid, rng, 10.0, first_fit=20)
     planner = ECPlanner(PlannerConfig(name="paper"), domain, grid, gp)
     assert not planner.prior_settled()  # the first guess, not fitted yet
     field = paper_field()
@@ -525,21 +526,11 @@ def test_a_formation_is_final_only_on_a_prior_fitted_to_the_readings_it_settled_
     """Settled on a prior last fitted on 40 of 55 readings: the planner fits it again on all
     55 and settles on the new map before the formation is final; a prior fitted on the
     readings held is not fitted again."""
-    from ecfleet.estimation.hyper import HyperBounds, Hyperparameters
-    from ecfleet.estimation.learning import LearningGP
     from ecfleet.missions.ec.phase2 import settle
 
     domain = Domain.square(1.0)
     grid = QuadratureGrid.from_domain(domain, 0.05)
-    gp = LearningGP(
-        "exact",
-        grid.points,
-        Hyperparameters(variance=1.0, width=0.02, noise_variance=0.01, mean=0.0),
-        HyperBounds((1e-3, 1e2), (1e-3, 1.0), (1e-6, 1.0)),
-        rng,
-        first_fit=40,
-        tolerance=0.0,  # any move of the fit is adopted
-    )
+    gp = _learning(grid, rng, 1.0, first_fit=40, tolerance=0.0)  # any move is adopted
     cfg = PlannerConfig(
         name=planner,
         phase2_start="global",
