@@ -315,6 +315,9 @@ class IterationRecord:
     prior : dict, optional
         The GP prior in use after the iteration's readings: ``kernel_variance``,
         ``kernel_width``, ``noise_variance``, ``prior_mean`` (learned or fixed).
+    refitted : bool, default False
+        The planner fitted the learned prior again on every reading held after this
+        iteration's readings (a replay of the readings refits there too).
     """
 
     k: int
@@ -333,3 +336,4 @@ class IterationRecord:
     goals: NDArray[np.float64] | None = None
     flight_time: float | None = None
     prior: dict[str, float] | None = None
+    refitted: bool = False

@@ -244,8 +244,9 @@ ITERATION = _obj(
                 "prior_mean": _NUM,
             }
         ),
+        "refitted": _BOOL,
     },
-    optional=("velocities", "goals", "flight_time", "prior"),
+    optional=("velocities", "goals", "flight_time", "prior", "refitted"),
     title="ecfleet.Iteration",
 )
 

@@ -307,7 +307,7 @@ def iteration_payload(ns: int, record: IterationRecord) -> dict[str, Any]:
 
 
 def _in_flight(vehicles: list[int], record: IterationRecord) -> dict[str, Any]:
-    """The optional keys of ``/ec/iteration``: the fleet in flight, the GP prior in use."""
+    """The optional keys of ``/ec/iteration``: the fleet in flight, the GP prior in use, a refit."""
     out: dict[str, Any] = {}
     if record.velocities is not None:
         v = np.asarray(record.velocities, dtype=np.float64).reshape(-1, 2)
@@ -321,4 +321,6 @@ def _in_flight(vehicles: list[int], record: IterationRecord) -> dict[str, Any]:
         out["flight_time"] = float(record.flight_time)
     if record.prior is not None:
         out["prior"] = {k: float(v) for k, v in record.prior.items()}
+    if record.refitted:
+        out["refitted"] = True
     return out

@@ -404,3 +404,67 @@ def test_flight_history_is_the_logged_cost_and_the_legs_between_iterations(
     )
     legs = sum(float(np.hypot(*(second[v] - first[v]))) for v in second if v in first)
     assert flown[1] == pytest.approx(legs, rel=1e-12)
+
+
+def test_replay_fits_a_learned_prior_again_where_the_planner_did(tmp_path: Path) -> None:
+    """The planner refitted its learned prior after iteration 3's readings (``refitted`` in
+    ``/ec/iteration``): the replay refits there too and agrees with the logged estimate; a
+    replay of the readings alone would not (the refit moves the next scheduled fit). Fixed
+    readings: whether a refit moves the prior beyond the adoption tolerance depends on them."""
+    rng = np.random.default_rng(7)
+    from ecfleet.missions.files.build import build_model
+    from ecfleet.missions.files.config import parse_mission
+
+    config = _config()
+    config["estimator"] = {"kind": "exact", "grid_step": STEP}  # every prior value learned
+    spec = parse_mission(config, "test")
+    domain = Domain.from_vertices(VERTICES)
+    batches = [rng.uniform([0, 0], [60, 80], (n, 2)) for n in (30, 30, 15, 15)]
+    field = lambda p: sum(  # noqa: E731
+        b["amplitude"] * np.exp(-((p - b["centre"]) ** 2).sum(1) / b["width"]) for b in BUMPS
+    )
+    values = [field(p) + 0.5 * rng.standard_normal(len(p)) for p in batches]
+
+    def estimate(refit_after: int | None):
+        est = build_model(spec).estimator
+        for k, (p, y) in enumerate(zip(batches, values, strict=True), start=1):
+            est.update(p, y)
+            if k == refit_after:
+                est.refit()
+        return est
+
+    logged, unmarked = estimate(3), estimate(None)
+    grid = QuadratureGrid.from_domain(domain, STEP)
+    path = tmp_path / "refit.mcap"
+    with MissionLog(path, config, 1_700_000_000_000_000_000) as log:
+        for k, (p, y) in enumerate(zip(batches, values, strict=True), start=1):
+            for point, value in zip(p, y, strict=True):
+                log.measurement(float(k), k, 1, point, float(value))
+            log.iteration(
+                float(k),
+                IterationRecord(
+                    k=k,
+                    phase=1,
+                    complete=False,
+                    a=1.0,
+                    max_variance=1.0,
+                    mean_variance=1.0,
+                    min_variance=1.0,
+                    estimated_cost=1.0,
+                    vehicles=(1,),
+                    positions=p[:1],
+                    targets=p[:1],
+                    measurements=sum(len(b) for b in batches[:k]),
+                    refitted=k == 3,
+                ),
+            )
+        log.estimate(4.0, 4, grid, logged.mean_, logged.variance_)
+    rc, out, err = run_cli("log", "replay", str(path), "--json")
+    assert rc == 0, err
+    r = json.loads(out)
+    assert r["measurements"] == 90
+    assert r["max_rel_mean_diff"] < 1e-5 and r["max_rel_variance_diff"] < 1e-5
+    # Without the refit the fits differ (at 60 and 90 readings, not 60 and 75), and so does
+    # the estimate: the mark is what the replay needs.
+    scale = np.abs(logged.mean_).max()
+    assert np.abs(unmarked.mean_ - logged.mean_).max() > 1e-4 * scale

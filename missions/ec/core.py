@@ -118,6 +118,7 @@ class ECCore:
             velocities=None if velocities is None else np.array(velocities, dtype=np.float64),
             goals=None if goals is None else np.array(goals, dtype=np.float64),
             prior=prior_of(estimator),
+            refitted=plan.refitted,
         )
         return plan, record
 

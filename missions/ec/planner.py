@@ -246,6 +246,9 @@ class Plan:
         :attr:`PlannerConfig.phase2_start`).
     replanned : array of shape (N,), bool
         The vehicles given a new target (all of them for the synchronous planners).
+    refitted : bool
+        The planner fitted the learned prior again, on every reading held, before it planned
+        (see :data:`FINAL_REFIT_GROWTH`): a replay of the readings alone must do the same.
     """
 
     k: int
@@ -261,6 +264,7 @@ class Plan:
     estimated_cost: float
     reassigned: bool = False
     replanned: NDArray[np.bool_] | None = None
+    refitted: bool = False
 
 
 @dataclass
@@ -295,6 +299,7 @@ class ECPlanner:
     _frozen_map: CoverageMap | None = field(default=None, repr=False)
     _sites: NDArray[np.float64] | None = field(default=None, repr=False)
     _final_search: NDArray[np.float64] | None = field(default=None, repr=False)
+    _refitted_at: int | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self._watched = np.zeros((0, 2))
@@ -502,6 +507,7 @@ class ECPlanner:
             estimated_cost=cost_of_partition(self.grid, density, d2),
             reassigned=reassigned,
             replanned=replanned,
+            refitted=self._refitted_at == self.k,
         )
 
     def _asynchronous(
@@ -601,6 +607,7 @@ class ECPlanner:
             return False  # a frozen map does not follow the prior; a fixed prior has no fit
         if est.n_measurements_ < FINAL_REFIT_GROWTH * est.history_[-1].readings:
             return False
+        self._refitted_at = self.k
         return bool(est.refit().changed)
 
     def _searched(self, formation: NDArray[np.float64]) -> bool:

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from ecfleet.estimation.learning import LearningGP
 from ecfleet.logs import topics as tp
 from ecfleet.logs.errors import LogFileError
 from ecfleet.logs.reader import LogMessage, MissionLogReader
@@ -34,6 +35,16 @@ def _batches(reader: MissionLogReader, last: LogMessage) -> dict[int, list[tuple
     return by_k
 
 
+def _refits(reader: MissionLogReader, last: LogMessage) -> set[int]:
+    """The iterations, up to the estimate ``last``, after whose readings the planner refitted."""
+    k_last = int(last.data.get("k", -1))
+    return {
+        int(m.data["k"])
+        for m in reader.messages(tp.ITERATION)
+        if m.data.get("refitted") and m.log_time <= last.log_time and m.data["k"] <= k_last
+    }
+
+
 def replay(reader: MissionLogReader) -> dict[str, Any]:
     """Refit the estimator on ``/ec/measurements`` and compare with the last ``/ec/estimate``.
 
@@ -41,7 +52,9 @@ def replay(reader: MissionLogReader) -> dict[str, Any]:
     (:func:`~ecfleet.missions.files.config.parse_mission` and
     :func:`~ecfleet.missions.files.build.build_model`), so the same validation applies.
     Measurements are fed in iteration order, one ``update`` per iteration ``k``, up to and
-    including the ``k`` of the last logged estimate.
+    including the ``k`` of the last logged estimate; a learned prior is fitted again after
+    the readings of every iteration whose ``/ec/iteration`` record says ``refitted``, as the
+    planner did.
 
     Returns
     -------
@@ -69,11 +82,14 @@ def replay(reader: MissionLogReader) -> dict[str, Any]:
         raise LogFileError(
             reader.path, f"logged grid is {mean_lat.shape}, the config gives {grid.shape}"
         )
+    refits = _refits(reader, last)
     n = 0
-    for k in sorted(by_k):
-        arr = np.asarray(by_k[k], dtype=np.float64)
+    for k in sorted(set(by_k) | refits):
+        arr = np.asarray(by_k.get(k, []), dtype=np.float64).reshape(-1, 3)
         estimator.update(arr[:, :2], arr[:, 2])
         n += arr.shape[0]
+        if k in refits and isinstance(estimator, LearningGP):
+            estimator.refit()
     idx = np.asarray(grid.index)
     logged_mean = mean_lat[idx[:, 0], idx[:, 1]].astype(np.float64)
     logged_var = var_lat[idx[:, 0], idx[:, 1]].astype(np.float64)
