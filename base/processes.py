@@ -3,18 +3,31 @@
 A terminal sends Ctrl-C and SIGTERM to the whole process group; the mission's own process answers
 both with a safe stop, during which its children must go on. Both children therefore start with
 the two signals blocked and ignore them once they run.
+
+The interpreter's exit sends SIGTERM to daemonic children and then joins them without a bound,
+so a child of ours still running then (a path that failed to end it) would hold the command
+forever: the children started here that still run at exit are killed first.
 """
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing.process
 import multiprocessing.resource_tracker
+import os
 import signal
+import weakref
 
 __all__ = ["SHUTDOWN_SIGNALS", "end_child", "ignore_shutdown_signals", "start_child"]
 
 
 SHUTDOWN_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
+
+# Each child started here, with the process id of its parent (a forked copy of this process
+# inherits the table, not the children).
+_started: weakref.WeakKeyDictionary[multiprocessing.process.BaseProcess, int] = (
+    weakref.WeakKeyDictionary()
+)
 
 
 def ignore_shutdown_signals() -> None:
@@ -42,6 +55,7 @@ def start_child(process: multiprocessing.process.BaseProcess) -> None:
     previous = signal.pthread_sigmask(signal.SIG_BLOCK, SHUTDOWN_SIGNALS)
     try:
         process.start()
+        _started[process] = os.getpid()
     finally:  # a signal that came meanwhile is delivered to this process now
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
@@ -56,3 +70,18 @@ def end_child(process: multiprocessing.process.BaseProcess, timeout: float) -> N
     if process.is_alive():
         process.kill()
         process.join()
+
+
+def _end_children_left_at_exit() -> None:
+    """Kill the children :func:`start_child` started that still run when the interpreter exits.
+
+    They ignore the SIGTERM that multiprocessing's own exit handler sends its daemonic
+    children before it joins them with no bound.
+    """
+    for process, parent in list(_started.items()):
+        if parent == os.getpid() and process.is_alive():
+            end_child(process, timeout=0.0)
+
+
+# Registered after multiprocessing's exit handler (imported above), so it runs before it.
+atexit.register(_end_children_left_at_exit)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import multiprocessing
+import multiprocessing.process
 
 import numpy as np
 import pytest
@@ -149,3 +151,37 @@ def test_the_posterior_comes_back_only_for_the_iterations_whose_grid_is_logged(s
         x = plan.targets
     assert sent == expected and list(sent) == list(range(1, ITERATIONS + 1))
     assert sent[2] is False  # neither the first iteration nor a multiple of 3
+
+
+def _workers() -> list[multiprocessing.process.BaseProcess]:
+    return [p for p in multiprocessing.active_children() if p.name == "ec-worker"]
+
+
+def test_a_worker_stopped_while_it_starts_leaves_no_process_behind(seed: int) -> None:
+    """Ctrl-C while the worker takes its start state: no __aexit__ follows, the child ends anyway.
+
+    Left running, it would hold the command at exit: the interpreter joins its daemonic
+    children after a SIGTERM, which the worker ignores.
+    """
+    spec = load_mission(example_path("paper.toml"))
+    core = ECCore(build_model(spec, "exact"))
+    rng = run_streams(np.random.default_rng(seed)).planner
+
+    async def start_and_cancel() -> int:
+        entering = asyncio.ensure_future(ECWorker(core, rng).__aenter__())
+        # One loop turn: the child is started and the start state is being sent in a thread,
+        # whose completion cannot reach the loop before the cancellation below does.
+        await asyncio.sleep(0)
+        started = len(_workers())
+        entering.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await entering
+        return started
+
+    try:
+        assert asyncio.run(start_and_cancel()) == 1
+        assert _workers() == []
+    finally:
+        for process in _workers():
+            process.kill()
+            process.join()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -142,6 +143,41 @@ def test_a_child_starts_with_shutdown_signals_blocked_until_it_ignores_them(
     assert {int(signal.SIGINT), int(signal.SIGTERM)} <= set(result["blocked"])
     assert result["ignored"] and result["exitcode"] == 0  # the pending Ctrl-C did not end it
     assert result["mask_back"] and "Traceback" not in proc.stderr
+
+
+LEFT_RUNNING = """
+import multiprocessing, time
+from ecfleet.processes import ignore_shutdown_signals, start_child
+
+
+def serve(conn):
+    ignore_shutdown_signals()  # as the setpoint stream and the EC worker do
+    conn.send("up")
+    time.sleep(3600)  # never told to stop
+
+
+if __name__ == "__main__":
+    ctx = multiprocessing.get_context("spawn")
+    parent, child = ctx.Pipe()
+    process = ctx.Process(target=serve, args=(parent,), daemon=True)
+    start_child(process)
+    print(child.recv(), process.pid, flush=True)  # and exit, the child still running
+"""
+
+
+@pytest.mark.slow  # a child process
+def test_a_child_left_running_does_not_hold_the_command_at_exit(tmp_path: Path) -> None:
+    """multiprocessing's exit joins daemonic children after a SIGTERM, which ours ignore."""
+    script = tmp_path / "left.py"
+    script.write_text(LEFT_RUNNING)
+    proc = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=WAIT, check=False
+    )
+    assert proc.returncode == 0, proc.stderr
+    word, pid = proc.stdout.split()
+    assert word == "up" and "Traceback" not in proc.stderr
+    with pytest.raises(ProcessLookupError):  # ended and reaped by its parent
+        os.kill(int(pid), 0)
 
 
 @pytest.mark.slow

@@ -87,19 +87,22 @@ def think(
 def _serve(conn: multiprocessing.connection.Connection) -> None:
     """The child: receive the core, then answer ``iterate`` and ``fetch`` requests until ``stop``."""
     ignore_shutdown_signals()  # the mission's safe stop fetches the core from here at the end
-    core, rng = conn.recv()
-    while True:
-        request = conn.recv()
-        try:
-            if request[0] == "iterate":
-                reply: Any = ("ok", think(core, rng, *request[1:]))
-            elif request[0] == "fetch":
-                reply = ("ok", (core, rng))
-            else:  # "stop"
-                return
-        except Exception as exc:  # sent back and raised in the mission, with its type and text
-            reply = ("error", f"{type(exc).__name__}: {exc}")
-        conn.send(reply)
+    try:
+        core, rng = conn.recv()
+        while True:
+            request = conn.recv()
+            try:
+                if request[0] == "iterate":
+                    reply: Any = ("ok", think(core, rng, *request[1:]))
+                elif request[0] == "fetch":
+                    reply = ("ok", (core, rng))
+                else:  # "stop"
+                    return
+            except Exception as exc:  # sent back and raised in the mission, with its type and text
+                reply = ("error", f"{type(exc).__name__}: {exc}")
+            conn.send(reply)
+    except (EOFError, OSError):  # the mission's process closed the pipe or ended: nobody to answer
+        return
 
 
 class ECWorker:
@@ -126,7 +129,16 @@ class ECWorker:
         start_child(self._process)
         self._child.close()
         # Pickling the start state (the estimator is large on a 1 km grid) happens off the loop.
-        await asyncio.to_thread(self._conn.send, self._start)
+        try:
+            await asyncio.to_thread(self._conn.send, self._start)
+        except BaseException:
+            # Ctrl-C while the child still imports (the send waits for it to read): no
+            # __aexit__ follows a failed __aenter__, and the child ignores the SIGTERM the
+            # interpreter's exit sends its daemons before joining them, so end it here. It holds
+            # nothing yet; killed, it also ends the send still running in its thread.
+            self._process.kill()
+            self._process.join()
+            raise
         self._start = None  # type: ignore[assignment]
         return self
 
