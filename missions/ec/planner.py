@@ -577,8 +577,7 @@ class ECPlanner:
         # gather on the mass the fleet covers: fit it again on them, and settle again on the
         # map it gives before the formation is final.
         if settled and self._refitted():
-            cmap = self.coverage_map()
-            targets, cost = settle(cmap, self.domain, goals, tol)
+            targets = settle(self.coverage_map(), self.domain, goals, tol)[0]
             settled = False
         if settled and not self._searched(targets):
             # Before the formation is final: the switch's full search for a better basin, on

@@ -23,12 +23,16 @@ def _last(reader: MissionLogReader, topic: str) -> LogMessage:
     return last
 
 
+def _up_to(last: LogMessage, m: LogMessage) -> bool:
+    """Whether ``m`` (a record with an iteration ``k``) is part of the estimate ``last``."""
+    return m.log_time <= last.log_time and m.data["k"] <= int(last.data.get("k", -1))
+
+
 def _batches(reader: MissionLogReader, last: LogMessage) -> dict[int, list[tuple[float, ...]]]:
     """Logged measurements ``(north, east, value)`` by iteration, up to the estimate ``last``."""
-    k_last = int(last.data.get("k", -1))
     by_k: dict[int, list[tuple[float, ...]]] = {}
     for m in reader.messages(tp.MEASUREMENTS):
-        if m.log_time <= last.log_time and m.data["k"] <= k_last:
+        if _up_to(last, m):
             by_k.setdefault(m.data["k"], []).append(
                 (m.data["north"], m.data["east"], m.data["value"])
             )
@@ -37,11 +41,10 @@ def _batches(reader: MissionLogReader, last: LogMessage) -> dict[int, list[tuple
 
 def _refits(reader: MissionLogReader, last: LogMessage) -> set[int]:
     """The iterations, up to the estimate ``last``, after whose readings the planner refitted."""
-    k_last = int(last.data.get("k", -1))
     return {
         int(m.data["k"])
         for m in reader.messages(tp.ITERATION)
-        if m.data.get("refitted") and m.log_time <= last.log_time and m.data["k"] <= k_last
+        if m.data.get("refitted") and _up_to(last, m)
     }
 
 
