@@ -97,7 +97,9 @@ def test_a_mission_on_an_l_with_two_holes_stays_inside_and_lands(tmp_path: Path,
     domain = spec.domain()
     assert spec.holes == HOLES
     assert not domain.is_convex
-    flight = fly(spec, tmp_path / "out", seed)
+    # No H/H*: the geodesic best-known cost of a field is minutes of computation on a
+    # clean machine, and these tests are about where the vehicles fly.
+    flight = fly(spec, tmp_path / "out", seed, reference=None)
     _assert_flown_inside(spec, flight)
     tolerance = spec.flight.arrival_tolerance
     # The vehicles' own fence: the area grown by the margin, the big hole shrunk by it.
@@ -129,7 +131,7 @@ def test_the_geojson_example_flies_inside_its_field_and_lands(tmp_path: Path, se
     over MAVLink for a minute of flying."""
     spec = load_mission(example_path("l-field.toml"), {"planner": {"max_iterations": 240}})
     assert len(spec.holes) == 2 and not spec.domain().is_convex
-    _assert_flown_inside(spec, fly(spec, tmp_path / "out", seed))
+    _assert_flown_inside(spec, fly(spec, tmp_path / "out", seed, reference=None))
 
 
 def test_the_track_check_refuses_a_reference_leg_across_a_hole() -> None:
