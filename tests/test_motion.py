@@ -170,6 +170,47 @@ def test_a_reference_passing_beside_a_corner_is_not_braked_for_it() -> None:
     np.testing.assert_allclose(tr.positions[-1], [[5.0, 5.0]], atol=1e-6)
 
 
+@pytest.mark.parametrize(
+    ("start", "goal"),
+    [((84.5, 8.0), (82.0, 3.3)), ((86.0, 30.0), (84.0, 25.0)), ((84.5, 40.0), (80.0, 38.0))],
+)
+def test_a_reference_whose_goal_moved_behind_it_brakes_for_the_wall_within_its_acceleration(
+    start: tuple[float, float], goal: tuple[float, float]
+) -> None:
+    """At 10 m/s north, 14-16 m short of the L's north wall, its goal a few metres behind it
+    (a replan at the Phase II switch): the wall beyond the goal is braked for in time, at no
+    more than the planned acceleration (it was met late and braked for at 22-41 m/s^2, and
+    the vehicle following the reference went 1.8 m past the wall)."""
+    domain = _l_with_two_holes()
+    limits = MotionLimits(10.0, 4.0)
+    motion = area_motion(limits, 20.0, DT, domain, clearance=2.0)
+    p, v = np.array([start]), np.array([[10.0, -0.2]])
+    tr = rollout(p, v, np.array([goal]), 0.0, 20.0, DT, limits, paths=motion.paths)
+    _assert_inside(domain, tr.positions)
+    accel = np.linalg.norm(np.diff(tr.velocities, axis=0), axis=2) / DT
+    assert accel.max() <= limits.accel + 1e-9
+    np.testing.assert_allclose(tr.positions[-1], [goal], atol=1e-6)
+
+
+def test_a_reference_turned_back_in_a_corner_brakes_for_both_walls_within_the_vehicles_limit() -> (
+    None
+):
+    """At 9 m/s into the L's corner (50, 100), its goal far behind it: braking for the east
+    wall leaves it sliding north at the north wall, which it brakes for too, in time (it was
+    met only when the slide reached it, and the reference was stopped on it at 45 m/s^2).
+    Both walls at once may take up to sqrt(2) x the planned 0.9 x 4 m/s^2: within the
+    vehicle's 4 m/s^2 here."""
+    domain = _l_with_two_holes()
+    limits = MotionLimits(10.0, 4.0)
+    motion = area_motion(limits, 30.0, DT, domain, clearance=2.0)
+    p, v, goal = np.array([[38.3, 96.15]]), np.array([[8.17, 3.93]]), np.array([[5.0, 40.0]])
+    tr = rollout(p, v, goal, 0.0, 30.0, DT, limits, paths=motion.paths)
+    _assert_inside(domain, tr.positions)
+    accel = np.linalg.norm(np.diff(tr.velocities, axis=0), axis=2) / DT
+    assert accel.max() <= limits.max_accel
+    np.testing.assert_allclose(tr.positions[-1], goal, atol=1e-6)
+
+
 def test_a_path_round_a_hole_is_flown_without_stopping_at_its_corners() -> None:
     domain = Domain.from_vertices(
         [[0, 0], [200, 0], [200, 200], [0, 200]],

@@ -212,7 +212,7 @@ def step(
     pairs = _close_pairs(p, limits, dt) if limits.separation > 0.0 else None
     planes = _constraints(p, pairs, limits, fence, walls)
     if planes is not None:
-        wanted = _yield(p, wanted, planes, limits, dt)
+        wanted = _yield(p, wanted, planes, limits, dt, v)
     change = wanted - v
     if through is None:
         norm = np.sqrt(np.einsum("ij,ij->i", change, change))
@@ -220,12 +220,26 @@ def step(
         new_v = v + change * scale[:, None]
     else:
         new_v = v + _turn_first(change, unit, accel * dt)
+        # Moving away from its waypoint (its goal moved behind it), a reference brakes
+        # straight, then heads for it: it reverses no later than by turning first, and it
+        # stays on the ray its walls are looked for along (turning first swung one sideways
+        # into a wall it had not braked for, and the vehicle following it went past it).
+        away = np.einsum("ij,ij->i", v, unit) < 0.0
+        if np.any(away):
+            speed = np.sqrt(np.einsum("ij,ij->i", v[away], v[away]))
+            new_v[away] = v[away] * (1.0 - np.minimum(1.0, accel * dt / speed))[:, None]
     if planes is not None:
         # The acceleration limit shares the braking with the turn: the approach to a plane
         # must still stay on its braking profile, whatever the turn asks. Along the in-area
         # paths of a non-convex area the braking comes first and the turn gets what is left.
-        held = _yield(p, new_v, planes, limits, dt, turn=False)
-        new_v = held if through is None else _braking_first(v, new_v, held, accel * dt, unit)
+        held = _yield(p, new_v, planes, limits, dt, v, turn=False)
+        if through is not None:
+            fitted = _braking_first(v, new_v, held, accel * dt, unit)
+            # Fitting the turn back in can give speed back toward another plane (the second
+            # wall of a corner): cap again.
+            if fitted is not held:
+                held = _yield(p, fitted, planes, limits, dt, v, turn=False)
+        new_v = held
     new_p = p + new_v * dt
     if planes is not None:
         new_p, new_v = _inside(p, new_p, new_v, planes, dt)
@@ -304,9 +318,10 @@ def rollout(
     goal (:class:`~ecfleet.coverage.paths.PathPlanner`) from waypoint to waypoint: it turns at
     a waypoint at the speed that keeps its corner cut within half the waypoint's clearance,
     brakes for the turns ahead as for its goal, and moves on to the next waypoint once it is
-    within its turn's reach of the waypoint or has passed it. A step that would leave the
-    area (a reference pushed off its path by a neighbour) ends at the area instead, and the
-    reference's path is planned again from where it is.
+    within its turn's reach of the waypoint or has passed it; one whose goal moved behind it
+    stops straight before it heads back, braking for the walls on its way. A step that would
+    leave the area (a reference pushed off its path by a neighbour) ends at the area instead,
+    and the reference's path is planned again from where it is.
 
     Parameters
     ----------
@@ -433,11 +448,12 @@ def _rollout_paths(
     wall = paths.domain.edges
     edges = wall[:, 0], wall[:, 1]
     # A wall farther than this cannot cap the speed yet (see _yield): its plane would not bind.
-    reach = 2.0 * limits.max_speed * dt + limits.max_speed**2 / (1.6 * limits.accel)
+    reach = _wall_reach(np.array([limits.max_speed]), limits, dt)
 
     def advance(p: NDArray[np.float64], v: NDArray[np.float64]) -> tuple[Any, Any]:
         waypoints, through, lead = routes.targets()
-        walls = _walls_ahead(p, v, edges, np.minimum(reach, np.hypot(*(waypoints - p).T)))
+        ray = _along_ray(p, v, waypoints, through, lead, limits, dt)
+        walls = _walls_ahead(p, v, edges, np.minimum(reach, ray))
         new_p, new_v = step(p, v, waypoints, dt, limits, None, through, walls, lead)
         new_p, new_v, held = _kept_inside(paths, p, new_p, new_v, dt, limits.separation)
         routes.advance(new_p, new_v, held)
@@ -451,6 +467,49 @@ def _rollout_paths(
     return _flown(advance, p, v, t0, horizon, dt, brake if stop else None, tail, until_rest)
 
 
+def _along_ray(
+    p: NDArray[np.float64],
+    v: NDArray[np.float64],
+    waypoints: NDArray[np.float64],
+    through: NDArray[np.float64],
+    lead: NDArray[np.float64],
+    limits: MotionLimits,
+    dt: float,
+) -> NDArray[np.float64]:
+    """How far each reference may still fly along its velocity's ray, m, shape (N,).
+
+    To its waypoint (N, 2) if it heads for it and can slow to its turn speed ``through`` (N,,
+    m/s) ``lead`` (N,, m) short of it: there it turns away. Otherwise it flies on past the
+    waypoint until it has stopped, so as far as a wall's plane needs to stop it
+    (:func:`_wall_reach`): a
+    reference whose goal was moved behind it at 10 m/s, 5 m away, counted only the walls
+    within those 5 m, met the wall ahead of it too late and braked at 22-41 m/s^2 for a step,
+    which the vehicle following it could not.
+    """
+    gap = waypoints - p
+    ahead = np.sqrt(np.einsum("ij,ij->i", gap, gap))
+    speed2 = np.einsum("ij,ij->i", v, v)
+    turn_room = np.maximum(ahead - lead, 0.0)
+    # Against the vehicle's whole acceleration: a reference on its braking profile to the
+    # waypoint (planned with accel, 0.9 x that) must count as making it.
+    turns = (np.einsum("ij,ij->i", v, gap) > 0.0) & (
+        speed2 <= through * through + 2.0 * limits.max_accel * turn_room
+    )
+    stopping = _wall_reach(np.sqrt(speed2), limits, dt)
+    return np.where(turns, ahead, np.maximum(ahead, stopping))
+
+
+def _wall_reach(speed: NDArray[np.float64], limits: MotionLimits, dt: float) -> NDArray[np.float64]:
+    """Distance (m, shape of ``speed``, m/s) within which a wall's plane can cap that speed.
+
+    The plane brakes at 0.8 x accel (its braking profile, see :func:`_constraints`) from a
+    margin of a step at up to ``max_speed`` (see :func:`_yield`); one more such step covers the
+    step flown before the wall is looked for again, and another the slack. Counted later, the
+    plane's cap starts below the reference's speed.
+    """
+    return speed * speed / (1.6 * limits.accel) + 3.0 * limits.max_speed * dt
+
+
 def _walls_ahead(
     p: NDArray[np.float64],
     v: NDArray[np.float64],
@@ -461,16 +520,17 @@ def _walls_ahead(
 
     A wall counts when the ray of the reference's velocity ``v`` (N, 2) crosses it within
     ``reach`` (m: the braking reach, and no farther than the waypoint the reference flies
-    to, where its path turns away with a corner cut kept within half the path's clearance);
-    its nearest point is then within ``reach`` too. The half-plane through that point facing
-    the reference holds the reference, and the wall's side of it is where the reference
-    would meet the wall. Every such wall counts, not only the nearest: a hole's edge the
-    reference heads for while a wall it flies along is nearer would otherwise appear only
-    when it became the nearest, too late to brake for within the acceleration limit. A wall
-    it passes beside (a hole's corner, a wall it flies along) does not: it is no obstacle,
-    and its half-plane would brake the reference hard for nothing (64 m/s^2 for one step,
-    7 m below a corner at 10 m/s). A reference at rest heads for no wall; every step is
-    still held in the area (:func:`_kept_inside`).
+    to if it can turn there, where its path turns away with a corner cut kept within half
+    the path's clearance, see :func:`_along_ray`), or when the ray of its slide along a wall
+    so crossed does; its nearest point is then within ``reach`` too. The half-plane through
+    that point facing the reference holds the reference, and the wall's side of it is where
+    the reference would meet the wall. Every such wall counts, not only the nearest: a
+    hole's edge the reference heads for while a wall it flies along is nearer would
+    otherwise appear only when it became the nearest, too late to brake for within the
+    acceleration limit. A wall it passes beside (a hole's corner, a wall it flies along)
+    does not: it is no obstacle, and its half-plane would brake the reference hard for
+    nothing (64 m/s^2 for one step, 7 m below a corner at 10 m/s). A reference at rest
+    heads for no wall; every step is still held in the area (:func:`_kept_inside`).
     """
     a, b = edges
     ab = b - a  # (E, 2)
@@ -479,7 +539,17 @@ def _walls_ahead(
     q = a[None] + f[..., None] * ab[None]  # (N, E, 2) nearest point of each edge
     gap = q - p[:, None, :]
     d2 = np.einsum("nej,nej->ne", gap, gap)
-    owner, e = np.nonzero(_heading_across(p, v, a, ab, reach))
+    across = _heading_across(p, v, a, ab, reach)
+    # Braking for a wall it heads across leaves the reference sliding along that wall: the
+    # walls its slide heads across count too (into a corner, the second wall was met only
+    # as the slide reached it, and the reference stopped on it at 88 m/s^2).
+    first, wall = np.nonzero(across)
+    if first.size:
+        along = ab[wall] / np.sqrt(span[wall])[:, None]
+        slide = along * np.einsum("ij,ij->i", v[first], along)[:, None]
+        slides = _heading_across(p[first], slide, a, ab, reach[first])
+        np.logical_or.at(across, first, slides)
+    owner, e = np.nonzero(across)
     dist = np.sqrt(d2[owner, e])
     nearest = q[owner, e]
     outward = np.column_stack([ab[e, 1], -ab[e, 0]]) / np.sqrt(span[e])[:, None]
@@ -780,10 +850,18 @@ def _yield(
     planes: _Planes,
     limits: MotionLimits,
     dt: float,
+    v: NDArray[np.float64],
     turn: bool = True,
 ) -> NDArray[np.float64]:
     """Cap each velocity's approach to each half-plane at what can stop before it.
 
+    ``v`` (N, 2) is the velocity the step starts from: a reference already approaching a
+    wall or the fence faster than that plane's braking profile (its goal moved behind it as
+    it flew at the wall) brakes toward the profile at ``limits.accel``, not in one step (a
+    cap that came 0.8 m/s below its speed asked for 16 m/s^2, which no vehicle follows).
+    Toward the two walls of a corner that is up to sqrt(2) x ``limits.accel`` (1.27 x the
+    vehicle's limit): sharing ``limits.accel`` between them stopped neither in time, and the
+    step held on the walls asked for 20-50 m/s^2.
     ``turn``: a vehicle held head-on by a neighbour slides to its right (the right-hand rule).
     """
     owner, normal, offset, brake = planes
@@ -794,6 +872,8 @@ def _yield(
     margin = np.where(neighbour, limits.max_speed * dt, free_speed[owner] * dt)
     gap = np.maximum(offset - margin - np.einsum("ij,ij->i", normal, p[owner]), 0.0)
     allowed = np.sqrt(brake * gap)
+    braking = np.einsum("ij,ij->i", normal, v[owner]) - limits.accel * dt
+    allowed = np.where(neighbour, allowed, np.maximum(allowed, braking))
     out = wanted.copy()
     # Removing the excess along one normal can add to another's (planes at an obtuse angle):
     # a few passes until every cap holds.
