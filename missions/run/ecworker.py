@@ -136,8 +136,7 @@ class ECWorker:
             # __aexit__ follows a failed __aenter__, and the child ignores the SIGTERM the
             # interpreter's exit sends its daemons before joining them, so end it here. It holds
             # nothing yet; killed, it also ends the send still running in its thread.
-            self._process.kill()
-            self._process.join()
+            end_child(self._process, timeout=0.0)
             raise
         self._start = None  # type: ignore[assignment]
         return self
