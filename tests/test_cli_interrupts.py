@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import signal
 
 import pytest
@@ -13,7 +12,10 @@ from ecfleet.missions.cli.interrupts import interrupts_deferred
 def _library_import_with_a_bare_except() -> str:
     """What pymavlink does at import (``try: from curses import ascii`` / ``except:``)."""
     try:
-        os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C lands inside the guarded import
+        # Ctrl-C lands inside the guarded import. Raised in this thread, it is delivered before
+        # raise_signal returns; os.kill may hand it to another of the process's threads, which
+        # a loaded machine can run only after the loop below (the test then saw "imported").
+        signal.raise_signal(signal.SIGINT)
         for _ in range(1000):  # the handler runs between bytecodes
             pass
         return "imported"
@@ -22,6 +24,9 @@ def _library_import_with_a_bare_except() -> str:
 
 
 def test_a_ctrl_c_that_a_bare_except_would_swallow_is_raised_after_the_block() -> None:
+    # As in a terminal: Python's own Ctrl-C handler, the signal not blocked in this thread.
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
     before = signal.getsignal(signal.SIGINT)
     assert _library_import_with_a_bare_except() == "swallowed"  # the problem, without the guard
     with pytest.raises(KeyboardInterrupt), interrupts_deferred():
