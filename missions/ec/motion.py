@@ -37,6 +37,7 @@ from ecfleet.coverage.paths import PathPlanner
 
 __all__ = [
     "SAMPLE_STEP",
+    "SETTLE_TIME",
     "Fence",
     "FleetMotion",
     "MotionLimits",
@@ -51,6 +52,10 @@ __all__ = [
 # Sample step of the trajectories, s: the ground station's setpoint period (20 Hz), so the
 # stream plays back a sample per setpoint.
 SAMPLE_STEP = 0.05
+# Seconds after its reference stops by which a vehicle has settled on it. ``ecfleet simulate``
+# flies each leg this much longer, reading on the way; a mission feeds the estimate the readings
+# taken up to then, and not those of a vehicle hovering there until its next leg.
+SETTLE_TIME = 1.0
 # Fraction of max_accel the reference brakes and turns with: the vehicle's position loop keeps
 # the rest to correct its tracking error.
 _ACCEL_MARGIN = 0.9

@@ -27,7 +27,7 @@ from ecfleet.missions.ec.core import (
     run_streams,
 )
 from ecfleet.missions.ec.model import MissionModel
-from ecfleet.missions.ec.motion import Trajectory
+from ecfleet.missions.ec.motion import SETTLE_TIME, Trajectory
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.build import build_model, log_config
@@ -86,6 +86,8 @@ def fleet_config(spec: MissionSpec) -> FleetConfig:
 
 # Turns the log gets per setpoint period, each at most a quarter of the period.
 PUMP_TURNS_PER_PERIOD = 2
+# A reference slower than this (m/s) has come to rest: its vehicle hovers there.
+AT_REST = 0.1
 
 
 async def pump_log(log: MissionLog, clock: ScaledClock, setpoint_rate_hz: float) -> None:
@@ -259,6 +261,10 @@ class ECMission:
         self.started_at: float | None = None  # clock time of the first EC step
         self.finished_at: float | None = None  # clock time Phase II converged
         self.readings = 0  # readings fed to the estimator
+        # Clock time from which the vehicles hover on the ends of their references, and the
+        # spans they hovered in since the last readings were taken in (see _in_flight).
+        self.settled_at = float("inf")
+        self.hovered: list[tuple[float, float]] = []
 
     @property
     def active(self) -> list[int]:
@@ -419,6 +425,14 @@ class ECMission:
                 for (n, e), (vn, ve) in zip(p.tolist(), vel.tolist(), strict=True)
             )
             self.fleet.set_track(Track(v, times, points))
+        now = self.clock.now()
+        if now > self.settled_at:
+            self.hovered.append((self.settled_at, now))
+        # The references' rest: a neighbour-held one may creep on at a few mm/s to the leg's end.
+        speed = np.sqrt(np.einsum("tnj,tnj->tn", trajectory.velocities, trajectory.velocities))
+        moving = np.flatnonzero(speed.max(axis=1) > AT_REST)
+        rest = times[min(int(moving[-1]) + 1, len(times) - 1)] if moving.size else times[0]
+        self.settled_at = rest + SETTLE_TIME
 
     @staticmethod
     def _check_legs(domain: Domain, trajectory: Trajectory, vehicles: list[int]) -> None:
@@ -470,6 +484,12 @@ class ECMission:
                 self.finished_at = self.clock.now()
                 return
             assert leg is not None
+            # The fleet hovered where the leg starts while it was planned: it starts now. Streamed
+            # at the times it was planned for, a slow step's leg was already over, and each
+            # vehicle was sent straight to its target, off its reference and its separation.
+            late = self.clock.now() - float(leg.times[0])
+            if late > 0.0:
+                leg = Trajectory(leg.times + late, leg.positions, leg.velocities)
             # The vehicles fly the leg's references (kept apart as in simulate) and arrive
             # where they come to rest: on their targets, or held short by a neighbour.
             self.send_tracks(leg, vehicles)
@@ -549,7 +569,27 @@ class ECMission:
         batch = [r for v in self.active for r in self.pending[v]]
         for v in self.pending:
             self.pending[v] = []
-        return batch
+        return self._in_flight(batch)
+
+    def _in_flight(self, batch: list[Reading]) -> list[Reading]:
+        """The readings of ``batch`` (continuous sampling) not taken while hovering for a leg.
+
+        A vehicle that has settled on the end of its reference (:data:`SETTLE_TIME` after the
+        references came to rest, or from the start formation) and waits for its next one reads
+        the same point over and over: as ``ecfleet simulate``, which flies a leg only that long
+        past its end, those readings stay out of the estimate (they are logged, as every one). Fed to it, they made a
+        slow planning step slower: on a loaded machine at speed-up 10 a paper mission's
+        iterations grew from 26 s to 175 s of vehicle time on 27,620 readings (1,488 idle),
+        until every battery ran out.
+        """
+        hovered, self.hovered = self.hovered, []
+        now = self.clock.now()
+        if now > self.settled_at:  # still hovering: the readings since count from the next leg
+            hovered.append((self.settled_at, now))
+            self.settled_at = now
+        if not hovered:
+            return batch
+        return [r for r in batch if not any(a < r.received <= b for a, b in hovered)]
 
     async def collect(self, *, at_start: bool = False) -> list[Reading]:
         """This iteration's readings, each tagged with the telemetry position it was taken at.
@@ -572,6 +612,7 @@ class ECMission:
             if continuous:
                 batch = [r for v in self.active for r in self.pending[v]]
                 if batch or expired:
+                    batch = self._in_flight(batch)
                     break
             else:
                 for v in self.active:
@@ -585,6 +626,8 @@ class ECMission:
             await self.clock.sleep(self.ops.poll_interval)
         for v in self.pending:
             self.pending[v] = []
+        if at_start:  # the fleet hovers at the start formation until its first leg
+            self.settled_at = min(self.settled_at, self.clock.now())
         return batch
 
     async def bring_back(self) -> None:

@@ -27,6 +27,7 @@ from ecfleet.missions.ec.core import (
     run_streams,
 )
 from ecfleet.missions.ec.model import MissionModel
+from ecfleet.missions.ec.motion import SETTLE_TIME
 from ecfleet.missions.ec.planner import Plan
 from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.build import build_model
@@ -214,5 +215,7 @@ class _Run:
                 return
             trajectory = self.core.leg(x, plan.targets, self.fleet.time, timeout)
             # A second after its reference stops, a vehicle has settled on it.
-            flown = self.fleet.fly(trajectory, trajectory.times[-1] + 1.0, sensing=self.continuous)
+            flown = self.fleet.fly(
+                trajectory, trajectory.times[-1] + SETTLE_TIME, sensing=self.continuous
+            )
             readings = flown if self.continuous else self.fleet.read()
