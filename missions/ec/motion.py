@@ -483,13 +483,12 @@ def _along_ray(
 ) -> NDArray[np.float64]:
     """How far each reference may still fly along its velocity's ray, m, shape (N,).
 
-    To its waypoint (N, 2) if it heads for it and can slow to its turn speed ``through`` (N,,
-    m/s) ``lead`` (N,, m) short of it: there it turns away. Otherwise it flies on past the
-    waypoint until it has stopped, so as far as a wall's plane needs to stop it
-    (:func:`_wall_reach`): a
-    reference whose goal was moved behind it at 10 m/s, 5 m away, counted only the walls
-    within those 5 m, met the wall ahead of it too late and braked at 22-41 m/s^2 for a step,
-    which the vehicle following it could not.
+    To its waypoint (N, 2) if it heads for it and can slow to its turn speed ``through``
+    ((N,), m/s) ``lead`` ((N,), m) short of it: there it turns away. Otherwise it flies on
+    past the waypoint until it has stopped, so as far as a wall's plane needs to stop it
+    (:func:`_wall_reach`): a reference whose goal was moved behind it at 10 m/s, 5 m away,
+    counted only the walls within those 5 m, met the wall ahead of it too late and braked
+    at 22-41 m/s^2 for a step, which the vehicle following it could not.
     """
     gap = waypoints - p
     ahead = np.sqrt(np.einsum("ij,ij->i", gap, gap))
