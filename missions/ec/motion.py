@@ -36,6 +36,7 @@ from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.paths import PathPlanner
 
 __all__ = [
+    "AT_REST",
     "SAMPLE_STEP",
     "SETTLE_TIME",
     "Fence",
@@ -56,6 +57,8 @@ SAMPLE_STEP = 0.05
 # flies each leg this much longer, reading on the way; a mission feeds the estimate the readings
 # taken up to then, and not those of a vehicle hovering there until its next leg.
 SETTLE_TIME = 1.0
+# A reference slower than this (m/s) has come to rest: its vehicle hovers there.
+AT_REST = 0.1
 # Fraction of max_accel the reference brakes and turns with: the vehicle's position loop keeps
 # the rest to correct its tracking error.
 _ACCEL_MARGIN = 0.9
@@ -137,6 +140,17 @@ class Trajectory:
     times: NDArray[np.float64]
     positions: NDArray[np.float64]
     velocities: NDArray[np.float64]
+
+    def rest_time(self) -> float:
+        """Time from which every reference is at rest (slower than :data:`AT_REST`), s.
+
+        A neighbour-held reference may creep on at a few mm/s to the trajectory's end.
+        """
+        speed = np.sqrt(np.einsum("tnj,tnj->tn", self.velocities, self.velocities))
+        moving = np.flatnonzero(speed.max(axis=1) > AT_REST)
+        if not moving.size:
+            return float(self.times[0])
+        return float(self.times[min(int(moving[-1]) + 1, self.times.size - 1)])
 
     def at(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Positions and velocities (each (N, 2)) at time ``t``, linear between samples.

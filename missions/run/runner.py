@@ -86,8 +86,6 @@ def fleet_config(spec: MissionSpec) -> FleetConfig:
 
 # Turns the log gets per setpoint period, each at most a quarter of the period.
 PUMP_TURNS_PER_PERIOD = 2
-# A reference slower than this (m/s) has come to rest: its vehicle hovers there.
-AT_REST = 0.1
 
 
 async def pump_log(log: MissionLog, clock: ScaledClock, setpoint_rate_hz: float) -> None:
@@ -425,14 +423,8 @@ class ECMission:
                 for (n, e), (vn, ve) in zip(p.tolist(), vel.tolist(), strict=True)
             )
             self.fleet.set_track(Track(v, times, points))
-        now = self.clock.now()
-        if now > self.settled_at:
-            self.hovered.append((self.settled_at, now))
-        # The references' rest: a neighbour-held one may creep on at a few mm/s to the leg's end.
-        speed = np.sqrt(np.einsum("tnj,tnj->tn", trajectory.velocities, trajectory.velocities))
-        moving = np.flatnonzero(speed.max(axis=1) > AT_REST)
-        rest = times[min(int(moving[-1]) + 1, len(times) - 1)] if moving.size else times[0]
-        self.settled_at = rest + SETTLE_TIME
+        self._end_hover()
+        self.settled_at = trajectory.rest_time() + SETTLE_TIME
 
     @staticmethod
     def _check_legs(domain: Domain, trajectory: Trajectory, vehicles: list[int]) -> None:
@@ -577,19 +569,23 @@ class ECMission:
         A vehicle that has settled on the end of its reference (:data:`SETTLE_TIME` after the
         references came to rest, or from the start formation) and waits for its next one reads
         the same point over and over: as ``ecfleet simulate``, which flies a leg only that long
-        past its end, those readings stay out of the estimate (they are logged, as every one). Fed to it, they made a
-        slow planning step slower: on a loaded machine at speed-up 10 a paper mission's
-        iterations grew from 26 s to 175 s of vehicle time on 27,620 readings (1,488 idle),
-        until every battery ran out.
+        past its end, those readings stay out of the estimate (they are logged, as every one).
+        Fed to it, they made a slow planning step slower: on a loaded machine at speed-up 10 a
+        paper mission's iterations grew from 26 s to 175 s of vehicle time on 27,620 readings
+        (1,488 idle), until every battery ran out.
         """
+        self._end_hover()  # still hovering: the readings from now count from the next leg
         hovered, self.hovered = self.hovered, []
-        now = self.clock.now()
-        if now > self.settled_at:  # still hovering: the readings since count from the next leg
-            hovered.append((self.settled_at, now))
-            self.settled_at = now
         if not hovered:
             return batch
         return [r for r in batch if not any(a < r.received <= b for a, b in hovered)]
+
+    def _end_hover(self) -> None:
+        """Close the span the fleet has hovered in since it settled, if it has (to now)."""
+        now = self.clock.now()
+        if now > self.settled_at:
+            self.hovered.append((self.settled_at, now))
+            self.settled_at = now
 
     async def collect(self, *, at_start: bool = False) -> list[Reading]:
         """This iteration's readings, each tagged with the telemetry position it was taken at.
