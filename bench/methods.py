@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from peers import PEERS
+from peers import PEERS, peer
 from scenarios import mission, scenario_names
 
 from ecfleet.missions.ec.reference import Reference, best_known
@@ -88,7 +88,7 @@ def run_task(task: Task) -> dict[str, Any]:
             "completed": s.completed,
         }
     else:
-        r = PEERS[task.method](spec, rng)
+        r = peer(task.method)(spec, rng)
         row = r.as_dict()
         row.pop("final_positions")
         row.pop("method")

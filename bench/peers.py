@@ -16,12 +16,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from peer_flight import Flight
-from survey import boustrophedon, split_tracks, track_spacing
+from survey import SPACING_PER_LENGTH_SCALE, boustrophedon, split_tracks, track_spacing
 
 from ecfleet.coverage.assignment import match_sites
 from ecfleet.coverage.domain import Domain
@@ -46,12 +47,14 @@ __all__ = [
     "BETA_START",
     "MAP_STARTS",
     "PEERS",
+    "SPACING_SWEEP",
     "EstimatorFn",
     "PeerResult",
     "gp_ucb",
     "lawnmower",
     "lawnmower_routes",
     "mission_estimator",
+    "peer",
     "true_field_lloyd",
     "ucb_beta",
 ]
@@ -278,11 +281,15 @@ def _ucb_density(
 
 
 def lawnmower(
-    spec: MissionSpec, rng: np.random.Generator, *, estimator: EstimatorFn = mission_estimator
+    spec: MissionSpec,
+    rng: np.random.Generator,
+    *,
+    estimator: EstimatorFn = mission_estimator,
+    spacing: float = SPACING_PER_LENGTH_SCALE,
 ) -> PeerResult:
     """A lawnmower survey, then multi-start Lloyd on its map and one final leg.
 
-    Boustrophedon tracks 1.25 kernel length scales apart (:mod:`survey`), cut into one
+    Boustrophedon tracks ``spacing`` (default 1.25) kernel length scales apart (:mod:`survey`), cut into one
     contiguous piece of equal track length per vehicle, pieces assigned to vehicles by least
     summed squared distance from their starts to the pieces' first points
     (:func:`~ecfleet.coverage.assignment.match_sites`); each vehicle flies from its start to its
@@ -296,7 +303,9 @@ def lawnmower(
     """
     w = _World.of(spec, rng)
     domain = w.model.domain
-    routes = lawnmower_routes(domain, w.flight.fleet.positions, spec.estimator.kernel_width)
+    routes = lawnmower_routes(
+        domain, w.flight.fleet.positions, spec.estimator.kernel_width, spacing
+    )
     w.flight.route(routes, sensing=True)
     gp = estimator(spec, w.model)
     survey = w.flight.readings()
@@ -311,7 +320,10 @@ def lawnmower(
 
 
 def lawnmower_routes(
-    domain: Domain, starts: NDArray[np.float64], kernel_width: float
+    domain: Domain,
+    starts: NDArray[np.float64],
+    kernel_width: float,
+    spacing: float = SPACING_PER_LENGTH_SCALE,
 ) -> list[NDArray[np.float64]]:
     """Each vehicle's survey waypoints: its piece of the tracks (:mod:`survey`), in flying order.
 
@@ -321,7 +333,9 @@ def lawnmower_routes(
     starts : array of shape (N, 2)
         Where the vehicles are.
     kernel_width : float
-        The mission's ``w``, m^2; tracks 1.25 ``sqrt(w / 2)`` apart.
+        The mission's ``w``, m^2.
+    spacing : float
+        Tracks ``spacing sqrt(w / 2)`` apart (default 1.25).
 
     Returns
     -------
@@ -329,7 +343,8 @@ def lawnmower_routes(
         Row i: vehicle i's piece, the pieces matched to the vehicles by least summed squared
         distance from each start to its piece's first point.
     """
-    pieces = split_tracks(boustrophedon(domain, track_spacing(kernel_width)), starts.shape[0])
+    tracks = boustrophedon(domain, track_spacing(kernel_width, spacing))
+    pieces = split_tracks(tracks, starts.shape[0])
     perm = match_sites(starts, np.array([piece[0] for piece in pieces]))
     return [pieces[j] for j in perm]
 
@@ -339,3 +354,31 @@ PEERS: dict[str, Callable[[MissionSpec, np.random.Generator], PeerResult]] = {
     "gp-ucb": gp_ucb,
     "lawnmower": lawnmower,
 }
+
+# Track spacings (kernel length scales) of the lawnmower surveys that bracket the operator's
+# 1.25: denser ones map more finely and fly longer, sparser ones the reverse. Flown beside it,
+# they give the lawnmower's time at the product's H/H* (``bench/time_to_coverage.py``).
+SPACING_SWEEP = (0.75, 1.0, 1.5, 1.75)
+_SPACED = "lawnmower@"
+
+
+def peer(name: str) -> Callable[[MissionSpec, np.random.Generator], PeerResult]:
+    """The peer called ``name``: one of :data:`PEERS`, or ``lawnmower@S`` (tracks S length scales apart).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown name or a spacing that is not a positive number.
+    """
+    if name in PEERS:
+        return PEERS[name]
+    if name.startswith(_SPACED):
+        try:
+            spacing = float(name[len(_SPACED) :])
+        except ValueError:
+            spacing = 0.0
+        if spacing > 0.0 and np.isfinite(spacing):
+            return partial(lawnmower, spacing=spacing)
+    raise ConfigError(
+        "<bench>", "method", f"{name!r} is not a peer; use one of {', '.join(PEERS)} or lawnmower@S"
+    )

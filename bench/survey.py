@@ -28,9 +28,12 @@ SPACING_PER_LENGTH_SCALE = 1.25
 _SNAP = 1e-9
 
 
-def track_spacing(kernel_width: float) -> float:
-    """Distance between tracks, m: 1.25 kernel length scales, ``1.25 sqrt(kernel_width / 2)``."""
-    return SPACING_PER_LENGTH_SCALE * math.sqrt(kernel_width / 2.0)
+def track_spacing(kernel_width: float, per_length_scale: float = SPACING_PER_LENGTH_SCALE) -> float:
+    """Distance between tracks, m: ``per_length_scale`` kernel length scales ``sqrt(kernel_width / 2)``.
+
+    The default, 1.25, is the survey an operator flies (:data:`SPACING_PER_LENGTH_SCALE`).
+    """
+    return per_length_scale * math.sqrt(kernel_width / 2.0)
 
 
 def boustrophedon(domain: Domain, spacing: float) -> list[NDArray[np.float64]]:

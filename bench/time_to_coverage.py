@@ -8,13 +8,18 @@ the distance flown and H/H* of the final formation on the true field; for GP-UCB
 stopping on still vehicles alone would have ended it (time and H/H*). Then the product beside
 the lawnmower seed by seed (at equal cost: less time; at equal time: lower cost): when the
 product's formation first reaches (and keeps) the lawnmower's final H/H* on that seed, and the
-product's H/H* at the lawnmower's mission time. ``--plot DIR`` draws,
-one panel per scenario, the true-field H/H* of the current formation against mission time
-(every seed, one colour per method) to ``DIR/time_to_coverage.png``.
+product's H/H* at the lawnmower's mission time. Beside the operator's survey (tracks 1.25
+kernel length scales apart) the lawnmower is flown at the spacings of ``--spacings``
+(:data:`peers.SPACING_SWEEP`; denser maps finer and flies longer): the lawnmower's time at the
+product's H/H* on a seed is the shortest of these surveys whose final H/H* is at or below the
+product's, so the comparison at equal cost holds both ways. ``--plot DIR`` draws, one panel
+per scenario, the true-field H/H* of the current formation against mission time (every seed,
+one colour per method; the other spacings' final formations as crosses) to
+``DIR/time_to_coverage.png``.
 
     python bench/time_to_coverage.py [--seeds 8] [--first-seed 1000] [--workers 2]
-                                     [--scenarios paper-n8,plume] [--plot DIR] [--json]
-                                     [--save FILE]
+                                     [--scenarios paper-n8,plume] [--spacings 0.75,1.5]
+                                     [--plot DIR] [--json] [--save FILE]
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import methods
+from peers import SPACING_SWEEP, peer
 from scenarios import mission
 
 COMPARED = ("product", "lawnmower", "gp-ucb")
@@ -85,16 +91,38 @@ def _time_to(curve: list[list[float]], target: float) -> float | None:
     return since
 
 
+def _is_lawnmower(method: str) -> bool:
+    """The operator's survey or one of the spacing sweep's (``lawnmower@S``)."""
+    return method == "lawnmower" or method.startswith("lawnmower@")
+
+
+def _lawnmower_time_at(surveys: list[dict[str, Any]], ratio: float) -> float:
+    """The shortest mission time of ``surveys`` (one seed) ending at or below H/H* ``ratio`` (inf: none)."""
+    return min(
+        (r["mission_time_s"] for r in surveys if r["coverage_cost_ratio"] <= ratio),
+        default=math.inf,
+    )
+
+
+def _median_or_none(values: list[float]) -> float | None:
+    """The median, None when it is infinite (most runs never got there)."""
+    m = statistics.median(values)
+    return None if math.isinf(m) else m
+
+
 def against_lawnmower(rows: list[dict[str, Any]], scenario: str) -> dict[str, Any]:
     """The product beside the lawnmower seed by seed: at equal cost (time), at equal time (cost).
 
-    Per seed: when the product's formation first reached, and kept, the lawnmower's final
-    H/H* on that seed (None: never), and the product's H/H* at the lawnmower's mission time.
-    Medians over seeds; the time's median counts a run that never reached it as infinite.
+    Per seed: when the product's formation first reached, and kept, the operator's
+    lawnmower's final H/H* on that seed (None: never); the product's H/H* at that
+    lawnmower's mission time; and the lawnmower's time at the product's final H/H*: the
+    shortest survey of every spacing flown on the seed that ends at or below it (None: none
+    does). Medians over seeds; a time's median counts a run that never got there as infinite.
     """
-    product = {r["seed"]: r for r in rows if r["scenario"] == scenario and r["method"] == "product"}
-    mower = {r["seed"]: r for r in rows if r["scenario"] == scenario and r["method"] == "lawnmower"}
-    times, ratios = [], []
+    here = [r for r in rows if r["scenario"] == scenario]
+    product = {r["seed"]: r for r in here if r["method"] == "product"}
+    mower = {r["seed"]: r for r in here if r["method"] == "lawnmower"}
+    times, ratios, mower_times = [], [], []
     for seed in sorted(product.keys() & mower.keys()):
         p, m = product[seed], mower[seed]
         if not p.get("curve") or m["mission_time_s"] is None:
@@ -102,13 +130,16 @@ def against_lawnmower(rows: list[dict[str, Any]], scenario: str) -> dict[str, An
         reached = _time_to(p["curve"], m["coverage_cost_ratio"])
         times.append(math.inf if reached is None else reached)
         ratios.append(_ratio_at(p["curve"], m["mission_time_s"]))
+        surveys = [r for r in here if r["seed"] == seed and _is_lawnmower(r["method"])]
+        mower_times.append(_lawnmower_time_at(surveys, p["coverage_cost_ratio"]))
     if not times:
         return {}
-    time_median = statistics.median(times)
     return {
-        "to_lawnmower_ratio_s": None if math.isinf(time_median) else time_median,
+        "to_lawnmower_ratio_s": _median_or_none(times),
         "reached": sum(not math.isinf(t) for t in times),
         "ratio_at_lawnmower_time": statistics.median(ratios),
+        "lawnmower_at_product_ratio_s": _median_or_none(mower_times),
+        "lawnmower_reached": sum(not math.isinf(t) for t in mower_times),
         "seeds": len(times),
     }
 
@@ -132,6 +163,10 @@ def plot(rows: list[dict[str, Any]], names: list[str], out_dir: Path) -> Path:
                 label = method if k == 0 else None
                 ax.plot(t, excess, color=_COLOURS[method], lw=0.8, alpha=0.6, label=label)
                 ax.plot(t[-1:], excess[-1:], "o", color=_COLOURS[method], ms=3)
+        for r in rows:
+            if r["scenario"] == name and r["method"].startswith("lawnmower@"):
+                excess = max(r["coverage_cost_ratio"] - 1.0, 1e-5)
+                ax.plot([r["mission_time_s"]], [excess], "x", color=_COLOURS["lawnmower"], ms=4)
         ax.set_yscale("log")
         ax.set_title(name)
         ax.set_xlabel("mission time, s")
@@ -151,14 +186,23 @@ def plot(rows: list[dict[str, Any]], names: list[str], out_dir: Path) -> Path:
 def main() -> None:
     parser = methods.bench_arguments(__doc__.splitlines()[0])
     parser.add_argument("--plot", metavar="DIR", type=Path)
+    parser.add_argument(
+        "--spacings",
+        default=",".join(f"{s:g}" for s in SPACING_SWEEP),
+        help="further lawnmower track spacings, kernel length scales (comma-separated; '' none)",
+    )
     args = parser.parse_args()
     names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
     for n in names:
         mission(n)  # unknown names fail here, before any run
+    sweep = [f"lawnmower@{s.strip()}" for s in args.spacings.split(",") if s.strip()]
+    for m in sweep:
+        peer(m)  # and so do spacings that are not numbers
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     head = methods.stamp()  # before the runs: the commit and the load they ran with
     # Every run keeps its curve: the comparison at equal cost and at equal time needs them.
     tasks = [methods.Task(n, s, m, True) for n in names for s in seeds for m in COMPARED]
+    tasks += [methods.Task(n, s, m) for n in names for s in seeds for m in sweep]
 
     def progress(done: int, total: int, row: dict[str, Any]) -> None:
         print(
@@ -171,7 +215,7 @@ def main() -> None:
 
     rows = methods.run_all(tasks, args.workers, progress)
     print(file=sys.stderr)
-    summaries = [summarize(rows, n, m) for n in names for m in COMPARED]
+    summaries = [summarize(rows, n, m) for n in names for m in (*COMPARED, *sweep)]
     paired = {n: against_lawnmower(rows, n) for n in names}
     figure = plot(rows, names, args.plot) if args.plot is not None else None
     doc = {"stamp": head, "seeds": seeds, "summaries": summaries, "paired": paired, "rows": rows}
@@ -200,17 +244,20 @@ def main() -> None:
     print()
     print(
         "| scenario | product reaches the lawnmower's H/H* at, s (median; seeds that do) "
-        "| product's H/H* at the lawnmower's time (median) |"
+        "| product's H/H* at the lawnmower's time (median) "
+        "| a lawnmower of any spacing flown reaches the product's H/H* at, s (median; seeds) |"
     )
-    print("|---|---|---|")
+    print("|---|---|---|---|")
     for n in names:
         p = paired[n]
         if not p:
             continue
-        reach = p["to_lawnmower_ratio_s"]
+        reach, mow = p["to_lawnmower_ratio_s"], p["lawnmower_at_product_ratio_s"]
         when = "never (median)" if reach is None else f"{reach:.1f}"
+        mowed = "never (median)" if mow is None else f"{mow:.1f}"
         print(
-            f"| {n} | {when} ({p['reached']}/{p['seeds']}) | {p['ratio_at_lawnmower_time']:.4f} |"
+            f"| {n} | {when} ({p['reached']}/{p['seeds']}) | {p['ratio_at_lawnmower_time']:.4f} "
+            f"| {mowed} ({p['lawnmower_reached']}/{p['seeds']}) |"
         )
     if figure is not None:
         print(f"plot: {figure}")

@@ -16,6 +16,7 @@ import survey
 
 from ecfleet.coverage.domain import Domain
 from ecfleet.coverage.grid import QuadratureGrid
+from ecfleet.errors import ConfigError
 from ecfleet.missions.ec.reference import best_known
 from ecfleet.missions.files.config import MissionSpec, parse_mission, truth_field
 from ecfleet.missions.run.simulate import run_simulation
@@ -221,3 +222,62 @@ def test_every_scenario_is_a_valid_minimal_mission() -> None:
         assert spec.truth is not None
         given = scenarios.SCENARIOS[name].get("estimator", {})
         assert set(given) <= {"kernel_width"}  # the kernel only where the scenario is about it
+
+
+def test_a_denser_lawnmower_flies_more_tracks_for_longer_and_reads_more(seed: int) -> None:
+    spec = small_mission()
+    sparse, dense = (
+        peers.peer(f"lawnmower@{s}")(spec, np.random.default_rng(seed)) for s in (2, 1)
+    )
+    operator = peers.peer("lawnmower")(spec, np.random.default_rng(seed))
+    domain = Domain.from_vertices(np.array(spec.vertices))
+    x0 = operator.trace_positions[0]
+    w = spec.estimator.kernel_width
+    counts = [
+        sum(len(r) for r in peers.lawnmower_routes(domain, x0, w, s)) for s in (2.0, 1.25, 1.0)
+    ]
+    assert counts[0] < counts[1] <= counts[2]
+    assert sparse.mission_time_s < operator.mission_time_s <= dense.mission_time_s
+    assert sparse.distance_travelled < dense.distance_travelled
+    assert sparse.readings < dense.readings
+
+
+@pytest.mark.parametrize(
+    "name", ["lawnmower@0", "lawnmower@-1", "lawnmower@x", "lawnmower@nan", "mower"]
+)
+def test_an_unknown_peer_or_spacing_is_refused_with_the_names_that_work(name: str) -> None:
+    with pytest.raises(ConfigError, match=r"method .* use one of true-lloyd, gp-ucb, lawnmower"):
+        peers.peer(name)
+
+
+def test_the_lawnmowers_time_at_the_products_cost_is_its_quickest_survey_as_good() -> None:
+    import time_to_coverage as ttc
+
+    def row(method: str, seed: int, t: float, ratio: float) -> dict[str, object]:
+        curve = [[0.0, 2.0], [t / 2, 1.1], [t, ratio]]
+        return {
+            "scenario": "s",
+            "method": method,
+            "seed": seed,
+            "mission_time_s": t,
+            "coverage_cost_ratio": ratio,
+            "curve": curve,
+        }
+
+    rows = [
+        row("product", 1, 40.0, 1.010),
+        row("lawnmower", 1, 30.0, 1.020),  # quicker, worse
+        row("lawnmower@0.75", 1, 50.0, 1.008),  # as good: the time at the product's cost
+        row("lawnmower@0.5", 1, 70.0, 1.005),
+        row("product", 2, 40.0, 1.001),
+        row("lawnmower", 2, 30.0, 1.020),
+        row("lawnmower@0.75", 2, 50.0, 1.008),  # no survey reaches 1.001 on seed 2
+        row("product", 3, 40.0, 1.010),
+        row("lawnmower", 3, 30.0, 1.009),  # the operator's survey already is as good
+        row("lawnmower@0.75", 3, 50.0, 1.002),
+    ]
+    paired = ttc.against_lawnmower(rows, "s")
+    assert paired["seeds"] == 3 and paired["lawnmower_reached"] == 2
+    assert paired["lawnmower_at_product_ratio_s"] == 50.0  # median of 50, inf, 30
+    rows = [r for r in rows if r["seed"] != 1]
+    assert ttc.against_lawnmower(rows, "s")["lawnmower_at_product_ratio_s"] is None  # 30, inf
