@@ -254,3 +254,23 @@ def test_replans_on_a_holed_area_start_a_vehicle_measured_outside_on_the_area() 
     tr = motion.replan([1, 2], np.array([[5.0, 5.0], [5.0, 95.0]]), 5.0, measured, np.ones((2, 2)))
     _assert_inside(domain, tr.positions)
     np.testing.assert_allclose(tr.positions[0], domain.nearest(measured))
+
+
+def test_a_reference_at_rest_whose_way_is_capped_by_a_neighbour_sets_off_for_its_goal() -> None:
+    """A Phase II leg from rest, 16 m north-north-east past a hole's corner, with a vehicle
+    at rest 30 m away to the north-east: the neighbour's buffer turns the wanted velocity
+    9 degrees off the waypoint, so the first step from rest is at right angles to the way to
+    it. The reference sets off for its goal (it was braked as if moving away, every other
+    step, and stood still at 0.09 m/s for the 500 iterations of a bench run)."""
+    outline = [[0, 0], [120, 0], [120, 50], [50, 50], [50, 120], [0, 120]]
+    holes = [[[15, 15], [35, 15], [35, 35], [15, 35]], [[75, 15], [95, 15], [95, 35], [75, 35]]]
+    domain = Domain.from_vertices(outline, holes=holes)
+    limits = MotionLimits(10.0, 4.0, separation=6.0)
+    motion = area_motion(limits, 4.0, DT, domain, clearance=1.0)
+    p = np.array([[89.42, 10.16], [104.32, 35.79]])
+    goals = np.array([[104.32, 15.99], [104.32, 35.79]])
+    tr = rollout(p, np.zeros_like(p), goals, 0.0, 4.0, DT, limits, paths=motion.paths)
+    _assert_inside(domain, tr.positions)
+    flown = np.linalg.norm(tr.positions[-1, 0] - p[0])
+    assert flown > 0.5 * np.linalg.norm(goals[0] - p[0])
+    assert np.linalg.norm(tr.positions[-1, 0] - goals[0]) < np.linalg.norm(p[0] - goals[0]) - 8.0

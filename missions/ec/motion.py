@@ -239,11 +239,15 @@ def step(
         new_v = v + change * scale[:, None]
     else:
         new_v = v + _turn_first(change, unit, accel * dt)
-        # Moving away from its waypoint (its goal moved behind it), a reference brakes
-        # straight, then heads for it: it reverses no later than by turning first, and it
-        # stays on the ray its walls are looked for along (turning first swung one sideways
-        # into a wall it had not braked for, and the vehicle following it went past it).
-        away = np.einsum("ij,ij->i", v, unit) < 0.0
+        # Moving away from its waypoint and against the velocity it wants (its goal moved
+        # behind it), a reference brakes straight, then heads for it: it reverses no later
+        # than by turning first, and it stays on the ray its walls are looked for along
+        # (turning first swung one sideways into a wall it had not braked for, and the
+        # vehicle following it went past it). A reference moving across the way to its
+        # waypoint as it wants to (a slide round a neighbour's buffer, or the first step of a
+        # turn from rest, at right angles to the waypoint) is not braked: braking it stopped
+        # it every other step, and it stood still 16 m from its goal.
+        away = (np.einsum("ij,ij->i", v, unit) < 0.0) & (np.einsum("ij,ij->i", v, wanted) < 0.0)
         if np.any(away):
             speed = np.sqrt(np.einsum("ij,ij->i", v[away], v[away]))
             new_v[away] = v[away] * (1.0 - np.minimum(1.0, accel * dt / speed))[:, None]
