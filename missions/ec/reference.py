@@ -6,12 +6,13 @@ On a non-convex domain the cost and the search are geodesic (shortest in-area di
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import itertools
 import json
 import os
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +30,8 @@ FINE_CELLS = 400  # cells along the longer side of the domain's bounding box (>=
 # Version 2: the best-basin search (Lloyd chains with swap moves and a stopping rule) replaced
 # 24 Lloyd starts on a 2,500-point binned grid, which ranked the basins wrongly at N >= 16.
 _CACHE_VERSION = 2
+# Names of this process's temporary cache files (next() on a count is atomic under the GIL).
+_TMP_NAMES = itertools.count()
 
 
 @dataclass(frozen=True)
@@ -137,15 +140,30 @@ def best_known(
             progress=report,
         )
     result = search.result
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        record = {"cost": result.cost, "sites": result.sites.tolist()}
-        tmp.write_text(json.dumps(record | {"chains": search.chains, "hits": search.hits}))
-        tmp.replace(path)
-    except OSError:
-        pass  # a read-only cache only costs recomputation next time
+    record = {"cost": result.cost, "sites": result.sites.tolist()}
+    with contextlib.suppress(OSError):  # a read-only cache only costs recomputation next time
+        _write_whole(path, json.dumps(record | {"chains": search.chains, "hits": search.hits}))
     return Reference(float(result.cost), result.sites, grid, density, search.chains, search.hits)
+
+
+def _write_whole(path: Path, text: str) -> None:
+    """Write ``path`` through a temporary file of this call's own, renamed over it.
+
+    Processes and threads computing the same reference at once (two ``ecfleet simulate``, a
+    sweep's workers, parallel test workers) each rename a whole file of their own: a reader
+    sees no file, the old one or a new one, never a mix or a part.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{next(_TMP_NAMES)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def search_budget(n_agents: int) -> dict[str, int]:
@@ -169,7 +187,7 @@ def search_budget(n_agents: int) -> dict[str, int]:
     }
 
 
-@contextmanager
+@contextlib.contextmanager
 def _runner(workers: int) -> Iterator[MapFn | None]:
     """``Executor.map`` of a pool of ``workers`` threads, or None (the builtin map) for 1.
 
