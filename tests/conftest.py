@@ -1,4 +1,7 @@
-"""Shared fixtures: a base seed that changes from run to run, so seeded tests must pass for any seed."""
+"""Shared fixtures: a base seed that changes from run to run, so seeded tests must pass for any seed.
+
+Under pytest-xdist (the default run, see pyproject) every worker process uses the same seed.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import secrets
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -39,8 +43,18 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    workerinput = getattr(config, "workerinput", None)  # a pytest-xdist worker: the run's seed
+    if workerinput is not None and "ecfleet_seed" in workerinput:
+        config.ecfleet_seed = int(workerinput["ecfleet_seed"])  # type: ignore[attr-defined]
+        return
     value = config.getoption("--seed") or os.environ.get("ECFLEET_TEST_SEED")
     config.ecfleet_seed = int(value) if value is not None else secrets.randbelow(2**31)  # type: ignore[attr-defined]
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node: Any) -> None:
+    """pytest-xdist: every worker uses the seed the header prints, so --seed reproduces a failure."""
+    node.workerinput["ecfleet_seed"] = node.config.ecfleet_seed
 
 
 def pytest_report_header(config: pytest.Config) -> str:

@@ -12,10 +12,11 @@ from ecfleet.fleet.mavlink import virtual_time
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.errors import FleetError, HostUnavailable
 from ecfleet.fleet.mavlink.frames import Geodetic
-from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.cli.exits import exit_code
 from ecfleet.missions.run.sim_setup import example_sim_config
+
+from support.ports import free_udp_base
 
 ORIGIN = Geodetic(45.4064, 11.8768, 30.0)
 # Does not resolve (RFC 2606 reserves .invalid); a documentation address no machine has (RFC 5737).

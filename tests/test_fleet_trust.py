@@ -16,13 +16,14 @@ from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.errors import DuplicateSystemId
 from ecfleet.fleet.mavlink.memnet import MemoryNetwork
-from ecfleet.fleet.mavlink.transport import DatagramLink, UdpLink, free_udp_base
+from ecfleet.fleet.mavlink.transport import DatagramLink, UdpLink
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.cli.exits import exit_code
 from ecfleet.missions.run.sim_setup import example_sim_config
 from ecfleet.records import Setpoint
 
 from support.fleet import fleet_config
+from support.ports import free_udp_base
 from support.recorder import Recorder
 
 FAR = 5000.0  # m: a position no vehicle of these tests ever reports

@@ -19,13 +19,13 @@ from ecfleet.fleet.gcs import scheduling, stream_process
 from ecfleet.fleet.gcs.child_setpoints import ChildSetpoints
 from ecfleet.fleet.gcs.link import Fleet
 from ecfleet.fleet.mavlink.clock import ScaledClock
-from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
 from ecfleet.records import Setpoint
 
 from support.fleet import fleet_config
+from support.ports import free_udp_base
 from support.recorder import Recorder
 
 SPEEDUP = 5.0

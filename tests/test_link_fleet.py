@@ -13,13 +13,13 @@ from ecfleet.fleet.gcs.link import Fleet, FleetConfig, VehicleEndpoint
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.errors import LinkTimeout, PortInUse
 from ecfleet.fleet.mavlink.frames import Geodetic
-from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.config import SimConfig
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
 from ecfleet.records import FleetEvent, Reading, Setpoint
 
 from support.fleet import fleet_config
+from support.ports import free_udp_base
 from support.recorder import Recorder
 
 # Slow: real UDP sockets and real (scaled) time; the same flights on virtual time are in test_fleet_memory.

@@ -19,6 +19,7 @@ from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
 from ecfleet.fleet.mavlink.transport import UdpLink
 from ecfleet.records import Setpoint
 
+from support.ports import free_udp_port
 from support.recorder import Recorder
 
 ORIGIN = Geodetic(45.4064, 11.8768, 30.0)
@@ -31,9 +32,7 @@ async def _peer_session(rng: np.random.Generator) -> dict:
     vehicle_origin = frame.to_geodetic(spawn[0], spawn[1], 0.0)
     peer = await UdpLink.bind("127.0.0.1", 0)
     codec = MavlinkCodec(7, 1)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_udp_port()
     clock = ScaledClock(SPEEDUP)
     log = Recorder()
     config = FleetConfig((VehicleEndpoint(7, "127.0.0.1", port),), ORIGIN)
@@ -153,9 +152,7 @@ def _block_event_loop(seconds: float) -> None:
 
 def test_own_stall_is_reported_and_not_taken_for_link_loss() -> None:
     async def scenario() -> tuple[list[str], bool, float, int]:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.bind(("127.0.0.1", 0))
-            port = probe.getsockname()[1]
+        port = free_udp_port()
         clock = ScaledClock(SPEEDUP)
         observer = Recorder()
         config = FleetConfig(

@@ -26,7 +26,6 @@ from mcap.writer import Writer
 
 from ecfleet.errors import ConfigError
 from ecfleet.fleet.mavlink import virtual_time
-from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.logs.errors import LogFileError
 from ecfleet.logs.integrity import doctor
 from ecfleet.logs.reader import MissionLogReader
@@ -43,6 +42,7 @@ from ecfleet.missions.run.resume import load_continuation
 from ecfleet.records import Reading
 
 from support.harness import airfield
+from support.ports import free_udp_base
 
 CLI = [sys.executable, "-m", "ecfleet.missions.cli"]
 SPEEDUP = 4.0

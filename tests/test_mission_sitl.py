@@ -18,12 +18,13 @@ import pytest
 import shapely
 
 from ecfleet.fleet.mavlink.codec import mavlink
-from ecfleet.fleet.mavlink.transport import first_busy_udp_port, free_udp_base
+from ecfleet.fleet.mavlink.transport import first_busy_udp_port
 from ecfleet.logs.integrity import doctor
 from ecfleet.logs.reader import MissionLogReader
 from ecfleet.missions.cli import main
 from ecfleet.missions.examples import example_path
 
+from support.ports import free_udp_base
 from support.simproc import Sim
 
 # Every test that starts `ecfleet sim` or a mission over real UDP is marked slow (a SITL run in

@@ -48,6 +48,7 @@ from ecfleet.missions.run import sim_setup
 
 from support.fleet import fleet_config
 from support.harness import fly, short_mission
+from support.ports import free_udp_port
 
 WAIT = 20.0  # real seconds, bound of every UDP wait (never reached when things work)
 NOW = 1.8e9  # a fixed Unix time for the frame tests (2027)
@@ -375,9 +376,7 @@ class SignedPeer:
 def test_pymavlink_signing_interoperates_with_the_simulator_both_ways(
     rng: np.random.Generator,
 ) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_udp_port()
     key = rng.bytes(KEY_BYTES)
     base = sim_setup.example_sim_config(n_vehicles=1, base_port=port)
     cfg = dataclasses.replace(base, signing_key=key)
@@ -444,9 +443,7 @@ print(json.dumps({"wire": conn.WIRE_PROTOCOL_VERSION, "signed": beat.get_signed(
 def test_a_mavutil_connection_with_setup_signing_arms_the_simulator(
     rng: np.random.Generator,
 ) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_udp_port()
     key = rng.bytes(KEY_BYTES)
     base = sim_setup.example_sim_config(n_vehicles=1, base_port=port)
     cfg = dataclasses.replace(base, signing_key=key)

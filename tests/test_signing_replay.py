@@ -39,6 +39,8 @@ from ecfleet.fleet.mavlink.signing_state import (
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run import sim_setup
 
+from support.ports import free_udp_port
+
 WAIT = 20.0  # real seconds, bound of every UDP wait (never reached when things work)
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 
@@ -173,12 +175,6 @@ def test_the_state_file_round_trips_without_the_key_and_a_damaged_one_refuses_th
 
 
 # ------------------------------------------------------------------ pymavlink over real UDP
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class Peer:
     """A pymavlink ground station on a UDP socket, signing with ``key`` on signing link ``link_id``."""
 
@@ -243,7 +239,7 @@ def test_a_captured_arm_replayed_to_the_vehicles_other_socket_or_a_restarted_sim
     tmp_path: Path, seed: int
 ) -> None:
     rng = np.random.default_rng(seed)
-    port, gcs_port = free_port(), free_port()
+    port, gcs_port = free_udp_port(), free_udp_port()
     key = rng.bytes(KEY_BYTES)
     base = sim_setup.example_sim_config(n_vehicles=1, base_port=port, gcs_port=gcs_port)
     cfg = dataclasses.replace(base, signing_key=key)
@@ -306,7 +302,7 @@ def test_a_captured_arm_is_ignored_by_ecfleet_sim_killed_and_restarted_within_a_
     tmp_path: Path, seed: int
 ) -> None:
     """SIGKILL leaves no clean exit: the stored reservation still refuses every earlier frame."""
-    port = free_port()
+    port = free_udp_port()
     key_file = tmp_path / "fleet.key"
     key = create_key_file(key_file)
     argv = [

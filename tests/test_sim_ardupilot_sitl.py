@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega
 
-from ecfleet.fleet.mavlink.transport import free_udp_base
-
+from support.ports import free_udp_base
 from support.simproc import Sim
 
 CLIENT = Path(__file__).parent / "support" / "ardupilot_client.py"

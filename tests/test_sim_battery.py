@@ -13,7 +13,6 @@ import pytest
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic
-from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.battery import (
     AVIONICS_W,
     CRITICAL,
@@ -32,6 +31,8 @@ from ecfleet.fleet.sim.physics import Limits
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.fleet.sim.vehicle import PHYSICS_DT, Vehicle
 from ecfleet.missions.run.sim_setup import example_sim_config
+
+from support.ports import free_udp_base
 
 HOME = Geodetic(45.4064, 11.8768, 30.0)
 MODEL = BatteryModel()

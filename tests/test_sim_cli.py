@@ -12,16 +12,12 @@ import time
 import pytest
 from pymavlink import mavutil
 
+from support.ports import free_udp_port
+
 # Slow: each test starts `ecfleet sim` as a process and talks to it over UDP.
 pytestmark = pytest.mark.slow
 
 WAIT = 30.0  # real seconds, bound of each wait (never reached when things work)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _ecfleet(*args: str) -> list[str]:
@@ -33,7 +29,7 @@ def _env() -> dict[str, str]:
 
 
 def test_sim_serves_heartbeats_and_exits_cleanly_on_sigint() -> None:
-    port = free_port()
+    port = free_udp_port()
     conn = mavutil.mavlink_connection(
         f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
     )
@@ -95,7 +91,7 @@ def test_sim_serves_heartbeats_and_exits_cleanly_on_sigint() -> None:
 
 def test_sim_exits_on_sigterm() -> None:
     proc = subprocess.Popen(
-        _ecfleet("sim", "--vehicles", "1", "--base-port", str(free_port())),
+        _ecfleet("sim", "--vehicles", "1", "--base-port", str(free_udp_port())),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -123,7 +119,7 @@ def test_port_in_use_is_a_one_line_error_with_exit_2() -> None:
                 "--vehicles",
                 "1",
                 "--base-port",
-                str(free_port()),
+                str(free_udp_port()),
                 "--local-base-port",
                 str(busy),
                 "--gcs-port",

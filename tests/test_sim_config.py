@@ -24,6 +24,8 @@ from ecfleet.missions.examples import example_path
 from ecfleet.missions.files.config import load_mission
 from ecfleet.missions.run.sim_setup import default_starts, example_sim_config, sim_config
 
+from support.ports import free_udp_port
+
 EXAMPLES = sorted(p.name for p in example_path().parent.glob("*.toml"))
 
 MISSION = """
@@ -263,9 +265,7 @@ def test_taken_local_port_raises_port_in_use_and_releases_the_others(
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
         taken.bind(("127.0.0.1", 0))
         busy = taken.getsockname()[1]
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.bind(("127.0.0.1", 0))
-            free = probe.getsockname()[1]
+        free = free_udp_port()
         base = example_sim_config(2)
         cfg = replace(
             base,

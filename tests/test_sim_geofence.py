@@ -12,7 +12,6 @@ from pymavlink import mavutil
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import MavlinkCodec, mavlink
 from ecfleet.fleet.mavlink.frames import Geodetic, MissionFrame
-from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.fence_breach import BREACH_TEXT, HOME_OUTSIDE_TEXT
 from ecfleet.fleet.sim.geofence import FenceGeometry, check_fence
 from ecfleet.fleet.sim.messages import ParamTable
@@ -21,6 +20,7 @@ from ecfleet.fleet.sim.physics import KinematicCommand
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
 
+from support.ports import free_udp_base
 from support.vehicle_bench import GCS, HOME, VehicleBench
 
 M = mavlink

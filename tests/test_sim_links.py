@@ -4,7 +4,6 @@ obey only the SET_MESSAGE_INTERVAL commands they receive; events still reach bot
 from __future__ import annotations
 
 import asyncio
-import socket
 import time
 from collections import Counter
 
@@ -22,6 +21,8 @@ from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.fleet.sim.vehicle import PHYSICS_DT, Vehicle
 from ecfleet.missions.run.sim_setup import example_sim_config
 
+from support.ports import free_udp_port
+
 M = mavlink
 ATTITUDE = M.MAVLINK_MSG_ID_ATTITUDE
 LOCAL = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -31,12 +32,6 @@ WAIT = 30.0  # real seconds, bound of each wait on real UDP (never reached when 
 
 def _interval(msg_id: int, micros: float, command: int = 511) -> Message:
     return M.MAVLink_command_long_message(1, 1, command, 0, msg_id, micros, 0, 0, 0, 0, 0)
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 # --------------------------------------------------------------------------- sans-I/O
@@ -148,7 +143,7 @@ def _ack_then_count(
 
 @pytest.mark.slow  # real UDP sockets, real time
 def test_attitude_off_on_one_real_udp_link_stays_on_the_other(seed: int) -> None:
-    main_port, gcs_port = _free_port(), _free_port()
+    main_port, gcs_port = free_udp_port(), free_udp_port()
     cfg = example_sim_config(n_vehicles=1, base_port=main_port, gcs_port=gcs_port)
     main = mavutil.mavlink_connection(f"udpin:127.0.0.1:{main_port}", source_system=255)
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)

@@ -15,8 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecfleet.fleet.mavlink.transport import free_udp_base
-
+from support.ports import free_udp_base
 from support.simproc import Sim
 
 pytest.importorskip(

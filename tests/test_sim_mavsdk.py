@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
 
 from ecfleet.fleet.mavlink.clock import ScaledClock
-from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
+
+from support.ports import free_udp_base, free_udp_port
 
 # Slow: MAVSDK's own server process, over real UDP, on real-time timers.
 pytestmark = pytest.mark.slow
@@ -22,12 +22,6 @@ if TYPE_CHECKING:
     from mavsdk.asyncio import Mavsdk
 
 WAIT = 30.0  # real seconds, bound of each phase (never reached when things work)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _ground_station() -> Mavsdk:
@@ -50,7 +44,7 @@ def test_mavsdk_flies_one_vehicle_through_offboard(rng: np.random.Generator) -> 
     from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    port = free_port()
+    port = free_udp_port()
     cfg = example_sim_config(n_vehicles=1, base_port=port)
     spawn = cfg.vehicles[0]
     target = (3.0, 2.0, -4.0)  # local NED, short so real-time MAVSDK timers are not stretched

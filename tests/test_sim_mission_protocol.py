@@ -14,12 +14,12 @@ from ecfleet.fleet.mavlink import px4
 from ecfleet.fleet.mavlink.clock import ScaledClock
 from ecfleet.fleet.mavlink.codec import mavlink
 from ecfleet.fleet.mavlink.frames import MissionFrame
-from ecfleet.fleet.mavlink.transport import free_udp_base
 from ecfleet.fleet.sim.mission import RETRY_INTERVAL, TRANSFER_TIMEOUT
 from ecfleet.fleet.sim.physics import Limits
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
 
+from support.ports import free_udp_base
 from support.vehicle_bench import GCS, HOME, VehicleBench
 
 M = mavlink

@@ -29,6 +29,8 @@ from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.fleet.sim.vehicle import PHYSICS_DT, Vehicle
 from ecfleet.missions.run.sim_setup import example_sim_config
 
+from support.ports import free_udp_port
+
 WAIT = 30.0  # real seconds, bound of each wait (never reached when things work)
 NAN = math.nan
 HOME = Geodetic(45.4064, 11.8768, 30.0)
@@ -198,9 +200,7 @@ def test_mavsdk_telemetry_altitude_raw_gps_and_fixedwing_metrics_arrive(
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_udp_port()
     cfg = example_sim_config(n_vehicles=1, base_port=port, gcs_port=0)
 
     async def first(stream):  # type: ignore[no-untyped-def]

@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import math
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -20,6 +19,8 @@ from ecfleet.fleet.sim.messages import ParamTable, default_params
 from ecfleet.fleet.sim.physics import Limits
 from ecfleet.fleet.sim.px4_params import AIRFRAME, px4_setup_params
 from ecfleet.fleet.sim.vehicle import PHYSICS_DT, Vehicle
+
+from support.ports import free_udp_port
 
 WAIT = 30.0  # real seconds, bound of each wait (never reached when things work)
 NAN = math.nan
@@ -188,12 +189,6 @@ def test_mpc_xy_cruise_is_the_speed_of_a_reposition_not_of_offboard() -> None:
 
 
 # --------------------------------------------------------------------------- ecfleet sim, real UDP
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _start_sim(port: int) -> subprocess.Popen[str]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "ecfleet.missions.cli", "sim", "--vehicles", "1"]
@@ -217,7 +212,7 @@ def _stop(proc: subprocess.Popen[str]) -> None:
 
 @pytest.mark.slow  # ecfleet sim as a process, real UDP
 def test_pymavlink_downloads_every_parameter_from_ecfleet_sim() -> None:
-    port = _free_port()
+    port = free_udp_port()
     conn = mavutil.mavlink_connection(
         f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
     )
@@ -254,7 +249,7 @@ def test_mavsdk_reads_the_setup_parameters_from_ecfleet_sim() -> None:
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.param import ParamAsync
 
-    port = _free_port()
+    port = free_udp_port()
     proc = _start_sim(port)
 
     async def main() -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -20,16 +19,12 @@ from ecfleet.fleet.sim.config import VehicleSpec
 from ecfleet.fleet.sim.simulator import FleetSimulator
 from ecfleet.missions.run.sim_setup import example_sim_config
 
+from support.ports import free_udp_port
+
 # Slow: pymavlink clients fly the simulator over real UDP sockets, in real time.
 pytestmark = pytest.mark.slow
 
 WAIT = 20.0  # real seconds, upper bound of every wait (never reached when things work)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Peer:
@@ -116,7 +111,7 @@ async def _takeoff(peer: Peer, sysid: int) -> None:
 def test_pymavlink_sees_every_vehicle_on_a_shared_port_and_gets_acks(
     rng: np.random.Generator,
 ) -> None:
-    port = free_port()
+    port = free_udp_port()
     base = example_sim_config(n_vehicles=3, base_port=port)
     cfg = replace(base, vehicles=tuple(replace(v, port=port) for v in base.vehicles))
 
@@ -164,7 +159,7 @@ def test_pymavlink_sees_every_vehicle_on_a_shared_port_and_gets_acks(
 def test_offboard_refused_without_stream_and_failsafe_on_stream_loss(
     rng: np.random.Generator,
 ) -> None:
-    port = free_port()
+    port = free_udp_port()
     cfg = example_sim_config(n_vehicles=1, base_port=port)
     clock = ScaledClock(
         2.5
@@ -208,7 +203,7 @@ def test_offboard_refused_without_stream_and_failsafe_on_stream_loss(
 
 
 def test_auto_disarm_after_ten_seconds_on_the_ground(rng: np.random.Generator) -> None:
-    port = free_port()
+    port = free_udp_port()
     cfg = example_sim_config(n_vehicles=1, base_port=port)
     clock = ScaledClock(10.0)
 
@@ -234,7 +229,7 @@ def test_auto_disarm_after_ten_seconds_on_the_ground(rng: np.random.Generator) -
 def test_spawn_frames_differ_but_map_one_mission_point_consistently(
     rng: np.random.Generator,
 ) -> None:
-    port_a, port_b = free_port(), free_port()
+    port_a, port_b = free_udp_port(), free_udp_port()
     base = example_sim_config(n_vehicles=2, base_port=port_a)
     cfg = replace(
         base, vehicles=(VehicleSpec(1, port_a, 40.0, 45.0), VehicleSpec(2, port_b, 55.0, 60.0))
@@ -295,7 +290,7 @@ def test_spawn_frames_differ_but_map_one_mission_point_consistently(
 
 
 def test_gcs_link_and_replies_to_any_peer_and_kill(rng: np.random.Generator) -> None:
-    port, gcs_port = free_port(), free_port()
+    port, gcs_port = free_udp_port(), free_udp_port()
     cfg = replace(
         example_sim_config(n_vehicles=2, base_port=port), gcs_port=gcs_port, host="localhost"
     )
@@ -351,7 +346,7 @@ def test_two_airborne_vehicles_closer_than_the_separation_are_flagged(
     rng: np.random.Generator,
 ) -> None:
     """Vehicles 3 m apart take off with a 5 m radius: both send STATUSTEXT, once, counted."""
-    port = free_port()
+    port = free_udp_port()
     base = example_sim_config(n_vehicles=3, base_port=port)
     spawns = [(0.0, 0.0), (0.0, 3.0), (30.0, 0.0)]  # 1 and 2 too close; 3 far from both
     cfg = replace(

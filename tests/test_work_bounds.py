@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tomllib
@@ -18,6 +17,8 @@ from ecfleet.fleet.sim.physics import Limits
 from ecfleet.fleet.sim.vehicle import PHYSICS_DT, Vehicle
 from ecfleet.missions.cli import main
 from ecfleet.missions.examples import example_path
+
+from support.ports import free_udp_base
 
 WAIT = 30.0  # real seconds, bound of each wait (never reached when things work)
 PAPER = example_path("paper.toml").read_text()
@@ -182,9 +183,7 @@ def test_a_child_left_running_does_not_hold_the_command_at_exit(tmp_path: Path) 
 
 @pytest.mark.slow
 def test_sim_at_the_largest_speedup_stops_on_sigterm(tmp_path: Path) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_udp_base(8)
     argv = [sys.executable, "-m", "ecfleet.missions.cli", "sim", "--vehicles", "8"]
     argv += ["--base-port", str(port), "--gcs-port", "0", "--speedup", "100"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
