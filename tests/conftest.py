@@ -14,6 +14,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import secrets
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,12 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    # As in a terminal: Python's own Ctrl-C handler, SIGINT not blocked. A run started in the
+    # background (`cmd &` in a script, nohup, some CI runners) inherits SIGINT ignored, and so do
+    # pytest-xdist's workers, which the tests of Ctrl-C handling would take for a leak of theirs.
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     workerinput = getattr(config, "workerinput", None)  # a pytest-xdist worker: the run's seed
     if workerinput is not None and "ecfleet_seed" in workerinput:
         config.ecfleet_seed = int(workerinput["ecfleet_seed"])  # type: ignore[attr-defined]
