@@ -12,7 +12,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from support.ports import free_udp_port
+from support.ports import free_udp_base, free_udp_port
 
 # Slow: each test starts `ecfleet sim` as a process and talks to it over UDP.
 pytestmark = pytest.mark.slow
@@ -29,7 +29,7 @@ def _env() -> dict[str, str]:
 
 
 def test_sim_serves_heartbeats_and_exits_cleanly_on_sigint() -> None:
-    port = free_udp_port()
+    port = free_udp_base(2)  # vehicle 2 sends to port + 1: no other test's ground station
     conn = mavutil.mavlink_connection(
         f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
     )
