@@ -1,6 +1,6 @@
 """Shared fixtures: a base seed that changes from run to run, so seeded tests must pass for any seed.
 
-Under pytest-xdist (the default run, see pyproject) every worker process uses the same seed.
+Under pytest-xdist (`pytest -n auto`) every worker process uses the same seed.
 """
 
 from __future__ import annotations
